@@ -1,0 +1,217 @@
+"""`place-recognition`: the command-line shell over the core library.
+
+User mistakes (missing files, unreadable images, bad descriptors or models) end with one
+`place-recognition: error: ...` line on stderr and a non-zero exit, never a traceback
+(set PLACE_RECOGNITION_DEBUG=1 to see one).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+PROG = 'place-recognition'
+
+
+class UsageError(Exception):
+    """A mistake in what the user asked for (exit code 2)."""
+
+
+def _progress(args) -> bool:
+    return not getattr(args, 'quiet', False) and sys.stderr.isatty()
+
+
+def _read_image(path: str):
+    import cv2
+    if not Path(path).is_file():
+        raise UsageError(f'{path}: no such image file')
+    image = cv2.imread(path, cv2.IMREAD_COLOR)
+    if image is None:
+        raise UsageError(f'{path}: not a readable image')
+    return image
+
+
+# --------------------------------------------------------------------------- commands
+def cmd_crfh(args) -> int:
+    from .cues.crfh import CRFH, format_histogram
+    extractor = CRFH(args.descriptor, skip_border=args.skip_border, exact=not args.fast)
+    hist = extractor.extract(_read_image(args.image))
+    print(format_histogram(hist, counts=args.counts))
+    return 0
+
+
+def _load_dataset(args, spec: str):
+    from .datasets import load_dataset
+    return load_dataset(spec, image_topic=getattr(args, 'image_topic', None),
+                        label_topic=getattr(args, 'label_topic', None), labels_csv=getattr(args, 'labels', None))
+
+
+def _training_options(args):
+    from .cues.cue import parse_cues
+    from .training import TrainingOptions
+    if args.every < 1:
+        raise UsageError(f'--every must be >= 1, got {args.every}')
+    if args.folds < 2:
+        raise UsageError(f'--folds must be >= 2, got {args.folds}')
+    configs = {}
+    if args.descriptor:
+        configs['crfh'] = {'descriptor': args.descriptor}
+    if args.max_points is not None:
+        configs['sift'] = {'max_points': args.max_points}
+    return TrainingOptions(cues=parse_cues(args.cues), cue_configs=configs, every=args.every, folds=args.folds,
+                           seed=args.seed, default_method=args.method, progress=_progress(args))
+
+
+def _check_out(path: str, overwrite: bool) -> None:
+    out = Path(path)
+    if out.exists() and not overwrite and (not out.is_dir() or any(out.iterdir())):
+        raise UsageError(f'{out}: already exists; remove it, choose another --out, or pass --overwrite')
+
+
+def cmd_train(args) -> int:
+    from .training import train_model
+    _check_out(args.out, args.overwrite)
+    options = _training_options(args)
+    dataset = _load_dataset(args, args.dataset)
+    model = train_model(dataset, options)
+    model.save(args.out, overwrite=args.overwrite)
+    t = model.training
+    cv = ', '.join(f"{c}: C={v['C']:g} gamma={v['gamma']:.3g} ({v['n_support']} SV)"
+                   for c, v in t['cross_validation'].items())
+    print(f"trained on {t['n_train']} of {t['n_frames']} frames ({len(model.places)} places); {cv}")
+    print(f"default method {model.default_method}, tau {model.tau[model.default_method]:.4g}; saved {args.out}")
+    return 0
+
+
+def cmd_classify(args) -> int:
+    from .integration import Cascade
+    from .model import PlaceModel
+    model = PlaceModel.load(args.model)
+    method = args.method or model.default_method
+    if args.tau is not None and args.tau < 0:
+        raise UsageError(f'--tau must be >= 0, got {args.tau}')
+    runner = Cascade(model, method=method, tau=args.tau)
+    failures = 0
+    for path in args.images:
+        try:
+            image = _read_image(path)
+        except UsageError as e:
+            print(f'{PROG}: error: {e}', file=sys.stderr)
+            failures += 1
+            continue
+        result = runner.run(image)
+        if args.json:
+            print(json.dumps({'image': path, **result.to_json()}))
+        else:
+            sure = 'confident' if result.confident else 'unsure: ' + ' or '.join(result.unsure_between())
+            ranking = ' '.join(f'{p}:{g:.3g}' for p, g in result.ranking)
+            print(f'{path}\t{result.label}\tconfidence={result.confidence:.4g}\t{sure}\t'
+                  f'cues={"+".join(result.cues)}\tgaps {ranking}')
+    return 1 if failures else 0
+
+
+def _shared_data(args) -> Path:
+    root = Path(args.shared) / 'data' / 'multifloor' / 'places.lst'
+    if not root.is_file():
+        raise UsageError(f'{root}: not found (the demo reads the multifloor frames from ../shared)')
+    return root
+
+
+def cmd_demo(args) -> int:
+    from .datasets import load_dataset
+    from .evaluation.scoring import quick_report, score_dataset
+    from .training import TrainingOptions, train_model
+    data = load_dataset(str(_shared_data(args)))
+    train, test = data.select_blocks([0, 2, 4, 6, 8]), data.select_blocks([1, 3, 5, 7, 9])
+    print(f'multifloor: {len(data.places)} places; training on blocks 0,2,4,6,8 (every 5th frame), '
+          f'testing on blocks 1,3,5,7,9 ({len(test)} frames)', flush=True)
+    model = train_model(train, TrainingOptions(progress=_progress(args)))
+    report = quick_report(model, score_dataset(model, test, progress=_progress(args)))
+    print(format_quick_report(report))
+    return 0
+
+
+def format_quick_report(report: dict) -> str:
+    lines = ['method     CRFH    SIFT    G-DAS   cascade (tau, SIFT fraction)']
+    for method, r in report.items():
+        c = r.get('cascade', {})
+        lines.append(f"{method:<9} {100 * r.get('crfh', float('nan')):6.1f}% {100 * r.get('sift', float('nan')):6.1f}% "
+                     f"{100 * r.get('gdas', float('nan')):6.1f}% {100 * c.get('avg_class_rate', float('nan')):6.1f}% "
+                     f"({c.get('tau', float('nan')):.3g}, {100 * c.get('second_cue_fraction', float('nan')):.0f}%)")
+    return '\n'.join(lines)
+
+
+# --------------------------------------------------------------------------- parser
+def build_parser() -> argparse.ArgumentParser:
+    from .cues.crfh import DEFAULT_DESCRIPTOR
+    from .multiclass import METHODS
+    p = argparse.ArgumentParser(prog=PROG, description='Visual place recognition with confidence (CRFH + SIFT, G-DAS).')
+    sub = p.add_subparsers(dest='command', required=True, metavar='COMMAND')
+
+    c = sub.add_parser('crfh', help='print the CRFH histogram of an image in the reference text format')
+    c.add_argument('image')
+    c.add_argument('--descriptor', default=DEFAULT_DESCRIPTOR, help='e.g. "Lxx(8,28)+Lxy(8,28)" (default: the 6-D one)')
+    c.add_argument('--skip-border', type=int, default=15, help='pixels ignored at each border (default 15)')
+    c.add_argument('--counts', action='store_true', help='print integer pixel counts instead of normalised values')
+    c.add_argument('--fast', action='store_true', help='OpenCV filtering (the default is the bit-exact reference order)')
+    c.set_defaults(func=cmd_crfh)
+
+    def dataset_options(q):
+        q.add_argument('--image-topic', help='bag data sets: the image topic (default: the only one)')
+        q.add_argument('--label-topic', help='bag data sets: std_msgs/String label topic (default: the only one)')
+        q.add_argument('--labels', help='bag data sets: CSV of start_sec,end_sec,label instead of a label topic')
+
+    def training_options(q):
+        q.add_argument('--cues', default='crfh,sift', help='cues in cascade order (default crfh,sift)')
+        q.add_argument('--every', type=int, default=5, help='train on every N-th frame of each place (default 5)')
+        q.add_argument('--folds', type=int, default=5, help='cross-validation folds (default 5)')
+        q.add_argument('--seed', type=int, default=0, help='seed of the shuffled folds (default 0)')
+        q.add_argument('--method', choices=METHODS, default='moaa-oof', help='default method stored in the model')
+        q.add_argument('--descriptor', help='CRFH descriptor (default: the 6-D one of the paper)')
+        q.add_argument('--max-points', type=int, help='SIFT points kept per image (default 300)')
+
+    t = sub.add_parser('train', help='train a model on a labelled data set')
+    t.add_argument('dataset', help='folder per place, places.lst-style list file, or rosbag2 bag')
+    t.add_argument('--out', required=True, help='model folder to create')
+    t.add_argument('--overwrite', action='store_true', help='replace an existing model folder')
+    t.add_argument('--quiet', action='store_true', help='no progress bars')
+    training_options(t)
+    dataset_options(t)
+    t.set_defaults(func=cmd_train)
+
+    k = sub.add_parser('classify', help='classify images with a model (cascade)')
+    k.add_argument('model')
+    k.add_argument('images', nargs='+')
+    k.add_argument('--method', choices=METHODS, help="multi-class method (default: the model's)")
+    k.add_argument('--tau', type=float, help="confidence threshold (default: the model's for the method)")
+    k.add_argument('--json', action='store_true', help='one JSON object per line')
+    k.set_defaults(func=cmd_classify)
+
+    d = sub.add_parser('demo', help='train and evaluate on the multifloor frames of ../shared')
+    d.add_argument('--shared', default=str(Path(__file__).resolve().parents[1].parent / 'shared'),
+                   help='the shared folder (default: ../shared beside the checkout)')
+    d.add_argument('--quiet', action='store_true', help='no progress bars')
+    d.set_defaults(func=cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:
+        print(f'{PROG}: interrupted', file=sys.stderr)
+        return 130
+    except (UsageError, ValueError, OSError) as e:
+        if os.environ.get('PLACE_RECOGNITION_DEBUG'):
+            raise
+        message = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        print(f'{PROG}: error: {message}', file=sys.stderr)
+        return 2
+
+
+if __name__ == '__main__':
+    sys.exit(main())

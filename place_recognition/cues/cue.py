@@ -1,0 +1,92 @@
+"""The two cues behind one small interface: extract a feature, pack features, compare packs.
+
+Training, the model file and the nodes only talk to this interface, so a cue is one class here.
+"""
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+
+from ..kernels import Chi2Distances, DescriptorBank, HistogramBank, MatchSimilarities
+from .crfh import CRFH
+from .sift import SIFT
+
+CUE_NAMES = ('crfh', 'sift')
+
+
+class CRFHCue:
+    """Global cue: CRFH histogram, chi-square kernel."""
+
+    name = 'crfh'
+    kernel_name = 'chi2'
+    bank_type = HistogramBank
+
+    def __init__(self, **config: Any):
+        self.extractor = CRFH(**config)
+
+    def extract(self, image: np.ndarray):
+        return self.extractor.extract(image)
+
+    def bank(self, features: Sequence) -> HistogramBank:
+        return HistogramBank.from_histograms(features)
+
+    @staticmethod
+    def pairwise(a: HistogramBank, b: HistogramBank | None = None) -> Chi2Distances:
+        return Chi2Distances.compute(a, b)
+
+    @staticmethod
+    def is_empty(feature) -> bool:
+        return len(feature.keys) == 0
+
+    def config(self) -> dict:
+        return self.extractor.config()
+
+
+class SIFTCue:
+    """Local cue: Harris-Laplace + SIFT descriptors, match kernel."""
+
+    name = 'sift'
+    kernel_name = 'match'
+    bank_type = DescriptorBank
+
+    def __init__(self, **config: Any):
+        self.extractor = SIFT(**config)
+
+    def extract(self, image: np.ndarray) -> np.ndarray:
+        return self.extractor.extract(image)
+
+    def bank(self, features: Sequence[np.ndarray]) -> DescriptorBank:
+        return DescriptorBank.from_sets(features)
+
+    @staticmethod
+    def pairwise(a: DescriptorBank, b: DescriptorBank | None = None) -> MatchSimilarities:
+        return MatchSimilarities.compute(a, b)
+
+    @staticmethod
+    def is_empty(feature: np.ndarray) -> bool:
+        return len(feature) == 0
+
+    def config(self) -> dict:
+        return self.extractor.config()
+
+
+def make_cue(name: str, config: dict | None = None):
+    """The cue called `name` ('crfh' or 'sift') with its extractor parameters."""
+    cues = {'crfh': CRFHCue, 'sift': SIFTCue}
+    if name not in cues:
+        raise ValueError(f"unknown cue {name!r} (expected one of {', '.join(CUE_NAMES)})")
+    return cues[name](**(config or {}))
+
+
+def parse_cues(text: str) -> list[str]:
+    """'crfh,sift' -> ['crfh', 'sift'], validated, order kept (the cascade's order), no repeats."""
+    names = [t.strip() for t in text.split(',') if t.strip()]
+    if not names:
+        raise ValueError('no cues given (expected e.g. crfh,sift)')
+    for n in names:
+        if n not in CUE_NAMES:
+            raise ValueError(f"unknown cue {n!r} (expected one of {', '.join(CUE_NAMES)})")
+    if len(set(names)) != len(names):
+        raise ValueError(f'cue listed twice in {text!r}')
+    return names

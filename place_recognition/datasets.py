@@ -1,0 +1,247 @@
+"""Labelled image sets: a folder per place, a `path label` list file, or a rosbag2 bag.
+
+Everything downstream (training, evaluation, the CLI) sees one `Dataset` type: per-frame
+names and place labels plus lazy access to the BGR frames, so it never needs to know
+where the images came from. Bags are read by `place_recognition.bags`.
+"""
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+IMAGE_EXTENSIONS = frozenset({'.jpg', '.jpeg', '.png', '.ppm', '.pgm', '.bmp', '.tif', '.tiff'})
+BAG_SUFFIXES = ('.mcap', '.db3')
+
+
+class DatasetError(ValueError):
+    """A user mistake in a data set: the message is one clear line naming the file and the problem."""
+
+
+@dataclass
+class Dataset:
+    """A labelled image sequence.
+
+    `names[i]` identifies frame i (path relative to the data set root, or `topic@stamp_ns`
+    for bags), `labels[i]` is its place. Frames are read lazily from `_paths` (files) or
+    served from `_frames` (decoded bag frames kept in memory).
+    """
+
+    names: list[str]
+    labels: list[str]
+    root: str
+    stamps: list[float] | None = None
+    skipped: dict[str, int] = field(default_factory=dict)
+    _paths: list[str] | None = field(default=None, repr=False, compare=False, kw_only=True)
+    _frames: list[np.ndarray] | None = field(default=None, repr=False, compare=False, kw_only=True)
+
+    def __post_init__(self) -> None:
+        """Check that the per-frame lists line up, so a bad loader fails early."""
+        self.names = list(self.names)
+        self.labels = [str(label) for label in self.labels]
+        count = len(self.names)
+        for what, values in (('labels', self.labels), ('stamps', self.stamps),
+                             ('_paths', self._paths), ('_frames', self._frames)):
+            if values is not None and len(values) != count:
+                raise ValueError(f'Dataset: {len(values)} {what} for {count} names')
+
+    @property
+    def places(self) -> list[str]:
+        """Unique labels in order of first appearance."""
+        return list(dict.fromkeys(self.labels))
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def subset(self, indices: Iterable[int]) -> Dataset:
+        """The frames at `indices` (or where a boolean mask is True), in the order given; repeats allowed."""
+        chosen = np.asarray(indices if isinstance(indices, np.ndarray) else list(indices))
+        if chosen.dtype == bool:  # a boolean mask selects where True
+            if chosen.shape != (len(self),):
+                raise IndexError(f'boolean mask of shape {chosen.shape} for {len(self)} frames')
+            chosen = np.flatnonzero(chosen)
+        picked = [int(i) for i in chosen.ravel()]
+        for i in picked:
+            if not -len(self) <= i < len(self):
+                raise IndexError(f'frame index {i} out of range for {len(self)} frames')
+
+        def take(values: list | None) -> list | None:
+            return None if values is None else [values[i] for i in picked]
+
+        return Dataset(names=take(self.names), labels=take(self.labels), root=self.root,
+                       stamps=take(self.stamps), skipped=dict(self.skipped),
+                       _paths=take(self._paths), _frames=take(self._frames))
+
+    def path(self, i: int) -> str:
+        """Absolute path of frame i's image file (file-based sets only)."""
+        if self._paths is not None:
+            return self._paths[i]
+        base = self.root if os.path.isdir(self.root) else os.path.dirname(self.root)
+        return os.path.join(base, self.names[i])
+
+    def image(self, i: int) -> np.ndarray:
+        """Frame i as a BGR uint8 HxWx3 array (grey images are expanded to 3 channels)."""
+        if self._frames is not None:
+            return self._frames[i].copy()
+        path = self.path(i)
+        if not os.path.isfile(path):
+            raise DatasetError(f'{path}: image file is missing')
+        image = cv2.imread(path, cv2.IMREAD_COLOR)
+        if image is None or image.size == 0:
+            raise DatasetError(f'{path}: cannot read image (corrupt or unsupported file)')
+        return as_bgr8(image)
+
+    def iter_images(self, indices: Iterable[int] | None = None) -> Iterator[np.ndarray]:
+        """Frames in order (all, or those at `indices`), read one at a time."""
+        for i in (range(len(self)) if indices is None else indices):
+            yield self.image(int(i))
+
+    def blocks(self, block_size: int = 25) -> np.ndarray:
+        """Per frame, its block number within its place: the k-th frame of a place is in block k // block_size.
+
+        Blocks split each place into runs of consecutive frames, so that training and test
+        frames can be drawn from different parts of a sequence.
+        """
+        if int(block_size) != block_size or block_size < 1:
+            raise DatasetError(f'block size must be a whole number >= 1, got {block_size}')
+        return place_positions(self.labels) // int(block_size)
+
+    def select_blocks(self, blocks: Iterable[int], block_size: int = 25) -> Dataset:
+        """The frames whose block (see `blocks`) is in `blocks`, in data set order."""
+        wanted = np.asarray(sorted({int(b) for b in blocks}), dtype=np.int64)
+        keep = np.flatnonzero(np.isin(self.blocks(block_size), wanted))
+        return self.subset(keep)
+
+
+def place_positions(labels: list[str]) -> np.ndarray:
+    """Per frame, how many earlier frames share its label (0 for a place's first frame)."""
+    seen: dict[str, int] = {}
+    positions = np.empty(len(labels), dtype=np.int64)
+    for i, label in enumerate(labels):
+        positions[i] = seen.get(label, 0)
+        seen[label] = positions[i] + 1
+    return positions
+
+
+def as_bgr8(image: np.ndarray) -> np.ndarray:
+    """Any 2-D grey or 3/4-channel BGR(A) array of uint8/uint16 as contiguous BGR uint8 HxWx3."""
+    if image.dtype == np.uint16:
+        image = (image >> 8).astype(np.uint8)
+    elif image.dtype != np.uint8:
+        raise DatasetError(f'unsupported pixel type {image.dtype}')
+    if image.ndim == 2:
+        image = image[:, :, None]
+    channels = image.shape[2]
+    if channels == 1:
+        image = np.repeat(image, 3, axis=2)
+    elif channels == 4:
+        image = image[:, :, :3]
+    elif channels != 3:
+        raise DatasetError(f'unsupported channel count {channels}')
+    return np.ascontiguousarray(image)
+
+
+def every_nth(dataset: Dataset, n: int) -> Dataset:
+    """Within each place keep its frames 0, n, 2n, ... (in order); the paper trains on every 5th frame."""
+    if isinstance(n, bool) or int(n) != n or n < 1:
+        raise DatasetError(f'every_nth: n must be a whole number >= 1, got {n!r}')
+    keep = np.flatnonzero(place_positions(dataset.labels) % int(n) == 0)
+    return dataset.subset(keep)
+
+
+def is_bag(path: str) -> bool:
+    """True for a rosbag2 bag: a folder with metadata.yaml, or a .mcap / .db3 storage file."""
+    if os.path.isdir(path):
+        return os.path.isfile(os.path.join(path, 'metadata.yaml'))
+    return path.lower().endswith(BAG_SUFFIXES)
+
+
+def load_dataset(spec: str, *, image_topic: str | None = None, label_topic: str | None = None,
+                 labels_csv: str | None = None) -> Dataset:
+    """Load a data set from a folder per place, a `path label` list file, or a rosbag2 bag.
+
+    The bag options only apply to bags; giving them for another kind of data set is an error
+    (it would otherwise be silently ignored).
+    """
+    spec = os.fspath(spec)
+    if not os.path.exists(spec):
+        raise DatasetError(f'{spec}: no such file or folder')
+    if is_bag(spec):
+        from place_recognition.bags import load_bag
+        return load_bag(spec, image_topic=image_topic, label_topic=label_topic, labels_csv=labels_csv)
+    given = [flag for flag, value in (('image topic', image_topic), ('label topic', label_topic),
+                                      ('labels CSV', labels_csv)) if value is not None]
+    if given:
+        raise DatasetError(f'{spec}: {", ".join(given)} only apply to rosbag2 bags')
+    if os.path.isdir(spec):
+        return load_place_folders(spec)
+    return load_list_file(spec)
+
+
+def is_image_file(name: str) -> bool:
+    """Whether a file name has one of the image extensions (case-insensitive)."""
+    return os.path.splitext(name)[1].lower() in IMAGE_EXTENSIONS
+
+
+def load_place_folders(folder: str) -> Dataset:
+    """A folder with one sub-folder per place: labels are sub-folder names, frames sorted by name."""
+    places = sorted(entry.name for entry in os.scandir(folder)
+                    if entry.is_dir() and not entry.name.startswith('.'))
+    if not places:
+        if any(name.lower().endswith(BAG_SUFFIXES) for name in os.listdir(folder)):
+            raise DatasetError(f'{folder}: looks like a rosbag2 bag but metadata.yaml is missing '
+                               '(give the .mcap / .db3 file itself)')
+        raise DatasetError(f'{folder}: empty data set: no place sub-folders (expected one folder per place)')
+    names: list[str] = []
+    labels: list[str] = []
+    paths: list[str] = []
+    for place in places:
+        place_dir = os.path.join(folder, place)
+        files = sorted(entry.name for entry in os.scandir(place_dir)
+                       if entry.is_file() and is_image_file(entry.name))
+        if not files:
+            raise DatasetError(f"place '{place}' has no images in {place_dir}")
+        for file in files:
+            names.append(f'{place}/{file}')
+            labels.append(place)
+            paths.append(os.path.join(place_dir, file))
+    return Dataset(names=names, labels=labels, root=folder, _paths=paths)
+
+
+def load_list_file(list_file: str) -> Dataset:
+    """A COLD/IDOL2-style `places.lst`: `relative/path label` lines, paths relative to the file's folder."""
+    try:
+        with open(list_file, encoding='utf-8') as stream:
+            lines = stream.read().splitlines()
+    except UnicodeDecodeError:
+        raise DatasetError(f'{list_file}: not a text list file (expected "relative/path label" lines)') from None
+    except OSError as err:
+        raise DatasetError(f'{list_file}: cannot read list file: {err.strerror}') from None
+    base = os.path.dirname(os.path.abspath(list_file))
+    names: list[str] = []
+    labels: list[str] = []
+    paths: list[str] = []
+    line_numbers: list[int] = []
+    for number, line in enumerate(lines, start=1):
+        text = line.strip()
+        if not text or text.startswith('#'):
+            continue
+        fields = text.split()
+        if len(fields) != 2:
+            raise DatasetError(f"{list_file}:{number}: expected 'relative/path label', got {text!r}")
+        name, label = fields
+        names.append(name)
+        labels.append(label)
+        paths.append(os.path.join(base, name))
+        line_numbers.append(number)
+    if not names:
+        raise DatasetError(f'{list_file}: empty data set: no "relative/path label" lines')
+    missing = [i for i, path in enumerate(paths) if not os.path.isfile(path)]
+    if missing:
+        first = missing[0]
+        raise DatasetError(f'{list_file}:{line_numbers[first]}: image {paths[first]} is missing '
+                           f'({len(missing)} of {len(paths)} listed images are missing)')
+    return Dataset(names=names, labels=labels, root=list_file, _paths=paths)

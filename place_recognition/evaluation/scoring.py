@@ -1,0 +1,90 @@
+"""Score a labelled data set with a model once, then evaluate any method, cue set or tau on the scores.
+
+Every cue is extracted and classified on every frame (timed per frame), so G-DAS, each single cue
+and the cascade at any tau are all read off the same decision values without re-extracting.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from tqdm import tqdm
+
+from ..integration import accumulate, cascade
+from ..multiclass import METHODS, decide, scores
+from ..training import avg_class_rate
+
+
+@dataclass
+class ScoredSet:
+    """Decision values of every cue on every frame of a data set, with per-frame timings."""
+
+    places: list[str]
+    cue_names: list[str]
+    y: np.ndarray                               # true place index (-1: a place the model does not know)
+    labels: list[str]
+    f_oaa: dict[str, np.ndarray]
+    f_oao: dict[str, np.ndarray]
+    dhat: dict[str, dict[str, np.ndarray]]      # cue -> method -> Dhat
+    extract_ms: dict[str, np.ndarray] = field(default_factory=dict)
+    classify_ms: dict[str, np.ndarray] = field(default_factory=dict)
+    empty: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def scores(self, method: str, cue: str) -> np.ndarray:
+        return scores(method, self.f_oaa[cue], self.f_oao[cue], self.dhat[cue].get(method))
+
+    def per_cue(self, method: str) -> list[np.ndarray]:
+        return [self.scores(method, c) for c in self.cue_names]
+
+    @property
+    def known(self) -> np.ndarray:
+        return self.y >= 0
+
+
+def score_dataset(model, dataset, progress: bool = False) -> ScoredSet:
+    """Extract and classify every cue of `model` on every frame of `dataset` (timed per frame)."""
+    places = list(model.places)
+    index = {p: i for i, p in enumerate(places)}
+    y = np.array([index.get(l, -1) for l in dataset.labels], np.int64)
+    n = len(dataset)
+    f_oaa = {c.name: np.zeros((n, len(places))) for c in model.cues}
+    f_oao = {c.name: np.zeros((n, len(places) * (len(places) - 1) // 2)) for c in model.cues}
+    ext = {c.name: np.zeros(n) for c in model.cues}
+    cls = {c.name: np.zeros(n) for c in model.cues}
+    empty = {c.name: np.zeros(n, bool) for c in model.cues}
+    for i, image in enumerate(tqdm(dataset.iter_images(), total=n, desc='scoring frames', unit='frame',
+                                   disable=not progress, file=sys.stderr)):
+        for c in model.cues:
+            t0 = time.perf_counter()
+            feature = c.cue.extract(image)
+            t1 = time.perf_counter()
+            a, b = c.decision([feature])
+            t2 = time.perf_counter()
+            f_oaa[c.name][i], f_oao[c.name][i] = a[0], b[0]
+            ext[c.name][i], cls[c.name][i] = 1000 * (t1 - t0), 1000 * (t2 - t1)
+            empty[c.name][i] = c.cue.is_empty(feature)
+    dhat = {c.name: {'moaa': c.svm.dhat_, 'moaa-oof': c.dhat_oof} for c in model.cues}
+    return ScoredSet(places, model.cue_names, y, list(dataset.labels), f_oaa, f_oao, dhat, ext, cls, empty)
+
+
+def method_summary(model, scored: ScoredSet, method: str, tau: float | None = None) -> dict:
+    """Place-averaged rates of each cue alone, G-DAS and the cascade at tau (default: the model's)."""
+    k = scored.known
+    y, m = scored.y[k], len(scored.places)
+    per_cue = [v[k] for v in scored.per_cue(method)]
+    weights = model.weights[method]
+    out = {c: avg_class_rate(y, decide(method, v).best, m) for c, v in zip(scored.cue_names, per_cue)}
+    tau = float(model.tau[method] if tau is None else tau)
+    if len(per_cue) > 1:
+        out['gdas'] = avg_class_rate(y, decide(method, accumulate(per_cue, weights)).best, m)
+        result, used = cascade(method, per_cue, weights, tau)
+        out['cascade'] = {'tau': tau, 'avg_class_rate': avg_class_rate(y, result.best, m),
+                          'second_cue_fraction': float(np.mean(used > 1))}
+    return out
+
+
+def quick_report(model, scored: ScoredSet) -> dict:
+    """method -> method_summary, for every method."""
+    return {method: method_summary(model, scored, method) for method in METHODS}

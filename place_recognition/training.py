@@ -1,0 +1,217 @@
+"""Training: features, kernel parameters by cross-validation, G-DAS weights and the default tau.
+
+Everything that is chosen is chosen on the training set only, with shuffled, stratified folds
+(contiguous folds of a drive hold whole stretches of one place out and bias the estimates):
+1. C and gamma per cue: the grid point with the best out-of-fold place-averaged OaA rate.
+2. Out-of-fold decision values of every training frame, with the chosen C and gamma. They give
+   Dhat_oof (mean out-of-fold f_j over place j: the `moaa-oof` method) and the scores on which the
+   weights and tau are chosen (for `moaa` each held-out frame uses the Dhat of the fold's model).
+3. G-DAS weights per method: a_1 = 1 for the first cue, each further a_p from a log grid, the best
+   out-of-fold G-DAS rate (ties: the weight nearest 1).
+4. Default tau per method: the smallest tau whose out-of-fold cascade rate is within 0.5 points of
+   out-of-fold G-DAS on every frame. A one-cue model has no cascade: its tau is the 90th percentile
+   of the out-of-fold confidence of the frames it got wrong (90 % of its training errors flagged unsure).
+"""
+from __future__ import annotations
+
+import datetime as _dt
+import sys
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+import sklearn
+from sklearn.model_selection import StratifiedKFold
+from tqdm import tqdm
+
+from .cues.cue import make_cue
+from .integration import accumulate, cascade
+from .model import CueModel, PlaceModel
+from .multiclass import METHODS, CueSVM, class_means, decide, scores
+
+C_GRID = (0.1, 1.0, 10.0, 100.0, 1000.0)
+WEIGHT_GRID = tuple(float(2.0 ** k) for k in np.arange(-4, 4.5, 0.5))
+TAU_TOLERANCE = 0.005
+
+
+def avg_class_rate(y_true: np.ndarray, y_pred: np.ndarray, n_classes: int) -> float:
+    """Per-place classification rate averaged with equal weights over the places present (the paper's measure)."""
+    rates = [np.mean(y_pred[y_true == j] == j) for j in range(n_classes) if np.any(y_true == j)]
+    return float(np.mean(rates)) if rates else float('nan')
+
+
+def folds_for(y: np.ndarray, folds: int, seed: int, contiguous: bool = False) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Stratified folds (as many as the smallest place allows, at least 2).
+
+    shuffled: frames of a place dealt to folds at random; contiguous: each place's frames cut, in
+    order, into `folds` consecutive stretches (held-out frames are then not neighbours of training ones).
+    """
+    smallest = int(np.bincount(y).min())
+    k = max(2, min(folds, smallest))
+    if smallest < 2:
+        raise ValueError('every place needs at least two training frames for cross-validation')
+    if not contiguous:
+        splitter = StratifiedKFold(n_splits=k, shuffle=True, random_state=seed)
+        return list(splitter.split(np.zeros(len(y)), y))
+    fold_of = np.zeros(len(y), np.int64)
+    for j in np.unique(y):
+        idx = np.flatnonzero(y == j)
+        fold_of[idx] = np.arange(len(idx)) * k // len(idx)
+    return [(np.flatnonzero(fold_of != f), np.flatnonzero(fold_of == f)) for f in range(k)]
+
+
+@dataclass
+class OutOfFold:
+    """Out-of-fold decision values of one cue on the training frames."""
+
+    f_oaa: np.ndarray
+    f_oao: np.ndarray
+    dhat_fold: np.ndarray      # (n, M): in-sample Dhat of the fold model that scored each frame
+
+    def scores(self, method: str, dhat_oof: np.ndarray) -> np.ndarray:
+        if method == 'moaa':
+            return np.abs(self.dhat_fold - self.f_oaa)
+        return scores(method, self.f_oaa, self.f_oao, dhat_oof if method == 'moaa-oof' else None)
+
+
+def out_of_fold(kernel: np.ndarray, y: np.ndarray, n_classes: int, C: float, gamma: float,
+                splits) -> OutOfFold:
+    n, m = len(y), n_classes
+    f_oaa = np.zeros((n, m))
+    f_oao = np.zeros((n, m * (m - 1) // 2))
+    dhat_fold = np.zeros((n, m))
+    for train, test in splits:
+        svm = CueSVM(C=C, gamma=gamma).fit(kernel[np.ix_(train, train)], y[train], m)
+        a, b = svm.decision_function(kernel[np.ix_(test, train[svm.support_])])
+        f_oaa[test], f_oao[test], dhat_fold[test] = a, b, svm.dhat_
+    return OutOfFold(f_oaa, f_oao, dhat_fold)
+
+
+def select_kernel_parameters(stats, y: np.ndarray, n_classes: int, splits, C_grid: Sequence[float] = C_GRID,
+                             progress: bool = False, label: str = '') -> tuple[float, float, list[dict]]:
+    """(C, gamma, table) with the best out-of-fold OaA place-averaged rate (ties: smaller C, earlier gamma)."""
+    table = []
+    grid = [(C, g) for g in stats.gamma_grid() for C in C_grid]
+    best = None
+    for C, g in tqdm(grid, desc=f'cross-validating {label}', disable=not progress, file=sys.stderr, leave=False):
+        oof = out_of_fold(stats.kernel(g), y, n_classes, C, g, splits)
+        rate = avg_class_rate(y, decide('oaa', oof.f_oaa).best, n_classes)
+        table.append({'C': C, 'gamma': g, 'oof_avg_class_rate': rate})
+        key = (rate, -C)
+        if best is None or key > best[0]:
+            best = (key, C, g)
+    return best[1], best[2], table
+
+
+def choose_weights(method: str, per_cue: Sequence[np.ndarray], y: np.ndarray, n_classes: int) -> list[float]:
+    """G-DAS weights: a_1 = 1, then each a_p by the best out-of-fold rate over WEIGHT_GRID (greedy)."""
+    weights = [1.0]
+    for p in range(1, len(per_cue)):
+        best = None
+        for a in WEIGHT_GRID:
+            w = weights + [a]
+            rate = avg_class_rate(y, decide(method, accumulate(per_cue[:p + 1], w)).best, n_classes)
+            key = (rate, -abs(np.log(a)))
+            if best is None or key > best[0]:
+                best = (key, a)
+        weights.append(best[1])
+    return weights
+
+
+def choose_tau(method: str, per_cue: Sequence[np.ndarray], weights: Sequence[float], y: np.ndarray,
+               n_classes: int) -> tuple[float, dict]:
+    """Default tau by the rule in the module docstring; returns (tau, facts about the choice)."""
+    first = decide(method, weights[0] * np.asarray(per_cue[0], np.float64))
+    if len(per_cue) == 1:
+        wrong = first.confidence[first.best != y]
+        tau = float(np.percentile(wrong, 90)) if len(wrong) else 0.0
+        return max(tau, 0.0), {'rule': '90th percentile of out-of-fold confidence of errors', 'oof_errors': int(len(wrong))}
+    target = avg_class_rate(y, decide(method, accumulate(per_cue, weights)).best, n_classes)
+    candidates = np.unique(np.concatenate([[0.0], first.confidence[np.isfinite(first.confidence)]]))
+    candidates = np.append(candidates, np.inf)
+    for tau in candidates:
+        # cascade() sends frames with confidence < tau on; candidates just above a confidence include it.
+        t = float(np.nextafter(tau, np.inf)) if np.isfinite(tau) else np.inf
+        result, used = cascade(method, per_cue, weights, t)
+        rate = avg_class_rate(y, result.best, n_classes)
+        if rate >= target - TAU_TOLERANCE:
+            return (t if np.isfinite(t) else float(first.confidence.max()) + 1.0), {
+                'rule': 'smallest tau with out-of-fold cascade rate within 0.5 points of out-of-fold G-DAS',
+                'oof_gdas_avg_class_rate': target, 'oof_cascade_avg_class_rate': rate,
+                'oof_second_cue_fraction': float(np.mean(used > 1))}
+    raise AssertionError('unreachable: tau = inf reproduces G-DAS')
+
+
+def extract_features(dataset, cues: Sequence, progress: bool = False) -> dict[str, list]:
+    """Every cue's feature of every frame, decoding each image once."""
+    out = {c.name: [] for c in cues}
+    for image in tqdm(dataset.iter_images(), total=len(dataset), desc='extracting features',
+                      disable=not progress, file=sys.stderr, unit='frame'):
+        for c in cues:
+            out[c.name].append(c.extract(image))
+    return out
+
+
+@dataclass
+class TrainingOptions:
+    cues: Sequence[str] = ('crfh', 'sift')
+    cue_configs: dict = field(default_factory=dict)
+    every: int = 5
+    folds: int = 5
+    seed: int = 0
+    C_grid: Sequence[float] = C_GRID
+    default_method: str = 'moaa-oof'
+    progress: bool = False
+
+
+def train_model(dataset, options: TrainingOptions | None = None, *, features: dict | None = None) -> PlaceModel:
+    """Train a `PlaceModel` on a labelled data set (subsampled to every `options.every`-th frame per place).
+
+    `features` (cue name -> list aligned with `dataset`, already subsampled) skips extraction,
+    for callers that have them already.
+    """
+    from .datasets import every_nth
+    opt = options or TrainingOptions()
+    train = every_nth(dataset, opt.every) if features is None else dataset
+    places = list(train.places)
+    if len(places) < 2:
+        raise ValueError('training needs at least two places')
+    y = np.array([places.index(l) for l in train.labels], np.int64)
+    m = len(places)
+    cues = [make_cue(n, opt.cue_configs.get(n)) for n in opt.cues]
+    feats = features if features is not None else extract_features(train, cues, opt.progress)
+    splits = folds_for(y, opt.folds, opt.seed)
+    holdout = folds_for(y, opt.folds, opt.seed, contiguous=True)
+
+    per_cue_holdout, cue_models, cv_tables = [], [], {}
+    for cue in cues:
+        bank = cue.bank(feats[cue.name])
+        stats = cue.pairwise(bank)
+        C, gamma, table = select_kernel_parameters(stats, y, m, splits, opt.C_grid, opt.progress, cue.name)
+        kernel = stats.kernel(gamma)
+        dhat_oof = class_means(out_of_fold(kernel, y, m, C, gamma, splits).f_oaa, y, m)
+        svm = CueSVM(C=C, gamma=gamma).fit(kernel, y, m)
+        cue_models.append(CueModel(cue.name, cue.config(), svm, bank.subset(svm.support_), dhat_oof))
+        per_cue_holdout.append((out_of_fold(kernel, y, m, C, gamma, holdout), dhat_oof))
+        cv_tables[cue.name] = {'C': C, 'gamma': gamma, 'grid': table, 'n_support': int(len(svm.support_)),
+                               'empty_features': int(sum(cue.is_empty(f) for f in feats[cue.name]))}
+
+    weights, taus, oof_rates, tau_facts = {}, {}, {}, {}
+    for method in METHODS:
+        v = [oof.scores(method, dh) for oof, dh in per_cue_holdout]
+        weights[method] = choose_weights(method, v, y, m)
+        taus[method], tau_facts[method] = choose_tau(method, v, weights[method], y, m)
+        oof_rates[method] = {c.name: avg_class_rate(y, decide(method, v[i]).best, m) for i, c in enumerate(cues)}
+        if len(cues) > 1:
+            oof_rates[method]['gdas'] = avg_class_rate(y, decide(method, accumulate(v, weights[method])).best, m)
+
+    training = {
+        'dataset': str(getattr(dataset, 'root', '')), 'n_frames': int(len(dataset)), 'n_train': int(len(y)),
+        'every': opt.every, 'folds': len(splits), 'seed': opt.seed,
+        'holdout_folds': len(holdout),
+        'frames_per_place': {p: int(np.sum(y == j)) for j, p in enumerate(places)},
+        'cross_validation': cv_tables, 'holdout_avg_class_rate': oof_rates, 'tau_choice': tau_facts,
+        'scikit_learn': sklearn.__version__,
+        'trained_at': _dt.datetime.now(_dt.timezone.utc).isoformat(timespec='seconds'),
+    }
+    return PlaceModel(places, cue_models, weights, taus, opt.default_method, training)

@@ -1,0 +1,67 @@
+"""Shared fixtures. Append new fixtures below; do not remove existing ones."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+# --------------------------------------------------------------------------- synthetic places
+# A tiny synthetic place-recognition problem: 3 places x 10 frames of 96x96 BGR images whose
+# textures differ per place (stripe orientation and frequency, rectangle density, tint), with
+# noise and random shifts so that frames of one place are not identical. SIFT finds points in
+# every frame (rectangle corners) and the CRFH histograms differ between places.
+SYNTH_PLACES = ('alpha', 'beta', 'gamma')
+SYNTH_FRAMES = 10
+SYNTH_SIZE = 96
+
+
+def _synth_image(place: int, rng: np.random.Generator, size: int = SYNTH_SIZE) -> np.ndarray:
+    yy, xx = np.mgrid[0:size, 0:size].astype(np.float64)
+    angle = (0.0, np.pi / 3, 2 * np.pi / 3)[place]
+    freq = (0.20, 0.45, 0.80)[place]
+    dx, dy = rng.uniform(0, 25, 2)
+    u = (xx + dx) * np.cos(angle) + (yy + dy) * np.sin(angle)
+    grey = 128 + (40, 60, 30)[place] * np.sin(freq * u)
+    img = np.clip(grey, 0, 255).astype(np.uint8)
+    for _ in range((6, 12, 20)[place]):
+        x, y = rng.integers(0, size - 8, 2)
+        w, h = rng.integers(4, (24, 14, 8)[place], 2)
+        cv2.rectangle(img, (int(x), int(y)), (int(x + w), int(y + h)), int(rng.integers(0, 256)), -1)
+    noisy = img.astype(np.float64) + rng.normal(0, 8, img.shape)
+    grey8 = np.clip(noisy, 0, 255).astype(np.uint8)
+    tint = np.array([(1.0, 0.9, 0.8), (0.85, 1.0, 0.9), (0.9, 0.85, 1.0)][place])
+    return np.clip(grey8[:, :, None] * tint[None, None, :], 0, 255).astype(np.uint8)
+
+
+@pytest.fixture(scope='session')
+def synth_image():
+    """Factory: synth_image(place_index, rng) -> a BGR uint8 frame of that synthetic place."""
+    return _synth_image
+
+
+@pytest.fixture(scope='session')
+def synth_dataset(tmp_path_factory):
+    """Folder-per-place Dataset of the synthetic places (3 x 10 png frames)."""
+    from place_recognition.datasets import load_place_folders
+    root = tmp_path_factory.mktemp('synth_places')
+    rng = np.random.default_rng(20240601)
+    for p, name in enumerate(SYNTH_PLACES):
+        folder = root / name
+        folder.mkdir()
+        for k in range(SYNTH_FRAMES):
+            assert cv2.imwrite(str(folder / f'{k:03d}.png'), _synth_image(p, rng))
+    return load_place_folders(str(root))
+
+
+@pytest.fixture(scope='session')
+def synth_test_frames():
+    """Fresh frames of the synthetic places, not in the training set: list of (place index, image)."""
+    rng = np.random.default_rng(777)
+    return [(p, _synth_image(p, rng)) for _ in range(4) for p in range(len(SYNTH_PLACES))]
+
+
+@pytest.fixture(scope='session')
+def synth_model(synth_dataset):
+    """A PlaceModel (crfh then sift) trained once on the synthetic data set."""
+    from place_recognition.training import TrainingOptions, train_model
+    return train_model(synth_dataset, TrainingOptions(cues=('crfh', 'sift'), every=1, folds=3))

@@ -1,0 +1,95 @@
+"""Markdown report and plots from an evaluation result."""
+import json
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from matplotlib import image as mpimg
+
+from place_recognition.evaluation.metrics import evaluate_scored
+from place_recognition.evaluation.report import FIGURES, write_report
+from place_recognition.evaluation.scoring import ScoredSet
+from place_recognition.multiclass import METHODS
+
+PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
+
+
+def _scored(seed=0, n=90, places=('corridor', 'kitchen', 'office'), cues=('crfh', 'sift')):
+    rng = np.random.default_rng(seed)
+    m = len(places)
+    y = rng.integers(0, m, n)
+    y[:4] = -1
+    pairs = [(i, j) for i in range(m) for j in range(i + 1, m)]
+    f_oaa, f_oao, dhat, ext, cls, empty = {}, {}, {}, {}, {}, {}
+    for k, c in enumerate(cues):
+        f = rng.normal(-1, 0.7, size=(n, m))
+        known = np.flatnonzero(y >= 0)
+        f[known, y[known]] += rng.uniform(0.3, 2.5, len(known))
+        f_oaa[c] = f
+        f_oao[c] = np.stack([(f[:, i] - f[:, j]) / 2 + rng.normal(0, 0.3, n) for i, j in pairs], axis=1)
+        dhat[c] = {'moaa': np.full(m, 0.6), 'moaa-oof': np.full(m, 0.5)}
+        ext[c], cls[c] = rng.uniform(1, 2, n) * (1 + 4 * k), rng.uniform(0.2, 1, n) * (1 + 9 * k)
+        empty[c] = rng.random(n) < 0.05 * k
+    labels = [places[j] if j >= 0 else 'lab' for j in y]
+    scored = ScoredSet(list(places), list(cues), y, labels, f_oaa, f_oao, dhat, ext, cls, empty)
+    model = SimpleNamespace(places=list(places), cue_names=list(cues), default_method='moaa-oof',
+                            weights={mth: [1.0, 1.2][:len(cues)] for mth in METHODS},
+                            tau={mth: 0.25 for mth in METHODS})
+    return evaluate_scored(model, scored, peers={'nearest neighbour': {'avg_class_rate': 0.61, 'accuracy': 0.63,
+                                                                       'aurc': 0.2, 'auroc': 0.7}})
+
+
+@pytest.fixture(scope='module')
+def result():
+    return _scored()
+
+
+def _check_pngs(folder):
+    for name in FIGURES:
+        path = folder / name
+        data = path.read_bytes()
+        assert data[:8] == PNG_MAGIC, name
+        assert len(data) > 5000, name
+        img = mpimg.imread(path)
+        colours = np.unique(img.reshape(-1, img.shape[-1]), axis=0)
+        assert len(colours) > 1, f'{name} is blank'
+
+
+def test_write_report_files_and_content(result, tmp_path):
+    folder = tmp_path / 'report'
+    md = write_report(result, folder)
+    assert md == folder / 'report.md' and md.exists()
+    _check_pngs(folder)
+    text = md.read_text()
+    assert text.startswith('# ')
+    for name in FIGURES:
+        assert f']({name})' in text
+    for heading in ('## Data', 'Fig. 5', 'Fig. 7', 'AURC', 'AUROC', '## Peers', '## Timing', 'nearest neighbour'):
+        assert heading in text
+    # the Fig. 5 table: one row per method, the G-DAS rate in percent with one decimal
+    gdas = result['methods']['gdas']['moaa']['avg_class_rate']
+    assert f"| modified OaA | {100 * result['methods']['crfh']['moaa']['avg_class_rate']:.1f} |" in text
+    assert f'{100 * gdas:.1f}' in text
+    assert f"{100 * result['cascade']['oaa']['at_gdas']['compute_saving']:.1f}" in text
+    assert 'G-DAS level' in text and 'model tau' in text
+    assert '4 with a label the model does not know' in text
+
+
+def test_write_report_refuses_to_overwrite(result, tmp_path):
+    folder = tmp_path / 'r'
+    write_report(result, folder)
+    before = (folder / 'report.md').read_text()
+    with pytest.raises(FileExistsError, match='report.md exists; choose another --report folder'):
+        write_report(result, folder)
+    assert (folder / 'report.md').read_text() == before
+    write_report(result, folder, overwrite=True)
+    _check_pngs(folder)
+
+
+def test_write_report_from_json_and_single_cue(tmp_path):
+    loaded = json.loads(json.dumps(_scored(seed=2, n=40, cues=('crfh',))))
+    loaded['peers'] = {}
+    md = write_report(loaded, str(tmp_path / 'single'))
+    _check_pngs(tmp_path / 'single')
+    text = md.read_text()
+    assert 'no cascade' in text and 'No peer results' in text

@@ -1,0 +1,400 @@
+"""Chi-square and match kernels on packed banks, checked against brute-force dense references."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from place_recognition import kernels
+from place_recognition.cues.crfh import Histogram
+from place_recognition.kernels import (Chi2Distances, DescriptorBank, HistogramBank, MatchSimilarities,
+                                       chi2_kernel, match_kernel)
+
+
+# --------------------------------------------------------------------------- references
+def random_histograms(rng, n, pool_size=40, max_entries=25, normalise=True, empty=()):
+    """n sparse histograms (keys ascending, values > 0) drawing keys from one pool of keys < 10^8."""
+    pool = rng.choice(10 ** 8, pool_size, replace=False)
+    out = []
+    for i in range(n):
+        k = 0 if i in empty else int(rng.integers(1, max_entries + 1))
+        keys = np.sort(rng.choice(pool, k, replace=False)).astype(np.int64)
+        values = rng.uniform(0.01, 1.0, k)
+        if normalise and k:
+            values = values / values.sum()
+        out.append((keys, values))
+    return out
+
+
+def dense_chi2(hists_a, hists_b):
+    """chi2(x, y) = sum_i (x_i - y_i)^2 / (x_i + y_i) over the union of the keys present (0/0 = 0)."""
+    union = np.unique(np.concatenate([k for k, _ in hists_a + hists_b] + [np.zeros(0, np.int64)]))
+    pos = {int(k): i for i, k in enumerate(union)}
+
+    def densify(hists):
+        m = np.zeros((len(hists), len(union)))
+        for r, (keys, values) in enumerate(hists):
+            for k, v in zip(keys, values):
+                m[r, pos[int(k)]] += v
+        return m
+
+    xa, xb = densify(hists_a), densify(hists_b)
+    out = np.zeros((len(hists_a), len(hists_b)))
+    for i in range(len(hists_a)):
+        for j in range(len(hists_b)):
+            s = xa[i] + xb[j]
+            nz = s > 0
+            out[i, j] = np.sum((xa[i][nz] - xb[j][nz]) ** 2 / s[nz])
+    return out
+
+
+def unit_rows(rng, n, dim=128):
+    x = rng.normal(size=(n, dim))
+    return (x / np.linalg.norm(x, axis=1, keepdims=True)).astype(np.float32)
+
+
+def random_sets(rng, n, empty=(), shared=None):
+    """n unit-descriptor sets of 0..12 rows; if `shared` is given, some rows are noisy copies of its rows."""
+    sets = []
+    for i in range(n):
+        k = 0 if i in empty else int(rng.integers(1, 13))
+        rows = unit_rows(rng, k)
+        if shared is not None and k and len(shared):
+            take = rng.integers(0, len(shared), max(1, k // 2))
+            noisy = shared[take].astype(np.float64) + 0.1 * rng.normal(size=(len(take), shared.shape[1]))
+            rows[:len(take)] = (noisy / np.linalg.norm(noisy, axis=1, keepdims=True)).astype(np.float32)
+        sets.append(rows)
+    return sets
+
+
+def dense_match(sets_a, sets_b, gamma):
+    """K(A, B) = (Khat(A, B) + Khat(B, A)) / 2, Khat(A, B) = mean_a max_b exp(-gamma |a - b|^2); 0 if a set is empty."""
+    out = np.zeros((len(sets_a), len(sets_b)))
+    for i, a in enumerate(sets_a):
+        for j, b in enumerate(sets_b):
+            if len(a) == 0 or len(b) == 0:
+                continue
+            a64, b64 = a.astype(np.float64), b.astype(np.float64)
+            d2 = ((a64[:, None, :] - b64[None, :, :]) ** 2).sum(axis=2)
+            sim = np.exp(-gamma * d2)
+            out[i, j] = 0.5 * (sim.max(axis=1).mean() + sim.max(axis=0).mean())
+    return out
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)
+
+
+# --------------------------------------------------------------------------- chi-square
+def test_chi2_symmetric_matches_dense_reference(rng):
+    hists = random_histograms(rng, 14, empty={3, 9})
+    bank = HistogramBank.from_histograms(hists)
+    d = Chi2Distances.compute(bank).distances
+    ref = dense_chi2(hists, hists)
+    assert d.shape == (14, 14)
+    np.testing.assert_allclose(d, ref, rtol=1e-10, atol=1e-12)
+    assert np.array_equal(d, d.T)
+    assert np.all(np.diag(d) == 0)
+    off = ~np.eye(14, dtype=bool)
+    off[3, 9] = off[9, 3] = False                  # the two empty histograms are equal
+    assert d[3, 9] == 0 and np.all(d[off] > 0)     # random histograms all differ
+
+
+def test_chi2_cross_matches_dense_reference_and_symmetric_form(rng):
+    hists = random_histograms(rng, 12, empty={0})
+    a, b = hists[:7], hists[7:]
+    d = Chi2Distances.compute(HistogramBank.from_histograms(a), HistogramBank.from_histograms(b)).distances
+    assert d.shape == (7, 5)
+    np.testing.assert_allclose(d, dense_chi2(a, b), rtol=1e-10, atol=1e-12)
+    bank = HistogramBank.from_histograms(hists)
+    np.testing.assert_allclose(Chi2Distances.compute(bank, bank).distances, Chi2Distances.compute(bank).distances,
+                               rtol=1e-12, atol=1e-12)
+    # swapping the banks transposes
+    d_ba = Chi2Distances.compute(HistogramBank.from_histograms(b), HistogramBank.from_histograms(a)).distances
+    np.testing.assert_allclose(d_ba, d.T, rtol=1e-12, atol=1e-12)
+
+
+def test_chi2_unnormalised_histograms_use_masses(rng):
+    hists = random_histograms(rng, 6, normalise=False)
+    bank = HistogramBank.from_histograms(hists)
+    np.testing.assert_allclose(bank.masses(), [v.sum() for _, v in hists])
+    np.testing.assert_allclose(Chi2Distances.compute(bank).distances, dense_chi2(hists, hists), rtol=1e-10, atol=1e-12)
+
+
+def test_chi2_disjoint_histograms_distance_is_sum_of_masses():
+    a = [(np.array([1, 2]), np.array([0.25, 0.75]))]
+    b = [(np.array([3, 10 ** 8]), np.array([0.5, 0.5]))]
+    d = Chi2Distances.compute(HistogramBank.from_histograms(a), HistogramBank.from_histograms(b)).distances
+    np.testing.assert_allclose(d, [[2.0]])
+
+
+def test_chi2_hand_computed_pair():
+    # x = {5: 0.5, 7: 0.5}, y = {5: 0.25, 9: 0.75}
+    # chi2 = (0.5-0.25)^2/0.75 + 0.5 + 0.75 = 0.083333.. + 1.25 = 1.3333..
+    a = [(np.array([5, 7]), np.array([0.5, 0.5]))]
+    b = [(np.array([5, 9]), np.array([0.25, 0.75]))]
+    d = Chi2Distances.compute(HistogramBank.from_histograms(a), HistogramBank.from_histograms(b)).distances
+    np.testing.assert_allclose(d, [[0.0625 / 0.75 + 1.25]])
+    np.testing.assert_allclose(chi2_kernel(HistogramBank.from_histograms(a), HistogramBank.from_histograms(b), 0.5),
+                               [[np.exp(-0.5 * (0.0625 / 0.75 + 1.25))]])
+
+
+def test_chi2_kernel_is_exp_of_dense_distances(rng):
+    hists = random_histograms(rng, 9, empty={4})
+    bank = HistogramBank.from_histograms(hists)
+    ref = dense_chi2(hists, hists)
+    for gamma in (0.3, 1.0, 4.0):
+        np.testing.assert_allclose(chi2_kernel(bank, gamma=gamma), np.exp(-gamma * ref), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(Chi2Distances.compute(bank).kernel(gamma), np.exp(-gamma * ref), rtol=1e-10)
+
+
+def test_chi2_empty_histograms_and_empty_banks():
+    full = (np.array([4, 8]), np.array([0.5, 0.5]))
+    empty = (np.zeros(0, np.int64), np.zeros(0))
+    bank = HistogramBank.from_histograms([full, empty, empty])
+    d = Chi2Distances.compute(bank).distances
+    # chi2(empty, x) = |x|_1, chi2(empty, empty) = 0
+    np.testing.assert_allclose(d, [[0, 1, 1], [1, 0, 0], [1, 0, 0]])
+    none = HistogramBank.from_histograms([])
+    assert len(none) == 0
+    assert Chi2Distances.compute(none).distances.shape == (0, 0)
+    assert Chi2Distances.compute(none, bank).distances.shape == (0, 3)
+    assert Chi2Distances.compute(bank, none).distances.shape == (3, 0)
+    only_empty = HistogramBank.from_histograms([empty, empty])
+    np.testing.assert_array_equal(Chi2Distances.compute(only_empty).distances, np.zeros((2, 2)))
+    np.testing.assert_allclose(Chi2Distances.compute(only_empty, bank).distances, [[1, 0, 0], [1, 0, 0]])
+
+
+@pytest.mark.parametrize('block', [1, 2, 5, 17])
+def test_chi2_blocking_gives_identical_results(rng, monkeypatch, block):
+    hists = random_histograms(rng, 15, empty={2, 11})
+    a = HistogramBank.from_histograms(hists)
+    b = HistogramBank.from_histograms(hists[:6])
+    sym_ref, cross_ref = Chi2Distances.compute(a).distances, Chi2Distances.compute(a, b).distances
+    calls = []
+    real = kernels._ragged_arange
+
+    def counting(*args):
+        calls.append(1)
+        return real(*args)
+
+    monkeypatch.setattr(kernels, '_CHI2_BLOCK_ENTRIES', block)
+    monkeypatch.setattr(kernels, '_ragged_arange', counting)
+    a2 = HistogramBank.from_histograms(hists)       # fresh banks: the bin index is cached per bank
+    b2 = HistogramBank.from_histograms(hists[:6])
+    sym = Chi2Distances.compute(a2).distances
+    n_sym_blocks = len(calls)
+    cross = Chi2Distances.compute(a2, b2).distances
+    assert n_sym_blocks >= 3, 'the tiny block size should force several blocks'
+    np.testing.assert_allclose(sym, sym_ref, rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(cross, cross_ref, rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(sym, dense_chi2(hists, hists), rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.xfail(strict=True, reason='kernels.py BinIndex.common_terms: a bin stored with value 0 in both '
+                   'histograms gives 0/0 = NaN in x*y/(x+y), so the whole chi2 distance becomes NaN '
+                   '(validate() accepts zero values; chi2 convention is 0/0 = 0)')
+@pytest.mark.filterwarnings('ignore::RuntimeWarning')
+def test_chi2_explicit_zero_entries_are_harmless():
+    with_zero = [(np.array([1, 5]), np.array([0.0, 1.0])), (np.array([1, 7]), np.array([0.0, 1.0]))]
+    without = [(np.array([5]), np.array([1.0])), (np.array([7]), np.array([1.0]))]
+    bank = HistogramBank.from_histograms(with_zero)
+    assert bank.validate() is None
+    np.testing.assert_allclose(Chi2Distances.compute(bank).distances,
+                               Chi2Distances.compute(HistogramBank.from_histograms(without)).distances)
+
+
+def test_chi2_gamma_grid_around_inverse_mean_distance(rng):
+    hists = random_histograms(rng, 5)
+    stats = Chi2Distances.compute(HistogramBank.from_histograms(hists))
+    ref = dense_chi2(hists, hists)
+    mean_off = ref[~np.eye(5, dtype=bool)].mean()
+    np.testing.assert_allclose(stats.gamma_grid(), [f / mean_off for f in (0.25, 0.5, 1, 2, 4, 8)], rtol=1e-10)
+
+
+# --------------------------------------------------------------------------- histogram bank
+def test_histogram_bank_from_histogram_objects_and_pairs():
+    h1 = Histogram(np.array([3, 10 ** 8]), np.array([1, 3]), 4)
+    h2 = Histogram(np.array([3]), np.array([2]), 2)
+    bank = HistogramBank.from_histograms([h1, (np.array([7, 9]), np.array([0.5, 0.5])), h2])
+    assert len(bank) == 3
+    np.testing.assert_array_equal(bank.offsets, [0, 2, 4, 5])
+    np.testing.assert_array_equal(bank.lengths, [2, 2, 1])
+    np.testing.assert_array_equal(bank.owners, [0, 0, 1, 1, 2])
+    keys, values = bank[0]
+    np.testing.assert_array_equal(keys, [3, 10 ** 8])
+    np.testing.assert_allclose(values, [0.25, 0.75])
+    np.testing.assert_allclose(bank.masses(), [1, 1, 1])
+    assert bank.keys.dtype == np.int64 and bank.values.dtype == np.float64 and bank.offsets.dtype == np.int64
+    assert bank.validate() is None
+
+
+def test_histogram_bank_subset(rng):
+    hists = random_histograms(rng, 8, empty={1, 5})
+    bank = HistogramBank.from_histograms(hists)
+    for idx in ([6, 1, 1, 0], [5], [], [7, 6, 5, 4, 3, 2, 1, 0], np.array([2, 3])):
+        sub = bank.subset(idx)
+        assert len(sub) == len(idx)
+        assert sub.validate() is None
+        for r, i in enumerate(idx):
+            np.testing.assert_array_equal(sub[r][0], hists[i][0])
+            np.testing.assert_array_equal(sub[r][1], hists[i][1])
+    sub = bank.subset([6, 1, 0])
+    np.testing.assert_allclose(Chi2Distances.compute(sub, bank).distances,
+                               dense_chi2([hists[6], hists[1], hists[0]], hists), rtol=1e-10, atol=1e-12)
+
+
+def test_histogram_bank_arrays_round_trip(rng):
+    bank = HistogramBank.from_histograms(random_histograms(rng, 5, empty={2}))
+    arrays = bank.to_arrays('support_')
+    assert set(arrays) == {'support_keys', 'support_values', 'support_offsets'}
+    back = HistogramBank.from_arrays({k: np.array(v) for k, v in arrays.items()}, 'support_')
+    for name in ('keys', 'values', 'offsets'):
+        np.testing.assert_array_equal(getattr(back, name), getattr(bank, name))
+    np.testing.assert_array_equal(Chi2Distances.compute(back).distances, Chi2Distances.compute(bank).distances)
+
+
+@pytest.mark.parametrize('mutate, fragment', [
+    (lambda b: b.__setattr__('offsets', b.offsets + 1), 'start at 0'),
+    (lambda b: b.__setattr__('offsets', np.array([0, 3, 1, 5])), 'cover'),
+    (lambda b: b.__setattr__('offsets', np.array([0, 2, 3, 4])), 'cover'),
+    (lambda b: b.__setattr__('offsets', np.array([0, 2, 3, 6])), 'cover'),
+    (lambda b: b.__setattr__('offsets', np.array([0, 2, 3, 5]).reshape(2, 2)), 'start at 0'),
+    (lambda b: b.__setattr__('offsets', np.zeros(0, np.int64)), 'start at 0'),
+    (lambda b: b.__setattr__('values', b.values[:-1]), 'values'),
+    (lambda b: b.values.__setitem__(1, -0.5), 'non-negative'),
+    (lambda b: b.values.__setitem__(0, np.nan), 'finite'),
+    (lambda b: b.values.__setitem__(4, np.inf), 'finite'),
+])
+def test_histogram_bank_validate_catches_inconsistencies(mutate, fragment):
+    bank = HistogramBank.from_histograms([(np.array([1, 2]), np.array([0.5, 0.5])),
+                                          (np.array([3]), np.array([1.0])),
+                                          (np.array([1, 4]), np.array([0.5, 0.5]))])
+    assert bank.validate() is None
+    mutate(bank)
+    problem = bank.validate()
+    assert problem is not None and fragment in problem
+
+
+# --------------------------------------------------------------------------- match kernel
+@pytest.mark.parametrize('gamma', [0.5, 1.0, 3.0])
+def test_match_kernel_symmetric_matches_dense_reference(rng, gamma):
+    base = unit_rows(rng, 20)
+    sets = random_sets(rng, 10, empty={4}, shared=base)
+    bank = DescriptorBank.from_sets(sets)
+    k = match_kernel(bank, gamma=gamma)
+    np.testing.assert_allclose(k, dense_match(sets, sets, gamma), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(k, k.T, rtol=1e-12, atol=0)
+    diag = np.diag(k)
+    np.testing.assert_allclose(np.delete(diag, 4), 1.0, atol=1e-5)   # every descriptor matches itself
+    assert np.all(k[4] == 0) and np.all(k[:, 4] == 0)                # no points: 0 with everything, itself too
+
+
+def test_match_kernel_cross_matches_dense_reference(rng):
+    base = unit_rows(rng, 15)
+    sets_a = random_sets(rng, 6, empty={0}, shared=base)
+    sets_b = random_sets(rng, 4, empty={2}, shared=base)
+    a, b = DescriptorBank.from_sets(sets_a), DescriptorBank.from_sets(sets_b)
+    for gamma in (0.5, 2.0):
+        k = match_kernel(a, b, gamma)
+        assert k.shape == (6, 4)
+        np.testing.assert_allclose(k, dense_match(sets_a, sets_b, gamma), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(match_kernel(b, a, gamma), k.T, rtol=1e-6, atol=1e-7)
+        assert np.all(k[0] == 0) and np.all(k[:, 2] == 0)
+
+
+def test_match_kernel_hand_computed():
+    # A = {e0, e1}, B = {e0}: |e0 - e0|^2 = 0, |e1 - e0|^2 = 2.
+    # Khat(A, B) = (1 + exp(-2 g)) / 2, Khat(B, A) = 1, K = (Khat(A,B) + Khat(B,A)) / 2.
+    e = np.eye(128, dtype=np.float32)
+    a, b = DescriptorBank.from_sets([e[:2]]), DescriptorBank.from_sets([e[:1]])
+    g = 0.7
+    expected = 0.5 * ((1 + np.exp(-2 * g)) / 2 + 1)
+    np.testing.assert_allclose(match_kernel(a, b, g), [[expected]], rtol=1e-6)
+
+
+def test_match_similarities_gamma_free_part_reused(rng):
+    sets = random_sets(rng, 5, shared=unit_rows(rng, 10))
+    other = random_sets(rng, 3)
+    a, b = DescriptorBank.from_sets(sets), DescriptorBank.from_sets(other)
+    stats = MatchSimilarities.compute(a, b)
+    assert stats.shape == (5, 3)
+    for gamma in stats.gamma_grid():
+        np.testing.assert_allclose(stats.kernel(gamma), dense_match(sets, other, gamma), rtol=1e-5, atol=1e-6)
+    assert MatchSimilarities.compute(a).shape == (5, 5)
+
+
+def test_match_kernel_empty_sets_and_empty_banks(rng):
+    sets = random_sets(rng, 3)
+    full = DescriptorBank.from_sets(sets)
+    none = DescriptorBank.from_sets([])
+    all_empty = DescriptorBank.from_sets([np.zeros((0, 128), np.float32)] * 2)
+    assert len(none) == 0 and none.descriptors.shape == (0, 128)
+    assert match_kernel(none).shape == (0, 0)
+    assert match_kernel(none, full).shape == (0, 3)
+    assert match_kernel(full, none).shape == (3, 0)
+    np.testing.assert_array_equal(match_kernel(all_empty), np.zeros((2, 2)))
+    np.testing.assert_array_equal(match_kernel(all_empty, full), np.zeros((2, 3)))
+    np.testing.assert_array_equal(match_kernel(full, all_empty), np.zeros((3, 2)))
+
+
+@pytest.mark.parametrize('elements', [1, 7, 50])
+def test_match_blocking_gives_identical_results(rng, monkeypatch, elements):
+    base = unit_rows(rng, 12)
+    sets = random_sets(rng, 8, empty={3}, shared=base)
+    other = random_sets(rng, 5, empty={0}, shared=base)
+    a, b = DescriptorBank.from_sets(sets), DescriptorBank.from_sets(other)
+    sym_ref, cross_ref = match_kernel(a, gamma=1.5), match_kernel(a, b, 1.5)
+    monkeypatch.setattr(kernels, '_MATCH_BLOCK_ELEMENTS', elements)
+    sym, cross = match_kernel(a, gamma=1.5), match_kernel(a, b, 1.5)
+    np.testing.assert_allclose(sym, sym_ref, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(cross, cross_ref, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(sym, dense_match(sets, sets, 1.5), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(cross, dense_match(sets, other, 1.5), rtol=1e-5, atol=1e-6)
+
+
+# --------------------------------------------------------------------------- descriptor bank
+def test_descriptor_bank_packing_and_subset(rng):
+    sets = random_sets(rng, 6, empty={2})
+    bank = DescriptorBank.from_sets(sets)
+    assert len(bank) == 6
+    assert bank.descriptors.dtype == np.float32 and bank.descriptors.flags.c_contiguous
+    np.testing.assert_array_equal(bank.lengths, [len(s) for s in sets])
+    np.testing.assert_array_equal(bank.offsets, np.concatenate([[0], np.cumsum([len(s) for s in sets])]))
+    for i, s in enumerate(sets):
+        np.testing.assert_array_equal(bank[i], s)
+    for idx in ([5, 2, 2, 0], [], [2], list(range(6))[::-1]):
+        sub = bank.subset(idx)
+        assert len(sub) == len(idx) and sub.validate() is None
+        for r, i in enumerate(idx):
+            np.testing.assert_array_equal(sub[r], sets[i])
+    np.testing.assert_allclose(match_kernel(bank.subset([4, 2]), bank, 1.0),
+                               dense_match([sets[4], sets[2]], sets, 1.0), rtol=1e-5, atol=1e-6)
+
+
+def test_descriptor_bank_arrays_round_trip(rng):
+    bank = DescriptorBank.from_sets(random_sets(rng, 4, empty={1}))
+    arrays = bank.to_arrays('support_')
+    assert set(arrays) == {'support_descriptors', 'support_offsets'}
+    back = DescriptorBank.from_arrays({k: np.array(v) for k, v in arrays.items()}, 'support_')
+    np.testing.assert_array_equal(back.descriptors, bank.descriptors)
+    np.testing.assert_array_equal(back.offsets, bank.offsets)
+    assert back.descriptors.dtype == np.float32 and back.offsets.dtype == np.int64
+    np.testing.assert_array_equal(match_kernel(back), match_kernel(bank))
+
+
+@pytest.mark.parametrize('mutate, fragment', [
+    (lambda b: b.__setattr__('descriptors', b.descriptors.ravel()), '2-D'),
+    (lambda b: b.__setattr__('offsets', b.offsets + 1), 'start at 0'),
+    (lambda b: b.__setattr__('offsets', np.array([0, 4, 2, 6])), 'cover'),
+    (lambda b: b.__setattr__('offsets', np.array([0, 2, 3, 5])), 'cover'),
+    (lambda b: b.__setattr__('offsets', np.array([0, 2, 3, 7])), 'cover'),
+    (lambda b: b.descriptors.__setitem__((1, 3), np.nan), 'finite'),
+    (lambda b: b.descriptors.__setitem__((0, 0), np.inf), 'finite'),
+])
+def test_descriptor_bank_validate_catches_inconsistencies(rng, mutate, fragment):
+    bank = DescriptorBank.from_sets([unit_rows(rng, 2), unit_rows(rng, 1), unit_rows(rng, 3)])
+    assert bank.validate() is None
+    mutate(bank)
+    problem = bank.validate()
+    assert problem is not None and fragment in problem
