@@ -90,8 +90,8 @@ def cmd_classify(args) -> int:
     from .model import PlaceModel
     model = PlaceModel.load(args.model)
     method = args.method or model.default_method
-    if args.tau is not None and args.tau < 0:
-        raise UsageError(f'--tau must be >= 0, got {args.tau}')
+    if args.tau is not None and args.tau != args.tau:
+        raise UsageError('--tau must be a number, got nan')
     runner = Cascade(model, method=method, tau=args.tau)
     failures = 0
     for path in args.images:
@@ -168,7 +168,7 @@ def build_parser() -> argparse.ArgumentParser:
         q.add_argument('--every', type=int, default=5, help='train on every N-th frame of each place (default 5)')
         q.add_argument('--folds', type=int, default=5, help='cross-validation folds (default 5)')
         q.add_argument('--seed', type=int, default=0, help='seed of the shuffled folds (default 0)')
-        q.add_argument('--method', choices=METHODS, default='moaa-oof', help='default method stored in the model')
+        q.add_argument('--method', choices=METHODS, default='moaa', help='default method stored in the model')
         q.add_argument('--descriptor', help='CRFH descriptor (default: the 6-D one of the paper)')
         q.add_argument('--max-points', type=int, help='SIFT points kept per image (default 300)')
 

@@ -74,7 +74,7 @@ class Classification:
 
     def unsure_between(self) -> list[str]:
         """Hypotheses whose gap behind the best is below tau (the best itself included)."""
-        return [p for p, g in self.ranking if g < self.tau] or [self.label]
+        return [self.label] + [p for p, g in self.ranking[1:] if g < self.tau]
 
     def to_json(self) -> dict:
         return {
@@ -98,6 +98,8 @@ class Cascade:
         self.model = model
         self.method = method or model.default_method
         self.tau = float(model.tau[self.method] if tau is None else tau)
+        if np.isnan(self.tau):
+            raise ValueError('tau must be a number, got nan')
         self.weights = model.weights[self.method]
 
     def run(self, image: np.ndarray | None, *, features: dict | None = None,

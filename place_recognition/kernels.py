@@ -149,7 +149,8 @@ class BinIndex:
             x = np.repeat(bank.values[sel], lengths)
             rows = np.repeat(owners[sel] - first, lengths)
             y = self.values[take]
-            terms = x * y / (x + y)
+            denom = x + y
+            terms = np.divide(x * y, denom, out=np.zeros_like(denom), where=denom > 0)   # 0/0 := 0
             cells = rows * self.size + self.owners[take]
             block = np.bincount(cells, weights=terms, minlength=(last - first) * self.size)
             out[first:last] = block.reshape(last - first, self.size)
@@ -234,9 +235,10 @@ class DescriptorBank:
         return cls(np.asarray(arrays[f'{prefix}descriptors'], np.float32),
                    np.asarray(arrays[f'{prefix}offsets'], np.int64))
 
-    def validate(self) -> str | None:
-        if self.descriptors.ndim != 2:
-            return 'descriptors must be a 2-D array'
+    def validate(self, expected_dim: int = 128) -> str | None:
+        """Why the packed arrays are inconsistent, or None."""
+        if self.descriptors.ndim != 2 or self.descriptors.shape[1] != expected_dim:
+            return f'descriptors must be a 2-D (n, {expected_dim}) array, got shape {self.descriptors.shape}'
         if self.offsets.ndim != 1 or len(self.offsets) < 1 or self.offsets[0] != 0:
             return 'offsets must start at 0'
         if np.any(np.diff(self.offsets) < 0) or self.offsets[-1] != len(self.descriptors):

@@ -147,7 +147,8 @@ class PlaceModel:
             tau = {str(m): float(t) for m, t in manifest['tau'].items()}
             default_method = check_method(manifest['default_method'])
             cue_entries = list(manifest['cues'])
-        except (KeyError, TypeError, ValueError) as e:
+            training = dict(manifest.get('training', {}))
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
             raise ModelError(f'{path}: malformed manifest ({type(e).__name__}: {e})') from None
         if len(places) < 2 or len(set(places)) != len(places):
             raise ModelError(f'{path}: needs at least two distinct places, got {places}')
@@ -160,9 +161,11 @@ class PlaceModel:
         for m in METHODS:
             if m not in weights or m not in tau:
                 raise ModelError(f'{path}: no G-DAS weights or tau for method {m!r}')
+            if np.isnan(tau[m]):
+                raise ModelError(f'{path}: tau of method {m!r} is not a number')
             if len(weights[m]) != len(cues) or any(not np.isfinite(a) or a <= 0 for a in weights[m]):
                 raise ModelError(f'{path}: method {m!r} needs {len(cues)} positive weights, got {weights[m]}')
-        return cls(places, cues, weights, tau, default_method, dict(manifest.get('training', {})))
+        return cls(places, cues, weights, tau, default_method, training)
 
     @staticmethod
     def _load_cue(folder: Path, manifest_path: Path, entry: dict, places: list[str]) -> CueModel:
@@ -172,7 +175,7 @@ class PlaceModel:
             C, gamma = float(entry['C']), float(entry['gamma'])
             arrays_name = str(entry['arrays'])
             cue_places = [str(p) for p in entry.get('places', places)]
-        except (KeyError, TypeError, ValueError) as e:
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
             raise ModelError(f'{manifest_path}: malformed cue entry ({type(e).__name__}: {e})') from None
         if name not in CUE_NAMES:
             raise ModelError(f'{manifest_path}: unknown cue {name!r}')
@@ -200,6 +203,8 @@ class PlaceModel:
             dhat, dhat_oof = np.asarray(arrays['dhat'], np.float64), np.asarray(arrays['dhat_oof'], np.float64)
         except KeyError as e:
             raise ModelError(f'{npz}: missing array {e}') from None
+        except (TypeError, ValueError) as e:
+            raise ModelError(f'{npz}: arrays of the wrong type ({e})') from None
         m = len(places)
         p = m * (m - 1) // 2
         problem = bank.validate()

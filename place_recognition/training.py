@@ -125,20 +125,20 @@ def choose_tau(method: str, per_cue: Sequence[np.ndarray], weights: Sequence[flo
     if len(per_cue) == 1:
         wrong = first.confidence[first.best != y]
         tau = float(np.percentile(wrong, 90)) if len(wrong) else 0.0
-        return max(tau, 0.0), {'rule': '90th percentile of out-of-fold confidence of errors', 'oof_errors': int(len(wrong))}
+        return tau, {'rule': '90th percentile of hold-out confidence of errors', 'holdout_errors': int(len(wrong))}
     target = avg_class_rate(y, decide(method, accumulate(per_cue, weights)).best, n_classes)
-    candidates = np.unique(np.concatenate([[0.0], first.confidence[np.isfinite(first.confidence)]]))
-    candidates = np.append(candidates, np.inf)
+    # cascade() sends on the frames with confidence < tau: the smallest confidence sends none, and
+    # just above each confidence sends that frame and all less confident ones.
+    conf = np.unique(first.confidence[np.isfinite(first.confidence)])
+    candidates = np.concatenate([conf[:1], np.nextafter(conf, np.inf)]) if len(conf) else np.zeros(1)
     for tau in candidates:
-        # cascade() sends frames with confidence < tau on; candidates just above a confidence include it.
-        t = float(np.nextafter(tau, np.inf)) if np.isfinite(tau) else np.inf
-        result, used = cascade(method, per_cue, weights, t)
+        result, used = cascade(method, per_cue, weights, float(tau))
         rate = avg_class_rate(y, result.best, n_classes)
         if rate >= target - TAU_TOLERANCE:
-            return (t if np.isfinite(t) else float(first.confidence.max()) + 1.0), {
-                'rule': 'smallest tau with out-of-fold cascade rate within 0.5 points of out-of-fold G-DAS',
-                'oof_gdas_avg_class_rate': target, 'oof_cascade_avg_class_rate': rate,
-                'oof_second_cue_fraction': float(np.mean(used > 1))}
+            return float(tau), {
+                'rule': 'smallest tau with hold-out cascade rate within 0.5 points of hold-out G-DAS',
+                'holdout_gdas_avg_class_rate': target, 'holdout_cascade_avg_class_rate': rate,
+                'holdout_second_cue_fraction': float(np.mean(used > 1))}
     raise AssertionError('unreachable: tau = inf reproduces G-DAS')
 
 
@@ -160,7 +160,7 @@ class TrainingOptions:
     folds: int = 5
     seed: int = 0
     C_grid: Sequence[float] = C_GRID
-    default_method: str = 'moaa-oof'
+    default_method: str = 'moaa'
     progress: bool = False
 
 

@@ -104,7 +104,7 @@ def test_classify_plain_line(tiny_set, tiny_model, capsys):
     (['train', 'no-such-dataset', '--out', '__OUT__'], 'no-such-dataset'),
     (['train', '__DATASET__', '--out', '__MODEL__'], 'already exists'),
     (['train', '__DATASET__', '--out', '__OUT__', '--cues', 'crfh,gist'], "unknown cue 'gist'"),
-    (['classify', '__MODEL__', '__IMAGE__', '--tau', '-1'], '--tau must be >= 0'),
+    (['classify', '__MODEL__', '__IMAGE__', '--tau', 'nan'], '--tau must be a number'),
 ])
 def test_user_mistakes_one_line(argv, needle, tiny_set, tiny_model, tmp_path, capsys):
     not_image = tmp_path / 'notes.png'

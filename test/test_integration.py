@@ -181,7 +181,7 @@ def test_cascade_three_cues_by_hand():
 @pytest.mark.parametrize('method', METHODS)
 @pytest.mark.parametrize('tau', [0.1, 0.4, 1.0])
 def test_cascade_equals_frame_by_frame_reference(method, tau):
-    rng = np.random.default_rng(hash((method, tau)) % 2 ** 32)
+    rng = np.random.default_rng(100 * METHODS.index(method) + int(10 * tau))
     per_cue = random_scores(rng, method, 60, 4, 3)
     weights = [1.0, 0.5, 2.0]
     d, used = cascade(method, per_cue, weights, tau)
@@ -287,6 +287,18 @@ def test_cascade_class_defaults_stop_after_and_tau_inf(synth_model, synth_test_f
     assert Cascade(model, 'oaa', -np.inf).run(image).cues == ['crfh']
 
 
+@pytest.mark.parametrize('method', ['oao', 'moaa'])
+def test_cascade_class_confidence_equal_to_tau_stays(synth_model, synth_test_frames, method):
+    image = synth_test_frames[1][1]
+    first = Cascade(synth_model, method, np.inf).run(image, stop_after=1)
+    assert first.cues == ['crfh']
+    c = first.confidence
+    at = Cascade(synth_model, method, c).run(image)
+    assert at.cues == ['crfh'] and at.confident and at.confidence == c
+    above = Cascade(synth_model, method, float(np.nextafter(c, np.inf))).run(image)
+    assert above.cues == ['crfh', 'sift']
+
+
 def test_cascade_flat_image_flags_empty_sift(synth_model):
     flat = np.full((96, 96, 3), 128, np.uint8)
     r = Cascade(synth_model, 'moaa', np.inf).run(flat)
@@ -311,3 +323,16 @@ def test_classification_unsure_between_and_json():
                         ranking=[('a', 0.0), ('b', 0.7)], cues=['crfh'], method='oaa', tau=0.5)
     assert c2.to_json()['unsure_between'] == ['a']
     assert c2.to_json()['confident'] is True
+
+
+def test_unsure_between_always_includes_best_like_unsure_sets():
+    # OaO row B of the multiclass hand table: f = (-0.4, 0.2, -0.9) -> j* = 2, gaps (-0.2, 0.9, 0), C = -0.2.
+    d = decide('oao', oao_matrix(np.array([[-0.4, 0.2, -0.9]]), 3))
+    tau = -0.1
+    places = ['p0', 'p1', 'p2']
+    expected = [places[j] for j in range(3) if d.unsure_sets(tau)[0, j]]
+    assert expected == ['p0', 'p2']
+    c = Classification(label=places[d.best[0]], confidence=float(d.confidence[0]), confident=False,
+                       ranking=[(places[j], float(d.gaps[0, j])) for j in d.order[0]], cues=['crfh'],
+                       method='oao', tau=tau)
+    assert sorted(c.unsure_between()) == expected

@@ -191,10 +191,7 @@ def test_chi2_blocking_gives_identical_results(rng, monkeypatch, block):
     np.testing.assert_allclose(sym, dense_chi2(hists, hists), rtol=1e-10, atol=1e-12)
 
 
-@pytest.mark.xfail(strict=True, reason='kernels.py BinIndex.common_terms: a bin stored with value 0 in both '
-                   'histograms gives 0/0 = NaN in x*y/(x+y), so the whole chi2 distance becomes NaN '
-                   '(validate() accepts zero values; chi2 convention is 0/0 = 0)')
-@pytest.mark.filterwarnings('ignore::RuntimeWarning')
+@pytest.mark.filterwarnings('error::RuntimeWarning')
 def test_chi2_explicit_zero_entries_are_harmless():
     with_zero = [(np.array([1, 5]), np.array([0.0, 1.0])), (np.array([1, 7]), np.array([0.0, 1.0]))]
     without = [(np.array([5]), np.array([1.0])), (np.array([7]), np.array([1.0]))]

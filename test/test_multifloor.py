@@ -49,11 +49,14 @@ def test_multifloor_accuracies(multifloor_report, capsys):
 
 
 def test_multifloor_cascade_limits(multifloor_report):
-    """tau = 0 reproduces CRFH alone, tau = inf reproduces G-DAS on every frame."""
+    """tau = -inf reproduces CRFH alone, tau = inf reproduces G-DAS on every frame.
+
+    (tau = 0 is not "never": an OaO decision can have a negative confidence, when the voting winner
+    lost its own pairwise comparison with the runner-up.)"""
     from place_recognition.evaluation.scoring import method_summary
     model, scored, report = multifloor_report
     for method in METHODS:
-        low = method_summary(model, scored, method, tau=0.0)
+        low = method_summary(model, scored, method, tau=-np.inf)
         high = method_summary(model, scored, method, tau=float('inf'))
         assert low['cascade']['second_cue_fraction'] == 0.0
         assert low['cascade']['avg_class_rate'] == pytest.approx(low['crfh'])

@@ -4,9 +4,11 @@ A CRFH is a sparse multi-dimensional histogram of the responses of several
 scale-normalised Gaussian derivative filters applied to the illumination channel
 (Linde & Lindeberg; used as the global cue in Pronobis & Caputo, "Confidence-based
 cue integration", section III-C).  This module reproduces the reference C++
-implementation (pronobis/rocs) bit for bit when ``exact=True`` and offers a fast
-OpenCV path (``exact=False``) that agrees with it on all but a handful of pixels
-whose response sits exactly on a bin edge.
+implementation (pronobis/rocs) bit for bit when ``exact=True`` (NumPy, every float
+operation in the C++ order) and offers a faster OpenCV path (``exact=False``).  The
+fast path smooths with cv2.filter2D, which on the tested OpenCV build accumulates in
+the same order and so gives the same counts; that is not guaranteed by OpenCV, but
+any difference is confined to responses within round-off of a bin edge.
 
 Algorithm (see ``shared/data/crfh_oracle/README.md``):
 
@@ -30,7 +32,7 @@ import re
 import sys
 import threading
 from dataclasses import dataclass
-from typing import Iterable, Sequence
+from typing import Iterable
 
 import cv2
 import numpy as np
@@ -82,7 +84,10 @@ class Filter:
         return sum(_ORDERS[self.name])
 
 
-_FILTER_RE = re.compile(r"^([A-Za-z]+)\((.*)\)$", re.S)
+_FILTER_RE = re.compile(r"^([A-Za-z]+)\(([^()]*)\)$")
+_SCALE_RE = re.compile(r"^[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?$")  # ASCII only
+_BINS_RE = re.compile(r"^[+-]?[0-9]+$")
+_TERM_SPLIT_RE = re.compile(r"\+(?![^()]*\))")
 
 
 def parse_descriptor(text: str) -> tuple[Filter, ...]:
@@ -99,13 +104,14 @@ def parse_descriptor(text: str) -> tuple[Filter, ...]:
         raise ValueError("empty CRFH descriptor (expected e.g. 'Lxx(8,28)+Lyy(8,28)')")
     filters = []
     total_bins = 1
-    for part in compact.split("+"):
+    for part in _TERM_SPLIT_RE.split(compact):  # '+' outside parentheses ('1e+1' is fine)
         if not part:
             raise ValueError(f"empty filter term in descriptor {text!r} (stray '+')")
         match = _FILTER_RE.match(part)
         if match is None:
             raise ValueError(
-                f"malformed filter {part!r} in descriptor {text!r} (expected Name(scale,bins))")
+                f"malformed filter {part!r} in descriptor {text!r} "
+                f"(expected Name(scale,bins) terms joined by '+')")
         name, args = match.group(1), match.group(2).split(",")
         if name not in FILTER_NAMES:
             raise ValueError(f"unknown filter {name!r} in descriptor {text!r} "
@@ -113,21 +119,21 @@ def parse_descriptor(text: str) -> tuple[Filter, ...]:
         if len(args) != 2:
             raise ValueError(
                 f"filter {part!r} in descriptor {text!r} needs exactly two numbers (scale,bins)")
-        try:
-            scale = float(args[0])
-        except ValueError:
-            raise ValueError(f"bad scale {args[0]!r} in {part!r} of descriptor {text!r}") from None
+        if not _SCALE_RE.match(args[0]):
+            raise ValueError(f"bad scale {args[0]!r} in {part!r} of descriptor {text!r} "
+                             f"(expected a number >= 0)")
+        scale = float(args[0])
         if not math.isfinite(scale) or scale < 0:
             raise ValueError(
-                f"scale must be a finite number >= 0, got {args[0]!r} in {part!r} of descriptor {text!r}")
-        try:
-            bins = int(args[1])
-        except ValueError:
-            raise ValueError(
-                f"bad bin count {args[1]!r} in {part!r} of descriptor {text!r} (expected an integer)"
-            ) from None
+                f"scale must be a finite number >= 0, got {args[0]!r} in {part!r} "
+                f"of descriptor {text!r}")
+        if not _BINS_RE.match(args[1]):
+            raise ValueError(f"bad bin count {args[1]!r} in {part!r} of descriptor {text!r} "
+                             f"(expected an integer >= 1)")
+        bins = int(args[1])
         if bins < 1:
-            raise ValueError(f"bin count must be >= 1, got {bins} in {part!r} of descriptor {text!r}")
+            raise ValueError(
+                f"bin count must be >= 1, got {bins} in {part!r} of descriptor {text!r}")
         total_bins *= bins
         if total_bins > _INT64_MAX:
             raise ValueError(
@@ -136,9 +142,15 @@ def parse_descriptor(text: str) -> tuple[Filter, ...]:
     return tuple(filters)
 
 
+def _format_scale(scale: float) -> str:
+    """'%g' (8 -> '8'), or the shortest exact repr when '%g' would round the value."""
+    text = f"{scale:g}"
+    return text if float(text) == scale else repr(float(scale))
+
+
 def format_descriptor(filters: Iterable[Filter]) -> str:
     """Canonical descriptor text of `filters` (inverse of parse_descriptor), e.g. 'Lxx(8,28)'."""
-    return "+".join(f"{f.name}({f.scale:g},{f.bins})" for f in filters)
+    return "+".join(f"{f.name}({_format_scale(f.scale)},{f.bins})" for f in filters)
 
 
 # --------------------------------------------------------------------------- histogram
@@ -260,6 +272,13 @@ _CACHE_LIMIT = 1 << 20  # elements (8 MB of float64) per cached buffer
 _WORKSPACE = _Workspace()
 
 
+def _into(dst: np.ndarray, result: np.ndarray) -> np.ndarray:
+    """Make sure an OpenCV call given ``dst=`` wrote there (it may reallocate instead)."""
+    if result is not dst:
+        np.copyto(dst, result.reshape(dst.shape))
+    return dst
+
+
 def _check_image(image: np.ndarray) -> None:
     """ValueError unless `image` is HxW or HxWx3 uint8."""
     if not isinstance(image, np.ndarray):
@@ -282,12 +301,12 @@ def _illumination_into(image: np.ndarray, out: np.ndarray, ws: _Workspace) -> np
     pair = ws.get("l_pair", 2 * n, np.uint8).reshape(shape + (2,))
     index = ws.get("l_index", n, np.intp).reshape(shape)
     blue, green, red = cv2.split(image)          # planar copies: faster than strided ops
-    cv2.max(blue, green, dst=hi)
-    cv2.max(hi, red, dst=hi)
-    cv2.min(blue, green, dst=lo)
-    cv2.min(lo, red, dst=lo)
+    _into(hi, cv2.max(blue, green, dst=hi))
+    _into(hi, cv2.max(hi, red, dst=hi))
+    _into(lo, cv2.min(blue, green, dst=lo))
+    _into(lo, cv2.min(lo, red, dst=lo))
     # Little-endian uint16 of the (lo, hi) byte pair is the table index hi * 256 + lo.
-    cv2.merge([lo, hi], dst=pair)
+    _into(pair, cv2.merge([lo, hi], dst=pair))
     np.copyto(index, pair.view("<u2")[..., 0])
     np.take(_L_LUT, index, out=out, mode="clip")  # indices are always in range
     return out
@@ -346,7 +365,11 @@ def _correlate_flat(src: np.ndarray, kernel: np.ndarray, step: int, out: np.ndar
 
 
 class CRFH:
-    """CRFH extractor. exact=True: bit-exact reference order (oracle counts); exact=False: cv2.sepFilter2D (fast).
+    """CRFH extractor. exact=True: bit-exact reference order (oracle counts);
+    exact=False: OpenCV filtering (fast).
+
+    exact=False smooths with two 1-D cv2.filter2D passes (cv2.sepFilter2D for
+    kernels of 50+ taps); everything after the smoothing is shared with exact=True.
 
     Only the part of the image that feeds the counted pixels is processed.  Every
     intermediate is a flat row-major buffer with one common row length (the
@@ -432,19 +455,21 @@ class CRFH:
             # result is bit-identical to exact=True (verified by the tests), at ~60%
             # more cost than sepFilter2D, whose symmetric-kernel sums round otherwise.
             vertical = ws.get("vertical", rows_p * width).reshape(rows_p, width)
-            cv2.filter2D(padded, cv2.CV_64F, kernel.reshape(-1, 1), dst=vertical,
-                         borderType=cv2.BORDER_CONSTANT)
+            _into(vertical, cv2.filter2D(padded, cv2.CV_64F, kernel.reshape(-1, 1),
+                                         dst=vertical, borderType=cv2.BORDER_CONSTANT))
             flat = ws.get(("smooth", scale), rows_s * width + radius + 2)
             flat[rows_s * width:] = 0.0
-            cv2.filter2D(vertical[radius:radius + rows_s], cv2.CV_64F, kernel.reshape(1, -1),
-                         dst=flat[:rows_s * width].reshape(rows_s, width),
-                         borderType=cv2.BORDER_CONSTANT)
+            dst = flat[:rows_s * width].reshape(rows_s, width)
+            _into(dst, cv2.filter2D(vertical[radius:radius + rows_s], cv2.CV_64F,
+                                    kernel.reshape(1, -1), dst=dst,
+                                    borderType=cv2.BORDER_CONSTANT))
             base = radius
         else:
             # Long kernels would make filter2D switch to a DFT: use the separable filter.
             flat = ws.get(("smooth", scale), rows_p * width)
-            cv2.sepFilter2D(padded, cv2.CV_64F, kernel, kernel, dst=flat.reshape(rows_p, width),
-                            borderType=cv2.BORDER_CONSTANT)
+            dst = flat.reshape(rows_p, width)
+            _into(dst, cv2.sepFilter2D(padded, cv2.CV_64F, kernel, kernel, dst=dst,
+                                       borderType=cv2.BORDER_CONSTANT))
             base = radius * width + radius
         # The smoothed signal is zero outside the image (only when the region touches it).
         if r0 < 1 or c0 < 1 or r1 + 1 > height or c1 + 1 > img_width:

@@ -36,6 +36,10 @@ class SIFT:
         if int(self.max_points) < 1:
             raise ValueError(f'max_points must be >= 1, got {self.max_points}')
         self.max_points = int(self.max_points)
+        if int(self.octaves) < 1:
+            raise ValueError(f'octaves must be >= 1, got {self.octaves}')
+        if int(self.layers) not in (2, 4):
+            raise ValueError(f'layers must be 2 or 4 (what OpenCV Harris-Laplace supports), got {self.layers}')
         self._sift = cv2.SIFT_create()
         if self.detector == 'harris-laplace':
             self._detector = cv2.xfeatures2d.HarrisLaplaceFeatureDetector_create(

@@ -122,7 +122,7 @@ def _fig5(result: dict, path: Path) -> None:
     rates = result.get('methods') or {}
     cues = [c for c in (result.get('cue_names') or []) if c in rates] + (['gdas'] if 'gdas' in rates else [])
     methods = [m for m in METHODS if any(m in rates[c] for c in cues)]
-    fig, ax = plt.subplots(figsize=(9, 4.6))
+    fig, ax = plt.subplots(figsize=(10, 4.6))
     if not cues or not methods:
         _empty_panel(ax, 'no hard-decision results')
         _save(fig, path)
@@ -149,7 +149,7 @@ def _fig5(result: dict, path: Path) -> None:
     low = max(0.0, (min(values) if values else 0.0) - 10.0)
     ax.set_ylim(low, 100.0 + 0.06 * (100.0 - low))
     ax.set_ylabel('place-averaged classification rate (%)')
-    ax.legend(fontsize=8, loc='lower right')
+    ax.legend(fontsize=8, loc='upper left', bbox_to_anchor=(1.01, 1.0))
     ax.grid(axis='y', alpha=0.3)
     ax.set_title('Fig. 5: single cues and G-DAS per multi-class method', fontsize=10)
     _save(fig, path)

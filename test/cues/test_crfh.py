@@ -195,9 +195,13 @@ def test_gaussian_kernel_radius_and_normalisation():
 
 
 @pytest.mark.parametrize('descriptor', [DEFAULT_DESCRIPTOR, 'Lx(100,16)+Lyy(1,8)'])
-def test_fast_and_exact_agree_on_a_natural_like_image(synth_image, descriptor):
+def test_fast_and_exact_agree_on_a_natural_like_image(descriptor):
     # Lx(100,..) has a 61-tap kernel: the fast path's sepFilter2D branch.
-    image = synth_image(1, np.random.default_rng(5))
+    rng = np.random.default_rng(5)
+    image = cv2.GaussianBlur(rng.integers(0, 256, (90, 110, 3), dtype=np.uint8), (0, 0), 2.0)
+    for _ in range(12):
+        x, y = (int(v) for v in rng.integers(0, 100, 2))
+        cv2.rectangle(image, (x, y), (x + 15, y + 9), [int(v) for v in rng.integers(0, 256, 3)], -1)
     fast = CRFH(descriptor, exact=False)
     exact = CRFH(descriptor, exact=True)
     for a, b in zip(fast.responses(image), exact.responses(image)):
@@ -290,6 +294,9 @@ def test_parse_default_descriptor():
     ('L(0,16)+Lx(1.5,4)+Ly(0.25,3)', 'L(0,16)+Lx(1.5,4)+Ly(0.25,3)'),
     ('Lxy(8.0,1)', 'Lxy(8,1)'),
     ('Lxx(1e1,28)', 'Lxx(10,28)'),
+    ('Lx(1.23456789,+7)', 'Lx(1.23456789,7)'),  # more digits than %g keeps
+    ('Ly(.5,2)', 'Ly(0.5,2)'),
+    ('Lyy(1e+1,3)+Lxy(+2.0e-1,4)', 'Lyy(10,3)+Lxy(0.2,4)'),
 ])
 def test_descriptor_round_trip(text, canonical):
     filters = parse_descriptor(text)
@@ -307,15 +314,21 @@ def test_descriptor_round_trip(text, canonical):
     ('Lxx(8,28)++Lyy(8,28)', "stray '+'"),
     ('Lxx8,28', "malformed filter 'Lxx8,28'"),
     ('Lxx(8,28', "malformed filter"),
+    ('Lxx(8,28)Lyy(2,3)', "malformed filter 'Lxx(8,28)Lyy(2,3)'"),
+    ('Lxx((8,28)', "malformed filter"),
     ('Lxx(8)', 'needs exactly two numbers'),
     ('Lxx(8,28,3)', 'needs exactly two numbers'),
     ('Lxx(a,28)', "bad scale 'a'"),
     ('Lxx(,28)', "bad scale ''"),
-    ('Lxx(nan,28)', 'finite number >= 0'),
-    ('Lxx(inf,28)', 'finite number >= 0'),
+    ('Lxx(nan,28)', "bad scale 'nan'"),
+    ('Lxx(inf,28)', "bad scale 'inf'"),
+    ('Lxx(1_0,28)', "bad scale '1_0'"),
     ('Lxx(-1,28)', 'finite number >= 0'),
+    ('Lxx(1e999,28)', 'finite number >= 0'),
     ('Lxx(8,x)', "bad bin count 'x'"),
     ('Lxx(8,2.5)', "bad bin count '2.5'"),
+    ('Lxx(8,2_8)', "bad bin count '2_8'"),
+    ('Lxx(8,\u0662\u0668)', 'bad bin count'),  # non-ASCII digits
     ('Lxx(8,0)', 'bin count must be >= 1, got 0'),
     ('Lxx(8,-3)', 'bin count must be >= 1, got -3'),
     ('Lxx(8,100000)+Lyy(8,100000)+Lxy(8,100000)+Lxx(2,100000)', 'exceeds int64'),

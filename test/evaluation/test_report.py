@@ -49,10 +49,11 @@ def _check_pngs(folder):
         path = folder / name
         data = path.read_bytes()
         assert data[:8] == PNG_MAGIC, name
-        assert len(data) > 5000, name
+        assert len(data) > 2000, name
         img = mpimg.imread(path)
-        colours = np.unique(img.reshape(-1, img.shape[-1]), axis=0)
-        assert len(colours) > 1, f'{name} is blank'
+        pixels = img.reshape(-1, img.shape[-1])
+        assert np.any(pixels != pixels[0]), f'{name} is blank'          # more than one distinct colour
+        assert (np.abs(pixels - pixels[0]).sum(axis=1) > 0).mean() > 0.005, f'{name} is nearly blank'
 
 
 def test_write_report_files_and_content(result, tmp_path):

@@ -1,0 +1,431 @@
+"""PlaceModel on disk: round trip, refusal to overwrite, and one clear ModelError per broken file."""
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from place_recognition.integration import Cascade
+from place_recognition.model import FORMAT, MANIFEST, VERSION, ModelError, PlaceModel
+from place_recognition.multiclass import METHODS
+
+
+@pytest.fixture(scope='module')
+def saved(synth_model, tmp_path_factory) -> Path:
+    """The synthetic model saved once; tests copy it before breaking it."""
+    folder = tmp_path_factory.mktemp('saved') / 'model'
+    assert synth_model.save(folder) == folder
+    return folder
+
+
+@pytest.fixture
+def copy(saved, tmp_path) -> Path:
+    dst = tmp_path / 'models' / 'm'
+    shutil.copytree(saved, dst)
+    return dst
+
+
+def read_manifest(folder: Path) -> dict:
+    return json.loads((folder / MANIFEST).read_text())
+
+
+def write_manifest(folder: Path, manifest) -> None:
+    (folder / MANIFEST).write_text(json.dumps(manifest))
+
+
+def edit_npz(path: Path, **changes) -> None:
+    with np.load(path, allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    for k, v in changes.items():
+        if v is None:
+            del arrays[k]
+        else:
+            arrays[k] = v
+    np.savez(path, **arrays)
+
+
+def load_error(folder) -> str:
+    with pytest.raises(ModelError) as info:
+        PlaceModel.load(folder)
+    message = str(info.value)
+    assert '\n' not in message
+    return message
+
+
+# --------------------------------------------------------------------------- round trip
+def test_saved_folder_layout(saved):
+    assert sorted(os.listdir(saved)) == ['crfh.npz', MANIFEST, 'sift.npz']
+    manifest = read_manifest(saved)
+    assert manifest['format'] == FORMAT and manifest['version'] == VERSION
+    assert [c['name'] for c in manifest['cues']] == ['crfh', 'sift']
+    assert [c['arrays'] for c in manifest['cues']] == ['crfh.npz', 'sift.npz']
+    for name in ('crfh.npz', 'sift.npz'):
+        with np.load(saved / name, allow_pickle=False) as data:      # no object arrays were written
+            for k in data.files:
+                assert data[k].dtype != object
+    # no temporary folder left next to the model
+    assert os.listdir(saved.parent) == ['model']
+
+
+def test_round_trip_arrays_and_fields(synth_model, saved):
+    loaded = PlaceModel.load(saved)
+    assert loaded.places == synth_model.places
+    assert loaded.cue_names == synth_model.cue_names == ['crfh', 'sift']
+    assert loaded.weights == synth_model.weights
+    assert loaded.tau == synth_model.tau
+    assert loaded.default_method == synth_model.default_method
+    assert loaded.training['n_train'] == synth_model.training['n_train']
+    assert loaded.training['frames_per_place'] == synth_model.training['frames_per_place']
+    for a, b in zip(synth_model.cues, loaded.cues):
+        assert a.name == b.name and a.config == b.config
+        assert b.svm.C == a.svm.C and b.svm.gamma == a.svm.gamma and b.svm.n_classes_ == a.svm.n_classes_
+        for attr in ('coef_', 'intercept_', 'support_', 'pairs_', 'dhat_'):
+            np.testing.assert_array_equal(getattr(b.svm, attr), getattr(a.svm, attr))
+        np.testing.assert_array_equal(b.dhat_oof, a.dhat_oof)
+        arrays_a, arrays_b = a.support_bank.to_arrays(''), b.support_bank.to_arrays('')
+        assert arrays_a.keys() == arrays_b.keys()
+        for k in arrays_a:
+            np.testing.assert_array_equal(arrays_b[k], arrays_a[k])
+            assert arrays_b[k].dtype == arrays_a[k].dtype
+
+
+def test_round_trip_identical_decisions(synth_model, saved, synth_test_frames):
+    loaded = PlaceModel.load(saved)
+    images = [img for _, img in synth_test_frames]
+    for a, b in zip(synth_model.cues, loaded.cues):
+        feats = [a.cue.extract(img) for img in images]
+        fa, fb = a.decision(feats), b.decision(feats)
+        np.testing.assert_array_equal(fa[0], fb[0])
+        np.testing.assert_array_equal(fa[1], fb[1])
+    for method in METHODS:
+        for tau in (0.05, np.inf):
+            ra, rb = Cascade(synth_model, method, tau), Cascade(loaded, method, tau)
+            for img in images[:4]:
+                x, y = ra.run(img), rb.run(img)
+                assert (x.label, x.confidence, x.cues, x.ranking) == (y.label, y.confidence, y.cues, y.ranking)
+
+
+# --------------------------------------------------------------------------- saving
+def test_refuses_to_overwrite_non_empty_folder(synth_model, tmp_path):
+    folder = tmp_path / 'm'
+    folder.mkdir()
+    (folder / 'notes.txt').write_text('precious')
+    with pytest.raises(ModelError) as info:
+        synth_model.save(folder)
+    assert str(folder) in str(info.value)
+    assert os.listdir(folder) == ['notes.txt']
+    assert (folder / 'notes.txt').read_text() == 'precious'
+    assert os.listdir(tmp_path) == ['m']          # no temporary folder left behind
+
+
+def test_refuses_to_overwrite_existing_model_and_leaves_it(synth_model, copy):
+    before = {p: (copy / p).read_bytes() for p in os.listdir(copy)}
+    with pytest.raises(ModelError):
+        synth_model.save(copy)
+    assert {p: (copy / p).read_bytes() for p in os.listdir(copy)} == before
+
+
+def test_overwrite_true_replaces_folder(synth_model, copy):
+    (copy / 'stale.txt').write_text('old')
+    manifest = read_manifest(copy)
+    manifest['places'] = ['x', 'y']
+    write_manifest(copy, manifest)
+    assert synth_model.save(copy, overwrite=True) == copy
+    assert sorted(os.listdir(copy)) == ['crfh.npz', MANIFEST, 'sift.npz']
+    assert PlaceModel.load(copy).places == synth_model.places
+    assert sorted(os.listdir(copy.parent)) == ['m']
+
+
+def test_save_into_empty_existing_folder_and_new_nested_folder(synth_model, tmp_path):
+    empty = tmp_path / 'empty'
+    empty.mkdir()
+    synth_model.save(empty)
+    assert PlaceModel.load(empty).places == synth_model.places
+    nested = tmp_path / 'a' / 'b' / 'model'
+    synth_model.save(nested)
+    assert PlaceModel.load(nested).cue_names == ['crfh', 'sift']
+
+
+def test_save_refuses_a_file(synth_model, tmp_path):
+    target = tmp_path / 'file'
+    target.write_text('x')
+    with pytest.raises(ModelError):
+        synth_model.save(target, overwrite=True)
+    assert target.read_text() == 'x'
+
+
+# --------------------------------------------------------------------------- load errors
+def test_missing_folder(tmp_path):
+    folder = tmp_path / 'nope'
+    assert str(folder) in load_error(folder)
+
+
+def test_missing_manifest(copy):
+    (copy / MANIFEST).unlink()
+    assert str(copy / MANIFEST) in load_error(copy)
+
+
+@pytest.mark.parametrize('text', ['{"format": "place_recognition.model", ', '', 'not json at all', '\xff\xfe'])
+def test_invalid_json(copy, text):
+    (copy / MANIFEST).write_text(text, encoding='latin-1')
+    assert str(copy / MANIFEST) in load_error(copy)
+
+
+@pytest.mark.parametrize('manifest', [[1, 2], 'a string', 3, None])
+def test_manifest_not_an_object(copy, manifest):
+    write_manifest(copy, manifest)
+    assert str(copy / MANIFEST) in load_error(copy)
+
+
+@pytest.mark.parametrize('fmt', ['something.else', None, 1])
+def test_wrong_format_field(copy, fmt):
+    manifest = read_manifest(copy)
+    manifest['format'] = fmt
+    write_manifest(copy, manifest)
+    message = load_error(copy)
+    assert str(copy / MANIFEST) in message and 'format' in message
+
+
+def test_missing_format_field(copy):
+    manifest = read_manifest(copy)
+    del manifest['format']
+    write_manifest(copy, manifest)
+    assert str(copy / MANIFEST) in load_error(copy)
+
+
+@pytest.mark.parametrize('version', [2, 0, '1', None])
+def test_wrong_version(copy, version):
+    manifest = read_manifest(copy)
+    manifest['version'] = version
+    write_manifest(copy, manifest)
+    message = load_error(copy)
+    assert str(copy / MANIFEST) in message and 'version' in message
+
+
+def test_missing_npz(copy):
+    (copy / 'sift.npz').unlink()
+    message = load_error(copy)
+    assert str(copy / 'sift.npz') in message and 'missing' in message
+
+
+def test_corrupted_npz(copy):
+    (copy / 'crfh.npz').write_bytes(np.random.default_rng(0).integers(0, 256, 4000, dtype=np.uint8).tobytes())
+    assert str(copy / 'crfh.npz') in load_error(copy)
+
+
+def test_truncated_npz(copy):
+    data = (copy / 'sift.npz').read_bytes()
+    (copy / 'sift.npz').write_bytes(data[:len(data) // 2])
+    assert str(copy / 'sift.npz') in load_error(copy)
+
+
+class _Payload:
+    """Unpickling this touches a marker file: it must never happen while loading a model."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return pathlib.Path.touch, (pathlib.Path(self.marker),)
+
+
+def test_npz_with_object_array_is_refused_without_unpickling(copy, tmp_path):
+    marker = tmp_path / 'unpickled'
+    obj = np.empty(1, dtype=object)
+    obj[0] = _Payload(str(marker))
+    edit_npz(copy / 'crfh.npz', coef=obj)
+    message = load_error(copy)
+    assert str(copy / 'crfh.npz') in message
+    assert not marker.exists()
+
+
+def test_npz_missing_array(copy):
+    edit_npz(copy / 'crfh.npz', dhat_oof=None)
+    message = load_error(copy)
+    assert str(copy / 'crfh.npz') in message and 'dhat_oof' in message
+
+
+def _shape_cases():
+    # (array name, function of the original array -> broken array)
+    return [
+        ('coef', lambda a: a[:, :-1]),
+        ('coef', lambda a: a[:-1]),
+        ('coef', lambda a: a.ravel()),
+        ('intercept', lambda a: np.append(a, 0.0)),
+        ('intercept', lambda a: a[None, :]),
+        ('dhat', lambda a: a[:2]),
+        ('dhat_oof', lambda a: np.append(a, 1.0)),
+        ('pairs', lambda a: a[::-1]),
+        ('pairs', lambda a: a[:, ::-1]),
+        ('pairs', lambda a: a[:-1]),
+        ('pairs', lambda a: a.ravel()),
+        ('support_index', lambda a: a[:-1]),
+        ('coef', lambda a: np.where(np.arange(a.size).reshape(a.shape) == 0, np.nan, a)),
+        ('intercept', lambda a: np.full_like(a, np.inf)),
+        ('dhat', lambda a: np.full_like(a, np.nan)),
+    ]
+
+
+@pytest.mark.parametrize('cue', ['crfh', 'sift'])
+@pytest.mark.parametrize('case', range(len(_shape_cases())))
+def test_wrong_shapes_or_values(copy, cue, case):
+    name, breaker = _shape_cases()[case]
+    path = copy / f'{cue}.npz'
+    with np.load(path, allow_pickle=False) as data:
+        original = data[name]
+    edit_npz(path, **{name: breaker(original)})
+    assert str(path) in load_error(copy)
+
+
+@pytest.mark.parametrize('cue, name, breaker', [
+    ('crfh', 'support_offsets', lambda a: a[:-1]),
+    ('crfh', 'support_offsets', lambda a: a + 1),
+    ('crfh', 'support_values', lambda a: -a),
+    ('crfh', 'support_keys', lambda a: a[:-1]),
+    ('sift', 'support_offsets', lambda a: a[::-1]),
+    ('sift', 'support_descriptors', lambda a: a[:-1]),
+])
+def test_broken_support_bank(copy, cue, name, breaker):
+    path = copy / f'{cue}.npz'
+    with np.load(path, allow_pickle=False) as data:
+        original = data[name]
+    edit_npz(path, **{name: breaker(original)})
+    assert str(path) in load_error(copy)
+
+
+def test_cues_disagree_on_places(copy):
+    manifest = read_manifest(copy)
+    manifest['cues'][1]['places'] = manifest['places'][::-1]
+    write_manifest(copy, manifest)
+    message = load_error(copy)
+    assert str(copy / MANIFEST) in message and 'sift' in message
+
+
+def test_model_places_differ_from_arrays(copy):
+    # Four places in the manifest (and cue entries) but arrays for three: shapes no longer fit.
+    manifest = read_manifest(copy)
+    places = manifest['places'] + ['delta']
+    manifest['places'] = places
+    for c in manifest['cues']:
+        c['places'] = places
+    write_manifest(copy, manifest)
+    assert str(copy / 'crfh.npz') in load_error(copy)
+
+
+@pytest.mark.parametrize('places', [['only'], ['a', 'a', 'b']])
+def test_bad_place_lists(copy, places):
+    manifest = read_manifest(copy)
+    manifest['places'] = places
+    for c in manifest['cues']:
+        c['places'] = places
+    write_manifest(copy, manifest)
+    assert str(copy / MANIFEST) in load_error(copy)
+
+
+@pytest.mark.parametrize('key', ['weights', 'tau'])
+@pytest.mark.parametrize('method', METHODS)
+def test_missing_weights_or_tau_for_a_method(copy, method, key):
+    manifest = read_manifest(copy)
+    del manifest[key][method]
+    write_manifest(copy, manifest)
+    message = load_error(copy)
+    assert str(copy / MANIFEST) in message and repr(method) in message
+
+
+@pytest.mark.parametrize('weights', [[1.0, 0.0], [1.0, -2.0], [0.0, 1.0], [1.0], [1.0, 1.0, 1.0], ['a', 1.0]])
+def test_bad_weights(copy, weights):
+    manifest = read_manifest(copy)
+    manifest['weights']['oaa'] = weights
+    write_manifest(copy, manifest)
+    assert str(copy / MANIFEST) in load_error(copy)
+
+
+@pytest.mark.parametrize('arrays', ['../x.npz', '../m/crfh.npz', 'sub/crfh.npz', '/ABS/crfh.npz'])
+def test_arrays_path_must_stay_in_folder(copy, arrays):
+    # a perfectly valid npz is placed where the path points, so only the path check can refuse it
+    shutil.copy(copy / 'crfh.npz', copy.parent / 'x.npz')
+    (copy / 'sub').mkdir()
+    shutil.copy(copy / 'crfh.npz', copy / 'sub' / 'crfh.npz')
+    manifest = read_manifest(copy)
+    manifest['cues'][0]['arrays'] = arrays.replace('/ABS', str(copy))
+    write_manifest(copy, manifest)
+    message = load_error(copy)
+    assert str(copy / MANIFEST) in message and 'crfh' in message
+
+
+def test_unknown_cue_and_duplicate_cue(copy):
+    manifest = read_manifest(copy)
+    manifest['cues'][0]['name'] = 'colour'
+    write_manifest(copy, manifest)
+    assert str(copy / MANIFEST) in load_error(copy)
+    manifest['cues'][0] = dict(manifest['cues'][1])
+    write_manifest(copy, manifest)
+    message = load_error(copy)
+    assert str(copy / MANIFEST) in message and 'twice' in message
+
+
+@pytest.mark.parametrize('config', [{'detector': 'bogus'}, {'max_points': 0}, {'no_such_option': 1},
+                                    {'layers': 3}, {'octaves': 0}])
+def test_bad_cue_config(copy, config):
+    manifest = read_manifest(copy)
+    manifest['cues'][1]['config'] = config
+    write_manifest(copy, manifest)
+    assert str(copy / MANIFEST) in load_error(copy)
+
+
+@pytest.mark.parametrize('key', ['places', 'weights', 'tau', 'cues', 'default_method'])
+def test_missing_manifest_keys(copy, key):
+    manifest = read_manifest(copy)
+    del manifest[key]
+    write_manifest(copy, manifest)
+    assert str(copy / MANIFEST) in load_error(copy)
+
+
+@pytest.mark.parametrize('field, value', [('cues', []), ('cues', 5), ('cues', ['crfh']), ('default_method', 'votes'),
+                                          ('places', 5), ('weights', {'oao': 5}), ('tau', {'oao': 'x'}),
+                                          ('weights', [1, 2]), ('tau', [0.1]), ('training', [1, 2]),
+                                          ('training', 5)])
+def test_malformed_manifest_values(copy, field, value):
+    manifest = read_manifest(copy)
+    manifest[field] = value
+    write_manifest(copy, manifest)
+    assert str(copy / MANIFEST) in load_error(copy)
+
+
+@pytest.mark.parametrize('key', ['name', 'config', 'C', 'gamma', 'arrays'])
+def test_malformed_cue_entry(copy, key):
+    manifest = read_manifest(copy)
+    del manifest['cues'][0][key]
+    write_manifest(copy, manifest)
+    assert str(copy / MANIFEST) in load_error(copy)
+
+
+@pytest.mark.parametrize('entry', ['crfh', 5, ['crfh'], None])
+def test_cue_entry_not_an_object(copy, entry):
+    manifest = read_manifest(copy)
+    manifest['cues'][0] = entry
+    write_manifest(copy, manifest)
+    assert str(copy / MANIFEST) in load_error(copy)
+
+
+@pytest.mark.parametrize('cue, name', [('crfh', 'coef'), ('crfh', 'dhat'), ('sift', 'intercept'),
+                                       ('crfh', 'support_values'), ('sift', 'support_descriptors')])
+def test_npz_array_of_strings(copy, cue, name):
+    path = copy / f'{cue}.npz'
+    with np.load(path, allow_pickle=False) as data:
+        shape = data[name].shape
+    edit_npz(path, **{name: np.full(shape, 'x')})
+    assert str(path) in load_error(copy)
+
+
+def test_support_descriptors_of_wrong_width(copy):
+    path = copy / 'sift.npz'
+    with np.load(path, allow_pickle=False) as data:
+        desc = data['support_descriptors']
+    edit_npz(path, support_descriptors=np.ascontiguousarray(desc[:, :64]))
+    assert str(path) in load_error(copy)

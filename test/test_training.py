@@ -1,0 +1,352 @@
+"""Training: the place-averaged rate, folds, G-DAS weights, default tau and train_model end to end."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from place_recognition.cues.cue import make_cue
+from place_recognition.datasets import every_nth
+from place_recognition.integration import cascade
+from place_recognition.model import PlaceModel
+from place_recognition.multiclass import METHODS, decide, oao_matrix, scores
+from place_recognition.multiclass import CueSVM
+from place_recognition.training import (C_GRID, TAU_TOLERANCE, WEIGHT_GRID, TrainingOptions, avg_class_rate,
+                                        choose_tau, choose_weights, folds_for, out_of_fold,
+                                        select_kernel_parameters, train_model)
+
+
+# --------------------------------------------------------------------------- avg_class_rate
+def test_avg_class_rate_by_hand():
+    y = np.array([0, 0, 0, 1, 1, 2])
+    p = np.array([0, 0, 1, 1, 0, 2])
+    # per place: 2/3, 1/2, 1 -> mean 13/18 (the plain accuracy would be 4/6)
+    assert avg_class_rate(y, p, 3) == pytest.approx(13 / 18)
+    # places absent from y_true do not count
+    assert avg_class_rate(y, p, 5) == pytest.approx(13 / 18)
+    assert avg_class_rate(np.array([1, 1]), np.array([1, 0]), 3) == pytest.approx(0.5)
+    assert avg_class_rate(y, y, 3) == 1.0
+    assert math.isnan(avg_class_rate(np.zeros(0, int), np.zeros(0, int), 3))
+
+
+# --------------------------------------------------------------------------- folds
+def test_folds_shuffled_stratified():
+    y = np.repeat([0, 1, 2], [9, 7, 12])
+    folds = folds_for(y, 3, seed=0)
+    assert len(folds) == 3
+    seen = np.concatenate([test for _, test in folds])
+    assert sorted(seen.tolist()) == list(range(len(y)))            # every frame held out exactly once
+    for train, test in folds:
+        assert set(train.tolist()).isdisjoint(test.tolist())
+        assert len(train) + len(test) == len(y)
+        for j, n in enumerate([9, 7, 12]):
+            assert abs(np.sum(y[test] == j) - n / 3) < 1           # stratified: each place split evenly
+    # shuffled, reproducible, seed-dependent
+    assert not all(np.array_equal(np.sort(t), t) and np.all(np.diff(t) == 1) for _, t in folds)
+    again = folds_for(y, 3, seed=0)
+    assert all(np.array_equal(a[1], b[1]) for a, b in zip(folds, again))
+    other = folds_for(y, 3, seed=1)
+    assert not all(np.array_equal(a[1], b[1]) for a, b in zip(folds, other))
+
+
+def test_folds_contiguous_by_hand():
+    # place 0 at 0..5, place 1 at 6..9, 2 folds: place 0 -> (0,1,2 | 3,4,5), place 1 -> (6,7 | 8,9)
+    y = np.array([0] * 6 + [1] * 4)
+    folds = folds_for(y, 2, seed=0, contiguous=True)
+    assert [t.tolist() for _, t in folds] == [[0, 1, 2, 6, 7], [3, 4, 5, 8, 9]]
+    assert [tr.tolist() for tr, _ in folds] == [[3, 4, 5, 8, 9], [0, 1, 2, 6, 7]]
+    # interleaved labels: the stretches follow each place's own frame order
+    y = np.array([0, 1, 0, 1, 0, 1])
+    folds = folds_for(y, 3, seed=0, contiguous=True)
+    assert [t.tolist() for _, t in folds] == [[0, 1], [2, 3], [4, 5]]
+
+
+def test_folds_count_limited_by_smallest_place():
+    y = np.repeat([0, 1], [10, 3])
+    assert len(folds_for(y, 5, 0)) == 3
+    assert len(folds_for(y, 5, 0, contiguous=True)) == 3
+    assert len(folds_for(y, 1, 0)) == 2
+    with pytest.raises(ValueError, match='at least two'):
+        folds_for(np.array([0, 0, 0, 1]), 3, 0)
+    with pytest.raises(ValueError):
+        folds_for(np.array([0, 0, 2, 2]), 2, 0)          # place 1 has no frames at all
+
+
+# --------------------------------------------------------------------------- out-of-fold values, kernel parameters
+def toy_kernel(gamma, seed=0):
+    rng = np.random.default_rng(seed)
+    y = np.repeat([0, 1, 2], 8)
+    x = np.array([[0, 0], [3, 0], [0, 3]], float)[y] + rng.normal(0, 1.0, (24, 2))
+    d2 = ((x[:, None] - x[None]) ** 2).sum(axis=2)
+    return np.exp(-gamma * d2), y
+
+
+def test_out_of_fold_scores_each_frame_with_the_fold_model():
+    k, y = toy_kernel(0.5)
+    splits = folds_for(y, 4, seed=3)
+    oof = out_of_fold(k, y, 3, 1.0, 0.5, splits)
+    assert oof.f_oaa.shape == (24, 3) and oof.f_oao.shape == (24, 3) and oof.dhat_fold.shape == (24, 3)
+    for train, test in splits:
+        svm = CueSVM(C=1.0, gamma=0.5).fit(k[np.ix_(train, train)], y[train], 3)
+        # decision values from the kernel of the held-out frames against *all* training frames of the fold
+        f_oaa, f_oao = svm.decision_function(k[np.ix_(test, train)][:, svm.support_])
+        np.testing.assert_allclose(oof.f_oaa[test], f_oaa, atol=1e-10)
+        np.testing.assert_allclose(oof.f_oao[test], f_oao, atol=1e-10)
+        np.testing.assert_allclose(oof.dhat_fold[test], np.tile(svm.dhat_, (len(test), 1)), atol=1e-12)
+    # moaa uses the fold's Dhat, moaa-oof the Dhat passed in
+    other = np.array([5.0, 6.0, 7.0])
+    np.testing.assert_allclose(oof.scores('moaa', other), np.abs(oof.dhat_fold - oof.f_oaa))
+    np.testing.assert_allclose(oof.scores('moaa-oof', other), np.abs(other - oof.f_oaa))
+    np.testing.assert_allclose(oof.scores('oaa', other), oof.f_oaa)
+    assert oof.scores('oao', other).shape == (24, 3, 3)
+
+
+class _FakeStats:
+    """gamma 'noise' gives an uninformative kernel, gamma 'good' a clean RBF kernel."""
+
+    def gamma_grid(self):
+        return [0.001, 0.5]
+
+    def kernel(self, gamma):
+        if gamma == 0.001:
+            rng = np.random.default_rng(9)
+            a = rng.normal(size=(24, 24))
+            return a @ a.T / 24 + np.eye(24)
+        return toy_kernel(0.5)[0]
+
+
+def test_select_kernel_parameters_picks_best_rate_smallest_C():
+    _, y = toy_kernel(0.5)
+    splits = folds_for(y, 3, seed=0)
+    grid = (0.1, 1.0, 10.0)
+    C, gamma, table = select_kernel_parameters(_FakeStats(), y, 3, splits, grid)
+    assert [(row['C'], row['gamma']) for row in table] == [(c, g) for g in (0.001, 0.5) for c in grid]
+    for row in table:    # every row is the out-of-fold OaA rate of its grid point
+        oof = out_of_fold(_FakeStats().kernel(row['gamma']), y, 3, row['C'], row['gamma'], splits)
+        assert row['oof_avg_class_rate'] == pytest.approx(avg_class_rate(y, np.argmax(oof.f_oaa, axis=1), 3))
+    best = max(row['oof_avg_class_rate'] for row in table)
+    assert gamma == 0.5
+    assert C == min(row['C'] for row in table if row['oof_avg_class_rate'] == best)
+
+
+# --------------------------------------------------------------------------- choose_weights
+def margin_table(margins, labels):
+    """OaA scores of 2 places with V[true] - V[other] = margin."""
+    v = np.zeros((len(margins), 2))
+    for i, (m, c) in enumerate(zip(margins, labels)):
+        v[i, c], v[i, 1 - c] = m / 2, -m / 2
+    return v
+
+
+def test_choose_weights_by_hand():
+    # Accumulated margin of frame i: d1 + a * d2 (> 0 is correct).
+    #   A (place 0): d1 = -2.5, d2 = +1  -> correct iff a > 2.5
+    #   B (place 1): d1 = +5,   d2 = -1  -> correct iff a < 5
+    #   C (place 0), D (place 1): d1 = d2 = 1 -> always correct
+    # All four right only for a in (2.5, 5): grid values 2^1.5 = 2.83 and 4; nearest 1 (in log) is 2^1.5.
+    y = np.array([0, 1, 0, 1])
+    v1 = margin_table([-2.5, 5, 1, 1], y)
+    v2 = margin_table([1, -1, 1, 1], y)
+    assert choose_weights('oaa', [v1, v2], y, 2) == pytest.approx([1.0, 2.0 ** 1.5])
+    # Window (0.3, 2) contains 1: ties are broken toward 1.
+    v1 = margin_table([-0.3, 2, 1, 1], y)
+    assert choose_weights('oaa', [v1, v2], y, 2) == [1.0, 1.0]
+    # The second cue only hurts frame B (d1 = 1, d2 = -8: right iff a < 1/8; a = 1/8 is a tie, which
+    # argmax resolves to place 0, wrong): best rate for a in {2^-4, 2^-3.5}; nearest 1 is 2^-3.5.
+    v1 = margin_table([1, 1, 1, 1], y)
+    v2 = margin_table([1, -8, 1, 1], y)
+    assert choose_weights('oaa', [v1, v2], y, 2) == pytest.approx([1.0, 2.0 ** -3.5])
+    # If every weight gives the same rate, a = 1.
+    v2 = margin_table([1, -64, 1, 1], y)
+    assert choose_weights('oaa', [v1, v2], y, 2) == [1.0, 1.0]
+
+
+def test_choose_weights_single_cue_and_grid_membership():
+    rng = np.random.default_rng(0)
+    y = np.repeat([0, 1, 2], 8)
+    per_cue = [rng.normal(size=(24, 3)) + np.eye(3)[y] * s for s in (0.5, 1.0, 2.0)]
+    assert choose_weights('oaa', per_cue[:1], y, 3) == [1.0]
+    w = choose_weights('oaa', per_cue, y, 3)
+    assert len(w) == 3 and w[0] == 1.0 and all(a in WEIGHT_GRID for a in w[1:])
+    # the chosen weights are optimal for the greedy search: no grid value for the last cue does better
+    def rate(ws):
+        return avg_class_rate(y, np.argmax(sum(a * v for a, v in zip(ws, per_cue)), axis=1), 3)
+    assert all(rate(w[:2] + [a]) <= rate(w) for a in WEIGHT_GRID)
+
+
+def test_choose_weights_oao_uses_pairwise_accumulation():
+    # 2 places: one OaO machine; V01 > 0 means place 0. Same margins as the first hand case.
+    y = np.array([0, 1, 0, 1])
+    sign = np.where(y == 0, 1.0, -1.0)
+    p1 = oao_matrix((sign * np.array([-2.5, 5, 1, 1]))[:, None], 2)
+    p2 = oao_matrix((sign * np.array([1, -1, 1, 1]))[:, None], 2)
+    assert choose_weights('oao', [p1, p2], y, 2) == pytest.approx([1.0, 2.0 ** 1.5])
+
+
+# --------------------------------------------------------------------------- choose_tau
+def oaa_conf_table(confidences, picks):
+    """2-place OaA scores: V[pick] = c, V[other] = 0, so j* = pick and C = c (binary-exact c)."""
+    v = np.zeros((len(confidences), 2))
+    v[np.arange(len(confidences)), picks] = confidences
+    return v
+
+
+def test_choose_tau_by_hand():
+    # 6 frames, places y = (0, 1, 0, 1, 0, 1). Cue 1 confidences 0.125 .. 0.75; cue 1 is wrong on frames
+    # 0 and 2 (confidences 0.125 and 0.375), cue 2 puts every frame right with a big margin.
+    # Cascade at tau: frames with C < tau use both cues. Rate 1 (= G-DAS) needs frames 0 and 2 both on,
+    # i.e. tau > 0.375; the smallest candidate is just above 0.375, which sends frames 0, 1, 2 on (3/6).
+    y = np.array([0, 1, 0, 1, 0, 1])
+    conf = np.array([0.125, 0.25, 0.375, 0.5, 0.625, 0.75])
+    picks = np.array([1, 1, 1, 1, 0, 1])
+    v1 = oaa_conf_table(conf, picks)
+    v2 = oaa_conf_table(np.full(6, 8.0), y)
+    tau, facts = choose_tau('oaa', [v1, v2], [1.0, 1.0], y, 2)
+    assert 0.375 < tau <= 0.5 - 1e-9
+    assert tau == pytest.approx(0.375)
+    assert facts['holdout_gdas_avg_class_rate'] == 1.0
+    assert facts['holdout_cascade_avg_class_rate'] == 1.0
+    assert facts['holdout_second_cue_fraction'] == pytest.approx(0.5)
+    d, used = cascade('oaa', [v1, v2], [1.0, 1.0], tau)
+    np.testing.assert_array_equal(used, [2, 2, 2, 1, 1, 1])
+    np.testing.assert_array_equal(d.best, y)
+    # at tau = 0.375 itself frame 2 (C = 0.375) stays with cue 1 and is wrong
+    d, _ = cascade('oaa', [v1, v2], [1.0, 1.0], 0.375)
+    assert avg_class_rate(y, d.best, 2) < 1.0
+
+
+def test_choose_tau_within_tolerance_not_exact():
+    # 400 frames per place; cue 1 wrong on one frame only (with the highest confidence). G-DAS fixes it,
+    # but the cascade may leave it: 1 error in 400 costs 0.125 points < TAU_TOLERANCE, so tau sends no frame on.
+    n = 800
+    y = np.tile([0, 1], n // 2)
+    conf = (np.arange(n) + 1) / 1024.0
+    picks = y.copy()
+    picks[-1] = 1 - y[-1]
+    v1 = oaa_conf_table(conf, picks)
+    v2 = oaa_conf_table(np.full(n, 8.0), y)
+    assert 1 / (n // 2) / 2 < TAU_TOLERANCE
+    tau, facts = choose_tau('oaa', [v1, v2], [1.0, 1.0], y, 2)
+    _, used = cascade('oaa', [v1, v2], [1.0, 1.0], tau)
+    assert np.all(used == 1)
+    assert facts['holdout_second_cue_fraction'] == 0.0
+
+
+def test_choose_tau_all_frames_needed():
+    # cue 1 is wrong exactly on its most confident frame: only tau above every confidence reproduces G-DAS.
+    y = np.array([0, 1, 0, 1])
+    conf = np.array([0.25, 0.5, 0.75, 1.0])
+    picks = np.array([0, 1, 0, 0])
+    v1, v2 = oaa_conf_table(conf, picks), oaa_conf_table(np.full(4, 8.0), y)
+    tau, facts = choose_tau('oaa', [v1, v2], [1.0, 1.0], y, 2)
+    assert tau > 1.0 and np.isfinite(tau)
+    _, used = cascade('oaa', [v1, v2], [1.0, 1.0], tau)
+    assert np.all(used == 2)
+    assert facts['holdout_second_cue_fraction'] == 1.0
+
+
+def test_choose_tau_single_cue_90th_percentile_of_errors():
+    # 10 wrong frames with confidences 0.1 .. 1.0: 90th percentile (linear) = 0.9 + 0.1 * 0.1 = 0.91
+    y = np.zeros(14, int)
+    conf = np.concatenate([np.arange(1, 11) / 10, [2.0, 3.0, 4.0, 5.0]])
+    picks = np.array([1] * 10 + [0] * 4)
+    tau, facts = choose_tau('oaa', [oaa_conf_table(conf, picks)], [1.0], y, 2)
+    assert tau == pytest.approx(0.91)
+    assert facts['holdout_errors'] == 10
+    tau, facts = choose_tau('oaa', [oaa_conf_table(conf, np.zeros(14, int))], [1.0], y, 2)
+    assert tau == 0.0 and facts['holdout_errors'] == 0
+
+
+def test_choose_tau_oao_negative_confidence_none_needed():
+    # 3 places, pairs (0,1) (0,2) (1,2), a = (1, 1).
+    # X (place 0): cue 1 f = (1, -0.5, 1): cyclic votes, sums pick 0 (right), C = min(V01, V02) = -0.5.
+    #              cue 1 + cue 2 (-3, 0, 0) = (-2, -0.5, 1): j* = 1 (wrong).
+    # Y (place 0): cue 1 f = (-1, 0.5, 1.5): j* = 1 (wrong), C = min(V10, V12) = 1.0; + (3, 0, 0) -> j* = 0.
+    # Z1 (place 1), Z2 (place 2): right in both, C = 0.5; cue 2 adds 0.
+    # Cue 1 alone: X right, Y wrong -> rate (1/2 + 1 + 1) / 3; G-DAS: X wrong, Y right -> the same rate.
+    # So any tau <= -0.5 (no frame on) meets the rule; sending X alone on costs 1/6 and is rejected, and
+    # only tau > 1.0 (Y on as well) qualifies among the candidates tried.
+    f1 = np.array([[1.0, -0.5, 1.0], [-1.0, 0.5, 1.5], [-0.5, 0.25, 0.5], [0.25, -0.5, -0.5]])
+    f2 = np.array([[-3.0, 0.0, 0.0], [3.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    y = np.array([0, 0, 1, 2])
+    p1, p2 = oao_matrix(f1, 3), oao_matrix(f2, 3)
+    d1 = decide('oao', p1)
+    np.testing.assert_array_equal(d1.best, [0, 1, 1, 2])
+    np.testing.assert_allclose(d1.confidence, [-0.5, 1.0, 0.5, 0.5])
+    tau, facts = choose_tau('oao', [p1, p2], [1.0, 1.0], y, 3)
+    assert facts['holdout_second_cue_fraction'] == 0.0
+
+
+# --------------------------------------------------------------------------- train_model
+def test_train_model_end_to_end(synth_model, synth_dataset, synth_test_frames):
+    model = synth_model
+    assert isinstance(model, PlaceModel)
+    assert model.places == ['alpha', 'beta', 'gamma']
+    assert model.cue_names == ['crfh', 'sift']
+    assert model.default_method == TrainingOptions().default_method == 'moaa'
+    assert set(model.weights) == set(METHODS) == set(model.tau)
+    for m in METHODS:
+        assert len(model.weights[m]) == 2 and model.weights[m][0] == 1.0 and model.weights[m][1] in WEIGHT_GRID
+        assert np.isfinite(model.tau[m])
+    t = model.training
+    assert t['n_train'] == 30 and t['n_frames'] == 30 and t['every'] == 1
+    assert t['folds'] == 3 and t['holdout_folds'] == 3
+    assert t['frames_per_place'] == {'alpha': 10, 'beta': 10, 'gamma': 10}
+    for c in model.cues:
+        cv = t['cross_validation'][c.name]
+        assert cv['C'] in C_GRID and c.svm.C == cv['C'] and c.svm.gamma == cv['gamma']
+        assert len(cv['grid']) == len(C_GRID) * (6 if c.name == 'crfh' else 5)
+        assert cv['n_support'] == len(c.svm.support_) == len(c.support_bank)
+        assert c.svm.coef_.shape == (len(c.svm.support_), 3 + 3)
+        assert c.dhat_oof.shape == (3,) and c.svm.dhat_.shape == (3,)
+        assert cv['empty_features'] == 0
+        # best grid point is the chosen one
+        best = max(g['oof_avg_class_rate'] for g in cv['grid'])
+        assert any(g['C'] == cv['C'] and g['gamma'] == cv['gamma'] and g['oof_avg_class_rate'] == best
+                   for g in cv['grid'])
+    # the support bank holds the support vectors' features: the kernel of the training frames against
+    # it reproduces the training decision values' Dhat
+    for c in model.cues:
+        feats = [c.cue.extract(img) for img in synth_dataset.iter_images()]
+        f_oaa, _ = c.decision(feats)
+        y = np.repeat([0, 1, 2], 10)
+        np.testing.assert_allclose(c.svm.dhat_, [f_oaa[y == j, j].mean() for j in range(3)], rtol=1e-6, atol=1e-9)
+    # the synthetic places are easy: held-out frames are recognised
+    truth = np.array([p for p, _ in synth_test_frames])
+    for c in model.cues:
+        feats = [c.cue.extract(img) for _, img in synth_test_frames]
+        f_oaa, f_oao = c.decision(feats)
+        assert avg_class_rate(truth, decide('oaa', f_oaa).best, 3) >= 0.75
+        assert avg_class_rate(truth, decide('moaa', scores('moaa', f_oaa, f_oao, c.svm.dhat_)).best, 3) >= 0.75
+
+
+def test_train_model_with_features_and_every(synth_dataset):
+    sub = every_nth(synth_dataset, 2)
+    assert len(sub) == 15
+    cues = [make_cue('crfh'), make_cue('sift')]
+    feats = {c.name: [c.extract(img) for img in sub.iter_images()] for c in cues}
+    opt = TrainingOptions(cues=('crfh', 'sift'), every=2, folds=3, C_grid=(1.0, 10.0))
+    a = train_model(sub, opt, features=feats)
+    b = train_model(synth_dataset, opt)                 # subsamples to the same frames and extracts them
+    assert a.training['n_train'] == b.training['n_train'] == 15
+    assert a.training['frames_per_place'] == {'alpha': 5, 'beta': 5, 'gamma': 5}
+    assert a.weights == b.weights and a.tau == b.tau
+    for ca, cb in zip(a.cues, b.cues):
+        np.testing.assert_array_equal(ca.svm.support_, cb.svm.support_)
+        np.testing.assert_allclose(ca.svm.coef_, cb.svm.coef_)
+        assert ca.svm.C in (1.0, 10.0)
+
+
+def test_train_model_single_cue(synth_dataset):
+    model = train_model(synth_dataset, TrainingOptions(cues=('crfh',), every=3, folds=2, C_grid=(1.0,)))
+    assert model.cue_names == ['crfh']
+    assert all(w == [1.0] for w in model.weights.values())
+    assert all(np.isfinite(t) for t in model.tau.values())
+    assert 'gdas' not in model.training['holdout_avg_class_rate']['oaa']
+
+
+def test_train_model_needs_two_places(synth_dataset):
+    one = synth_dataset.subset([i for i, l in enumerate(synth_dataset.labels) if l == 'alpha'])
+    with pytest.raises(ValueError, match='two places'):
+        train_model(one, TrainingOptions(cues=('crfh',), every=1))
