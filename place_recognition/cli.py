@@ -112,6 +112,109 @@ def cmd_classify(args) -> int:
     return 1 if failures else 0
 
 
+def _check_outputs(args) -> None:
+    """Fail before any work if a report or JSON file would replace something the user saved."""
+    if getattr(args, 'overwrite', False):
+        return
+    if getattr(args, 'report', None) and (Path(args.report) / 'report.md').exists():
+        raise UsageError(f'{Path(args.report) / "report.md"} exists; choose another --report folder or pass --overwrite')
+    if getattr(args, 'json', None) and Path(args.json).exists():
+        raise UsageError(f'{args.json} exists; choose another --json file or pass --overwrite')
+
+
+def _write_outputs(args, result: dict) -> None:
+    from .evaluation.metrics import jsonable
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(jsonable(result), indent=1, allow_nan=False) + '\n')
+        print(f'wrote {args.json}')
+    if getattr(args, 'report', None):
+        from .evaluation.report import write_report
+        path = write_report(result, args.report, overwrite=args.overwrite)
+        print(f'wrote {path}')
+
+
+def format_evaluation(result: dict) -> str:
+    """The Fig. 5 table, the cascade at the G-DAS level and the peers, as plain text."""
+    from .multiclass import METHODS
+    cues = [c for c in ('crfh', 'sift', 'gdas') if c in result['methods']]
+    lines = [f"{result['n_test']} test frames, {len(result['places'])} places; place-averaged rate",
+             'method    ' + ''.join(f'{c.upper():>8}' for c in cues) + '   cascade at G-DAS level (tau, SIFT, saving)']
+    for m in METHODS:
+        row = ''.join(f"{100 * result['methods'][c][m]['avg_class_rate']:7.1f}%" for c in cues)
+        at = result.get('cascade', {}).get(m, {}).get('at_gdas')
+        if at:
+            saving = at.get('compute_saving')
+            row += (f"   {100 * at['avg_class_rate']:.1f}% ({at['tau']:.3g}, {100 * at['sift_fraction']:.0f}%, "
+                    f"{'n/a' if saving is None else f'{100 * saving:.0f}%'})")
+        lines.append(f'{m:<10}{row}')
+    for name, p in (result.get('peers') or {}).items():
+        lines.append(f"peer {name}: {100 * p['avg_class_rate']:.1f}%  (AUROC {p.get('auroc') or float('nan'):.3f})")
+    return '\n'.join(lines)
+
+
+def cmd_experiment(args) -> int:
+    from .evaluation.experiment import run_experiment
+    _check_outputs(args)
+    options = _training_options(args)
+    train, test = _load_dataset(args, args.train), _load_dataset(args, args.test)
+    if args.train_blocks:
+        train = train.select_blocks(_blocks(args.train_blocks), args.block_size)
+    if args.test_blocks:
+        test = test.select_blocks(_blocks(args.test_blocks), args.block_size)
+    model, result = run_experiment(train, test, options, peers=not args.no_peers)
+    if args.save_model:
+        _check_out(args.save_model, args.overwrite)
+        model.save(args.save_model, overwrite=args.overwrite)
+    print(format_evaluation(result))
+    _write_outputs(args, result)
+    return 0
+
+
+def _blocks(text: str) -> list[int]:
+    try:
+        blocks = [int(t) for t in text.split(',') if t.strip()]
+    except ValueError:
+        raise UsageError(f'blocks must be comma-separated integers, got {text!r}') from None
+    if not blocks or min(blocks) < 0:
+        raise UsageError(f'blocks must be non-negative integers, got {text!r}')
+    return blocks
+
+
+def cmd_evaluate(args) -> int:
+    from .evaluation.experiment import evaluate_model
+    from .model import PlaceModel
+    _check_outputs(args)
+    model = PlaceModel.load(args.model)
+    result = evaluate_model(model, _load_dataset(args, args.dataset), progress=_progress(args), peers=not args.no_peers)
+    print(format_evaluation(result))
+    _write_outputs(args, result)
+    return 0
+
+
+def cmd_bench(args) -> int:
+    from .evaluation.bench import format_bench, run_bench
+    from .model import PlaceModel
+    _check_outputs(args)
+    model = PlaceModel.load(args.model)
+    if args.frames is not None and args.frames < 1:
+        raise UsageError(f'--frames must be >= 1, got {args.frames}')
+    result = run_bench(model, _load_dataset(args, args.dataset), method=args.method, max_frames=args.frames,
+                       progress=_progress(args), peers=not args.no_peers)
+    print(format_bench(result))
+    _write_outputs(args, result)
+    return 0
+
+
+def cmd_export_bag(args) -> int:
+    from .bags import export_bag
+    dataset = _load_dataset(args, args.dataset)
+    n = export_bag(dataset, args.out, storage=args.storage, image_topic=args.image_topic_out,
+                   label_topic=args.label_topic_out, compressed=args.compressed, fps=args.fps)
+    print(f'wrote {n} frames to {args.out} ({args.storage})')
+    return 0
+
+
 def _shared_data(args) -> Path:
     root = Path(args.shared) / 'data' / 'multifloor' / 'places.lst'
     if not root.is_file():
@@ -188,6 +291,55 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument('--tau', type=float, help="confidence threshold (default: the model's for the method)")
     k.add_argument('--json', action='store_true', help='one JSON object per line')
     k.set_defaults(func=cmd_classify)
+
+    def output_options(q):
+        q.add_argument('--json', help='write every number to this JSON file')
+        q.add_argument('--overwrite', action='store_true', help='replace an existing report/JSON')
+        q.add_argument('--quiet', action='store_true', help='no progress bars')
+
+    e = sub.add_parser('experiment', help="train and evaluate: the paper's Figs. 4, 5 and 7, with peers")
+    e.add_argument('--train', required=True, help='training data set (folder, list file or bag)')
+    e.add_argument('--test', required=True, help='test data set (folder, list file or bag)')
+    e.add_argument('--report', help='folder for report.md and its PNG plots')
+    e.add_argument('--save-model', help='also save the trained model to this folder')
+    e.add_argument('--no-peers', action='store_true', help='skip the Platt and bag-of-words peers')
+    e.add_argument('--train-blocks', help='use only these blocks of each place for training, e.g. 0,2,4,6,8')
+    e.add_argument('--test-blocks', help='use only these blocks of each place for testing, e.g. 1,3,5,7,9')
+    e.add_argument('--block-size', type=int, default=25, help='frames per block (default 25)')
+    output_options(e)
+    training_options(e)
+    dataset_options(e)
+    e.set_defaults(func=cmd_experiment)
+
+    v = sub.add_parser('evaluate', help='evaluate a saved model on a labelled data set')
+    v.add_argument('model')
+    v.add_argument('dataset')
+    v.add_argument('--report', help='folder for report.md and its PNG plots')
+    v.add_argument('--no-peers', action='store_true', help='skip the peers (trained on the support vectors)')
+    output_options(v)
+    dataset_options(v)
+    v.set_defaults(func=cmd_evaluate)
+
+    b = sub.add_parser('bench', help='speed benchmark on one core')
+    b.add_argument('model')
+    b.add_argument('dataset')
+    b.add_argument('--method', choices=METHODS, help="method of the cascade (default: the model's)")
+    b.add_argument('--frames', type=int, help='benchmark only the first N frames')
+    b.add_argument('--no-peers', action='store_true', help='skip the bag-of-words peer')
+    output_options(b)
+    dataset_options(b)
+    b.set_defaults(func=cmd_bench)
+
+    x = sub.add_parser('export-bag', help='write a labelled image set as a rosbag2 bag')
+    x.add_argument('dataset')
+    x.add_argument('out')
+    x.add_argument('--storage', choices=('sqlite3', 'mcap'), default='sqlite3')
+    x.add_argument('--image-topic-out', default='/camera/image_raw', help='image topic to write')
+    x.add_argument('--label-topic-out', default='/place_label', help='std_msgs/String label topic to write')
+    x.add_argument('--compressed', action='store_true', help='sensor_msgs/CompressedImage (JPEG) instead of raw bgr8')
+    x.add_argument('--fps', type=float, default=5.0, help='frame rate of the stamps (default 5)')
+    dataset_options(x)
+    x.set_defaults(func=cmd_export_bag)
 
     d = sub.add_parser('demo', help='train and evaluate on the multifloor frames of ../shared')
     d.add_argument('--shared', default=str(Path(__file__).resolve().parents[1].parent / 'shared'),

@@ -3,7 +3,7 @@
 A model is a folder `models/<name>/`:
 * `model.json`, the manifest: format name and version, places, cue order and extractor parameters,
   kernel parameters (C, gamma), G-DAS weights and default tau per method, and training facts;
-* `<cue>.npz`, one per cue: the support vectors' features, dual coefficients, intercepts, the
+* `<cue>.npz`, one per cue: the support vectors' features and places, dual coefficients, intercepts, the
   class pairs of the OaO machines, Dhat (in-sample) and Dhat (out-of-fold).
 Arrays are loaded with `allow_pickle=False` and the manifest is plain JSON, so loading a model never
 executes code. Loading checks the version, every shape and that all cues agree on the places, and
@@ -105,7 +105,8 @@ class PlaceModel:
             for c in self.cues:
                 arrays = c.support_bank.to_arrays('support_')
                 arrays.update(coef=c.svm.coef_, intercept=c.svm.intercept_, pairs=c.svm.pairs_,
-                              support_index=c.svm.support_, dhat=c.svm.dhat_, dhat_oof=c.dhat_oof)
+                              support_index=c.svm.support_, support_labels=c.svm.support_labels_,
+                              dhat=c.svm.dhat_, dhat_oof=c.dhat_oof)
                 np.savez_compressed(tmp / f'{c.name}.npz', **arrays)
                 manifest['cues'].append({
                     'name': c.name, 'kernel': c.cue.kernel_name, 'config': c.config, 'places': list(self.places),
@@ -200,6 +201,7 @@ class PlaceModel:
             bank = cue.bank_type.from_arrays(arrays, 'support_')
             coef, intercept = np.asarray(arrays['coef'], np.float64), np.asarray(arrays['intercept'], np.float64)
             pairs, support = np.asarray(arrays['pairs'], np.int64), np.asarray(arrays['support_index'], np.int64)
+            support_labels = np.asarray(arrays['support_labels'], np.int64)
             dhat, dhat_oof = np.asarray(arrays['dhat'], np.float64), np.asarray(arrays['dhat_oof'], np.float64)
         except KeyError as e:
             raise ModelError(f'{npz}: missing array {e}') from None
@@ -210,11 +212,15 @@ class PlaceModel:
         problem = bank.validate()
         if problem is None:
             problem = _shape_problem(coef, intercept, pairs, support, dhat, dhat_oof, len(bank), m, p)
+        if problem is None and (support_labels.shape != support.shape or np.any(support_labels < 0)
+                                or np.any(support_labels >= m)):
+            problem = f'support_labels must hold one place index in 0..{m - 1} per support vector'
         if problem:
             raise ModelError(f'{npz}: {problem}')
         svm = CueSVM(C=C, gamma=gamma)
         svm.n_classes_, svm.pairs_, svm.support_ = m, pairs, support
         svm.coef_, svm.intercept_, svm.dhat_ = coef, intercept, dhat
+        svm.support_labels_ = support_labels
         return CueModel(name, config, svm, bank, dhat_oof)
 
 

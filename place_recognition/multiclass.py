@@ -87,6 +87,7 @@ class CueSVM:
         self.n_classes_ = n_classes
         self.pairs_ = pairs
         self.support_ = support
+        self.support_labels_ = y[support]
         self.coef_ = coef                                   # (n_sv, M + P): OaA machines then OaO machines
         self.intercept_ = np.array([b for _, _, b in fitted])
         f_oaa, _ = self.decision_function(kernel[:, support])

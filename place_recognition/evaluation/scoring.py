@@ -31,6 +31,7 @@ class ScoredSet:
     extract_ms: dict[str, np.ndarray] = field(default_factory=dict)
     classify_ms: dict[str, np.ndarray] = field(default_factory=dict)
     empty: dict[str, np.ndarray] = field(default_factory=dict)
+    features: dict[str, list] = field(default_factory=dict)   # kept only when asked (peers reuse them)
 
     def scores(self, method: str, cue: str) -> np.ndarray:
         return scores(method, self.f_oaa[cue], self.f_oao[cue], self.dhat[cue].get(method))
@@ -43,7 +44,7 @@ class ScoredSet:
         return self.y >= 0
 
 
-def score_dataset(model, dataset, progress: bool = False) -> ScoredSet:
+def score_dataset(model, dataset, progress: bool = False, keep_features: bool = False) -> ScoredSet:
     """Extract and classify every cue of `model` on every frame of `dataset` (timed per frame)."""
     places = list(model.places)
     index = {p: i for i, p in enumerate(places)}
@@ -54,6 +55,7 @@ def score_dataset(model, dataset, progress: bool = False) -> ScoredSet:
     ext = {c.name: np.zeros(n) for c in model.cues}
     cls = {c.name: np.zeros(n) for c in model.cues}
     empty = {c.name: np.zeros(n, bool) for c in model.cues}
+    kept = {c.name: [] for c in model.cues} if keep_features else {}
     for i, image in enumerate(tqdm(dataset.iter_images(), total=n, desc='scoring frames', unit='frame',
                                    disable=not progress, file=sys.stderr)):
         for c in model.cues:
@@ -65,8 +67,10 @@ def score_dataset(model, dataset, progress: bool = False) -> ScoredSet:
             f_oaa[c.name][i], f_oao[c.name][i] = a[0], b[0]
             ext[c.name][i], cls[c.name][i] = 1000 * (t1 - t0), 1000 * (t2 - t1)
             empty[c.name][i] = c.cue.is_empty(feature)
+            if keep_features:
+                kept[c.name].append(feature)
     dhat = {c.name: {'moaa': c.svm.dhat_, 'moaa-oof': c.dhat_oof} for c in model.cues}
-    return ScoredSet(places, model.cue_names, y, list(dataset.labels), f_oaa, f_oao, dhat, ext, cls, empty)
+    return ScoredSet(places, model.cue_names, y, list(dataset.labels), f_oaa, f_oao, dhat, ext, cls, empty, kept)
 
 
 def method_summary(model, scored: ScoredSet, method: str, tau: float | None = None) -> dict:

@@ -1,0 +1,108 @@
+"""Speed benchmark: per-frame cost of every stage, G-DAS on every frame, the cascade, and the BoW peer.
+
+Runs on one core (OpenCV and BLAS limited to one thread) so the figures are what one robot core
+gets. Each frame is decoded once; the stages are timed separately, then the cascade is run as the
+node runs it (extracting SIFT only when CRFH is unsure) and timed end to end.
+"""
+from __future__ import annotations
+
+import resource
+import sys
+import time
+
+import cv2
+import numpy as np
+from threadpoolctl import threadpool_limits
+from tqdm import tqdm
+
+from ..integration import Cascade
+
+
+def _stats(ms: np.ndarray) -> dict:
+    ms = np.asarray(ms, np.float64)
+    return {'median': float(np.median(ms)), 'p95': float(np.percentile(ms, 95)), 'mean': float(np.mean(ms))}
+
+
+def run_bench(model, dataset, method: str | None = None, max_frames: int | None = None,
+              progress: bool = False, peers: bool = True) -> dict:
+    """Time every stage on the frames of `dataset` (first `max_frames`); returns a JSON-able dict."""
+    method = method or model.default_method
+    n = len(dataset) if max_frames is None else min(len(dataset), max_frames)
+    idx = list(range(n))
+    cascade = Cascade(model, method=method)
+    times = {f'{c.name}_{s}': np.zeros(n) for c in model.cues for s in ('extract', 'classify')}
+    cascade_ms, cascade_cues = np.zeros(n), np.zeros(n, np.int64)
+    bow_ms = np.zeros(n)
+    bow = None
+    if peers and 'sift' in model.cue_names:
+        from .peers import BagOfWordsPeer
+        s = model.cue('sift')
+        bow = BagOfWordsPeer().fit(s.support_bank, s.svm.support_labels_, len(model.places))
+    old_threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        with threadpool_limits(1):
+            for i, image in enumerate(tqdm(dataset.iter_images(idx), total=n, desc='benchmarking', unit='frame',
+                                           disable=not progress, file=sys.stderr)):
+                features = {}
+                for c in model.cues:
+                    t0 = time.perf_counter()
+                    features[c.name] = c.cue.extract(image)
+                    t1 = time.perf_counter()
+                    c.decision([features[c.name]])
+                    t2 = time.perf_counter()
+                    times[f'{c.name}_extract'][i], times[f'{c.name}_classify'][i] = 1e3 * (t1 - t0), 1e3 * (t2 - t1)
+                if bow is not None:
+                    t0 = time.perf_counter()
+                    bow.predict_one(features['sift'])
+                    bow_ms[i] = 1e3 * (time.perf_counter() - t0)
+                t0 = time.perf_counter()
+                result = cascade.run(image)
+                cascade_ms[i] = 1e3 * (time.perf_counter() - t0)
+                cascade_cues[i] = len(result.cues)
+    finally:
+        cv2.setNumThreads(old_threads)
+    first = model.cue_names[0]
+    first_ms = times[f'{first}_extract'] + times[f'{first}_classify']
+    gdas_ms = sum(times.values())
+    out = {
+        'frames': n, 'method': method, 'tau': cascade.tau, 'threads': 1,
+        'stages_ms': {k: _stats(v) for k, v in times.items()},
+        f'{first}_path_ms': _stats(first_ms),
+        'gdas_every_frame_ms': _stats(gdas_ms),
+        'cascade_ms': _stats(cascade_ms),
+        'cascade_second_cue_fraction': float(np.mean(cascade_cues > 1)),
+        'fps': {'gdas_every_frame': 1e3 / float(np.mean(gdas_ms)), 'cascade': 1e3 / float(np.mean(cascade_ms)),
+                f'{first}_only': 1e3 / float(np.mean(first_ms))},
+        'ratios': {'cascade_over_gdas': float(np.mean(cascade_ms) / np.mean(gdas_ms))},
+        'peak_rss_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+    }
+    if 'sift' in model.cue_names and 'crfh' in model.cue_names:
+        sift_ms = times['sift_extract'] + times['sift_classify']
+        out['ratios']['crfh_over_sift'] = float(np.mean(first_ms) / np.mean(sift_ms))
+    if bow is not None:
+        bow_total = times['sift_extract'] + bow_ms
+        out['bow_peer_ms'] = {'classify': _stats(bow_ms), 'sift_extract_plus_classify': _stats(bow_total),
+                              'fps': 1e3 / float(np.mean(bow_total)), 'trained_on': 'the model SIFT support vectors'}
+    return out
+
+
+def format_bench(b: dict) -> str:
+    """A plain-text table of `run_bench` output."""
+    lines = [f"{b['frames']} frames, one core, method {b['method']}, tau {b['tau']:.4g}",
+             f"{'stage':<34}{'median ms':>10}{'p95 ms':>10}"]
+    rows = [(k, v) for k, v in b['stages_ms'].items()]
+    rows += [(k[:-3].replace('_', ' '), b[k]) for k in b if k.endswith('_path_ms')]
+    rows += [('G-DAS on every frame', b['gdas_every_frame_ms']),
+             (f"cascade ({100 * b['cascade_second_cue_fraction']:.0f}% to SIFT)", b['cascade_ms'])]
+    if 'bow_peer_ms' in b:
+        rows += [('BoW peer classify', b['bow_peer_ms']['classify']),
+                 ('BoW peer SIFT + classify', b['bow_peer_ms']['sift_extract_plus_classify'])]
+    for name, s in rows:
+        lines.append(f"{name:<34}{s['median']:>10.2f}{s['p95']:>10.2f}")
+    fps = ', '.join(f'{k} {v:.1f}' for k, v in b['fps'].items())
+    ratios = ', '.join(f'{k} {v:.2f}' for k, v in b['ratios'].items())
+    lines.append(f'frames per second: {fps}')
+    lines.append(f'ratios (mean time): {ratios}')
+    lines.append(f"peak memory (RSS): {b['peak_rss_mb']:.0f} MB")
+    return '\n'.join(lines)

@@ -1,0 +1,87 @@
+"""The paper's experiments on any labelled sequence: train (or load), score every test frame once, evaluate.
+
+`run_experiment` trains on one data set and evaluates on another, with the peer baselines trained on
+exactly the same training frames and features; `evaluate_model` evaluates a saved model, its peers
+trained on the model's support vectors (with C chosen by cross-validation nearly every training frame
+is one; the result says how many).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..cues.cue import make_cue
+from ..datasets import every_nth
+from ..training import TrainingOptions, extract_features, train_model
+from .metrics import evaluate_scored
+from .scoring import ScoredSet, score_dataset
+
+
+def peer_results(train_features: dict, y_train: np.ndarray, model, scored: ScoredSet,
+                 progress: bool = False) -> dict:
+    """Platt (on the CRFH SVM's C and gamma) and bag-of-words peers on the same frames: name -> summary."""
+    from .peers import BagOfWordsPeer, PlattPeer
+    known = scored.known
+    y, m = scored.y[known], len(model.places)
+    out = {}
+    if 'crfh' in train_features and 'crfh' in scored.features:
+        c = model.cue('crfh')
+        peer = PlattPeer(C=c.svm.C, gamma=c.svm.gamma).fit(c.cue.bank(train_features['crfh']), y_train, m)
+        pred, conf, ms = peer.predict(c.cue.bank([f for f, k in zip(scored.features['crfh'], known) if k]))
+        out['platt'] = _summary('platt', pred, conf, ms, y, m, {'on': 'crfh', 'C': c.svm.C, 'gamma': c.svm.gamma})
+    if 'sift' in train_features and 'sift' in scored.features:
+        s = model.cue('sift')
+        peer = BagOfWordsPeer().fit(s.cue.bank(train_features['sift']), y_train, m)
+        pred, conf, ms = peer.predict(s.cue.bank([f for f, k in zip(scored.features['sift'], known) if k]))
+        out['bow'] = _summary('bow', pred, conf, ms, y, m, getattr(peer, 'info_', {}))
+    return out
+
+
+def _summary(name, pred, conf, ms, y, m, info) -> dict:
+    from .peers import PeerResult
+    return PeerResult(name, np.asarray(pred), np.asarray(conf), 0.0, np.asarray(ms), dict(info)).summary(y, m)
+
+
+def run_experiment(train_set, test_set, options: TrainingOptions | None = None, peers: bool = True) -> tuple:
+    """Train on `train_set` (every options.every-th frame per place), evaluate on all of `test_set`."""
+    opt = options or TrainingOptions()
+    train = every_nth(train_set, opt.every)
+    cues = [make_cue(n, opt.cue_configs.get(n)) for n in opt.cues]
+    features = extract_features(train, cues, opt.progress)
+    model = train_model(train, opt, features=features)
+    model.training['dataset'] = str(getattr(train_set, 'root', ''))
+    model.training['n_frames'] = len(train_set)
+    scored = score_dataset(model, test_set, progress=opt.progress, keep_features=peers)
+    y_train = np.array([model.places.index(l) for l in train.labels], np.int64)
+    peer = peer_results(features, y_train, model, scored, opt.progress) if peers else {}
+    meta = {'train': str(getattr(train_set, 'root', '')), 'test': str(getattr(test_set, 'root', '')),
+            'n_train': len(train), 'every': opt.every, 'peers_trained_on': 'the same training frames',
+            'test_skipped': dict(getattr(test_set, 'skipped', {}) or {})}
+    return model, evaluate_scored(model, scored, peers=peer, meta=meta)
+
+
+def evaluate_model(model, test_set, progress: bool = False, peers: bool = True) -> dict:
+    """Evaluate a saved model on `test_set`; peers are trained on the model's support vectors."""
+    scored = score_dataset(model, test_set, progress=progress, keep_features=peers)
+    peer, n_sv = {}, {}
+    if peers:
+        features, labels = {}, None
+        for c in model.cues:
+            bank = c.support_bank
+            features[c.name] = [bank[i] if c.name == 'sift' else _histogram(bank[i]) for i in range(len(bank))]
+            n_sv[c.name] = len(bank)
+        # Every cue has its own support set: train each peer on its own cue's.
+        peer = {}
+        for c in model.cues:
+            sub = peer_results({c.name: features[c.name]}, c.svm.support_labels_, model, scored, progress)
+            peer.update(sub)
+    meta = {'test': str(getattr(test_set, 'root', '')), 'model_training': model.training.get('dataset', ''),
+            'peers_trained_on': f'the model support vectors {n_sv}',
+            'test_skipped': dict(getattr(test_set, 'skipped', {}) or {})}
+    return evaluate_scored(model, scored, peers=peer, meta=meta)
+
+
+class _histogram:
+    """(keys, values) of a support histogram in the shape HistogramBank.from_histograms reads."""
+
+    def __init__(self, pair):
+        self.keys, self.values = pair
