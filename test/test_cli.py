@@ -133,3 +133,79 @@ def test_installed_script_exits_cleanly(tmp_path):
     proc = subprocess.run([str(script), 'crfh', str(tmp_path / 'missing.png')], capture_output=True, text=True)
     assert proc.returncode == 2
     assert proc.stderr.strip() == f'place-recognition: error: {tmp_path / "missing.png"}: no such image file'
+
+
+# ----------------------------------------------------------------------------- evaluation commands
+@pytest.fixture(scope='module')
+def tiny_bags(tiny_set, tmp_path_factory):
+    """The tiny set exported as a bag in both storage formats (through the CLI)."""
+    root = tmp_path_factory.mktemp('bags')
+    bags = {}
+    for storage in ('sqlite3', 'mcap'):
+        out = root / f'tiny_{storage}'
+        assert main(['export-bag', str(tiny_set), str(out), '--storage', storage]) == 0
+        bags[storage] = out
+    return bags
+
+
+def test_export_bag_refuses_to_overwrite(tiny_set, tiny_bags, capsys):
+    capsys.readouterr()
+    assert main(['export-bag', str(tiny_set), str(tiny_bags['mcap'])]) == 2
+    assert 'exists' in capsys.readouterr().err
+
+
+@pytest.mark.parametrize('storage', ['sqlite3', 'mcap'])
+def test_experiment_on_bags_writes_report_and_json(storage, tiny_set, tiny_bags, tmp_path, capsys):
+    report, out_json = tmp_path / 'report', tmp_path / 'result.json'
+    code = main(['experiment', '--train', str(tiny_set), '--test', str(tiny_bags[storage]), '--every', '1',
+                 '--folds', '3', '--report', str(report), '--json', str(out_json), '--quiet'])
+    assert code == 0
+    result = json.loads(out_json.read_text())
+    assert result['places'] == ['room0', 'room1', 'room2'] and result['n_test'] == 24
+    for cue in ('crfh', 'sift', 'gdas'):
+        for method in ('oao', 'oaa', 'moaa'):
+            assert 0.0 <= result['methods'][cue][method]['avg_class_rate'] <= 1.0
+    for method in ('oao', 'oaa', 'moaa'):
+        assert result['cascade'][method]['curve'] and {'tau', 'sift_fraction', 'compute_saving'} <= set(
+            result['cascade'][method]['at_gdas'])
+        assert 'aurc' in result['confidence'][method] and 'auroc' in result['confidence'][method]
+    assert {'platt', 'bow'} <= set(result['peers'])
+    assert {'crfh_extract', 'crfh_classify', 'sift_extract', 'sift_classify'} <= set(result['timing_ms'])
+    assert (report / 'report.md').is_file() and (report / 'fig7_cascade.png').is_file()
+    # The bag's frames are the training frames, so the model must recognise them.
+    assert result['methods']['gdas']['moaa']['avg_class_rate'] > 0.9
+    # Running again must not replace what was saved.
+    capsys.readouterr()
+    assert main(['experiment', '--train', str(tiny_set), '--test', str(tiny_set), '--report', str(report)]) == 2
+    assert 'exists' in capsys.readouterr().err
+
+
+def test_evaluate_and_bench_saved_model(tiny_set, tiny_model, tmp_path, capsys):
+    out_json = tmp_path / 'eval.json'
+    assert main(['evaluate', str(tiny_model), str(tiny_set), '--json', str(out_json), '--quiet']) == 0
+    result = json.loads(out_json.read_text())
+    assert result['n_test'] == 24 and 'bow' in result['peers']
+    bench_json = tmp_path / 'bench.json'
+    assert main(['bench', str(tiny_model), str(tiny_set), '--frames', '6', '--json', str(bench_json), '--quiet']) == 0
+    b = json.loads(bench_json.read_text())
+    assert b['frames'] == 6
+    for stage in ('crfh_extract', 'crfh_classify', 'sift_extract', 'sift_classify'):
+        assert b['stages_ms'][stage]['median'] > 0
+    assert b['gdas_every_frame_ms']['median'] >= b['crfh_path_ms']['median']
+    assert 0 <= b['cascade_second_cue_fraction'] <= 1 and b['peak_rss_mb'] > 0
+    assert 'bow_peer_ms' in b and 'cascade_over_gdas' in b['ratios']
+    capsys.readouterr()
+    assert main(['bench', str(tiny_model), str(tiny_set), '--frames', '0']) == 2
+    assert '--frames must be >= 1' in capsys.readouterr().err
+
+
+def test_experiment_blocks_option(tiny_set, tmp_path, capsys):
+    out_json = tmp_path / 'blocks.json'
+    assert main(['experiment', '--train', str(tiny_set), '--test', str(tiny_set), '--every', '1', '--folds', '3',
+                 '--block-size', '4', '--train-blocks', '0', '--test-blocks', '1', '--no-peers',
+                 '--json', str(out_json), '--quiet']) == 0
+    result = json.loads(out_json.read_text())
+    assert result['n_test'] == 12 and result['meta']['n_train'] == 12
+    capsys.readouterr()
+    assert main(['experiment', '--train', str(tiny_set), '--test', str(tiny_set), '--train-blocks', 'a,b']) == 2
+    assert 'blocks must be' in capsys.readouterr().err
