@@ -1,6 +1,6 @@
 """The two cues behind one small interface: extract a feature, pack features, compare packs.
 
-Training, the model file and the nodes only talk to this interface, so a cue is one class here.
+Training, the model file and evaluation only talk to this interface, so a cue is one class here.
 """
 from __future__ import annotations
 
