@@ -64,16 +64,12 @@ def evaluate_model(model, test_set, progress: bool = False, peers: bool = True) 
     scored = score_dataset(model, test_set, progress=progress, keep_features=peers)
     peer, n_sv = {}, {}
     if peers:
-        features, labels = {}, None
+        # Every cue has its own support set: each peer is trained on its own cue's support vectors.
         for c in model.cues:
             bank = c.support_bank
-            features[c.name] = [bank[i] if c.name == 'sift' else _histogram(bank[i]) for i in range(len(bank))]
+            support = [bank[i] if c.name == 'sift' else _histogram(bank[i]) for i in range(len(bank))]
             n_sv[c.name] = len(bank)
-        # Every cue has its own support set: train each peer on its own cue's.
-        peer = {}
-        for c in model.cues:
-            sub = peer_results({c.name: features[c.name]}, c.svm.support_labels_, model, scored, progress)
-            peer.update(sub)
+            peer.update(peer_results({c.name: support}, c.svm.support_labels_, model, scored, progress))
     meta = {'test': str(getattr(test_set, 'root', '')), 'model_training': model.training.get('dataset', ''),
             'peers_trained_on': f'the model support vectors {n_sv}',
             'test_skipped': dict(getattr(test_set, 'skipped', {}) or {})}
