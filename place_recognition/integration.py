@@ -59,6 +59,46 @@ class CueTiming:
 
 
 @dataclass
+class CueOutput:
+    """One cue's evaluation of one frame: the discriminant value of every machine, and its cost.
+
+    This is all the cascade needs from a cue, so a cue can be evaluated elsewhere (the ROS SIFT node)
+    and its output sent back as `to_dict()` and rebuilt with `from_dict()`.
+    """
+
+    cue: str
+    f_oaa: np.ndarray            # (M,) one-against-all machines
+    f_oao: np.ndarray            # (M(M-1)/2,) one-against-one machines, pairs in lexicographic order
+    empty: bool = False          # the feature was empty (e.g. no interest points)
+    extract_ms: float = 0.0
+    classify_ms: float = 0.0
+
+    def to_dict(self) -> dict:
+        """JSON-able form (floats as Python floats; exact in JSON's double precision)."""
+        return {'cue': self.cue, 'f_oaa': [float(v) for v in self.f_oaa], 'f_oao': [float(v) for v in self.f_oao],
+                'empty': bool(self.empty), 'extract_ms': float(self.extract_ms),
+                'classify_ms': float(self.classify_ms)}
+
+    @classmethod
+    def from_dict(cls, d: dict, n_places: int) -> 'CueOutput':
+        """Rebuild and check a `to_dict()` document for a model of `n_places` places (ValueError if wrong)."""
+        try:
+            f_oaa = np.asarray(d['f_oaa'], np.float64).reshape(-1)
+            f_oao = np.asarray(d['f_oao'], np.float64).reshape(-1)
+            out = cls(str(d['cue']), f_oaa, f_oao, bool(d.get('empty', False)),
+                      float(d.get('extract_ms', 0.0)), float(d.get('classify_ms', 0.0)))
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f'malformed cue output ({type(e).__name__}: {e})') from None
+        pairs = n_places * (n_places - 1) // 2
+        if out.f_oaa.shape != (n_places,) or out.f_oao.shape != (pairs,):
+            raise ValueError(f'cue output has {out.f_oaa.size} + {out.f_oao.size} machine values, '
+                             f'expected {n_places} + {pairs} for {n_places} places')
+        if not (np.all(np.isfinite(out.f_oaa)) and np.all(np.isfinite(out.f_oao))):
+            raise ValueError('cue output holds non-finite machine values')
+        return out
+
+
+@dataclass
 class Classification:
     """What a classification says about one frame."""
 
@@ -86,12 +126,31 @@ class Classification:
         }
 
 
+@dataclass
+class CascadeState:
+    """A frame part-way through the cascade: the cue outputs so far and their accumulated scores."""
+
+    outputs: list[CueOutput] = field(default_factory=list)
+    total: np.ndarray | None = None       # accumulated scores of the method, shape (1, M) or (1, M, M)
+    decisions: Decisions | None = None    # decision on `total`
+    flags: list[str] = field(default_factory=list)
+
+    @property
+    def cues(self) -> list[str]:
+        return [o.cue for o in self.outputs]
+
+    @property
+    def confidence(self) -> float:
+        return float(self.decisions.confidence[0]) if self.decisions is not None else float('-inf')
+
+
 class Cascade:
     """Frame-by-frame confidence cascade over a trained `PlaceModel`.
 
     `run(image)` extracts the first cue, decides, and only while the confidence is below tau
-    extracts and adds the next cue. `features` lets a caller supply a cue's feature computed
-    elsewhere (the ROS SIFT node), and `stop_after` stops at a given cue (a fast first answer).
+    extracts and adds the next cue. The same steps are available one by one for callers that get a
+    cue's output from elsewhere (the ROS nodes): `evaluate` one cue, `advance` the state with its
+    output, ask `wants_more` / `next_cue`, and read the `result`. `tau` may be changed between frames.
     """
 
     def __init__(self, model, method: str | None = None, tau: float | None = None):
@@ -102,47 +161,75 @@ class Cascade:
             raise ValueError('tau must be a number, got nan')
         self.weights = model.weights[self.method]
 
+    # ------------------------------------------------------------------ steps
+    def evaluate(self, cue: str, image: np.ndarray | None = None, feature=None) -> CueOutput:
+        """Extract (unless `feature` is given) and classify one cue on one BGR frame."""
+        cue_model = self.model.cue(cue)
+        t0 = time.perf_counter()
+        if feature is None:
+            feature = cue_model.cue.extract(image)
+        extract_ms = 1000 * (time.perf_counter() - t0)
+        return cue_model.evaluate(feature, extract_ms=extract_ms)
+
+    def begin(self) -> CascadeState:
+        return CascadeState()
+
+    def next_cue(self, state: CascadeState) -> str | None:
+        """The cue the cascade would evaluate next, or None when it has none left."""
+        k = len(state.outputs)
+        return self.model.cues[k].name if k < len(self.model.cues) else None
+
+    def wants_more(self, state: CascadeState) -> bool:
+        """True when no cue was evaluated yet, or the confidence is below tau and a cue is left."""
+        if not state.outputs:
+            return True
+        return self.next_cue(state) is not None and state.confidence < self.tau
+
+    def advance(self, state: CascadeState, output: CueOutput) -> CascadeState:
+        """A new state with `output` (of the cue `next_cue(state)`) accumulated (eq. 4) and decided."""
+        expected = self.next_cue(state)
+        if output.cue != expected:
+            raise ValueError(f'cascade expected the output of cue {expected!r}, got {output.cue!r}')
+        k = len(state.outputs)
+        cue_model = self.model.cues[k]
+        v = scores(self.method, output.f_oaa[None, :], output.f_oao[None, :], cue_model.dhat_for(self.method))
+        total = self.weights[k] * v if state.total is None else state.total + self.weights[k] * v
+        flags = list(state.flags)
+        if output.empty:
+            flags.append(f'{output.cue}: empty feature (no interest points)')
+        return CascadeState(state.outputs + [output], total, decide(self.method, total), flags)
+
+    def result(self, state: CascadeState, flags: Sequence[str] = ()) -> Classification:
+        """The classification of the cues evaluated so far (plus extra `flags`, e.g. a timed-out cue)."""
+        if state.decisions is None:
+            raise ValueError('no cue was evaluated yet')
+        d = state.decisions
+        places = self.model.places
+        conf = float(d.confidence[0])
+        timing = {o.cue: CueTiming(o.extract_ms, o.classify_ms) for o in state.outputs}
+        return Classification(
+            label=places[int(d.best[0])], confidence=conf, confident=conf >= self.tau,
+            ranking=[(places[int(j)], float(d.gaps[0, j])) for j in d.order[0]], cues=state.cues,
+            timing_ms=timing, flags=list(state.flags) + list(flags), method=self.method, tau=self.tau)
+
+    # ------------------------------------------------------------------ whole frame
     def run(self, image: np.ndarray | None, *, features: dict | None = None,
             stop_after: int | None = None,
             feature_source: Callable[[str], object] | None = None) -> Classification:
         """Classify one BGR frame (or supplied features) with the cascade."""
-        model, method = self.model, self.method
         features = dict(features or {})
-        total = None
-        used: list[str] = []
-        timing: dict[str, CueTiming] = {}
-        flags: list[str] = []
-        result = None
-        for k, cue_model in enumerate(model.cues):
-            name = cue_model.name
+        state = self.begin()
+        while self.wants_more(state):
+            name = self.next_cue(state)
             t0 = time.perf_counter()
             if name in features:
                 feature = features[name]
             elif feature_source is not None:
                 feature = feature_source(name)
             else:
-                feature = cue_model.cue.extract(image)
-            t1 = time.perf_counter()
-            f_oaa, f_oao = cue_model.decision([feature])
-            v = scores(method, f_oaa, f_oao, cue_model.dhat_for(method))
-            t2 = time.perf_counter()
-            if cue_model.cue.is_empty(feature):
-                flags.append(f'{name}: empty feature (no interest points)')
-            timing[name] = CueTiming(1000 * (t1 - t0), 1000 * (t2 - t1))
-            total = self.weights[k] * v if total is None else total + self.weights[k] * v
-            used.append(name)
-            result = decide(method, total)
-            if result.confidence[0] >= self.tau:
+                feature = self.model.cue(name).cue.extract(image)
+            extract_ms = 1000 * (time.perf_counter() - t0)
+            state = self.advance(state, self.model.cue(name).evaluate(feature, extract_ms=extract_ms))
+            if stop_after is not None and len(state.outputs) >= stop_after:
                 break
-            if stop_after is not None and k + 1 >= stop_after:
-                break
-        return self._to_classification(result, used, timing, flags)
-
-    def _to_classification(self, d: Decisions, used, timing, flags) -> Classification:
-        places = self.model.places
-        order = d.order[0]
-        conf = float(d.confidence[0])
-        return Classification(
-            label=places[int(d.best[0])], confidence=conf, confident=conf >= self.tau,
-            ranking=[(places[int(j)], float(d.gaps[0, j])) for j in order], cues=used,
-            timing_ms=timing, flags=flags, method=self.method, tau=self.tau)
+        return self.result(state)

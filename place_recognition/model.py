@@ -16,6 +16,7 @@ import json
 import os
 import shutil
 import tempfile
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -50,6 +51,15 @@ class CueModel:
     def decision(self, features: Sequence) -> tuple[np.ndarray, np.ndarray]:
         """(f_oaa, f_oao) for a list of this cue's features."""
         return self.decision_bank(self.cue.bank(features))
+
+    def evaluate(self, feature, extract_ms: float = 0.0):
+        """This cue's `integration.CueOutput` for one feature (classification timed here)."""
+        from .integration import CueOutput
+        t0 = time.perf_counter()
+        f_oaa, f_oao = self.decision([feature])
+        classify_ms = 1000 * (time.perf_counter() - t0)
+        return CueOutput(self.name, f_oaa[0], f_oao[0], bool(self.cue.is_empty(feature)), float(extract_ms),
+                         classify_ms)
 
     def decision_bank(self, bank) -> tuple[np.ndarray, np.ndarray]:
         k = self.cue.pairwise(bank, self.support_bank).kernel(self.svm.gamma)

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from place_recognition.integration import Cascade, Classification, accumulate, cascade, gdas
+from place_recognition.integration import Cascade, Classification, CueOutput, accumulate, cascade, gdas
 from place_recognition.multiclass import METHODS, decide, oao_matrix, scores
 
 
@@ -336,3 +336,59 @@ def test_unsure_between_always_includes_best_like_unsure_sets():
                        ranking=[(places[j], float(d.gaps[0, j])) for j in d.order[0]], cues=['crfh'],
                        method='oao', tau=tau)
     assert sorted(c.unsure_between()) == expected
+
+
+# --------------------------------------------------------------------------- step-wise cascade (the ROS nodes' API)
+@pytest.mark.parametrize('method', METHODS)
+def test_stepwise_cascade_with_outputs_sent_as_json_equals_run(synth_model, synth_test_frames, test_features, method):
+    model = synth_model
+    v = per_cue_scores(model, test_features, method)
+    tau = split_tau(decide(method, model.weights[method][0] * v[0]).confidence)
+    runner = Cascade(model, method, tau)
+    m = len(model.places)
+    for _, image in synth_test_frames:
+        ref = runner.run(image)
+        state = runner.begin()
+        assert runner.wants_more(state) and runner.next_cue(state) == 'crfh'
+        while runner.wants_more(state):
+            out = runner.evaluate(runner.next_cue(state), image)
+            # what the SIFT node sends and the place node rebuilds: a JSON round trip, exact
+            wire = CueOutput.from_dict(json.loads(json.dumps(out.to_dict())), m)
+            np.testing.assert_array_equal(wire.f_oaa, out.f_oaa)
+            np.testing.assert_array_equal(wire.f_oao, out.f_oao)
+            state = runner.advance(state, wire)
+        r = runner.result(state)
+        assert (r.label, r.cues, r.confident) == (ref.label, ref.cues, ref.confident)
+        assert r.confidence == ref.confidence
+        assert r.ranking == ref.ranking
+
+
+def test_stepwise_cascade_checks_order_and_result_flags(synth_model, synth_test_frames):
+    runner = Cascade(synth_model, 'moaa', np.inf)
+    image = synth_test_frames[0][1]
+    state = runner.begin()
+    with pytest.raises(ValueError, match='no cue'):
+        runner.result(state)
+    with pytest.raises(ValueError, match="expected the output of cue 'crfh'"):
+        runner.advance(state, runner.evaluate('sift', image))
+    state = runner.advance(state, runner.evaluate('crfh', image))
+    assert state.cues == ['crfh'] and runner.wants_more(state) and runner.next_cue(state) == 'sift'
+    r = runner.result(state, flags=['sift: timeout'])
+    assert r.cues == ['crfh'] and r.flags == ['sift: timeout'] and not r.confident
+    state = runner.advance(state, runner.evaluate('sift', image))
+    assert not runner.wants_more(state) and runner.next_cue(state) is None
+    runner.tau = -np.inf          # tau may change between frames
+    state = runner.advance(runner.begin(), runner.evaluate('crfh', image))
+    assert not runner.wants_more(state)
+
+
+@pytest.mark.parametrize('bad, match', [
+    ({'cue': 'sift', 'f_oaa': [0.0, 1.0], 'f_oao': [0.0, 0.0, 0.0]}, 'expected 3 \\+ 3'),
+    ({'cue': 'sift', 'f_oaa': [0.0, 1.0, 2.0], 'f_oao': [0.0, 0.0]}, 'expected 3 \\+ 3'),
+    ({'cue': 'sift', 'f_oaa': [0.0, 1.0, float('nan')], 'f_oao': [0.0, 0.0, 0.0]}, 'non-finite'),
+    ({'cue': 'sift', 'f_oaa': [0.0, 1.0, 2.0]}, 'malformed'),
+    ({'cue': 'sift', 'f_oaa': 'abc', 'f_oao': [0.0, 0.0, 0.0]}, 'malformed'),
+])
+def test_cue_output_from_dict_rejects_bad_documents(bad, match):
+    with pytest.raises(ValueError, match=match):
+        CueOutput.from_dict(bad, 3)
