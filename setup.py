@@ -25,6 +25,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
         ('share/' + PACKAGE + '/launch', glob('launch/*.py')),
+        ('share/' + PACKAGE + '/config', glob('config/*.yaml')),
         *tree('models'),
     ],
     install_requires=['setuptools'],
@@ -36,6 +37,8 @@ setup(
     entry_points={
         'console_scripts': [
             'place-recognition = place_recognition.cli:main',
+            'place_node = place_recognition.nodes.place_node:main',
+            'sift_node = place_recognition.nodes.sift_node:main',
         ],
     },
 )

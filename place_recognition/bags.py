@@ -22,6 +22,7 @@ from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
 from place_recognition.datasets import Dataset, DatasetError
+from place_recognition.images import ENCODINGS, UnsupportedEncoding, decode_compressed, decode_image  # noqa: F401
 
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
 COMPRESSED_TYPE = 'sensor_msgs/msg/CompressedImage'
@@ -31,62 +32,11 @@ NO_LABEL = 'no label'
 UNDECODABLE = 'undecodable frame'
 BAG_VERSION = 8  # rosbag2 format of ROS 2 Jazzy, so `ros2 bag` there can read what we write
 
-# encoding -> (channels, bytes per channel, channel order to take for BGR, or None for grey)
-ENCODINGS: dict[str, tuple[int, int, tuple[int, ...] | None]] = {
-    'bgr8': (3, 1, (0, 1, 2)),
-    '8UC3': (3, 1, (0, 1, 2)),
-    'rgb8': (3, 1, (2, 1, 0)),
-    'bgra8': (4, 1, (0, 1, 2)),
-    'rgba8': (4, 1, (2, 1, 0)),
-    'mono8': (1, 1, None),
-    '8UC1': (1, 1, None),
-    'mono16': (1, 2, None),
-    '16UC1': (1, 2, None),
-}
-
 
 @lru_cache(maxsize=1)
 def typestore() -> Typestore:
     """The ROS 2 Jazzy message types (built once; building takes a noticeable moment)."""
     return get_typestore(Stores.ROS2_JAZZY)
-
-
-class UnsupportedEncoding(Exception):
-    """An Image message in an encoding we do not decode (counted as a skip, not an error)."""
-
-
-def decode_image(msg: Any) -> np.ndarray:
-    """A deserialized sensor_msgs/msg/Image as BGR uint8 HxWx3; honours `step` padding and endianness.
-
-    Raises UnsupportedEncoding for other encodings and ValueError for inconsistent messages.
-    """
-    encoding = str(msg.encoding)
-    if encoding not in ENCODINGS:
-        raise UnsupportedEncoding(encoding)
-    channels, depth, order = ENCODINGS[encoding]
-    height, width, step = int(msg.height), int(msg.width), int(msg.step)
-    row_bytes = width * channels * depth
-    data = np.asarray(msg.data, dtype=np.uint8).ravel()
-    if height <= 0 or width <= 0 or step < row_bytes or data.size < step * height:
-        raise ValueError(f'{width}x{height} {encoding} with step {step} does not fit {data.size} bytes')
-    rows = data[:step * height].reshape(height, step)[:, :row_bytes]
-    if depth == 2:
-        dtype = np.dtype('>u2' if msg.is_bigendian else '<u2')
-        pixels = (np.ascontiguousarray(rows).view(dtype).reshape(height, width) >> 8).astype(np.uint8)
-    else:
-        pixels = rows.reshape(height, width, channels)
-    if order is None:
-        return np.repeat(pixels.reshape(height, width, 1), 3, axis=2)
-    return np.ascontiguousarray(pixels[:, :, list(order)])
-
-
-def decode_compressed(msg: Any) -> np.ndarray:
-    """A deserialized sensor_msgs/msg/CompressedImage (jpeg, png...) as BGR uint8 HxWx3."""
-    buffer = np.asarray(msg.data, dtype=np.uint8).ravel()
-    image = cv2.imdecode(buffer, cv2.IMREAD_COLOR) if buffer.size else None
-    if image is None:
-        raise ValueError('cv2.imdecode failed')
-    return image
 
 
 def stamp_ns(msg: Any, receive_ns: int) -> int:
@@ -208,7 +158,7 @@ def load_bag(path: str, *, image_topic: str | None = None, label_topic: str | No
                     frame = decode_image(msg) if connection.msgtype == IMAGE_TYPE else decode_compressed(msg)
                     stamp = stamp_ns(msg, receive_ns)
                 except UnsupportedEncoding as err:
-                    reason = f'unsupported encoding {err.args[0]}'
+                    reason = f'unsupported encoding {err.encoding}'
                     skipped[reason] = skipped.get(reason, 0) + 1
                     continue
                 except Exception:  # noqa: BLE001 - any broken frame is a counted skip, not a crash

@@ -215,6 +215,48 @@ def cmd_export_bag(args) -> int:
     return 0
 
 
+def cmd_replay(args) -> int:
+    _check_outputs(args)
+    try:
+        from .nodes.replay import ReplayError, offline_decisions, read_bag_frames, replay
+    except ImportError as e:
+        raise UsageError(f'replay needs ROS 2 Python (rclpy): {e}') from None
+    from .evaluation.live import evaluate_live, format_live, live_tau, write_live_report
+    frames = read_bag_frames(args.bag, image_topic=args.image_topic, label_topic=args.label_topic,
+                             labels_csv=args.labels)
+    model = None
+    if not args.no_offline:
+        from .nodes.common import StartupError, load_model
+        try:
+            model = load_model(args.model or '', parameter='--model')
+        except StartupError as e:
+            raise UsageError(str(e)) from None
+    try:
+        recording = replay(frames, rate=args.rate, image_topic=args.publish_topic, decision_topic=args.decision_topic,
+                           progress=_progress(args))
+    except ReplayError as e:
+        raise UsageError(str(e)) from None
+    places = recording.places.places
+    offline = None
+    if model is not None:
+        if model.identity != recording.places.model:
+            raise UsageError(f'the place node holds model {recording.places.model}, --model {args.model or "(bundled)"} '
+                             f'is {model.identity}: pass the same model, or --no-offline')
+        taus = {k: live_tau(r.doc) for k, r in recording.decisions.items()}
+        offline = offline_decisions(model, frames, recording.places.method, taus)
+    meta = {'bag': str(args.bag), 'rate': args.rate, 'image_topic': frames.topic, 'published_on': args.publish_topic,
+            'decision_topic': args.decision_topic, 'model': recording.places.model, 'method': recording.places.method}
+    result = evaluate_live(frames, recording, places, offline, meta)
+    print(format_live(result))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(result, indent=1, allow_nan=False) + '\n')
+        print(f'wrote {args.json}')
+    if args.report:
+        print(f'wrote {write_live_report(result, frames, recording, args.report, overwrite=args.overwrite)}')
+    return 0
+
+
 def _shared_data(args) -> Path:
     root = Path(args.shared) / 'data' / 'multifloor' / 'places.lst'
     if not root.is_file():
@@ -340,6 +382,20 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument('--fps', type=float, default=5.0, help='frame rate of the stamps (default 5)')
     dataset_options(x)
     x.set_defaults(func=cmd_export_bag)
+
+    r = sub.add_parser('replay', help='play a bag into the running place_node/sift_node and rate their decisions')
+    r.add_argument('bag', help='rosbag2 bag (folder with metadata.yaml, .db3 or .mcap)')
+    r.add_argument('--rate', type=float, default=1.0,
+                   help="times the bag's own timing (default 1; 0: each frame once the previous one is decided)")
+    r.add_argument('--publish-topic', default='image', help='topic to publish the frames on (default image)')
+    r.add_argument('--decision-topic', default='place_node/decision',
+                   help='decisions to record (default place_node/decision; hypotheses and places beside it)')
+    r.add_argument('--model', help='the model the nodes hold, for the offline comparison (default: the bundled one)')
+    r.add_argument('--no-offline', action='store_true', help='skip the comparison with the offline cascade')
+    r.add_argument('--report', help='folder for report.md and its plots')
+    output_options(r)
+    dataset_options(r)
+    r.set_defaults(func=cmd_replay)
 
     d = sub.add_parser('demo', help='train and evaluate on the multifloor frames of ../shared')
     d.add_argument('--shared', default=str(Path(__file__).resolve().parents[1].parent / 'shared'),

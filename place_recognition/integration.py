@@ -199,18 +199,23 @@ class Cascade:
             flags.append(f'{output.cue}: empty feature (no interest points)')
         return CascadeState(state.outputs + [output], total, decide(self.method, total), flags)
 
-    def result(self, state: CascadeState, flags: Sequence[str] = ()) -> Classification:
-        """The classification of the cues evaluated so far (plus extra `flags`, e.g. a timed-out cue)."""
+    def result(self, state: CascadeState, flags: Sequence[str] = (), tau: float | None = None) -> Classification:
+        """The classification of the cues evaluated so far (plus extra `flags`, e.g. a timed-out cue).
+
+        `tau` (default: the cascade's current one) is the threshold the frame was run with, for callers
+        whose tau may have changed while the frame waited for a cue.
+        """
         if state.decisions is None:
             raise ValueError('no cue was evaluated yet')
+        tau = self.tau if tau is None else float(tau)
         d = state.decisions
         places = self.model.places
         conf = float(d.confidence[0])
         timing = {o.cue: CueTiming(o.extract_ms, o.classify_ms) for o in state.outputs}
         return Classification(
-            label=places[int(d.best[0])], confidence=conf, confident=conf >= self.tau,
+            label=places[int(d.best[0])], confidence=conf, confident=conf >= tau,
             ranking=[(places[int(j)], float(d.gaps[0, j])) for j in d.order[0]], cues=state.cues,
-            timing_ms=timing, flags=list(state.flags) + list(flags), method=self.method, tau=self.tau)
+            timing_ms=timing, flags=list(state.flags) + list(flags), method=self.method, tau=tau)
 
     # ------------------------------------------------------------------ whole frame
     def run(self, image: np.ndarray | None, *, features: dict | None = None,

@@ -12,6 +12,7 @@ existing model unless asked to, and writes to a temporary folder first so a cras
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -83,6 +84,7 @@ class PlaceModel:
     tau: dict[str, float]
     default_method: str = 'moaa-oof'
     training: dict = field(default_factory=dict)
+    identity: str = ''      # content hash of the model folder (set by load and save; '' for an unsaved model)
 
     @property
     def cue_names(self) -> list[str]:
@@ -130,6 +132,7 @@ class PlaceModel:
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
             raise
+        self.identity = content_identity(folder)
         return folder
 
     # ------------------------------------------------------------------ loading
@@ -176,7 +179,7 @@ class PlaceModel:
                 raise ModelError(f'{path}: tau of method {m!r} is not a number')
             if len(weights[m]) != len(cues) or any(not np.isfinite(a) or a <= 0 for a in weights[m]):
                 raise ModelError(f'{path}: method {m!r} needs {len(cues)} positive weights, got {weights[m]}')
-        return cls(places, cues, weights, tau, default_method, training)
+        return cls(places, cues, weights, tau, default_method, training, identity=content_identity(folder))
 
     @staticmethod
     def _load_cue(folder: Path, manifest_path: Path, entry: dict, places: list[str]) -> CueModel:
@@ -232,6 +235,20 @@ class PlaceModel:
         svm.coef_, svm.intercept_, svm.dhat_ = coef, intercept, dhat
         svm.support_labels_ = support_labels
         return CueModel(name, config, svm, bank, dhat_oof)
+
+
+def content_identity(folder: str | os.PathLike) -> str:
+    """'sha256:<16 hex digits>' over the names and bytes of the model's files (manifest and arrays).
+
+    Two processes that loaded the same model agree on it without sharing a file system (the ROS
+    nodes compare it before trusting each other's scores); any retrained or edited model differs.
+    """
+    folder = Path(folder)
+    digest = hashlib.sha256()
+    for path in sorted(p for p in folder.iterdir() if p.is_file() and not p.name.startswith('.')):
+        digest.update(path.name.encode() + b'\0')
+        digest.update(hashlib.sha256(path.read_bytes()).digest())
+    return 'sha256:' + digest.hexdigest()[:16]
 
 
 def _shape_problem(coef, intercept, pairs, support, dhat, dhat_oof, n_bank, m, p) -> str | None:

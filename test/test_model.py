@@ -429,3 +429,18 @@ def test_support_descriptors_of_wrong_width(copy):
         desc = data['support_descriptors']
     edit_npz(path, support_descriptors=np.ascontiguousarray(desc[:, :64]))
     assert str(path) in load_error(copy)
+
+
+def test_identity_is_a_content_hash_shared_by_save_and_load(synth_model, tmp_path):
+    first = tmp_path / 'a'
+    synth_model.save(first)
+    ident = synth_model.identity
+    assert ident.startswith('sha256:') and len(ident) == len('sha256:') + 16
+    assert PlaceModel.load(first).identity == ident
+    copy = tmp_path / 'copy'
+    shutil.copytree(first, copy)
+    assert PlaceModel.load(copy).identity == ident          # same content elsewhere: same model
+    manifest = json.loads((copy / 'model.json').read_text())
+    manifest['tau']['moaa'] = manifest['tau']['moaa'] + 0.125
+    (copy / 'model.json').write_text(json.dumps(manifest))
+    assert PlaceModel.load(copy).identity != ident          # any edit: another model

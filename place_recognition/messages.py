@@ -1,0 +1,210 @@
+"""What the place node publishes, as versioned JSON documents in `std_msgs/String`, and their decoders.
+
+This single ament_python package cannot generate ROS interfaces, so the node publishes
+`std_msgs/msg/String` messages holding one JSON document each. Subscribers decode them with
+`PlaceDecision.from_msg(msg)` / `PlaceSet.from_msg(msg)` (importing this module needs no ROS; only
+`to_msg` imports `std_msgs`). The layout keeps vision_msgs' meaning where it has one, so moving to
+`vision_msgs/Classification` on a full ROS install is a mapping, not a redesign:
+
+* `header` is the source image's header (`stamp` as sec/nanosec, `frame_id`), as in
+  vision_msgs/Classification;
+* `results` is the hypothesis list, best first, each with `class_id` (the place) and `score`
+  (ObjectHypothesis: higher is better). Here `score = -gap`: 0 for the best place, minus how far each
+  other place is behind it in the method's scores. It is a margin, not a probability.
+
+Everything else (confidence, the confident flag, cues used, flags, latency, ...) is documented in the
+README ("Message schema"). Strict JSON: non-finite numbers are written as null.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+DECISION_SCHEMA = 'place_recognition/PlaceDecision'
+PLACES_SCHEMA = 'place_recognition/PlaceSet'
+VERSION = 1
+KINDS = ('hypothesis', 'decision')
+
+
+class MessageError(ValueError):
+    """A document that is not a place_recognition message of a version this decoder reads."""
+
+
+def _finite_or_none(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(float(x)) else float(x)
+
+
+def _dump(doc: dict) -> str:
+    return json.dumps(doc, allow_nan=False, separators=(',', ':'))
+
+
+def _load(text: str, schema: str) -> dict:
+    try:
+        doc = json.loads(text)
+    except (TypeError, ValueError) as e:
+        raise MessageError(f'not JSON ({e})') from None
+    if not isinstance(doc, dict) or doc.get('schema') != schema:
+        found = doc.get('schema') if isinstance(doc, dict) else type(doc).__name__
+        raise MessageError(f'expected a {schema} document, got {found!r}')
+    version = doc.get('version')
+    if not isinstance(version, int) or version < 1 or version > VERSION:
+        raise MessageError(f'{schema} version {version!r} is not readable by this decoder (reads 1..{VERSION})')
+    return doc
+
+
+@dataclass
+class Stamp:
+    """builtin_interfaces/Time of the source image."""
+
+    sec: int = 0
+    nanosec: int = 0
+
+    @property
+    def seconds(self) -> float:
+        return self.sec + self.nanosec * 1e-9
+
+    @property
+    def nanoseconds(self) -> int:
+        return self.sec * 1_000_000_000 + self.nanosec
+
+
+# Keys of Classification.to_json() that PlaceDecision maps to its own fields; any other key (added by
+# later features of the core) is carried in `extra` and written back unchanged.
+_MAPPED = {'label', 'confidence', 'confident', 'ranking', 'cues', 'unsure_between', 'method', 'tau', 'flags',
+           'timing_ms'}
+
+
+@dataclass
+class PlaceDecision:
+    """One hypothesis (`kind='hypothesis'`, CRFH only, at once) or decision (`kind='decision'`, final)."""
+
+    kind: str
+    stamp: Stamp
+    frame_id: str
+    label: str
+    confidence: float | None              # the smallest gap of the other places (null if undefined)
+    confident: bool                       # confidence >= tau
+    ranking: list[tuple[str, float]]      # (place, gap behind the best), best first; the best has gap 0
+    cues: list[str]                       # cues used, in order
+    unsure_between: list[str] = field(default_factory=list)
+    flags: list[str] = field(default_factory=list)
+    method: str = ''
+    tau: float | None = None              # null when tau is infinite
+    latency_ms: float = 0.0               # from receiving the image to publishing this message
+    timing_ms: dict = field(default_factory=dict)   # cue -> {extract, classify}
+    model: str = ''                       # identity (content hash) of the model that decided
+    frame: int = 0                        # the node's count of received frames (gaps = dropped frames)
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def results(self) -> list[dict]:
+        """vision_msgs-style hypotheses, best first: [{'class_id': place, 'score': -gap, 'gap': gap}]."""
+        return [{'class_id': p, 'score': _finite_or_none(-g), 'gap': _finite_or_none(g)} for p, g in self.ranking]
+
+    @classmethod
+    def from_classification(cls, result: Any, *, kind: str, stamp: Stamp, frame_id: str, frame: int = 0,
+                            latency_ms: float = 0.0, model: str = '') -> 'PlaceDecision':
+        """From an `integration.Classification` and the source image's header."""
+        if kind not in KINDS:
+            raise ValueError(f'kind must be one of {KINDS}, got {kind!r}')
+        d = result.to_json()
+        return cls(kind=kind, stamp=stamp, frame_id=frame_id, label=d['label'],
+                   confidence=_finite_or_none(d['confidence']), confident=bool(d['confident']),
+                   ranking=[(p, float(g)) for p, g in d['ranking']], cues=list(d['cues']),
+                   unsure_between=list(d.get('unsure_between', [d['label']])), flags=list(d.get('flags', [])),
+                   method=d.get('method', ''), tau=_finite_or_none(d.get('tau')), latency_ms=float(latency_ms),
+                   timing_ms=dict(d.get('timing_ms', {})), model=model, frame=int(frame),
+                   extra={k: v for k, v in d.items() if k not in _MAPPED})
+
+    # ------------------------------------------------------------------ JSON
+    def to_dict(self) -> dict:
+        doc = {
+            'schema': DECISION_SCHEMA, 'version': VERSION, 'kind': self.kind,
+            'header': {'stamp': {'sec': int(self.stamp.sec), 'nanosec': int(self.stamp.nanosec)},
+                       'frame_id': self.frame_id},
+            'label': self.label, 'confidence': _finite_or_none(self.confidence), 'confident': bool(self.confident),
+            'results': self.results,
+            'unsure_between': list(self.unsure_between), 'cues': list(self.cues), 'flags': list(self.flags),
+            'method': self.method, 'tau': _finite_or_none(self.tau), 'latency_ms': float(self.latency_ms),
+            'timing_ms': self.timing_ms, 'model': self.model, 'frame': int(self.frame),
+        }
+        for k, v in self.extra.items():
+            doc.setdefault(k, v)
+        return doc
+
+    def to_json(self) -> str:
+        return _dump(self.to_dict())
+
+    @classmethod
+    def from_dict(cls, doc: dict) -> 'PlaceDecision':
+        try:
+            header = doc['header']
+            stamp = Stamp(int(header['stamp']['sec']), int(header['stamp']['nanosec']))
+            ranking = [(str(r['class_id']), float(r['gap']) if r.get('gap') is not None else float('inf'))
+                       for r in doc['results']]
+            known = {'schema', 'version', 'kind', 'header', 'label', 'confidence', 'confident', 'results',
+                     'unsure_between', 'cues', 'flags', 'method', 'tau', 'latency_ms', 'timing_ms', 'model', 'frame'}
+            return cls(kind=str(doc['kind']), stamp=stamp, frame_id=str(header.get('frame_id', '')),
+                       label=str(doc['label']),
+                       confidence=None if doc.get('confidence') is None else float(doc['confidence']),
+                       confident=bool(doc['confident']), ranking=ranking, cues=[str(c) for c in doc['cues']],
+                       unsure_between=[str(p) for p in doc.get('unsure_between', [])],
+                       flags=[str(f) for f in doc.get('flags', [])], method=str(doc.get('method', '')),
+                       tau=None if doc.get('tau') is None else float(doc['tau']),
+                       latency_ms=float(doc.get('latency_ms', 0.0)), timing_ms=dict(doc.get('timing_ms', {})),
+                       model=str(doc.get('model', '')), frame=int(doc.get('frame', 0)),
+                       extra={k: v for k, v in doc.items() if k not in known})
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
+            raise MessageError(f'malformed {DECISION_SCHEMA} document ({type(e).__name__}: {e})') from None
+
+    @classmethod
+    def from_json(cls, text: str) -> 'PlaceDecision':
+        return cls.from_dict(_load(text, DECISION_SCHEMA))
+
+    # ------------------------------------------------------------------ ROS
+    def to_msg(self):
+        """A `std_msgs/msg/String` holding `to_json()`."""
+        from std_msgs.msg import String
+        return String(data=self.to_json())
+
+    @classmethod
+    def from_msg(cls, msg: Any) -> 'PlaceDecision':
+        """From a `std_msgs/msg/String` (anything with a `.data` string) published by the place node."""
+        return cls.from_json(msg.data)
+
+
+@dataclass
+class PlaceSet:
+    """What the node's model knows (`~/places`, transient-local: late subscribers get it too)."""
+
+    places: list[str]
+    model: str = ''           # model identity (content hash)
+    method: str = ''
+    tau: float | None = None
+    cues: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return {'schema': PLACES_SCHEMA, 'version': VERSION, 'places': list(self.places), 'model': self.model,
+                'method': self.method, 'tau': _finite_or_none(self.tau), 'cues': list(self.cues)}
+
+    def to_json(self) -> str:
+        return _dump(self.to_dict())
+
+    @classmethod
+    def from_json(cls, text: str) -> 'PlaceSet':
+        doc = _load(text, PLACES_SCHEMA)
+        try:
+            return cls([str(p) for p in doc['places']], str(doc.get('model', '')), str(doc.get('method', '')),
+                       None if doc.get('tau') is None else float(doc['tau']), [str(c) for c in doc.get('cues', [])])
+        except (KeyError, TypeError, ValueError) as e:
+            raise MessageError(f'malformed {PLACES_SCHEMA} document ({type(e).__name__}: {e})') from None
+
+    def to_msg(self):
+        from std_msgs.msg import String
+        return String(data=self.to_json())
+
+    @classmethod
+    def from_msg(cls, msg: Any) -> 'PlaceSet':
+        return cls.from_json(msg.data)

@@ -1,0 +1,139 @@
+"""What both nodes share: model lookup, rolling statistics, diagnostics and a clean `main()`."""
+from __future__ import annotations
+
+import math
+import sys
+import threading
+from collections import deque
+from pathlib import Path
+from typing import Callable, Iterable
+
+import numpy as np
+
+PACKAGE = 'place_recognition'
+
+
+class StartupError(Exception):
+    """The node cannot start (no model, a broken model, a bad parameter): one line, exit code 1."""
+
+
+def bundled_model_dir() -> Path | None:
+    """`share/place_recognition/models/default` through the ament index, else the source tree's `models/default`."""
+    candidates = []
+    try:
+        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+        try:
+            candidates.append(Path(get_package_share_directory(PACKAGE)) / 'models' / 'default')
+        except (PackageNotFoundError, LookupError, ValueError):
+            pass
+    except ImportError:
+        pass
+    candidates.append(Path(__file__).resolve().parents[2] / 'models' / 'default')
+    return next((c for c in candidates if (c / 'model.json').is_file()), None)
+
+
+def load_model(path: str, parameter: str = 'model'):
+    """The `PlaceModel` at `path` (the bundled default when empty); StartupError naming the parameter."""
+    from ..model import ModelError, PlaceModel
+    if not path:
+        found = bundled_model_dir()
+        if found is None:
+            raise StartupError(f"no model: parameter '{parameter}' is empty and no bundled model was found in "
+                               f'share/{PACKAGE}/models/default; set it, e.g. --ros-args -p {parameter}:=/path/to/model')
+        path = str(found)
+    try:
+        return PlaceModel.load(path)
+    except ModelError as e:
+        raise StartupError(f"parameter '{parameter}' = {path!r}: {e}") from None
+
+
+class Rolling:
+    """The last `size` values of a measurement, for p50/p95 in diagnostics (thread-safe enough: appends)."""
+
+    def __init__(self, size: int = 1000):
+        self.values: deque[float] = deque(maxlen=size)
+
+    def add(self, value: float) -> None:
+        self.values.append(float(value))
+
+    def percentile(self, q: float) -> float:
+        return float(np.percentile(np.fromiter(self.values, float), q)) if self.values else math.nan
+
+
+def key_values(pairs: Iterable[tuple[str, object]]):
+    """diagnostic_msgs/KeyValue list; floats with 4 significant digits, as diagnostic_updater shows them."""
+    from diagnostic_msgs.msg import KeyValue
+
+    def text(v: object) -> str:
+        if isinstance(v, float):
+            return 'nan' if math.isnan(v) else f'{v:.4g}'
+        return str(v)
+    return [KeyValue(key=k, value=text(v)) for k, v in pairs]
+
+
+def diagnostic_array(node, task: str, hardware_id: str, level: int, message: str, values):
+    """One DiagnosticArray with one status named '<node>: <task>' (diagnostic_updater's convention)."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    status = DiagnosticStatus(level=bytes([level]), name=f'{node.get_name()}: {task}', message=message,
+                              hardware_id=hardware_id, values=key_values(values))
+    array = DiagnosticArray(status=[status])
+    array.header.stamp = node.get_clock().now().to_msg()
+    return array
+
+
+OK, WARN, ERROR = 0, 1, 2
+
+
+def run(node_factory: Callable[[], object], args: list[str] | None = None) -> int:
+    """Spin one node until Ctrl-C / SIGTERM / shutdown, then clean up; the `main()` of both nodes.
+
+    Exit code 0 on a normal stop, 1 when the node cannot start (the reason is logged in one line).
+    """
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init(args=sys.argv if args is None else args)
+    node = None
+    code = 0
+    try:
+        node = node_factory()
+        rclpy.spin(node)
+    except StartupError as e:
+        rclpy.logging.get_logger(PACKAGE).fatal(str(e))
+        code = 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            close = getattr(node, 'close', None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+class Worker:
+    """A daemon thread running `step(stop_event)` in a loop until `stop()`; exceptions are logged, not fatal."""
+
+    def __init__(self, name: str, step: Callable[[threading.Event], None], logger):
+        self._stop = threading.Event()
+        self._step, self._logger = step, logger
+        self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
+
+    def start(self) -> 'Worker':
+        self._thread.start()
+        return self
+
+    def _loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self._step(self._stop)
+            except Exception as e:  # noqa: BLE001 - a node keeps running; the error is logged
+                self._logger.error(f'internal error: {type(e).__name__}: {e}', throttle_duration_sec=5.0)
+
+    def stop(self, wake: Callable[[], None] | None = None, timeout: float = 2.0) -> None:
+        self._stop.set()
+        if wake is not None:
+            wake()
+        self._thread.join(timeout)

@@ -1,0 +1,250 @@
+"""`place-recognition replay BAG`: play a bag's camera frames into the running nodes and rate what they decide.
+
+The frames are published byte for byte as recorded (the serialized messages from the bag, as
+`ros2 bag play` does) at the bag's own timing times `rate` (`rate=0`: the next frame as soon as the
+previous one is decided). The place node's decisions (and hypotheses) are recorded and matched to
+the frames by header stamp; `evaluation.live` then rates them, checks every live decision against
+the offline cascade on the same frame (same model, method and tau), and reports latency and drops.
+"""
+from __future__ import annotations
+
+import math
+import os
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..bags import (COMPRESSED_TYPE, IMAGE_TYPE, IMAGE_TYPES, STRING_TYPE, assign_labels, pick_topic,
+                    read_labels_csv, stamp_ns, typestore)
+from ..datasets import DatasetError
+from ..images import FrameError, decode_compressed, decode_image
+
+
+class ReplayError(Exception):
+    """The replay cannot run (no bag, no node listening, another model): one line for the CLI."""
+
+
+@dataclass
+class BagFrames:
+    """The image messages of one topic of a bag, in bag order, with labels where the bag has them."""
+
+    topic: str
+    msgtype: str
+    raw: list[bytes]                  # serialized messages exactly as recorded
+    receive_ns: list[int]
+    stamps_ns: list[int]              # header stamps (the receive time when a stamp is 0)
+    frame_ids: list[str]
+    labels: list[str | None]
+
+    def __len__(self) -> int:
+        return len(self.raw)
+
+    def decode(self, i: int) -> np.ndarray:
+        """Frame i decoded exactly as the place node decodes it (FrameError for a bad frame)."""
+        store = typestore()
+        msg = store.deserialize_cdr(self.raw[i], self.msgtype)
+        return decode_compressed(msg, strict=True) if self.msgtype == COMPRESSED_TYPE else decode_image(msg, strict=True)
+
+
+def read_bag_frames(path: str, image_topic: str | None = None, label_topic: str | None = None,
+                    labels_csv: str | None = None) -> BagFrames:
+    """One pass over a bag: raw image messages, their stamps and labels (a String topic or a CSV)."""
+    from rosbags.rosbag2 import Reader
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise DatasetError(f'{path}: no such bag')
+    if labels_csv is not None and label_topic is not None:
+        raise DatasetError(f'{path}: give either a label topic or a labels CSV, not both')
+    intervals = read_labels_csv(labels_csv) if labels_csv is not None else None
+    store = typestore()
+    raw, receive, stamps, frame_ids, label_times, label_texts = [], [], [], [], [], []
+    try:
+        with Reader(path) as reader:
+            topics = {name: info.msgtype or '?' for name, info in reader.topics.items()}
+            image_topic = pick_topic(path, topics, image_topic, IMAGE_TYPES, 'image', '--image-topic')
+            if intervals is None:
+                strings = [t for t, ty in topics.items() if ty == STRING_TYPE]
+                label_topic = (pick_topic(path, topics, label_topic, (STRING_TYPE,), 'label (String)',
+                                          '--label-topic or --labels') if (label_topic or strings) else None)
+            msgtype = topics[image_topic]
+            wanted = [c for c in reader.connections if c.topic in (image_topic, label_topic)]
+            for connection, receive_ns, data in reader.messages(connections=wanted):
+                if connection.topic == label_topic:
+                    label_times.append(int(receive_ns))
+                    label_texts.append(str(store.deserialize_cdr(data, connection.msgtype).data))
+                    continue
+                data = bytes(data)
+                try:
+                    msg = store.deserialize_cdr(data, msgtype)
+                    stamp, frame_id = stamp_ns(msg, receive_ns), str(msg.header.frame_id)
+                except Exception:  # noqa: BLE001 - a frame the node will count as bad; replay it anyway
+                    stamp, frame_id = int(receive_ns), ''
+                raw.append(data)
+                receive.append(int(receive_ns))
+                stamps.append(stamp)
+                frame_ids.append(frame_id)
+    except DatasetError:
+        raise
+    except Exception as err:  # noqa: BLE001 - rosbags / sqlite / mcap errors: a broken bag
+        raise DatasetError(f'{path}: not a readable rosbag2 bag ({type(err).__name__}: {err})') from None
+    if not raw:
+        raise DatasetError(f'{path}: no messages on {image_topic}')
+    if intervals is None and label_topic is None:
+        labels: list[str | None] = [None] * len(raw)
+    else:
+        labels = assign_labels(intervals, stamps, receive, label_times, label_texts)
+    return BagFrames(image_topic, msgtype, raw, receive, stamps, frame_ids, labels)
+
+
+@dataclass
+class Received:
+    """A place node message as the replay received it."""
+
+    doc: object                       # messages.PlaceDecision
+    at: float                         # time.monotonic() of arrival
+
+
+@dataclass
+class Recording:
+    published_at: dict = field(default_factory=dict)     # stamp_ns -> time.monotonic() of publication
+    decisions: dict = field(default_factory=dict)        # stamp_ns -> Received (the first one)
+    hypotheses: dict = field(default_factory=dict)
+    duplicates: int = 0
+    foreign: int = 0                                      # decisions for stamps the replay did not send
+    places: object = None                                 # messages.PlaceSet
+    diagnostics: dict = field(default_factory=dict)       # status name -> {key: value}
+
+
+def replay(frames: BagFrames, *, rate: float = 1.0, image_topic: str = 'image',
+           decision_topic: str = 'place_node/decision', hypothesis_topic: str | None = None,
+           places_topic: str | None = None, wait_for_nodes: float = 15.0, settle: float = 3.0,
+           frame_timeout: float = 5.0, progress: bool = False) -> Recording:
+    """Publish `frames` to `image_topic` and record the place node's answers (rclpy must be importable)."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import CompressedImage, Image
+    from std_msgs.msg import String
+    from tqdm import tqdm
+
+    from ..messages import MessageError, PlaceDecision, PlaceSet
+
+    if not (rate >= 0 and math.isfinite(rate)):
+        raise ReplayError(f'--rate must be a finite number >= 0, got {rate}')
+    base = decision_topic.rsplit('/', 1)[0] if '/' in decision_topic else ''
+    hypothesis_topic = hypothesis_topic or (f'{base}/hypothesis' if base else 'hypothesis')
+    places_topic = places_topic or (f'{base}/places' if base else 'places')
+    sent_stamps = set(frames.stamps_ns)
+    if len(sent_stamps) != len(frames):
+        raise ReplayError(f'{frames.topic}: {len(frames) - len(sent_stamps)} frames share a header stamp with '
+                          'another frame; decisions could not be matched to frames')
+    rec = Recording()
+    lock = threading.Lock()
+    decided = threading.Condition(lock)
+
+    own_context = not rclpy.ok()
+    if own_context:
+        rclpy.init(args=['replay'])
+    node = Node(f'place_recognition_replay_{os.getpid()}')
+    try:
+        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+        def on_result(target: dict):
+            def callback(msg):
+                now = time.monotonic()
+                try:
+                    doc = PlaceDecision.from_msg(msg)
+                except MessageError:
+                    return
+                key = doc.stamp.nanoseconds
+                with decided:
+                    if key not in sent_stamps:
+                        rec.foreign += 1
+                    elif key in target:
+                        rec.duplicates += 1
+                    else:
+                        target[key] = Received(doc, now)
+                    decided.notify_all()
+            return callback
+
+        def on_places(msg):
+            try:
+                rec.places = PlaceSet.from_msg(msg)
+            except MessageError:
+                pass
+
+        def on_diagnostics(msg):
+            for status in msg.status:
+                rec.diagnostics[status.name] = {kv.key: kv.value for kv in status.values}
+
+        node.create_subscription(String, decision_topic, on_result(rec.decisions), reliable)
+        node.create_subscription(String, hypothesis_topic, on_result(rec.hypotheses), reliable)
+        node.create_subscription(String, places_topic, on_places, latched)
+        node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
+        msg_class = CompressedImage if frames.msgtype == COMPRESSED_TYPE else Image
+        publisher = node.create_publisher(msg_class, image_topic, QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        executor = rclpy.executors.SingleThreadedExecutor()
+        executor.add_node(node)
+        spinner = threading.Thread(target=executor.spin, daemon=True)
+        spinner.start()
+
+        deadline = time.monotonic() + wait_for_nodes
+        while time.monotonic() < deadline and (publisher.get_subscription_count() == 0 or rec.places is None):
+            time.sleep(0.05)
+        if publisher.get_subscription_count() == 0:
+            raise ReplayError(f'no node subscribes to {publisher.topic_name} (is place_node running, '
+                              f'in this ROS_DOMAIN_ID?)')
+        if rec.places is None:
+            raise ReplayError(f'nothing on {node.resolve_topic_name(places_topic)} within {wait_for_nodes:g} s '
+                              '(is place_node running?)')
+        time.sleep(0.3)              # let the reliable reader of the node match our writer
+        t_start = time.monotonic()
+        t0_bag = frames.receive_ns[0]
+        bar = tqdm(total=len(frames), desc='replaying', unit='frame', disable=not progress, file=sys.stderr)
+        for i, data in enumerate(frames.raw):
+            if rate > 0:
+                due = t_start + (frames.receive_ns[i] - t0_bag) / 1e9 / rate
+                pause = due - time.monotonic()
+                if pause > 0:
+                    time.sleep(pause)
+            key = frames.stamps_ns[i]
+            with decided:
+                rec.published_at[key] = time.monotonic()
+            publisher.publish(data)
+            if rate == 0:
+                with decided:
+                    decided.wait_for(lambda: key in rec.decisions, timeout=frame_timeout)
+            bar.update(1)
+        bar.close()
+        with decided:
+            decided.wait_for(lambda: len(rec.decisions) >= len(frames), timeout=settle + frame_timeout)
+        time.sleep(min(settle, 1.2))     # one more diagnostics period with the final counters
+        executor.shutdown()
+    finally:
+        node.destroy_node()
+        if own_context:
+            rclpy.try_shutdown()
+    return rec
+
+
+def offline_decisions(model, frames: BagFrames, method: str, taus: dict[int, float]) -> dict:
+    """stamp_ns -> the in-process cascade's Classification at the tau the live node used (or FrameError text)."""
+    from ..integration import Cascade
+    runner = Cascade(model, method=method)
+    out = {}
+    for i, key in enumerate(frames.stamps_ns):
+        if key not in taus:
+            continue
+        try:
+            image = frames.decode(i)
+        except FrameError as e:
+            out[key] = str(e)
+            continue
+        runner.tau = taus[key]
+        out[key] = runner.run(image)
+    return out

@@ -1,0 +1,159 @@
+"""`sift_node`: the costly cue on request. Harris-Laplace + SIFT and the SIFT SVM, only for frames it is sent.
+
+Listens on `sift_request` (JSON requests from one or more place nodes, see `protocol.py`), decodes
+the frame exactly as the place node does, checks that the request names the model it holds, and
+answers on `sift_reply` with the SIFT cue's discriminant values (or an error: another model, a bad
+frame, overloaded). Idle when nothing is asked; one worker thread, a bounded queue (the oldest
+request is refused with `overloaded` when it overflows).
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+
+from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+
+from ..images import FrameError, decode_compressed, decode_image
+from .common import OK, WARN, Rolling, StartupError, Worker, diagnostic_array, load_model, run
+from .protocol import COMPRESSED, ProtocolError, SiftReply, SiftRequest
+
+CUE = 'sift'
+RELIABLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+
+
+class SiftNode(Node):
+    """Evaluates the SIFT cue for the frames place nodes ask about."""
+
+    def __init__(self, **kwargs):
+        super().__init__('sift_node', **kwargs)
+        self.declare_parameter('model', '', ParameterDescriptor(
+            description='model folder; empty: the bundled share/place_recognition/models/default. Must be the '
+                        'model the place nodes hold (requests name its content hash)', read_only=True))
+        self.declare_parameter('queue_size', 4, ParameterDescriptor(
+            description='requests waiting; when full the oldest is answered "overloaded"', read_only=True,
+            integer_range=[IntegerRange(from_value=1, to_value=1000, step=1)]))
+        self.model = load_model(self.get_parameter('model').value)
+        if CUE not in self.model.cue_names:
+            raise StartupError(f'model {self.model.identity} has no {CUE} cue (cues: {", ".join(self.model.cue_names)})')
+        self._cue = self.model.cue(CUE)
+        self._queue_size = int(self.get_parameter('queue_size').value)
+        self._lock = threading.Condition()
+        self._queue: deque[SiftRequest] = deque()
+        self.counts = {'requests': 0, 'replies': 0, 'dropped': 0, 'model mismatches': 0, 'bad frames': 0,
+                       'bad requests': 0}
+        self._last = dict(self.counts)
+        self._extract_ms, self._total_ms = Rolling(), Rolling()
+        self._reply_pub = self.create_publisher(String, 'sift_reply', RELIABLE_QOS)
+        self._request_sub = self.create_subscription(String, 'sift_request', self._on_request, RELIABLE_QOS)
+        self._diag_pub = self.create_publisher(_diagnostic_array_type(), '/diagnostics', 10)
+        self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
+        self._worker = Worker('sift_node.sift', self._work, self.get_logger()).start()
+        self.get_logger().info(f'model {self.model.identity}: answering SIFT requests on {self._request_sub.topic_name}')
+
+    def _on_request(self, msg) -> None:
+        try:
+            request = SiftRequest.from_json(msg.data)
+        except ProtocolError as e:
+            with self._lock:
+                self.counts['bad requests'] += 1
+            self.get_logger().warn(f'unreadable SIFT request: {e}', throttle_duration_sec=5.0)
+            return
+        refused = None
+        with self._lock:
+            self.counts['requests'] += 1
+            self._queue.append(request)
+            if len(self._queue) > self._queue_size:
+                refused = self._queue.popleft()
+                self.counts['dropped'] += 1
+            self._lock.notify()
+        if refused is not None:
+            self._reply(refused, error='overloaded: request dropped by the SIFT node')
+
+    def _work(self, stop: threading.Event) -> None:
+        with self._lock:
+            while not self._queue and not stop.is_set():
+                self._lock.wait()
+            request = self._queue.popleft() if self._queue else None
+        if request is not None:
+            self._answer(request)
+
+    def _answer(self, request: SiftRequest) -> None:
+        t0 = time.perf_counter()
+        if request.model != self.model.identity:
+            with self._lock:
+                self.counts['model mismatches'] += 1
+            self.get_logger().warn(f'{request.client} asks with model {request.model}; this node holds '
+                                   f'{self.model.identity}', throttle_duration_sec=5.0)
+            self._reply(request, error=f'model mismatch: the SIFT node holds {self.model.identity}, '
+                                       f'the request names {request.model}')
+            return
+        try:
+            image_msg = request.image_message()
+            if request.image_type == COMPRESSED:
+                image = decode_compressed(image_msg, strict=True)
+            else:
+                image = decode_image(image_msg, strict=True)
+            t1 = time.perf_counter()
+            feature = self._cue.cue.extract(image)
+            t2 = time.perf_counter()
+            output = self._cue.evaluate(feature, extract_ms=1000 * (t2 - t1))
+        except (FrameError, ValueError) as e:
+            with self._lock:
+                self.counts['bad frames'] += 1
+            self._reply(request, error=f'bad frame: {e}')
+            return
+        total = 1000 * (time.perf_counter() - t0)
+        self._extract_ms.add(output.extract_ms)
+        self._total_ms.add(total)
+        self._reply(request, output=output.to_dict(),
+                    timing_ms={'decode': 1000 * (t1 - t0), 'extract': output.extract_ms,
+                               'classify': output.classify_ms, 'total': total})
+
+    def _reply(self, request: SiftRequest, output: dict | None = None, error: str | None = None,
+               timing_ms: dict | None = None) -> None:
+        reply = SiftReply(request.request_id, request.client, self.model.identity, output, error,
+                          self.get_fully_qualified_name(), timing_ms or {})
+        self._reply_pub.publish(String(data=reply.to_json()))
+        with self._lock:
+            self.counts['replies'] += 1
+
+    def _publish_diagnostics(self) -> None:
+        with self._lock:
+            counts, last = dict(self.counts), self._last
+            self._last = dict(counts)
+            queued = len(self._queue)
+        problems = [f'{counts[k] - last[k]} {k}' for k in ('dropped', 'model mismatches', 'bad frames', 'bad requests')
+                    if counts[k] != last[k]]
+        values = [*counts.items(), ('queued requests', queued),
+                  ('SIFT extraction p50 ms', self._extract_ms.percentile(50)),
+                  ('SIFT extraction p95 ms', self._extract_ms.percentile(95)),
+                  ('request p95 ms', self._total_ms.percentile(95)), ('model', self.model.identity)]
+        message = '; '.join(problems) if problems else ('idle' if counts['requests'] == last['requests'] else 'ok')
+        self._diag_pub.publish(diagnostic_array(self, 'SIFT cue', self.model.identity, WARN if problems else OK,
+                                                message, values))
+
+    def close(self) -> None:
+        def wake():
+            with self._lock:
+                self._lock.notify_all()
+        self._worker.stop(wake)
+
+
+def _diagnostic_array_type():
+    from diagnostic_msgs.msg import DiagnosticArray
+    return DiagnosticArray
+
+
+def main(args: list[str] | None = None) -> int:
+    """`ros2 run place_recognition sift_node [--ros-args ...]`."""
+    return run(SiftNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
