@@ -65,3 +65,14 @@ def synth_model(synth_dataset):
     """A PlaceModel (crfh then sift) trained once on the synthetic data set."""
     from place_recognition.training import TrainingOptions, train_model
     return train_model(synth_dataset, TrainingOptions(cues=('crfh', 'sift'), every=1, folds=3))
+
+
+# --------------------------------------------------------------------------- ROS 2 isolation
+# Tests that start nodes keep DDS on this machine and use a random domain per test run, so parallel
+# runs (and other ROS graphs here) never hear each other. Set before any rclpy context exists.
+import os as _os  # noqa: E402
+import random as _random  # noqa: E402
+
+_os.environ['ROS_DOMAIN_ID'] = str(_random.SystemRandom().randint(1, 100))
+_os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+_os.environ.pop('ROS_LOCALHOST_ONLY', None)

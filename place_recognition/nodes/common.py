@@ -72,9 +72,13 @@ def key_values(pairs: Iterable[tuple[str, object]]):
 
 
 def diagnostic_array(node, task: str, hardware_id: str, level: int, message: str, values):
-    """One DiagnosticArray with one status named '<node>: <task>' (diagnostic_updater's convention)."""
+    """One DiagnosticArray with one status named '<node>: <task>' (diagnostic_updater's convention).
+
+    The node is named with its namespace (e.g. 'robot1/place_node') so several robots' nodes stay apart.
+    """
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-    status = DiagnosticStatus(level=bytes([level]), name=f'{node.get_name()}: {task}', message=message,
+    name = node.get_fully_qualified_name().lstrip('/')
+    status = DiagnosticStatus(level=bytes([level]), name=f'{name}: {task}', message=message,
                               hardware_id=hardware_id, values=key_values(values))
     array = DiagnosticArray(status=[status])
     array.header.stamp = node.get_clock().now().to_msg()

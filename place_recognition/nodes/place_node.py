@@ -32,6 +32,7 @@ from .common import ERROR, OK, WARN, Rolling, StartupError, Worker, diagnostic_a
 from .protocol import ProtocolError, SiftReply, SiftRequest
 
 REMOTE_CUE = 'sift'
+WARN_WINDOW = 5      # diagnostics ticks (s): a problem seen within this window keeps the status at WARN
 
 SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.BEST_EFFORT,
                         durability=DurabilityPolicy.VOLATILE)
@@ -132,7 +133,7 @@ class PlaceNode(Node):
         self._seq = itertools.count()
         self._request_ids = itertools.count(1)
         self.counters = Counters()
-        self._last_counters = Counters()
+        self._history: deque[Counters] = deque(maxlen=WARN_WINDOW)   # counters at the last diagnostics ticks
         self._latency_hypothesis, self._latency_decision = Rolling(), Rolling()
         self._latency_sift_decision = Rolling()
         self._hardware_id = 'camera'
@@ -357,16 +358,17 @@ class PlaceNode(Node):
     # ------------------------------------------------------------------ diagnostics (executor thread, 1 Hz)
     def _publish_diagnostics(self) -> None:
         with self._lock:
-            c, last = self.counters, self._last_counters
+            c = self.counters
+            snapshot = Counters(**{k: (dict(v) if isinstance(v, dict) else v) for k, v in vars(c).items()})
+            last = self._history[0] if self._history else Counters()
+            self._history.append(snapshot)
             dropped = c.frames_dropped - last.frames_dropped
             bad = c.frames_bad - last.frames_bad
             silent = (c.sift_timeouts - last.sift_timeouts) + (c.sift_unavailable - last.sift_unavailable)
             errors = c.sift_errors - last.sift_errors
             queued, pending = len(self._queue), len(self._pending)
-            self._last_counters = Counters(**{k: (dict(v) if isinstance(v, dict) else v) for k, v in vars(c).items()})
-            snapshot = Counters(**{k: (dict(v) if isinstance(v, dict) else v) for k, v in vars(c).items()})
             tau, timeout = self.cascade.tau, self.sift_timeout
-        problems = []
+        problems = []                     # within the last WARN_WINDOW seconds
         if dropped:
             problems.append(f'{dropped} frames dropped')
         if silent:

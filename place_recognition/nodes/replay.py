@@ -124,6 +124,7 @@ def replay(frames: BagFrames, *, rate: float = 1.0, image_topic: str = 'image',
            frame_timeout: float = 5.0, progress: bool = False) -> Recording:
     """Publish `frames` to `image_topic` and record the place node's answers (rclpy must be importable)."""
     import rclpy
+    import rclpy.executors
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy

@@ -47,7 +47,7 @@ class SiftNode(Node):
         self._queue: deque[SiftRequest] = deque()
         self.counts = {'requests': 0, 'replies': 0, 'dropped': 0, 'model mismatches': 0, 'bad frames': 0,
                        'bad requests': 0}
-        self._last = dict(self.counts)
+        self._history: deque[dict] = deque(maxlen=5)     # counts at the last diagnostics ticks (WARN window)
         self._extract_ms, self._total_ms = Rolling(), Rolling()
         self._reply_pub = self.create_publisher(String, 'sift_reply', RELIABLE_QOS)
         self._request_sub = self.create_subscription(String, 'sift_request', self._on_request, RELIABLE_QOS)
@@ -125,8 +125,9 @@ class SiftNode(Node):
 
     def _publish_diagnostics(self) -> None:
         with self._lock:
-            counts, last = dict(self.counts), self._last
-            self._last = dict(counts)
+            counts = dict(self.counts)
+            last = self._history[0] if self._history else {k: 0 for k in counts}
+            self._history.append(counts)
             queued = len(self._queue)
         problems = [f'{counts[k] - last[k]} {k}' for k in ('dropped', 'model mismatches', 'bad frames', 'bad requests')
                     if counts[k] != last[k]]

@@ -1,0 +1,16 @@
+# Parameters of both nodes (ros2 launch place_recognition place_recognition.launch.py, or
+# ros2 run place_recognition place_node --ros-args --params-file this.yaml). See README "Parameters".
+place_node:
+  ros__parameters:
+    model: ""               # model folder; "" = the bundled share/place_recognition/models/default
+    method: ""              # oao, oaa, moaa, moaa-oof; "" = the model's default
+    compressed: false       # true: sensor_msgs/CompressedImage on image/compressed
+    # tau: 0.5              # confidence threshold (default: the model's tau for the method); run-time settable
+    sift_timeout: 0.5       # s to wait for sift_node before deciding by CRFH alone; run-time settable
+    queue_size: 2           # frames waiting for CRFH; the oldest is dropped beyond it
+    max_pending_sift: 8     # SIFT requests in flight
+    debug_image: false      # publish ~/debug_image
+sift_node:
+  ros__parameters:
+    model: ""               # must be the same model as place_node's (requests name its content hash)
+    queue_size: 4           # requests waiting; the oldest is answered "overloaded" beyond it

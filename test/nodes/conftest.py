@@ -1,0 +1,246 @@
+"""Running the nodes for tests: separate processes (as `ros2 run` starts them) and a probe node in the test process.
+
+DDS stays on loopback with a random domain id per test run (set in test/conftest.py).
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip('rclpy', reason='ROS 2 Python (rclpy) is not installed')
+
+READY = {'place_node': 'listening on', 'sift_node': 'answering SIFT requests'}
+
+
+class NodeProcess:
+    """One node in its own process; its log lines are collected; `stop()` sends SIGINT and returns the exit code."""
+
+    def __init__(self, node: str, params: dict | None = None, namespace: str | None = None, executable=None):
+        cmd = list(executable) if executable else [sys.executable, '-m', f'place_recognition.nodes.{node}']
+        cmd += ['--ros-args']
+        for k, v in (params or {}).items():
+            cmd += ['-p', f'{k}:={v}']
+        if namespace:
+            cmd += ['-r', f'__ns:={namespace}']
+        self.node, self.namespace = node, namespace
+        env = dict(os.environ, PYTHONUNBUFFERED='1', RCUTILS_LOGGING_BUFFERED_STREAM='0')
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip('\n'))
+
+    @property
+    def output(self) -> str:
+        return '\n'.join(self.lines)
+
+    def wait_ready(self, timeout: float = 60.0) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if READY[self.node] in self.output:
+                return
+            if self.proc.poll() is not None:
+                self._reader.join(2)
+                raise AssertionError(f'{self.node} exited with {self.proc.returncode}:\n{self.output}')
+            time.sleep(0.05)
+        raise AssertionError(f'{self.node} not ready after {timeout} s:\n{self.output}')
+
+    def stop(self, sig=signal.SIGINT, timeout: float = 15.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._reader.join(2)
+        return self.proc.returncode
+
+
+class Probe:
+    """The test's own rclpy node: publishes frames, records topics, sets parameters; spun in a thread."""
+
+    def __init__(self):
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        if not rclpy.ok():
+            rclpy.init()
+        self.node = Node(f'test_probe_{os.getpid()}')
+        self.lock = threading.Lock()
+        self.diagnostics: dict[str, object] = {}
+        self._subs = []
+        from diagnostic_msgs.msg import DiagnosticArray
+        self._subs.append(self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50))
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self._thread.start()
+
+    def _on_diag(self, msg) -> None:
+        with self.lock:
+            for status in msg.status:
+                self.diagnostics[status.name] = (time.monotonic(), status)
+
+    def diagnostic(self, name: str, timeout: float = 5.0, newer_than: float = 0.0):
+        """The latest status called `name` that arrived after `newer_than` (time.monotonic())."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self.lock:
+                arrived, status = self.diagnostics.get(name, (None, None))
+            if status is not None and arrived > newer_than:
+                return status
+            time.sleep(0.05)
+        raise AssertionError(f'no diagnostics {name!r}; have {sorted(self.diagnostics)}')
+
+    def record(self, msg_type, topic: str, qos=None):
+        """A list that fills with (time.monotonic(), message) of `topic`."""
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        got: list = []
+        qos = qos or QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
+        self._subs.append(self.node.create_subscription(msg_type, topic, lambda m: got.append((time.monotonic(), m)),
+                                                        qos))
+        return got
+
+    def publisher(self, msg_type, topic: str):
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        pub = self.node.create_publisher(msg_type, topic, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        deadline = time.monotonic() + 20
+        while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.3)
+        return pub
+
+    def set_parameter(self, node: str, name: str, value):
+        """SetParameters on `node` (fully qualified); returns the SetParametersResult."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+        client = self.node.create_client(SetParameters, f'{node}/set_parameters')
+        assert client.wait_for_service(timeout_sec=20), f'{node}/set_parameters not available'
+        future = client.call_async(SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()]))
+        deadline = time.monotonic() + 20
+        while not future.done() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        self.node.destroy_client(client)
+        return future.result().results[0]
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+def diag_values(status) -> dict:
+    return {kv.key: kv.value for kv in status.values}
+
+
+def image_msg(image: np.ndarray, stamp_sec: int, frame_id: str = 'camera'):
+    from sensor_msgs.msg import Image
+    h, w = image.shape[:2]
+    msg = Image(height=h, width=w, encoding='bgr8', is_bigendian=0, step=w * 3, data=image.tobytes())
+    msg.header.stamp.sec = int(stamp_sec)
+    msg.header.frame_id = frame_id
+    return msg
+
+
+@pytest.fixture(scope='session')
+def probe():
+    p = Probe()
+    yield p
+    p.close()
+
+
+@pytest.fixture(scope='session')
+def live_dir(tmp_path_factory):
+    return tmp_path_factory.mktemp('live')
+
+
+@pytest.fixture(scope='session')
+def live_model(synth_model, live_dir):
+    """The synthetic model saved for the nodes, and a copy that differs (another identity)."""
+    from place_recognition.model import PlaceModel
+    path = live_dir / 'model'
+    synth_model.save(path, overwrite=True)
+    other = live_dir / 'other_model'
+    synth_model.save(other, overwrite=True)
+    manifest = json.loads((other / 'model.json').read_text())
+    manifest['training']['note'] = 'another model'
+    (other / 'model.json').write_text(json.dumps(manifest))
+    model = PlaceModel.load(path)
+    assert PlaceModel.load(other).identity != model.identity
+    return model, path, other
+
+
+@pytest.fixture(scope='session')
+def live_frames(synth_test_frames):
+    """The synthetic test frames (4 per place) as a Dataset, in a fixed interleaved order."""
+    from place_recognition.datasets import Dataset
+    from place_recognition.training import TrainingOptions  # noqa: F401  (conftest's synth places)
+    labels = ['alpha', 'beta', 'gamma']
+    return Dataset(names=[f'f{i:02d}' for i in range(len(synth_test_frames))],
+                   labels=[labels[p] for p, _ in synth_test_frames], root='synthetic',
+                   _frames=[img for _, img in synth_test_frames])
+
+
+@pytest.fixture(scope='session')
+def live_bags(live_frames, live_dir):
+    from place_recognition.bags import export_bag
+    raw, comp = live_dir / 'raw_bag', live_dir / 'compressed_bag'
+    export_bag(live_frames, str(raw), fps=5.0, t0=100.0)
+    export_bag(live_frames, str(comp), fps=5.0, t0=100.0, compressed=True)
+    return raw, comp
+
+
+@pytest.fixture(scope='session')
+def tau_split(live_model, live_frames):
+    """A tau between two CRFH confidences of the test frames: some frames need SIFT, some do not."""
+    from place_recognition.integration import Cascade
+    model = live_model[0]
+    runner = Cascade(model, 'moaa', np.inf)
+    conf = np.unique([runner.run(img, stop_after=1).confidence for img in live_frames.iter_images()])
+    mid = len(conf) // 2
+    return float((conf[mid - 1] + conf[mid]) / 2)
+
+
+@pytest.fixture(scope='session')
+def graph(live_model, tau_split):
+    """Every node the live tests use, started together (in parallel) and stopped at the end.
+
+    /          place_node + sift_node, the healthy pair
+    /mismatch  place_node + sift_node holding another model
+    /alone     place_node with no SIFT node (queue 1: bursts drop frames; debug image on)
+    /killed    place_node + sift_node (the SIFT node is killed during a test)
+    /bad       place_node for bad raw frames
+    /comp      place_node (compressed) + sift_node
+    """
+    model, path, other = live_model
+    common = {'model': str(path), 'method': 'moaa', 'tau': f'{tau_split:.12f}'}
+    nodes = {
+        'place': NodeProcess('place_node', {**common, 'sift_timeout': 3.0}),
+        'sift': NodeProcess('sift_node', {'model': str(path)}),
+        'mismatch_place': NodeProcess('place_node', common, '/mismatch'),
+        'mismatch_sift': NodeProcess('sift_node', {'model': str(other)}, '/mismatch'),
+        'alone': NodeProcess('place_node', {**common, 'queue_size': 1, 'debug_image': 'true'}, '/alone'),
+        'killed_place': NodeProcess('place_node', {**common, 'sift_timeout': 0.4}, '/killed'),
+        'killed_sift': NodeProcess('sift_node', {'model': str(path)}, '/killed'),
+        'bad': NodeProcess('place_node', common, '/bad'),
+        'comp_place': NodeProcess('place_node', {**common, 'compressed': 'true', 'sift_timeout': 3.0}, '/comp'),
+        'comp_sift': NodeProcess('sift_node', {'model': str(path)}, '/comp'),
+    }
+    try:
+        for n in nodes.values():
+            n.wait_ready()
+        yield nodes
+    finally:
+        for n in nodes.values():
+            n.stop()

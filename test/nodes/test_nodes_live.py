@@ -1,0 +1,271 @@
+"""Both nodes as separate processes on loopback DDS: replays, faults, run-time parameters, bad frames, shutdown."""
+from __future__ import annotations
+
+import math
+import signal
+import threading
+import time
+
+import cv2
+import numpy as np
+import pytest
+from conftest import diag_values, image_msg  # test/nodes/conftest.py helpers
+
+from place_recognition.evaluation.live import asked_sift, evaluate_live, live_tau
+from place_recognition.integration import Cascade
+from place_recognition.messages import PlaceDecision, PlaceSet
+from place_recognition.nodes.replay import offline_decisions, read_bag_frames, replay
+
+pytestmark = pytest.mark.usefixtures('graph')
+
+
+def run_replay(bag, ns='', rate=0.0, publish='image', **kw):
+    frames = read_bag_frames(str(bag))
+    prefix = f'{ns}/' if ns else ''
+    recording = replay(frames, rate=rate, image_topic=f'{prefix}{publish}',
+                       decision_topic=f'{prefix}place_node/decision', **kw)
+    return frames, recording
+
+
+def crfh_confidence(model, frames):
+    runner = Cascade(model, 'moaa', np.inf)
+    return {k: runner.run(frames.decode(i), stop_after=1).confidence for i, k in enumerate(frames.stamps_ns)}
+
+
+def test_replay_every_frame_decided_in_order_sift_exactly_when_unsure_and_equal_to_offline(
+        live_model, live_bags, tau_split):
+    model = live_model[0]
+    frames, rec = run_replay(live_bags[0])
+    assert rec.places is not None and rec.places.model == model.identity and rec.places.places == model.places
+    # a decision for every frame, stamps and frame ids preserved
+    assert set(rec.decisions) == set(frames.stamps_ns) and rec.duplicates == 0 and rec.foreign == 0
+    for i, key in enumerate(frames.stamps_ns):
+        doc = rec.decisions[key].doc
+        assert doc.stamp.nanoseconds == key and doc.frame_id == frames.frame_ids[i] == 'camera'
+        assert doc.kind == 'decision' and doc.model == model.identity
+        assert rec.hypotheses[key].doc.cues == ['crfh']
+    # SIFT asked for exactly the frames whose CRFH confidence is below tau
+    conf = crfh_confidence(model, frames)
+    asked = {k for k, r in rec.decisions.items() if asked_sift(r.doc)}
+    assert asked == {k for k, c in conf.items() if c < tau_split}
+    assert 0 < len(asked) < len(frames)
+    assert all('sift' in rec.decisions[k].doc.cues and not rec.decisions[k].doc.flags for k in asked)
+    offline = offline_decisions(model, frames, 'moaa', {k: live_tau(r.doc) for k, r in rec.decisions.items()})
+    result = evaluate_live(frames, rec, model.places, offline)
+    assert result['live_equals_offline'] is True, result['offline_mismatch_examples']
+    assert result['decisions_in_frame_order'] and result['dropped'] == 0 and result['decided'] == len(frames)
+    assert result['sift_fraction'] == pytest.approx(len(asked) / len(frames))
+
+
+def test_tau_changes_at_run_time_and_invalid_values_are_refused(probe, live_bags, tau_split):
+    from rcl_interfaces.msg import ParameterType  # noqa: F401
+    ok = probe.set_parameter('/place_node', 'tau', 1e9)
+    assert ok.successful
+    frames, rec = run_replay(live_bags[0])
+    assert all(asked_sift(r.doc) for r in rec.decisions.values()) and len(rec.decisions) == len(frames)
+    assert rec.places.tau == pytest.approx(1e9)                      # ~/places follows tau
+    ok = probe.set_parameter('/place_node', 'tau', -1e9)
+    assert ok.successful
+    frames, rec = run_replay(live_bags[0])
+    assert not any(asked_sift(r.doc) for r in rec.decisions.values()) and len(rec.decisions) == len(frames)
+    refused = probe.set_parameter('/place_node', 'tau', math.nan)
+    assert not refused.successful and 'tau must be a number' in refused.reason
+    wrong_type = probe.set_parameter('/place_node', 'tau', 'high')
+    assert not wrong_type.successful
+    short = probe.set_parameter('/place_node', 'sift_timeout', 0.0)
+    assert not short.successful
+    assert probe.set_parameter('/place_node', 'tau', tau_split).successful
+
+
+def test_latched_places_and_current_place_reach_late_subscribers(probe, live_model):
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    places = probe.record(String, '/place_node/places', latched)
+    place = probe.record(String, '/place_node/place', latched)
+    deadline = time.monotonic() + 10
+    while (not places or not place) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    doc = PlaceSet.from_msg(places[-1][1])
+    assert doc.places == live_model[0].places and doc.cues == ['crfh', 'sift'] and doc.method == 'moaa'
+    assert place[-1][1].data in live_model[0].places
+
+
+def test_diagnostics_follow_diagnostic_updater_conventions(probe):
+    status = probe.diagnostic('place_node: place recognition')
+    values = diag_values(status)
+    for key in ('frames in', 'frames dropped', 'frames bad', 'decisions', 'fraction of frames that needed SIFT',
+                'hypothesis latency p95 ms', 'decision latency p95 ms', 'SIFT timeouts', 'SIFT errors'):
+        assert key in values, key
+    assert status.hardware_id == 'camera'
+    assert status.level in (b'\x00', b'\x01')
+    assert int(values['decisions']) >= 12
+    sift = probe.diagnostic('sift_node: SIFT cue')
+    assert int(diag_values(sift)['replies']) >= 1
+
+
+def test_sift_node_with_another_model_is_refused(probe, live_bags):
+    frames, rec = run_replay(live_bags[0], ns='/mismatch')
+    assert len(rec.decisions) == len(frames)
+    asked = [r.doc for r in rec.decisions.values() if asked_sift(r.doc)]
+    assert asked, 'some frames must ask for SIFT'
+    for doc in asked:
+        assert doc.cues == ['crfh'] and not doc.confident
+        assert any(f.startswith('sift: model mismatch') for f in doc.flags), doc.flags
+    status = probe.diagnostic('mismatch/place_node: place recognition', newer_than=time.monotonic())
+    assert int(diag_values(status)['SIFT errors']) == len(asked)
+    assert int(diag_values(probe.diagnostic('mismatch/sift_node: SIFT cue'))['model mismatches']) == len(asked)
+
+
+def test_without_sift_node_decisions_are_flagged_at_once(probe, live_bags):
+    frames, rec = run_replay(live_bags[0], ns='/alone')
+    assert len(rec.decisions) == len(frames)
+    asked = [r.doc for r in rec.decisions.values() if asked_sift(r.doc)]
+    assert asked
+    for doc in asked:
+        assert doc.flags == ['sift: no SIFT node'] and not doc.confident and doc.cues == ['crfh']
+        assert doc.latency_ms < 500                       # no waiting for a node that is not there
+    status = probe.diagnostic('alone/place_node: place recognition', newer_than=time.monotonic())
+    assert status.level == b'\x01' and 'SIFT node does not answer' in status.message
+
+
+def test_debug_image_is_published_when_asked(probe, live_frames):
+    from sensor_msgs.msg import Image
+    got = probe.record(Image, '/alone/place_node/debug_image')
+    pub = probe.publisher(Image, '/alone/image')
+    pub.publish(image_msg(next(live_frames.iter_images()), 5000))
+    deadline = time.monotonic() + 10
+    while not got and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert got, 'no debug image'
+    msg = got[-1][1]
+    assert msg.encoding == 'bgr8' and msg.width == 320 and msg.header.stamp.sec == 5000
+
+
+def test_overload_drops_the_oldest_frames_and_counts_them(probe, live_frames):
+    from sensor_msgs.msg import Image
+    from std_msgs.msg import String
+    time.sleep(0.5)                              # the debug image test's frame is decided and counted
+    before = diag_values(probe.diagnostic('alone/place_node: place recognition', newer_than=time.monotonic()))
+    decisions = probe.record(String, '/alone/place_node/decision')
+    pub = probe.publisher(Image, '/alone/image')
+    image = next(live_frames.iter_images())
+    big = cv2.resize(image, (640, 480))          # slower to classify than to publish
+    for i in range(40):
+        pub.publish(image_msg(big, 6000 + i))
+    time.sleep(3.0)
+    after = diag_values(probe.diagnostic('alone/place_node: place recognition', newer_than=time.monotonic()))
+    frames_in = int(after['frames in']) - int(before['frames in'])
+    dropped = int(after['frames dropped']) - int(before['frames dropped'])
+    decided = [PlaceDecision.from_msg(m) for _, m in decisions if PlaceDecision.from_msg(m).stamp.sec >= 6000]
+    assert dropped > 0
+    assert len(decided) + dropped == frames_in
+    stamps = [d.stamp.sec for d in decided]
+    assert stamps == sorted(stamps)          # best-effort transport may lose frames too: those are not counted
+
+
+def test_sift_node_killed_mid_run_gives_flagged_decisions_within_the_timeout(probe, graph, live_bags):
+    from std_msgs.msg import String
+    frames = read_bag_frames(str(live_bags[0]))
+    holder = {}
+    seen = probe.record(String, '/killed/place_node/decision')
+
+    def go():
+        holder['rec'] = replay(frames, rate=0.5, image_topic='/killed/image',
+                               decision_topic='/killed/place_node/decision')
+    thread = threading.Thread(target=go)
+    thread.start()
+    deadline = time.monotonic() + 30        # kill it once it has answered (bag at 5 fps, rate 0.5: 2.5 fps)
+    while time.monotonic() < deadline and not any('sift' in PlaceDecision.from_msg(m).cues for _, m in seen):
+        time.sleep(0.02)
+    graph['killed_sift'].stop(signal.SIGKILL)
+    killed_at = time.monotonic()
+    thread.join(60)
+    rec = holder['rec']
+    assert len(rec.decisions) == len(frames)
+    late = [r for r in rec.decisions.values() if asked_sift(r.doc) and r.at > killed_at + 0.5]
+    early = [r for r in rec.decisions.values() if asked_sift(r.doc) and 'sift' in r.doc.cues]
+    assert early, 'SIFT answered before it was killed'
+    assert late, 'frames needing SIFT after the kill'
+    for r in late:
+        assert r.doc.cues == ['crfh'] and not r.doc.confident
+        assert r.doc.flags[0] in ('sift: timeout', 'sift: no SIFT node'), r.doc.flags
+        assert r.doc.latency_ms < 400 + 300          # sift_timeout 0.4 s plus scheduling slack
+
+
+def _bad_messages(frame):
+    from sensor_msgs.msg import Image
+    h, w = frame.shape[:2]
+    grey = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+
+    def raw(encoding, data, step, height=h, width=w, sec=0):
+        msg = Image(height=height, width=width, encoding=encoding, is_bigendian=0, step=step, data=data)
+        msg.header.stamp.sec = 7000 + sec
+        return msg
+    return {
+        'unsupported encoding': raw('32FC1', np.zeros((h, w), np.float32).tobytes(), w * 4, sec=1),
+        'unsupported encoding ': raw('bayer_rggb8', grey.tobytes(), w, sec=2),
+        '16-bit image': raw('mono16', grey.astype(np.uint16).tobytes(), w * 2, sec=3),
+        'size mismatch': raw('bgr8', frame.tobytes()[:-7], w * 3, sec=4),
+        'empty image': raw('bgr8', b'', w * 3, sec=5),
+        'unusable image': raw('bgr8', cv2.resize(frame, (20, 20)).tobytes(), 60, height=20, width=20, sec=6),
+        'blank frame': raw('bgr8', np.zeros_like(frame).tobytes(), w * 3, sec=7),
+    }
+
+
+def test_each_kind_of_bad_frame_is_counted_never_decided_and_the_node_goes_on(probe, graph, live_frames):
+    from sensor_msgs.msg import CompressedImage, Image
+    from std_msgs.msg import String
+    frame = next(live_frames.iter_images())
+    decisions = probe.record(String, '/bad/place_node/decision')
+    pub = probe.publisher(Image, '/bad/image')
+    bad = _bad_messages(frame)
+    for msg in bad.values():             # one at a time: a burst would overflow the node's queue (drops)
+        pub.publish(msg)
+        time.sleep(0.15)
+    pub.publish(image_msg(frame, 7100))
+    comp_decisions = probe.record(String, '/comp/place_node/decision')
+    comp = probe.publisher(CompressedImage, '/comp/image/compressed')
+    for i, (fmt, data) in enumerate([('jpeg', b'\xff\xd8 not really a jpeg'), ('jpeg', b''),
+                                     ('16UC1; compressedDepth png', cv2.imencode('.png', frame)[1].tobytes())]):
+        msg = CompressedImage(format=fmt, data=data)
+        msg.header.stamp.sec = 7200 + i
+        comp.publish(msg)
+        time.sleep(0.15)
+    good = CompressedImage(format='bgr8; jpeg compressed bgr8', data=cv2.imencode('.jpg', frame)[1].tobytes())
+    good.header.stamp.sec = 7300
+    comp.publish(good)
+    deadline = time.monotonic() + 15
+    while (not decisions or not comp_decisions) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(1.5)
+    assert [PlaceDecision.from_msg(m).stamp.sec for _, m in decisions] == [7100]       # only the good frame
+    assert [PlaceDecision.from_msg(m).stamp.sec for _, m in comp_decisions] == [7300]
+    values = diag_values(probe.diagnostic('bad/place_node: place recognition', newer_than=time.monotonic()))
+    assert int(values['frames bad']) == len(bad)
+    for kind in {k.strip() for k in bad}:
+        expected = sum(1 for k in bad if k.strip() == kind)
+        assert int(values[f'frames bad: {kind}']) == expected, (kind, values)
+    comp_values = diag_values(probe.diagnostic('comp/place_node: place recognition', newer_than=time.monotonic()))
+    assert int(comp_values['frames bad: undecodable']) == 1
+    assert int(comp_values['frames bad: empty image']) == 1
+    assert int(comp_values['frames bad: unsupported encoding']) == 1
+    assert graph['bad'].proc.poll() is None and graph['comp_place'].proc.poll() is None
+    assert 'Traceback' not in graph['bad'].output and 'not classified' in graph['bad'].output
+
+
+def test_compressed_frames_stay_compressed_to_the_sift_node_and_equal_offline(live_model, live_bags):
+    model = live_model[0]
+    frames, rec = run_replay(live_bags[1], ns='/comp', publish='image/compressed')
+    assert set(rec.decisions) == set(frames.stamps_ns)
+    asked = [r.doc for r in rec.decisions.values() if asked_sift(r.doc)]
+    assert asked and all('sift' in d.cues and not d.flags for d in asked)
+    offline = offline_decisions(model, frames, 'moaa', {k: live_tau(r.doc) for k, r in rec.decisions.items()})
+    assert evaluate_live(frames, rec, model.places, offline)['live_equals_offline'] is True
+
+
+def test_sigint_stops_every_node_cleanly(graph):
+    for name in ('alone', 'mismatch_place', 'mismatch_sift'):
+        node = graph[name]
+        assert node.stop(signal.SIGINT) == 0, node.output
+        assert 'Traceback' not in node.output, node.output
