@@ -173,7 +173,7 @@ def write_live_report(result: dict, frames, recording, folder, overwrite: bool =
     keys = list(frames.stamps_ns)
     t = (np.array(keys, np.float64) - keys[0]) / 1e9
 
-    fig, ax = plt.subplots(figsize=(10, 3.2))
+    fig, ax = plt.subplots(figsize=(10, 3.6))
     true_y = [index.get(label, -1) if label is not None else np.nan for label in frames.labels]
     dec = [recording.decisions.get(k) for k in keys]
     ax.plot(t, true_y, color='black', lw=2, label='true place', drawstyle='steps-post')
@@ -188,7 +188,7 @@ def write_live_report(result: dict, frames, recording, folder, overwrite: bool =
     ax.set_yticks(range(len(places)), places)
     ax.set_xlabel('bag time (s)')
     ax.set_title('live decisions over the replay')
-    ax.legend(loc='upper right', fontsize=7, ncol=4)
+    ax.legend(loc='upper center', bbox_to_anchor=(0.5, -0.2), fontsize=7, ncol=4, frameon=False)
     fig.tight_layout()
     fig.savefig(folder / 'timeline.png', dpi=110)
     plt.close(fig)

@@ -121,8 +121,11 @@ class Recording:
 def replay(frames: BagFrames, *, rate: float = 1.0, image_topic: str = 'image',
            decision_topic: str = 'place_node/decision', hypothesis_topic: str | None = None,
            places_topic: str | None = None, wait_for_nodes: float = 15.0, settle: float = 3.0,
-           frame_timeout: float = 5.0, progress: bool = False) -> Recording:
-    """Publish `frames` to `image_topic` and record the place node's answers (rclpy must be importable)."""
+           frame_timeout: float = 5.0, progress: bool = False, on_decision=None) -> Recording:
+    """Publish `frames` to `image_topic` and record the place node's answers (rclpy must be importable).
+
+    `on_decision(frame_index, decision)` (optional) is called for each decision as it arrives.
+    """
     import rclpy
     import rclpy.executors
     from diagnostic_msgs.msg import DiagnosticArray
@@ -140,6 +143,7 @@ def replay(frames: BagFrames, *, rate: float = 1.0, image_topic: str = 'image',
     hypothesis_topic = hypothesis_topic or (f'{base}/hypothesis' if base else 'hypothesis')
     places_topic = places_topic or (f'{base}/places' if base else 'places')
     sent_stamps = set(frames.stamps_ns)
+    frame_index = {k: i for i, k in enumerate(frames.stamps_ns)}
     if len(sent_stamps) != len(frames):
         raise ReplayError(f'{frames.topic}: {len(frames) - len(sent_stamps)} frames share a header stamp with '
                           'another frame; decisions could not be matched to frames')
@@ -170,6 +174,8 @@ def replay(frames: BagFrames, *, rate: float = 1.0, image_topic: str = 'image',
                         rec.duplicates += 1
                     else:
                         target[key] = Received(doc, now)
+                        if on_decision is not None and target is rec.decisions:
+                            on_decision(frame_index[key], doc)
                     decided.notify_all()
             return callback
 

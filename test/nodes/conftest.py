@@ -24,13 +24,16 @@ READY = {'place_node': 'listening on', 'sift_node': 'answering SIFT requests'}
 class NodeProcess:
     """One node in its own process; its log lines are collected; `stop()` sends SIGINT and returns the exit code."""
 
-    def __init__(self, node: str, params: dict | None = None, namespace: str | None = None, executable=None):
+    def __init__(self, node: str, params: dict | None = None, namespace: str | None = None, executable=None,
+                 remaps: dict | None = None):
         cmd = list(executable) if executable else [sys.executable, '-m', f'place_recognition.nodes.{node}']
         cmd += ['--ros-args']
         for k, v in (params or {}).items():
             cmd += ['-p', f'{k}:={v}']
         if namespace:
             cmd += ['-r', f'__ns:={namespace}']
+        for a, b in (remaps or {}).items():
+            cmd += ['-r', f'{a}:={b}']
         self.node, self.namespace = node, namespace
         env = dict(os.environ, PYTHONUNBUFFERED='1', RCUTILS_LOGGING_BUFFERED_STREAM='0')
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
@@ -222,6 +225,7 @@ def graph(live_model, tau_split):
     /killed    place_node + sift_node (the SIFT node is killed during a test)
     /bad       place_node for bad raw frames
     /comp      place_node (compressed) + sift_node
+    /r1, /r2   two place nodes (robots) sharing the SIFT node of /shared
     """
     model, path, other = live_model
     common = {'model': str(path), 'method': 'moaa', 'tau': f'{tau_split:.12f}'}
@@ -236,6 +240,10 @@ def graph(live_model, tau_split):
         'bad': NodeProcess('place_node', common, '/bad'),
         'comp_place': NodeProcess('place_node', {**common, 'compressed': 'true', 'sift_timeout': 3.0}, '/comp'),
         'comp_sift': NodeProcess('sift_node', {'model': str(path)}, '/comp'),
+        'shared_sift': NodeProcess('sift_node', {'model': str(path)}, '/shared'),
+        **{f'robot{i}': NodeProcess('place_node', {**common, 'sift_timeout': 3.0}, f'/r{i}',
+                                    remaps={'sift_request': '/shared/sift_request', 'sift_reply': '/shared/sift_reply'})
+           for i in (1, 2)},
     }
     try:
         for n in nodes.values():

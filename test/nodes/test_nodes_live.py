@@ -264,6 +264,28 @@ def test_compressed_frames_stay_compressed_to_the_sift_node_and_equal_offline(li
     assert evaluate_live(frames, rec, model.places, offline)['live_equals_offline'] is True
 
 
+def test_two_robots_share_one_sift_node(live_model, live_bags, probe):
+    model = live_model[0]
+    results = {}
+
+    def go(ns):
+        results[ns] = run_replay(live_bags[0], ns=ns, rate=2.0)
+    threads = [threading.Thread(target=go, args=(ns,)) for ns in ('/r1', '/r2')]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(120)
+    for ns, (frames, rec) in results.items():
+        assert set(rec.decisions) == set(frames.stamps_ns), ns
+        offline = offline_decisions(model, frames, 'moaa', {k: live_tau(r.doc) for k, r in rec.decisions.items()})
+        result = evaluate_live(frames, rec, model.places, offline)
+        assert result['live_equals_offline'] is True, (ns, result['offline_mismatch_examples'])
+        assert any('sift' in r.doc.cues for r in rec.decisions.values())
+    sift = diag_values(probe.diagnostic('shared/sift_node: SIFT cue', newer_than=time.monotonic()))
+    asked = sum(sum(asked_sift(r.doc) for r in rec.decisions.values()) for _, rec in results.values())
+    assert int(sift['replies']) == asked
+
+
 def test_sigint_stops_every_node_cleanly(graph):
     for name in ('alone', 'mismatch_place', 'mismatch_sift'):
         node = graph[name]
