@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 SHARED ?= ../shared
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv test demo bench clean
+.PHONY: venv test demo bench bench-nodes clean
 
 venv: $(STAMP)
 
@@ -21,6 +21,9 @@ test: venv
 
 demo: venv
 	$(BIN)/place-recognition demo --shared $(SHARED)
+
+bench-nodes: venv
+	SHARED=$(SHARED) scripts/bench_nodes.sh out/bench_nodes
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info
