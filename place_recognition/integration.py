@@ -97,6 +97,8 @@ class Cascade:
     def __init__(self, model, method: str | None = None, tau: float | None = None):
         self.model = model
         self.method = method or model.default_method
+        if hasattr(model, 'check_usable'):
+            model.check_usable(self.method)     # e.g. moaa-oof on a model trained on too few frames
         self.tau = float(model.tau[self.method] if tau is None else tau)
         if np.isnan(self.tau):
             raise ValueError('tau must be a number, got nan')

@@ -22,6 +22,7 @@ from typing import Sequence
 
 import numpy as np
 
+from . import jsonio
 from .cues.cue import CUE_NAMES, make_cue
 from .multiclass import METHODS, CueSVM, check_method, class_pairs
 
@@ -71,12 +72,25 @@ class PlaceModel:
     cues: list[CueModel]
     weights: dict[str, list[float]]
     tau: dict[str, float]
-    default_method: str = 'moaa-oof'
+    default_method: str = 'moaa'
     training: dict = field(default_factory=dict)
 
     @property
     def cue_names(self) -> list[str]:
         return [c.name for c in self.cues]
+
+    @property
+    def methods_unusable(self) -> dict[str, str]:
+        """Method -> why training found it unsound for this model (`training.methods_unusable`)."""
+        return {str(k): str(v) for k, v in (self.training.get('methods_unusable') or {}).items()}
+
+    def check_usable(self, method: str) -> str:
+        """`method`, or a ModelError saying why training found it unsound for this model."""
+        check_method(method)
+        reason = self.methods_unusable.get(method)
+        if reason:
+            raise ModelError(f'method {method} is not usable with this model: {reason}')
+        return method
 
     def cue(self, name: str) -> CueModel:
         for c in self.cues:
@@ -89,17 +103,21 @@ class PlaceModel:
         """Write the model folder; refuses to replace an existing one unless overwrite=True."""
         folder = Path(folder)
         if folder.exists() and not folder.is_dir():
-            raise ModelError(f'{folder}: exists and is not a folder; choose another --out')
+            raise ModelError(f'{folder}: exists and is not a folder (nothing was written)')
         if folder.exists() and any(folder.iterdir()) and not overwrite:
-            raise ModelError(f'{folder}: already exists; remove it or choose another --out (nothing was written)')
+            raise ModelError(f'{folder}: already exists; remove it or choose another folder (nothing was written)')
+        if any(np.isnan(float(t)) for t in self.tau.values()):
+            raise ModelError(f'{folder}: a tau is not a number (nothing was written)')
         folder.parent.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f'.{folder.name}.', dir=folder.parent))
         try:
+            # mkdtemp creates 0700; a model is shared like any file the user writes (umask applies).
+            os.chmod(tmp, 0o777 & ~_umask())
             manifest = {
                 'format': FORMAT, 'version': VERSION, 'places': list(self.places),
                 'default_method': self.default_method,
                 'weights': {m: [float(a) for a in w] for m, w in self.weights.items()},
-                'tau': {m: float(t) for m, t in self.tau.items()},
+                'tau': {m: float(t) for m, t in self.tau.items()},     # +inf is written as null
                 'cues': [], 'training': self.training,
             }
             for c in self.cues:
@@ -113,7 +131,7 @@ class PlaceModel:
                     'C': float(c.svm.C), 'gamma': float(c.svm.gamma), 'arrays': f'{c.name}.npz',
                     'n_support': int(len(c.svm.support_)),
                 })
-            (tmp / MANIFEST).write_text(json.dumps(manifest, indent=2, sort_keys=False) + '\n')
+            (tmp / MANIFEST).write_text(jsonio.dumps(manifest, indent=2) + '\n')
             if folder.exists():
                 shutil.rmtree(folder)
             os.replace(tmp, folder)
@@ -145,7 +163,7 @@ class PlaceModel:
         try:
             places = [str(p) for p in manifest['places']]
             weights = {str(m): [float(a) for a in w] for m, w in manifest['weights'].items()}
-            tau = {str(m): float(t) for m, t in manifest['tau'].items()}
+            tau = {str(m): float('inf') if t is None else float(t) for m, t in manifest['tau'].items()}
             default_method = check_method(manifest['default_method'])
             cue_entries = list(manifest['cues'])
             training = dict(manifest.get('training', {}))
@@ -166,7 +184,11 @@ class PlaceModel:
                 raise ModelError(f'{path}: tau of method {m!r} is not a number')
             if len(weights[m]) != len(cues) or any(not np.isfinite(a) or a <= 0 for a in weights[m]):
                 raise ModelError(f'{path}: method {m!r} needs {len(cues)} positive weights, got {weights[m]}')
-        return cls(places, cues, weights, tau, default_method, training)
+        model = cls(places, cues, weights, tau, default_method, training)
+        if default_method in model.methods_unusable:
+            raise ModelError(f'{path}: the default method {default_method} is marked not usable '
+                             f'({model.methods_unusable[default_method]})')
+        return model
 
     @staticmethod
     def _load_cue(folder: Path, manifest_path: Path, entry: dict, places: list[str]) -> CueModel:
@@ -222,6 +244,13 @@ class PlaceModel:
         svm.coef_, svm.intercept_, svm.dhat_ = coef, intercept, dhat
         svm.support_labels_ = support_labels
         return CueModel(name, config, svm, bank, dhat_oof)
+
+
+def _umask() -> int:
+    """The process umask (read by setting it and putting it back)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def _shape_problem(coef, intercept, pairs, support, dhat, dhat_oof, n_bank, m, p) -> str | None:

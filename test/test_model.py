@@ -429,3 +429,61 @@ def test_support_descriptors_of_wrong_width(copy):
         desc = data['support_descriptors']
     edit_npz(path, support_descriptors=np.ascontiguousarray(desc[:, :64]))
     assert str(path) in load_error(copy)
+
+
+# --------------------------------------------------------------------------- issue 10
+def _strict(text: str):
+    """json.loads that rejects NaN/Infinity, as JSON.parse does."""
+    def refuse(name):
+        raise ValueError(f'not JSON: {name}')
+    return json.loads(text, parse_constant=refuse)
+
+
+@pytest.mark.parametrize('mask', [0o022, 0o027])
+def test_model_folder_follows_the_umask(synth_model, tmp_path, mask):
+    """mkdtemp makes 0700 folders; a model must be readable as the user's umask allows (item 11)."""
+    old = os.umask(mask)
+    try:
+        folder = synth_model.save(tmp_path / f'model_{mask:o}')
+    finally:
+        os.umask(old)
+    assert folder.stat().st_mode & 0o777 == 0o777 & ~mask
+    for f in folder.iterdir():
+        assert f.stat().st_mode & 0o777 == 0o666 & ~mask
+
+
+def test_manifest_is_strict_json_and_infinite_tau_round_trips(synth_model, tmp_path):
+    """tau = inf (always use every cue) is written as null, not the non-JSON `Infinity` (item 5)."""
+    import dataclasses
+    model = dataclasses.replace(synth_model, tau={**synth_model.tau, 'oaa': float('inf')},
+                                training={**synth_model.training, 'some_rate': float('nan')})
+    folder = model.save(tmp_path / 'inf')
+    manifest = _strict((folder / MANIFEST).read_text())
+    assert manifest['tau']['oaa'] is None and manifest['training']['some_rate'] is None
+    assert PlaceModel.load(folder).tau['oaa'] == float('inf')
+    bad = dataclasses.replace(synth_model, tau={**synth_model.tau, 'oaa': float('nan')})
+    with pytest.raises(ModelError, match='tau is not a number'):
+        bad.save(tmp_path / 'nan')
+    assert not (tmp_path / 'nan').exists()
+
+
+def test_unusable_method_recorded_and_refused(copy):
+    """training.methods_unusable survives a round trip; the cascade refuses such a method (item 1)."""
+    manifest = read_manifest(copy)
+    manifest['training']['methods_unusable'] = {'moaa-oof': 'crfh: too few frames'}
+    write_manifest(copy, manifest)
+    model = PlaceModel.load(copy)
+    assert model.methods_unusable == {'moaa-oof': 'crfh: too few frames'}
+    with pytest.raises(ModelError, match='method moaa-oof is not usable with this model: crfh: too few frames'):
+        Cascade(model, method='moaa-oof')
+    Cascade(model, method='moaa')
+    manifest['default_method'] = 'moaa-oof'
+    write_manifest(copy, manifest)
+    assert 'default method moaa-oof is marked not usable' in load_error(copy)
+
+
+def test_save_messages_name_no_cli_option(synth_model, tmp_path):
+    (tmp_path / 'file').write_text('x')
+    with pytest.raises(ModelError) as info:
+        synth_model.save(tmp_path / 'file')
+    assert '--out' not in str(info.value)
