@@ -22,6 +22,7 @@ from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
 from place_recognition.datasets import Dataset, DatasetError
+from place_recognition.progress import progress as show_progress
 
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
 COMPRESSED_TYPE = 'sensor_msgs/msg/CompressedImage'
@@ -255,12 +256,13 @@ def assign_labels(intervals: list[Interval] | None, stamps: list[int], receive: 
 
 def export_bag(dataset: Dataset, out_path: str, *, storage: str = 'sqlite3',
                image_topic: str = '/camera/image_raw', label_topic: str = '/place_label',
-               compressed: bool = False, fps: float = 5.0, t0: float = 0.0) -> int:
+               compressed: bool = False, fps: float = 5.0, t0: float = 0.0, progress: bool = False) -> int:
     """Write a labelled image set as a rosbag2 bag (so a ROS graph can replay it); returns frames written.
 
     Frame i becomes a bgr8 Image (or a jpeg quality-95 CompressedImage if `compressed`) stamped
     t0 + i/fps with frame_id 'camera'; a String label message is written at a frame's time
     whenever the label changes (and for the first frame). Never overwrites `out_path`.
+    `progress` shows progress on stderr (`place_recognition.progress`).
     """
     out_path = os.fspath(out_path)
     if os.path.lexists(out_path):
@@ -290,7 +292,9 @@ def export_bag(dataset: Dataset, out_path: str, *, storage: str = 'sqlite3',
         image_conn = writer.add_connection(image_topic, image_type, typestore=store)
         label_conn = writer.add_connection(label_topic, STRING_TYPE, typestore=store)
         previous_label: str | None = None
-        for i, frame in enumerate(dataset.iter_images()):
+        frames = show_progress(dataset.iter_images(), total=len(dataset), desc='writing bag', unit='frame',
+                               enabled=progress)
+        for i, frame in enumerate(frames):
             time_ns = start_ns + round(i * period_ns)
             label = dataset.labels[i]
             if label != previous_label:

@@ -15,19 +15,18 @@ Everything that is chosen is chosen on the training set only, with shuffled, str
 from __future__ import annotations
 
 import datetime as _dt
-import sys
 from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
 import sklearn
 from sklearn.model_selection import StratifiedKFold
-from tqdm import tqdm
 
 from .cues.cue import make_cue
 from .integration import accumulate, cascade
 from .model import CueModel, PlaceModel
 from .multiclass import METHODS, CueSVM, class_means, decide, scores
+from .progress import progress as show_progress
 
 C_GRID = (0.1, 1.0, 10.0, 100.0, 1000.0)
 WEIGHT_GRID = tuple(float(2.0 ** k) for k in np.arange(-4, 4.5, 0.5))
@@ -93,7 +92,7 @@ def select_kernel_parameters(stats, y: np.ndarray, n_classes: int, splits, C_gri
     table = []
     grid = [(C, g) for g in stats.gamma_grid() for C in C_grid]
     best = None
-    for C, g in tqdm(grid, desc=f'cross-validating {label}', disable=not progress, file=sys.stderr, leave=False):
+    for C, g in show_progress(grid, desc=f'cross-validating {label}', unit='grid point', enabled=progress, leave=False):
         oof = out_of_fold(stats.kernel(g), y, n_classes, C, g, splits)
         rate = avg_class_rate(y, decide('oaa', oof.f_oaa).best, n_classes)
         table.append({'C': C, 'gamma': g, 'oof_avg_class_rate': rate})
@@ -142,11 +141,36 @@ def choose_tau(method: str, per_cue: Sequence[np.ndarray], weights: Sequence[flo
     raise AssertionError('unreachable: tau = inf reproduces G-DAS')
 
 
+def moaa_oof_margins(dhat: np.ndarray, dhat_oof: np.ndarray, f_oaa_oof: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Per place j: (Dhat_oof_j - mean out-of-fold f_j of the other places' frames) - (Dhat_j - Dhat_oof_j).
+
+    `moaa-oof` decides by V_j = |Dhat_oof_j - f_j|. A frame of place j that the final model scores as
+    typically as its training frames (f_j = in-sample Dhat_j) gets V_j = Dhat_j - Dhat_oof_j; a frame of
+    another place gets about Dhat_oof_j - (their mean out-of-fold f_j). The rule can only prefer the right
+    place when the first is smaller, i.e. when the margin is positive for every place. With few frames
+    per fold it is not: the fold machines barely separate the places (Dhat_oof_j at or below the other
+    places' values) while the final machine does, and the rule then prefers the wrong places, below chance.
+    """
+    m = len(dhat)
+    others = np.array([f_oaa_oof[y != j, j].mean() for j in range(m)])
+    return (dhat_oof - others) - (dhat - dhat_oof)
+
+
+def moaa_oof_problem(margins: np.ndarray, places: Sequence[str], frames_per_place: int) -> str | None:
+    """Why `moaa-oof` is not usable for a cue with these `moaa_oof_margins` (None when it is)."""
+    j = int(np.argmin(margins))
+    if margins[j] > 0:
+        return None
+    return (f"for place '{places[j]}' the out-of-fold Dhat is nearer the other places' out-of-fold scores than "
+            f"the in-sample Dhat (margin {margins[j]:.3g}), so frames as typical as the training frames would be "
+            f"classified as other places ({frames_per_place} training frames in the smallest place)")
+
+
 def extract_features(dataset, cues: Sequence, progress: bool = False) -> dict[str, list]:
     """Every cue's feature of every frame, decoding each image once."""
     out = {c.name: [] for c in cues}
-    for image in tqdm(dataset.iter_images(), total=len(dataset), desc='extracting features',
-                      disable=not progress, file=sys.stderr, unit='frame'):
+    for image in show_progress(dataset.iter_images(), total=len(dataset), desc='extracting features',
+                               enabled=progress, unit='frame'):
         for c in cues:
             out[c.name].append(c.extract(image))
     return out
@@ -170,32 +194,50 @@ def train_model(dataset, options: TrainingOptions | None = None, *, features: di
     `features` (cue name -> list aligned with `dataset`, already subsampled) skips extraction,
     for callers that have them already.
     """
-    from .datasets import every_nth
+    from .datasets import every_nth, image_digest
     opt = options or TrainingOptions()
     train = every_nth(dataset, opt.every) if features is None else dataset
     places = list(train.places)
     if len(places) < 2:
-        raise ValueError('training needs at least two places')
+        raise ValueError(f"training needs at least two places, got {len(places)}"
+                         + (f" ({', '.join(places)})" if places else ''))
     y = np.array([places.index(l) for l in train.labels], np.int64)
     m = len(places)
+    counts = np.bincount(y, minlength=m)
+    if counts.min() < 2:
+        j = int(np.argmin(counts))
+        of = (f' (every {opt.every}-th of its {dataset.labels.count(places[j])} frames)'
+              if features is None and opt.every > 1 else '')
+        raise ValueError(f"place '{places[j]}' has {counts[j]} training frame{of}; every place needs at least "
+                         'two for cross-validation')
     cues = [make_cue(n, opt.cue_configs.get(n)) for n in opt.cues]
     feats = features if features is not None else extract_features(train, cues, opt.progress)
     splits = folds_for(y, opt.folds, opt.seed)
     holdout = folds_for(y, opt.folds, opt.seed, contiguous=True)
 
-    per_cue_holdout, cue_models, cv_tables = [], [], {}
+    per_cue_holdout, cue_models, cv_tables, moaa_oof_problems = [], [], {}, []
     for cue in cues:
         bank = cue.bank(feats[cue.name])
         stats = cue.pairwise(bank)
         C, gamma, table = select_kernel_parameters(stats, y, m, splits, opt.C_grid, opt.progress, cue.name)
         kernel = stats.kernel(gamma)
-        dhat_oof = class_means(out_of_fold(kernel, y, m, C, gamma, splits).f_oaa, y, m)
+        f_oof = out_of_fold(kernel, y, m, C, gamma, splits).f_oaa
+        dhat_oof = class_means(f_oof, y, m)
         svm = CueSVM(C=C, gamma=gamma).fit(kernel, y, m)
+        margins = moaa_oof_margins(svm.dhat_, dhat_oof, f_oof, y)
+        problem = moaa_oof_problem(margins, places, int(np.bincount(y).min()))
+        if problem:
+            moaa_oof_problems.append(f'{cue.name}: {problem}')
         cue_models.append(CueModel(cue.name, cue.config(), svm, bank.subset(svm.support_), dhat_oof))
         per_cue_holdout.append((out_of_fold(kernel, y, m, C, gamma, holdout), dhat_oof))
         cv_tables[cue.name] = {'C': C, 'gamma': gamma, 'grid': table, 'n_support': int(len(svm.support_)),
-                               'empty_features': int(sum(cue.is_empty(f) for f in feats[cue.name]))}
+                               'empty_features': int(sum(cue.is_empty(f) for f in feats[cue.name])),
+                               'moaa_oof_margins': {p: float(v) for p, v in zip(places, margins)}}
 
+    unusable = {'moaa-oof': '; '.join(moaa_oof_problems)} if moaa_oof_problems else {}
+    if opt.default_method in unusable:
+        raise ValueError(f'default method {opt.default_method} is not usable on this training set: '
+                         f'{unusable[opt.default_method]}; choose another method')
     weights, taus, oof_rates, tau_facts = {}, {}, {}, {}
     for method in METHODS:
         v = [oof.scores(method, dh) for oof, dh in per_cue_holdout]
@@ -211,6 +253,9 @@ def train_model(dataset, options: TrainingOptions | None = None, *, features: di
         'holdout_folds': len(holdout),
         'frames_per_place': {p: int(np.sum(y == j)) for j, p in enumerate(places)},
         'cross_validation': cv_tables, 'holdout_avg_class_rate': oof_rates, 'tau_choice': tau_facts,
+        'methods_unusable': unusable,
+        # which frames the model was trained on, so an evaluation can flag test frames that are training frames
+        'frame_digests': [image_digest(image) for image in train.iter_images()],
         'scikit_learn': sklearn.__version__,
         'trained_at': _dt.datetime.now(_dt.timezone.utc).isoformat(timespec='seconds'),
     }

@@ -62,3 +62,11 @@ def test_multifloor_cascade_limits(multifloor_report):
         assert low['cascade']['avg_class_rate'] == pytest.approx(low['crfh'])
         assert high['cascade']['second_cue_fraction'] == 1.0
         assert high['cascade']['avg_class_rate'] == pytest.approx(high['gdas'])
+
+
+def test_multifloor_every_method_usable(multifloor_report):
+    """With 25 training frames per place the moaa-oof soundness check passes (README figures use it)."""
+    model, _, _ = multifloor_report
+    assert model.methods_unusable == {}
+    for c in model.cues:
+        assert min(model.training['cross_validation'][c.name]['moaa_oof_margins'].values()) > 0

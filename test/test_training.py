@@ -350,3 +350,64 @@ def test_train_model_needs_two_places(synth_dataset):
     one = synth_dataset.subset([i for i, l in enumerate(synth_dataset.labels) if l == 'alpha'])
     with pytest.raises(ValueError, match='two places'):
         train_model(one, TrainingOptions(cues=('crfh',), every=1))
+
+
+# --------------------------------------------------------------------------- moaa-oof soundness (issue 10, item 1)
+def test_moaa_oof_margins_by_hand():
+    from place_recognition.training import moaa_oof_margins, moaa_oof_problem
+    y = np.array([0, 0, 1, 1])
+    # out-of-fold f_0 on place 0 frames: 0.4, 0.6 (Dhat_oof 0.5); on place 1 frames: -1, -0.8 (mean -0.9)
+    # out-of-fold f_1 on place 1 frames: -0.6, -0.4 (Dhat_oof -0.5); on place 0 frames: -0.7, -0.5 (mean -0.6)
+    f = np.array([[0.4, -0.7], [0.6, -0.5], [-1.0, -0.6], [-0.8, -0.4]])
+    dhat_oof = np.array([0.5, -0.5])
+    dhat = np.array([1.0, 1.0])            # in-sample: every training frame on the margin
+    margins = moaa_oof_margins(dhat, dhat_oof, f, y)
+    np.testing.assert_allclose(margins, [(0.5 + 0.9) - 0.5, (-0.5 + 0.6) - 1.5])
+    assert moaa_oof_problem(margins[:1], ['hall'], 2) is None
+    problem = moaa_oof_problem(margins, ['hall', 'lab'], 2)
+    assert "place 'lab'" in problem and 'margin -1.4' in problem
+
+
+MULTIFLOOR = __import__('pathlib').Path(__file__).resolve().parents[1].parent / 'shared' / 'data' / 'multifloor'
+
+
+def test_moaa_oof_refused_where_it_falls_below_chance():
+    """The issue's case: CRFH on 20 multifloor frames. moaa-oof would be below chance on the other frames
+    (its out-of-fold Dhat describes fold machines that do not separate the places), so training records
+    it as not usable, and a cascade refuses it; oaa and moaa stay above chance."""
+    from place_recognition.datasets import load_dataset
+    from place_recognition.integration import Cascade
+    from place_recognition.model import ModelError
+    if not (MULTIFLOOR / 'places.lst').is_file():
+        pytest.skip(f'{MULTIFLOOR} not found: the multifloor frames live in ../shared')
+    data = load_dataset(str(MULTIFLOOR / 'places.lst'))
+    model = train_model(data, TrainingOptions(cues=('crfh',), every=50))
+    assert model.training['n_train'] == 20
+    assert set(model.methods_unusable) == {'moaa-oof'}
+    assert 'crfh:' in model.methods_unusable['moaa-oof']
+    assert min(model.training['cross_validation']['crfh']['moaa_oof_margins'].values()) <= 0
+    with pytest.raises(ModelError, match='moaa-oof is not usable with this model'):
+        Cascade(model, method='moaa-oof')
+    # the refusal is warranted: on 200 frames the model was not trained on, moaa-oof is below chance
+    test = data.subset([i for i in range(25, 1000, 5)])
+    c = model.cues[0]
+    f_oaa, f_oao = c.decision([c.cue.extract(im) for im in test.iter_images()])
+    y = np.array([model.places.index(l) for l in test.labels])
+    rate = {m: avg_class_rate(y, decide(m, scores(m, f_oaa, f_oao, c.dhat_for(m))).best, 4)
+            for m in ('oaa', 'moaa', 'moaa-oof')}
+    assert rate['moaa-oof'] < 0.25 < 0.5 < min(rate['oaa'], rate['moaa']), rate
+    with pytest.raises(ValueError, match='default method moaa-oof is not usable on this training set'):
+        train_model(data, TrainingOptions(cues=('crfh',), every=50, default_method='moaa-oof', C_grid=(0.1,)))
+
+
+def test_place_with_one_frame_is_named(synth_dataset):
+    keep = [i for i, l in enumerate(synth_dataset.labels) if l != 'beta'] + [synth_dataset.labels.index('beta')]
+    with pytest.raises(ValueError, match=r"place 'beta' has 1 training frame; every place needs at least two"):
+        train_model(synth_dataset.subset(keep), TrainingOptions(cues=('crfh',), every=1))
+    with pytest.raises(ValueError, match=r"place 'alpha' has 1 training frame \(every 10-th of its 10 frames\)"):
+        train_model(synth_dataset, TrainingOptions(cues=('crfh',), every=10))
+
+
+def test_model_records_training_frame_digests(synth_model, synth_dataset):
+    from place_recognition.datasets import image_digest
+    assert synth_model.training['frame_digests'] == [image_digest(im) for im in synth_dataset.iter_images()]
