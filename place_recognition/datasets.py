@@ -6,6 +6,7 @@ where the images came from. Bags are read by `place_recognition.bags`.
 """
 from __future__ import annotations
 
+import hashlib
 import os
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -144,6 +145,19 @@ def as_bgr8(image: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(image)
 
 
+def image_digest(image: np.ndarray) -> str:
+    """16 hex digits identifying a decoded frame's pixels (BLAKE2b of shape and bytes).
+
+    Models store the digests of their training frames, so an evaluation can tell which test frames
+    are training frames, whatever file, list or bag they came from.
+    """
+    image = np.ascontiguousarray(image)
+    h = hashlib.blake2b(digest_size=8)
+    h.update(repr((image.shape, image.dtype.str)).encode())
+    h.update(memoryview(image).cast('B'))
+    return h.hexdigest()
+
+
 def every_nth(dataset: Dataset, n: int) -> Dataset:
     """Within each place keep its frames 0, n, 2n, ... (in order); the paper trains on every 5th frame."""
     if isinstance(n, bool) or int(n) != n or n < 1:
@@ -186,8 +200,27 @@ def is_image_file(name: str) -> bool:
     return os.path.splitext(name)[1].lower() in IMAGE_EXTENSIONS
 
 
+def image_files_below(place_dir: str) -> list[str]:
+    """Image files below `place_dir` (any depth, hidden folders skipped), as sorted relative paths.
+
+    Sorted by path components, so a place recorded in runs (`kitchen/run1/...`, `kitchen/run2/...`)
+    keeps each run's frame order.
+    """
+    found = []
+    for current, dirs, files in os.walk(place_dir, followlinks=True):
+        dirs[:] = [d for d in dirs if not d.startswith('.')]
+        rel = os.path.relpath(current, place_dir)
+        found += [name if rel == '.' else os.path.join(rel, name) for name in files
+                  if is_image_file(name) and not name.startswith('.')
+                  and os.path.isfile(os.path.join(current, name))]
+    return sorted(found, key=lambda path: path.split(os.sep))
+
+
 def load_place_folders(folder: str) -> Dataset:
-    """A folder with one sub-folder per place: labels are sub-folder names, frames sorted by name."""
+    """A folder with one sub-folder per place: labels are sub-folder names, frames sorted by path.
+
+    Images in sub-folders of a place folder belong to that place (see `image_files_below`).
+    """
     places = sorted(entry.name for entry in os.scandir(folder)
                     if entry.is_dir() and not entry.name.startswith('.'))
     if not places:
@@ -200,10 +233,9 @@ def load_place_folders(folder: str) -> Dataset:
     paths: list[str] = []
     for place in places:
         place_dir = os.path.join(folder, place)
-        files = sorted(entry.name for entry in os.scandir(place_dir)
-                       if entry.is_file() and is_image_file(entry.name))
+        files = image_files_below(place_dir)
         if not files:
-            raise DatasetError(f"place '{place}' has no images in {place_dir}")
+            raise DatasetError(f"place '{place}' has no images in {place_dir} (its sub-folders searched too)")
         for file in files:
             names.append(f'{place}/{file}')
             labels.append(place)

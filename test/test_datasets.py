@@ -208,3 +208,23 @@ def test_multifloor_list_file() -> None:
     assert len(every_nth(train, 5)) == 100
     image = ds.image(0)
     assert image.dtype == np.uint8 and image.ndim == 3 and image.shape[2] == 3
+
+
+def test_images_in_sub_folders_of_a_place(place_folders: Path) -> None:
+    """A place recorded in runs (place/run1/..., place/run2/...) is one place, runs in order (issue 10, item 10)."""
+    for run in ('run2', 'run1'):
+        (place_folders / 'attic' / run).mkdir(parents=True)
+        for k in range(2):
+            assert cv2.imwrite(str(place_folders / 'attic' / run / f'f{k}.png'), pattern(100 + k))
+    (place_folders / 'attic' / '.thumbnails').mkdir()
+    assert cv2.imwrite(str(place_folders / 'attic' / '.thumbnails' / 'x.png'), pattern(1))
+    data = load_dataset(str(place_folders))
+    attic = [n for n, label in zip(data.names, data.labels) if label == 'attic']
+    assert attic == ['attic/run1/f0.png', 'attic/run1/f1.png', 'attic/run2/f0.png', 'attic/run2/f1.png']
+    assert data.image(data.names.index('attic/run2/f1.png')).shape == (24, 32, 3)
+
+
+def test_place_folder_without_images_says_sub_folders_were_searched(place_folders: Path) -> None:
+    (place_folders / 'attic' / 'empty').mkdir(parents=True)
+    with pytest.raises(DatasetError, match=re.escape('(its sub-folders searched too)')):
+        load_dataset(str(place_folders))
