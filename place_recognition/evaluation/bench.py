@@ -7,15 +7,14 @@ node runs it (extracting SIFT only when CRFH is unsure) and timed end to end.
 from __future__ import annotations
 
 import resource
-import sys
 import time
 
 import cv2
 import numpy as np
 from threadpoolctl import threadpool_limits
-from tqdm import tqdm
 
 from ..integration import Cascade
+from ..progress import progress as show_progress
 
 
 def _stats(ms: np.ndarray) -> dict:
@@ -42,8 +41,8 @@ def run_bench(model, dataset, method: str | None = None, max_frames: int | None 
     cv2.setNumThreads(1)
     try:
         with threadpool_limits(1):
-            for i, image in enumerate(tqdm(dataset.iter_images(idx), total=n, desc='benchmarking', unit='frame',
-                                           disable=not progress, file=sys.stderr)):
+            for i, image in enumerate(show_progress(dataset.iter_images(idx), total=n, desc='benchmarking',
+                                                    unit='frame', enabled=progress)):
                 features = {}
                 for c in model.cues:
                     t0 = time.perf_counter()
@@ -66,7 +65,7 @@ def run_bench(model, dataset, method: str | None = None, max_frames: int | None 
     first_ms = times[f'{first}_extract'] + times[f'{first}_classify']
     gdas_ms = sum(times.values())
     out = {
-        'frames': n, 'method': method, 'tau': cascade.tau, 'threads': 1,
+        'frames': n, 'method': method, 'tau': cascade.tau, 'threads': 1, 'cues': list(model.cue_names),
         'stages_ms': {k: _stats(v) for k, v in times.items()},
         f'{first}_path_ms': _stats(first_ms),
         'gdas_every_frame_ms': _stats(gdas_ms),
@@ -93,8 +92,12 @@ def format_bench(b: dict) -> str:
              f"{'stage':<34}{'median ms':>10}{'p95 ms':>10}"]
     rows = [(k, v) for k, v in b['stages_ms'].items()]
     rows += [(k[:-3].replace('_', ' '), b[k]) for k in b if k.endswith('_path_ms')]
-    rows += [('G-DAS on every frame', b['gdas_every_frame_ms']),
-             (f"cascade ({100 * b['cascade_second_cue_fraction']:.0f}% to SIFT)", b['cascade_ms'])]
+    cues = [c.upper() for c in b.get('cues') or ['crfh', 'sift']]
+    if len(cues) > 1:
+        rows += [('G-DAS on every frame', b['gdas_every_frame_ms']),
+                 (f"cascade ({100 * b['cascade_second_cue_fraction']:.1f}% to {cues[1]})", b['cascade_ms'])]
+    else:      # one cue: the "cascade" is that cue on every frame
+        rows += [(f'cascade (one cue: {cues[0]} on every frame)', b['cascade_ms'])]
     if 'bow_peer_ms' in b:
         rows += [('BoW peer classify', b['bow_peer_ms']['classify']),
                  ('BoW peer SIFT + classify', b['bow_peer_ms']['sift_extract_plus_classify'])]

@@ -12,7 +12,7 @@ import numpy as np
 from ..cues.cue import make_cue
 from ..datasets import every_nth
 from ..training import TrainingOptions, extract_features, train_model
-from .metrics import evaluate_scored
+from .metrics import evaluate_scored, nothing_to_rate
 from .scoring import ScoredSet, score_dataset
 
 
@@ -41,9 +41,19 @@ def _summary(name, pred, conf, ms, y, m, info) -> dict:
     return PeerResult(name, np.asarray(pred), np.asarray(conf), 0.0, np.asarray(ms), dict(info)).summary(y, m)
 
 
+def check_test_set(test_set, places) -> None:
+    """Fail before any work (ValueError, one line) when no frame of `test_set` could be rated."""
+    labels = list(getattr(test_set, 'labels', []))
+    if not set(labels) & set(places):
+        raise ValueError(nothing_to_rate(len(labels), sorted(set(labels)), list(places)))
+
+
 def run_experiment(train_set, test_set, options: TrainingOptions | None = None, peers: bool = True) -> tuple:
     """Train on `train_set` (every options.every-th frame per place), evaluate on all of `test_set`."""
     opt = options or TrainingOptions()
+    if len(train_set) == 0:
+        raise ValueError('the training set has no frames')
+    check_test_set(test_set, train_set.places)
     train = every_nth(train_set, opt.every)
     cues = [make_cue(n, opt.cue_configs.get(n)) for n in opt.cues]
     features = extract_features(train, cues, opt.progress)
@@ -54,13 +64,15 @@ def run_experiment(train_set, test_set, options: TrainingOptions | None = None, 
     y_train = np.array([model.places.index(l) for l in train.labels], np.int64)
     peer = peer_results(features, y_train, model, scored, opt.progress) if peers else {}
     meta = {'train': str(getattr(train_set, 'root', '')), 'test': str(getattr(test_set, 'root', '')),
-            'n_train': len(train), 'every': opt.every, 'peers_trained_on': 'the same training frames',
+            'n_train': len(train), 'every': opt.every,
+            'peers_trained_on': 'the same training frames' if peers else 'no peers (not asked for)',
             'test_skipped': dict(getattr(test_set, 'skipped', {}) or {})}
     return model, evaluate_scored(model, scored, peers=peer, meta=meta)
 
 
 def evaluate_model(model, test_set, progress: bool = False, peers: bool = True) -> dict:
     """Evaluate a saved model on `test_set`; peers are trained on the model's support vectors."""
+    check_test_set(test_set, model.places)
     scored = score_dataset(model, test_set, progress=progress, keep_features=peers)
     peer, n_sv = {}, {}
     if peers:
@@ -71,7 +83,8 @@ def evaluate_model(model, test_set, progress: bool = False, peers: bool = True) 
             n_sv[c.name] = len(bank)
             peer.update(peer_results({c.name: support}, c.svm.support_labels_, model, scored, progress))
     meta = {'test': str(getattr(test_set, 'root', '')), 'model_training': model.training.get('dataset', ''),
-            'peers_trained_on': f'the model support vectors {n_sv}',
+            'peers_trained_on': ('the support vectors of the model: ' + ', '.join(f'{c} {n}' for c, n in n_sv.items())
+                                 if peers else 'no peers (not asked for)'),
             'test_skipped': dict(getattr(test_set, 'skipped', {}) or {})}
     return evaluate_scored(model, scored, peers=peer, meta=meta)
 

@@ -17,13 +17,13 @@ Place indices in `y` must be 0..M-1 here; `evaluate_scored` drops frames of unkn
 """
 from __future__ import annotations
 
-import math
-from typing import Mapping, Sequence
+from typing import Sequence
 
 import numpy as np
 from sklearn.metrics import roc_auc_score
 
 from ..integration import accumulate, cascade
+from ..jsonio import jsonable
 from ..multiclass import METHODS, Decisions, decide
 from ..training import TAU_TOLERANCE, avg_class_rate
 
@@ -33,7 +33,7 @@ __all__ = [
     'MAX_POINTS', 'avg_class_rate', 'confusion_matrix', 'overall_accuracy', 'per_place_rate',
     'downsample', 'tau_sweep', 'confidence_curve', 'risk_coverage', 'aurc', 'auroc', 'selective',
     'cascade_curve', 'cascade_at_gdas', 'cascade_point', 'cascade_cost', 'compute_saving',
-    'evaluate_scored', 'jsonable',
+    'evaluate_scored', 'jsonable', 'nothing_to_rate', 'frames_in_training',
 ]
 
 
@@ -302,27 +302,6 @@ def cascade_point(method: str, per_cue_scores: Sequence[np.ndarray], weights: Se
             'compute_saving': compute_saving(cue_ms, fractions)}
 
 
-# --------------------------------------------------------------------------- JSON
-def jsonable(obj):
-    """Plain Python containers and numbers; nan and +-inf become None (json.dumps then works)."""
-    if isinstance(obj, Mapping):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return jsonable(obj.tolist())
-    if isinstance(obj, (bool, np.bool_)):
-        return bool(obj)
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        f = float(obj)
-        return f if math.isfinite(f) else None
-    if obj is None or isinstance(obj, str):
-        return obj
-    return str(obj)
-
-
 # --------------------------------------------------------------------------- a whole test set
 def _timing(values: dict, cue: str, fn) -> float:
     v = np.asarray(values.get(cue, []), np.float64)
@@ -340,21 +319,43 @@ def _confidence_block(d: Decisions, y: np.ndarray, m: int, cue: str) -> dict:
     return out
 
 
+def nothing_to_rate(n_test: int, test_labels: Sequence[str], places: Sequence[str]) -> str:
+    """The one-line reason a test set gives no rated frame."""
+    if n_test == 0:
+        return 'the test set has no frames: nothing to rate'
+    return (f"none of the {n_test} test frames is of a place the model knows: nothing to rate "
+            f"(test labels {', '.join(test_labels)}; model places {', '.join(places)})")
+
+
+def frames_in_training(model, digests: Sequence[str] | None) -> int | None:
+    """How many of these frames (by `datasets.image_digest`) are training frames of the model; None if unknown."""
+    trained = (getattr(model, 'training', None) or {}).get('frame_digests')
+    if trained is None or not digests:
+        return None
+    trained = set(trained)
+    return int(sum(d in trained for d in digests))
+
+
 def evaluate_scored(model, scored, peers: dict | None = None, meta: dict | None = None) -> dict:
     """The full JSON-able evaluation of a scored test set (see the module docstring and README).
 
     Keys: places, cue_names, default_method, weights, tau, n_test, n_known, n_unknown_label,
-    unknown_labels, test_frames_per_place, empty_feature_fraction,
+    unknown_labels, test_frames_per_place, test_places (places with test frames),
+    methods_unusable (method -> reason, from training), empty_feature_fraction,
     methods.<cue|gdas>.<method>: {avg_class_rate, accuracy, per_place_rate, confusion},
     cascade.<method>: {curve, at_gdas, at_model_tau, crfh_avg_class_rate, gdas_avg_class_rate} (2+ cues),
     confidence.<method> (first cue) and confidence_gdas.<method> (2+ cues):
     {cue, curve, aurc, auroc, auroc_note, risk_coverage}, timing_ms / timing_ms_mean:
-    {<cue>_extract, <cue>_classify}, peers (passed through), meta (passed through).
+    {<cue>_extract, <cue>_classify}, peers (passed through), meta (passed through, plus
+    test_frames_in_training: rated test frames identical to training frames, None for a model
+    without frame digests).
     """
     places = list(model.places)
     m = len(places)
     cues = list(model.cue_names)
     known = np.asarray(scored.y) >= 0
+    if not known.any():
+        raise ValueError(nothing_to_rate(len(scored.y), sorted(set(scored.labels)), places))
     y = np.asarray(scored.y, np.int64)[known]
     labels = np.asarray(scored.labels, dtype=object)
     unknown = {}
@@ -376,6 +377,8 @@ def evaluate_scored(model, scored, peers: dict | None = None, meta: dict | None 
         'n_test': int(len(scored.y)), 'n_known': int(known.sum()), 'n_unknown_label': int((~known).sum()),
         'unknown_labels': unknown,
         'test_frames_per_place': {p: int(np.sum(y == j)) for j, p in enumerate(places)},
+        'test_places': [p for j, p in enumerate(places) if np.any(y == j)],
+        'methods_unusable': dict(getattr(model, 'methods_unusable', {}) or {}),
         'empty_feature_fraction': {c: (float(np.mean(np.asarray(scored.empty[c])[known])) if c in scored.empty
                                        and known.any() else float('nan')) for c in cues},
         'methods': {c: {} for c in cues + (['gdas'] if len(cues) > 1 else [])},
@@ -383,8 +386,10 @@ def evaluate_scored(model, scored, peers: dict | None = None, meta: dict | None 
         'timing_ms': timing_ms, 'timing_ms_mean': timing_mean,
         'peers': dict(peers or {}),
     }
-    if meta:
-        result['meta'] = dict(meta)
+    result['meta'] = dict(meta or {})
+    digests = list(getattr(scored, 'digests', None) or [])
+    rated = [d for d, k in zip(digests, known) if k] if len(digests) == len(known) else None
+    result['meta']['test_frames_in_training'] = frames_in_training(model, rated)
     for method in METHODS:
         per_cue = [v[known] for v in scored.per_cue(method)]
         weights = list(model.weights[method])

@@ -270,6 +270,53 @@ def _first_at(curve: list[dict], fraction: float, key: str):
     return None
 
 
+PEER_LABEL = {'platt': 'Platt probabilities on the CRFH SVM', 'bow': 'bag of visual words (tf-idf, linear SVM)'}
+
+
+def _value(v) -> str:
+    """A short readable form of a peer's `info` value: numbers to 4 significant digits, lists and
+    tables summarised (the JSON holds them in full)."""
+    if isinstance(v, bool) or v is None:
+        return str(v)
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        f = _num(v)
+        return '–' if f is None else f'{f:.4g}'
+    if isinstance(v, dict):
+        return ', '.join(f'{k} {_value(x)}' for k, x in v.items())
+    if isinstance(v, (list, tuple)):
+        return f'{len(v)} entries (in the JSON)'
+    return str(v)
+
+
+def _peers_markdown(peers: dict, places: list[str]) -> list[str]:
+    alternatives = sorted({k[:-len('_aurc')] for p in peers.values() for k in p if k.endswith('_aurc')})
+    header = ['peer', 'rate (%)', 'accuracy (%)', 'AURC', 'AUROC', 'classify ms, median', 'classify ms, mean']
+    header += [f'{a} confidence: AURC / AUROC' for a in alternatives]
+    rows = []
+    for name, p in peers.items():
+        rows.append([PEER_LABEL.get(name, name), _pct(p.get('avg_class_rate')), _pct(p.get('accuracy')),
+                     _fix(p.get('aurc')), _fix(p.get('auroc')), _fix(p.get('classify_ms_median'), 2),
+                     _fix(p.get('classify_ms_mean'), 2)]
+                    + [f"{_fix(p.get(f'{a}_aurc'))} / {_fix(p.get(f'{a}_auroc'))}" for a in alternatives])
+    out = [_table(header, rows), '']
+    for name, p in peers.items():
+        facts = []
+        per_place = p.get('per_place_rate') or []
+        if len(per_place) == len(places):
+            facts.append('per-place rate ' + ', '.join(f'`{q}` {_pct(r)} %' for q, r in zip(places, per_place)))
+        if p.get('auroc_note'):
+            facts.append(f"AUROC {p['auroc_note']}")
+        info = p.get('info') or {}
+        if isinstance(info, dict) and info:
+            facts.append('; '.join(f'{k} {_value(v)}' for k, v in info.items()))
+        if facts:
+            out.append(f'- {PEER_LABEL.get(name, name)} (`{name}`): ' + '; '.join(facts))
+    out += ['', 'Confusion matrices and the cross-validation tables of the peers are in the JSON (`peers`).', '']
+    return out
+
+
 def _markdown(result: dict) -> str:
     cues = result.get('cue_names') or []
     places = result.get('places') or []
@@ -292,8 +339,19 @@ def _markdown(result: dict) -> str:
         out.append('- Frames with an empty feature: ' + ', '.join(f'{_cue_label(c)} {_pct(v)} %' for c, v in empty.items()))
     if result.get('default_method'):
         out.append(f"- Default method: {_method_label(result['default_method'])} (`{result['default_method']}`)")
-    for k, v in (result.get('meta') or {}).items():
-        out.append(f'- {k}: {v}')
+    meta = result.get('meta') or {}
+    skipped = meta.get('test_skipped') or {}
+    if skipped:
+        out.append(f'- Skipped while reading the test set (not rated): {sum(skipped.values())} ('
+                   + ', '.join(f'{k}: {v}' for k, v in skipped.items()) + ')')
+    if meta.get('test_frames_in_training'):
+        out.append(f"- **{meta['test_frames_in_training']} of the {n_known} rated test frames are training frames "
+                   'of the model** (identical images): their rates do not measure recognition of new frames')
+    elif meta.get('test_frames_in_training') == 0:
+        out.append('- Rated test frames identical to a training frame of the model: none')
+    for k, v in meta.items():
+        if k not in ('test_skipped', 'test_frames_in_training'):
+            out.append(f'- {k}: {_value(v)}')
     out.append('- Rates are place-averaged (each place weighs the same; the paper\'s measure) unless marked '
                '"accuracy" (each frame weighs the same).')
     out.append('')
@@ -314,6 +372,9 @@ def _markdown(result: dict) -> str:
                 _table(['method'] + [_cue_label(c) for c in cols], rows), '']
         rows = [[_method_label(m)] + [_pct((rates[c].get(m) or {}).get('accuracy')) for c in cols] for m in methods]
         out += ['Overall accuracy (%):', '', _table(['method'] + [_cue_label(c) for c in cols], rows), '']
+    for m, reason in (result.get('methods_unusable') or {}).items():
+        out += [f'**{_method_label(m)} (`{m}`) is not usable with this model** (found in training, its rates are '
+                f'shown only to make that visible): {reason}', '']
     out += ['![Fig. 5](fig5_gdas.png)', '']
 
     out += ['## Confidence-based cue integration (Fig. 7)', '']
@@ -368,16 +429,9 @@ def _markdown(result: dict) -> str:
     out += ['![Fig. 4](fig4_confidence.png)', '', '![risk-coverage](risk_coverage.png)', '']
 
     out += ['## Peers', '']
-    peers = result.get('peers') or {}
+    peers = {str(k): v for k, v in (result.get('peers') or {}).items() if isinstance(v, dict)}
     if peers:
-        keys = ['avg_class_rate', 'accuracy', 'aurc', 'auroc']
-        extra = sorted({k for p in peers.values() if isinstance(p, dict) for k in p} - set(keys))
-        rows = []
-        for name, p in peers.items():
-            p = p if isinstance(p, dict) else {'value': p}
-            rows.append([str(name), _pct(p.get('avg_class_rate')), _pct(p.get('accuracy')), _fix(p.get('aurc')),
-                         _fix(p.get('auroc'))] + [str(p.get(k, '')) for k in extra])
-        out += [_table(['peer', 'rate (%)', 'accuracy (%)', 'AURC', 'AUROC'] + extra, rows), '']
+        out += _peers_markdown(peers, places)
     else:
         out += ['No peer results were given.', '']
 

@@ -5,15 +5,15 @@ and the cascade at any tau are all read off the same decision values without re-
 """
 from __future__ import annotations
 
-import sys
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from tqdm import tqdm
 
+from ..datasets import image_digest
 from ..integration import accumulate, cascade
 from ..multiclass import METHODS, decide, scores
+from ..progress import progress as show_progress
 from ..training import avg_class_rate
 
 
@@ -32,6 +32,7 @@ class ScoredSet:
     classify_ms: dict[str, np.ndarray] = field(default_factory=dict)
     empty: dict[str, np.ndarray] = field(default_factory=dict)
     features: dict[str, list] = field(default_factory=dict)   # kept only when asked (peers reuse them)
+    digests: list[str] = field(default_factory=list)          # datasets.image_digest of every frame
 
     def scores(self, method: str, cue: str) -> np.ndarray:
         return scores(method, self.f_oaa[cue], self.f_oao[cue], self.dhat[cue].get(method))
@@ -56,8 +57,10 @@ def score_dataset(model, dataset, progress: bool = False, keep_features: bool = 
     cls = {c.name: np.zeros(n) for c in model.cues}
     empty = {c.name: np.zeros(n, bool) for c in model.cues}
     kept = {c.name: [] for c in model.cues} if keep_features else {}
-    for i, image in enumerate(tqdm(dataset.iter_images(), total=n, desc='scoring frames', unit='frame',
-                                   disable=not progress, file=sys.stderr)):
+    digests = []
+    for i, image in enumerate(show_progress(dataset.iter_images(), total=n, desc='scoring frames', unit='frame',
+                                            enabled=progress)):
+        digests.append(image_digest(image))
         for c in model.cues:
             t0 = time.perf_counter()
             feature = c.cue.extract(image)
@@ -70,7 +73,8 @@ def score_dataset(model, dataset, progress: bool = False, keep_features: bool = 
             if keep_features:
                 kept[c.name].append(feature)
     dhat = {c.name: {'moaa': c.svm.dhat_, 'moaa-oof': c.dhat_oof} for c in model.cues}
-    return ScoredSet(places, model.cue_names, y, list(dataset.labels), f_oaa, f_oao, dhat, ext, cls, empty, kept)
+    return ScoredSet(places, model.cue_names, y, list(dataset.labels), f_oaa, f_oao, dhat, ext, cls, empty, kept,
+                     digests)
 
 
 def method_summary(model, scored: ScoredSet, method: str, tau: float | None = None) -> dict:

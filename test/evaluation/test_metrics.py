@@ -283,3 +283,23 @@ def test_evaluate_scored_single_cue_and_nan_to_none():
     assert r['confidence']['oaa']['curve'][-1]['confident_avg_class_rate'] is None   # nan -> None
     assert r['confidence']['oaa']['auroc'] is None and 'every decision is right' in r['confidence']['oaa']['auroc_note']
     assert r['n_unknown_label'] == 0
+
+
+def test_nothing_to_rate_is_a_clear_error():
+    """Issue 10, item 4: no frame of a known place -> one clear ValueError, not a reshape error."""
+    from types import SimpleNamespace
+    from place_recognition.evaluation.metrics import evaluate_scored
+    from place_recognition.evaluation.scoring import ScoredSet
+    places, cues, n = ['a', 'b'], ['crfh'], 3
+    f = {'crfh': np.zeros((n, 2))}
+    scored = ScoredSet(places, cues, np.full(n, -1), ['x'] * n, f, {'crfh': np.zeros((n, 1))},
+                       {'crfh': {'moaa': np.zeros(2), 'moaa-oof': np.zeros(2)}})
+    model = SimpleNamespace(places=places, cue_names=cues, default_method='moaa',
+                            weights={m: [1.0] for m in METHODS}, tau={m: 0.1 for m in METHODS})
+    with pytest.raises(ValueError, match=r'none of the 3 test frames is of a place the model knows: nothing to rate '
+                                         r'\(test labels x; model places a, b\)'):
+        evaluate_scored(model, scored)
+    empty = ScoredSet(places, cues, np.zeros(0, np.int64), [], {'crfh': np.zeros((0, 2))},
+                      {'crfh': np.zeros((0, 1))}, scored.dhat)
+    with pytest.raises(ValueError, match='the test set has no frames: nothing to rate'):
+        evaluate_scored(model, empty)

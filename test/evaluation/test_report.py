@@ -94,3 +94,27 @@ def test_write_report_from_json_and_single_cue(tmp_path):
     _check_pngs(tmp_path / 'single')
     text = md.read_text()
     assert 'no cascade' in text and 'No peer results' in text
+
+
+def test_peers_table_is_readable(tmp_path):
+    """Issue 10, item 13: no raw Python dicts/lists, no 'None', no 15-digit times in the Peers section."""
+    from place_recognition.evaluation.peers import PeerResult
+    import re
+    base = _scored(seed=3)
+    rng = np.random.default_rng(4)
+    y = np.asarray([base['places'].index(p) for p in base['places']] * 10)
+    peer = PeerResult('bow', rng.integers(0, 3, len(y)), rng.random(len(y)), 0.0, rng.uniform(1, 3, len(y)),
+                      {'n_words': 1000, 'C': 0.1, 'cv': [{'C': 0.1, 'rate': 0.712345678}], 'trained_on': 'sv',
+                       'gamma': 1.23456789012345},
+                      alternatives={'margin': rng.random(len(y))})
+    platt = PeerResult('platt', y.copy(), np.ones(len(y)), 0.0, rng.uniform(1, 3, len(y)), {'on': 'crfh'})
+    result = dict(base, peers={'bow': peer.summary(y, 3), 'platt': platt.summary(y, 3)})
+    text = write_report(result, tmp_path / 'r').read_text()
+    section = text[text.index('## Peers'):text.index('## Timing')]
+    assert 'bag of visual words' in section and 'Platt' in section
+    for bad in ('{', '}', '[', ']', 'None', 'auroc_note'):
+        assert bad not in section.replace('](', ''), (bad, section)
+    assert not re.search(r'\d\.\d{5,}', section), section
+    assert 'AUROC undefined: every decision is right' in section          # platt is always right here
+    assert 'gamma 1.235' in section and 'cv 1 entries (in the JSON)' in section
+    assert '| margin confidence: AURC / AUROC |' in section
