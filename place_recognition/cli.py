@@ -7,10 +7,11 @@ User mistakes (missing files, unreadable images, bad descriptors or models) end 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from pathlib import Path
+
+from . import jsonio
 
 PROG = 'place-recognition'
 
@@ -20,11 +21,18 @@ class UsageError(Exception):
 
 
 def _progress(args) -> bool:
-    return not getattr(args, 'quiet', False) and sys.stderr.isatty()
+    """Show progress unless --quiet: a bar on a terminal, a line every few seconds otherwise (progress.py)."""
+    return not getattr(args, 'quiet', False)
+
+
+def _warn(message: str) -> None:
+    print(f'{PROG}: warning: {message}', file=sys.stderr)
 
 
 def _read_image(path: str):
     import cv2
+    if Path(path).is_dir():
+        raise UsageError(f'{path}: is a folder, not an image file')
     if not Path(path).is_file():
         raise UsageError(f'{path}: no such image file')
     image = cv2.imread(path, cv2.IMREAD_COLOR)
@@ -64,10 +72,26 @@ def _training_options(args):
                            seed=args.seed, default_method=args.method, progress=_progress(args))
 
 
-def _check_out(path: str, overwrite: bool) -> None:
+def _check_writable(path: Path, option: str) -> None:
+    """The folder that will hold `path` exists or can be created there, and is writable."""
+    ancestor = path if path.exists() else path.parent
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir() and ancestor != path:
+        raise UsageError(f'{option} {path}: {ancestor} is not a folder')
+    target = ancestor if ancestor.is_dir() else path
+    if not os.access(target, os.W_OK | (os.X_OK if target.is_dir() else 0)):
+        raise UsageError(f'{option} {path}: {target} is not writable')
+
+
+def _check_out(path: str, overwrite: bool, option: str = '--out') -> None:
+    """A model folder may be written at `path` (checked before any work)."""
     out = Path(path)
-    if out.exists() and not overwrite and (not out.is_dir() or any(out.iterdir())):
-        raise UsageError(f'{out}: already exists; remove it, choose another --out, or pass --overwrite')
+    if out.exists() and not out.is_dir():
+        raise UsageError(f'{option} {out}: exists and is not a folder; choose another {option}')
+    if out.exists() and not overwrite and any(out.iterdir()):
+        raise UsageError(f'{out}: already exists; remove it, choose another {option}, or pass --overwrite')
+    _check_writable(out, option)
 
 
 def cmd_train(args) -> int:
@@ -82,7 +106,22 @@ def cmd_train(args) -> int:
                    for c, v in t['cross_validation'].items())
     print(f"trained on {t['n_train']} of {t['n_frames']} frames ({len(model.places)} places); {cv}")
     print(f"default method {model.default_method}, tau {model.tau[model.default_method]:.4g}; saved {args.out}")
+    for method, reason in model.methods_unusable.items():
+        _warn(f'method {method} is not usable with this model (recorded in model.json): {reason}')
     return 0
+
+
+def _image_paths(arguments: list[str]) -> list[str]:
+    """Image arguments with every folder replaced by the images below it (sorted, as for data sets)."""
+    from .datasets import image_files_below
+    paths = []
+    for a in arguments:
+        if Path(a).is_dir():
+            found = image_files_below(a)
+            paths += [str(Path(a) / f) for f in found] if found else [a]   # an empty folder is reported
+        else:
+            paths.append(a)
+    return paths
 
 
 def cmd_classify(args) -> int:
@@ -94,39 +133,54 @@ def cmd_classify(args) -> int:
         raise UsageError('--tau must be a number, got nan')
     runner = Cascade(model, method=method, tau=args.tau)
     failures = 0
-    for path in args.images:
+    for path in _image_paths(args.images):
         try:
-            image = _read_image(path)
+            if Path(path).is_dir():
+                raise UsageError(f'{path}: folder holds no image files')
+            result = runner.run(_read_image(path))
         except UsageError as e:
             print(f'{PROG}: error: {e}', file=sys.stderr)
             failures += 1
             continue
-        result = runner.run(image)
+        except ValueError as e:             # e.g. an image too small for the CRFH skip border
+            print(f'{PROG}: error: {path}: {_one_line(e)}', file=sys.stderr)
+            failures += 1
+            continue
         if args.json:
-            print(json.dumps({'image': path, **result.to_json()}))
+            print(jsonio.dumps({'image': path, **result.to_json()}), flush=True)
         else:
             sure = 'confident' if result.confident else 'unsure: ' + ' or '.join(result.unsure_between())
             ranking = ' '.join(f'{p}:{g:.3g}' for p, g in result.ranking)
             print(f'{path}\t{result.label}\tconfidence={result.confidence:.4g}\t{sure}\t'
-                  f'cues={"+".join(result.cues)}\tgaps {ranking}')
+                  f'cues={"+".join(result.cues)}\tgaps {ranking}', flush=True)
     return 1 if failures else 0
 
 
 def _check_outputs(args) -> None:
-    """Fail before any work if a report or JSON file would replace something the user saved."""
-    if getattr(args, 'overwrite', False):
-        return
-    if getattr(args, 'report', None) and (Path(args.report) / 'report.md').exists():
-        raise UsageError(f'{Path(args.report) / "report.md"} exists; choose another --report folder or pass --overwrite')
-    if getattr(args, 'json', None) and Path(args.json).exists():
-        raise UsageError(f'{args.json} exists; choose another --json file or pass --overwrite')
+    """Fail before any work if an output path cannot be written or would replace something the user saved."""
+    overwrite = getattr(args, 'overwrite', False)
+    if getattr(args, 'json', None):
+        out = Path(args.json)
+        if out.is_dir():
+            raise UsageError(f'--json {out}: is a folder; give a file name, e.g. {out / "result.json"}')
+        if out.exists() and not overwrite:
+            raise UsageError(f'{out} exists; choose another --json file or pass --overwrite')
+        _check_writable(out, '--json')
+    if getattr(args, 'report', None):
+        out = Path(args.report)
+        if out.exists() and not out.is_dir():
+            raise UsageError(f'--report {out}: exists and is not a folder; give a folder for report.md and the plots')
+        if (out / 'report.md').exists() and not overwrite:
+            raise UsageError(f'{out / "report.md"} exists; choose another --report folder or pass --overwrite')
+        _check_writable(out, '--report')
+    if getattr(args, 'save_model', None):
+        _check_out(args.save_model, overwrite, '--save-model')
 
 
 def _write_outputs(args, result: dict) -> None:
-    from .evaluation.metrics import jsonable
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(jsonable(result), indent=1, allow_nan=False) + '\n')
+        Path(args.json).write_text(jsonio.dumps(result, indent=1) + '\n')
         print(f'wrote {args.json}')
     if getattr(args, 'report', None):
         from .evaluation.report import write_report
@@ -134,23 +188,78 @@ def _write_outputs(args, result: dict) -> None:
         print(f'wrote {path}')
 
 
+def _pct(x) -> str:
+    """A fraction as a percentage with one decimal ('n/a' for None/NaN), so 99.5 % never reads 100 %."""
+    return 'n/a' if x is None or x != x else f'{100 * x:.1f}%'
+
+
+def _counts(counts: dict) -> str:
+    return ', '.join(f'{k} {v}' for k, v in counts.items())
+
+
+def format_test_set(result: dict) -> str:
+    """What was rated: rated / not rated / skipped frames and the test set's own places."""
+    per_place = result.get('test_frames_per_place') or {}
+    present = {p: n for p, n in per_place.items() if n}
+    text = (f"{result['n_test']} test frames: {result['n_known']} rated ({len(present)} place"
+            f"{'s' * (len(present) != 1)}: {_counts(present)})")
+    if result.get('n_unknown_label'):
+        text += (f", {result['n_unknown_label']} not rated (places the model does not know: "
+                 f"{_counts(result.get('unknown_labels') or {})})")
+    skipped = (result.get('meta') or {}).get('test_skipped') or {}
+    if skipped:
+        text += f', {sum(skipped.values())} skipped while reading ({_counts(skipped)})'
+    missing = [p for p in result['places'] if not per_place.get(p)]
+    if missing:
+        text += f"; model places without test frames: {', '.join(missing)}"
+    in_training = (result.get('meta') or {}).get('test_frames_in_training')
+    if in_training:
+        text += f'; {in_training} of the rated frames are training frames'
+    return text
+
+
 def format_evaluation(result: dict) -> str:
-    """The Fig. 5 table, the cascade at the G-DAS level and the peers, as plain text."""
+    """What was rated, the Fig. 5 table, the cascade at the G-DAS level and the peers, as plain text."""
     from .multiclass import METHODS
-    cues = [c for c in ('crfh', 'sift', 'gdas') if c in result['methods']]
-    lines = [f"{result['n_test']} test frames, {len(result['places'])} places; place-averaged rate",
-             'method    ' + ''.join(f'{c.upper():>8}' for c in cues) + '   cascade at G-DAS level (tau, SIFT, saving)']
+    cues = [c for c in (result.get('cue_names') or []) + ['gdas'] if c in result['methods']]
+    names = result.get('cue_names') or []
+    second = names[1].upper() if len(names) > 1 else ''
+    unusable = result.get('methods_unusable') or {}
+    header = 'method    ' + ''.join(f'{"G-DAS" if c == "gdas" else c.upper():>8}' for c in cues)
+    if result.get('cascade'):
+        header += f'   cascade at G-DAS level (tau, % frames with {second}, compute saving)'
+    lines = [format_test_set(result), 'place-averaged rate', header]
     for m in METHODS:
-        row = ''.join(f"{100 * result['methods'][c][m]['avg_class_rate']:7.1f}%" for c in cues)
+        row = ''.join(f"{_pct(result['methods'][c][m]['avg_class_rate']):>8}" for c in cues)
         at = result.get('cascade', {}).get(m, {}).get('at_gdas')
         if at:
-            saving = at.get('compute_saving')
-            row += (f"   {100 * at['avg_class_rate']:.1f}% ({at['tau']:.3g}, {100 * at['sift_fraction']:.0f}%, "
-                    f"{'n/a' if saving is None else f'{100 * saving:.0f}%'})")
+            row += (f"   {_pct(at['avg_class_rate'])} ({at['tau']:.3g}, {_pct(at['sift_fraction'])}, "
+                    f"{_pct(at.get('compute_saving'))})")
+        if m in unusable:
+            row += '   NOT USABLE with this model (see below)'
         lines.append(f'{m:<10}{row}')
     for name, p in (result.get('peers') or {}).items():
-        lines.append(f"peer {name}: {100 * p['avg_class_rate']:.1f}%  (AUROC {p.get('auroc') or float('nan'):.3f})")
+        auroc = p.get('auroc')
+        lines.append(f"peer {name}: {_pct(p['avg_class_rate'])}  (AUROC {'n/a' if auroc is None else f'{auroc:.3f}'})")
+    for m, reason in unusable.items():
+        lines.append(f'{m}: not usable with this model: {reason}')
     return '\n'.join(lines)
+
+
+def _warn_overlap(result: dict) -> None:
+    n = (result.get('meta') or {}).get('test_frames_in_training')
+    if n:
+        _warn(f"{n} of the {result['n_known']} rated test frames are training frames of the model (identical "
+              'images): their rates do not measure recognition of new frames (recorded as meta.test_frames_in_training)')
+
+
+def _blocks_selection(dataset, text: str, block_size: int, option: str):
+    selected = dataset.select_blocks(_blocks(text), block_size)
+    if len(selected) == 0:
+        longest = max(dataset.labels.count(p) for p in dataset.places) if len(dataset) else 0
+        raise UsageError(f'{option} {text} selects no frames (with --block-size {block_size} the places have '
+                         f'blocks 0..{max(0, (longest - 1) // block_size)})')
+    return selected
 
 
 def cmd_experiment(args) -> int:
@@ -159,14 +268,14 @@ def cmd_experiment(args) -> int:
     options = _training_options(args)
     train, test = _load_dataset(args, args.train), _load_dataset(args, args.test)
     if args.train_blocks:
-        train = train.select_blocks(_blocks(args.train_blocks), args.block_size)
+        train = _blocks_selection(train, args.train_blocks, args.block_size, '--train-blocks')
     if args.test_blocks:
-        test = test.select_blocks(_blocks(args.test_blocks), args.block_size)
+        test = _blocks_selection(test, args.test_blocks, args.block_size, '--test-blocks')
     model, result = run_experiment(train, test, options, peers=not args.no_peers)
     if args.save_model:
-        _check_out(args.save_model, args.overwrite)
         model.save(args.save_model, overwrite=args.overwrite)
     print(format_evaluation(result))
+    _warn_overlap(result)
     _write_outputs(args, result)
     return 0
 
@@ -188,6 +297,7 @@ def cmd_evaluate(args) -> int:
     model = PlaceModel.load(args.model)
     result = evaluate_model(model, _load_dataset(args, args.dataset), progress=_progress(args), peers=not args.no_peers)
     print(format_evaluation(result))
+    _warn_overlap(result)
     _write_outputs(args, result)
     return 0
 
@@ -210,7 +320,8 @@ def cmd_export_bag(args) -> int:
     from .bags import export_bag
     dataset = _load_dataset(args, args.dataset)
     n = export_bag(dataset, args.out, storage=args.storage, image_topic=args.image_topic_out,
-                   label_topic=args.label_topic_out, compressed=args.compressed, fps=args.fps)
+                   label_topic=args.label_topic_out, compressed=args.compressed, fps=args.fps,
+                   progress=_progress(args))
     print(f'wrote {n} frames to {args.out} ({args.storage})')
     return 0
 
@@ -232,17 +343,21 @@ def cmd_demo(args) -> int:
           f'testing on blocks 1,3,5,7,9 ({len(test)} frames)', flush=True)
     model = train_model(train, TrainingOptions(progress=_progress(args)))
     report = quick_report(model, score_dataset(model, test, progress=_progress(args)))
-    print(format_quick_report(report))
+    print(format_quick_report(report, model.methods_unusable))
     return 0
 
 
-def format_quick_report(report: dict) -> str:
+def format_quick_report(report: dict, unusable: dict | None = None) -> str:
+    """The demo's table: per method CRFH, SIFT, G-DAS and the cascade at the model's tau."""
+    unusable = unusable or {}
     lines = ['method     CRFH    SIFT    G-DAS   cascade (tau, SIFT fraction)']
     for method, r in report.items():
         c = r.get('cascade', {})
-        lines.append(f"{method:<9} {100 * r.get('crfh', float('nan')):6.1f}% {100 * r.get('sift', float('nan')):6.1f}% "
-                     f"{100 * r.get('gdas', float('nan')):6.1f}% {100 * c.get('avg_class_rate', float('nan')):6.1f}% "
-                     f"({c.get('tau', float('nan')):.3g}, {100 * c.get('second_cue_fraction', float('nan')):.0f}%)")
+        line = (f"{method:<9} {_pct(r.get('crfh')):>7} {_pct(r.get('sift')):>7} {_pct(r.get('gdas')):>7} "
+                f"{_pct(c.get('avg_class_rate')):>7} ({c.get('tau', float('nan')):.3g}, "
+                f"{_pct(c.get('second_cue_fraction'))})")
+        lines.append(line + ('   NOT USABLE with this model' if method in unusable else ''))
+    lines += [f'{m}: not usable with this model: {reason}' for m, reason in unusable.items()]
     return '\n'.join(lines)
 
 
@@ -338,6 +453,7 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument('--label-topic-out', default='/place_label', help='std_msgs/String label topic to write')
     x.add_argument('--compressed', action='store_true', help='sensor_msgs/CompressedImage (JPEG) instead of raw bgr8')
     x.add_argument('--fps', type=float, default=5.0, help='frame rate of the stamps (default 5)')
+    x.add_argument('--quiet', action='store_true', help='no progress')
     dataset_options(x)
     x.set_defaults(func=cmd_export_bag)
 
@@ -349,19 +465,62 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _one_line(e: BaseException) -> str:
+    return str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def join_negative_values(argv: list[str]) -> list[str]:
+    """`--tau -inf` -> `--tau=-inf`: argparse reads a value that starts with '-' as an option unless it
+    looks like -5 or -.5, so `-inf` and `-1e3` would need the `=` form."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        if (a.startswith('--') and '=' not in a and i + 1 < len(argv) and argv[i + 1].startswith('-')
+                and _is_number(argv[i + 1])):
+            out.append(f'{a}={argv[i + 1]}')
+            i += 2
+        else:
+            out.append(a)
+            i += 1
+    return out
+
+
+def _quiet_stdout() -> None:
+    """Point stdout at /dev/null so the interpreter's final flush does not fail again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else list(argv)))
     try:
-        return args.func(args)
+        code = args.func(args)
+        sys.stdout.flush()
+        return code
     except KeyboardInterrupt:
         print(f'{PROG}: interrupted', file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # The reader went away (`... | head`): stop quietly like Unix tools (128 + SIGPIPE).
+        _quiet_stdout()
+        return 141
     except (UsageError, ValueError, OSError) as e:
         if os.environ.get('PLACE_RECOGNITION_DEBUG'):
             raise
-        message = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        print(f'{PROG}: error: {message}', file=sys.stderr)
+        print(f'{PROG}: error: {_one_line(e)}', file=sys.stderr)
         return 2
 
 

@@ -209,3 +209,235 @@ def test_experiment_blocks_option(tiny_set, tmp_path, capsys):
     capsys.readouterr()
     assert main(['experiment', '--train', str(tiny_set), '--test', str(tiny_set), '--train-blocks', 'a,b']) == 2
     assert 'blocks must be' in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- issue 10: what a new user hit
+def _strict_json(text: str):
+    """json.loads that rejects NaN/Infinity, as JSON.parse does."""
+    def refuse(name):
+        raise ValueError(f'not JSON: {name}')
+    return json.loads(text, parse_constant=refuse)
+
+
+def _copy_images(src: Path, dst: Path, n: int) -> None:
+    dst.mkdir(parents=True)
+    for p in sorted(src.glob('*.png'))[:n]:
+        (dst / p.name).write_bytes(p.read_bytes())
+
+
+@pytest.fixture(scope='module')
+def crfh_model(tiny_set, tmp_path_factory):
+    out = tmp_path_factory.mktemp('models') / 'crfh_only'
+    assert main(['train', str(tiny_set), '--out', str(out), '--every', '1', '--folds', '3', '--cues', 'crfh',
+                 '--quiet']) == 0
+    return out
+
+
+def test_overlap_of_test_and_training_frames_is_warned(tiny_set, tiny_model, tmp_path, capsys):
+    """Item 2: test frames that are training frames are counted in meta and warned about."""
+    out = tmp_path / 'r.json'
+    assert main(['experiment', '--train', str(tiny_set), '--test', str(tiny_set), '--every', '2', '--folds', '3',
+                 '--cues', 'crfh', '--no-peers', '--json', str(out), '--quiet']) == 0
+    err = capsys.readouterr().err
+    assert 'warning: 12 of the 24 rated test frames are training frames of the model' in err
+    assert _strict_json(out.read_text())['meta']['test_frames_in_training'] == 12
+    assert main(['experiment', '--train', str(tiny_set), '--test', str(tiny_set), '--every', '1', '--folds', '3',
+                 '--cues', 'crfh', '--no-peers', '--block-size', '4', '--train-blocks', '0', '--test-blocks', '1',
+                 '--json', str(out), '--overwrite', '--quiet']) == 0
+    assert 'warning' not in capsys.readouterr().err
+    assert _strict_json(out.read_text())['meta']['test_frames_in_training'] == 0
+    assert main(['evaluate', str(tiny_model), str(tiny_set), '--no-peers', '--quiet']) == 0
+    assert 'warning: 24 of the 24 rated test frames are training frames' in capsys.readouterr().err
+
+
+def test_summary_says_what_was_rated(tiny_set, tiny_model, tiny_bags, tmp_path, capsys):
+    """Item 3: rated / not rated / skipped counts and the test set's own places."""
+    mixed = tmp_path / 'mixed'
+    _copy_images(tiny_set / 'room0', mixed / 'room0', 8)
+    _copy_images(tiny_set / 'room1', mixed / 'lab', 2)
+    capsys.readouterr()
+    assert main(['evaluate', str(tiny_model), str(mixed), '--no-peers', '--quiet']) == 0
+    first = capsys.readouterr().out.splitlines()[0]
+    assert first == ('10 test frames: 8 rated (1 place: room0 8), 2 not rated (places the model does not know: '
+                     'lab 2); model places without test frames: room1, room2; 8 of the rated frames are training '
+                     'frames')
+    labels = tmp_path / 'labels.csv'
+    labels.write_text('0,1,room0\n')                 # frames at 0, 0.2, ..., 4.6 s: only the first 5 labelled
+    assert main(['evaluate', str(tiny_model), str(tiny_bags['mcap']), '--labels', str(labels), '--no-peers',
+                 '--quiet']) == 0
+    first = capsys.readouterr().out.splitlines()[0]
+    assert first.startswith('5 test frames: 5 rated (1 place: room0 5), 19 skipped while reading (no label 19); '
+                            'model places without test frames: room1, room2'), first
+
+
+def test_nothing_to_rate_fails_before_any_work(tiny_set, tiny_model, tmp_path, capsys, monkeypatch):
+    """Item 4: an empty rated test set is one clear error, found before training or scoring."""
+    import place_recognition.evaluation.experiment as experiment
+
+    def started(*args, **kwargs):
+        raise AssertionError('work started before the test set was checked')
+    monkeypatch.setattr(experiment, 'score_dataset', started)
+    monkeypatch.setattr(experiment, 'extract_features', started)
+    capsys.readouterr()
+    assert main(['experiment', '--train', str(tiny_set), '--test', str(tiny_set), '--block-size', '4',
+                 '--train-blocks', '0', '--test-blocks', '99']) == 2
+    assert capsys.readouterr().err == ('place-recognition: error: --test-blocks 99 selects no frames '
+                                       '(with --block-size 4 the places have blocks 0..1)\n')
+    unknown = tmp_path / 'unknown'
+    _copy_images(tiny_set / 'room0', unknown / 'kitchen', 2)
+    assert main(['evaluate', str(tiny_model), str(unknown)]) == 2
+    assert capsys.readouterr().err == ('place-recognition: error: none of the 2 test frames is of a place the model '
+                                       'knows: nothing to rate (test labels kitchen; model places room0, room1, '
+                                       'room2)\n')
+    assert main(['experiment', '--train', str(tiny_set), '--test', str(unknown)]) == 2
+    assert 'nothing to rate' in capsys.readouterr().err
+
+
+def test_classify_json_is_strict_and_negative_tau_is_accepted(tiny_set, tiny_model, capsys):
+    """Item 5 (tau inf is null, not Infinity) and item 9 (`--tau -inf` needs no `=`)."""
+    image = str(sorted((tiny_set / 'room2').glob('*.png'))[0])
+    capsys.readouterr()
+    assert main(['classify', str(tiny_model), image, '--json', '--tau', 'inf']) == 0
+    r = _strict_json(capsys.readouterr().out)
+    assert r['tau'] is None and r['cues'] == ['crfh', 'sift']
+    for tau in ('-inf', '-1e3'):
+        assert main(['classify', str(tiny_model), image, '--json', '--method', 'oao', '--tau', tau]) == 0
+        r = _strict_json(capsys.readouterr().out)
+        assert r['cues'] == ['crfh'] and r['confident'] is True
+
+
+def test_classify_stops_quietly_on_a_closed_pipe(tiny_set, tiny_model):
+    """Item 6: `classify ... | head -1` ends without an error message (exit 141 = 128 + SIGPIPE)."""
+    images = [str(p) for p in sorted((tiny_set / 'room0').glob('*.png'))] * 40
+    proc = subprocess.Popen([sys.executable, '-m', 'place_recognition.cli', 'classify', str(tiny_model), *images],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    first = proc.stdout.readline()
+    proc.stdout.close()                                # the reader goes away, as `head -1` does
+    err = proc.stderr.read()
+    assert proc.wait(timeout=120) == 141
+    assert first.startswith(images[0] + '\troom0\t')
+    assert err == ''
+
+
+def test_classify_goes_on_after_a_bad_image(tiny_set, tiny_model, tmp_path, capsys):
+    """Item 7: a too-small image is reported (one line, named) and the next one is still classified; exit 1."""
+    tiny = tmp_path / 'tiny.png'
+    cv2.imwrite(str(tiny), np.full((20, 20, 3), 128, np.uint8))
+    good = str(sorted((tiny_set / 'room1').glob('*.png'))[0])
+    capsys.readouterr()
+    assert main(['classify', str(tiny_model), str(tiny), good]) == 1
+    out, err = capsys.readouterr()
+    assert err.count('\n') == 1 and err.startswith(f'place-recognition: error: {tiny}: image of size 20x20')
+    assert out.startswith(good + '\troom1\t') and out.count('\n') == 1
+
+
+def test_output_paths_are_checked_before_any_work(tiny_set, tiny_model, tmp_path, capsys, monkeypatch):
+    """Item 8 (and item 9's --save-model message): bad output paths fail before training or scoring."""
+    import place_recognition.evaluation.experiment as experiment
+
+    def started(*args, **kwargs):
+        raise AssertionError('work started before the output paths were checked')
+    monkeypatch.setattr(experiment, 'evaluate_model', started)
+    monkeypatch.setattr(experiment, 'run_experiment', started)
+    folder, file = tmp_path / 'folder', tmp_path / 'file.txt'
+    folder.mkdir()
+    file.write_text('keep me')
+    cases = [
+        (['evaluate', str(tiny_model), str(tiny_set), '--json', str(folder), '--overwrite'],
+         f'--json {folder}: is a folder; give a file name'),
+        (['evaluate', str(tiny_model), str(tiny_set), '--report', str(file), '--overwrite'],
+         f'--report {file}: exists and is not a folder'),
+        (['evaluate', str(tiny_model), str(tiny_set), '--json', str(file / 'r.json')],
+         f'--json {file / "r.json"}: {file} is not a folder'),
+        (['experiment', '--train', str(tiny_set), '--test', str(tiny_set), '--save-model', str(tiny_model)],
+         'already exists; remove it, choose another --save-model, or pass --overwrite'),
+        (['experiment', '--train', str(tiny_set), '--test', str(tiny_set), '--save-model', str(file)],
+         f'--save-model {file}: exists and is not a folder'),
+        (['train', str(tiny_set), '--out', str(file)], f'--out {file}: exists and is not a folder'),
+    ]
+    for argv, needle in cases:
+        capsys.readouterr()
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err.count('\n') == 1 and needle in err, (argv, err)
+    assert file.read_text() == 'keep me'
+
+
+def test_classify_a_folder_of_images(tiny_set, tiny_model, tmp_path, capsys):
+    """Item 9: a folder argument classifies the images in it; an empty one is reported."""
+    capsys.readouterr()
+    assert main(['classify', str(tiny_model), str(tiny_set / 'room2')]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split('\t')[0] for line in lines] == [str(p) for p in sorted((tiny_set / 'room2').glob('*.png'))]
+    (tmp_path / 'empty').mkdir()
+    assert main(['classify', str(tiny_model), str(tmp_path / 'empty')]) == 1
+    assert capsys.readouterr().err == f'place-recognition: error: {tmp_path / "empty"}: folder holds no image files\n'
+    assert main(['crfh', str(tmp_path / 'empty')]) == 2
+    assert 'is a folder, not an image file' in capsys.readouterr().err
+
+
+def test_training_errors_name_the_place(tiny_set, tmp_path, capsys):
+    """Item 10: a place with one training frame is named."""
+    data = tmp_path / 'data'
+    _copy_images(tiny_set / 'room0', data / 'room0', 4)
+    _copy_images(tiny_set / 'room1', data / 'room1', 1)
+    capsys.readouterr()
+    assert main(['train', str(data), '--out', str(tmp_path / 'm'), '--every', '1']) == 2
+    assert capsys.readouterr().err == ("place-recognition: error: place 'room1' has 1 training frame; every place "
+                                       'needs at least two for cross-validation\n')
+
+
+def test_one_cue_outputs_say_what_they_are(tiny_set, crfh_model, tmp_path, capsys):
+    """Item 14: no empty cascade column, no '0% to SIFT' for a one-cue model, no '{}' for --no-peers."""
+    sift_model = tmp_path / 'sift_only'
+    assert main(['train', str(tiny_set), '--out', str(sift_model), '--every', '2', '--folds', '2', '--cues', 'sift',
+                 '--quiet']) == 0
+    capsys.readouterr()
+    assert main(['bench', str(sift_model), str(tiny_set), '--frames', '3', '--no-peers', '--quiet']) == 0
+    out = capsys.readouterr().out
+    assert 'cascade (one cue: SIFT on every frame)' in out and 'to SIFT' not in out and 'G-DAS' not in out
+    out_json = tmp_path / 'e.json'
+    assert main(['evaluate', str(crfh_model), str(tiny_set), '--no-peers', '--json', str(out_json), '--quiet']) == 0
+    out = capsys.readouterr().out
+    assert 'cascade' not in out and 'G-DAS' not in out
+    assert _strict_json(out_json.read_text())['meta']['peers_trained_on'] == 'no peers (not asked for)'
+
+
+def test_fractions_keep_one_decimal(tiny_set, tiny_model, tmp_path):
+    """Item 14: 99.5 % is not printed as 100 %."""
+    from place_recognition.cli import format_evaluation
+    from place_recognition.evaluation.bench import format_bench
+    out_json = tmp_path / 'b.json'
+    assert main(['bench', str(tiny_model), str(tiny_set), '--frames', '2', '--no-peers', '--json', str(out_json),
+                 '--quiet']) == 0
+    b = _strict_json(out_json.read_text())
+    b['cascade_second_cue_fraction'] = 0.995
+    assert '(99.5% to SIFT)' in format_bench(b)
+    assert main(['evaluate', str(tiny_model), str(tiny_set), '--no-peers', '--json', str(out_json), '--overwrite',
+                 '--quiet']) == 0
+    r = _strict_json(out_json.read_text())
+    r['methods']['crfh']['oaa']['avg_class_rate'] = 0.9995
+    r['cascade']['oaa']['at_gdas'].update(sift_fraction=0.995, compute_saving=0.0049)
+    line = next(x for x in format_evaluation(r).splitlines() if x.startswith('oaa'))
+    assert ' 100.0%' in line and '99.5%' in line and '0.5%)' in line
+
+
+def test_unusable_method_is_marked_in_the_evaluation(tiny_set, tiny_model, tmp_path, capsys):
+    """Item 1: a method training found unsound is refused by classify and marked in evaluate's output."""
+    import shutil
+    model = tmp_path / 'm'
+    shutil.copytree(tiny_model, model)
+    manifest = json.loads((model / 'model.json').read_text())
+    manifest['training']['methods_unusable'] = {'moaa-oof': 'crfh: too few frames'}
+    (model / 'model.json').write_text(json.dumps(manifest))
+    image = str(sorted((tiny_set / 'room0').glob('*.png'))[0])
+    capsys.readouterr()
+    assert main(['classify', str(model), image, '--method', 'moaa-oof']) == 2
+    assert capsys.readouterr().err == ('place-recognition: error: method moaa-oof is not usable with this model: '
+                                       'crfh: too few frames\n')
+    out_json = tmp_path / 'e.json'
+    assert main(['evaluate', str(model), str(tiny_set), '--no-peers', '--json', str(out_json), '--quiet']) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert next(x for x in out if x.startswith('moaa-oof ')).endswith('NOT USABLE with this model (see below)')
+    assert 'moaa-oof: not usable with this model: crfh: too few frames' in out
+    assert _strict_json(out_json.read_text())['methods_unusable'] == {'moaa-oof': 'crfh: too few frames'}
