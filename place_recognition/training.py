@@ -6,6 +6,8 @@ Everything that is chosen is chosen on the training set only, with shuffled, str
 2. Out-of-fold decision values of every training frame, with the chosen C and gamma. They give
    Dhat_oof (mean out-of-fold f_j over place j: the `moaa-oof` method) and the scores on which the
    weights and tau are chosen (for `moaa` each held-out frame uses the Dhat of the fold's model).
+   `moaa_oof_margins` checks that Dhat_oof can work with the final model; where it cannot (few frames
+   per place), `training.methods_unusable` records why and the method is refused downstream.
 3. G-DAS weights per method: a_1 = 1 for the first cue, each further a_p from a log grid, the best
    out-of-fold G-DAS rate (ties: the weight nearest 1).
 4. Default tau per method: the smallest tau whose out-of-fold cascade rate is within 0.5 points of

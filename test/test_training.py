@@ -388,8 +388,9 @@ def test_moaa_oof_refused_where_it_falls_below_chance():
     assert min(model.training['cross_validation']['crfh']['moaa_oof_margins'].values()) <= 0
     with pytest.raises(ModelError, match='moaa-oof is not usable with this model'):
         Cascade(model, method='moaa-oof')
-    # the refusal is warranted: on 200 frames the model was not trained on, moaa-oof is below chance
-    test = data.subset([i for i in range(25, 1000, 5)])
+    # the refusal is warranted: on 100 frames the model was not trained on, moaa-oof is below chance
+    test = data.subset(range(5, 1000, 10))
+    assert not set(test.names) & {data.names[i] for i in range(0, 1000, 50)}
     c = model.cues[0]
     f_oaa, f_oao = c.decision([c.cue.extract(im) for im in test.iter_images()])
     y = np.array([model.places.index(l) for l in test.labels])
