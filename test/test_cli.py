@@ -395,7 +395,8 @@ def test_one_cue_outputs_say_what_they_are(tiny_set, crfh_model, tmp_path, capsy
     capsys.readouterr()
     assert main(['bench', str(sift_model), str(tiny_set), '--frames', '3', '--no-peers', '--quiet']) == 0
     out = capsys.readouterr().out
-    assert 'cascade (one cue: SIFT on every frame)' in out and 'to SIFT' not in out and 'G-DAS' not in out
+    assert 'cascade (one cue: SIFT on every frame)' in out and 'to SIFT' not in out
+    assert 'G-DAS' not in out and 'gdas' not in out
     out_json = tmp_path / 'e.json'
     assert main(['evaluate', str(crfh_model), str(tiny_set), '--no-peers', '--json', str(out_json), '--quiet']) == 0
     out = capsys.readouterr().out

@@ -103,9 +103,11 @@ def format_bench(b: dict) -> str:
                  ('BoW peer SIFT + classify', b['bow_peer_ms']['sift_extract_plus_classify'])]
     for name, s in rows:
         lines.append(f"{name:<34}{s['median']:>10.2f}{s['p95']:>10.2f}")
-    fps = ', '.join(f'{k} {v:.1f}' for k, v in b['fps'].items())
-    ratios = ', '.join(f'{k} {v:.2f}' for k, v in b['ratios'].items())
+    one_cue = len(cues) == 1           # G-DAS and the cascade are that cue: no G-DAS figures
+    fps = ', '.join(f'{k} {v:.1f}' for k, v in b['fps'].items() if not (one_cue and k == 'gdas_every_frame'))
+    ratios = ', '.join(f'{k} {v:.2f}' for k, v in b['ratios'].items() if not (one_cue and k == 'cascade_over_gdas'))
     lines.append(f'frames per second: {fps}')
-    lines.append(f'ratios (mean time): {ratios}')
+    if ratios:
+        lines.append(f'ratios (mean time): {ratios}')
     lines.append(f"peak memory (RSS): {b['peak_rss_mb']:.0f} MB")
     return '\n'.join(lines)
