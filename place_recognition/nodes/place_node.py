@@ -106,7 +106,10 @@ class PlaceNode(Node):
         method = self.get_parameter('method').value or self.model.default_method
         if method not in METHODS:
             raise StartupError(f"parameter 'method' = {method!r}: expected one of {', '.join(METHODS)} or empty")
-        self.cascade = Cascade(self.model, method)
+        try:
+            self.cascade = Cascade(self.model, method)
+        except ValueError as e:                  # ModelError: a method the model marks not usable
+            raise StartupError(f"parameter 'method' = {method!r}: {e}") from None
         self.declare_parameter('tau', float(self.cascade.tau), _descriptor(
             "confidence threshold: SIFT is asked for frames with CRFH confidence below it (default: the "
             "model's tau for the method; .inf: every frame, -.inf: never); changeable at run time"))
