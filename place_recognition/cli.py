@@ -344,7 +344,7 @@ def cmd_replay(args) -> int:
             raise UsageError(str(e)) from None
     try:
         recording = replay(frames, rate=args.rate, image_topic=args.publish_topic, decision_topic=args.decision_topic,
-                           progress=_progress(args))
+                           progress=_progress(args), wait_for_nodes=args.wait)
     except ReplayError as e:
         raise UsageError(str(e)) from None
     places = recording.places.places
@@ -361,7 +361,7 @@ def cmd_replay(args) -> int:
     print(format_live(result))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(result, indent=1, allow_nan=False) + '\n')
+        Path(args.json).write_text(jsonio.dumps(result, indent=1) + '\n')
         print(f'wrote {args.json}')
     if args.report:
         print(f'wrote {write_live_report(result, frames, recording, args.report, overwrite=args.overwrite)}')
@@ -508,6 +508,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help='decisions to record (default place_node/decision; hypotheses and places beside it)')
     r.add_argument('--model', help='the model the nodes hold, for the offline comparison (default: the bundled one)')
     r.add_argument('--no-offline', action='store_true', help='skip the comparison with the offline cascade')
+    r.add_argument('--wait', type=float, default=15.0, help='seconds to wait for place_node to appear (default 15)')
     r.add_argument('--report', help='folder for report.md and its plots')
     output_options(r)
     dataset_options(r)

@@ -10,17 +10,17 @@ from __future__ import annotations
 
 import math
 import os
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..bags import (COMPRESSED_TYPE, IMAGE_TYPE, IMAGE_TYPES, STRING_TYPE, assign_labels, pick_topic,
+from ..bags import (COMPRESSED_TYPE, IMAGE_TYPES, STRING_TYPE, assign_labels, pick_topic,
                     read_labels_csv, stamp_ns, typestore)
 from ..datasets import DatasetError
 from ..images import FrameError, decode_compressed, decode_image
+from ..progress import progress as show_progress
 
 
 class ReplayError(Exception):
@@ -133,7 +133,6 @@ def replay(frames: BagFrames, *, rate: float = 1.0, image_topic: str = 'image',
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import CompressedImage, Image
     from std_msgs.msg import String
-    from tqdm import tqdm
 
     from ..messages import MessageError, PlaceDecision, PlaceSet
 
@@ -212,8 +211,7 @@ def replay(frames: BagFrames, *, rate: float = 1.0, image_topic: str = 'image',
         time.sleep(0.3)              # let the reliable reader of the node match our writer
         t_start = time.monotonic()
         t0_bag = frames.receive_ns[0]
-        bar = tqdm(total=len(frames), desc='replaying', unit='frame', disable=not progress, file=sys.stderr)
-        for i, data in enumerate(frames.raw):
+        for i, data in enumerate(show_progress(frames.raw, desc='replaying', unit='frame', enabled=progress)):
             if rate > 0:
                 due = t_start + (frames.receive_ns[i] - t0_bag) / 1e9 / rate
                 pause = due - time.monotonic()
@@ -226,8 +224,6 @@ def replay(frames: BagFrames, *, rate: float = 1.0, image_topic: str = 'image',
             if rate == 0:
                 with decided:
                     decided.wait_for(lambda: key in rec.decisions, timeout=frame_timeout)
-            bar.update(1)
-        bar.close()
         with decided:
             decided.wait_for(lambda: len(rec.decisions) >= len(frames), timeout=settle + frame_timeout)
         time.sleep(min(settle, 1.2))     # one more diagnostics period with the final counters

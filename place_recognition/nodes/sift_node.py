@@ -8,7 +8,6 @@ request is refused with `overloaded` when it overflows).
 """
 from __future__ import annotations
 
-import math
 import threading
 import time
 from collections import deque

@@ -57,6 +57,28 @@ def test_replay_every_frame_decided_in_order_sift_exactly_when_unsure_and_equal_
     assert result['sift_fraction'] == pytest.approx(len(asked) / len(frames))
 
 
+def test_replay_command_writes_json_and_report_and_refuses_another_model(live_model, live_bags, tmp_path, capsys):
+    import json
+
+    from place_recognition.cli import main
+    out = tmp_path / 'replay.json'
+    code = main(['replay', str(live_bags[0]), '--model', str(live_model[1]), '--rate', '0', '--json', str(out),
+                 '--report', str(tmp_path / 'report'), '--quiet'])
+    printed = capsys.readouterr()
+    assert code == 0, printed.err
+    doc = json.loads(out.read_text(), parse_constant=lambda c: pytest.fail(f'non-strict JSON {c}'))
+    assert doc['frames'] == doc['decided'] == 12 and doc['dropped'] == 0 and doc['live_equals_offline'] is True
+    assert 0 < doc['sift_fraction'] < 1 and 0 <= doc['avg_class_rate'] <= 1
+    assert doc['latency_ms']['p50'] <= doc['latency_ms']['p95']
+    assert 'live decisions equal the offline cascade: yes' in printed.out
+    assert (tmp_path / 'report' / 'report.md').is_file() and (tmp_path / 'report' / 'timeline.png').is_file()
+    code = main(['replay', str(live_bags[0]), '--model', str(live_model[2]), '--rate', '0', '--quiet'])
+    assert code == 2 and 'pass the same model' in capsys.readouterr().err
+    code = main(['replay', str(live_bags[0]), '--publish-topic', '/nobody/image', '--decision-topic',
+                 '/nobody/place_node/decision', '--wait', '1', '--no-offline', '--quiet'])
+    assert code == 2 and 'no node subscribes to /nobody/image' in capsys.readouterr().err
+
+
 def test_tau_changes_at_run_time_and_invalid_values_are_refused(probe, live_bags, tau_split):
     from rcl_interfaces.msg import ParameterType  # noqa: F401
     ok = probe.set_parameter('/place_node', 'tau', 1e9)
