@@ -88,6 +88,22 @@ def diagnostic_array(node, task: str, hardware_id: str, level: int, message: str
 OK, WARN, ERROR = 0, 1, 2
 
 
+def guarded(method):
+    """A node callback that logs (throttled) instead of raising: an exception in a callback would end spin()."""
+    import functools
+
+    @functools.wraps(method)
+    def wrapper(self, *args, **kwargs):
+        try:
+            return method(self, *args, **kwargs)
+        except Exception as e:  # noqa: BLE001 - a node keeps running; the error is logged and counted
+            self.get_logger().error(f'{method.__name__}: {type(e).__name__}: {e}', throttle_duration_sec=5.0)
+            errors = getattr(self, 'callback_errors', None)
+            if isinstance(errors, dict):
+                errors[method.__name__] = errors.get(method.__name__, 0) + 1
+    return wrapper
+
+
 def run(node_factory: Callable[[], object], args: list[str] | None = None) -> int:
     """Spin one node until Ctrl-C / SIGTERM / shutdown, then clean up; the `main()` of both nodes.
 

@@ -27,7 +27,7 @@ from ..images import FrameError, decode_compressed, decode_image, is_blank
 from ..integration import Cascade, CascadeState, CueOutput
 from ..messages import PlaceDecision, PlaceSet, Stamp
 from ..multiclass import METHODS
-from .common import ERROR, OK, WARN, Rolling, StartupError, Worker, diagnostic_array, load_model, run
+from .common import ERROR, OK, WARN, Rolling, StartupError, Worker, diagnostic_array, guarded, load_model, run
 from .protocol import ProtocolError, SiftReply, SiftRequest
 
 REMOTE_CUE = 'sift'
@@ -193,6 +193,7 @@ class PlaceNode(Node):
         self._places_pub.publish(doc.to_msg())
 
     # ------------------------------------------------------------------ callbacks (executor thread)
+    @guarded
     def _on_image(self, msg) -> None:
         """Queue the frame and return: classification never runs here."""
         frame = Frame(next(self._seq), msg, time.monotonic())
@@ -205,6 +206,7 @@ class PlaceNode(Node):
                 self._skip(dropped.seq)
             self._lock.notify()
 
+    @guarded
     def _on_reply(self, msg) -> None:
         try:
             reply = SiftReply.from_json(msg.data)
@@ -358,6 +360,7 @@ class PlaceNode(Node):
         self._debug_pub.publish(msg)
 
     # ------------------------------------------------------------------ diagnostics (executor thread, 1 Hz)
+    @guarded
     def _publish_diagnostics(self) -> None:
         with self._lock:
             c = self.counters

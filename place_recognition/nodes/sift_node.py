@@ -18,7 +18,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import String
 
 from ..images import FrameError, decode_compressed, decode_image
-from .common import OK, WARN, Rolling, StartupError, Worker, diagnostic_array, load_model, run
+from .common import OK, WARN, Rolling, StartupError, Worker, diagnostic_array, guarded, load_model, run
 from .protocol import COMPRESSED, ProtocolError, SiftReply, SiftRequest
 
 CUE = 'sift'
@@ -55,6 +55,7 @@ class SiftNode(Node):
         self._worker = Worker('sift_node.sift', self._work, self.get_logger()).start()
         self.get_logger().info(f'model {self.model.identity}: answering SIFT requests on {self._request_sub.topic_name}')
 
+    @guarded
     def _on_request(self, msg) -> None:
         try:
             request = SiftRequest.from_json(msg.data)
@@ -122,6 +123,7 @@ class SiftNode(Node):
         with self._lock:
             self.counts['replies'] += 1
 
+    @guarded
     def _publish_diagnostics(self) -> None:
         with self._lock:
             counts = dict(self.counts)
