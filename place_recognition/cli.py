@@ -60,8 +60,15 @@ def _training_options(args):
         configs['crfh'] = {'descriptor': args.descriptor}
     if args.max_points is not None:
         configs['sift'] = {'max_points': args.max_points}
+    if not 0 < args.unknown_rate < 0.5:
+        raise UsageError(f'--unknown-rate must be in (0, 0.5), got {args.unknown_rate}')
+    if not 0 < args.precision < 1:
+        raise UsageError(f'--precision must be in (0, 1), got {args.precision}')
+    if not 0 < args.fps < float('inf'):
+        raise UsageError(f'--fps must be a positive number, got {args.fps}')
     return TrainingOptions(cues=parse_cues(args.cues), cue_configs=configs, every=args.every, folds=args.folds,
-                           seed=args.seed, default_method=args.method, progress=_progress(args))
+                           seed=args.seed, default_method=args.method, progress=_progress(args),
+                           unknown_rate=args.unknown_rate, target_precision=args.precision, fps=args.fps)
 
 
 def _check_out(path: str, overwrite: bool) -> None:
@@ -82,7 +89,21 @@ def cmd_train(args) -> int:
                    for c, v in t['cross_validation'].items())
     print(f"trained on {t['n_train']} of {t['n_frames']} frames ({len(model.places)} places); {cv}")
     print(f"default method {model.default_method}, tau {model.tau[model.default_method]:.4g}; saved {args.out}")
+    print(format_calibration(model))
     return 0
+
+
+def format_calibration(model) -> str:
+    """One line on the novelty and reliable calibration (held-out figures)."""
+    cal = model.calibration
+    if cal.novelty is None or cal.reliable is None:
+        return 'not calibrated for novelty / reliable (model saved before they existed)'
+    facts = cal.reliable.holdout.get(model.default_method, {})
+    precision, coverage = facts.get('holdout_precision'), facts.get('holdout_coverage')
+    fmt = lambda v: 'n/a' if v is None or v != v else f'{100 * v:.1f}%'   # noqa: E731
+    return (f'unknown above novelty 1 ({100 * cal.novelty.rate:g}% of held-out known frames); reliable at '
+            f'{100 * cal.reliable.target:g}% target precision: held-out precision {fmt(precision)}, '
+            f'coverage {fmt(coverage)}')
 
 
 def cmd_classify(args) -> int:
@@ -93,8 +114,17 @@ def cmd_classify(args) -> int:
     if args.tau is not None and args.tau != args.tau:
         raise UsageError('--tau must be a number, got nan')
     runner = Cascade(model, method=method, tau=args.tau)
+    temporal = None
+    if args.temporal:
+        from .temporal import TemporalFilter
+        temporal = TemporalFilter.from_model(model, method)
+        fps = model.calibration.fps if args.fps is None else args.fps
+        if not 0 < fps < float('inf'):
+            raise UsageError(f'--fps must be a positive number, got {fps}')
+    elif args.fps is not None:
+        raise UsageError('--fps only applies with --temporal')
     failures = 0
-    for path in args.images:
+    for i, path in enumerate(args.images):
         try:
             image = _read_image(path)
         except UsageError as e:
@@ -102,14 +132,31 @@ def cmd_classify(args) -> int:
             failures += 1
             continue
         result = runner.run(image)
+        if temporal is not None:
+            temporal.update(result, i / fps)      # the images are one sequence, in the order given
         if args.json:
             print(json.dumps({'image': path, **result.to_json()}))
         else:
-            sure = 'confident' if result.confident else 'unsure: ' + ' or '.join(result.unsure_between())
-            ranking = ' '.join(f'{p}:{g:.3g}' for p, g in result.ranking)
-            print(f'{path}\t{result.label}\tconfidence={result.confidence:.4g}\t{sure}\t'
-                  f'cues={"+".join(result.cues)}\tgaps {ranking}')
+            print(format_classification(path, result))
     return 1 if failures else 0
+
+
+def format_classification(path: str, result) -> str:
+    """The plain-text line of `classify` for one image."""
+    if result.uninformative:
+        sure = 'uninformative: ' + ', '.join((result.quality or {}).get('reasons', []))
+    elif result.unknown:
+        sure = f'unknown place (novelty {result.novelty:.3g}; best guess {result.best_guess})'
+    elif result.confident:
+        sure = 'confident'
+    else:
+        sure = 'unsure: ' + ' or '.join(result.unsure_between())
+    extra = '' if result.reliable is None else ('\treliable' if result.reliable else '\tnot reliable')
+    if result.filtered is not None:
+        extra += f"\tfiltered {result.filtered['label']} ({result.filtered['posterior']:.3f})"
+    ranking = ' '.join(f'{p}:{g:.3g}' for p, g in result.ranking)
+    return (f'{path}\t{result.label}\tconfidence={result.confidence:.4g}\t{sure}{extra}\t'
+            f'cues={"+".join(result.cues)}\tgaps {ranking}')
 
 
 def _check_outputs(args) -> None:
@@ -150,7 +197,34 @@ def format_evaluation(result: dict) -> str:
         lines.append(f'{m:<10}{row}')
     for name, p in (result.get('peers') or {}).items():
         lines.append(f"peer {name}: {100 * p['avg_class_rate']:.1f}%  (AUROC {p.get('auroc') or float('nan'):.3f})")
+    lines += format_open_set(result)
     return '\n'.join(lines)
+
+
+def format_open_set(result: dict) -> list[str]:
+    """Lines on the open-set, reliable and temporal results (absent keys are left out)."""
+    def pct(v):
+        return 'n/a' if v is None else f'{100 * v:.1f}%'
+    lines = []
+    o = result.get('open_set') or {}
+    if o.get('calibrated'):
+        line = (f"open set ({o['method']}): known frames decided unknown {pct(o.get('known_false_unknown'))}")
+        if o.get('n_unknown'):
+            auc = o.get('auroc')
+            line += (f", unknown frames decided unknown {pct(o.get('unknown_recall'))} of {o['n_unknown']}, "
+                     f"novelty AUROC {'n/a' if auc is None else f'{auc:.3f}'}")
+        lines.append(line)
+    r = result.get('reliable') or {}
+    if r.get('calibrated'):
+        lines.append(f"reliable ({r['method']}, target {pct(r.get('target_precision'))}): precision "
+                     f"{pct(r.get('precision'))}, coverage {pct(r.get('coverage'))}")
+    t = result.get('temporal')
+    if t:
+        delay = t.get('delay_frames_median')
+        lines.append(f"temporal filter ({t['method']}): {pct(t.get('avg_class_rate'))} (per frame "
+                     f"{pct(t.get('raw_avg_class_rate'))}), switches {t['switches']} (per frame {t['raw_switches']}, "
+                     f"true {t['true_switches']}), median delay {'n/a' if delay is None else f'{delay:g}'} frames")
+    return lines
 
 
 def cmd_experiment(args) -> int:
@@ -162,7 +236,9 @@ def cmd_experiment(args) -> int:
         train = train.select_blocks(_blocks(args.train_blocks), args.block_size)
     if args.test_blocks:
         test = test.select_blocks(_blocks(args.test_blocks), args.block_size)
-    model, result = run_experiment(train, test, options, peers=not args.no_peers)
+    unknown = _load_unknown(args)
+    model, result = run_experiment(train, test, options, peers=not args.no_peers, unknown_set=unknown,
+                                   temporal=args.temporal)
     if args.save_model:
         _check_out(args.save_model, args.overwrite)
         model.save(args.save_model, overwrite=args.overwrite)
@@ -181,12 +257,25 @@ def _blocks(text: str) -> list[int]:
     return blocks
 
 
+def _load_unknown(args):
+    if not getattr(args, 'unknown', None):
+        return None
+    from .datasets import load_unlabelled
+    return load_unlabelled(args.unknown, image_topic=getattr(args, 'image_topic', None),
+                           label_topic=getattr(args, 'label_topic', None), labels_csv=getattr(args, 'labels', None))
+
+
 def cmd_evaluate(args) -> int:
     from .evaluation.experiment import evaluate_model
     from .model import PlaceModel
     _check_outputs(args)
     model = PlaceModel.load(args.model)
-    result = evaluate_model(model, _load_dataset(args, args.dataset), progress=_progress(args), peers=not args.no_peers)
+    if args.temporal and not model.calibration.temporal:
+        raise UsageError(f'{args.model}: this model has no temporal calibration (saved before temporal filtering '
+                         'existed); retrain it to use --temporal')
+    dataset, unknown = _load_dataset(args, args.dataset), _load_unknown(args)
+    result = evaluate_model(model, dataset, progress=_progress(args), peers=not args.no_peers,
+                            unknown_set=unknown, temporal=args.temporal)
     print(format_evaluation(result))
     _write_outputs(args, result)
     return 0
@@ -274,6 +363,12 @@ def build_parser() -> argparse.ArgumentParser:
         q.add_argument('--method', choices=METHODS, default='moaa', help='default method stored in the model')
         q.add_argument('--descriptor', help='CRFH descriptor (default: the 6-D one of the paper)')
         q.add_argument('--max-points', type=int, help='SIFT points kept per image (default 300)')
+        q.add_argument('--unknown-rate', type=float, default=0.01,
+                       help='fraction of held-out known-place frames allowed above the novelty threshold (default 0.01)')
+        q.add_argument('--precision', type=float, default=0.99,
+                       help='target precision of the reliable flag, chosen on held-out frames (default 0.99)')
+        q.add_argument('--fps', type=float, default=5.0,
+                       help='frame rate of a training sequence without stamps (list files, folders; default 5)')
 
     t = sub.add_parser('train', help='train a model on a labelled data set')
     t.add_argument('dataset', help='folder per place, places.lst-style list file, or rosbag2 bag')
@@ -290,7 +385,15 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument('--method', choices=METHODS, help="multi-class method (default: the model's)")
     k.add_argument('--tau', type=float, help="confidence threshold (default: the model's for the method)")
     k.add_argument('--json', action='store_true', help='one JSON object per line')
+    k.add_argument('--temporal', action='store_true',
+                   help='filter over time: the images are one sequence in the order given')
+    k.add_argument('--fps', type=float, help="with --temporal: frame rate of the sequence (default: the model's)")
     k.set_defaults(func=cmd_classify)
+
+    def open_set_options(q):
+        q.add_argument('--unknown', metavar='DATASET',
+                       help='frames of places the model must not know (labels ignored; a folder of images works)')
+        q.add_argument('--temporal', action='store_true', help='also evaluate the temporal filter over the test sequence')
 
     def output_options(q):
         q.add_argument('--json', help='write every number to this JSON file')
@@ -306,6 +409,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument('--train-blocks', help='use only these blocks of each place for training, e.g. 0,2,4,6,8')
     e.add_argument('--test-blocks', help='use only these blocks of each place for testing, e.g. 1,3,5,7,9')
     e.add_argument('--block-size', type=int, default=25, help='frames per block (default 25)')
+    open_set_options(e)
     output_options(e)
     training_options(e)
     dataset_options(e)
@@ -316,6 +420,7 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument('dataset')
     v.add_argument('--report', help='folder for report.md and its PNG plots')
     v.add_argument('--no-peers', action='store_true', help='skip the peers (trained on the support vectors)')
+    open_set_options(v)
     output_options(v)
     dataset_options(v)
     v.set_defaults(func=cmd_evaluate)

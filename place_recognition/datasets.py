@@ -245,3 +245,17 @@ def load_list_file(list_file: str) -> Dataset:
         raise DatasetError(f'{list_file}:{line_numbers[first]}: image {paths[first]} is missing '
                            f'({len(missing)} of {len(paths)} listed images are missing)')
     return Dataset(names=names, labels=labels, root=list_file, _paths=paths)
+
+
+def load_unlabelled(spec: str, *, image_topic: str | None = None, label_topic: str | None = None,
+                    labels_csv: str | None = None, label: str = 'unknown') -> Dataset:
+    """Frames whose labels do not matter (e.g. places a model must not know): any data set `load_dataset`
+    reads, or a plain folder of images (name order), every frame labelled `label`."""
+    if os.path.isdir(spec) and not is_bag(spec):
+        files = sorted(entry.name for entry in os.scandir(spec) if entry.is_file() and is_image_file(entry.name))
+        if files:
+            return Dataset(names=files, labels=[label] * len(files), root=spec,
+                           _paths=[os.path.join(spec, f) for f in files])
+    data = load_dataset(spec, image_topic=image_topic, label_topic=label_topic, labels_csv=labels_csv)
+    return Dataset(names=data.names, labels=[label] * len(data), root=data.root, stamps=data.stamps,
+                   skipped=dict(data.skipped), _paths=data._paths, _frames=data._frames)

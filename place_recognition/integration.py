@@ -4,6 +4,12 @@ G-DAS sums the per-cue scores of one multi-class method with positive weights,
 V_sum = sum_p a_p V^p (pairwise scores for OaO, which then vote), and decides on V_sum as on a
 single cue; DAS is G-DAS on standard OaA. The cascade evaluates cues in order (cheapest first) and
 extracts cue k+1 only when the confidence of the accumulated scores of cues 1..k is below tau.
+
+`Cascade` adds what the model knows about its own limits (`quality`, `openset`): an uninformative
+frame (black, white, flat, blurred) is decided `unknown` after the first cue and never sent on; a frame
+whose novelty exceeds the calibrated threshold is sent on to the next cue like an unsure one and,
+if still novel with every cue computed, decided `unknown`; each decision says whether it is
+`reliable` at the model's target precision. `cascade()` below is the paper's cascade alone.
 """
 from __future__ import annotations
 
@@ -13,7 +19,10 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from .calibration import Calibration
 from .multiclass import Decisions, decide, scores
+from .openset import UNKNOWN, dissimilarity, subset_key
+from .quality import ImageQuality, assess
 
 
 def accumulate(per_cue_scores: Sequence[np.ndarray], weights: Sequence[float]) -> np.ndarray:
@@ -72,12 +81,16 @@ class CueOutput:
     empty: bool = False          # the feature was empty (e.g. no interest points)
     extract_ms: float = 0.0
     classify_ms: float = 0.0
+    similarity: float | None = None   # largest kernel value against the support vectors (novelty)
+    quality: dict | None = None       # image statistics (`quality.ImageQuality.to_dict`), first cue only
 
     def to_dict(self) -> dict:
         """JSON-able form (floats as Python floats; exact in JSON's double precision)."""
         return {'cue': self.cue, 'f_oaa': [float(v) for v in self.f_oaa], 'f_oao': [float(v) for v in self.f_oao],
                 'empty': bool(self.empty), 'extract_ms': float(self.extract_ms),
-                'classify_ms': float(self.classify_ms)}
+                'classify_ms': float(self.classify_ms),
+                'similarity': None if self.similarity is None else float(self.similarity),
+                'quality': None if self.quality is None else dict(self.quality)}
 
     @classmethod
     def from_dict(cls, d: dict, n_places: int) -> 'CueOutput':
@@ -85,10 +98,16 @@ class CueOutput:
         try:
             f_oaa = np.asarray(d['f_oaa'], np.float64).reshape(-1)
             f_oao = np.asarray(d['f_oao'], np.float64).reshape(-1)
+            similarity = d.get('similarity')
             out = cls(str(d['cue']), f_oaa, f_oao, bool(d.get('empty', False)),
-                      float(d.get('extract_ms', 0.0)), float(d.get('classify_ms', 0.0)))
-        except (KeyError, TypeError, ValueError) as e:
+                      float(d.get('extract_ms', 0.0)), float(d.get('classify_ms', 0.0)),
+                      None if similarity is None else float(similarity))
+            if d.get('quality') is not None:
+                out.quality = ImageQuality.from_dict(d['quality']).to_dict()
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
             raise ValueError(f'malformed cue output ({type(e).__name__}: {e})') from None
+        if out.similarity is not None and not (np.isfinite(out.similarity) and out.similarity >= 0):
+            raise ValueError(f'cue output similarity must be a finite number >= 0, got {out.similarity}')
         pairs = n_places * (n_places - 1) // 2
         if out.f_oaa.shape != (n_places,) or out.f_oao.shape != (pairs,):
             raise ValueError(f'cue output has {out.f_oaa.size} + {out.f_oao.size} machine values, '
@@ -100,7 +119,13 @@ class CueOutput:
 
 @dataclass
 class Classification:
-    """What a classification says about one frame."""
+    """What a classification says about one frame.
+
+    `label` is the decided place, or 'unknown' when the frame is uninformative or novel (its best
+    known place is then `best_guess`, first in `ranking`). `novelty` and `reliable` are None when
+    the model has no calibration (saved before they existed); `filtered` is set by a
+    `temporal.TemporalFilter`.
+    """
 
     label: str
     confidence: float
@@ -111,19 +136,38 @@ class Classification:
     flags: list[str] = field(default_factory=list)   # e.g. 'sift: no interest points'
     method: str = ''
     tau: float = 0.0
+    uninformative: bool = False               # too little image content (see `quality`)
+    unknown: bool = False                     # decided unknown: uninformative or novelty > 1
+    novelty: float | None = None              # 0 typical known-place frame, > 1 unknown (see `openset`)
+    reliable: bool | None = None              # confidence reaches the model's target-precision threshold
+    quality: dict | None = None               # image statistics and uninformative reasons
+    novelty_cues: str | None = None           # the cues the novelty was computed on, e.g. 'crfh+sift'
+    filtered: dict | None = None              # {'label', 'posterior'} of the temporal filter
+
+    @property
+    def best_guess(self) -> str:
+        """The best known place (equal to `label` unless the frame was decided unknown)."""
+        return self.ranking[0][0] if self.ranking else self.label
 
     def unsure_between(self) -> list[str]:
         """Hypotheses whose gap behind the best is below tau (the best itself included)."""
-        return [self.label] + [p for p, g in self.ranking[1:] if g < self.tau]
+        return [self.best_guess] + [p for p, g in self.ranking[1:] if g < self.tau]
 
     def to_json(self) -> dict:
-        return {
+        out = {
             'label': self.label, 'confidence': float(self.confidence), 'confident': bool(self.confident),
             'ranking': [[p, float(g)] for p, g in self.ranking], 'cues': list(self.cues),
             'unsure_between': self.unsure_between() if not self.confident else [self.label],
             'method': self.method, 'tau': float(self.tau), 'flags': list(self.flags),
             'timing_ms': {c: {'extract': t.extract_ms, 'classify': t.classify_ms} for c, t in self.timing_ms.items()},
+            'best_guess': self.best_guess, 'uninformative': bool(self.uninformative), 'unknown': bool(self.unknown),
+            'novelty': None if self.novelty is None or not np.isfinite(self.novelty) else float(self.novelty),
+            'reliable': None if self.reliable is None else bool(self.reliable),
+            'quality': None if self.quality is None else dict(self.quality),
         }
+        if self.filtered is not None:
+            out['filtered'] = dict(self.filtered)
+        return out
 
 
 @dataclass
@@ -134,6 +178,11 @@ class CascadeState:
     total: np.ndarray | None = None       # accumulated scores of the method, shape (1, M) or (1, M, M)
     decisions: Decisions | None = None    # decision on `total`
     flags: list[str] = field(default_factory=list)
+    uninformative: bool = False           # the first cue's image was uninformative: stop, decide unknown
+    quality: dict | None = None
+    novelty: float | None = None          # normalised novelty over the informative cues so far
+    novelty_cues: str | None = None
+    exceeded: bool = False                # novelty > 1
 
     @property
     def cues(self) -> list[str]:
@@ -147,29 +196,48 @@ class CascadeState:
 class Cascade:
     """Frame-by-frame confidence cascade over a trained `PlaceModel`.
 
-    `run(image)` extracts the first cue, decides, and only while the confidence is below tau
-    extracts and adds the next cue. The same steps are available one by one for callers that get a
-    cue's output from elsewhere (the ROS nodes): `evaluate` one cue, `advance` the state with its
-    output, ask `wants_more` / `next_cue`, and read the `result`. `tau` may be changed between frames.
+    `run(image)` extracts the first cue, decides, and only while the confidence is below tau (or the
+    frame looks novel) extracts and adds the next cue. The same steps are available one by one for
+    callers that get a cue's output from elsewhere (the ROS nodes): `evaluate` one cue, `advance`
+    the state with its output, ask `wants_more` / `next_cue`, and read the `result`. `tau` may be
+    changed between frames. `open_set=False` turns the novelty rules off (the paper's cascade, plus
+    the image-quality check unless `check_quality=False`).
     """
 
-    def __init__(self, model, method: str | None = None, tau: float | None = None):
+    def __init__(self, model, method: str | None = None, tau: float | None = None, *,
+                 open_set: bool = True, check_quality: bool = True):
         self.model = model
         self.method = method or model.default_method
         self.tau = float(model.tau[self.method] if tau is None else tau)
         if np.isnan(self.tau):
             raise ValueError('tau must be a number, got nan')
         self.weights = model.weights[self.method]
+        self.calibration = getattr(model, 'calibration', None) or Calibration()
+        self.novelty = self.calibration.novelty if open_set else None
+        self.reliable = self.calibration.reliable
+        self.check_quality = check_quality
 
     # ------------------------------------------------------------------ steps
+    def _quality(self, image) -> dict | None:
+        if not self.check_quality or image is None:
+            return None
+        return assess(image, self.calibration.quality).to_dict()
+
     def evaluate(self, cue: str, image: np.ndarray | None = None, feature=None) -> CueOutput:
-        """Extract (unless `feature` is given) and classify one cue on one BGR frame."""
+        """Extract (unless `feature` is given) and classify one cue on one BGR frame.
+
+        For the first cue with an image, the image statistics (`quality`) are computed too and timed
+        with the extraction: they decide whether the frame is uninformative.
+        """
         cue_model = self.model.cue(cue)
         t0 = time.perf_counter()
+        quality = self._quality(image) if cue == self.model.cues[0].name else None
         if feature is None:
             feature = cue_model.cue.extract(image)
         extract_ms = 1000 * (time.perf_counter() - t0)
-        return cue_model.evaluate(feature, extract_ms=extract_ms)
+        out = cue_model.evaluate(feature, extract_ms=extract_ms)
+        out.quality = quality
+        return out
 
     def begin(self) -> CascadeState:
         return CascadeState()
@@ -180,10 +248,22 @@ class Cascade:
         return self.model.cues[k].name if k < len(self.model.cues) else None
 
     def wants_more(self, state: CascadeState) -> bool:
-        """True when no cue was evaluated yet, or the confidence is below tau and a cue is left."""
+        """True when no cue was evaluated yet, or a cue is left for an informative frame whose
+        confidence is below tau or whose novelty exceeds the threshold."""
         if not state.outputs:
             return True
-        return self.next_cue(state) is not None and state.confidence < self.tau
+        if state.uninformative or self.next_cue(state) is None:
+            return False
+        return state.confidence < self.tau or state.exceeded
+
+    def _novelty(self, outputs: Sequence[CueOutput]) -> tuple[float | None, str | None, bool]:
+        if self.novelty is None:
+            return None, None, False
+        d = np.array([[dissimilarity(o.similarity) if o.similarity is not None and not o.empty else np.nan
+                       for o in outputs]])
+        novelty, exceeded = self.novelty.score(d)
+        used = [o.cue for o, v in zip(outputs, d[0]) if np.isfinite(v)]
+        return float(novelty[0]), (subset_key(used) if used else None), bool(exceeded[0])
 
     def advance(self, state: CascadeState, output: CueOutput) -> CascadeState:
         """A new state with `output` (of the cue `next_cue(state)`) accumulated (eq. 4) and decided."""
@@ -197,7 +277,16 @@ class Cascade:
         flags = list(state.flags)
         if output.empty:
             flags.append(f'{output.cue}: empty feature (no interest points)')
-        return CascadeState(state.outputs + [output], total, decide(self.method, total), flags)
+        quality, uninformative = state.quality, state.uninformative
+        if k == 0 and output.quality is not None:
+            quality = dict(output.quality)
+            uninformative = bool(quality.get('reasons'))
+            if uninformative:
+                flags.append('uninformative: ' + ', '.join(quality['reasons']))
+        outputs = state.outputs + [output]
+        novelty, novelty_cues, exceeded = self._novelty(outputs)
+        return CascadeState(outputs, total, decide(self.method, total), flags, uninformative, quality,
+                            novelty, novelty_cues, exceeded)
 
     def result(self, state: CascadeState, flags: Sequence[str] = ()) -> Classification:
         """The classification of the cues evaluated so far (plus extra `flags`, e.g. a timed-out cue)."""
@@ -207,10 +296,17 @@ class Cascade:
         places = self.model.places
         conf = float(d.confidence[0])
         timing = {o.cue: CueTiming(o.extract_ms, o.classify_ms) for o in state.outputs}
+        unknown = state.uninformative or state.exceeded
+        best = places[int(d.best[0])]
+        reliable = None
+        if self.reliable is not None:
+            reliable = bool(not unknown and conf >= self.reliable.thresholds[self.method][len(state.outputs) - 1])
         return Classification(
-            label=places[int(d.best[0])], confidence=conf, confident=conf >= self.tau,
+            label=UNKNOWN if unknown else best, confidence=conf, confident=bool(conf >= self.tau and not unknown),
             ranking=[(places[int(j)], float(d.gaps[0, j])) for j in d.order[0]], cues=state.cues,
-            timing_ms=timing, flags=list(state.flags) + list(flags), method=self.method, tau=self.tau)
+            timing_ms=timing, flags=list(state.flags) + list(flags), method=self.method, tau=self.tau,
+            uninformative=state.uninformative, unknown=unknown, novelty=state.novelty, reliable=reliable,
+            quality=state.quality, novelty_cues=state.novelty_cues)
 
     # ------------------------------------------------------------------ whole frame
     def run(self, image: np.ndarray | None, *, features: dict | None = None,
@@ -222,6 +318,7 @@ class Cascade:
         while self.wants_more(state):
             name = self.next_cue(state)
             t0 = time.perf_counter()
+            quality = self._quality(image) if not state.outputs else None
             if name in features:
                 feature = features[name]
             elif feature_source is not None:
@@ -229,7 +326,9 @@ class Cascade:
             else:
                 feature = self.model.cue(name).cue.extract(image)
             extract_ms = 1000 * (time.perf_counter() - t0)
-            state = self.advance(state, self.model.cue(name).evaluate(feature, extract_ms=extract_ms))
+            out = self.model.cue(name).evaluate(feature, extract_ms=extract_ms)
+            out.quality = quality
+            state = self.advance(state, out)
             if stop_after is not None and len(state.outputs) >= stop_after:
                 break
         return self.result(state)

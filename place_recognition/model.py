@@ -3,6 +3,9 @@
 A model is a folder `models/<name>/`:
 * `model.json`, the manifest: format name and version, places, cue order and extractor parameters,
   kernel parameters (C, gamma), G-DAS weights and default tau per method, and training facts;
+* `calibration` in the manifest (optional; models saved before it existed have none and load with
+  novelty, reliable and temporal filtering reported as not calibrated): image-quality thresholds,
+  novelty, reliable thresholds and the temporal filter's models (`place_recognition.calibration`);
 * `<cue>.npz`, one per cue: the support vectors' features and places, dual coefficients, intercepts, the
   class pairs of the OaO machines, Dhat (in-sample) and Dhat (out-of-fold).
 Arrays are loaded with `allow_pickle=False` and the manifest is plain JSON, so loading a model never
@@ -23,6 +26,7 @@ from typing import Sequence
 
 import numpy as np
 
+from .calibration import Calibration
 from .cues.cue import CUE_NAMES, make_cue
 from .multiclass import METHODS, CueSVM, check_method, class_pairs
 
@@ -52,14 +56,25 @@ class CueModel:
         """(f_oaa, f_oao) for a list of this cue's features."""
         return self.decision_bank(self.cue.bank(features))
 
+    def decision_and_similarity(self, features: Sequence) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(f_oaa, f_oao, similarity): similarity = largest kernel value against the support vectors.
+
+        It comes from the same kernel rows as the decision values (no extra kernel work) and is what the
+        novelty score (`openset`) is built on.
+        """
+        k = self.cue.pairwise(self.cue.bank(features), self.support_bank).kernel(self.svm.gamma)
+        f_oaa, f_oao = self.svm.decision_function(k)
+        similarity = k.max(axis=1) if k.shape[1] else np.zeros(k.shape[0])
+        return f_oaa, f_oao, similarity
+
     def evaluate(self, feature, extract_ms: float = 0.0):
         """This cue's `integration.CueOutput` for one feature (classification timed here)."""
         from .integration import CueOutput
         t0 = time.perf_counter()
-        f_oaa, f_oao = self.decision([feature])
+        f_oaa, f_oao, similarity = self.decision_and_similarity([feature])
         classify_ms = 1000 * (time.perf_counter() - t0)
         return CueOutput(self.name, f_oaa[0], f_oao[0], bool(self.cue.is_empty(feature)), float(extract_ms),
-                         classify_ms)
+                         classify_ms, similarity=float(similarity[0]))
 
     def decision_bank(self, bank) -> tuple[np.ndarray, np.ndarray]:
         k = self.cue.pairwise(bank, self.support_bank).kernel(self.svm.gamma)
@@ -83,6 +98,7 @@ class PlaceModel:
     tau: dict[str, float]
     default_method: str = 'moaa-oof'
     training: dict = field(default_factory=dict)
+    calibration: Calibration = field(default_factory=Calibration)   # quality, novelty, reliable, temporal
 
     @property
     def cue_names(self) -> list[str]:
@@ -111,6 +127,7 @@ class PlaceModel:
                 'weights': {m: [float(a) for a in w] for m, w in self.weights.items()},
                 'tau': {m: float(t) for m, t in self.tau.items()},
                 'cues': [], 'training': self.training,
+                'calibration': self.calibration.to_dict(),
             }
             for c in self.cues:
                 arrays = c.support_bank.to_arrays('support_')
@@ -176,7 +193,11 @@ class PlaceModel:
                 raise ModelError(f'{path}: tau of method {m!r} is not a number')
             if len(weights[m]) != len(cues) or any(not np.isfinite(a) or a <= 0 for a in weights[m]):
                 raise ModelError(f'{path}: method {m!r} needs {len(cues)} positive weights, got {weights[m]}')
-        return cls(places, cues, weights, tau, default_method, training)
+        try:
+            calibration = Calibration.from_dict(manifest.get('calibration'), places, names)
+        except ValueError as e:
+            raise ModelError(f'{path}: {e}') from None
+        return cls(places, cues, weights, tau, default_method, training, calibration)
 
     @staticmethod
     def _load_cue(folder: Path, manifest_path: Path, entry: dict, places: list[str]) -> CueModel:

@@ -11,6 +11,10 @@ Everything that is chosen is chosen on the training set only, with shuffled, str
 4. Default tau per method: the smallest tau whose out-of-fold cascade rate is within 0.5 points of
    out-of-fold G-DAS on every frame. A one-cue model has no cascade: its tau is the 90th percentile
    of the out-of-fold confidence of the frames it got wrong (90 % of its training errors flagged unsure).
+5. Calibration (`calibration.calibrate_model`), on the contiguous hold-out stretches as well: the
+   novelty thresholds (`unknown_rate` of held-out frames above them), the `reliable` thresholds for
+   `target_precision`, the temporal filter's likelihood temperatures, and its transitions from the
+   training sequence in order.
 """
 from __future__ import annotations
 
@@ -28,6 +32,8 @@ from .cues.cue import make_cue
 from .integration import accumulate, cascade
 from .model import CueModel, PlaceModel
 from .multiclass import METHODS, CueSVM, class_means, decide, scores
+from .openset import DEFAULT_TARGET_PRECISION, DEFAULT_UNKNOWN_RATE, UNKNOWN
+from .temporal import DEFAULT_FPS, sequence_times
 
 C_GRID = (0.1, 1.0, 10.0, 100.0, 1000.0)
 WEIGHT_GRID = tuple(float(2.0 ** k) for k in np.arange(-4, 4.5, 0.5))
@@ -67,6 +73,7 @@ class OutOfFold:
     f_oaa: np.ndarray
     f_oao: np.ndarray
     dhat_fold: np.ndarray      # (n, M): in-sample Dhat of the fold model that scored each frame
+    similarity: np.ndarray | None = None   # (n,): largest kernel value against that model's support vectors
 
     def scores(self, method: str, dhat_oof: np.ndarray) -> np.ndarray:
         if method == 'moaa':
@@ -80,11 +87,14 @@ def out_of_fold(kernel: np.ndarray, y: np.ndarray, n_classes: int, C: float, gam
     f_oaa = np.zeros((n, m))
     f_oao = np.zeros((n, m * (m - 1) // 2))
     dhat_fold = np.zeros((n, m))
+    similarity = np.zeros(n)
     for train, test in splits:
         svm = CueSVM(C=C, gamma=gamma).fit(kernel[np.ix_(train, train)], y[train], m)
-        a, b = svm.decision_function(kernel[np.ix_(test, train[svm.support_])])
+        rows = kernel[np.ix_(test, train[svm.support_])]
+        a, b = svm.decision_function(rows)
         f_oaa[test], f_oao[test], dhat_fold[test] = a, b, svm.dhat_
-    return OutOfFold(f_oaa, f_oao, dhat_fold)
+        similarity[test] = rows.max(axis=1) if rows.shape[1] else 0.0
+    return OutOfFold(f_oaa, f_oao, dhat_fold, similarity)
 
 
 def select_kernel_parameters(stats, y: np.ndarray, n_classes: int, splits, C_grid: Sequence[float] = C_GRID,
@@ -162,20 +172,30 @@ class TrainingOptions:
     C_grid: Sequence[float] = C_GRID
     default_method: str = 'moaa'
     progress: bool = False
+    unknown_rate: float = DEFAULT_UNKNOWN_RATE        # held-out known frames allowed above the novelty threshold
+    target_precision: float = DEFAULT_TARGET_PRECISION  # precision of the `reliable` flag on held-out frames
+    fps: float = DEFAULT_FPS                          # frame rate of a training sequence without stamps
 
 
-def train_model(dataset, options: TrainingOptions | None = None, *, features: dict | None = None) -> PlaceModel:
+def train_model(dataset, options: TrainingOptions | None = None, *, features: dict | None = None,
+                sequence=None) -> PlaceModel:
     """Train a `PlaceModel` on a labelled data set (subsampled to every `options.every`-th frame per place).
 
     `features` (cue name -> list aligned with `dataset`, already subsampled) skips extraction,
-    for callers that have them already.
+    for callers that have them already. `sequence` is the whole training drive in order (labels,
+    stamps) the temporal filter learns its transitions from: by default `dataset` itself (when it was
+    passed subsampled, each frame stands for `every` frames of the drive).
     """
+    from .calibration import calibrate_model
     from .datasets import every_nth
     opt = options or TrainingOptions()
     train = every_nth(dataset, opt.every) if features is None else dataset
     places = list(train.places)
     if len(places) < 2:
         raise ValueError('training needs at least two places')
+    if UNKNOWN in places:
+        raise ValueError(f"a place is called {UNKNOWN!r}, which is reserved for frames of places the model does "
+                         f"not know: rename it or leave those frames out of training")
     y = np.array([places.index(l) for l in train.labels], np.int64)
     m = len(places)
     cues = [make_cue(n, opt.cue_configs.get(n)) for n in opt.cues]
@@ -205,13 +225,28 @@ def train_model(dataset, options: TrainingOptions | None = None, *, features: di
         if len(cues) > 1:
             oof_rates[method]['gdas'] = avg_class_rate(y, decide(method, accumulate(v, weights[method])).best, m)
 
+    if sequence is None:
+        sequence, step = (dataset, 1) if features is None else (dataset, opt.every)
+    else:
+        step = 1
+    times = sequence_times(len(sequence), getattr(sequence, 'stamps', None), opt.fps, step)
+    calibration, calibration_facts = calibrate_model(
+        places, [c.name for c in cues], y,
+        {method: [oof.scores(method, dh) for oof, dh in per_cue_holdout] for method in METHODS},
+        np.stack([oof.similarity for oof, _ in per_cue_holdout], axis=1), weights, taus,
+        list(sequence.labels), times, opt.unknown_rate, opt.target_precision, opt.fps)
+    calibration_facts['sequence'] = {'frames': int(len(sequence)),
+                                     'times': 'stamps' if getattr(sequence, 'stamps', None) is not None
+                                     else f'frame order at {opt.fps:g} fps' + (f', every {step}th frame' if step > 1 else '')}
+
     training = {
         'dataset': str(getattr(dataset, 'root', '')), 'n_frames': int(len(dataset)), 'n_train': int(len(y)),
         'every': opt.every, 'folds': len(splits), 'seed': opt.seed,
         'holdout_folds': len(holdout),
         'frames_per_place': {p: int(np.sum(y == j)) for j, p in enumerate(places)},
         'cross_validation': cv_tables, 'holdout_avg_class_rate': oof_rates, 'tau_choice': tau_facts,
+        'calibration': calibration_facts,
         'scikit_learn': sklearn.__version__,
         'trained_at': _dt.datetime.now(_dt.timezone.utc).isoformat(timespec='seconds'),
     }
-    return PlaceModel(places, cue_models, weights, taus, opt.default_method, training)
+    return PlaceModel(places, cue_models, weights, taus, opt.default_method, training, calibration)

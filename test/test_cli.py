@@ -1,5 +1,6 @@
 """The `place-recognition` command: output formats, training/classification, and one-line errors."""
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -209,3 +210,91 @@ def test_experiment_blocks_option(tiny_set, tmp_path, capsys):
     capsys.readouterr()
     assert main(['experiment', '--train', str(tiny_set), '--test', str(tiny_set), '--train-blocks', 'a,b']) == 2
     assert 'blocks must be' in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- unknown places, reliable, temporal
+def test_classify_json_open_set_fields_and_temporal(tiny_set, tiny_model, tmp_path, capsys):
+    images = sorted(str(p) for p in (tiny_set / 'room1').iterdir())[:4]
+    black = tmp_path / 'black.png'
+    cv2.imwrite(str(black), np.zeros((96, 128, 3), np.uint8))
+    capsys.readouterr()
+    assert main(['classify', str(tiny_model), *images, str(black), '--json']) == 0
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    for d in lines:
+        assert {'uninformative', 'unknown', 'novelty', 'reliable', 'best_guess', 'quality'} <= set(d)
+        assert 'filtered' not in d
+    assert all(isinstance(d['novelty'], float) and isinstance(d['reliable'], bool) for d in lines)
+    last = lines[-1]
+    assert last['uninformative'] and last['unknown'] and last['label'] == 'unknown' and not last['confident']
+    assert last['cues'] == ['crfh'] and 'dark' in last['quality']['reasons']
+    assert main(['classify', str(tiny_model), *images, str(black), '--json', '--temporal', '--fps', '10']) == 0
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert all(set(d['filtered']) == {'label', 'posterior'} for d in lines)
+    assert lines[3]['filtered']['label'] == 'room1' and 0 < lines[3]['filtered']['posterior'] <= 1
+    assert main(['classify', str(tiny_model), *images[:2], '--temporal']) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == 2 and all('filtered ' in line for line in out)
+    assert main(['classify', str(tiny_model), str(black)]) == 0
+    assert 'uninformative: dark' in capsys.readouterr().out
+
+
+@pytest.mark.parametrize('argv, needle', [
+    (['--precision', '1.5'], '--precision must be in (0, 1)'),
+    (['--unknown-rate', '0.7'], '--unknown-rate must be in (0, 0.5)'),
+    (['--fps', '0'], '--fps must be a positive number'),
+])
+def test_train_calibration_options_checked(tiny_set, tmp_path, capsys, argv, needle):
+    capsys.readouterr()
+    assert main(['train', str(tiny_set), '--out', str(tmp_path / 'm'), *argv]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and err.count('\n') == 1
+    assert not (tmp_path / 'm').exists()
+
+
+def test_classify_fps_needs_temporal(tiny_set, tiny_model, capsys):
+    image = str(sorted((tiny_set / 'room0').iterdir())[0])
+    capsys.readouterr()
+    assert main(['classify', str(tiny_model), image, '--fps', '5']) == 2
+    assert '--fps only applies with --temporal' in capsys.readouterr().err
+
+
+def test_experiment_unknown_and_temporal(tiny_set, tmp_path, capsys):
+    """room2 left out of training: its frames are the unknown set (a plain folder of images)."""
+    train = tmp_path / 'train'
+    for room in ('room0', 'room1'):
+        shutil.copytree(tiny_set / room, train / room)
+    out_json, report = tmp_path / 'open.json', tmp_path / 'report'
+    assert main(['experiment', '--train', str(train), '--test', str(train), '--every', '1', '--folds', '3',
+                 '--unknown', str(tiny_set / 'room2'), '--temporal', '--no-peers', '--precision', '0.95',
+                 '--json', str(out_json), '--report', str(report), '--quiet']) == 0
+    printed = capsys.readouterr().out
+    assert 'open set (moaa)' in printed and 'temporal filter' in printed
+    r = json.loads(out_json.read_text())
+    o = r['open_set']
+    assert o['n_unknown'] == 8 and 0 <= o['auroc'] <= 1
+    assert 0 <= o['unknown_recall'] <= 1 and 0 <= o['known_false_unknown'] <= 1
+    assert r['reliable']['target_precision'] == 0.95
+    assert {'precision', 'coverage', 'target_precision'} <= set(r['reliable'])
+    t = r['temporal']
+    assert {'avg_class_rate', 'switches', 'true_switches', 'delay_frames_median'} <= set(t)
+    assert t['true_switches'] == 1 and t['frames'] == 16 and t['then_unknown']['frames'] == 8
+    assert (report / 'temporal.png').is_file() and (report / 'novelty.png').is_file()
+    assert 'Knowing what it does not know' in (report / 'report.md').read_text()
+
+
+def test_evaluate_temporal_needs_a_calibrated_model(tiny_set, tiny_model, tmp_path, capsys):
+    legacy = tmp_path / 'legacy'
+    shutil.copytree(tiny_model, legacy)
+    manifest = json.loads((legacy / 'model.json').read_text())
+    del manifest['calibration']
+    (legacy / 'model.json').write_text(json.dumps(manifest))
+    capsys.readouterr()
+    assert main(['evaluate', str(legacy), str(tiny_set), '--temporal', '--no-peers']) == 2
+    err = capsys.readouterr().err
+    assert 'no temporal calibration' in err and err.count('\n') == 1
+    image = str(sorted((tiny_set / 'room0').iterdir())[0])
+    assert main(['classify', str(legacy), image, '--json']) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d['novelty'] is None and d['reliable'] is None
+    assert main(['classify', str(legacy), image, '--temporal']) == 2
+    assert 'no temporal calibration' in capsys.readouterr().err

@@ -300,11 +300,13 @@ def test_cascade_class_confidence_equal_to_tau_stays(synth_model, synth_test_fra
 
 
 def test_cascade_flat_image_flags_empty_sift(synth_model):
+    # A flat frame is uninformative and never reaches SIFT (test_quality.py); with the image-quality
+    # check off it does, and the empty SIFT feature is flagged.
     flat = np.full((96, 96, 3), 128, np.uint8)
-    r = Cascade(synth_model, 'moaa', np.inf).run(flat)
+    r = Cascade(synth_model, 'moaa', np.inf, check_quality=False).run(flat)
     assert r.cues == ['crfh', 'sift']
     assert any(f.startswith('sift:') for f in r.flags)
-    assert r.label in synth_model.places
+    assert r.best_guess in synth_model.places
     assert np.isfinite(r.confidence)
     out = r.to_json()
     json.dumps(out)

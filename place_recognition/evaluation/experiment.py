@@ -41,13 +41,24 @@ def _summary(name, pred, conf, ms, y, m, info) -> dict:
     return PeerResult(name, np.asarray(pred), np.asarray(conf), 0.0, np.asarray(ms), dict(info)).summary(y, m)
 
 
-def run_experiment(train_set, test_set, options: TrainingOptions | None = None, peers: bool = True) -> tuple:
-    """Train on `train_set` (every options.every-th frame per place), evaluate on all of `test_set`."""
+def score_unknown(model, unknown_set, progress: bool = False):
+    """Score frames of places the model must not know; their labels are ignored (all count as unknown)."""
+    if unknown_set is None:
+        return None
+    scored = score_dataset(model, unknown_set, progress=progress)
+    scored.y[:] = -1
+    return scored
+
+
+def run_experiment(train_set, test_set, options: TrainingOptions | None = None, peers: bool = True,
+                   unknown_set=None, temporal: bool = False) -> tuple:
+    """Train on `train_set` (every options.every-th frame per place), evaluate on all of `test_set`
+    (and on `unknown_set`, frames of places the model must not know, for the open-set figures)."""
     opt = options or TrainingOptions()
     train = every_nth(train_set, opt.every)
     cues = [make_cue(n, opt.cue_configs.get(n)) for n in opt.cues]
     features = extract_features(train, cues, opt.progress)
-    model = train_model(train, opt, features=features)
+    model = train_model(train, opt, features=features, sequence=train_set)
     model.training['dataset'] = str(getattr(train_set, 'root', ''))
     model.training['n_frames'] = len(train_set)
     scored = score_dataset(model, test_set, progress=opt.progress, keep_features=peers)
@@ -56,10 +67,14 @@ def run_experiment(train_set, test_set, options: TrainingOptions | None = None, 
     meta = {'train': str(getattr(train_set, 'root', '')), 'test': str(getattr(test_set, 'root', '')),
             'n_train': len(train), 'every': opt.every, 'peers_trained_on': 'the same training frames',
             'test_skipped': dict(getattr(test_set, 'skipped', {}) or {})}
-    return model, evaluate_scored(model, scored, peers=peer, meta=meta)
+    if unknown_set is not None:
+        meta['unknown'] = str(getattr(unknown_set, 'root', ''))
+    unknown = score_unknown(model, unknown_set, opt.progress)
+    return model, evaluate_scored(model, scored, peers=peer, meta=meta, unknown_scored=unknown, temporal=temporal)
 
 
-def evaluate_model(model, test_set, progress: bool = False, peers: bool = True) -> dict:
+def evaluate_model(model, test_set, progress: bool = False, peers: bool = True, unknown_set=None,
+                   temporal: bool = False) -> dict:
     """Evaluate a saved model on `test_set`; peers are trained on the model's support vectors."""
     scored = score_dataset(model, test_set, progress=progress, keep_features=peers)
     peer, n_sv = {}, {}
@@ -73,7 +88,10 @@ def evaluate_model(model, test_set, progress: bool = False, peers: bool = True) 
     meta = {'test': str(getattr(test_set, 'root', '')), 'model_training': model.training.get('dataset', ''),
             'peers_trained_on': f'the model support vectors {n_sv}',
             'test_skipped': dict(getattr(test_set, 'skipped', {}) or {})}
-    return evaluate_scored(model, scored, peers=peer, meta=meta)
+    if unknown_set is not None:
+        meta['unknown'] = str(getattr(unknown_set, 'root', ''))
+    unknown = score_unknown(model, unknown_set, progress)
+    return evaluate_scored(model, scored, peers=peer, meta=meta, unknown_scored=unknown, temporal=temporal)
 
 
 class _histogram:

@@ -340,7 +340,8 @@ def _confidence_block(d: Decisions, y: np.ndarray, m: int, cue: str) -> dict:
     return out
 
 
-def evaluate_scored(model, scored, peers: dict | None = None, meta: dict | None = None) -> dict:
+def evaluate_scored(model, scored, peers: dict | None = None, meta: dict | None = None,
+                    unknown_scored=None, temporal: bool = False) -> dict:
     """The full JSON-able evaluation of a scored test set (see the module docstring and README).
 
     Keys: places, cue_names, default_method, weights, tau, n_test, n_known, n_unknown_label,
@@ -349,7 +350,9 @@ def evaluate_scored(model, scored, peers: dict | None = None, meta: dict | None 
     cascade.<method>: {curve, at_gdas, at_model_tau, crfh_avg_class_rate, gdas_avg_class_rate} (2+ cues),
     confidence.<method> (first cue) and confidence_gdas.<method> (2+ cues):
     {cue, curve, aurc, auroc, auroc_note, risk_coverage}, timing_ms / timing_ms_mean:
-    {<cue>_extract, <cue>_classify}, peers (passed through), meta (passed through).
+    {<cue>_extract, <cue>_classify}, peers (passed through), meta (passed through),
+    open_set, reliable and (with `temporal`) temporal: see `evaluation.openset` (`unknown_scored`:
+    the scored frames of places the model must not know).
     """
     places = list(model.places)
     m = len(places)
@@ -403,4 +406,9 @@ def evaluate_scored(model, scored, peers: dict | None = None, meta: dict | None 
                 'crfh_avg_class_rate': result['methods'][cues[0]][method]['avg_class_rate'],
                 'gdas_avg_class_rate': result['methods']['gdas'][method]['avg_class_rate'],
             }
+    from .openset import open_set_metrics, reliable_metrics, temporal_metrics
+    result['open_set'] = open_set_metrics(model, scored, unknown_scored)
+    result['reliable'] = reliable_metrics(model, scored)
+    if temporal:
+        result['temporal'] = temporal_metrics(model, scored, unknown_scored)
     return jsonable(result)

@@ -367,6 +367,8 @@ def _markdown(result: dict) -> str:
             out += notes + ['']
     out += ['![Fig. 4](fig4_confidence.png)', '', '![risk-coverage](risk_coverage.png)', '']
 
+    out += _open_markdown(result)
+
     out += ['## Peers', '']
     peers = result.get('peers') or {}
     if peers:
@@ -401,8 +403,104 @@ def _markdown(result: dict) -> str:
     return '\n'.join(out)
 
 
+def _temporal(result: dict, path: Path) -> None:
+    """Filtered against per-frame decisions over time, with the true place."""
+    t = (result.get('temporal') or {}).get('timeline') or {}
+    states = t.get('states') or []
+    fig, (ax, bx) = plt.subplots(2, 1, figsize=(11, 4.8), sharex=True, gridspec_kw={'height_ratios': [3, 1]})
+    if not t.get('true'):
+        _empty_panel(ax, 'no temporal results')
+        _save(fig, path)
+        return
+    x = np.arange(len(t['true']))
+    ax.step(x, t['true'], where='mid', color='black', lw=3, alpha=0.25, label='true place')
+    ax.plot(x, t['raw'], '.', color='#ff7f0e', ms=3.5, label='per-frame decision')
+    ax.step(x, t['filtered'], where='mid', color='#1f77b4', lw=1.3, label='filtered')
+    ax.set_yticks(range(len(states)), states)
+    ax.set_ylim(-0.5, len(states) - 0.5)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc='upper left', ncol=3)
+    r = result['temporal']
+    ax.set_title(f"temporal filter ({_method_label(r.get('method'))}): filtered {_pct(r.get('avg_class_rate'))} %, "
+                 f"per frame {_pct(r.get('raw_avg_class_rate'))} % (place-averaged)", fontsize=10)
+    bx.plot(x, t.get('posterior') or [], color='#1f77b4', lw=1)
+    bx.set_ylim(0, 1.02)
+    bx.set_ylabel('posterior')
+    bx.set_xlabel('test frame (in order)')
+    bx.grid(alpha=0.3)
+    _save(fig, path)
+
+
+def _novelty(result: dict, path: Path) -> None:
+    """Histogram of the novelty of known test frames and of unknown frames."""
+    h = (result.get('open_set') or {}).get('histogram') or {}
+    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    if not h.get('edges'):
+        _empty_panel(ax, 'no unknown frames')
+        _save(fig, path)
+        return
+    edges = np.asarray(h['edges'], np.float64)
+    for key, colour, label in (('known', '#2ca02c', 'known places (test)'), ('unknown', '#d62728', 'unknown places')):
+        counts = np.asarray(h[key], np.float64)
+        total = counts.sum()
+        ax.stairs(counts / total if total else counts, edges, color=colour, label=f'{label} ({int(total)})', lw=1.5)
+    ax.axvline(1.0, color='black', ls='--', lw=1, label='threshold (novelty 1)')
+    ax.set_xlabel('novelty (last bin: at or above)')
+    ax.set_ylabel('fraction of frames')
+    ax.set_title(f"novelty: AUROC {_fix((result.get('open_set') or {}).get('auroc'))}", fontsize=10)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    _save(fig, path)
+
+
+def _open_markdown(result: dict) -> list[str]:
+    """The section on uninformative and unknown frames, `reliable` and the temporal filter."""
+    out = ['## Knowing what it does not know', '']
+    o, r, t = result.get('open_set') or {}, result.get('reliable') or {}, result.get('temporal')
+    if not o.get('calibrated'):
+        out += ['The model has no novelty / reliable calibration (saved before they existed).', '']
+    else:
+        rows = [['known test frames decided unknown', _pct(o.get('known_false_unknown')),
+                 f"novelty calibrated for {_pct(o.get('unknown_rate'))} % of held-out known frames"],
+                ['known test frames uninformative', _pct(o.get('known_uninformative')), 'image-quality check'],
+                ['known test frames sent to the next cue by novelty alone', _pct(o.get('novelty_second_cue_fraction')),
+                 'extra second-cue work']]
+        if o.get('n_unknown'):
+            rows += [['unknown frames decided unknown', _pct(o.get('unknown_recall')), f"of {o['n_unknown']}"],
+                     ['novelty AUROC, known test vs unknown', _fix(o.get('auroc')), 'cues as the cascade used them']]
+            rows += [[f'novelty AUROC with {k} on every frame', _fix(v), ''] for k, v in
+                     (o.get('auroc_all_frames') or {}).items()]
+        out += [f"Open set ({_method_label(o.get('method'))}):", '', _table(['', 'value (%)', 'note'], rows), '']
+        if o.get('n_unknown'):
+            out += ['![novelty](novelty.png)', '']
+    if r.get('calibrated'):
+        rows = [[f'{_method_label(m)} (`{m}`)', _pct(v.get('precision')), _pct(v.get('coverage')),
+                 _pct((v.get('holdout') or {}).get('holdout_precision')),
+                 _pct((v.get('holdout') or {}).get('holdout_coverage'))] for m, v in (r.get('by_method') or {}).items()]
+        out += [f"`reliable` at a target precision of {_pct(r.get('target_precision'))} % (thresholds chosen on "
+                'held-out training frames):', '',
+                _table(['method', 'precision (%)', 'coverage (%)', 'held-out precision (%)', 'held-out coverage (%)'],
+                       rows), '']
+    if t:
+        rows = [['filtered', _pct(t.get('avg_class_rate')), _pct(t.get('accuracy')), str(t.get('switches'))],
+                ['per frame', _pct(t.get('raw_avg_class_rate')), _pct(t.get('raw_accuracy')), str(t.get('raw_switches'))],
+                ['true', '', '', str(t.get('true_switches'))]]
+        out += [f"Temporal filter ({_method_label(t.get('method'))}), {t.get('frames')} test frames in order; median "
+                f"delay from a true change to the filtered one: {_fix(t.get('delay_frames_median'), 1)} frames; "
+                f"median update {_fix(t.get('update_us_median'), 1)} us:", '',
+                _table(['decisions', 'rate (%)', 'accuracy (%)', 'place changes'], rows), '']
+        u = t.get('then_unknown')
+        if u:
+            out += [f"Followed by the {u['frames']} unknown frames: filtered unknown on "
+                    f"{_pct(u.get('filtered_unknown_fraction'))} % of them (per frame {_pct(u.get('raw_unknown_fraction'))} %), "
+                    f"first after {u.get('delay_frames')} frames.", '']
+        out += ['![temporal](temporal.png)', '']
+    return out
+
+
 def write_report(result: dict, folder, overwrite: bool = False) -> Path:
-    """Write `folder/report.md` and the five PNG plots; returns the path of report.md.
+    """Write `folder/report.md` and the five PNG plots (plus `novelty.png` with unknown frames and
+    `temporal.png` with temporal results); returns the path of report.md.
 
     Refuses (FileExistsError) when folder/report.md exists, unless overwrite=True.
     """
@@ -416,5 +514,9 @@ def write_report(result: dict, folder, overwrite: bool = False) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     for draw, name in zip((_fig4, _fig5, _fig7, _risk_coverage, _confusion), FIGURES):
         draw(result, folder / name)
+    if (result.get('open_set') or {}).get('histogram'):
+        _novelty(result, folder / 'novelty.png')
+    if result.get('temporal'):
+        _temporal(result, folder / 'temporal.png')
     md.write_text(_markdown(result), encoding='utf-8')
     return md

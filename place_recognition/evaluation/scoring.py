@@ -14,6 +14,7 @@ from tqdm import tqdm
 
 from ..integration import accumulate, cascade
 from ..multiclass import METHODS, decide, scores
+from ..quality import assess
 from ..training import avg_class_rate
 
 
@@ -32,6 +33,18 @@ class ScoredSet:
     classify_ms: dict[str, np.ndarray] = field(default_factory=dict)
     empty: dict[str, np.ndarray] = field(default_factory=dict)
     features: dict[str, list] = field(default_factory=dict)   # kept only when asked (peers reuse them)
+    similarity: dict[str, np.ndarray] = field(default_factory=dict)   # largest kernel value vs support vectors
+    uninformative: np.ndarray | None = None     # (n,) image-quality check (`quality.assess`)
+    stamps: list[float] | None = None           # the data set's stamps (bags), else None
+
+    def dissimilarity(self) -> np.ndarray:
+        """(n, P) novelty dissimilarities (inf where a cue's feature was empty)."""
+        from ..openset import dissimilarity
+        d = np.stack([dissimilarity(self.similarity[c]) for c in self.cue_names], axis=1)
+        for k, c in enumerate(self.cue_names):
+            if c in self.empty:
+                d[np.asarray(self.empty[c], bool), k] = np.inf
+        return d
 
     def scores(self, method: str, cue: str) -> np.ndarray:
         return scores(method, self.f_oaa[cue], self.f_oao[cue], self.dhat[cue].get(method))
@@ -56,21 +69,27 @@ def score_dataset(model, dataset, progress: bool = False, keep_features: bool = 
     cls = {c.name: np.zeros(n) for c in model.cues}
     empty = {c.name: np.zeros(n, bool) for c in model.cues}
     kept = {c.name: [] for c in model.cues} if keep_features else {}
+    sim = {c.name: np.zeros(n) for c in model.cues}
+    uninformative = np.zeros(n, bool)
+    thresholds = getattr(getattr(model, 'calibration', None), 'quality', None)
     for i, image in enumerate(tqdm(dataset.iter_images(), total=n, desc='scoring frames', unit='frame',
                                    disable=not progress, file=sys.stderr)):
+        uninformative[i] = assess(image, thresholds).uninformative
         for c in model.cues:
             t0 = time.perf_counter()
             feature = c.cue.extract(image)
             t1 = time.perf_counter()
-            a, b = c.decision([feature])
+            a, b, similarity = c.decision_and_similarity([feature])
             t2 = time.perf_counter()
-            f_oaa[c.name][i], f_oao[c.name][i] = a[0], b[0]
+            f_oaa[c.name][i], f_oao[c.name][i], sim[c.name][i] = a[0], b[0], similarity[0]
             ext[c.name][i], cls[c.name][i] = 1000 * (t1 - t0), 1000 * (t2 - t1)
             empty[c.name][i] = c.cue.is_empty(feature)
             if keep_features:
                 kept[c.name].append(feature)
     dhat = {c.name: {'moaa': c.svm.dhat_, 'moaa-oof': c.dhat_oof} for c in model.cues}
-    return ScoredSet(places, model.cue_names, y, list(dataset.labels), f_oaa, f_oao, dhat, ext, cls, empty, kept)
+    stamps = getattr(dataset, 'stamps', None)
+    return ScoredSet(places, model.cue_names, y, list(dataset.labels), f_oaa, f_oao, dhat, ext, cls, empty, kept,
+                     sim, uninformative, None if stamps is None else list(stamps))
 
 
 def method_summary(model, scored: ScoredSet, method: str, tau: float | None = None) -> dict:

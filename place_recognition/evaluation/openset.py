@@ -1,0 +1,196 @@
+"""Evaluation of what the model knows it does not know: open set, `reliable`, temporal filtering.
+
+All three are read off a `ScoredSet` (every cue on every frame), by running the open-set cascade
+(`openset.open_cascade`) of a method at its tau on those values, exactly as `integration.Cascade`
+decides frame by frame:
+
+* `open_set_metrics`: AUROC of the novelty for known test frames against frames of places the
+  model must not know (`--unknown`), the fraction of those decided unknown (`unknown_recall`) and
+  of known frames decided unknown (`known_false_unknown`, by novelty or image quality);
+* `reliable_metrics`: precision and coverage of the `reliable` flag on the known frames;
+* `temporal_metrics`: the temporal filter run over the known test frames in data set order (bag
+  stamps, else frame order at the model's frame rate): place-averaged rate of the filtered
+  decisions, how often the filtered and the true place change, the delay from a true change to the
+  filtered one, and the timeline for the report's plot.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..calibration import Calibration
+from ..openset import UNKNOWN, OpenDecisions, open_cascade
+from ..temporal import TemporalFilter, sequence_times
+from ..training import avg_class_rate
+from .metrics import auroc
+
+
+def calibration_of(model) -> Calibration:
+    """The model's calibration, or an empty one (a model saved before calibration existed)."""
+    return getattr(model, 'calibration', None) or Calibration()
+
+
+def open_decisions(model, scored, method: str | None = None, mask: np.ndarray | None = None) -> OpenDecisions:
+    """The open-set cascade of `method` (default: the model's) at the model's tau on the scored frames."""
+    method = method or model.default_method
+    cal = calibration_of(model)
+    sel = slice(None) if mask is None else np.asarray(mask, bool)
+    per_cue = [v[sel] for v in scored.per_cue(method)]
+    d = scored.dissimilarity()[sel] if scored.similarity else None
+    bad = None if scored.uninformative is None else np.asarray(scored.uninformative, bool)[sel]
+    return open_cascade(method, per_cue, model.weights[method], model.tau[method], d, cal.novelty, bad, cal.reliable)
+
+
+def _rank_novelty(d: OpenDecisions) -> np.ndarray:
+    """Novelty for ranking: an uninformative frame ranks as most novel (it is decided unknown)."""
+    v = np.where(np.isfinite(d.novelty), d.novelty, -np.inf)
+    return np.where(d.uninformative, np.inf, v)
+
+
+def open_set_metrics(model, scored, unknown_scored=None, method: str | None = None) -> dict:
+    """{auroc, unknown_recall, known_false_unknown, ...} (see the module docstring); None where undefined."""
+    method = method or model.default_method
+    cal = calibration_of(model)
+    known = scored.known
+    dk = open_decisions(model, scored, method, known)
+    out = {'method': method, 'calibrated': cal.novelty is not None,
+           'unknown_rate': None if cal.novelty is None else cal.novelty.rate,
+           'n_known': int(known.sum()), 'n_unknown': 0,
+           'known_false_unknown': float(np.mean(dk.unknown)) if known.any() else None,
+           'known_uninformative': float(np.mean(dk.uninformative)) if known.any() else None,
+           'novelty_second_cue_fraction': float(np.mean(dk.novelty_triggered)) if known.any() else None,
+           'auroc': None, 'unknown_recall': None, 'unknown_uninformative': None, 'auroc_all_frames': {}}
+    if unknown_scored is None or len(unknown_scored.y) == 0:
+        return out
+    du = open_decisions(model, unknown_scored, method)
+    out['n_unknown'] = int(len(unknown_scored.y))
+    out['unknown_recall'] = float(np.mean(du.unknown))
+    out['unknown_uninformative'] = float(np.mean(du.uninformative))
+    if cal.novelty is None:
+        return out
+    is_unknown = np.r_[np.zeros(len(dk.best), bool), np.ones(len(du.best), bool)]
+    value, _ = auroc(np.r_[_rank_novelty(dk), _rank_novelty(du)], is_unknown)
+    out['auroc'] = value
+    finite = [v[np.isfinite(v)] for v in (dk.novelty, du.novelty)]
+    top = max([1.5] + [float(np.percentile(v, 99)) for v in finite if v.size])
+    edges = np.linspace(min([0.0] + [float(v.min()) for v in finite if v.size]), top, 41)
+    out['histogram'] = {'edges': edges.tolist(),
+                        'known': np.histogram(np.clip(finite[0], edges[0], edges[-1]), edges)[0].tolist(),
+                        'unknown': np.histogram(np.clip(finite[1], edges[0], edges[-1]), edges)[0].tolist()}
+    # The same score with a fixed set of cues on every frame (all cues are computed in the evaluation).
+    dis = np.r_[scored.dissimilarity()[known], unknown_scored.dissimilarity()]
+    for k in range(1, len(model.cue_names) + 1):
+        nov, _ = cal.novelty.score(dis[:, :k])
+        v = np.where(np.isfinite(nov), nov, -np.inf)
+        out['auroc_all_frames']['+'.join(model.cue_names[:k])] = auroc(v, is_unknown)[0]
+    return out
+
+
+def reliable_metrics(model, scored, method: str | None = None) -> dict:
+    """{precision, coverage, target_precision, by_method, ...} of `reliable` on the known frames."""
+    method = method or model.default_method
+    cal = calibration_of(model)
+    known = scored.known
+    out = {'method': method, 'calibrated': cal.reliable is not None,
+           'target_precision': None if cal.reliable is None else cal.reliable.target,
+           'precision': None, 'coverage': None, 'by_method': {}}
+    if cal.reliable is None or not known.any():
+        return out
+    y = scored.y[known]
+    for m in model.weights:
+        d = open_decisions(model, scored, m, known)
+        right = (d.best == y) & ~d.unknown
+        stages = {}
+        for k in range(1, len(model.cue_names) + 1):
+            sel = d.used == k
+            r = d.reliable & sel
+            stages[str(k)] = {'frames': int(sel.sum()), 'threshold': cal.reliable.thresholds[m][k - 1],
+                              'precision': float(np.mean(right[r])) if r.any() else None,
+                              'coverage': float(np.mean(r[sel])) if sel.any() else None}
+        entry = {'precision': float(np.mean(right[d.reliable])) if d.reliable.any() else None,
+                 'coverage': float(np.mean(d.reliable)), 'by_cues_used': stages,
+                 'holdout': cal.reliable.holdout.get(m, {})}
+        out['by_method'][m] = entry
+    out['precision'] = out['by_method'][method]['precision']
+    out['coverage'] = out['by_method'][method]['coverage']
+    return out
+
+
+def run_filter(model, d: OpenDecisions, times: np.ndarray, method: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(filtered state index, its posterior, microseconds per update) over frames in time order."""
+    filt = TemporalFilter.from_model(model, method)
+    n = len(d.best)
+    states = np.zeros(n, np.int64)
+    posterior = np.zeros(n)
+    us = np.zeros(n)
+    for i in range(n):
+        exceeded = None if not np.isfinite(d.novelty[i]) else bool(d.novelty[i] > 1.0)
+        t0 = time.perf_counter()
+        states[i], posterior[i] = filt.update_values(d.gaps[i], int(d.used[i]), bool(d.uninformative[i]), exceeded,
+                                                     d.novelty_cues[i], times[i])
+        us[i] = 1e6 * (time.perf_counter() - t0)
+    return states, posterior, us
+
+
+def switches(labels: np.ndarray) -> int:
+    labels = np.asarray(labels)
+    return int(np.sum(labels[1:] != labels[:-1])) if len(labels) > 1 else 0
+
+
+def change_delays(true: np.ndarray, decided: np.ndarray) -> list[int]:
+    """Per true change at frame t: frames until `decided` first equals the new place (within its run;
+    a change never followed counts the whole run)."""
+    true, decided = np.asarray(true), np.asarray(decided)
+    starts = np.flatnonzero(true[1:] != true[:-1]) + 1
+    ends = np.r_[starts[1:], len(true)]
+    out = []
+    for a, b in zip(starts, ends):
+        hit = np.flatnonzero(decided[a:b] == true[a])
+        out.append(int(hit[0]) if hit.size else int(b - a))
+    return out
+
+
+def _times(model, scored, mask=None) -> np.ndarray:
+    stamps = scored.stamps
+    n = len(scored.y)
+    t = sequence_times(n, stamps, calibration_of(model).fps)
+    return t if mask is None else t[np.asarray(mask, bool)]
+
+
+def temporal_metrics(model, scored, unknown_scored=None, method: str | None = None) -> dict:
+    """The temporal filter on the known test frames in order (see the module docstring)."""
+    method = method or model.default_method
+    known = scored.known
+    y = scored.y[known]
+    m = len(model.places)
+    d = open_decisions(model, scored, method, known)
+    states, posterior, us = run_filter(model, d, _times(model, scored, known), method)
+    raw = np.where(d.unknown, m, d.best)
+    out = {'method': method, 'frames': int(len(y)),
+           'avg_class_rate': avg_class_rate(y, states, m), 'accuracy': float(np.mean(states == y)),
+           'raw_avg_class_rate': avg_class_rate(y, raw, m), 'raw_accuracy': float(np.mean(raw == y)),
+           'switches': switches(states), 'raw_switches': switches(raw), 'true_switches': switches(y),
+           'delay_frames_median': None, 'delays_frames': change_delays(y, states),
+           'filtered_unknown_fraction': float(np.mean(states == m)),
+           'update_us_median': float(np.median(us)) if len(us) else None,
+           'timeline': {'states': list(model.places) + [UNKNOWN], 'true': y.tolist(), 'raw': raw.tolist(),
+                        'filtered': states.tolist(), 'posterior': posterior.tolist()}}
+    if out['delays_frames']:
+        out['delay_frames_median'] = float(np.median(out['delays_frames']))
+    if unknown_scored is not None and len(unknown_scored.y):
+        # The known test sequence followed by the unknown frames: does the filter move to `unknown`?
+        du = open_decisions(model, unknown_scored, method)
+        both = OpenDecisions(*[np.r_[a, b] if isinstance(a, np.ndarray) else list(a) + list(b)
+                               for a, b in zip(vars(d).values(), vars(du).values())])
+        t_known = _times(model, scored, known)
+        period = float(np.median(np.diff(t_known))) if len(t_known) > 1 else 1.0 / calibration_of(model).fps
+        t_unknown = t_known[-1] + period * (1 + np.arange(len(du.best))) if len(t_known) else \
+            period * np.arange(len(du.best))
+        s2, _, _ = run_filter(model, both, np.r_[t_known, t_unknown], method)
+        tail = s2[len(y):]
+        hit = np.flatnonzero(tail == m)
+        out['then_unknown'] = {'frames': int(len(tail)), 'filtered_unknown_fraction': float(np.mean(tail == m)),
+                               'delay_frames': int(hit[0]) if hit.size else int(len(tail)),
+                               'raw_unknown_fraction': float(np.mean(du.unknown))}
+    return out

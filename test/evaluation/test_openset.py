@@ -1,0 +1,51 @@
+"""Evaluation of the open set, the reliable flag and the temporal filter."""
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from place_recognition.evaluation.openset import (change_delays, open_set_metrics, reliable_metrics, switches,
+                                                  temporal_metrics)
+from place_recognition.evaluation.scoring import score_dataset
+
+
+def test_switches_and_change_delays_by_hand():
+    true = np.array([0, 0, 0, 1, 1, 1, 1, 2, 2, 0])
+    decided = np.array([0, 0, 0, 0, 0, 1, 1, 1, 2, 1])
+    assert switches(true) == 3 and switches(decided) == 3 and switches(np.array([4])) == 0
+    # change to 1 at frame 3: decided 1 from frame 5 (2 frames); to 2 at 7: from 8 (1); to 0 at 9: never (run of 1)
+    assert change_delays(true, decided) == [2, 1, 1]
+    assert change_delays(np.zeros(5), np.ones(5)) == []
+
+
+def test_uncalibrated_model_reports_not_calibrated(synth_model):
+    model = SimpleNamespace(places=synth_model.places, cue_names=synth_model.cue_names, default_method='moaa',
+                            weights=synth_model.weights, tau=synth_model.tau)
+    scored = SimpleNamespace(known=np.ones(3, bool), y=np.zeros(3, np.int64), similarity={}, uninformative=None,
+                             per_cue=lambda method: [np.zeros((3, 3)), np.zeros((3, 3))])
+    o = open_set_metrics(model, scored)
+    assert o['calibrated'] is False and o['auroc'] is None and o['unknown_rate'] is None
+    r = reliable_metrics(model, scored)
+    assert r['calibrated'] is False and r['precision'] is None and r['coverage'] is None
+
+
+@pytest.fixture(scope='module')
+def scored_synth(synth_model, synth_dataset):
+    return score_dataset(synth_model, synth_dataset)
+
+
+def test_metrics_on_the_training_frames(synth_model, scored_synth):
+    r = reliable_metrics(synth_model, scored_synth)
+    assert r['calibrated'] and r['target_precision'] == 0.99
+    assert r['precision'] is None or 0 <= r['precision'] <= 1
+    for m, v in r['by_method'].items():
+        assert sum(s['frames'] for s in v['by_cues_used'].values()) == 30
+    o = open_set_metrics(synth_model, scored_synth, scored_synth)   # the same frames as 'unknown': AUROC 0.5
+    assert o['auroc'] == pytest.approx(0.5) and o['unknown_recall'] == o['known_false_unknown']
+    t = temporal_metrics(synth_model, scored_synth)
+    assert t['true_switches'] == 2 and t['frames'] == 30
+    assert len(t['timeline']['filtered']) == 30 and t['timeline']['states'][-1] == 'unknown'
+    assert 0 <= t['avg_class_rate'] <= 1 and t['update_us_median'] > 0
+    assert len(t['delays_frames']) == 2
