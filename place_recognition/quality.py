@@ -17,9 +17,9 @@ wide, so they do not depend on the camera resolution and cost about 0.1 ms:
 A frame is uninformative for each reason it meets (thresholds in `DEFAULT_THRESHOLDS`):
 `dark` (p95 < 40: nearly all of it is black), `bright` (p05 > 215: nearly all of it is white),
 `clipped` (more than 60 % of the pixels saturated), `flat` (std < 6: uniform), `blurred`
-(sharpness < 2.0). On the 1000 real frames of `multifloor` the smallest values are p95 >= 115,
-std >= 32, clipped <= 0.23, sharpness >= 6.8 (none is flagged), while a Gaussian blur of sigma 16 px
-on those 320x180 frames brings the sharpness to at most 2.0 (see the README).
+(sharpness < 3.0). On the 1000 real 320x180 frames of `multifloor` p95 >= 170, std >= 32.7,
+clipped <= 0.17 and sharpness >= 7.2 (none is flagged); a Gaussian blur of sigma 8 / 16 / 24 px
+flags 19 % / 95 % / 100 % of its 500 test frames (measured in the README).
 """
 from __future__ import annotations
 

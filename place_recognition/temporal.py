@@ -61,8 +61,8 @@ class TransitionModel:
         return q
 
     def matrix(self, dt: float) -> np.ndarray:
-        """P[i, j] = probability of being in j dt seconds after being in i (expm(Q dt), cached per dt)."""
-        key = max(float(dt), 0.0)
+        """P[i, j] = probability of being in j dt seconds after being in i (expm(Q dt), cached per nanosecond of dt)."""
+        key = round(max(float(dt), 0.0), 9)      # stamps are nanoseconds: float noise below that
         m = self._cache.get(key)
         if m is None:
             m = expm(self.generator() * key)

@@ -2,7 +2,9 @@
 
 Runs on one core (OpenCV and BLAS limited to one thread) so the figures are what one robot core
 gets. Each frame is decoded once; the stages are timed separately, then the cascade is run as the
-node runs it (extracting SIFT only when CRFH is unsure) and timed end to end.
+node runs it (extracting SIFT only when CRFH is unsure) and timed end to end, followed by the
+temporal filter's update when the model is calibrated for it. The image-quality check (part of the
+cascade's first step) is also timed on its own.
 """
 from __future__ import annotations
 
@@ -16,6 +18,8 @@ from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from ..integration import Cascade
+from ..quality import assess
+from ..temporal import TemporalFilter
 
 
 def _stats(ms: np.ndarray) -> dict:
@@ -33,6 +37,9 @@ def run_bench(model, dataset, method: str | None = None, max_frames: int | None 
     times = {f'{c.name}_{s}': np.zeros(n) for c in model.cues for s in ('extract', 'classify')}
     cascade_ms, cascade_cues = np.zeros(n), np.zeros(n, np.int64)
     bow_ms = np.zeros(n)
+    quality_ms, filter_us = np.zeros(n), np.zeros(n)
+    cal = getattr(model, 'calibration', None)
+    temporal = TemporalFilter.from_model(model, method) if cal is not None and cal.temporal else None
     bow = None
     if peers and 'sift' in model.cue_names:
         from .peers import BagOfWordsPeer
@@ -45,6 +52,9 @@ def run_bench(model, dataset, method: str | None = None, max_frames: int | None 
             for i, image in enumerate(tqdm(dataset.iter_images(idx), total=n, desc='benchmarking', unit='frame',
                                            disable=not progress, file=sys.stderr)):
                 features = {}
+                t0 = time.perf_counter()
+                assess(image, cal.quality if cal is not None else None)
+                quality_ms[i] = 1e3 * (time.perf_counter() - t0)
                 for c in model.cues:
                     t0 = time.perf_counter()
                     features[c.name] = c.cue.extract(image)
@@ -60,6 +70,10 @@ def run_bench(model, dataset, method: str | None = None, max_frames: int | None 
                 result = cascade.run(image)
                 cascade_ms[i] = 1e3 * (time.perf_counter() - t0)
                 cascade_cues[i] = len(result.cues)
+                if temporal is not None:
+                    t0 = time.perf_counter()
+                    temporal.update(result, i / cal.fps)
+                    filter_us[i] = 1e6 * (time.perf_counter() - t0)
     finally:
         cv2.setNumThreads(old_threads)
     first = model.cue_names[0]
@@ -71,6 +85,8 @@ def run_bench(model, dataset, method: str | None = None, max_frames: int | None 
         f'{first}_path_ms': _stats(first_ms),
         'gdas_every_frame_ms': _stats(gdas_ms),
         'cascade_ms': _stats(cascade_ms),
+        'quality_ms': _stats(quality_ms),
+        'temporal_update_us': _stats(filter_us) if temporal is not None else None,
         'cascade_second_cue_fraction': float(np.mean(cascade_cues > 1)),
         'fps': {'gdas_every_frame': 1e3 / float(np.mean(gdas_ms)), 'cascade': 1e3 / float(np.mean(cascade_ms)),
                 f'{first}_only': 1e3 / float(np.mean(first_ms))},
@@ -98,8 +114,13 @@ def format_bench(b: dict) -> str:
     if 'bow_peer_ms' in b:
         rows += [('BoW peer classify', b['bow_peer_ms']['classify']),
                  ('BoW peer SIFT + classify', b['bow_peer_ms']['sift_extract_plus_classify'])]
+    if 'quality_ms' in b:
+        rows.append(('image-quality check', b['quality_ms']))
     for name, s in rows:
         lines.append(f"{name:<34}{s['median']:>10.2f}{s['p95']:>10.2f}")
+    if b.get('temporal_update_us'):
+        t = b['temporal_update_us']
+        lines.append(f"{'temporal filter update (us)':<34}{t['median']:>10.1f}{t['p95']:>10.1f}")
     fps = ', '.join(f'{k} {v:.1f}' for k, v in b['fps'].items())
     ratios = ', '.join(f'{k} {v:.2f}' for k, v in b['ratios'].items())
     lines.append(f'frames per second: {fps}')
