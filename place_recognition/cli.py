@@ -260,7 +260,9 @@ def _blocks(text: str) -> list[int]:
 def _load_unknown(args):
     if not getattr(args, 'unknown', None):
         return None
-    from .datasets import load_unlabelled
+    from .datasets import is_bag, load_unlabelled
+    if not is_bag(args.unknown):      # the bag options are the test set's; a folder or list file takes none
+        return load_unlabelled(args.unknown)
     return load_unlabelled(args.unknown, image_topic=getattr(args, 'image_topic', None),
                            label_topic=getattr(args, 'label_topic', None), labels_csv=getattr(args, 'labels', None))
 

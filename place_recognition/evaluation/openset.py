@@ -60,7 +60,14 @@ def open_set_metrics(model, scored, unknown_scored=None, method: str | None = No
            'known_false_unknown': float(np.mean(dk.unknown)) if known.any() else None,
            'known_uninformative': float(np.mean(dk.uninformative)) if known.any() else None,
            'novelty_second_cue_fraction': float(np.mean(dk.novelty_triggered)) if known.any() else None,
-           'auroc': None, 'unknown_recall': None, 'unknown_uninformative': None, 'auroc_all_frames': {}}
+           'auroc': None, 'unknown_recall': None, 'unknown_uninformative': None, 'auroc_all_frames': {},
+           'known_exceed_all_frames': {}}
+    if cal.novelty is not None and scored.similarity and known.any():
+        # Each set of cues on its own, on every known frame: how often it alone would call a known frame novel.
+        dis = scored.dissimilarity()[known]
+        for subset in _subsets(len(model.cue_names)):
+            _, exceeded = cal.novelty.score(np.where(subset[None, :], dis, np.nan))
+            out['known_exceed_all_frames'][_key(model, subset)] = float(np.mean(exceeded))
     if unknown_scored is None or len(unknown_scored.y) == 0:
         return out
     du = open_decisions(model, unknown_scored, method)
@@ -80,11 +87,19 @@ def open_set_metrics(model, scored, unknown_scored=None, method: str | None = No
                         'unknown': np.histogram(np.clip(finite[1], edges[0], edges[-1]), edges)[0].tolist()}
     # The same score with a fixed set of cues on every frame (all cues are computed in the evaluation).
     dis = np.r_[scored.dissimilarity()[known], unknown_scored.dissimilarity()]
-    for k in range(1, len(model.cue_names) + 1):
-        nov, _ = cal.novelty.score(dis[:, :k])
+    for subset in _subsets(len(model.cue_names)):
+        nov, _ = cal.novelty.score(np.where(subset[None, :], dis, np.nan))
         v = np.where(np.isfinite(nov), nov, -np.inf)
-        out['auroc_all_frames']['+'.join(model.cue_names[:k])] = auroc(v, is_unknown)[0]
+        out['auroc_all_frames'][_key(model, subset)] = auroc(v, is_unknown)[0]
     return out
+
+
+def _subsets(p: int) -> list[np.ndarray]:
+    return [np.array([code >> c & 1 for c in range(p)], bool) for code in range(1, 1 << p)]
+
+
+def _key(model, subset: np.ndarray) -> str:
+    return '+'.join(c for c, used in zip(model.cue_names, subset) if used)
 
 
 def reliable_metrics(model, scored, method: str | None = None) -> dict:
