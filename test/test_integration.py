@@ -394,3 +394,20 @@ def test_stepwise_cascade_checks_order_and_result_flags(synth_model, synth_test_
 def test_cue_output_from_dict_rejects_bad_documents(bad, match):
     with pytest.raises(ValueError, match=match):
         CueOutput.from_dict(bad, 3)
+
+
+def test_cue_output_carries_similarity_and_quality_and_checks_them():
+    doc = {'cue': 'sift', 'f_oaa': [0.0, 1.0, 2.0], 'f_oao': [0.0, 0.0, 0.0]}
+    old = CueOutput.from_dict(doc, 3)                 # a sender without them: novelty just leaves the cue out
+    assert old.similarity is None and old.quality is None
+    q = {'p05': 1.0, 'p95': 9.0, 'std': 2.0, 'clipped': 0.9, 'sharpness': 0.1, 'reasons': ['dark']}
+    full = CueOutput.from_dict({**doc, 'similarity': 0.25, 'quality': q}, 3)
+    assert full.similarity == 0.25 and full.quality == q
+    again = CueOutput.from_dict(json.loads(json.dumps(full.to_dict())), 3)
+    assert (again.similarity, again.quality) == (full.similarity, full.quality)
+    np.testing.assert_array_equal(again.f_oaa, full.f_oaa)
+    for bad in (-0.5, float('nan'), 'x'):
+        with pytest.raises(ValueError):
+            CueOutput.from_dict({**doc, 'similarity': bad}, 3)
+    with pytest.raises(ValueError, match='quality'):
+        CueOutput.from_dict({**doc, 'quality': {'p05': 1.0}}, 3)
