@@ -127,15 +127,3 @@ def decode_compressed(msg: Any, *, strict: bool = False) -> np.ndarray:
                                         'that OpenCV cannot decode')
     return image
 
-
-def is_blank(image: np.ndarray, min_range: int = 8) -> bool:
-    """True for a frame with (almost) no contrast: all black, all white, a lens cap, a uniform wall.
-
-    The grey levels between the 1st and 99th percentile span fewer than `min_range` of 256 levels.
-    Sampled on a coarse grid (every 4th pixel), so it costs a few microseconds.
-    """
-    grey = image[::4, ::4]
-    if grey.ndim == 3:
-        grey = grey.max(axis=2)
-    lo, hi = np.percentile(grey, (1, 99))
-    return float(hi - lo) < min_range

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from place_recognition.images import (FrameError, UnsupportedEncoding, compressed_format, decode_compressed,
-                                      decode_image, is_blank)
+                                      decode_image)
 
 RNG = np.random.default_rng(3)
 BGR = RNG.integers(0, 256, (6, 5, 3), dtype=np.uint8)
@@ -98,12 +98,3 @@ def test_compressed_decodes_and_refuses():
             decode_compressed(SimpleNamespace(format=fmt, data=data), strict=True)
         assert e.value.kind == kind, fmt
 
-
-def test_blank_frames():
-    assert is_blank(np.zeros((60, 80, 3), np.uint8))
-    assert is_blank(np.full((60, 80, 3), 255, np.uint8))
-    dark = np.clip(RNG.normal(3, 1.0, (60, 80, 3)), 0, 255).astype(np.uint8)    # a lens cap: sensor noise only
-    assert is_blank(dark)
-    assert not is_blank(RNG.integers(0, 256, (60, 80, 3), dtype=np.uint8))
-    ramp = np.tile(np.linspace(0, 255, 80, dtype=np.uint8), (60, 1))
-    assert not is_blank(cv2.cvtColor(ramp, cv2.COLOR_GRAY2BGR))

@@ -300,11 +300,13 @@ def test_cascade_class_confidence_equal_to_tau_stays(synth_model, synth_test_fra
 
 
 def test_cascade_flat_image_flags_empty_sift(synth_model):
+    # A flat frame is uninformative and never reaches SIFT (test_quality.py); with the image-quality
+    # check off it does, and the empty SIFT feature is flagged.
     flat = np.full((96, 96, 3), 128, np.uint8)
-    r = Cascade(synth_model, 'moaa', np.inf).run(flat)
+    r = Cascade(synth_model, 'moaa', np.inf, check_quality=False).run(flat)
     assert r.cues == ['crfh', 'sift']
     assert any(f.startswith('sift:') for f in r.flags)
-    assert r.label in synth_model.places
+    assert r.best_guess in synth_model.places
     assert np.isfinite(r.confidence)
     out = r.to_json()
     json.dumps(out)
@@ -392,3 +394,20 @@ def test_stepwise_cascade_checks_order_and_result_flags(synth_model, synth_test_
 def test_cue_output_from_dict_rejects_bad_documents(bad, match):
     with pytest.raises(ValueError, match=match):
         CueOutput.from_dict(bad, 3)
+
+
+def test_cue_output_carries_similarity_and_quality_and_checks_them():
+    doc = {'cue': 'sift', 'f_oaa': [0.0, 1.0, 2.0], 'f_oao': [0.0, 0.0, 0.0]}
+    old = CueOutput.from_dict(doc, 3)                 # a sender without them: novelty just leaves the cue out
+    assert old.similarity is None and old.quality is None
+    q = {'p05': 1.0, 'p95': 9.0, 'std': 2.0, 'clipped': 0.9, 'sharpness': 0.1, 'reasons': ['dark']}
+    full = CueOutput.from_dict({**doc, 'similarity': 0.25, 'quality': q}, 3)
+    assert full.similarity == 0.25 and full.quality == q
+    again = CueOutput.from_dict(json.loads(json.dumps(full.to_dict())), 3)
+    assert (again.similarity, again.quality) == (full.similarity, full.quality)
+    np.testing.assert_array_equal(again.f_oaa, full.f_oaa)
+    for bad in (-0.5, float('nan'), 'x'):
+        with pytest.raises(ValueError):
+            CueOutput.from_dict({**doc, 'similarity': bad}, 3)
+    with pytest.raises(ValueError, match='quality'):
+        CueOutput.from_dict({**doc, 'quality': {'p05': 1.0}}, 3)

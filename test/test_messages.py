@@ -45,9 +45,11 @@ def test_strict_json_for_infinite_values_and_later_fields_are_kept():
     json.loads(text, parse_constant=lambda name: pytest.fail(f'non-strict JSON constant {name}'))
     assert doc.confidence is None and doc.tau is None
     # a field a later core version adds to Classification.to_json() reaches subscribers unchanged
-    extended = PlaceDecision.from_classification(type('C', (), {'to_json': lambda self: {**c_json, 'reliable': True}})(),
+    extended = PlaceDecision.from_classification(type('C', (), {'to_json': lambda self: {**c_json, 'later': [1, 2]}})(),
                                                  kind='decision', stamp=Stamp(), frame_id='')
-    assert PlaceDecision.from_json(extended.to_json()).extra == {'reliable': True}
+    extra = PlaceDecision.from_json(extended.to_json()).extra
+    assert extra['later'] == [1, 2]
+    assert {'unknown', 'uninformative', 'novelty', 'reliable', 'best_guess'} <= set(extra)     # issue 8's fields
 
 
 @pytest.mark.parametrize('text, match', [

@@ -336,7 +336,8 @@ def frames_in_training(model, digests: Sequence[str] | None) -> int | None:
     return int(sum(d in trained for d in digests))
 
 
-def evaluate_scored(model, scored, peers: dict | None = None, meta: dict | None = None) -> dict:
+def evaluate_scored(model, scored, peers: dict | None = None, meta: dict | None = None,
+                    unknown_scored=None, temporal: bool = False) -> dict:
     """The full JSON-able evaluation of a scored test set (see the module docstring and README).
 
     Keys: places, cue_names, default_method, weights, tau, n_test, n_known, n_unknown_label,
@@ -348,7 +349,8 @@ def evaluate_scored(model, scored, peers: dict | None = None, meta: dict | None 
     {cue, curve, aurc, auroc, auroc_note, risk_coverage}, timing_ms / timing_ms_mean:
     {<cue>_extract, <cue>_classify}, peers (passed through), meta (passed through, plus
     test_frames_in_training: rated test frames identical to training frames, None for a model
-    without frame digests).
+    without frame digests), open_set, reliable and (with `temporal`) temporal: see
+    `evaluation.openset` (`unknown_scored`: the scored frames of places the model must not know).
     """
     places = list(model.places)
     m = len(places)
@@ -408,4 +410,9 @@ def evaluate_scored(model, scored, peers: dict | None = None, meta: dict | None 
                 'crfh_avg_class_rate': result['methods'][cues[0]][method]['avg_class_rate'],
                 'gdas_avg_class_rate': result['methods']['gdas'][method]['avg_class_rate'],
             }
+    from .openset import open_set_metrics, reliable_metrics, temporal_metrics
+    result['open_set'] = open_set_metrics(model, scored, unknown_scored)
+    result['reliable'] = reliable_metrics(model, scored)
+    if temporal:
+        result['temporal'] = temporal_metrics(model, scored, unknown_scored)
     return jsonable(result)

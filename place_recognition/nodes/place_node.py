@@ -23,7 +23,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import String
 
-from ..images import FrameError, decode_compressed, decode_image, is_blank
+from ..images import FrameError, decode_compressed, decode_image
 from ..integration import Cascade, CascadeState, CueOutput
 from ..messages import PlaceDecision, PlaceSet, Stamp
 from ..multiclass import METHODS
@@ -65,6 +65,7 @@ class Counters:
     frames_bad: int = 0
     bad_by_kind: dict = field(default_factory=dict)
     hypotheses: int = 0
+    uninformative: int = 0
     decisions: int = 0
     sift_requests: int = 0
     sift_replies: int = 0
@@ -140,6 +141,7 @@ class PlaceNode(Node):
         self._latency_sift_decision = Rolling()
         self._hardware_id = 'camera'
         self._current_place: str | None = None
+        self._filter = self._temporal_filter(method)
 
         self._hypothesis_pub = self.create_publisher(String, '~/hypothesis', RELIABLE_QOS)
         self._decision_pub = self.create_publisher(String, '~/decision', RELIABLE_QOS)
@@ -263,14 +265,13 @@ class PlaceNode(Node):
                 image = decode_compressed(msg, strict=True)
             else:
                 image = decode_image(msg, strict=True)
-            if is_blank(image):
-                raise FrameError('blank frame', 'no contrast (lens cap, lights off, or a uniform view)')
             frame.image = image if self._debug_pub is not None else None
             state = self.cascade.begin()
             with self._lock:
                 tau = self.cascade.tau
             # Every cue up to the first remote one runs here (the first cue always does).
-            while self.cascade.wants_more(state) and (not state.outputs or self.cascade.next_cue(state) != REMOTE_CUE):
+            while (self.cascade.wants_more(state, tau)
+                   and (not state.outputs or self.cascade.next_cue(state) != REMOTE_CUE)):
                 state = self.cascade.advance(state, self.cascade.evaluate(self.cascade.next_cue(state), image))
         except FrameError as e:
             self._bad_frame(frame, e.kind, str(e))
@@ -281,9 +282,15 @@ class PlaceNode(Node):
         self._hardware_id = msg.header.frame_id or self._hardware_id
         hypothesis = self.cascade.result(state, tau=tau)
         self._publish(self._hypothesis_pub, hypothesis, 'hypothesis', frame)
+        if hypothesis.uninformative:
+            self.get_logger().warn(f'frame {frame.seq} is uninformative ({", ".join(hypothesis.quality["reasons"])}):'
+                                   ' decided unknown', throttle_duration_sec=5.0)
         with self._lock:
             self.counters.hypotheses += 1
-            unsure = self._needs_remote and hypothesis.confidence < tau and self.cascade.next_cue(state) == REMOTE_CUE
+            self.counters.uninformative += int(hypothesis.uninformative)
+            # SIFT is wanted when the CRFH confidence is below tau or the frame looks novel (never when uninformative)
+            unsure = (self._needs_remote and self.cascade.wants_more(state, tau)
+                      and self.cascade.next_cue(state) == REMOTE_CUE)
             if not unsure:
                 self._finish(frame, state, tau, [])
             elif self._request_pub.get_subscription_count() == 0:
@@ -325,20 +332,38 @@ class PlaceNode(Node):
                 self._skipped.discard(self._next_release)
             elif self._next_release in self._ready:
                 frame, result = self._ready.pop(self._next_release)
+                place = result.label
+                if self._filter is not None:               # decisions arrive here in frame order: causal
+                    place = self._filter.update(result, self._stamp_sec(frame)).label
                 latency = self._publish(self._decision_pub, result, 'decision', frame)
                 self.counters.decisions += 1
                 self._latency_decision.add(latency)
                 if len(result.cues) > 1:
                     self._latency_sift_decision.add(latency)
-                if result.label != self._current_place:
-                    self._current_place = result.label
-                    self._place_pub.publish(String(data=result.label))
+                if place != self._current_place:
+                    self._current_place = place
+                    self._place_pub.publish(String(data=place))
                 if self._debug_pub is not None and frame.image is not None:
                     self._publish_debug(frame, result)
                 frame.image = None
             else:
                 return
             self._next_release += 1
+
+    def _temporal_filter(self, method: str):
+        """The model's temporal filter (None for a model without temporal calibration)."""
+        if not getattr(self.model.calibration, 'temporal', None):
+            self.get_logger().info('model has no temporal calibration: ~/place follows the per-frame decisions')
+            return None
+        from ..temporal import TemporalFilter
+        return TemporalFilter.from_model(self.model, method)
+
+    @staticmethod
+    def _stamp_sec(frame: Frame) -> float:
+        """The image's header stamp in seconds (the receive time when a camera leaves it 0)."""
+        stamp = frame.msg.header.stamp
+        sec = int(stamp.sec) + int(stamp.nanosec) * 1e-9
+        return sec if sec > 0 else frame.received
 
     def _publish(self, publisher, result, kind: str, frame: Frame) -> float:
         header = frame.msg.header
@@ -391,6 +416,7 @@ class PlaceNode(Node):
             ('frames bad', snapshot.frames_bad),
             *[(f'frames bad: {k}', v) for k, v in sorted(snapshot.bad_by_kind.items())],
             ('hypotheses', snapshot.hypotheses), ('decisions', snapshot.decisions),
+            ('frames uninformative', snapshot.uninformative),
             ('fraction of frames that needed SIFT', sift_fraction),
             ('SIFT requests', snapshot.sift_requests), ('SIFT replies', snapshot.sift_replies),
             ('SIFT timeouts', snapshot.sift_timeouts), ('SIFT errors', snapshot.sift_errors),

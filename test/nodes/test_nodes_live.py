@@ -110,7 +110,7 @@ def test_latched_places_and_current_place_reach_late_subscribers(probe, live_mod
         time.sleep(0.05)
     doc = PlaceSet.from_msg(places[-1][1])
     assert doc.places == live_model[0].places and doc.cues == ['crfh', 'sift'] and doc.method == 'moaa'
-    assert place[-1][1].data in live_model[0].places
+    assert place[-1][1].data in live_model[0].places + ['unknown']      # the filtered room (or unknown)
 
 
 def test_diagnostics_follow_diagnostic_updater_conventions(probe):
@@ -231,8 +231,15 @@ def _bad_messages(frame):
         'size mismatch': raw('bgr8', frame.tobytes()[:-7], w * 3, sec=4),
         'empty image': raw('bgr8', b'', w * 3, sec=5),
         'unusable image': raw('bgr8', cv2.resize(frame, (20, 20)).tobytes(), 60, height=20, width=20, sec=6),
-        'blank frame': raw('bgr8', np.zeros_like(frame).tobytes(), w * 3, sec=7),
     }
+
+
+def _black(frame):
+    from sensor_msgs.msg import Image
+    h, w = frame.shape[:2]
+    msg = Image(height=h, width=w, encoding='bgr8', is_bigendian=0, step=w * 3, data=np.zeros_like(frame).tobytes())
+    msg.header.stamp.sec = 7050
+    return msg
 
 
 def test_each_kind_of_bad_frame_is_counted_never_decided_and_the_node_goes_on(probe, graph, live_frames):
@@ -245,6 +252,8 @@ def test_each_kind_of_bad_frame_is_counted_never_decided_and_the_node_goes_on(pr
     for msg in bad.values():             # one at a time: a burst would overflow the node's queue (drops)
         pub.publish(msg)
         time.sleep(0.15)
+    pub.publish(_black(frame))           # decodable but uninformative (lens cap): decided unknown
+    time.sleep(0.15)
     pub.publish(image_msg(frame, 7100))
     comp_decisions = probe.record(String, '/comp/place_node/decision')
     comp = probe.publisher(CompressedImage, '/comp/image/compressed')
@@ -261,10 +270,14 @@ def test_each_kind_of_bad_frame_is_counted_never_decided_and_the_node_goes_on(pr
     while (not decisions or not comp_decisions) and time.monotonic() < deadline:
         time.sleep(0.05)
     time.sleep(1.5)
-    assert [PlaceDecision.from_msg(m).stamp.sec for _, m in decisions] == [7100]       # only the good frame
+    decided = [PlaceDecision.from_msg(m) for _, m in decisions]
+    assert [d.stamp.sec for d in decided] == [7050, 7100]       # bad frames are never decided
+    black = decided[0]
+    assert black.label == 'unknown' and not black.confident and black.cues == ['crfh']       # no SIFT request
+    assert black.extra['uninformative'] is True and black.extra['best_guess'] in ('alpha', 'beta', 'gamma')
     assert [PlaceDecision.from_msg(m).stamp.sec for _, m in comp_decisions] == [7300]
     values = diag_values(probe.diagnostic('bad/place_node: place recognition', newer_than=time.monotonic()))
-    assert int(values['frames bad']) == len(bad)
+    assert int(values['frames bad']) == len(bad) and int(values['frames uninformative']) == 1
     for kind in {k.strip() for k in bad}:
         expected = sum(1 for k in bad if k.strip() == kind)
         assert int(values[f'frames bad: {kind}']) == expected, (kind, values)
