@@ -98,6 +98,35 @@ class PlaceDecision:
     frame: int = 0                        # the node's count of received frames (gaps = dropped frames)
     extra: dict = field(default_factory=dict)
 
+    # The fields of "knowing what it does not know" (carried in `extra`; None from a core without them).
+    @property
+    def reliable(self) -> bool | None:
+        """Right at the model's target precision (held-out calibration); None without calibration."""
+        return self.extra.get('reliable')
+
+    @property
+    def unknown(self) -> bool:
+        """Decided unknown: an uninformative frame or a place the model does not know."""
+        return bool(self.extra.get('unknown', False))
+
+    @property
+    def uninformative(self) -> bool:
+        return bool(self.extra.get('uninformative', False))
+
+    @property
+    def novelty(self) -> float | None:
+        return self.extra.get('novelty')
+
+    @property
+    def best_guess(self) -> str:
+        """The best known place (the label unless decided unknown)."""
+        return str(self.extra.get('best_guess', self.label))
+
+    @property
+    def filtered(self) -> dict | None:
+        """The temporal filter's {'label', 'posterior', ...} after this frame (decisions only)."""
+        return self.extra.get('filtered')
+
     @property
     def results(self) -> list[dict]:
         """vision_msgs-style hypotheses, best first: [{'class_id': place, 'score': -gap, 'gap': gap}]."""

@@ -79,6 +79,27 @@ def test_replay_command_writes_json_and_report_and_refuses_another_model(live_mo
     assert code == 2 and 'no node subscribes to /nobody/image' in capsys.readouterr().err
 
 
+def test_the_readme_navigation_example_decodes_live_decisions(probe, live_bags, monkeypatch):
+    import re
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[2] / 'README.md').read_text()
+    code = next(block for block in re.findall(r'```python\n(.*?)```', readme, re.S) if 'RoomListener' in block)
+    lines = [line for line in code.splitlines() if not line.startswith('rclpy.init()')]
+    namespace: dict = {}
+    exec('\n'.join(lines), namespace)                               # the class, as a user would paste it
+    listener = namespace['RoomListener']()
+    said = []
+    monkeypatch.setattr(listener, 'get_logger', lambda: type('L', (), {'info': lambda self, m: said.append(m)})())
+    frames, rec = run_replay(live_bags[0])
+    for r in rec.decisions.values():
+        listener.on_decision(r.doc.to_msg())
+    reliable = [r.doc for r in rec.decisions.values() if r.doc.reliable and not r.doc.flags]
+    assert len(said) == len(reliable) > 0
+    assert all(s.startswith('in ') for s in said)
+    listener.destroy_node()
+
+
 def test_tau_changes_at_run_time_and_invalid_values_are_refused(probe, live_bags, tau_split):
     from rcl_interfaces.msg import ParameterType  # noqa: F401
     ok = probe.set_parameter('/place_node', 'tau', 1e9)
