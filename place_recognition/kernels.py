@@ -14,6 +14,7 @@ Both kernels are split into a gamma-free part (`Chi2Distances`, `MatchSimilariti
 """
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Sequence
@@ -21,10 +22,12 @@ from typing import Sequence
 import numpy as np
 import scipy.sparse as sp
 
-# Entries gathered per block in the chi-square lookup, and matrix elements per block of dot products:
-# a few tens of MB of temporaries, whatever the data size.
-_CHI2_BLOCK_ENTRIES = 4_000_000
+# Elements per chunk of the dense chi-square block (fits in the L2 cache), the memory bound of the dense
+# block, and matrix elements per block of dot products: bounded temporaries whatever the data size.
+_CHI2_CHUNK_ELEMENTS = 131_072
+_CHI2_DENSE_BYTES = 256 << 20
 _MATCH_BLOCK_ELEMENTS = 8_000_000
+_MATCH_ROW_COLUMNS = 8192      # support descriptors per product of a kernel row (cache-sized blocks)
 
 
 def _offsets(lengths: np.ndarray) -> np.ndarray:
@@ -101,6 +104,11 @@ class HistogramBank:
         """Entries sorted by bin key, built once per bank (banks are treated as immutable)."""
         return BinIndex(self)
 
+    @cached_property
+    def chi2_layout(self) -> 'Chi2Layout':
+        """The bank laid out by bin in float64 (training and reference kernels), built once per bank."""
+        return Chi2Layout(self, np.float64)
+
     def validate(self) -> str | None:
         """Why the packed arrays are inconsistent, or None."""
         if self.offsets.ndim != 1 or len(self.offsets) < 1 or self.offsets[0] != 0:
@@ -125,37 +133,124 @@ class BinIndex:
         self.values = bank.values[order]
         self.size = len(bank)
 
-    def common_terms(self, bank: HistogramBank) -> np.ndarray:
-        """S[i, j] = sum over bins held by both bank[i] and indexed histogram j of x y / (x + y)."""
-        n = len(bank)
-        out = np.zeros((n, self.size), np.float64)
-        if n == 0 or self.size == 0 or len(self.unique_keys) == 0:
+
+class _Scratch(threading.local):
+    """Per-thread scratch buffer of a layout (fresh large temporaries per frame cost page faults)."""
+
+    def __init__(self) -> None:
+        self.buffer: np.ndarray | None = None
+
+    def get(self, size: int, dtype) -> np.ndarray:
+        if self.buffer is None or self.buffer.size < size or self.buffer.dtype != dtype:
+            self.buffer = np.empty(size, dtype)
+        return self.buffer[:size]
+
+
+class Chi2Layout:
+    """The histograms of a bank laid out by bin, for chi-square rows of many query histograms against them.
+
+    With u = 1/x and r = 1/y the common term is x y / (x + y) = 1 / (u + r) (0 when either value is 0,
+    since then u or r is infinite), so a query row needs, for each bin the query holds, one add and one
+    reciprocal per histogram holding the bin, then a sum. Bins held by at least `dense_share` of the
+    histograms (the bins of the frequent near-zero responses: about 3/4 of all shared (bin, histogram)
+    pairs on CRFH) form a dense (bins x histograms) block of r, infinite where a histogram lacks the bin;
+    a query gathers the rows of the bins it holds and reduces them with vectorised arithmetic and one
+    matrix-vector product (BLAS). The other bins stay sparse, by bin, and are gathered entry by entry.
+    Nothing is ever densified over the 28^6 possible bins: the dense block has one row per frequent bin.
+
+    `dtype` float32 (classification: half the memory traffic) or float64 (training kernels: the same
+    values as the pairwise formula up to float64 round-off).
+    """
+
+    def __init__(self, bank: HistogramBank, dtype=np.float64, dense_share: float = 0.1,
+                 max_dense_bytes: int | None = None):
+        index = bank.index
+        self.dtype = np.dtype(dtype)
+        self.size = n = len(bank)
+        self.keys = index.unique_keys
+        self.masses = bank.masses()
+        counts = index.counts
+        dense = counts >= max(1, int(np.ceil(dense_share * n)))
+        limit = _CHI2_DENSE_BYTES if max_dense_bytes is None else max_dense_bytes
+        max_rows = limit // max(1, n * self.dtype.itemsize)
+        if int(dense.sum()) > max_rows:       # keep the most widely held bins within the memory bound
+            keep = np.argsort(-counts, kind='stable')[:max_rows]
+            dense = np.zeros_like(dense)
+            dense[keep] = True
+        n_dense = int(dense.sum())
+        # slot >= 0: row of the dense block; slot < 0: -1 - row of the sparse part.
+        self.slot = np.where(dense, np.cumsum(dense) - 1, -np.cumsum(~dense)).astype(np.int64)
+        with np.errstate(divide='ignore'):
+            recip = 1.0 / index.values
+        take = _ragged_arange(index.starts[dense], counts[dense])
+        self.dense = np.full((n_dense, n), np.inf, self.dtype)
+        self.dense[np.repeat(np.arange(n_dense), counts[dense]), index.owners[take]] = recip[take]
+        take = _ragged_arange(index.starts[~dense], counts[~dense])
+        self.sparse_offsets = _offsets(counts[~dense])
+        self.sparse_owners = index.owners[take].astype(np.intp)
+        self.sparse_recip = recip[take].astype(self.dtype)
+        self.chunk_rows = max(8, _CHI2_CHUNK_ELEMENTS // max(1, n))
+        self._ones = np.ones(self.chunk_rows, self.dtype)
+        self._scratch = _Scratch()
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        del state['_scratch']
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._scratch = _Scratch()
+
+    def common_row(self, keys: np.ndarray, values: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """out[j] = sum over bins held by the query and by histogram j of x y / (x + y) (float64)."""
+        out[:] = 0.0
+        if len(keys) == 0 or len(self.keys) == 0 or self.size == 0:
             return out
-        pos = np.searchsorted(self.unique_keys, bank.keys)
-        pos_c = np.minimum(pos, len(self.unique_keys) - 1)
-        hit = self.unique_keys[pos_c] == bank.keys
-        matches = np.where(hit, self.counts[pos_c], 0)
-        # Split the queries into blocks of bounded gathered size (whole histograms per block).
-        owners = bank.owners
-        cum = np.cumsum(np.bincount(owners, weights=matches, minlength=n))
-        first = 0
-        while first < n:
-            limit = (cum[first - 1] if first else 0) + _CHI2_BLOCK_ENTRIES
-            last = max(int(np.searchsorted(cum, limit, side='right')), first + 1)
-            a, b = bank.offsets[first], bank.offsets[last]
-            sel = np.flatnonzero(hit[a:b]) + a
-            lengths = self.counts[pos_c[sel]]
-            take = _ragged_arange(self.starts[pos_c[sel]], lengths)
-            x = np.repeat(bank.values[sel], lengths)
-            rows = np.repeat(owners[sel] - first, lengths)
-            y = self.values[take]
-            denom = x + y
-            terms = np.divide(x * y, denom, out=np.zeros_like(denom), where=denom > 0)   # 0/0 := 0
-            cells = rows * self.size + self.owners[take]
-            block = np.bincount(cells, weights=terms, minlength=(last - first) * self.size)
-            out[first:last] = block.reshape(last - first, self.size)
-            first = last
+        pos = np.searchsorted(self.keys, keys)
+        np.minimum(pos, len(self.keys) - 1, out=pos)
+        hit = self.keys[pos] == keys
+        slot = self.slot[pos[hit]]
+        with np.errstate(divide='ignore'):
+            u = 1.0 / values[hit]
+        is_dense = slot >= 0
+        rows, ud = slot[is_dense], u[is_dense].astype(self.dtype)
+        step, n = self.chunk_rows, self.size
+        buffer = self._scratch.get(step * n, self.dtype)
+        for a in range(0, len(rows), step):
+            k = min(step, len(rows) - a)
+            block = buffer[:k * n].reshape(k, n)
+            np.take(self.dense, rows[a:a + k], axis=0, out=block, mode='clip')   # indices are valid
+            np.add(block, ud[a:a + k, None], out=block)
+            np.reciprocal(block, out=block)
+            out += self._ones[:k] @ block
+        if not is_dense.all():
+            srows = -1 - slot[~is_dense]
+            starts = self.sparse_offsets[srows]
+            lengths = self.sparse_offsets[srows + 1] - starts
+            take = _ragged_arange(starts, lengths)
+            terms = self.sparse_recip[take] + np.repeat(u[~is_dense].astype(self.dtype), lengths)
+            np.reciprocal(terms, out=terms)
+            out += np.bincount(self.sparse_owners[take], weights=terms, minlength=n)
         return out
+
+    def common_terms(self, bank: HistogramBank) -> np.ndarray:
+        """S[i, j] = sum over bins held by both bank[i] and laid-out histogram j of x y / (x + y)."""
+        out = np.zeros((len(bank), self.size), np.float64)
+        for i in range(len(bank)):
+            a, b = bank.offsets[i], bank.offsets[i + 1]
+            self.common_row(bank.keys[a:b], bank.values[a:b], out[i])
+        return out
+
+    def distances(self, bank: HistogramBank) -> np.ndarray:
+        """chi2 between every histogram of `bank` (rows) and the laid-out histograms (columns)."""
+        d = bank.masses()[:, None] + self.masses[None, :] - 4.0 * self.common_terms(bank)
+        np.maximum(d, 0.0, out=d)      # round-off only; chi2 >= 0
+        return d
+
+    def kernel(self, bank: HistogramBank, gamma: float) -> np.ndarray:
+        """exp(-gamma * chi2) between every histogram of `bank` (rows) and the laid-out histograms."""
+        return np.exp(-gamma * self.distances(bank))
 
 
 @dataclass
@@ -168,7 +263,7 @@ class Chi2Distances:
     def compute(cls, a: HistogramBank, b: HistogramBank | None = None) -> 'Chi2Distances':
         symmetric = b is None
         b = a if symmetric else b
-        common = b.index.common_terms(a)
+        common = b.chi2_layout.common_terms(a)
         if symmetric:
             common = (common + common.T) / 2
         d = a.masses()[:, None] + b.masses()[None, :] - 4.0 * common
@@ -272,6 +367,71 @@ def _mean_pool(bank: DescriptorBank) -> sp.csr_matrix:
     return sp.csr_matrix((weights, np.arange(total), bank.offsets), shape=(len(bank), total))
 
 
+def _similarity(best: np.ndarray, gamma: float) -> np.ndarray:
+    """exp(-gamma |a - b|^2) = exp(-gamma (2 - 2 a.b)) of best dot products, in float64, by row blocks."""
+    out = np.empty(best.shape, np.float64)
+    rows = max(1, _MATCH_BLOCK_ELEMENTS // max(1, best.shape[1] if best.ndim == 2 else 1))
+    for r in range(0, len(best), rows):
+        block = out[r:r + rows]
+        np.multiply(best[r:r + rows], 2.0, out=block, dtype=np.float64)
+        np.subtract(2.0, block, out=block)
+        np.multiply(block, -gamma, out=block)
+        np.exp(block, out=block)
+    return out
+
+
+class MatchLayout:
+    """The descriptor sets of a bank laid out for match-kernel rows of query sets against all of them.
+
+    One query set A costs one float32 matrix product A B^T against all support descriptors (in blocks
+    of whole images, bounded memory), a segmented max along the support descriptors (best match of each
+    query descriptor in each image) and a max along the query descriptors (best match of each support
+    descriptor in A): both halves of K = (Khat(A, B) + Khat(B, A)) / 2 come from the same product.
+    """
+
+    def __init__(self, bank: DescriptorBank):
+        self.size = len(bank)
+        # Descriptors as columns: (d, total) C-ordered makes A B^T a plain product of C-ordered blocks,
+        # about 20 % faster in OpenBLAS than the transposed row layout.
+        self.columns = np.ascontiguousarray(np.asarray(bank.descriptors, np.float32).T)
+        self.offsets = bank.offsets
+        self.nonempty = np.flatnonzero(bank.lengths > 0)
+        self.starts = bank.offsets[self.nonempty]
+        self.lengths = bank.lengths[self.nonempty].astype(np.float64)
+
+    def kernel_row(self, query: np.ndarray, gamma: float) -> np.ndarray:
+        """K(query, B_j) for every set j of the bank (0 where either set is empty), float64."""
+        out = np.zeros(self.size, np.float64)
+        a = np.asarray(query, np.float32)
+        if len(a) == 0 or len(self.nonempty) == 0:
+            return out
+        total = self.columns.shape[1]
+        best_ab = np.empty((len(a), len(self.nonempty)), np.float32)
+        best_ba = np.empty(total, np.float32)
+        per_block = max(1, min(_MATCH_ROW_COLUMNS, _MATCH_BLOCK_ELEMENTS // len(a)))
+        # Blocks of whole non-empty images holding at most per_block descriptors (at least one image).
+        i = 0
+        while i < len(self.nonempty):
+            r0 = self.starts[i]
+            j = max(int(np.searchsorted(self.starts, r0 + per_block, side='right')), i + 1)
+            r1 = self.starts[j] if j < len(self.nonempty) else total
+            dots = a @ self.columns[:, r0:r1]
+            best_ab[:, i:j] = np.maximum.reduceat(dots, self.starts[i:j] - r0, axis=1)
+            np.max(dots, axis=0, out=best_ba[r0:r1])
+            i = j
+        khat_ab = _similarity(best_ab, gamma).mean(axis=0)
+        khat_ba = np.add.reduceat(_similarity(best_ba, gamma), self.starts) / self.lengths
+        out[self.nonempty] = 0.5 * (khat_ab + khat_ba)
+        return out
+
+    def kernel(self, queries: DescriptorBank, gamma: float) -> np.ndarray:
+        """(len(queries), len(bank)) match kernel."""
+        out = np.zeros((len(queries), self.size), np.float64)
+        for i in range(len(queries)):
+            out[i] = self.kernel_row(queries[i], gamma)
+        return out
+
+
 @dataclass
 class MatchSimilarities:
     """Gamma-free part of the match kernel between banks a and b: best dot products both ways."""
@@ -295,10 +455,10 @@ class MatchSimilarities:
 
     def kernel(self, gamma: float) -> np.ndarray:
         """K(A_i, B_j) = (Khat(A_i, B_j) + Khat(B_j, A_i)) / 2 with Khat a mean of best-match similarities."""
-        sim_ab = np.exp(-gamma * (2.0 - 2.0 * self.best_ab.astype(np.float64)))
-        sim_ba = sim_ab if self.best_ba is self.best_ab else np.exp(-gamma * (2.0 - 2.0 * self.best_ba.astype(np.float64)))
-        khat_ab = np.asarray(self.pool_a @ sim_ab)           # (n_a, n_b)
-        khat_ba = np.asarray(self.pool_b @ sim_ba)           # (n_b, n_a)
+        khat_ab = np.asarray(self.pool_a @ _similarity(self.best_ab, gamma))       # (n_a, n_b)
+        if self.best_ba is self.best_ab:                   # symmetric: Khat(B, A) is Khat(A, B) transposed
+            return 0.5 * (khat_ab + khat_ab.T)
+        khat_ba = np.asarray(self.pool_b @ _similarity(self.best_ba, gamma))       # (n_b, n_a)
         return 0.5 * (khat_ab + khat_ba.T)
 
     def gamma_grid(self) -> list[float]:

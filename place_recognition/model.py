@@ -46,14 +46,16 @@ class CueModel:
 
     def __post_init__(self) -> None:
         self.cue = make_cue(self.name, self.config)
+        # Fast layout of the support vectors for per-frame kernel rows, built once (not stored on disk).
+        self.layout = self.cue.support_layout(self.support_bank)
 
     def decision(self, features: Sequence) -> tuple[np.ndarray, np.ndarray]:
         """(f_oaa, f_oao) for a list of this cue's features."""
         return self.decision_bank(self.cue.bank(features))
 
     def decision_bank(self, bank) -> tuple[np.ndarray, np.ndarray]:
-        k = self.cue.pairwise(bank, self.support_bank).kernel(self.svm.gamma)
-        return self.svm.decision_function(k)
+        """(f_oaa, f_oao) for a packed bank of features: kernel rows against the support vectors, then the SVMs."""
+        return self.svm.decision_function(self.layout.kernel(bank, self.svm.gamma))
 
     def dhat_for(self, method: str) -> np.ndarray | None:
         if method == 'moaa':

@@ -165,30 +165,27 @@ def test_chi2_empty_histograms_and_empty_banks():
     np.testing.assert_allclose(Chi2Distances.compute(only_empty, bank).distances, [[1, 0, 0], [1, 0, 0]])
 
 
-@pytest.mark.parametrize('block', [1, 2, 5, 17])
-def test_chi2_blocking_gives_identical_results(rng, monkeypatch, block):
+@pytest.mark.parametrize('dense_share, max_dense_bytes', [(0.0, None), (0.3, None), (2.0, None), (0.0, 200)])
+@pytest.mark.parametrize('chunk', [1, 7, 10 ** 6])
+@pytest.mark.parametrize('dtype, tol', [(np.float64, 1e-12), (np.float32, 2e-6)])
+def test_chi2_layout_dense_sparse_split_and_chunking(rng, monkeypatch, dense_share, max_dense_bytes, chunk,
+                                                     dtype, tol):
+    """Every split of the bins into dense and sparse parts, and every chunk size, gives the dense reference."""
     hists = random_histograms(rng, 15, empty={2, 11})
-    a = HistogramBank.from_histograms(hists)
-    b = HistogramBank.from_histograms(hists[:6])
-    sym_ref, cross_ref = Chi2Distances.compute(a).distances, Chi2Distances.compute(a, b).distances
-    calls = []
-    real = kernels._ragged_arange
-
-    def counting(*args):
-        calls.append(1)
-        return real(*args)
-
-    monkeypatch.setattr(kernels, '_CHI2_BLOCK_ENTRIES', block)
-    monkeypatch.setattr(kernels, '_ragged_arange', counting)
-    a2 = HistogramBank.from_histograms(hists)       # fresh banks: the bin index is cached per bank
-    b2 = HistogramBank.from_histograms(hists[:6])
-    sym = Chi2Distances.compute(a2).distances
-    n_sym_blocks = len(calls)
-    cross = Chi2Distances.compute(a2, b2).distances
-    assert n_sym_blocks >= 3, 'the tiny block size should force several blocks'
-    np.testing.assert_allclose(sym, sym_ref, rtol=1e-13, atol=1e-15)
-    np.testing.assert_allclose(cross, cross_ref, rtol=1e-13, atol=1e-15)
-    np.testing.assert_allclose(sym, dense_chi2(hists, hists), rtol=1e-10, atol=1e-12)
+    monkeypatch.setattr(kernels, '_CHI2_CHUNK_ELEMENTS', chunk)
+    bank = HistogramBank.from_histograms(hists[:6])
+    layout = kernels.Chi2Layout(bank, dtype, dense_share=dense_share, max_dense_bytes=max_dense_bytes)
+    n_dense = layout.dense.shape[0]
+    if dense_share == 0.0 and max_dense_bytes is None:
+        assert n_dense == len(bank.index.unique_keys)         # every bin dense
+    if dense_share > 1.0:
+        assert n_dense == 0                                   # every bin sparse
+    if max_dense_bytes is not None:
+        assert 0 < n_dense * 6 * np.dtype(dtype).itemsize <= max_dense_bytes < len(layout.keys) * 6 * 8
+    queries = HistogramBank.from_histograms(hists)
+    np.testing.assert_allclose(layout.distances(queries), dense_chi2(hists, hists[:6]), rtol=tol, atol=tol)
+    np.testing.assert_allclose(layout.kernel(queries, 0.7), np.exp(-0.7 * dense_chi2(hists, hists[:6])),
+                               rtol=tol, atol=tol)
 
 
 @pytest.mark.filterwarnings('error::RuntimeWarning')

@@ -8,7 +8,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..kernels import Chi2Distances, DescriptorBank, HistogramBank, MatchSimilarities
+from ..kernels import Chi2Distances, Chi2Layout, DescriptorBank, HistogramBank, MatchLayout, MatchSimilarities
 from .crfh import CRFH
 from .sift import SIFT
 
@@ -34,6 +34,11 @@ class CRFHCue:
     @staticmethod
     def pairwise(a: HistogramBank, b: HistogramBank | None = None) -> Chi2Distances:
         return Chi2Distances.compute(a, b)
+
+    @staticmethod
+    def support_layout(bank: HistogramBank) -> Chi2Layout:
+        """Support histograms laid out by bin (float32) for fast kernel rows: `.kernel(queries, gamma)`."""
+        return Chi2Layout(bank, np.float32)
 
     @staticmethod
     def is_empty(feature) -> bool:
@@ -62,6 +67,11 @@ class SIFTCue:
     @staticmethod
     def pairwise(a: DescriptorBank, b: DescriptorBank | None = None) -> MatchSimilarities:
         return MatchSimilarities.compute(a, b)
+
+    @staticmethod
+    def support_layout(bank: DescriptorBank) -> MatchLayout:
+        """Support descriptors laid out for fast kernel rows: `.kernel(queries, gamma)`."""
+        return MatchLayout(bank)
 
     @staticmethod
     def is_empty(feature: np.ndarray) -> bool:
