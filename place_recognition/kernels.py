@@ -15,18 +15,21 @@ Both kernels are split into a gamma-free part (`Chi2Distances`, `MatchSimilariti
 from __future__ import annotations
 
 import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Sequence
 
+import cv2
 import numpy as np
-import scipy.sparse as sp
 
 # Elements per chunk of the dense chi-square block (fits in the L2 cache), the memory bound of the dense
 # block, and matrix elements per block of dot products: bounded temporaries whatever the data size.
 _CHI2_CHUNK_ELEMENTS = 131_072
 _CHI2_DENSE_BYTES = 256 << 20
 _MATCH_BLOCK_ELEMENTS = 8_000_000
+_MATCH_PAIR_BLOCK = 1024       # descriptors per side of a block pair of a kernel matrix (transposes stay in cache)
+_SIMILARITY_CHUNK = 32_768      # elements per chunk of exp(-gamma |a - b|^2)
 _MATCH_ROW_COLUMNS = 8192      # support descriptors per product of a kernel row (cache-sized blocks)
 
 
@@ -234,17 +237,22 @@ class Chi2Layout:
             out += np.bincount(self.sparse_owners[take], weights=terms, minlength=n)
         return out
 
-    def common_terms(self, bank: HistogramBank) -> np.ndarray:
+    def common_terms(self, bank: HistogramBank, workers: int = 1) -> np.ndarray:
         """S[i, j] = sum over bins held by both bank[i] and laid-out histogram j of x y / (x + y)."""
         out = np.zeros((len(bank), self.size), np.float64)
-        for i in range(len(bank)):
-            a, b = bank.offsets[i], bank.offsets[i + 1]
-            self.common_row(bank.keys[a:b], bank.values[a:b], out[i])
+
+        def rows(chunk: range) -> None:
+            for i in chunk:
+                a, b = bank.offsets[i], bank.offsets[i + 1]
+                self.common_row(bank.keys[a:b], bank.values[a:b], out[i])
+
+        step = 16
+        _parallel(rows, [range(i, min(i + step, len(bank))) for i in range(0, len(bank), step)], workers)
         return out
 
-    def distances(self, bank: HistogramBank) -> np.ndarray:
+    def distances(self, bank: HistogramBank, workers: int = 1) -> np.ndarray:
         """chi2 between every histogram of `bank` (rows) and the laid-out histograms (columns)."""
-        d = bank.masses()[:, None] + self.masses[None, :] - 4.0 * self.common_terms(bank)
+        d = bank.masses()[:, None] + self.masses[None, :] - 4.0 * self.common_terms(bank, workers)
         np.maximum(d, 0.0, out=d)      # round-off only; chi2 >= 0
         return d
 
@@ -260,10 +268,10 @@ class Chi2Distances:
     distances: np.ndarray
 
     @classmethod
-    def compute(cls, a: HistogramBank, b: HistogramBank | None = None) -> 'Chi2Distances':
+    def compute(cls, a: HistogramBank, b: HistogramBank | None = None, workers: int = 1) -> 'Chi2Distances':
         symmetric = b is None
         b = a if symmetric else b
-        common = b.chi2_layout.common_terms(a)
+        common = b.chi2_layout.common_terms(a, workers)
         if symmetric:
             common = (common + common.T) / 2
         d = a.masses()[:, None] + b.masses()[None, :] - 4.0 * common
@@ -343,40 +351,98 @@ class DescriptorBank:
         return None
 
 
-def _segment_max_dots(a: np.ndarray, b: DescriptorBank) -> np.ndarray:
-    """M[r, j] = max over descriptors of image j of b of a[r] . b_desc; -inf where image j has none."""
-    n = len(b)
-    out = np.full((len(a), n), -np.inf, np.float32)
-    nonempty = np.flatnonzero(b.lengths > 0)
-    if len(a) == 0 or len(nonempty) == 0:
-        return out
-    starts = b.offsets[nonempty]
-    rows_per_block = max(1, _MATCH_BLOCK_ELEMENTS // max(1, len(b.descriptors)))
-    bt = b.descriptors.T
-    for r in range(0, len(a), rows_per_block):
-        dots = a[r:r + rows_per_block] @ bt
-        out[r:r + rows_per_block, nonempty] = np.maximum.reduceat(dots, starts, axis=1)
-    return out
+def _image_blocks(bank: DescriptorBank, limit: int) -> list[tuple[object, int, int, np.ndarray]]:
+    """Runs of consecutive non-empty images holding at most `limit` descriptors (at least one image each):
+    (image indices: a slice when contiguous, first row, end row, image starts relative to the first row)."""
+    nonempty = np.flatnonzero(bank.lengths > 0)
+    starts = bank.offsets[nonempty]
+    total = len(bank.descriptors)
+    blocks, i = [], 0
+    while i < len(nonempty):
+        r0 = int(starts[i])
+        j = max(int(np.searchsorted(starts, r0 + limit, side='right')), i + 1)
+        r1 = int(starts[j]) if j < len(nonempty) else total
+        images = nonempty[i:j]
+        cols = slice(int(images[0]), int(images[-1]) + 1) if images[-1] - images[0] == j - i - 1 else images
+        blocks.append((cols, r0, r1, starts[i:j] - r0))
+        i = j
+    return blocks
 
 
-def _mean_pool(bank: DescriptorBank) -> sp.csr_matrix:
-    """(n_images, total) matrix whose row i averages image i's rows (all-zero row for an empty image)."""
-    lengths = bank.lengths
-    total = int(lengths.sum())
-    weights = np.repeat(1.0 / np.maximum(lengths, 1), lengths)
-    return sp.csr_matrix((weights, np.arange(total), bank.offsets), shape=(len(bank), total))
+def _parallel(fn, items: list, workers: int) -> None:
+    """fn(x) for every x, on `workers` threads when > 1 (NumPy and BLAS release the GIL in these loops)."""
+    if workers <= 1 or len(items) <= 1:
+        for x in items:
+            fn(x)
+        return
+    with ThreadPoolExecutor(max_workers=min(workers, len(items))) as pool:
+        for _ in pool.map(fn, items):
+            pass
+
+
+def _best_matches(a: DescriptorBank, b: DescriptorBank | None, workers: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """best_ab[r, j] = max over descriptors of image j of b of a_r . b (and best_ba the other way); -inf
+    where the image has no descriptors. One float32 product per pair of image blocks serves both
+    directions (the transposed block, cv2.transpose, for the other one); for b = a (symmetric) only
+    the upper triangle of blocks is multiplied. Block pairs run on `workers` threads."""
+    symmetric = b is None
+    b = a if symmetric else b
+    best_ab = np.full((len(a.descriptors), len(b)), -np.inf, np.float32)
+    best_ba = best_ab if symmetric else np.full((len(b.descriptors), len(a)), -np.inf, np.float32)
+    limit = max(1, min(_MATCH_PAIR_BLOCK, int(np.sqrt(_MATCH_BLOCK_ELEMENTS))))
+    a_blocks = _image_blocks(a, limit)
+    b_blocks = a_blocks if symmetric else _image_blocks(b, limit)
+    a_rows = np.ascontiguousarray(a.descriptors, np.float32)
+    b_cols = np.ascontiguousarray(np.asarray(b.descriptors, np.float32).T)
+    pairs = [(p, q) for p in range(len(a_blocks)) for q in range(p if symmetric else 0, len(b_blocks))]
+
+    def block_pair(pq: tuple[int, int]) -> None:
+        (a_img, r0, r1, a_starts), (b_img, s0, s1, b_starts) = a_blocks[pq[0]], b_blocks[pq[1]]
+        dots = a_rows[r0:r1] @ b_cols[:, s0:s1]
+        best_ab[r0:r1, b_img] = np.maximum.reduceat(dots, b_starts, axis=1)
+        if not (symmetric and pq[0] == pq[1]):
+            best_ba[s0:s1, a_img] = np.maximum.reduceat(cv2.transpose(dots), a_starts, axis=1)
+
+    _parallel(block_pair, pairs, workers)
+    return best_ab, best_ba
 
 
 def _similarity(best: np.ndarray, gamma: float) -> np.ndarray:
     """exp(-gamma |a - b|^2) = exp(-gamma (2 - 2 a.b)) of best dot products, in float64, by row blocks."""
     out = np.empty(best.shape, np.float64)
-    rows = max(1, _MATCH_BLOCK_ELEMENTS // max(1, best.shape[1] if best.ndim == 2 else 1))
-    for r in range(0, len(best), rows):
+    rows = max(1, _SIMILARITY_CHUNK // max(1, best.shape[1] if best.ndim == 2 else 1))
+    for r in range(0, len(best), rows):             # cache-sized chunks: the four passes stay in L2
         block = out[r:r + rows]
         np.multiply(best[r:r + rows], 2.0, out=block, dtype=np.float64)
         np.subtract(2.0, block, out=block)
         np.multiply(block, -gamma, out=block)
         np.exp(block, out=block)
+    return out
+
+
+def _pooled_similarity(best: np.ndarray, offsets: np.ndarray, gamma: float, workers: int = 1) -> np.ndarray:
+    """(n_images, columns): mean over each image's rows of exp(-gamma (2 - 2 best)), 0 for an empty image.
+
+    Works through image-aligned, cache-sized chunks (the similarity matrix is never materialised whole).
+    """
+    lengths = np.diff(offsets)
+    out = np.zeros((len(lengths), best.shape[1]), np.float64)
+    nonempty = np.flatnonzero(lengths > 0)
+    starts = offsets[nonempty]
+    per_chunk = max(1, _SIMILARITY_CHUNK // max(1, best.shape[1]))
+    chunks, i = [], 0
+    while i < len(nonempty):
+        j = max(int(np.searchsorted(starts, starts[i] + per_chunk, side='right')), i + 1)
+        chunks.append((i, j))
+        i = j
+
+    def chunk(ij: tuple[int, int]) -> None:
+        i, j = ij
+        r0, r1 = starts[i], offsets[nonempty[j - 1] + 1]
+        sums = np.add.reduceat(_similarity(best[r0:r1], gamma), starts[i:j] - r0, axis=0)
+        out[nonempty[i:j]] = sums / lengths[nonempty[i:j], None]
+
+    _parallel(chunk, chunks, workers)
     return out
 
 
@@ -438,27 +504,25 @@ class MatchSimilarities:
 
     best_ab: np.ndarray         # (total_a, len(b)): for each descriptor of a, best dot with each image of b
     best_ba: np.ndarray         # (total_b, len(a))
-    pool_a: sp.csr_matrix
-    pool_b: sp.csr_matrix
+    offsets_a: np.ndarray       # image offsets of the rows of best_ab
+    offsets_b: np.ndarray
+    workers: int = 1
 
     @classmethod
-    def compute(cls, a: DescriptorBank, b: DescriptorBank | None = None) -> 'MatchSimilarities':
-        symmetric = b is None
-        b = a if symmetric else b
-        best_ab = _segment_max_dots(a.descriptors, b)
-        best_ba = best_ab if symmetric else _segment_max_dots(b.descriptors, a)
-        return cls(best_ab, best_ba, _mean_pool(a), _mean_pool(b))
+    def compute(cls, a: DescriptorBank, b: DescriptorBank | None = None, workers: int = 1) -> 'MatchSimilarities':
+        best_ab, best_ba = _best_matches(a, b, workers)
+        return cls(best_ab, best_ba, a.offsets, (a if b is None else b).offsets, workers)
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.pool_a.shape[0], self.pool_b.shape[0]
+        return len(self.offsets_a) - 1, len(self.offsets_b) - 1
 
     def kernel(self, gamma: float) -> np.ndarray:
         """K(A_i, B_j) = (Khat(A_i, B_j) + Khat(B_j, A_i)) / 2 with Khat a mean of best-match similarities."""
-        khat_ab = np.asarray(self.pool_a @ _similarity(self.best_ab, gamma))       # (n_a, n_b)
+        khat_ab = _pooled_similarity(self.best_ab, self.offsets_a, gamma, self.workers)     # (n_a, n_b)
         if self.best_ba is self.best_ab:                   # symmetric: Khat(B, A) is Khat(A, B) transposed
             return 0.5 * (khat_ab + khat_ab.T)
-        khat_ba = np.asarray(self.pool_b @ _similarity(self.best_ba, gamma))       # (n_b, n_a)
+        khat_ba = _pooled_similarity(self.best_ba, self.offsets_b, gamma, self.workers)     # (n_b, n_a)
         return 0.5 * (khat_ab + khat_ba.T)
 
     def gamma_grid(self) -> list[float]:

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from itertools import combinations
 
 import numpy as np
+import sklearn
 from sklearn.svm import SVC
 
 METHODS = ('oao', 'oaa', 'moaa', 'moaa-oof')
@@ -48,7 +49,8 @@ def _fit_binary(kernel: np.ndarray, y: np.ndarray, C: float) -> tuple[np.ndarray
     if len(np.unique(y)) < 2:
         raise ValueError('a binary machine needs samples of both classes')
     svc = SVC(kernel='precomputed', C=C)
-    svc.fit(kernel, y)
+    with sklearn.config_context(assume_finite=True):    # kernels are finite by construction; skip the scan
+        svc.fit(kernel, y)
     # For labels {-1, +1} sklearn orders classes_ = [-1, 1] and decision_function > 0 means +1.
     return svc.support_.astype(np.int64), svc.dual_coef_[0].astype(np.float64), float(svc.intercept_[0])
 
@@ -77,8 +79,10 @@ class CueSVM:
             idx = np.flatnonzero((y == i) | (y == j))
             machines.append((idx, np.where(y[idx] == i, 1, -1)))
         fitted = []
+        kernel = np.ascontiguousarray(kernel, np.float64)
         for idx, labels in machines:
-            sv, coef, b = _fit_binary(kernel[np.ix_(idx, idx)], labels, self.C)
+            sub = kernel if len(idx) == len(y) else kernel[np.ix_(idx, idx)]   # OaA machines: no copy
+            sv, coef, b = _fit_binary(sub, labels, self.C)
             fitted.append((idx[sv], coef, b))
         support = np.unique(np.concatenate([s for s, _, _ in fitted]))
         coef = np.zeros((len(support), len(fitted)))

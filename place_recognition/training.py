@@ -15,7 +15,10 @@ Everything that is chosen is chosen on the training set only, with shuffled, str
 from __future__ import annotations
 
 import datetime as _dt
+import multiprocessing
+import os
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -74,33 +77,92 @@ class OutOfFold:
         return scores(method, self.f_oaa, self.f_oao, dhat_oof if method == 'moaa-oof' else None)
 
 
-def out_of_fold(kernel: np.ndarray, y: np.ndarray, n_classes: int, C: float, gamma: float,
-                splits) -> OutOfFold:
-    n, m = len(y), n_classes
+def available_cores() -> int:
+    """Cores this process may run on (the affinity mask, not the machine's count)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def _parallel_map(fn, items: Sequence, workers: int) -> list:
+    """[fn(x) for x in items], on `workers` threads when > 1 (libsvm releases the GIL while it trains)."""
+    items = list(items)
+    if workers <= 1 or len(items) <= 1:
+        return [fn(x) for x in items]
+    with ThreadPoolExecutor(max_workers=min(workers, len(items))) as pool:
+        return list(pool.map(fn, items))
+
+
+def _fold_decisions(kernel: np.ndarray, y: np.ndarray, n_classes: int, C: float, gamma: float,
+                    train: np.ndarray, test: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    svm = CueSVM(C=C, gamma=gamma).fit(kernel[np.ix_(train, train)], y[train], n_classes)
+    a, b = svm.decision_function(kernel[np.ix_(test, train[svm.support_])])
+    return a, b, svm.dhat_
+
+
+def _assemble(results, splits, n: int, m: int) -> OutOfFold:
     f_oaa = np.zeros((n, m))
     f_oao = np.zeros((n, m * (m - 1) // 2))
     dhat_fold = np.zeros((n, m))
-    for train, test in splits:
-        svm = CueSVM(C=C, gamma=gamma).fit(kernel[np.ix_(train, train)], y[train], m)
-        a, b = svm.decision_function(kernel[np.ix_(test, train[svm.support_])])
-        f_oaa[test], f_oao[test], dhat_fold[test] = a, b, svm.dhat_
+    for (_, test), (a, b, dhat) in zip(splits, results):
+        f_oaa[test], f_oao[test], dhat_fold[test] = a, b, dhat
     return OutOfFold(f_oaa, f_oao, dhat_fold)
 
 
-def select_kernel_parameters(stats, y: np.ndarray, n_classes: int, splits, C_grid: Sequence[float] = C_GRID,
-                             progress: bool = False, label: str = '') -> tuple[float, float, list[dict]]:
-    """(C, gamma, table) with the best out-of-fold OaA place-averaged rate (ties: smaller C, earlier gamma)."""
+def out_of_fold(kernel: np.ndarray, y: np.ndarray, n_classes: int, C: float, gamma: float,
+                splits, workers: int = 1) -> OutOfFold:
+    """Decision values of every frame from the model of the fold that held it out (folds on `workers` threads)."""
+    results = _parallel_map(lambda s: _fold_decisions(kernel, y, n_classes, C, gamma, *s), splits, workers)
+    return _assemble(results, splits, len(y), n_classes)
+
+
+@dataclass
+class CrossValidation:
+    """What the grid search found: the parameters, the table, and the best point's kernel and out-of-fold values."""
+
+    C: float
+    gamma: float
+    table: list[dict]
+    kernel: np.ndarray
+    oof: OutOfFold
+
+
+def cross_validate(stats, y: np.ndarray, n_classes: int, splits, C_grid: Sequence[float] = C_GRID,
+                   progress: bool = False, label: str = '', workers: int = 1) -> CrossValidation:
+    """Grid search over C x gamma by out-of-fold OaA place-averaged rate (ties: smaller C, earlier gamma).
+
+    Each gamma's kernel is computed once and serves every C; the (C, fold) fits of one gamma run on
+    `workers` threads. Results do not depend on `workers`.
+    """
     table = []
-    grid = [(C, g) for g in stats.gamma_grid() for C in C_grid]
     best = None
-    for C, g in tqdm(grid, desc=f'cross-validating {label}', disable=not progress, file=sys.stderr, leave=False):
-        oof = out_of_fold(stats.kernel(g), y, n_classes, C, g, splits)
-        rate = avg_class_rate(y, decide('oaa', oof.f_oaa).best, n_classes)
-        table.append({'C': C, 'gamma': g, 'oof_avg_class_rate': rate})
-        key = (rate, -C)
-        if best is None or key > best[0]:
-            best = (key, C, g)
-    return best[1], best[2], table
+    splits = list(splits)
+    with tqdm(total=len(stats.gamma_grid()) * len(C_grid), desc=f'cross-validating {label}', disable=not progress,
+              file=sys.stderr, leave=False) as bar:
+        for g in stats.gamma_grid():
+            kernel = stats.kernel(g)
+            tasks = [(C, train, test) for C in C_grid for train, test in splits]
+            results = _parallel_map(lambda t: _fold_decisions(kernel, y, n_classes, t[0], g, t[1], t[2]),
+                                    tasks, workers)
+            for i, C in enumerate(C_grid):
+                oof = _assemble(results[i * len(splits):(i + 1) * len(splits)], splits, len(y), n_classes)
+                rate = avg_class_rate(y, decide('oaa', oof.f_oaa).best, n_classes)
+                table.append({'C': C, 'gamma': g, 'oof_avg_class_rate': rate})
+                key = (rate, -C)
+                if best is None or key > best[0]:
+                    best = (key, C, g, kernel, oof)
+                bar.update()
+    _, C, g, kernel, oof = best
+    return CrossValidation(C, g, table, kernel, oof)
+
+
+def select_kernel_parameters(stats, y: np.ndarray, n_classes: int, splits, C_grid: Sequence[float] = C_GRID,
+                             progress: bool = False, label: str = '', workers: int = 1
+                             ) -> tuple[float, float, list[dict]]:
+    """(C, gamma, table) with the best out-of-fold OaA place-averaged rate (ties: smaller C, earlier gamma)."""
+    cv = cross_validate(stats, y, n_classes, splits, C_grid, progress, label, workers)
+    return cv.C, cv.gamma, cv.table
 
 
 def choose_weights(method: str, per_cue: Sequence[np.ndarray], y: np.ndarray, n_classes: int) -> list[float]:
@@ -142,13 +204,49 @@ def choose_tau(method: str, per_cue: Sequence[np.ndarray], weights: Sequence[flo
     raise AssertionError('unreachable: tau = inf reproduces G-DAS')
 
 
-def extract_features(dataset, cues: Sequence, progress: bool = False) -> dict[str, list]:
-    """Every cue's feature of every frame, decoding each image once."""
+_WORKER_CUES: list = []
+_MIN_FRAMES_PER_WORKER = 32      # below this, starting worker processes costs more than it saves
+
+
+def _init_worker(specs: list[tuple[str, dict]]) -> None:
+    """Worker process: build the cues once and run OpenCV and BLAS on one thread (the pool is the parallelism)."""
+    import cv2
+    from threadpoolctl import threadpool_limits
+    cv2.setNumThreads(1)
+    threadpool_limits(1)
+    _WORKER_CUES[:] = [make_cue(name, config) for name, config in specs]
+
+
+def _extract_in_worker(image: np.ndarray) -> list:
+    return [c.extract(image) for c in _WORKER_CUES]
+
+
+def extract_features(dataset, cues: Sequence, progress: bool = False, workers: int | None = None) -> dict[str, list]:
+    """Every cue's feature of every frame, decoding each image once.
+
+    With `workers` > 1 (None: every available core) and enough frames, the frames are decoded here
+    and their features extracted by a pool of worker processes, in data set order; the features are
+    the same as serial extraction.
+    """
+    workers = available_cores() if workers is None else int(workers)
+    workers = max(1, min(workers, len(dataset) // _MIN_FRAMES_PER_WORKER))
     out = {c.name: [] for c in cues}
-    for image in tqdm(dataset.iter_images(), total=len(dataset), desc='extracting features',
-                      disable=not progress, file=sys.stderr, unit='frame'):
-        for c in cues:
-            out[c.name].append(c.extract(image))
+    images = dataset.iter_images()
+    with tqdm(total=len(dataset), desc='extracting features', disable=not progress, file=sys.stderr,
+              unit='frame') as bar:
+        if workers == 1:
+            for image in images:
+                for c in cues:
+                    out[c.name].append(c.extract(image))
+                bar.update()
+            return out
+        specs = [(c.name, c.config()) for c in cues]
+        context = multiprocessing.get_context('spawn')    # no fork of a process with BLAS/OpenCV threads
+        with context.Pool(workers, initializer=_init_worker, initargs=(specs,)) as pool:
+            for features in pool.imap(_extract_in_worker, images, chunksize=4):
+                for c, f in zip(cues, features):
+                    out[c.name].append(f)
+                bar.update()
     return out
 
 
@@ -162,6 +260,7 @@ class TrainingOptions:
     C_grid: Sequence[float] = C_GRID
     default_method: str = 'moaa'
     progress: bool = False
+    workers: int | None = None      # cores for extraction and SVM fits (None: all available); same results
 
 
 def train_model(dataset, options: TrainingOptions | None = None, *, features: dict | None = None) -> PlaceModel:
@@ -179,20 +278,21 @@ def train_model(dataset, options: TrainingOptions | None = None, *, features: di
     y = np.array([places.index(l) for l in train.labels], np.int64)
     m = len(places)
     cues = [make_cue(n, opt.cue_configs.get(n)) for n in opt.cues]
-    feats = features if features is not None else extract_features(train, cues, opt.progress)
+    workers = available_cores() if opt.workers is None else max(1, int(opt.workers))
+    feats = features if features is not None else extract_features(train, cues, opt.progress, workers)
     splits = folds_for(y, opt.folds, opt.seed)
     holdout = folds_for(y, opt.folds, opt.seed, contiguous=True)
 
     per_cue_holdout, cue_models, cv_tables = [], [], {}
     for cue in cues:
         bank = cue.bank(feats[cue.name])
-        stats = cue.pairwise(bank)
-        C, gamma, table = select_kernel_parameters(stats, y, m, splits, opt.C_grid, opt.progress, cue.name)
-        kernel = stats.kernel(gamma)
-        dhat_oof = class_means(out_of_fold(kernel, y, m, C, gamma, splits).f_oaa, y, m)
+        stats = cue.pairwise(bank, workers=workers)
+        cv = cross_validate(stats, y, m, splits, opt.C_grid, opt.progress, cue.name, workers)
+        C, gamma, table, kernel = cv.C, cv.gamma, cv.table, cv.kernel
+        dhat_oof = class_means(cv.oof.f_oaa, y, m)      # the grid's out-of-fold pass at (C, gamma)
         svm = CueSVM(C=C, gamma=gamma).fit(kernel, y, m)
         cue_models.append(CueModel(cue.name, cue.config(), svm, bank.subset(svm.support_), dhat_oof))
-        per_cue_holdout.append((out_of_fold(kernel, y, m, C, gamma, holdout), dhat_oof))
+        per_cue_holdout.append((out_of_fold(kernel, y, m, C, gamma, holdout, workers), dhat_oof))
         cv_tables[cue.name] = {'C': C, 'gamma': gamma, 'grid': table, 'n_support': int(len(svm.support_)),
                                'empty_features': int(sum(cue.is_empty(f) for f in feats[cue.name]))}
 

@@ -32,8 +32,8 @@ class CRFHCue:
         return HistogramBank.from_histograms(features)
 
     @staticmethod
-    def pairwise(a: HistogramBank, b: HistogramBank | None = None) -> Chi2Distances:
-        return Chi2Distances.compute(a, b)
+    def pairwise(a: HistogramBank, b: HistogramBank | None = None, workers: int = 1) -> Chi2Distances:
+        return Chi2Distances.compute(a, b, workers)
 
     @staticmethod
     def support_layout(bank: HistogramBank) -> Chi2Layout:
@@ -65,8 +65,8 @@ class SIFTCue:
         return DescriptorBank.from_sets(features)
 
     @staticmethod
-    def pairwise(a: DescriptorBank, b: DescriptorBank | None = None) -> MatchSimilarities:
-        return MatchSimilarities.compute(a, b)
+    def pairwise(a: DescriptorBank, b: DescriptorBank | None = None, workers: int = 1) -> MatchSimilarities:
+        return MatchSimilarities.compute(a, b, workers)
 
     @staticmethod
     def support_layout(bank: DescriptorBank) -> MatchLayout:
