@@ -199,11 +199,39 @@ def cmd_bench(args) -> int:
     model = PlaceModel.load(args.model)
     if args.frames is not None and args.frames < 1:
         raise UsageError(f'--frames must be >= 1, got {args.frames}')
-    result = run_bench(model, _load_dataset(args, args.dataset), method=args.method, max_frames=args.frames,
+    compare = PlaceModel.load(args.compare_model) if args.compare_model else None
+    dataset, selection = _bench_frames(args, _load_dataset(args, args.dataset))
+    result = run_bench(model, dataset, method=args.method, max_frames=args.frames,
                        progress=_progress(args), peers=not args.no_peers)
+    result.update(model=str(args.model), selection=selection)
+    if compare is not None:
+        result['compare'] = run_bench(compare, dataset, method=args.method, max_frames=args.frames,
+                                      progress=_progress(args), peers=not args.no_peers)
+        result['compare'].update(model=str(args.compare_model), selection=selection)
     print(format_bench(result))
     _write_outputs(args, result)
     return 0
+
+
+def _bench_frames(args, dataset):
+    """The frames bench times: --test-blocks, or every block but --train-blocks (the model's training frames)."""
+    import numpy as np
+    train = _blocks(args.train_blocks) if args.train_blocks else []
+    test = _blocks(args.test_blocks) if args.test_blocks else []
+    if set(train) & set(test):
+        raise UsageError(f'--train-blocks and --test-blocks share blocks {sorted(set(train) & set(test))}: '
+                         'timing would include training frames')
+    blocks = dataset.blocks(args.block_size)
+    if test:
+        keep = np.isin(blocks, test)
+    else:
+        keep = ~np.isin(blocks, train)
+    if not keep.any():
+        raise UsageError(f'no frames left to benchmark in {args.dataset} with these blocks '
+                         f'(block size {args.block_size}; the data set has blocks 0..{int(blocks.max(initial=0))})')
+    selection = {'train_blocks': train, 'test_blocks': test, 'block_size': args.block_size,
+                 'frames': int(keep.sum()), 'of': len(dataset)}
+    return (dataset if keep.all() else dataset.subset(np.flatnonzero(keep))), selection
 
 
 def cmd_export_bag(args) -> int:
@@ -326,6 +354,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument('--method', choices=METHODS, help="method of the cascade (default: the model's)")
     b.add_argument('--frames', type=int, help='benchmark only the first N frames')
     b.add_argument('--no-peers', action='store_true', help='skip the bag-of-words peer')
+    b.add_argument('--train-blocks', help="the model's training blocks of each place: left out of the timing")
+    b.add_argument('--test-blocks', help='time only these blocks of each place, e.g. 1,3,5,7,9')
+    b.add_argument('--block-size', type=int, default=25, help='frames per block (default 25)')
+    b.add_argument('--compare-model', help='also bench this model on the same frames (e.g. one trained on every '
+                                           'frame); written as the "compare" block of --json')
     output_options(b)
     dataset_options(b)
     b.set_defaults(func=cmd_bench)

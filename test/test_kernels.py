@@ -1,6 +1,8 @@
 """Chi-square and match kernels on packed banks, checked against brute-force dense references."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -392,3 +394,107 @@ def test_descriptor_bank_validate_catches_inconsistencies(rng, mutate, fragment)
     mutate(bank)
     problem = bank.validate()
     assert problem is not None and fragment in problem
+
+
+# --------------------------------------------------------------------------- fast layouts on real robot frames
+MULTIFLOOR = Path(__file__).resolve().parents[1].parent / 'shared' / 'data' / 'multifloor' / 'places.lst'
+
+
+@pytest.fixture(scope='module')
+def multifloor_features():
+    """CRFH and SIFT features of 84 support frames (every 12th) and 16 other query frames of ../shared."""
+    if not MULTIFLOOR.is_file():
+        pytest.skip(f'{MULTIFLOOR} not found: the multifloor frames live in ../shared (CI has them)')
+    from place_recognition.cues.cue import make_cue
+    from place_recognition.datasets import load_dataset
+    data = load_dataset(str(MULTIFLOOR))
+    support = np.arange(0, len(data), 12)
+    queries = np.arange(5, len(data), 61)
+    places = data.places
+    y = np.array([places.index(label) for label in data.labels])
+    cues = {name: make_cue(name) for name in ('crfh', 'sift')}
+    feats = {name: [] for name in cues}
+    for image in data.iter_images(np.concatenate([support, queries])):
+        for name, cue in cues.items():
+            feats[name].append(cue.extract(image))
+    n = len(support)
+    return {name: (f[:n], f[n:]) for name, f in feats.items()}, y[support], len(places)
+
+
+def brute_chi2(support, queries) -> np.ndarray:
+    """chi2 by densifying both sets over the union of their keys (float64, the textbook formula)."""
+    union = np.unique(np.concatenate([h.keys for h in support + queries]))
+    dense_s = np.zeros((len(support), len(union)))
+    for i, h in enumerate(support):
+        dense_s[i, np.searchsorted(union, h.keys)] = h.values
+    out = np.zeros((len(queries), len(support)))
+    for i, h in enumerate(queries):
+        q = np.zeros(len(union))
+        q[np.searchsorted(union, h.keys)] = h.values
+        total = dense_s + q
+        diff2 = (dense_s - q) ** 2
+        out[i] = np.divide(diff2, total, out=np.zeros_like(total), where=total > 0).sum(axis=1)
+    return out
+
+
+def brute_match(support, queries, gamma) -> np.ndarray:
+    """Match kernel with float64 dot products of every descriptor pair, image by image."""
+    out = np.zeros((len(queries), len(support)))
+    for i, a in enumerate(queries):
+        for j, b in enumerate(support):
+            if len(a) and len(b):
+                sim = np.exp(-gamma * (2.0 - 2.0 * (a.astype(np.float64) @ b.astype(np.float64).T)))
+                out[i, j] = 0.5 * (sim.max(axis=1).mean() + sim.max(axis=0).mean())
+    return out
+
+
+def test_fast_kernels_equal_brute_force_on_robot_frames(multifloor_features):
+    """The by-bin chi-square layout (float32 for classification, float64 for training) and the one-product
+    match kernel give the brute-force kernel values on real frames, within float round-off."""
+    from place_recognition.cues.cue import make_cue
+    feats, _, _ = multifloor_features
+    crfh, sift = make_cue('crfh'), make_cue('sift')
+    support, queries = feats['crfh']
+    ref = brute_chi2(support, queries)
+    fast32 = crfh.support_layout(crfh.bank(support)).distances(crfh.bank(queries))
+    np.testing.assert_allclose(fast32, ref, rtol=0, atol=2e-5)         # float32 terms, float64 sums
+    training = Chi2Distances.compute(crfh.bank(queries), crfh.bank(support)).distances
+    np.testing.assert_allclose(training, ref, rtol=0, atol=1e-12)      # float64: the old kernels' precision
+    sym = Chi2Distances.compute(crfh.bank(support[:30]), workers=2).distances
+    np.testing.assert_allclose(sym, brute_chi2(support[:30], support[:30]), rtol=0, atol=1e-12)
+    support, queries = feats['sift']
+    ref = brute_match(support[:40], queries[:6], 2.0)
+    fast = sift.support_layout(sift.bank(support[:40])).kernel(sift.bank(queries[:6]), 2.0)
+    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-6)           # float32 dot products
+    pair = MatchSimilarities.compute(sift.bank(queries[:6]), sift.bank(support[:40]), workers=2).kernel(2.0)
+    np.testing.assert_allclose(pair, ref, rtol=0, atol=1e-6)
+    sym = MatchSimilarities.compute(sift.bank(support[:24]), workers=2).kernel(2.0)
+    np.testing.assert_allclose(sym, brute_match(support[:24], support[:24], 2.0), rtol=0, atol=1e-6)
+
+
+def test_fast_decisions_equal_brute_force_decisions_on_robot_frames(multifloor_features):
+    """A CueModel's fast path (`decision`) decides every query frame as the brute-force kernel does, for
+    every method, with decision values within round-off."""
+    from place_recognition.cues.cue import make_cue
+    from place_recognition.model import CueModel
+    from place_recognition.multiclass import METHODS, CueSVM, decide, scores
+    feats, y, m = multifloor_features
+    for name, gamma in (('crfh', 1.0), ('sift', 2.0)):
+        cue = make_cue(name)
+        support, queries = feats[name]
+        queries = queries if name == 'crfh' else queries[:8]
+        bank = cue.bank(support)
+        svm = CueSVM(C=10.0, gamma=gamma).fit(cue.pairwise(bank).kernel(gamma), y, m)
+        model = CueModel(name, cue.config(), svm, bank.subset(svm.support_), svm.dhat_)
+        sv_feats = [support[i] for i in svm.support_]
+        ref_k = (np.exp(-gamma * brute_chi2(sv_feats, queries)) if name == 'crfh'
+                 else brute_match(sv_feats, queries, gamma))
+        ref = svm.decision_function(ref_k)
+        fast = model.decision(queries)
+        for a, b in zip(fast, ref):
+            np.testing.assert_allclose(a, b, rtol=0, atol=2e-4)
+        for method in METHODS:
+            d_fast = decide(method, scores(method, *fast, svm.dhat_))
+            d_ref = decide(method, scores(method, *ref, svm.dhat_))
+            np.testing.assert_array_equal(d_fast.best, d_ref.best)
+            np.testing.assert_allclose(d_fast.confidence, d_ref.confidence, rtol=0, atol=5e-4)

@@ -350,3 +350,49 @@ def test_train_model_needs_two_places(synth_dataset):
     one = synth_dataset.subset([i for i, l in enumerate(synth_dataset.labels) if l == 'alpha'])
     with pytest.raises(ValueError, match='two places'):
         train_model(one, TrainingOptions(cues=('crfh',), every=1))
+
+
+# --------------------------------------------------------------------------- speed: same results on more cores
+def test_threads_and_grid_reuse_do_not_change_what_is_chosen(synth_dataset):
+    """workers=2 (threaded SVM fits and kernel blocks) chooses exactly what workers=1 chooses."""
+    opt = dict(cues=('crfh', 'sift'), every=1, folds=3, C_grid=(1.0, 10.0))
+    one = train_model(synth_dataset, TrainingOptions(workers=1, **opt))
+    two = train_model(synth_dataset, TrainingOptions(workers=2, **opt))
+    assert one.weights == two.weights and one.tau == two.tau
+    for a, b in zip(one.cues, two.cues):
+        assert (a.svm.C, a.svm.gamma) == (b.svm.C, b.svm.gamma)
+        np.testing.assert_array_equal(a.svm.support_, b.svm.support_)
+        np.testing.assert_allclose(a.svm.coef_, b.svm.coef_, rtol=1e-9, atol=1e-12)
+        np.testing.assert_array_equal(a.dhat_oof, b.dhat_oof)
+    assert one.training['cross_validation'] == two.training['cross_validation']
+
+
+def test_cross_validate_keeps_the_best_points_kernel_and_out_of_fold_values():
+    """The grid's out-of-fold pass at the chosen point is what a separate out_of_fold call gives (Dhat_oof reuse)."""
+    from place_recognition.training import cross_validate
+    _, y = toy_kernel(0.5)
+    splits = folds_for(y, 3, seed=0)
+    cv = cross_validate(_FakeStats(), y, 3, splits, (0.1, 1.0, 10.0), workers=2)
+    assert (cv.C, cv.gamma, cv.table) == select_kernel_parameters(_FakeStats(), y, 3, splits, (0.1, 1.0, 10.0))
+    np.testing.assert_array_equal(cv.kernel, _FakeStats().kernel(cv.gamma))
+    again = out_of_fold(cv.kernel, y, 3, cv.C, cv.gamma, splits)
+    np.testing.assert_array_equal(cv.oof.f_oaa, again.f_oaa)
+    np.testing.assert_array_equal(cv.oof.f_oao, again.f_oao)
+
+
+def test_process_pool_extraction_equals_serial(synth_dataset, monkeypatch):
+    from place_recognition import training
+    from place_recognition.cues.cue import make_cue
+    cues = [make_cue('crfh'), make_cue('sift')]
+    serial = training.extract_features(synth_dataset, cues, workers=1)
+    monkeypatch.setattr(training, '_MIN_FRAMES_PER_WORKER', 4)
+    contexts = []
+    real = training.multiprocessing.get_context
+    monkeypatch.setattr(training.multiprocessing, 'get_context', lambda m: contexts.append(m) or real(m))
+    pooled = training.extract_features(synth_dataset, cues, workers=2)
+    assert contexts == ['spawn']                       # the pool really ran
+    assert len(pooled['crfh']) == len(serial['crfh']) == len(synth_dataset)
+    for a, b in zip(serial['crfh'], pooled['crfh']):
+        assert a == b
+    for a, b in zip(serial['sift'], pooled['sift']):
+        np.testing.assert_array_equal(a, b)

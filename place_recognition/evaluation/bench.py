@@ -67,6 +67,7 @@ def run_bench(model, dataset, method: str | None = None, max_frames: int | None 
     gdas_ms = sum(times.values())
     out = {
         'frames': n, 'method': method, 'tau': cascade.tau, 'threads': 1,
+        'support_vectors': {c.name: int(len(c.support_bank)) for c in model.cues},
         'stages_ms': {k: _stats(v) for k, v in times.items()},
         f'{first}_path_ms': _stats(first_ms),
         'gdas_every_frame_ms': _stats(gdas_ms),
@@ -74,7 +75,10 @@ def run_bench(model, dataset, method: str | None = None, max_frames: int | None 
         'cascade_second_cue_fraction': float(np.mean(cascade_cues > 1)),
         'fps': {'gdas_every_frame': 1e3 / float(np.mean(gdas_ms)), 'cascade': 1e3 / float(np.mean(cascade_ms)),
                 f'{first}_only': 1e3 / float(np.mean(first_ms))},
-        'ratios': {'cascade_over_gdas': float(np.mean(cascade_ms) / np.mean(gdas_ms))},
+        'ratios': {'cascade_over_gdas': float(np.mean(cascade_ms) / np.mean(gdas_ms)),
+                   **{f'{c.name}_classify_over_extract': float(np.mean(times[f'{c.name}_classify'])
+                                                               / np.mean(times[f'{c.name}_extract']))
+                      for c in model.cues}},
         'peak_rss_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
     }
     if 'sift' in model.cue_names and 'crfh' in model.cue_names:
@@ -88,8 +92,17 @@ def run_bench(model, dataset, method: str | None = None, max_frames: int | None 
 
 
 def format_bench(b: dict) -> str:
-    """A plain-text table of `run_bench` output."""
-    lines = [f"{b['frames']} frames, one core, method {b['method']}, tau {b['tau']:.4g}",
+    """A plain-text table of `run_bench` output (and of its `compare` block, when there is one)."""
+    text = _format_one(b)
+    if 'compare' in b:
+        text += f"\n\ncompared model {b['compare'].get('model', '')}:\n" + _format_one(b['compare'])
+    return text
+
+
+def _format_one(b: dict) -> str:
+    support = ', '.join(f'{k} {v}' for k, v in b.get('support_vectors', {}).items())
+    lines = [f"{b['frames']} frames, one core, method {b['method']}, tau {b['tau']:.4g}"
+             + (f'; support vectors: {support}' if support else ''),
              f"{'stage':<34}{'median ms':>10}{'p95 ms':>10}"]
     rows = [(k, v) for k, v in b['stages_ms'].items()]
     rows += [(k[:-3].replace('_', ' '), b[k]) for k in b if k.endswith('_path_ms')]
