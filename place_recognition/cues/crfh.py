@@ -255,6 +255,7 @@ class _Workspace(threading.local):
 
     def __init__(self) -> None:
         self.buffers: dict = {}
+        self.zeroed: dict = {}      # buffer name -> geometry whose outside is known to be zero
 
     def get(self, name: object, size: int, dtype: type = np.float64) -> np.ndarray:
         """A 1-D buffer of `size` elements (uninitialised contents)."""
@@ -277,6 +278,11 @@ def _into(dst: np.ndarray, result: np.ndarray) -> np.ndarray:
     if result is not dst:
         np.copyto(dst, result.reshape(dst.shape))
     return dst
+
+
+def _is_power_of_two(x: float) -> bool:
+    """x == 2**k for an integer k (then multiplying or dividing by x is exact in binary floating point)."""
+    return x > 0 and math.isfinite(x) and math.frexp(x)[0] == 0.5
 
 
 def _check_image(image: np.ndarray) -> None:
@@ -431,12 +437,18 @@ class CRFH:
         rows_p = rows_s + 2 * radius              # Gaussian input rows
         top, left = r0 - 1 - radius, c0 - 1 - radius  # image coords of padded[0, 0]
         padded_flat = ws.get(("padded", radius), rows_p * width + 2)
-        padded_flat.fill(0.0)
-        padded = padded_flat[:rows_p * width].reshape(rows_p, width)
         # In-image part of the padded window (columns past the kernel support of the
         # region only feed the canvas margin and may lie outside `light`: left 0).
         ia, ib = max(top, 0), min(top + rows_p, height, oy + light.shape[0])
         ja, jb = max(left, 0), min(left + width, img_width, ox + light.shape[1])
+        # The zeros around the copied window survive from the previous frame of the same
+        # geometry in the same buffer (only the window is ever written): skip the fill then.
+        geometry = (padded_flat.__array_interface__["data"][0], padded_flat.size, width,
+                    ia - top, ib - top, ja - left, jb - left)
+        if ws.zeroed.get(("padded", radius)) != geometry:
+            padded_flat.fill(0.0)
+            ws.zeroed[("padded", radius)] = geometry
+        padded = padded_flat[:rows_p * width].reshape(rows_p, width)
         padded[ia - top:ib - top, ja - left:jb - left] = light[ia - oy:ib - oy, ja - ox:jb - ox]
         if radius == 0:
             flat, base = padded_flat, 0
@@ -537,14 +549,29 @@ class CRFH:
             v = self._derivative(flat, base, width, n, f.name, ws.get(("response", k), n), ws)
             lo, hi = f.value_range
             factor = (f.scale if f.order == 2 else math.sqrt(f.scale)) if f.order else 1.0
-            if f.order:
+            if not bin_values:
+                if f.order:
+                    np.multiply(v, factor, out=v)
+                out.append(v)
+                continue
+            # ((v * factor) - min) * (B - DBL_EPSILON) / (max - min), in the reference's
+            # order (folding it into one multiply-add would move values at bin edges).
+            # Scaling by a power of two is exact and commutes with rounding, so where the
+            # factor (t = 2, 8) or the span (256) is one, steps fold without changing a bit:
+            # (v*p - min) == p*(v - min/p), and x*c/p == x*(c/p).
+            span = hi - lo
+            if _is_power_of_two(factor):
+                np.subtract(v, lo / factor, out=v)
+                scale = factor * (f.bins - _DBL_EPSILON)
+            else:
                 np.multiply(v, factor, out=v)
-            if bin_values:
-                # (v - min) * (B - DBL_EPSILON) / (max - min), in the reference's order
-                # (folding it into one multiply-add would move values at bin edges).
                 np.subtract(v, lo, out=v)
-                np.multiply(v, f.bins - _DBL_EPSILON, out=v)
-                np.divide(v, hi - lo, out=v)
+                scale = f.bins - _DBL_EPSILON
+            if _is_power_of_two(span):
+                np.multiply(v, scale / span, out=v)
+            else:
+                np.multiply(v, scale, out=v)
+                np.divide(v, span, out=v)
             out.append(v)
         return out, width
 
