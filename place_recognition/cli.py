@@ -60,8 +60,11 @@ def _training_options(args):
         configs['crfh'] = {'descriptor': args.descriptor}
     if args.max_points is not None:
         configs['sift'] = {'max_points': args.max_points}
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f'--workers must be >= 1, got {args.workers}')
     return TrainingOptions(cues=parse_cues(args.cues), cue_configs=configs, every=args.every, folds=args.folds,
-                           seed=args.seed, default_method=args.method, progress=_progress(args))
+                           seed=args.seed, default_method=args.method, progress=_progress(args),
+                           workers=args.workers)
 
 
 def _check_out(path: str, overwrite: bool) -> None:
@@ -302,6 +305,8 @@ def build_parser() -> argparse.ArgumentParser:
         q.add_argument('--method', choices=METHODS, default='moaa', help='default method stored in the model')
         q.add_argument('--descriptor', help='CRFH descriptor (default: the 6-D one of the paper)')
         q.add_argument('--max-points', type=int, help='SIFT points kept per image (default 300)')
+        q.add_argument('--workers', type=int, help='cores for feature extraction and SVM fits (default: all; '
+                                                   'the model does not depend on it)')
 
     t = sub.add_parser('train', help='train a model on a labelled data set')
     t.add_argument('dataset', help='folder per place, places.lst-style list file, or rosbag2 bag')

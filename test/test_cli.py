@@ -209,3 +209,9 @@ def test_experiment_blocks_option(tiny_set, tmp_path, capsys):
     capsys.readouterr()
     assert main(['experiment', '--train', str(tiny_set), '--test', str(tiny_set), '--train-blocks', 'a,b']) == 2
     assert 'blocks must be' in capsys.readouterr().err
+
+
+def test_train_workers_must_be_positive(tiny_set, tmp_path, capsys):
+    assert main(['train', str(tiny_set), '--out', str(tmp_path / 'm'), '--workers', '0', '--quiet']) == 2
+    assert '--workers must be >= 1' in capsys.readouterr().err
+    assert not (tmp_path / 'm').exists()
