@@ -388,6 +388,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from .memory import keep_freed_memory
+    keep_freed_memory()        # per-frame buffers are reused instead of page-faulted anew (see memory.py)
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -212,6 +212,9 @@ def _init_worker(specs: list[tuple[str, dict]]) -> None:
     """Worker process: build the cues once and run OpenCV and BLAS on one thread (the pool is the parallelism)."""
     import cv2
     from threadpoolctl import threadpool_limits
+
+    from .memory import keep_freed_memory
+    keep_freed_memory()
     cv2.setNumThreads(1)
     threadpool_limits(1)
     _WORKER_CUES[:] = [make_cue(name, config) for name, config in specs]

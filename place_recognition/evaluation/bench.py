@@ -16,6 +16,7 @@ from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from ..integration import Cascade
+from ..memory import keep_freed_memory
 
 
 def _stats(ms: np.ndarray) -> dict:
@@ -26,6 +27,7 @@ def _stats(ms: np.ndarray) -> dict:
 def run_bench(model, dataset, method: str | None = None, max_frames: int | None = None,
               progress: bool = False, peers: bool = True) -> dict:
     """Time every stage on the frames of `dataset` (first `max_frames`); returns a JSON-able dict."""
+    keep_freed_memory()        # what a robot process should do too: no page faults per frame
     method = method or model.default_method
     n = len(dataset) if max_frames is None else min(len(dataset), max_frames)
     idx = list(range(n))
