@@ -22,6 +22,7 @@ from typing import Sequence
 
 import cv2
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 # Elements per chunk of the dense chi-square block (fits in the L2 cache), the memory bound of the dense
 # block, and matrix elements per block of dot products: bounded temporaries whatever the data size.
@@ -370,12 +371,16 @@ def _image_blocks(bank: DescriptorBank, limit: int) -> list[tuple[object, int, i
 
 
 def _parallel(fn, items: list, workers: int) -> None:
-    """fn(x) for every x, on `workers` threads when > 1 (NumPy and BLAS release the GIL in these loops)."""
+    """fn(x) for every x, on `workers` threads when > 1 (NumPy and BLAS release the GIL in these loops).
+
+    BLAS runs single-threaded meanwhile: its own threads on top of ours would oversubscribe the cores
+    (OpenBLAS spin-waits; a match kernel matrix took 2.7x the time that way).
+    """
     if workers <= 1 or len(items) <= 1:
         for x in items:
             fn(x)
         return
-    with ThreadPoolExecutor(max_workers=min(workers, len(items))) as pool:
+    with threadpool_limits(1), ThreadPoolExecutor(max_workers=min(workers, len(items))) as pool:
         for _ in pool.map(fn, items):
             pass
 

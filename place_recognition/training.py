@@ -25,6 +25,7 @@ from typing import Sequence
 import numpy as np
 import sklearn
 from sklearn.model_selection import StratifiedKFold
+from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from .cues.cue import make_cue
@@ -86,11 +87,12 @@ def available_cores() -> int:
 
 
 def _parallel_map(fn, items: Sequence, workers: int) -> list:
-    """[fn(x) for x in items], on `workers` threads when > 1 (libsvm releases the GIL while it trains)."""
+    """[fn(x) for x in items], on `workers` threads when > 1 (libsvm releases the GIL while it trains);
+    BLAS single-threaded meanwhile (no oversubscription)."""
     items = list(items)
     if workers <= 1 or len(items) <= 1:
         return [fn(x) for x in items]
-    with ThreadPoolExecutor(max_workers=min(workers, len(items))) as pool:
+    with threadpool_limits(1), ThreadPoolExecutor(max_workers=min(workers, len(items))) as pool:
         return list(pool.map(fn, items))
 
 
@@ -211,7 +213,6 @@ _MIN_FRAMES_PER_WORKER = 32      # below this, starting worker processes costs m
 def _init_worker(specs: list[tuple[str, dict]]) -> None:
     """Worker process: build the cues once and run OpenCV and BLAS on one thread (the pool is the parallelism)."""
     import cv2
-    from threadpoolctl import threadpool_limits
 
     from .memory import keep_freed_memory
     keep_freed_memory()
