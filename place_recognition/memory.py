@@ -2,10 +2,12 @@
 
 OpenCV's interest point detector and NumPy allocate and free multi-megabyte buffers on every frame.
 By default glibc serves large blocks with fresh mmap() calls and returns the freed top of the heap to
-the kernel, so every frame pays its buffers again in page faults: about 7,400 faults and 11 ms of
-system time per 320x180 frame for CRFH + SIFT extraction on this machine, more than the arithmetic.
-Raising the mmap and trim thresholds lets freed blocks be reused; the process keeps its peak
-footprint instead of shrinking between frames. Elsewhere than glibc this does nothing.
+the kernel until its thresholds have adapted (they only rise once a large block has been freed), so
+in a fresh process, such as a training extraction worker, every frame pays its buffers again in page
+faults: about 7,400 faults and 11 ms of system time per 320x180 frame for CRFH + SIFT extraction on
+this machine, more than half the arithmetic. Raising the mmap and trim thresholds up front lets freed
+blocks be reused; the process keeps its peak footprint instead of shrinking between frames.
+Elsewhere than glibc this does nothing.
 """
 from __future__ import annotations
 
