@@ -285,6 +285,29 @@ def _is_power_of_two(x: float) -> bool:
     return x > 0 and math.isfinite(x) and math.frexp(x)[0] == 0.5
 
 
+def _to_bin_coordinates(v: np.ndarray, factor: float, lo: float, hi: float, bins: int) -> np.ndarray:
+    """In place: v <- ((v * factor) - lo) * (bins - DBL_EPSILON) / (hi - lo), bit for bit in the reference's order.
+
+    Folding the steps into one multiply-add would move values at bin edges. But scaling by a power of
+    two is exact and commutes with rounding, so where the factor (t = 2, 8) or the span (256) is one,
+    steps fold without changing a bit: (v*p - lo) == p*(v - lo/p) and x*c/p == x*(c/p).
+    """
+    span = hi - lo
+    if _is_power_of_two(factor):
+        np.subtract(v, lo / factor, out=v)
+        scale = factor * (bins - _DBL_EPSILON)
+    else:
+        np.multiply(v, factor, out=v)
+        np.subtract(v, lo, out=v)
+        scale = bins - _DBL_EPSILON
+    if _is_power_of_two(span):
+        np.multiply(v, scale / span, out=v)
+    else:
+        np.multiply(v, scale, out=v)
+        np.divide(v, span, out=v)
+    return v
+
+
 def _check_image(image: np.ndarray) -> None:
     """ValueError unless `image` is HxW or HxWx3 uint8."""
     if not isinstance(image, np.ndarray):
@@ -554,24 +577,7 @@ class CRFH:
                     np.multiply(v, factor, out=v)
                 out.append(v)
                 continue
-            # ((v * factor) - min) * (B - DBL_EPSILON) / (max - min), in the reference's
-            # order (folding it into one multiply-add would move values at bin edges).
-            # Scaling by a power of two is exact and commutes with rounding, so where the
-            # factor (t = 2, 8) or the span (256) is one, steps fold without changing a bit:
-            # (v*p - min) == p*(v - min/p), and x*c/p == x*(c/p).
-            span = hi - lo
-            if _is_power_of_two(factor):
-                np.subtract(v, lo / factor, out=v)
-                scale = factor * (f.bins - _DBL_EPSILON)
-            else:
-                np.multiply(v, factor, out=v)
-                np.subtract(v, lo, out=v)
-                scale = f.bins - _DBL_EPSILON
-            if _is_power_of_two(span):
-                np.multiply(v, scale / span, out=v)
-            else:
-                np.multiply(v, scale, out=v)
-                np.divide(v, span, out=v)
+            _to_bin_coordinates(v, factor, lo, hi, f.bins)
             out.append(v)
         return out, width
 

@@ -166,6 +166,23 @@ def test_cropped_extraction_equals_full_computation():
         assert extractor.extract(image) == expected, f'skip {skip}'
 
 
+@pytest.mark.parametrize('exact', [True, False])
+@pytest.mark.parametrize('descriptor', [D6, 'L(0,8)+Lx(4,6)+Ly(3,5)+Lxx(0.25,4)+Lxy(2,9)+Lyy(8,7)'])
+def test_power_of_two_folds_in_the_binning_change_no_bit(exact, descriptor):
+    """The binning folds scalings by t = 2^k and by the 256 span into fewer steps; the keys must equal the
+    unfolded formula ((v * factor - min) * (B - eps)) / (max - min) applied to the responses, on both paths,
+    out-of-range responses included (skip border 0, hard edges)."""
+    rng = np.random.default_rng(11)
+    image = cv2.GaussianBlur(rng.integers(0, 256, (70, 96, 3), dtype=np.uint8), (0, 0), 1.0)
+    for _ in range(10):
+        x, y = (int(v) for v in rng.integers(0, 90, 2))
+        cv2.rectangle(image, (x, y), (x + 11, y + 7), [int(v) for v in rng.integers(0, 256, 3)], -1)
+    for skip in (0, 15):
+        extractor = CRFH(descriptor, skip_border=skip, exact=exact)
+        expected = bin_reference(extractor.responses(image), extractor.filters, skip)
+        assert extractor.extract(image) == expected, f'skip {skip}'
+
+
 def test_scale_zero_is_unsmoothed_and_normalised_by_t():
     """Scale 0: identity kernel; like the reference, derivatives are still multiplied by t."""
     rng = np.random.default_rng(4)
@@ -402,3 +419,20 @@ def test_histogram_validation():
     assert hist != Histogram(np.array([1, 3]), np.array([1, 3]), 4)
     with pytest.raises(ValueError):
         hist.keys[0] = 7  # read-only: the dataclass is frozen, so are its arrays
+
+
+@pytest.mark.parametrize('factor', [1.0, 2.0, 8.0, 0.5, 0.25, math.sqrt(2.0), math.sqrt(3.0), 3.0])
+@pytest.mark.parametrize('lo, hi, bins', [(-128.0, 128.0, 28), (0.0, 255.0, 28), (-128.0, 128.0, 7)])
+def test_bin_coordinates_equal_the_unfolded_formula_bit_for_bit(factor, lo, hi, bins):
+    """The folded binning against ((v * factor) - lo) * (bins - eps) / (hi - lo) on 400,000 values, half
+    of them within a few ulps of the responses that land exactly on a bin edge."""
+    from place_recognition.cues.crfh import _to_bin_coordinates
+    rng = np.random.default_rng(int(factor * 1000) + bins)
+    eps = np.finfo(np.float64).eps
+    edges = lo + np.arange(-bins, 2 * bins) * (hi - lo) / (bins - eps)         # coordinate k at v * factor
+    near = np.repeat(edges / factor, 1000)
+    near = near + near * eps * rng.integers(-4, 5, near.size)
+    v = np.concatenate([rng.uniform(-4 * (hi - lo), 4 * (hi - lo), 200_000) / factor, near[:200_000]])
+    expected = ((v * factor) - lo) * (bins - eps) / (hi - lo)
+    got = _to_bin_coordinates(v.copy(), factor, lo, hi, bins)
+    np.testing.assert_array_equal(got, expected)
