@@ -74,9 +74,12 @@ def _training_options(args):
         raise UsageError(f'--precision must be in (0, 1), got {args.precision}')
     if not 0 < args.fps < float('inf'):
         raise UsageError(f'--fps must be a positive number, got {args.fps}')
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f'--workers must be >= 1, got {args.workers}')
     return TrainingOptions(cues=parse_cues(args.cues), cue_configs=configs, every=args.every, folds=args.folds,
                            seed=args.seed, default_method=args.method, progress=_progress(args),
-                           unknown_rate=args.unknown_rate, target_precision=args.precision, fps=args.fps)
+                           unknown_rate=args.unknown_rate, target_precision=args.precision, fps=args.fps,
+                           workers=args.workers)
 
 
 def _check_writable(path: Path, option: str) -> None:
@@ -400,11 +403,39 @@ def cmd_bench(args) -> int:
     model = PlaceModel.load(args.model)
     if args.frames is not None and args.frames < 1:
         raise UsageError(f'--frames must be >= 1, got {args.frames}')
-    result = run_bench(model, _load_dataset(args, args.dataset), method=args.method, max_frames=args.frames,
+    compare = PlaceModel.load(args.compare_model) if args.compare_model else None
+    dataset, selection = _bench_frames(args, _load_dataset(args, args.dataset))
+    result = run_bench(model, dataset, method=args.method, max_frames=args.frames,
                        progress=_progress(args), peers=not args.no_peers)
+    result.update(model=str(args.model), selection=selection)
+    if compare is not None:
+        result['compare'] = run_bench(compare, dataset, method=args.method, max_frames=args.frames,
+                                      progress=_progress(args), peers=not args.no_peers)
+        result['compare'].update(model=str(args.compare_model), selection=selection)
     print(format_bench(result))
     _write_outputs(args, result)
     return 0
+
+
+def _bench_frames(args, dataset):
+    """The frames bench times: --test-blocks, or every block but --train-blocks (the model's training frames)."""
+    import numpy as np
+    train = _blocks(args.train_blocks) if args.train_blocks else []
+    test = _blocks(args.test_blocks) if args.test_blocks else []
+    if set(train) & set(test):
+        raise UsageError(f'--train-blocks and --test-blocks share blocks {sorted(set(train) & set(test))}: '
+                         'timing would include training frames')
+    blocks = dataset.blocks(args.block_size)
+    if test:
+        keep = np.isin(blocks, test)
+    else:
+        keep = ~np.isin(blocks, train)
+    if not keep.any():
+        raise UsageError(f'no frames left to benchmark in {args.dataset} with these blocks '
+                         f'(block size {args.block_size}; the data set has blocks 0..{int(blocks.max(initial=0))})')
+    selection = {'train_blocks': train, 'test_blocks': test, 'block_size': args.block_size,
+                 'frames': int(keep.sum()), 'of': len(dataset)}
+    return (dataset if keep.all() else dataset.subset(np.flatnonzero(keep))), selection
 
 
 def cmd_export_bag(args) -> int:
@@ -528,6 +559,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help='target precision of the reliable flag, chosen on held-out frames (default 0.99)')
         q.add_argument('--fps', type=float, default=5.0,
                        help='frame rate of a training sequence without stamps (list files, folders; default 5)')
+        q.add_argument('--workers', type=int, help='cores for feature extraction and SVM fits (default: all; '
+                                                   'the model does not depend on it)')
 
     t = sub.add_parser('train', help='train a model on a labelled data set')
     t.add_argument('dataset', help='folder per place, places.lst-style list file, or rosbag2 bag')
@@ -590,6 +623,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument('--method', choices=METHODS, help="method of the cascade (default: the model's)")
     b.add_argument('--frames', type=int, help='benchmark only the first N frames')
     b.add_argument('--no-peers', action='store_true', help='skip the bag-of-words peer')
+    b.add_argument('--train-blocks', help="the model's training blocks of each place: left out of the timing")
+    b.add_argument('--test-blocks', help='time only these blocks of each place, e.g. 1,3,5,7,9')
+    b.add_argument('--block-size', type=int, default=25, help='frames per block (default 25)')
+    b.add_argument('--compare-model', help='also bench this model on the same frames (e.g. one trained on every '
+                                           'frame); written as the "compare" block of --json')
     output_options(b)
     dataset_options(b)
     b.set_defaults(func=cmd_bench)
@@ -668,6 +706,8 @@ def _quiet_stdout() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from .memory import keep_freed_memory
+    keep_freed_memory()        # per-frame buffers are reused instead of page-faulted anew (see memory.py)
     parser = build_parser()
     args = parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else list(argv)))
     try:

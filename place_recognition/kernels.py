@@ -14,17 +14,24 @@ Both kernels are split into a gamma-free part (`Chi2Distances`, `MatchSimilariti
 """
 from __future__ import annotations
 
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Sequence
 
+import cv2
 import numpy as np
-import scipy.sparse as sp
+from threadpoolctl import threadpool_limits
 
-# Entries gathered per block in the chi-square lookup, and matrix elements per block of dot products:
-# a few tens of MB of temporaries, whatever the data size.
-_CHI2_BLOCK_ENTRIES = 4_000_000
+# Elements per chunk of the dense chi-square block (fits in the L2 cache), the memory bound of the dense
+# block, and matrix elements per block of dot products: bounded temporaries whatever the data size.
+_CHI2_CHUNK_ELEMENTS = 131_072
+_CHI2_DENSE_BYTES = 256 << 20
 _MATCH_BLOCK_ELEMENTS = 8_000_000
+_MATCH_PAIR_BLOCK = 1024       # descriptors per side of a block pair of a kernel matrix (transposes stay in cache)
+_SIMILARITY_CHUNK = 32_768      # elements per chunk of exp(-gamma |a - b|^2)
+_MATCH_ROW_COLUMNS = 8192      # support descriptors per product of a kernel row (cache-sized blocks)
 
 
 def _offsets(lengths: np.ndarray) -> np.ndarray:
@@ -101,6 +108,11 @@ class HistogramBank:
         """Entries sorted by bin key, built once per bank (banks are treated as immutable)."""
         return BinIndex(self)
 
+    @cached_property
+    def chi2_layout(self) -> 'Chi2Layout':
+        """The bank laid out by bin in float64 (training and reference kernels), built once per bank."""
+        return Chi2Layout(self, np.float64)
+
     def validate(self) -> str | None:
         """Why the packed arrays are inconsistent, or None."""
         if self.offsets.ndim != 1 or len(self.offsets) < 1 or self.offsets[0] != 0:
@@ -125,37 +137,129 @@ class BinIndex:
         self.values = bank.values[order]
         self.size = len(bank)
 
-    def common_terms(self, bank: HistogramBank) -> np.ndarray:
-        """S[i, j] = sum over bins held by both bank[i] and indexed histogram j of x y / (x + y)."""
-        n = len(bank)
-        out = np.zeros((n, self.size), np.float64)
-        if n == 0 or self.size == 0 or len(self.unique_keys) == 0:
+
+class _Scratch(threading.local):
+    """Per-thread scratch buffer of a layout (fresh large temporaries per frame cost page faults)."""
+
+    def __init__(self) -> None:
+        self.buffer: np.ndarray | None = None
+
+    def get(self, size: int, dtype) -> np.ndarray:
+        if self.buffer is None or self.buffer.size < size or self.buffer.dtype != dtype:
+            self.buffer = np.empty(size, dtype)
+        return self.buffer[:size]
+
+
+class Chi2Layout:
+    """The histograms of a bank laid out by bin, for chi-square rows of many query histograms against them.
+
+    With u = 1/x and r = 1/y the common term is x y / (x + y) = 1 / (u + r) (0 when either value is 0,
+    since then u or r is infinite), so a query row needs, for each bin the query holds, one add and one
+    reciprocal per histogram holding the bin, then a sum. Bins held by at least `dense_share` of the
+    histograms (the bins of the frequent near-zero responses: about 3/4 of all shared (bin, histogram)
+    pairs on CRFH) form a dense (bins x histograms) block of r, infinite where a histogram lacks the bin;
+    a query gathers the rows of the bins it holds and reduces them with vectorised arithmetic and one
+    matrix-vector product (BLAS). The other bins stay sparse, by bin, and are gathered entry by entry.
+    Nothing is ever densified over the 28^6 possible bins: the dense block has one row per frequent bin.
+
+    `dtype` float32 (classification: half the memory traffic) or float64 (training kernels: the same
+    values as the pairwise formula up to float64 round-off).
+    """
+
+    def __init__(self, bank: HistogramBank, dtype=np.float64, dense_share: float = 0.1,
+                 max_dense_bytes: int | None = None):
+        index = bank.index
+        self.dtype = np.dtype(dtype)
+        self.size = n = len(bank)
+        self.keys = index.unique_keys
+        self.masses = bank.masses()
+        counts = index.counts
+        dense = counts >= max(1, int(np.ceil(dense_share * n)))
+        limit = _CHI2_DENSE_BYTES if max_dense_bytes is None else max_dense_bytes
+        max_rows = limit // max(1, n * self.dtype.itemsize)
+        if int(dense.sum()) > max_rows:       # keep the most widely held bins within the memory bound
+            keep = np.argsort(-counts, kind='stable')[:max_rows]
+            dense = np.zeros_like(dense)
+            dense[keep] = True
+        n_dense = int(dense.sum())
+        # slot >= 0: row of the dense block; slot < 0: -1 - row of the sparse part.
+        self.slot = np.where(dense, np.cumsum(dense) - 1, -np.cumsum(~dense)).astype(np.int64)
+        with np.errstate(divide='ignore'):
+            recip = 1.0 / index.values
+        take = _ragged_arange(index.starts[dense], counts[dense])
+        self.dense = np.full((n_dense, n), np.inf, self.dtype)
+        self.dense[np.repeat(np.arange(n_dense), counts[dense]), index.owners[take]] = recip[take]
+        take = _ragged_arange(index.starts[~dense], counts[~dense])
+        self.sparse_offsets = _offsets(counts[~dense])
+        self.sparse_owners = index.owners[take].astype(np.intp)
+        self.sparse_recip = recip[take].astype(self.dtype)
+        self.chunk_rows = max(8, _CHI2_CHUNK_ELEMENTS // max(1, n))
+        self._ones = np.ones(self.chunk_rows, self.dtype)
+        self._scratch = _Scratch()
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        del state['_scratch']
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._scratch = _Scratch()
+
+    def common_row(self, keys: np.ndarray, values: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """out[j] = sum over bins held by the query and by histogram j of x y / (x + y) (float64)."""
+        out[:] = 0.0
+        if len(keys) == 0 or len(self.keys) == 0 or self.size == 0:
             return out
-        pos = np.searchsorted(self.unique_keys, bank.keys)
-        pos_c = np.minimum(pos, len(self.unique_keys) - 1)
-        hit = self.unique_keys[pos_c] == bank.keys
-        matches = np.where(hit, self.counts[pos_c], 0)
-        # Split the queries into blocks of bounded gathered size (whole histograms per block).
-        owners = bank.owners
-        cum = np.cumsum(np.bincount(owners, weights=matches, minlength=n))
-        first = 0
-        while first < n:
-            limit = (cum[first - 1] if first else 0) + _CHI2_BLOCK_ENTRIES
-            last = max(int(np.searchsorted(cum, limit, side='right')), first + 1)
-            a, b = bank.offsets[first], bank.offsets[last]
-            sel = np.flatnonzero(hit[a:b]) + a
-            lengths = self.counts[pos_c[sel]]
-            take = _ragged_arange(self.starts[pos_c[sel]], lengths)
-            x = np.repeat(bank.values[sel], lengths)
-            rows = np.repeat(owners[sel] - first, lengths)
-            y = self.values[take]
-            denom = x + y
-            terms = np.divide(x * y, denom, out=np.zeros_like(denom), where=denom > 0)   # 0/0 := 0
-            cells = rows * self.size + self.owners[take]
-            block = np.bincount(cells, weights=terms, minlength=(last - first) * self.size)
-            out[first:last] = block.reshape(last - first, self.size)
-            first = last
+        pos = np.searchsorted(self.keys, keys)
+        np.minimum(pos, len(self.keys) - 1, out=pos)
+        hit = self.keys[pos] == keys
+        slot = self.slot[pos[hit]]
+        with np.errstate(divide='ignore'):
+            u = 1.0 / values[hit]
+        is_dense = slot >= 0
+        rows, ud = slot[is_dense], u[is_dense].astype(self.dtype)
+        step, n = self.chunk_rows, self.size
+        buffer = self._scratch.get(step * n, self.dtype)
+        for a in range(0, len(rows), step):
+            k = min(step, len(rows) - a)
+            block = buffer[:k * n].reshape(k, n)
+            np.take(self.dense, rows[a:a + k], axis=0, out=block, mode='clip')   # indices are valid
+            np.add(block, ud[a:a + k, None], out=block)
+            np.reciprocal(block, out=block)
+            out += self._ones[:k] @ block
+        if not is_dense.all():
+            srows = -1 - slot[~is_dense]
+            starts = self.sparse_offsets[srows]
+            lengths = self.sparse_offsets[srows + 1] - starts
+            take = _ragged_arange(starts, lengths)
+            terms = self.sparse_recip[take] + np.repeat(u[~is_dense].astype(self.dtype), lengths)
+            np.reciprocal(terms, out=terms)
+            out += np.bincount(self.sparse_owners[take], weights=terms, minlength=n)
         return out
+
+    def common_terms(self, bank: HistogramBank, workers: int = 1) -> np.ndarray:
+        """S[i, j] = sum over bins held by both bank[i] and laid-out histogram j of x y / (x + y)."""
+        out = np.zeros((len(bank), self.size), np.float64)
+
+        def rows(chunk: range) -> None:
+            for i in chunk:
+                a, b = bank.offsets[i], bank.offsets[i + 1]
+                self.common_row(bank.keys[a:b], bank.values[a:b], out[i])
+
+        step = 16
+        _parallel(rows, [range(i, min(i + step, len(bank))) for i in range(0, len(bank), step)], workers)
+        return out
+
+    def distances(self, bank: HistogramBank, workers: int = 1) -> np.ndarray:
+        """chi2 between every histogram of `bank` (rows) and the laid-out histograms (columns)."""
+        d = bank.masses()[:, None] + self.masses[None, :] - 4.0 * self.common_terms(bank, workers)
+        np.maximum(d, 0.0, out=d)      # round-off only; chi2 >= 0
+        return d
+
+    def kernel(self, bank: HistogramBank, gamma: float) -> np.ndarray:
+        """exp(-gamma * chi2) between every histogram of `bank` (rows) and the laid-out histograms."""
+        return np.exp(-gamma * self.distances(bank))
 
 
 @dataclass
@@ -165,10 +269,10 @@ class Chi2Distances:
     distances: np.ndarray
 
     @classmethod
-    def compute(cls, a: HistogramBank, b: HistogramBank | None = None) -> 'Chi2Distances':
+    def compute(cls, a: HistogramBank, b: HistogramBank | None = None, workers: int = 1) -> 'Chi2Distances':
         symmetric = b is None
         b = a if symmetric else b
-        common = b.index.common_terms(a)
+        common = b.chi2_layout.common_terms(a, workers)
         if symmetric:
             common = (common + common.T) / 2
         d = a.masses()[:, None] + b.masses()[None, :] - 4.0 * common
@@ -248,28 +352,155 @@ class DescriptorBank:
         return None
 
 
-def _segment_max_dots(a: np.ndarray, b: DescriptorBank) -> np.ndarray:
-    """M[r, j] = max over descriptors of image j of b of a[r] . b_desc; -inf where image j has none."""
-    n = len(b)
-    out = np.full((len(a), n), -np.inf, np.float32)
-    nonempty = np.flatnonzero(b.lengths > 0)
-    if len(a) == 0 or len(nonempty) == 0:
-        return out
-    starts = b.offsets[nonempty]
-    rows_per_block = max(1, _MATCH_BLOCK_ELEMENTS // max(1, len(b.descriptors)))
-    bt = b.descriptors.T
-    for r in range(0, len(a), rows_per_block):
-        dots = a[r:r + rows_per_block] @ bt
-        out[r:r + rows_per_block, nonempty] = np.maximum.reduceat(dots, starts, axis=1)
+def _image_blocks(bank: DescriptorBank, limit: int) -> list[tuple[object, int, int, np.ndarray]]:
+    """Runs of consecutive non-empty images holding at most `limit` descriptors (at least one image each):
+    (image indices: a slice when contiguous, first row, end row, image starts relative to the first row)."""
+    nonempty = np.flatnonzero(bank.lengths > 0)
+    starts = bank.offsets[nonempty]
+    total = len(bank.descriptors)
+    blocks, i = [], 0
+    while i < len(nonempty):
+        r0 = int(starts[i])
+        j = max(int(np.searchsorted(starts, r0 + limit, side='right')), i + 1)
+        r1 = int(starts[j]) if j < len(nonempty) else total
+        images = nonempty[i:j]
+        cols = slice(int(images[0]), int(images[-1]) + 1) if images[-1] - images[0] == j - i - 1 else images
+        blocks.append((cols, r0, r1, starts[i:j] - r0))
+        i = j
+    return blocks
+
+
+def _parallel(fn, items: list, workers: int) -> None:
+    """fn(x) for every x, on `workers` threads when > 1 (NumPy and BLAS release the GIL in these loops).
+
+    BLAS runs single-threaded meanwhile: its own threads on top of ours would oversubscribe the cores
+    (OpenBLAS spin-waits; a match kernel matrix took 2.7x the time that way).
+    """
+    if workers <= 1 or len(items) <= 1:
+        for x in items:
+            fn(x)
+        return
+    with threadpool_limits(1), ThreadPoolExecutor(max_workers=min(workers, len(items))) as pool:
+        for _ in pool.map(fn, items):
+            pass
+
+
+def _best_matches(a: DescriptorBank, b: DescriptorBank | None, workers: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """best_ab[r, j] = max over descriptors of image j of b of a_r . b (and best_ba the other way); -inf
+    where the image has no descriptors. One float32 product per pair of image blocks serves both
+    directions (the transposed block, cv2.transpose, for the other one); for b = a (symmetric) only
+    the upper triangle of blocks is multiplied. Block pairs run on `workers` threads."""
+    symmetric = b is None
+    b = a if symmetric else b
+    best_ab = np.full((len(a.descriptors), len(b)), -np.inf, np.float32)
+    best_ba = best_ab if symmetric else np.full((len(b.descriptors), len(a)), -np.inf, np.float32)
+    limit = max(1, min(_MATCH_PAIR_BLOCK, int(np.sqrt(_MATCH_BLOCK_ELEMENTS))))
+    a_blocks = _image_blocks(a, limit)
+    b_blocks = a_blocks if symmetric else _image_blocks(b, limit)
+    a_rows = np.ascontiguousarray(a.descriptors, np.float32)
+    b_cols = np.ascontiguousarray(np.asarray(b.descriptors, np.float32).T)
+    pairs = [(p, q) for p in range(len(a_blocks)) for q in range(p if symmetric else 0, len(b_blocks))]
+
+    def block_pair(pq: tuple[int, int]) -> None:
+        (a_img, r0, r1, a_starts), (b_img, s0, s1, b_starts) = a_blocks[pq[0]], b_blocks[pq[1]]
+        dots = a_rows[r0:r1] @ b_cols[:, s0:s1]
+        best_ab[r0:r1, b_img] = np.maximum.reduceat(dots, b_starts, axis=1)
+        if not (symmetric and pq[0] == pq[1]):
+            best_ba[s0:s1, a_img] = np.maximum.reduceat(cv2.transpose(dots), a_starts, axis=1)
+
+    _parallel(block_pair, pairs, workers)
+    return best_ab, best_ba
+
+
+def _similarity(best: np.ndarray, gamma: float) -> np.ndarray:
+    """exp(-gamma |a - b|^2) = exp(-gamma (2 - 2 a.b)) of best dot products, in float64, by row blocks."""
+    out = np.empty(best.shape, np.float64)
+    rows = max(1, _SIMILARITY_CHUNK // max(1, best.shape[1] if best.ndim == 2 else 1))
+    for r in range(0, len(best), rows):             # cache-sized chunks: the four passes stay in L2
+        block = out[r:r + rows]
+        np.multiply(best[r:r + rows], 2.0, out=block, dtype=np.float64)
+        np.subtract(2.0, block, out=block)
+        np.multiply(block, -gamma, out=block)
+        np.exp(block, out=block)
     return out
 
 
-def _mean_pool(bank: DescriptorBank) -> sp.csr_matrix:
-    """(n_images, total) matrix whose row i averages image i's rows (all-zero row for an empty image)."""
-    lengths = bank.lengths
-    total = int(lengths.sum())
-    weights = np.repeat(1.0 / np.maximum(lengths, 1), lengths)
-    return sp.csr_matrix((weights, np.arange(total), bank.offsets), shape=(len(bank), total))
+def _pooled_similarity(best: np.ndarray, offsets: np.ndarray, gamma: float, workers: int = 1) -> np.ndarray:
+    """(n_images, columns): mean over each image's rows of exp(-gamma (2 - 2 best)), 0 for an empty image.
+
+    Works through image-aligned, cache-sized chunks (the similarity matrix is never materialised whole).
+    """
+    lengths = np.diff(offsets)
+    out = np.zeros((len(lengths), best.shape[1]), np.float64)
+    nonempty = np.flatnonzero(lengths > 0)
+    starts = offsets[nonempty]
+    per_chunk = max(1, _SIMILARITY_CHUNK // max(1, best.shape[1]))
+    chunks, i = [], 0
+    while i < len(nonempty):
+        j = max(int(np.searchsorted(starts, starts[i] + per_chunk, side='right')), i + 1)
+        chunks.append((i, j))
+        i = j
+
+    def chunk(ij: tuple[int, int]) -> None:
+        i, j = ij
+        r0, r1 = starts[i], offsets[nonempty[j - 1] + 1]
+        sums = np.add.reduceat(_similarity(best[r0:r1], gamma), starts[i:j] - r0, axis=0)
+        out[nonempty[i:j]] = sums / lengths[nonempty[i:j], None]
+
+    _parallel(chunk, chunks, workers)
+    return out
+
+
+class MatchLayout:
+    """The descriptor sets of a bank laid out for match-kernel rows of query sets against all of them.
+
+    One query set A costs one float32 matrix product A B^T against all support descriptors (in blocks
+    of whole images, bounded memory), a segmented max along the support descriptors (best match of each
+    query descriptor in each image) and a max along the query descriptors (best match of each support
+    descriptor in A): both halves of K = (Khat(A, B) + Khat(B, A)) / 2 come from the same product.
+    """
+
+    def __init__(self, bank: DescriptorBank):
+        self.size = len(bank)
+        # Descriptors as columns: (d, total) C-ordered makes A B^T a plain product of C-ordered blocks,
+        # about 20 % faster in OpenBLAS than the transposed row layout.
+        self.columns = np.ascontiguousarray(np.asarray(bank.descriptors, np.float32).T)
+        self.offsets = bank.offsets
+        self.nonempty = np.flatnonzero(bank.lengths > 0)
+        self.starts = bank.offsets[self.nonempty]
+        self.lengths = bank.lengths[self.nonempty].astype(np.float64)
+
+    def kernel_row(self, query: np.ndarray, gamma: float) -> np.ndarray:
+        """K(query, B_j) for every set j of the bank (0 where either set is empty), float64."""
+        out = np.zeros(self.size, np.float64)
+        a = np.asarray(query, np.float32)
+        if len(a) == 0 or len(self.nonempty) == 0:
+            return out
+        total = self.columns.shape[1]
+        best_ab = np.empty((len(a), len(self.nonempty)), np.float32)
+        best_ba = np.empty(total, np.float32)
+        per_block = max(1, min(_MATCH_ROW_COLUMNS, _MATCH_BLOCK_ELEMENTS // len(a)))
+        # Blocks of whole non-empty images holding at most per_block descriptors (at least one image).
+        i = 0
+        while i < len(self.nonempty):
+            r0 = self.starts[i]
+            j = max(int(np.searchsorted(self.starts, r0 + per_block, side='right')), i + 1)
+            r1 = self.starts[j] if j < len(self.nonempty) else total
+            dots = a @ self.columns[:, r0:r1]
+            best_ab[:, i:j] = np.maximum.reduceat(dots, self.starts[i:j] - r0, axis=1)
+            np.max(dots, axis=0, out=best_ba[r0:r1])
+            i = j
+        khat_ab = _similarity(best_ab, gamma).mean(axis=0)
+        khat_ba = np.add.reduceat(_similarity(best_ba, gamma), self.starts) / self.lengths
+        out[self.nonempty] = 0.5 * (khat_ab + khat_ba)
+        return out
+
+    def kernel(self, queries: DescriptorBank, gamma: float) -> np.ndarray:
+        """(len(queries), len(bank)) match kernel."""
+        out = np.zeros((len(queries), self.size), np.float64)
+        for i in range(len(queries)):
+            out[i] = self.kernel_row(queries[i], gamma)
+        return out
 
 
 @dataclass
@@ -278,27 +509,25 @@ class MatchSimilarities:
 
     best_ab: np.ndarray         # (total_a, len(b)): for each descriptor of a, best dot with each image of b
     best_ba: np.ndarray         # (total_b, len(a))
-    pool_a: sp.csr_matrix
-    pool_b: sp.csr_matrix
+    offsets_a: np.ndarray       # image offsets of the rows of best_ab
+    offsets_b: np.ndarray
+    workers: int = 1
 
     @classmethod
-    def compute(cls, a: DescriptorBank, b: DescriptorBank | None = None) -> 'MatchSimilarities':
-        symmetric = b is None
-        b = a if symmetric else b
-        best_ab = _segment_max_dots(a.descriptors, b)
-        best_ba = best_ab if symmetric else _segment_max_dots(b.descriptors, a)
-        return cls(best_ab, best_ba, _mean_pool(a), _mean_pool(b))
+    def compute(cls, a: DescriptorBank, b: DescriptorBank | None = None, workers: int = 1) -> 'MatchSimilarities':
+        best_ab, best_ba = _best_matches(a, b, workers)
+        return cls(best_ab, best_ba, a.offsets, (a if b is None else b).offsets, workers)
 
     @property
     def shape(self) -> tuple[int, int]:
-        return self.pool_a.shape[0], self.pool_b.shape[0]
+        return len(self.offsets_a) - 1, len(self.offsets_b) - 1
 
     def kernel(self, gamma: float) -> np.ndarray:
         """K(A_i, B_j) = (Khat(A_i, B_j) + Khat(B_j, A_i)) / 2 with Khat a mean of best-match similarities."""
-        sim_ab = np.exp(-gamma * (2.0 - 2.0 * self.best_ab.astype(np.float64)))
-        sim_ba = sim_ab if self.best_ba is self.best_ab else np.exp(-gamma * (2.0 - 2.0 * self.best_ba.astype(np.float64)))
-        khat_ab = np.asarray(self.pool_a @ sim_ab)           # (n_a, n_b)
-        khat_ba = np.asarray(self.pool_b @ sim_ba)           # (n_b, n_a)
+        khat_ab = _pooled_similarity(self.best_ab, self.offsets_a, gamma, self.workers)     # (n_a, n_b)
+        if self.best_ba is self.best_ab:                   # symmetric: Khat(B, A) is Khat(A, B) transposed
+            return 0.5 * (khat_ab + khat_ab.T)
+        khat_ba = _pooled_similarity(self.best_ba, self.offsets_b, gamma, self.workers)     # (n_b, n_a)
         return 0.5 * (khat_ab + khat_ba.T)
 
     def gamma_grid(self) -> list[float]:

@@ -53,6 +53,8 @@ class CueModel:
 
     def __post_init__(self) -> None:
         self.cue = make_cue(self.name, self.config)
+        # Fast layout of the support vectors for per-frame kernel rows, built once (not stored on disk).
+        self.layout = self.cue.support_layout(self.support_bank)
 
     def decision(self, features: Sequence) -> tuple[np.ndarray, np.ndarray]:
         """(f_oaa, f_oao) for a list of this cue's features."""
@@ -79,8 +81,8 @@ class CueModel:
                          classify_ms, similarity=float(similarity[0]))
 
     def decision_bank(self, bank) -> tuple[np.ndarray, np.ndarray]:
-        k = self.cue.pairwise(bank, self.support_bank).kernel(self.svm.gamma)
-        return self.svm.decision_function(k)
+        """(f_oaa, f_oao) for a packed bank of features: kernel rows against the support vectors, then the SVMs."""
+        return self.svm.decision_function(self.layout.kernel(bank, self.svm.gamma))
 
     def dhat_for(self, method: str) -> np.ndarray | None:
         if method == 'moaa':

@@ -531,3 +531,9 @@ def test_evaluate_temporal_needs_a_calibrated_model(tiny_set, tiny_model, tmp_pa
     assert d['novelty'] is None and d['reliable'] is None
     assert main(['classify', str(legacy), image, '--temporal']) == 2
     assert 'no temporal calibration' in capsys.readouterr().err
+
+
+def test_train_workers_must_be_positive(tiny_set, tmp_path, capsys):
+    assert main(['train', str(tiny_set), '--out', str(tmp_path / 'm'), '--workers', '0', '--quiet']) == 2
+    assert '--workers must be >= 1' in capsys.readouterr().err
+    assert not (tmp_path / 'm').exists()

@@ -8,7 +8,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..kernels import Chi2Distances, DescriptorBank, HistogramBank, MatchSimilarities
+from ..kernels import Chi2Distances, Chi2Layout, DescriptorBank, HistogramBank, MatchLayout, MatchSimilarities
 from .crfh import CRFH
 from .sift import SIFT
 
@@ -32,8 +32,13 @@ class CRFHCue:
         return HistogramBank.from_histograms(features)
 
     @staticmethod
-    def pairwise(a: HistogramBank, b: HistogramBank | None = None) -> Chi2Distances:
-        return Chi2Distances.compute(a, b)
+    def pairwise(a: HistogramBank, b: HistogramBank | None = None, workers: int = 1) -> Chi2Distances:
+        return Chi2Distances.compute(a, b, workers)
+
+    @staticmethod
+    def support_layout(bank: HistogramBank) -> Chi2Layout:
+        """Support histograms laid out by bin (float32) for fast kernel rows: `.kernel(queries, gamma)`."""
+        return Chi2Layout(bank, np.float32)
 
     @staticmethod
     def is_empty(feature) -> bool:
@@ -60,8 +65,13 @@ class SIFTCue:
         return DescriptorBank.from_sets(features)
 
     @staticmethod
-    def pairwise(a: DescriptorBank, b: DescriptorBank | None = None) -> MatchSimilarities:
-        return MatchSimilarities.compute(a, b)
+    def pairwise(a: DescriptorBank, b: DescriptorBank | None = None, workers: int = 1) -> MatchSimilarities:
+        return MatchSimilarities.compute(a, b, workers)
+
+    @staticmethod
+    def support_layout(bank: DescriptorBank) -> MatchLayout:
+        """Support descriptors laid out for fast kernel rows: `.kernel(queries, gamma)`."""
+        return MatchLayout(bank)
 
     @staticmethod
     def is_empty(feature: np.ndarray) -> bool:

@@ -112,6 +112,8 @@ def run(node_factory: Callable[[], object], args: list[str] | None = None) -> in
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
+    from ..memory import keep_freed_memory
+    keep_freed_memory()         # per-frame buffers are reused, not page-faulted in again (see memory.py)
     rclpy.init(args=sys.argv if args is None else args)
     node = None
     code = 0
