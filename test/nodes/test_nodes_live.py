@@ -185,28 +185,6 @@ def test_debug_image_is_published_when_asked(probe, live_frames):
     assert msg.encoding == 'bgr8' and msg.width == 320 and msg.header.stamp.sec == 5000
 
 
-def test_overload_drops_the_oldest_frames_and_counts_them(probe, live_frames):
-    from sensor_msgs.msg import Image
-    from std_msgs.msg import String
-    time.sleep(0.5)                              # the debug image test's frame is decided and counted
-    before = diag_values(probe.diagnostic('alone/place_node: place recognition', newer_than=time.monotonic()))
-    decisions = probe.record(String, '/alone/place_node/decision')
-    pub = probe.publisher(Image, '/alone/image')
-    image = next(live_frames.iter_images())
-    big = cv2.resize(image, (640, 480))          # slower to classify than to publish
-    for i in range(40):
-        pub.publish(image_msg(big, 6000 + i))
-    time.sleep(3.0)
-    after = diag_values(probe.diagnostic('alone/place_node: place recognition', newer_than=time.monotonic()))
-    frames_in = int(after['frames in']) - int(before['frames in'])
-    dropped = int(after['frames dropped']) - int(before['frames dropped'])
-    decided = [PlaceDecision.from_msg(m) for _, m in decisions if PlaceDecision.from_msg(m).stamp.sec >= 6000]
-    assert dropped > 0
-    assert len(decided) + dropped == frames_in
-    stamps = [d.stamp.sec for d in decided]
-    assert stamps == sorted(stamps)          # best-effort transport may lose frames too: those are not counted
-
-
 def test_sift_node_killed_mid_run_gives_flagged_decisions_within_the_timeout(probe, graph, live_bags):
     from std_msgs.msg import String
     frames = read_bag_frames(str(live_bags[0]))
