@@ -1,0 +1,181 @@
+"""One simulated run: a seeded drive through the furnished, lit office, rendered frame by frame.
+
+`Simulation(lighting, camera_height, seed, frames)` builds everything the seed decides (drive,
+furniture, doors, lamps, people, sun) and bakes the light once; `frames()` then yields one
+`SimFrame` per pose. `write_run` stores a run as IDOL-style images plus `places.lst` (and optionally a
+rosbag2 bag). The same arguments always give the same images.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from .building import CEILING, PLACES, furnish, outdoors, room_at
+from .camera import Intrinsics, Sensor
+from .geometry import Scene
+from .lighting import LIGHTINGS, condition, sun_direction
+from .path import FPS, default_frames, plan_drive
+from .renderer import Renderer, World, lit_boxes
+from .textures import material_table
+
+SIMULATOR_VERSION = 1
+MIN_HEIGHT, MAX_HEIGHT = 0.2, 2.0
+MIN_FRAMES = 20
+JPEG_QUALITY = 92
+
+
+class SimulationError(ValueError):
+    """A bad simulation request (one clear line)."""
+
+
+@dataclass
+class SimFrame:
+    index: int
+    time: float
+    image: np.ndarray             # BGR uint8, 240 x 320
+    label: str
+    x: float
+    y: float
+    z: float
+    yaw: float
+    exposure_s: float
+    gain: float
+
+
+def check_request(lighting: str, camera_height: float, seed: int, frames: int | None) -> None:
+    """Raise SimulationError for an impossible request."""
+    if lighting not in LIGHTINGS:
+        raise SimulationError(f"unknown lighting {lighting!r} (expected one of {', '.join(LIGHTINGS)})")
+    if not (isinstance(camera_height, (int, float)) and np.isfinite(camera_height)
+            and MIN_HEIGHT <= camera_height <= MAX_HEIGHT):
+        raise SimulationError(f'camera height must be between {MIN_HEIGHT} and {MAX_HEIGHT} m '
+                              f'(the ceiling is at {CEILING} m), got {camera_height}')
+    if isinstance(seed, bool) or int(seed) != seed or seed < 0:
+        raise SimulationError(f'seed must be a whole number >= 0, got {seed}')
+    if frames is not None and (isinstance(frames, bool) or int(frames) != frames or frames < MIN_FRAMES):
+        raise SimulationError(f'frames must be a whole number >= {MIN_FRAMES} (the tour visits five rooms), got {frames}')
+
+
+class Simulation:
+    """A seeded run: drive, furniture, lighting and camera, ready to render."""
+
+    def __init__(self, lighting: str, camera_height: float, seed: int, frames: int | None = None):
+        check_request(lighting, camera_height, seed, frames)
+        self.lighting_name = lighting
+        self.camera_height = float(camera_height)
+        self.seed = int(seed)
+        self.n_frames = int(frames) if frames is not None else default_frames(self.seed)
+        self.lighting = condition(lighting)
+        t0 = time.perf_counter()
+        self.drive = plan_drive(self.seed, self.n_frames)
+        rng = np.random.default_rng([self.seed, 11])
+        self.furnishing = furnish(rng, self.drive.dense_xy, self.lighting)
+        sun = sun_direction(rng) if self.lighting.sun > 0 else None
+        out = outdoors(lighting == 'night', self.lighting.outside)
+        table = material_table()
+        boxes = self.furnishing.boxes + out
+        self.scene = Scene.pack(boxes, self.furnishing.cylinders, self.furnishing.spheres, table.index)
+        self.world = World.build(self.scene, self.furnishing.rooms, self.lighting, table, sun,
+                                 lit_boxes(self.scene, len(out)))
+        self.renderer = Renderer(self.world, Intrinsics())
+        self.setup_seconds = time.perf_counter() - t0
+        rooms = self.furnishing.rooms
+        at = room_at(rooms, self.drive.x, self.drive.y)
+        if np.any(at < 0):
+            raise AssertionError('the drive leaves the building')   # a bug in the tour, not a user error
+        self.labels = [rooms[i].name for i in at]
+        if any(label not in PLACES for label in self.labels):
+            raise AssertionError('the drive enters a room that is not one of the five places')
+
+    def facts(self) -> dict:
+        """What the seed decided, for run.json."""
+        return {'simulator_version': SIMULATOR_VERSION, 'lighting': self.lighting_name,
+                'camera_height_m': self.camera_height, 'seed': self.seed, 'frames': self.n_frames, 'fps': FPS,
+                'image_size': [Intrinsics().width, Intrinsics().height],
+                'horizontal_fov_deg': Intrinsics().h_fov_deg, 'tour_length_m': round(self.drive.length, 3),
+                'speed_m_per_s': round(self.drive.speed, 3),
+                'sun_direction': None if self.world.sun is None else [round(float(v), 4) for v in self.world.sun],
+                'places': list(PLACES),
+                'frames_per_place': {p: self.labels.count(p) for p in PLACES},
+                **self.furnishing.facts}
+
+    def frames(self, progress: bool = False) -> Iterator[SimFrame]:
+        """Render the run frame by frame (deterministic: noise and vibration are seeded per run)."""
+        sensor = Sensor(Intrinsics())
+        rng = np.random.default_rng([self.seed, 23, int(round(self.camera_height * 1000)),
+                                     LIGHTINGS.index(self.lighting_name)])
+        d = self.drive
+        yaw_rate = d.yaw_rate
+        bar = tqdm(range(self.n_frames), desc=f'simulating {self.lighting_name} {self.camera_height:g} m',
+                   unit='frame', disable=not progress, file=sys.stderr)
+        for i in bar:
+            pitch = np.radians(0.4) * rng.standard_normal()
+            roll = np.radians(0.3) * rng.standard_normal()
+            rad = self.renderer.radiance(float(d.x[i]), float(d.y[i]), self.camera_height, float(d.yaw[i]), pitch, roll)
+            image = sensor.capture(rad, float(yaw_rate[i]), rng)
+            yield SimFrame(i, float(d.time[i]), image, self.labels[i], float(d.x[i]), float(d.y[i]),
+                           self.camera_height, float(d.yaw[i]), sensor.last['exposure_s'], sensor.last['gain'])
+
+
+def write_run(out: str | os.PathLike, lighting: str, camera_height: float, seed: int, frames: int | None = None,
+              bag: bool = False, progress: bool = False) -> dict:
+    """Simulate a run into folder `out` (which must not exist or be empty): `images/*.jpg`, `places.lst`
+    (`images/NNNNNN.jpg label` lines), `poses.csv`, `run.json`, and with `bag` a rosbag2 bag `bag/`.
+    Written to a temporary folder first, so an interrupted run leaves nothing half-written."""
+    out = Path(out)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise SimulationError(f'{out}: already exists; remove it or choose another output folder (nothing was written)')
+    check_request(lighting, camera_height, seed, frames)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f'.{out.name}.', dir=out.parent))
+    try:
+        sim = Simulation(lighting, camera_height, seed, frames)
+        (tmp / 'images').mkdir()
+        lines, poses = [], []
+        render_s = 0.0
+        t_prev = time.perf_counter()
+        for f in sim.frames(progress):
+            render_s += time.perf_counter() - t_prev
+            name = f'images/{f.index:06d}.jpg'
+            ok, buf = cv2.imencode('.jpg', f.image, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+            if not ok:
+                raise OSError(f'cannot encode frame {f.index}')
+            (tmp / name).write_bytes(buf.tobytes())
+            lines.append(f'{name} {f.label}')
+            poses.append([f.index, f'{f.time:.3f}', f'{f.x:.4f}', f'{f.y:.4f}', f'{f.z:.3f}', f'{f.yaw:.5f}',
+                          f'{f.exposure_s:.6f}', f'{f.gain:.3f}', f.label])
+            t_prev = time.perf_counter()
+        (tmp / 'places.lst').write_text('\n'.join(lines) + '\n')
+        with open(tmp / 'poses.csv', 'w', newline='') as stream:
+            writer = csv.writer(stream)
+            writer.writerow(['frame', 'time_s', 'x_m', 'y_m', 'z_m', 'yaw_rad', 'exposure_s', 'gain', 'label'])
+            writer.writerows(poses)
+        facts = sim.facts()
+        facts['render_seconds'] = round(render_s, 3)
+        facts['setup_seconds'] = round(sim.setup_seconds, 3)
+        if bag:
+            from ..bags import export_bag
+            from ..datasets import load_list_file
+            export_bag(load_list_file(str(tmp / 'places.lst')), str(tmp / 'bag'), fps=FPS)
+            facts['bag'] = 'bag'
+        timing = {k: facts.pop(k) for k in ('render_seconds', 'setup_seconds')}
+        (tmp / 'run.json').write_text(json.dumps(facts, indent=1) + '\n')
+        if out.exists():
+            out.rmdir()              # empty (checked above)
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return {**facts, **timing}
