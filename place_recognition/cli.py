@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 PROG = 'place-recognition'
+DEMO_LIGHTING, DEMO_HEIGHT, DEMO_SEED, DEMO_FRAMES = 'sunny', 0.98, 7, None   # the demo's test run
 
 
 class UsageError(Exception):
@@ -215,6 +216,28 @@ def cmd_export_bag(args) -> int:
     return 0
 
 
+def _number(text: str, kind, what: str):
+    """Parse a numeric option ourselves so a typo is one error line, not argparse's usage block."""
+    try:
+        return kind(text)
+    except (TypeError, ValueError):
+        raise UsageError(f'{what} must be {"a whole number" if kind is int else "a number"}, got {text!r}') from None
+
+
+def cmd_simulate(args) -> int:
+    from .simulation import write_run
+    height = _number(args.camera_height, float, '--camera-height')
+    seed = _number(args.seed, int, '--seed')
+    frames = None if args.frames is None else _number(args.frames, int, '--frames')
+    facts = write_run(args.out, args.lighting, height, seed, frames, bag=args.bag, progress=_progress(args))
+    per_place = ', '.join(f'{p} {n}' for p, n in facts['frames_per_place'].items())
+    fps = facts['frames'] / max(facts['render_seconds'], 1e-9)
+    print(f"wrote {facts['frames']} frames ({per_place}) to {args.out}: {args.lighting}, camera at {height:g} m, "
+          f"seed {seed}, {facts['speed_m_per_s']:.2f} m/s{', with a rosbag2 bag' if args.bag else ''}")
+    print(f"rendered at {fps:.1f} frames/s after {facts['setup_seconds']:.1f} s of set-up (light bake)")
+    return 0
+
+
 def _shared_data(args) -> Path:
     root = Path(args.shared) / 'data' / 'multifloor' / 'places.lst'
     if not root.is_file():
@@ -222,7 +245,70 @@ def _shared_data(args) -> Path:
     return root
 
 
+DEMO_MARKER = '.place_recognition_demo'
+
+
+def _prepare_demo_out(out: Path, overwrite: bool) -> None:
+    """Create the demo's output folder; replace an earlier one only with --overwrite, and only if the
+    demo made it (marker file), so a mistyped --out never deletes anything else."""
+    import shutil
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        if not overwrite:
+            raise UsageError(f'{out}: already exists; choose another --out, or pass --overwrite to replace '
+                             'an earlier demo there')
+        if not (out / DEMO_MARKER).is_file():
+            raise UsageError(f'{out}: exists and is not a demo output folder (no {DEMO_MARKER}); not replacing it')
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / DEMO_MARKER).write_text('made by place-recognition demo; --overwrite may replace this folder\n')
+
+
 def cmd_demo(args) -> int:
+    if args.multifloor:
+        return _demo_multifloor(args)
+    from .bundled import default_model_dir
+    from .datasets import load_list_file
+    from .demo import cascade_classifier, run_demo
+    from .evaluation.experiment import evaluate_model
+    from .evaluation.metrics import jsonable
+    from .evaluation.report import write_report
+    from .model import PlaceModel
+    from .simulation import check_request, write_run
+    height = _number(args.camera_height, float, '--camera-height')
+    seed = _number(args.seed, int, '--seed')
+    frames = None if args.frames is None else _number(args.frames, int, '--frames')
+    check_request(args.lighting, height, seed, frames)
+    if args.every < 1:
+        raise UsageError(f'--every must be >= 1, got {args.every}')
+    model_dir = Path(args.model) if args.model else default_model_dir()
+    model = PlaceModel.load(model_dir)
+    out = Path(args.out)
+    _prepare_demo_out(out, args.overwrite)
+    trained = model.training.get('dataset', '?')
+    print(f"model {model_dir}: {len(model.places)} places, cues {'+'.join(model.cue_names)}, "
+          f"trained on {model.training.get('n_train', '?')} frames of {trained}", flush=True)
+    print(f'test run: a simulated drive (not recorded frames), {args.lighting} light, camera at {height:g} m, '
+          f'seed {seed}', flush=True)
+    facts = write_run(out / 'run', args.lighting, height, seed, frames, progress=_progress(args))
+    print(f"simulated {facts['frames']} frames in {facts['setup_seconds'] + facts['render_seconds']:.0f} s "
+          f"({', '.join(f'{p} {n}' for p, n in facts['frames_per_place'].items())}) into {out / 'run'}", flush=True)
+    dataset = load_list_file(str(out / 'run' / 'places.lst'))
+    print(f'classifying frame by frame with the cascade (a line every {args.every} frames):', flush=True)
+    summary = run_demo(dataset, cascade_classifier(model, args.method), model.places, every=args.every,
+                       progress=_progress(args))
+    print(summary.format(), flush=True)
+    (out / 'summary.json').write_text(json.dumps(jsonable(summary.to_json()), indent=1, allow_nan=False) + '\n')
+    if not args.no_report:
+        print('evaluating every cue on every frame for the report (Figs. 4, 5, 7 of the paper)...', flush=True)
+        result = evaluate_model(model, dataset, progress=_progress(args), peers=not args.no_peers)
+        print(format_evaluation(result))
+        (out / 'evaluation.json').write_text(json.dumps(jsonable(result), indent=1, allow_nan=False) + '\n')
+        print(f"report with plots: {write_report(result, out / 'report')}")
+    return 0
+
+
+def _demo_multifloor(args) -> int:
+    """The earlier demo on the real multifloor frames of ../shared (train blocks 0,2,4,6,8, test 1,3,5,7,9)."""
     from .datasets import load_dataset
     from .evaluation.scoring import quick_report, score_dataset
     from .training import TrainingOptions, train_model
@@ -341,9 +427,33 @@ def build_parser() -> argparse.ArgumentParser:
     dataset_options(x)
     x.set_defaults(func=cmd_export_bag)
 
-    d = sub.add_parser('demo', help='train and evaluate on the multifloor frames of ../shared')
+    s = sub.add_parser('simulate', help='render a drive through the simulated five-room office (images + places.lst)')
+    s.add_argument('out', help='folder to create (must not exist, or be empty)')
+    s.add_argument('--lighting', required=True, help='cloudy, sunny or night')
+    s.add_argument('--camera-height', required=True, help='camera height in metres, e.g. 0.98 or 0.36')
+    s.add_argument('--seed', required=True, help='run seed: drive, furniture, doors, lamps, people, noise')
+    s.add_argument('--frames', help='frames of the whole tour at 5 fps (default: the tour at about 0.35 m/s)')
+    s.add_argument('--bag', action='store_true', help='also write OUT/bag, a rosbag2 bag as export-bag writes')
+    s.add_argument('--quiet', action='store_true', help='no progress bar')
+    s.set_defaults(func=cmd_simulate)
+
+    d = sub.add_parser('demo', help='simulate a test run and classify it live with the bundled model, then report')
+    d.add_argument('--out', default='demo-out', help='output folder: the run, summary.json, the report (default demo-out)')
+    d.add_argument('--overwrite', action='store_true', help='replace an earlier demo output folder')
+    d.add_argument('--model', help='model folder (default: the bundled models/default)')
+    d.add_argument('--lighting', default=DEMO_LIGHTING, help=f'lighting of the test run (default {DEMO_LIGHTING})')
+    d.add_argument('--camera-height', default=str(DEMO_HEIGHT), help=f'camera height, m (default {DEMO_HEIGHT})')
+    d.add_argument('--seed', default=str(DEMO_SEED), help=f'seed of the test run (default {DEMO_SEED})')
+    d.add_argument('--frames', default=None if DEMO_FRAMES is None else str(DEMO_FRAMES),
+                   help=f'frames of the test run (default {DEMO_FRAMES or "the natural pace"})')
+    d.add_argument('--method', choices=METHODS, help="multi-class method of the cascade (default: the model's)")
+    d.add_argument('--every', type=int, default=10, help='print a live line every N frames (default 10)')
+    d.add_argument('--no-report', action='store_true', help='skip the full evaluation and its plots')
+    d.add_argument('--no-peers', action='store_true', help='report without the Platt and bag-of-words peers')
+    d.add_argument('--multifloor', action='store_true',
+                   help='instead: train and evaluate on the real multifloor frames of ../shared (the earlier demo)')
     d.add_argument('--shared', default=str(Path(__file__).resolve().parents[1].parent / 'shared'),
-                   help='the shared folder (default: ../shared beside the checkout)')
+                   help='with --multifloor: the shared folder (default: ../shared beside the checkout)')
     d.add_argument('--quiet', action='store_true', help='no progress bars')
     d.set_defaults(func=cmd_demo)
     return p

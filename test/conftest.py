@@ -65,3 +65,13 @@ def synth_model(synth_dataset):
     """A PlaceModel (crfh then sift) trained once on the synthetic data set."""
     from place_recognition.training import TrainingOptions, train_model
     return train_model(synth_dataset, TrainingOptions(cues=('crfh', 'sift'), every=1, folds=3))
+
+
+# --------------------------------------------------------------------------- simulated office
+@pytest.fixture(scope='session')
+def sim_run(tmp_path_factory):
+    """A 24-frame simulated cloudy run at 0.98 m written by simulation.write_run with a bag: (folder, facts)."""
+    from place_recognition.simulation import write_run
+    out = tmp_path_factory.mktemp('sim') / 'run'
+    facts = write_run(out, 'cloudy', 0.98, seed=3, frames=24, bag=True)
+    return out, facts

@@ -209,3 +209,64 @@ def test_experiment_blocks_option(tiny_set, tmp_path, capsys):
     capsys.readouterr()
     assert main(['experiment', '--train', str(tiny_set), '--test', str(tiny_set), '--train-blocks', 'a,b']) == 2
     assert 'blocks must be' in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- simulate and demo
+@pytest.mark.parametrize('options, message', [
+    (['--lighting', 'foggy', '--camera-height', '0.98', '--seed', '1'], 'unknown lighting'),
+    (['--lighting', 'cloudy', '--camera-height', 'tall', '--seed', '1'], '--camera-height must be a number'),
+    (['--lighting', 'cloudy', '--camera-height', '3.0', '--seed', '1'], 'camera height must be between'),
+    (['--lighting', 'cloudy', '--camera-height', '-0.4', '--seed', '1'], 'camera height must be between'),
+    (['--lighting', 'cloudy', '--camera-height', '0.98', '--seed', '1.5'], '--seed must be a whole number'),
+    (['--lighting', 'cloudy', '--camera-height', '0.98', '--seed', '1', '--frames', '3'], 'frames must be'),
+])
+def test_simulate_errors_are_one_line(options, message, tmp_path, capsys):
+    out = tmp_path / 'run'
+    assert main(['simulate', str(out), *options, '--quiet']) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith('place-recognition: error: ') and message in err[0]
+    assert not out.exists()
+
+
+def test_simulate_writes_a_run_and_never_replaces_one(tmp_path, capsys):
+    out = tmp_path / 'run'
+    args = ['simulate', str(out), '--lighting', 'night', '--camera-height', '0.36', '--seed', '2', '--frames', '20',
+            '--quiet']
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert 'wrote 20 frames' in printed and 'frames/s' in printed
+    listing = (out / 'places.lst').read_text()
+    assert len(listing.splitlines()) == 20
+    assert main(args) == 2
+    assert 'already exists' in capsys.readouterr().err
+    assert (out / 'places.lst').read_text() == listing
+
+
+def test_demo_runs_offline_and_protects_other_folders(tmp_model_for_demo, tmp_path, capsys):
+    out = tmp_path / 'demo'
+    args = ['demo', '--model', str(tmp_model_for_demo), '--frames', '20', '--seed', '9', '--every', '5',
+            '--out', str(out), '--no-peers', '--quiet']
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert 'a simulated drive' in printed and 'per-place-averaged classification rate' in printed
+    assert 'needed SIFT' in printed and 'compute saving' in printed and 'latency' in printed
+    assert sum(' true ' in line for line in printed.splitlines()) == 5          # frames 0, 5, 10, 15, 19
+    assert (out / 'report' / 'report.md').is_file() and (out / 'report' / 'fig7_cascade.png').is_file()
+    assert json.loads((out / 'summary.json').read_text())['n_frames'] == 20
+    assert main(args) == 2                                                        # no silent replacement
+    assert '--overwrite' in capsys.readouterr().err
+    other = tmp_path / 'mine'
+    other.mkdir()
+    (other / 'notes.txt').write_text('keep')
+    assert main(args[:-4] + ['--out', str(other), '--no-peers', '--quiet', '--overwrite']) == 2
+    assert 'not a demo output folder' in capsys.readouterr().err
+    assert (other / 'notes.txt').read_text() == 'keep'
+
+
+@pytest.fixture(scope='module')
+def tmp_model_for_demo(sim_run, tmp_path_factory):
+    """A small two-cue model trained on the 24-frame simulated run (the bundled one is tested elsewhere)."""
+    run, _ = sim_run
+    out = tmp_path_factory.mktemp('models') / 'sim'
+    assert main(['train', str(run / 'places.lst'), '--out', str(out), '--every', '1', '--folds', '2', '--quiet']) == 0
+    return out
