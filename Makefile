@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 SHARED ?= ../shared
 STAMP  := $(VENV)/.installed
 
-.PHONY: venv test demo bench clean
+.PHONY: venv test demo model bench clean
 
 venv: $(STAMP)
 
@@ -19,8 +19,20 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 test: venv
 	$(BIN)/python -m pytest -q -p no:cacheprovider test
 
+# The demo needs nothing but this checkout: it simulates a sunny test run (seed 7) and classifies it live
+# with the bundled model, then writes the report to demo-out/ (replacing the previous demo's folder).
 demo: venv
-	$(BIN)/place-recognition demo --shared $(SHARED)
+	$(BIN)/place-recognition demo --out demo-out --overwrite
+
+# The bundled model models/default: trained on a simulated cloudy run at 0.98 m (seed 1, the natural
+# pace of about 1050 frames), both cues. One thread for BLAS keeps the numbers identical run to run.
+MODEL_RUN := build/model-run
+model: venv
+	rm -rf $(MODEL_RUN)
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(BIN)/place-recognition simulate $(MODEL_RUN) \
+	    --lighting cloudy --camera-height 0.98 --seed 1 --quiet
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(BIN)/place-recognition train $(MODEL_RUN)/places.lst \
+	    --out models/default --overwrite --cues crfh,sift --every 5 --folds 5 --seed 0 --method moaa --quiet
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info
