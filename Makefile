@@ -26,7 +26,7 @@ demo: venv
 
 # The bundled model models/default: trained on a simulated cloudy run at 0.98 m (seed 1, the natural
 # pace of about 1050 frames), both cues. One thread for BLAS keeps the numbers identical run to run.
-MODEL_RUN := build/model-run
+MODEL_RUN := build/sim-cloudy-0.98-seed1
 model: venv
 	rm -rf $(MODEL_RUN)
 	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(BIN)/place-recognition simulate $(MODEL_RUN) \

@@ -17,13 +17,10 @@ def model_candidates(name: str = DEFAULT) -> list[Path]:
     """Folders that may hold the bundled model `name`, in the order they are tried."""
     out = [Path(__file__).resolve().parents[1] / 'models' / name,
            Path(sys.prefix) / 'share' / PACKAGE / 'models' / name]
-    try:
-        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-        try:
-            out.append(Path(get_package_share_directory(PACKAGE)) / 'models' / name)
-        except PackageNotFoundError:
-            pass
-    except ImportError:
+    try:      # the ament index (a colcon install); without a sourced ROS environment it is simply absent
+        from ament_index_python.packages import get_package_share_directory
+        out.append(Path(get_package_share_directory(PACKAGE)) / 'models' / name)
+    except Exception:  # ImportError, PackageNotFoundError, or ValueError when AMENT_PREFIX_PATH is unset
         pass
     return out
 

@@ -13,7 +13,9 @@ import sys
 from pathlib import Path
 
 PROG = 'place-recognition'
-DEMO_LIGHTING, DEMO_HEIGHT, DEMO_SEED, DEMO_FRAMES = 'sunny', 0.98, 7, None   # the demo's test run
+# the demo's test run: another seed and lighting than the bundled model's; 500 frames drive the tour at about
+# twice the natural pace, so that `make demo` stays well under five minutes
+DEMO_LIGHTING, DEMO_HEIGHT, DEMO_SEED, DEMO_FRAMES = 'sunny', 0.98, 7, 500
 
 
 class UsageError(Exception):
@@ -300,7 +302,7 @@ def cmd_demo(args) -> int:
     (out / 'summary.json').write_text(json.dumps(jsonable(summary.to_json()), indent=1, allow_nan=False) + '\n')
     if not args.no_report:
         print('evaluating every cue on every frame for the report (Figs. 4, 5, 7 of the paper)...', flush=True)
-        result = evaluate_model(model, dataset, progress=_progress(args), peers=not args.no_peers)
+        result = evaluate_model(model, dataset, progress=_progress(args), peers=args.peers)
         print(format_evaluation(result))
         (out / 'evaluation.json').write_text(json.dumps(jsonable(result), indent=1, allow_nan=False) + '\n')
         print(f"report with plots: {write_report(result, out / 'report')}")
@@ -449,7 +451,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument('--method', choices=METHODS, help="multi-class method of the cascade (default: the model's)")
     d.add_argument('--every', type=int, default=10, help='print a live line every N frames (default 10)')
     d.add_argument('--no-report', action='store_true', help='skip the full evaluation and its plots')
-    d.add_argument('--no-peers', action='store_true', help='report without the Platt and bag-of-words peers')
+    d.add_argument('--peers', action='store_true', help='add the Platt and bag-of-words peers to the report (slower)')
     d.add_argument('--multifloor', action='store_true',
                    help='instead: train and evaluate on the real multifloor frames of ../shared (the earlier demo)')
     d.add_argument('--shared', default=str(Path(__file__).resolve().parents[1].parent / 'shared'),

@@ -245,7 +245,7 @@ def test_simulate_writes_a_run_and_never_replaces_one(tmp_path, capsys):
 def test_demo_runs_offline_and_protects_other_folders(tmp_model_for_demo, tmp_path, capsys):
     out = tmp_path / 'demo'
     args = ['demo', '--model', str(tmp_model_for_demo), '--frames', '20', '--seed', '9', '--every', '5',
-            '--out', str(out), '--no-peers', '--quiet']
+            '--out', str(out), '--quiet']
     assert main(args) == 0
     printed = capsys.readouterr().out
     assert 'a simulated drive' in printed and 'per-place-averaged classification rate' in printed
@@ -258,7 +258,7 @@ def test_demo_runs_offline_and_protects_other_folders(tmp_model_for_demo, tmp_pa
     other = tmp_path / 'mine'
     other.mkdir()
     (other / 'notes.txt').write_text('keep')
-    assert main(args[:-4] + ['--out', str(other), '--no-peers', '--quiet', '--overwrite']) == 2
+    assert main(args[:-3] + ['--out', str(other), '--quiet', '--overwrite']) == 2
     assert 'not a demo output folder' in capsys.readouterr().err
     assert (other / 'notes.txt').read_text() == 'keep'
 

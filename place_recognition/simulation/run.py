@@ -140,6 +140,9 @@ def write_run(out: str | os.PathLike, lighting: str, camera_height: float, seed:
     check_request(lighting, camera_height, seed, frames)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f'.{out.name}.', dir=out.parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o777 & ~umask)        # mkdtemp makes it private; a run is an ordinary folder
     try:
         sim = Simulation(lighting, camera_height, seed, frames)
         (tmp / 'images').mkdir()
