@@ -2,7 +2,6 @@
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   ?= .venv
 BIN    := $(VENV)/bin
-SHARED ?= ../shared
 STAMP  := $(VENV)/.installed
 
 .PHONY: venv test demo model bench clean

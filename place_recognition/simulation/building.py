@@ -84,8 +84,6 @@ class Room:
 
 def rooms() -> list[Room]:
     """The rooms of the floor; labelled ones first, in PLACES order."""
-    north = (0.0, 1.0, 0.0)   # unused placeholder for clarity of the inward normals below
-    del north
     r = [
         Room('corridor', 0.0, 11.5, 0.0, 2.0, 'floor_corridor', 'paint_corridor',
              [(1.4, 1.0), (3.9, 1.0), (6.4, 1.0), (8.9, 1.0), (11.0, 1.0)]),
@@ -196,7 +194,7 @@ def _wall(axis: str, pos: float, a0: float, a1: float, openings, neg: str, pos_m
     return boxes
 
 
-def _window_fittings(w: Window, room_paint: str) -> list[Box]:
+def _window_fittings(w: Window) -> list[Box]:
     """Frame, mullion, sill and radiator of a window (on the room side)."""
     out = []
     t = 0.05
@@ -220,7 +218,6 @@ def _window_fittings(w: Window, room_paint: str) -> list[Box]:
         'window_frame')
     box(w.a0 - 0.05, w.a1 + 0.05, HALF_WALL - 0.01, HALF_WALL + 0.2, w.z0 - 0.03, w.z0, 'sill')
     box(w.a0 + 0.1, w.a1 - 0.1, HALF_WALL + 0.03, HALF_WALL + 0.11, 0.15, 0.7, 'radiator')
-    del room_paint
     return out
 
 
@@ -281,7 +278,7 @@ def shell(room_list: list[Room]) -> list[Box]:
             boxes.append(Box((lx, ly, CEILING - 0.015), (0.6, 0.15, 0.015), 'lamp', emit=LAMP_RADIANCE if r.lamps_on else 0.0,
                              occluder=False))
         for w in r.windows:
-            boxes += _window_fittings(w, r.paint)
+            boxes += _window_fittings(w)
     # door frames (both faces of the wall) and signs beside the doors
     for d in DOORS:
         for b0, b1 in ((d.a0 - 0.05, d.a0), (d.a1, d.a1 + 0.05)):

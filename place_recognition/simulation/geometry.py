@@ -3,12 +3,13 @@
 Everything in the simulated office is one of three primitives, so the renderer needs only three
 ray-intersection routines, each a handful of NumPy operations on whole blocks of rays:
 
-* camera rays share one origin: `cast_camera` projects each primitive's bounding corners to the
-  screen and intersects only the rays inside that rectangle, front to back, and skips a primitive
-  whose nearest point is farther than everything already drawn in its rectangle (walls hide the rooms
-  behind them), so a frame costs about one pass over the pixels per visible surface;
-* light-bake and sun rays have one origin per ray: `segment_blocked` tests segments against a list of
-  occluders.
+* rays from one origin (camera frames, and the shadow cube maps of the light bake): `cast_camera`
+  projects each primitive's bounding corners to the screen and intersects only the rays inside that
+  rectangle, front to back, and skips a primitive whose nearest point is farther than everything
+  already drawn in its rectangle (walls hide the rooms behind them), so a frame costs about one pass
+  over the pixels per visible surface;
+* rays with one origin each (the per-pixel sun test): `segment_blocked` tests segments against a list
+  of occluders.
 
 Coordinates: metres, x east, y north, z up; the floor is z = 0. Box faces are numbered
 0: -x, 1: +x, 2: -y, 3: +y, 4: -z (bottom), 5: +z (top) in the box's own (yawed) frame.
@@ -256,7 +257,7 @@ def cast_camera(scene: Scene, origin: np.ndarray, dirs: np.ndarray, basis: np.nd
                        (SPHERE, scene.sphere_corners())):
         if len(corners) == 0:
             continue
-        rects, near = _screen_rects(corners, origin, basis, focal, centre, H, W)
+        rects = _screen_rects(corners, origin, basis, focal, centre, H, W)
         lo, hi = corners.min(axis=1), corners.max(axis=1)
         dist = np.linalg.norm(np.maximum(np.maximum(lo - origin, origin - hi), 0.0), axis=1)
         for i in np.flatnonzero(rects[:, 0] >= 0):
@@ -290,7 +291,7 @@ _EDGES = np.array([(a, b) for a in range(8) for b in range(a + 1, 8)
 
 
 def _screen_rects(corners: np.ndarray, origin: np.ndarray, basis: np.ndarray, focal, centre, H: int, W: int,
-                  near: float = 0.02):
+                  near: float = 0.02) -> np.ndarray:
     """(n, 4) pixel rectangles [r0, r1, c0, c1) covering each primitive's projection (r0 = -1: not visible).
 
     A primitive crossing the camera plane is clipped there: its visible part's hull is spanned by the
@@ -320,7 +321,7 @@ def _screen_rects(corners: np.ndarray, origin: np.ndarray, basis: np.ndarray, fo
     vis = front.any(axis=1) & (c1 > c0) & (r1 > r0)
     rects = np.full((len(corners), 4), -1, np.int64)
     rects[vis] = np.stack([r0[vis], r1[vis], c0[vis], c1[vis]], axis=1).astype(np.int64)
-    return rects, z.min(axis=1)
+    return rects
 
 
 # ---------------------------------------------------------------------- segments (shadows)

@@ -15,7 +15,7 @@ import numpy as np
 from .building import CEILING, Room, room_at
 from .camera import Intrinsics, camera_basis
 from .geometry import BOX, CYLINDER, SPHERE, Scene, cast_camera
-from .lighting import TANGENTS, Lighting, LightMaps, RoomLights, bake, direct_light, room_lights, sun_light
+from .lighting import Lighting, LightMaps, RoomLights, bake, direct_light, room_lights, sun_light
 from .textures import MaterialTable
 
 # sign of the texture's u axis per box face so that fit textures (posters, doors) read left to right

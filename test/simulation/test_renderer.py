@@ -1,7 +1,6 @@
 """What the camera sees: camera height, the three lightings, over-exposure, night noise, dark windows."""
 import numpy as np
 
-from place_recognition.simulation import Simulation
 from place_recognition.simulation.geometry import BOX
 
 
