@@ -2,10 +2,10 @@
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   ?= .venv
 BIN    := $(VENV)/bin
-SHARED ?= ../shared
 STAMP  := $(VENV)/.installed
+SHARED ?= ../shared
 
-.PHONY: venv test demo bench bench-nodes clean
+.PHONY: venv test demo model bench bench-nodes clean
 
 venv: $(STAMP)
 
@@ -19,8 +19,20 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 test: venv
 	$(BIN)/python -m pytest -q -p no:cacheprovider test
 
+# The demo needs nothing but this checkout: it simulates a sunny test run (seed 7) and classifies it live
+# with the bundled model, then writes the report to demo-out/ (replacing the previous demo's folder).
 demo: venv
-	$(BIN)/place-recognition demo --shared $(SHARED)
+	$(BIN)/place-recognition demo --out demo-out --overwrite
+
+# The bundled model models/default: trained on a simulated cloudy run at 0.98 m (seed 1, the natural
+# pace of about 1050 frames), both cues. One thread for BLAS keeps the numbers identical run to run.
+MODEL_RUN := build/sim-cloudy-0.98-seed1
+model: venv
+	rm -rf $(MODEL_RUN)
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(BIN)/place-recognition simulate $(MODEL_RUN) \
+	    --lighting cloudy --camera-height 0.98 --seed 1 --quiet
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(BIN)/place-recognition train $(MODEL_RUN)/places.lst \
+	    --out models/default --overwrite --cues crfh,sift --every 5 --folds 5 --seed 0 --method moaa --quiet
 
 bench-nodes: venv
 	SHARED=$(SHARED) scripts/bench_nodes.sh out/bench_nodes

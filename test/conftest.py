@@ -76,3 +76,13 @@ import random as _random  # noqa: E402
 _os.environ['ROS_DOMAIN_ID'] = str(_random.SystemRandom().randint(1, 100))
 _os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 _os.environ.pop('ROS_LOCALHOST_ONLY', None)
+
+
+# --------------------------------------------------------------------------- simulated office
+@pytest.fixture(scope='session')
+def sim_run(tmp_path_factory):
+    """A 24-frame simulated cloudy run at 0.98 m written by simulation.write_run with a bag: (folder, facts)."""
+    from place_recognition.simulation import write_run
+    out = tmp_path_factory.mktemp('sim') / 'run'
+    facts = write_run(out, 'cloudy', 0.98, seed=3, frames=24, bag=True)
+    return out, facts

@@ -5,7 +5,6 @@ import math
 import sys
 import threading
 from collections import deque
-from pathlib import Path
 from typing import Callable, Iterable
 
 import numpy as np
@@ -17,30 +16,17 @@ class StartupError(Exception):
     """The node cannot start (no model, a broken model, a bad parameter): one line, exit code 1."""
 
 
-def bundled_model_dir() -> Path | None:
-    """`share/place_recognition/models/default` through the ament index, else the source tree's `models/default`."""
-    candidates = []
-    try:
-        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-        try:
-            candidates.append(Path(get_package_share_directory(PACKAGE)) / 'models' / 'default')
-        except (PackageNotFoundError, LookupError, ValueError):
-            pass
-    except ImportError:
-        pass
-    candidates.append(Path(__file__).resolve().parents[2] / 'models' / 'default')
-    return next((c for c in candidates if (c / 'model.json').is_file()), None)
-
-
 def load_model(path: str, parameter: str = 'model'):
     """The `PlaceModel` at `path` (the bundled default when empty); StartupError naming the parameter."""
+    from ..bundled import default_model_dir
     from ..model import ModelError, PlaceModel
     if not path:
-        found = bundled_model_dir()
-        if found is None:
+        try:
+            path = str(default_model_dir())
+        except FileNotFoundError:
             raise StartupError(f"no model: parameter '{parameter}' is empty and no bundled model was found in "
-                               f'share/{PACKAGE}/models/default; set it, e.g. --ros-args -p {parameter}:=/path/to/model')
-        path = str(found)
+                               f'share/{PACKAGE}/models/default; set it, e.g. --ros-args -p {parameter}:=/path/to/model'
+                               ) from None
     try:
         return PlaceModel.load(path)
     except ModelError as e:
