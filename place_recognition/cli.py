@@ -545,7 +545,6 @@ def cmd_demo(args) -> int:
         return _demo_multifloor(args)
     from .bundled import default_model_dir
     from .datasets import load_list_file
-    from .demo import cascade_classifier, run_demo
     from .evaluation.experiment import evaluate_model
     from .evaluation.report import write_report
     from .model import PlaceModel
@@ -569,9 +568,7 @@ def cmd_demo(args) -> int:
     print(f"simulated {facts['frames']} frames in {facts['setup_seconds'] + facts['render_seconds']:.0f} s "
           f"({', '.join(f'{p} {n}' for p, n in facts['frames_per_place'].items())}) into {out / 'run'}", flush=True)
     dataset = load_list_file(str(out / 'run' / 'places.lst'))
-    print(f'classifying frame by frame with the cascade (a line every {args.every} frames):', flush=True)
-    summary = run_demo(dataset, cascade_classifier(model, args.method), model.places, every=args.every,
-                       progress=_progress(args))
+    summary = _demo_classify(args, model, model_dir, dataset, out)
     print(summary.format(), flush=True)
     (out / 'summary.json').write_text(jsonio.dumps(summary.to_json(), indent=1) + '\n')
     if not args.no_report:
@@ -581,6 +578,42 @@ def cmd_demo(args) -> int:
         (out / 'evaluation.json').write_text(jsonio.dumps(result, indent=1) + '\n')
         print(f"report with plots: {write_report(result, out / 'report')}")
     return 0
+
+
+def _demo_classify(args, model, model_dir, dataset, out: Path):
+    """Classify the run live through place_node + sift_node (separate processes), else in this process."""
+    from .demo import cascade_classifier, run_demo
+    graph = None
+    if not args.offline:
+        try:
+            from .nodes.live import GraphError, NodeGraph
+            if args.method:
+                print('--method applies to the offline cascade only (the nodes use the model default)', flush=True)
+            print('starting place_node and sift_node (separate processes, DDS on this machine only)...', flush=True)
+            graph = NodeGraph(model_dir, log_dir=out / 'nodes')
+            classify = graph.classifier()
+        except (ImportError, GraphError) as e:
+            if graph is not None:
+                graph.stop()
+                graph = None
+            print(f'the ROS nodes are not available ({_one_line(e)}): running the cascade in this process instead',
+                  flush=True)
+    if graph is None:
+        print(f'classifying frame by frame with the cascade in this process (a line every {args.every} frames):',
+              flush=True)
+        return run_demo(dataset, cascade_classifier(model, args.method), model.places, every=args.every,
+                        progress=_progress(args))
+    try:
+        print(f'replaying the run into the nodes frame by frame; each line is what place_node decided '
+              f'(a line every {args.every} frames; latency = camera frame published to decision received):',
+              flush=True)
+        summary = run_demo(dataset, classify, model.places, every=args.every, progress=_progress(args))
+    finally:
+        classify.close()
+        codes = graph.stop()
+    print(f"nodes stopped ({', '.join(f'{n} exit {c}' for n, c in codes.items())}); their logs: {out / 'nodes'}",
+          flush=True)
+    return summary
 
 
 def _demo_multifloor(args) -> int:
@@ -768,6 +801,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument('--method', choices=METHODS, help="multi-class method of the cascade (default: the model's)")
     d.add_argument('--every', type=int, default=10, help='print a live line every N frames (default 10)')
     d.add_argument('--no-report', action='store_true', help='skip the full evaluation and its plots')
+    d.add_argument('--offline', action='store_true',
+                   help='classify in this process instead of through place_node and sift_node')
     d.add_argument('--peers', action='store_true', help='add the Platt and bag-of-words peers to the report (slower)')
     d.add_argument('--multifloor', action='store_true',
                    help='instead: train and evaluate on the real multifloor frames of ../shared (the earlier demo)')

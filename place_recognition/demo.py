@@ -19,6 +19,7 @@ from tqdm import tqdm
 
 from .evaluation.metrics import compute_saving, confusion_matrix, overall_accuracy
 from .integration import Cascade, Classification
+from .progress import progress as show_progress
 from .training import avg_class_rate
 
 Classifier = Callable[[np.ndarray], Classification]
@@ -91,8 +92,11 @@ def run_demo(dataset, classify: Classifier, places: list[str], every: int = 10, 
     latency = np.zeros(n)
     cue_times: dict[str, list[float]] = {}
     method, tau = '', float('nan')
-    bar = tqdm(range(n), desc='classifying', unit='frame', disable=not progress, file=sys.stderr)
-    for i in bar:
+    # a bar on a terminal (live lines written through it), a progress line every few seconds in a log
+    on_terminal = progress and sys.stderr.isatty()
+    frames = (tqdm(range(n), desc='classifying', unit='frame', file=sys.stderr) if on_terminal
+              else show_progress(range(n), desc='classifying', unit='frame', enabled=progress))
+    for i in frames:
         image = dataset.image(i)
         t0 = time.perf_counter()
         result = classify(image)
@@ -107,7 +111,7 @@ def run_demo(dataset, classify: Classifier, places: list[str], every: int = 10, 
             cue_times.setdefault(cue, []).append(timing.extract_ms + timing.classify_ms)
         if i % every == 0 or i == n - 1:
             line = live_line(i, truth, result, latency[i])
-            if progress:
+            if on_terminal:
                 tqdm.write(line, file=out)
             else:
                 print(line, file=out, flush=True)

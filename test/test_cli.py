@@ -573,9 +573,10 @@ def test_simulate_writes_a_run_and_never_replaces_one(tmp_path, capsys):
 def test_demo_runs_offline_and_protects_other_folders(tmp_model_for_demo, tmp_path, capsys):
     out = tmp_path / 'demo'
     args = ['demo', '--model', str(tmp_model_for_demo), '--frames', '20', '--seed', '9', '--every', '5',
-            '--out', str(out), '--quiet']
+            '--offline', '--out', str(out), '--quiet']
     assert main(args) == 0
     printed = capsys.readouterr().out
+    assert 'with the cascade in this process' in printed
     assert 'a simulated drive' in printed and 'per-place-averaged classification rate' in printed
     assert 'needed SIFT' in printed and 'compute saving' in printed and 'latency' in printed
     assert sum(' true ' in line for line in printed.splitlines()) == 5          # frames 0, 5, 10, 15, 19

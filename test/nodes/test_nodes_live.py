@@ -325,3 +325,22 @@ def test_sigint_stops_every_node_cleanly(graph):
         node = graph[name]
         assert node.stop(signal.SIGINT) == 0, node.output
         assert 'Traceback' not in node.output, node.output
+
+
+def test_demo_replays_the_simulated_run_into_both_nodes(sim_run, tmp_path, capsys):
+    """`demo` starts place_node and sift_node as processes and what it prints is what place_node decided."""
+    from place_recognition.cli import main
+    run, _ = sim_run
+    model = tmp_path / 'model'
+    assert main(['train', str(run / 'places.lst'), '--out', str(model), '--every', '1', '--folds', '2', '--quiet']) == 0
+    out = tmp_path / 'demo'
+    assert main(['demo', '--model', str(model), '--frames', '20', '--seed', '9', '--every', '5', '--no-report',
+                 '--out', str(out), '--quiet']) == 0
+    printed = capsys.readouterr().out
+    assert 'replaying the run into the nodes' in printed
+    assert 'nodes stopped (sift_node exit 0, place_node exit 0)' in printed
+    assert sum(' true ' in line for line in printed.splitlines()) == 5
+    log = (out / 'nodes' / 'place_node.log').read_text()
+    assert 'listening on /place_recognition_demo_' in log and 'Traceback' not in log
+    summary = __import__('json').loads((out / 'summary.json').read_text())
+    assert summary['n_frames'] == 20 and summary['latency_ms']['median'] > 0
