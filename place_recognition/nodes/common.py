@@ -121,6 +121,20 @@ def run(node_factory: Callable[[], object], args: list[str] | None = None) -> in
     return code
 
 
+def spin_in_background(executor) -> threading.Thread:
+    """Spin `executor` on a daemon thread until it (or the context) is shut down, without a stray traceback."""
+    from rclpy.executors import ExternalShutdownException
+
+    def spin() -> None:
+        try:
+            executor.spin()
+        except ExternalShutdownException:
+            pass
+    thread = threading.Thread(target=spin, daemon=True)
+    thread.start()
+    return thread
+
+
 class Worker:
     """A daemon thread running `step(stop_event)` in a loop until `stop()`; exceptions are logged, not fatal."""
 

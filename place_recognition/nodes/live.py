@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..integration import Classification, CueTiming
+from .common import spin_in_background
 
 READY = {'place_node': 'listening on', 'sift_node': 'answering SIFT requests'}
 
@@ -126,7 +127,7 @@ class NodeClassifier:
         self._pub = self.node.create_publisher(Image, f'{namespace}/image', reliable)
         self._executor = rclpy.executors.SingleThreadedExecutor()
         self._executor.add_node(self.node)
-        threading.Thread(target=self._executor.spin, daemon=True).start()
+        spin_in_background(self._executor)
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline and (self._pub.get_subscription_count() == 0 or self.places is None):
             time.sleep(0.05)

@@ -21,6 +21,7 @@ from ..bags import (COMPRESSED_TYPE, IMAGE_TYPES, STRING_TYPE, assign_labels, pi
 from ..datasets import DatasetError
 from ..images import FrameError, decode_compressed, decode_image
 from ..progress import progress as show_progress
+from .common import spin_in_background
 
 
 class ReplayError(Exception):
@@ -196,8 +197,7 @@ def replay(frames: BagFrames, *, rate: float = 1.0, image_topic: str = 'image',
         publisher = node.create_publisher(msg_class, image_topic, QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
         executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
-        spinner = threading.Thread(target=executor.spin, daemon=True)
-        spinner.start()
+        spin_in_background(executor)
 
         deadline = time.monotonic() + wait_for_nodes
         while time.monotonic() < deadline and (publisher.get_subscription_count() == 0 or rec.places is None):

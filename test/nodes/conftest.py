@@ -87,8 +87,8 @@ class Probe:
         self._subs.append(self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50))
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
-        self._thread.start()
+        from place_recognition.nodes.common import spin_in_background
+        self._thread = spin_in_background(self.executor)
 
     def _on_diag(self, msg) -> None:
         with self.lock:
