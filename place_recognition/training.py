@@ -183,18 +183,31 @@ def select_kernel_parameters(stats, y: np.ndarray, n_classes: int, splits, C_gri
     return cv.C, cv.gamma, cv.table
 
 
+def place_rate_se(y_true: np.ndarray, y_pred: np.ndarray, n_classes: int) -> float:
+    """Standard error of the place-averaged rate: sqrt(sum_j r_j (1 - r_j) / n_j) / (places present)."""
+    terms = [np.mean(y_pred[y_true == j] == j) for j in range(n_classes) if np.any(y_true == j)]
+    counts = [int(np.sum(y_true == j)) for j in range(n_classes) if np.any(y_true == j)]
+    return float(np.sqrt(sum(r * (1 - r) / n for r, n in zip(terms, counts))) / len(terms)) if terms else 0.0
+
+
 def choose_weights(method: str, per_cue: Sequence[np.ndarray], y: np.ndarray, n_classes: int) -> list[float]:
-    """G-DAS weights: a_1 = 1, then each a_p by the best out-of-fold rate over WEIGHT_GRID (greedy)."""
+    """G-DAS weights: a_1 = 1, then each a_p over WEIGHT_GRID (greedy), by the one-standard-error rule.
+
+    The hold-out rate is an estimate from a few hundred frames, with a standard error of a few points,
+    and it is flat over a wide range of weights; its maximum is then mostly noise (on a simulated run it
+    picked a_2 = 16 where equal weights generalise to other lighting far better). So among the weights
+    whose hold-out rate is within one standard error of the best one (Breiman's rule), the one nearest
+    equal weighting (|log a| smallest) is chosen; with a perfect best rate the error is 0 and only the
+    best weights qualify.
+    """
     weights = [1.0]
     for p in range(1, len(per_cue)):
-        best = None
-        for a in WEIGHT_GRID:
-            w = weights + [a]
-            rate = avg_class_rate(y, decide(method, accumulate(per_cue[:p + 1], w)).best, n_classes)
-            key = (rate, -abs(np.log(a)))
-            if best is None or key > best[0]:
-                best = (key, a)
-        weights.append(best[1])
+        preds = [decide(method, accumulate(per_cue[:p + 1], weights + [a])).best for a in WEIGHT_GRID]
+        rates = np.array([avg_class_rate(y, pred, n_classes) for pred in preds])
+        top = int(np.argmax(rates))
+        tolerance = place_rate_se(y, preds[top], n_classes) + 1e-12
+        eligible = [a for a, r in zip(WEIGHT_GRID, rates) if r >= rates[top] - tolerance]
+        weights.append(min(eligible, key=lambda a: (abs(np.log(a)), -a)))
     return weights
 
 
@@ -266,12 +279,14 @@ def _extract_in_worker(image: np.ndarray) -> list:
     return [c.extract(image) for c in _WORKER_CUES]
 
 
-def extract_features(dataset, cues: Sequence, progress: bool = False, workers: int | None = None) -> dict[str, list]:
+def extract_features(dataset, cues: Sequence, progress: bool = False, workers: int | None = 1) -> dict[str, list]:
     """Every cue's feature of every frame, decoding each image once.
 
     With `workers` > 1 (None: every available core) and enough frames, the frames are decoded here
     and their features extracted by a pool of worker processes, in data set order; the features are
-    the same as serial extraction.
+    the same as serial extraction. The pool starts processes by spawning, so a script that asks for it
+    needs the usual `if __name__ == '__main__':` guard; the library default is one worker (the CLI
+    uses every core).
     """
     workers = available_cores() if workers is None else int(workers)
     workers = max(1, min(workers, len(dataset) // _MIN_FRAMES_PER_WORKER))
@@ -311,7 +326,7 @@ class TrainingOptions:
     unknown_rate: float = DEFAULT_UNKNOWN_RATE        # held-out known frames allowed above the novelty threshold
     target_precision: float = DEFAULT_TARGET_PRECISION  # precision of the `reliable` flag on held-out frames
     fps: float = DEFAULT_FPS                          # frame rate of a training sequence without stamps
-    workers: int | None = None      # cores for extraction and SVM fits (None: all available); same results
+    workers: int | None = 1         # cores for extraction and SVM fits (None: all available; the CLI default); same results
 
 
 def train_model(dataset, options: TrainingOptions | None = None, *, features: dict | None = None,

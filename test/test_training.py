@@ -8,12 +8,12 @@ import pytest
 
 from place_recognition.cues.cue import make_cue
 from place_recognition.datasets import every_nth
-from place_recognition.integration import cascade
+from place_recognition.integration import accumulate, cascade
 from place_recognition.model import PlaceModel
 from place_recognition.multiclass import METHODS, decide, oao_matrix, scores
 from place_recognition.multiclass import CueSVM
 from place_recognition.training import (C_GRID, TAU_TOLERANCE, WEIGHT_GRID, TrainingOptions, avg_class_rate,
-                                        choose_tau, choose_weights, folds_for, out_of_fold,
+                                        choose_tau, choose_weights, folds_for, out_of_fold, place_rate_se,
                                         select_kernel_parameters, train_model)
 
 
@@ -169,10 +169,36 @@ def test_choose_weights_single_cue_and_grid_membership():
     assert choose_weights('oaa', per_cue[:1], y, 3) == [1.0]
     w = choose_weights('oaa', per_cue, y, 3)
     assert len(w) == 3 and w[0] == 1.0 and all(a in WEIGHT_GRID for a in w[1:])
-    # the chosen weights are optimal for the greedy search: no grid value for the last cue does better
-    def rate(ws):
-        return avg_class_rate(y, np.argmax(sum(a * v for a, v in zip(ws, per_cue)), axis=1), 3)
-    assert all(rate(w[:2] + [a]) <= rate(w) for a in WEIGHT_GRID)
+    # one-standard-error rule for the last cue: within one SE of the best grid value, and no weight
+    # nearer 1 (in log) is
+    def pred(ws):
+        return np.argmax(sum(a * v for a, v in zip(ws, per_cue)), axis=1)
+    rates = {a: avg_class_rate(y, pred(w[:2] + [a]), 3) for a in WEIGHT_GRID}
+    top = max(rates, key=lambda a: (rates[a], -abs(np.log(a))))
+    se = place_rate_se(y, pred(w[:2] + [top]), 3)
+    assert rates[w[2]] >= rates[top] - se - 1e-12
+    assert all(rates[a] < rates[top] - se for a in WEIGHT_GRID if abs(np.log(a)) < abs(np.log(w[2])) - 1e-12)
+
+
+def test_choose_weights_one_standard_error_rule_prefers_equal_weights():
+    # 2 places x 10 frames. Cue 2 alone is right on every frame, cue 1 on 9 of 10 per place (margin 1 when
+    # right, -1 when wrong). With a = 1 the two wrong frames tie and argmax gives place 0, so frame 10 stays
+    # wrong; from a = 2^0.5 on every frame is right. The best rate 1.0 has standard error 0: only weights
+    # reaching it qualify, and 2^0.5 is the nearest 1 of them.
+    y = np.repeat([0, 1], 10)
+    d1 = np.where(np.arange(20) % 10 == 0, -1.0, 1.0)
+    v1, v2 = margin_table(d1, y), margin_table(np.ones(20), y)
+    assert choose_weights('oaa', [v1, v2], y, 2) == pytest.approx([1.0, 2.0 ** 0.5])
+    # Now cue 2 is right on 17 of 20 frames, and big weights trade one more right frame for nothing:
+    # rates within one SE of the best (about 5 points here) are all eligible, and the nearest 1 wins.
+    d2 = np.where(np.isin(np.arange(20), [3, 12, 15]), -1.0, 1.0)
+    v2 = margin_table(d2, y)
+    rates = [avg_class_rate(y, decide('oaa', accumulate([v1, v2], [1.0, a])).best, 2) for a in WEIGHT_GRID]
+    best = WEIGHT_GRID[int(np.argmax(rates))]
+    chosen = choose_weights('oaa', [v1, v2], y, 2)[1]
+    assert abs(np.log(chosen)) <= abs(np.log(best))
+    se = place_rate_se(y, decide('oaa', accumulate([v1, v2], [1.0, best])).best, 2)
+    assert 0 < se < 0.1 and rates[WEIGHT_GRID.index(chosen)] >= max(rates) - se
 
 
 def test_choose_weights_oao_uses_pairwise_accumulation():

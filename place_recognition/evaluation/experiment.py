@@ -67,7 +67,7 @@ def run_experiment(train_set, test_set, options: TrainingOptions | None = None, 
     check_test_set(test_set, train_set.places)
     train = every_nth(train_set, opt.every)
     cues = [make_cue(n, opt.cue_configs.get(n)) for n in opt.cues]
-    features = extract_features(train, cues, opt.progress)
+    features = extract_features(train, cues, opt.progress, opt.workers)
     model = train_model(train, opt, features=features, sequence=train_set)
     model.training['dataset'] = str(getattr(train_set, 'root', ''))
     model.training['n_frames'] = len(train_set)
