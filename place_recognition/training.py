@@ -8,11 +8,13 @@ Everything that is chosen is chosen on the training set only, with shuffled, str
    weights and tau are chosen (for `moaa` each held-out frame uses the Dhat of the fold's model).
    `moaa_oof_margins` checks that Dhat_oof can work with the final model; where it cannot (few frames
    per place), `training.methods_unusable` records why and the method is refused downstream.
-3. G-DAS weights per method: a_1 = 1 for the first cue, each further a_p from a log grid, the best
-   out-of-fold G-DAS rate (ties: the weight nearest 1).
-4. Default tau per method: the smallest tau whose out-of-fold cascade rate is within 0.5 points of
-   out-of-fold G-DAS on every frame. A one-cue model has no cascade: its tau is the 90th percentile
-   of the out-of-fold confidence of the frames it got wrong (90 % of its training errors flagged unsure).
+3. G-DAS weights per method, on the contiguous hold-out stretches: a_1 = 1 for the first cue, each
+   further a_p from a log grid by the one-standard-error rule (among the weights whose hold-out rate is
+   within one standard error of the best, the one nearest equal weighting; see `choose_weights`).
+4. Default tau per method, on the same stretches: the larger of the smallest tau whose hold-out cascade
+   rate is within 0.5 points of hold-out G-DAS and the tau that sends 80 % of the first cue's hold-out
+   errors to the next cue (see `choose_tau`). A one-cue model has no cascade: its tau is the 90th
+   percentile of the hold-out confidence of the frames it got wrong (90 % of its errors flagged unsure).
 5. Calibration (`calibration.calibrate_model`), on the contiguous hold-out stretches as well: the
    novelty thresholds (`unknown_rate` of held-out frames above them), the `reliable` thresholds for
    `target_precision`, the temporal filter's likelihood temperatures, and its transitions from the
@@ -43,6 +45,8 @@ from .temporal import DEFAULT_FPS, sequence_times
 C_GRID = (0.1, 1.0, 10.0, 100.0, 1000.0)
 WEIGHT_GRID = tuple(float(2.0 ** k) for k in np.arange(-4, 4.5, 0.5))
 TAU_TOLERANCE = 0.005
+ERROR_COVERAGE = 0.8      # the default tau sends at least this share of the first cue's hold-out errors on ...
+MIN_ERRORS = 10           # ... when it makes at least this many (fewer say too little about its confidence)
 
 
 def avg_class_rate(y_true: np.ndarray, y_pred: np.ndarray, n_classes: int) -> float:
@@ -213,10 +217,18 @@ def choose_weights(method: str, per_cue: Sequence[np.ndarray], y: np.ndarray, n_
 
 def choose_tau(method: str, per_cue: Sequence[np.ndarray], weights: Sequence[float], y: np.ndarray,
                n_classes: int) -> tuple[float, dict]:
-    """Default tau by the rule in the module docstring; returns (tau, facts about the choice)."""
+    """Default tau by the rule in the module docstring; returns (tau, facts about the choice).
+
+    With two or more cues tau is the larger of (a) the smallest tau whose hold-out cascade rate is within
+    TAU_TOLERANCE of hold-out G-DAS and (b), when the first cue makes at least MIN_ERRORS hold-out errors,
+    the tau below which ERROR_COVERAGE of those errors' confidences lie (so that many of the first cue's
+    mistakes get the second cue). (a) alone trusts the hold-out gain of G-DAS over the first cue, which on
+    a single training drive can be a point or two (it was on the simulated office, where G-DAS gains 4-8
+    points on new runs) and then sends almost nothing to the second cue; (b) needs only the first cue.
+    """
     first = decide(method, weights[0] * np.asarray(per_cue[0], np.float64))
+    wrong = first.confidence[(first.best != y) & np.isfinite(first.confidence)]
     if len(per_cue) == 1:
-        wrong = first.confidence[first.best != y]
         tau = float(np.percentile(wrong, 90)) if len(wrong) else 0.0
         return tau, {'rule': '90th percentile of hold-out confidence of errors', 'holdout_errors': int(len(wrong))}
     target = avg_class_rate(y, decide(method, accumulate(per_cue, weights)).best, n_classes)
@@ -224,15 +236,25 @@ def choose_tau(method: str, per_cue: Sequence[np.ndarray], weights: Sequence[flo
     # just above each confidence sends that frame and all less confident ones.
     conf = np.unique(first.confidence[np.isfinite(first.confidence)])
     candidates = np.concatenate([conf[:1], np.nextafter(conf, np.inf)]) if len(conf) else np.zeros(1)
+    tau_gdas = None
     for tau in candidates:
         result, used = cascade(method, per_cue, weights, float(tau))
-        rate = avg_class_rate(y, result.best, n_classes)
-        if rate >= target - TAU_TOLERANCE:
-            return float(tau), {
-                'rule': 'smallest tau with hold-out cascade rate within 0.5 points of hold-out G-DAS',
-                'holdout_gdas_avg_class_rate': target, 'holdout_cascade_avg_class_rate': rate,
-                'holdout_second_cue_fraction': float(np.mean(used > 1))}
-    raise AssertionError('unreachable: tau = inf reproduces G-DAS')
+        if avg_class_rate(y, result.best, n_classes) >= target - TAU_TOLERANCE:
+            tau_gdas = float(tau)
+            break
+    if tau_gdas is None:
+        raise AssertionError('unreachable: tau above every confidence reproduces G-DAS')
+    tau_errors = (float(np.nextafter(np.percentile(wrong, 100 * ERROR_COVERAGE), np.inf))
+                  if len(wrong) >= MIN_ERRORS else None)
+    tau = tau_gdas if tau_errors is None else max(tau_gdas, tau_errors)
+    result, used = cascade(method, per_cue, weights, tau)
+    return tau, {
+        'rule': (f'larger of: smallest tau with hold-out cascade rate within {100 * TAU_TOLERANCE:g} points of '
+                 f'hold-out G-DAS; tau sending {100 * ERROR_COVERAGE:g} % of the first cue\'s hold-out errors on '
+                 f'(when it makes at least {MIN_ERRORS})'),
+        'tau_gdas_rule': tau_gdas, 'tau_error_rule': tau_errors, 'holdout_first_cue_errors': int(len(wrong)),
+        'holdout_gdas_avg_class_rate': target, 'holdout_cascade_avg_class_rate': avg_class_rate(y, result.best, n_classes),
+        'holdout_second_cue_fraction': float(np.mean(used > 1))}
 
 
 def moaa_oof_margins(dhat: np.ndarray, dhat_oof: np.ndarray, f_oaa_oof: np.ndarray, y: np.ndarray) -> np.ndarray:

@@ -484,3 +484,24 @@ def test_process_pool_extraction_equals_serial(synth_dataset, monkeypatch):
         assert a == b
     for a, b in zip(serial['sift'], pooled['sift']):
         np.testing.assert_array_equal(a, b)
+
+
+def test_choose_tau_sends_most_first_cue_errors_on_even_when_gdas_gains_little():
+    # 20 frames, 2 places. Cue 1 is wrong on the 10 frames with confidences 0.1 .. 1.0 (and right on 10
+    # frames at 2.0 .. 2.9); cue 2 is as unsure as cue 1 is wrong, so G-DAS fixes only the first error:
+    # the G-DAS rule is met by sending the least confident frame alone, the error rule needs 80 % of
+    # the errors below tau: the 80th percentile of 0.1 .. 1.0 (0.82), just above.
+    y = np.tile([0, 1], 10)
+    conf = np.concatenate([np.arange(1, 11) / 10, 2 + np.arange(10) / 10])
+    picks = np.concatenate([1 - y[:10], y[10:]])
+    v1 = oaa_conf_table(conf, picks)
+    fix = np.zeros(20)
+    fix[0] = 1.0                                      # cue 2 rescues frame 0 only
+    v2 = oaa_conf_table(fix, y)
+    tau, facts = choose_tau('oaa', [v1, v2], [1.0, 1.0], y, 2)
+    assert facts['holdout_first_cue_errors'] == 10
+    assert facts['tau_gdas_rule'] == pytest.approx(0.1)
+    assert facts['tau_error_rule'] == pytest.approx(0.82) and tau == facts['tau_error_rule']
+    _, used = cascade('oaa', [v1, v2], [1.0, 1.0], tau)
+    assert used[:10].tolist() == [2] * 8 + [1] * 2 and np.all(used[10:] == 1)
+    assert facts['holdout_second_cue_fraction'] == pytest.approx(0.4)
