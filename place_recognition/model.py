@@ -66,7 +66,7 @@ class CueModel:
         It comes from the same kernel rows as the decision values (no extra kernel work) and is what the
         novelty score (`openset`) is built on.
         """
-        k = self.cue.pairwise(self.cue.bank(features), self.support_bank).kernel(self.svm.gamma)
+        k = self.layout.kernel(self.cue.bank(features), self.svm.gamma)     # the fast per-frame layout
         f_oaa, f_oao = self.svm.decision_function(k)
         similarity = k.max(axis=1) if k.shape[1] else np.zeros(k.shape[0])
         return f_oaa, f_oao, similarity

@@ -502,3 +502,20 @@ def test_save_messages_name_no_cli_option(synth_model, tmp_path):
     with pytest.raises(ModelError) as info:
         synth_model.save(tmp_path / 'file')
     assert '--out' not in str(info.value)
+
+
+def test_per_frame_evaluate_uses_the_fast_layout(synth_model, synth_test_frames, monkeypatch):
+    """The per-frame path (cascade, nodes, scoring) takes its kernel row from the support-vector layout
+    built at load time, never from a fresh pairwise kernel (which costs ten times as much on a big model),
+    and its similarity is the largest value of that same row."""
+    _, image = synth_test_frames[0]
+    features = {c.name: c.cue.extract(image) for c in synth_model.cues}
+    expected = {c.name: c.decision([features[c.name]]) for c in synth_model.cues}
+    rows = {c.name: c.layout.kernel(c.cue.bank([features[c.name]]), c.svm.gamma) for c in synth_model.cues}
+    for c in synth_model.cues:
+        monkeypatch.setattr(c.cue, 'pairwise', lambda *a, **k: pytest.fail('per-frame path built a pairwise kernel'))
+    for c in synth_model.cues:
+        out = c.evaluate(features[c.name])
+        np.testing.assert_allclose(out.f_oaa, expected[c.name][0][0], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(out.f_oao, expected[c.name][1][0], rtol=1e-12, atol=1e-12)
+        assert out.similarity == pytest.approx(float(rows[c.name].max()))

@@ -11,7 +11,6 @@ import csv
 import json
 import os
 import shutil
-import sys
 import tempfile
 import time
 from dataclasses import dataclass
@@ -20,8 +19,8 @@ from typing import Iterator
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
+from ..progress import progress as show_progress
 from .building import CEILING, PLACES, furnish, outdoors, room_at
 from .camera import Intrinsics, Sensor
 from .geometry import Scene
@@ -118,9 +117,9 @@ class Simulation:
                                      LIGHTINGS.index(self.lighting_name)])
         d = self.drive
         yaw_rate = d.yaw_rate
-        bar = tqdm(range(self.n_frames), desc=f'simulating {self.lighting_name} {self.camera_height:g} m',
-                   unit='frame', disable=not progress, file=sys.stderr)
-        for i in bar:
+        frames = show_progress(range(self.n_frames), desc=f'simulating {self.lighting_name} {self.camera_height:g} m',
+                               unit='frame', enabled=progress)
+        for i in frames:
             pitch = np.radians(0.4) * rng.standard_normal()
             roll = np.radians(0.3) * rng.standard_normal()
             rad = self.renderer.radiance(float(d.x[i]), float(d.y[i]), self.camera_height, float(d.yaw[i]), pitch, roll)

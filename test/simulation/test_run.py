@@ -87,3 +87,15 @@ def test_write_run_never_replaces_a_folder(tmp_path):
 def test_bad_requests_are_one_clear_error(args, message):
     with pytest.raises(SimulationError, match=message):
         Simulation(*args)
+
+
+def test_progress_in_a_log_is_plain_lines(tmp_path, capsys, monkeypatch):
+    """With stderr sent to a log (not a terminal), rendering reports plain lines, not tqdm's carriage returns."""
+    from place_recognition import progress
+    monkeypatch.setattr(progress, 'INTERVAL_S', 0.0)
+    write_run(tmp_path / 'run', 'cloudy', 0.98, 3, frames=20, progress=True)
+    err = capsys.readouterr().err
+    assert '\r' not in err
+    lines = err.splitlines()
+    assert lines[0].startswith('simulating cloudy 0.98 m: 1/20 frames')
+    assert lines[-1].startswith('simulating cloudy 0.98 m: 20 frames done in')
