@@ -118,6 +118,16 @@ def one_line(err: BaseException) -> str:
     return f'{type(err).__name__}: {text[0]}' if text else type(err).__name__
 
 
+def open_bag_request(path, label_topic: str | None, labels_csv: str | None) -> tuple[str, list | None]:
+    """Check a bag request before reading: the bag exists, at most one label source; the CSV's intervals."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise DatasetError(f'{path}: no such bag')
+    if labels_csv is not None and label_topic is not None:
+        raise DatasetError(f'{path}: give either a label topic or a labels CSV, not both')
+    return path, (read_labels_csv(labels_csv) if labels_csv is not None else None)
+
+
 def load_bag(path: str, *, image_topic: str | None = None, label_topic: str | None = None,
              labels_csv: str | None = None) -> Dataset:
     """A labelled image set from a rosbag2 bag (folder with metadata.yaml, or .mcap / .db3 file).
@@ -127,12 +137,7 @@ def load_bag(path: str, *, image_topic: str | None = None, label_topic: str | No
     which share the bag clock). Unlabelled, undecodable and unsupported frames are counted in
     `Dataset.skipped`; a bag that cannot be read raises DatasetError naming it.
     """
-    path = os.fspath(path)
-    if not os.path.exists(path):
-        raise DatasetError(f'{path}: no such bag')
-    if labels_csv is not None and label_topic is not None:
-        raise DatasetError(f'{path}: give either a label topic or a labels CSV, not both')
-    intervals = read_labels_csv(labels_csv) if labels_csv is not None else None
+    path, intervals = open_bag_request(path, label_topic, labels_csv)
 
     skipped: dict[str, int] = {}
     frames: list[np.ndarray] = []

@@ -57,6 +57,12 @@ def key_values(pairs: Iterable[tuple[str, object]]):
     return [KeyValue(key=k, value=text(v)) for k, v in pairs]
 
 
+def diagnostics_publisher(node):
+    """The node's publisher on /diagnostics (diagnostic_msgs is imported here, not at module import)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    return node.create_publisher(DiagnosticArray, '/diagnostics', 10)
+
+
 def diagnostic_array(node, task: str, hardware_id: str, level: int, message: str, values):
     """One DiagnosticArray with one status named '<node>: <task>' (diagnostic_updater's convention).
 
@@ -121,6 +127,9 @@ def run(node_factory: Callable[[], object], args: list[str] | None = None) -> in
     return code
 
 
+SPIN_THREAD = 'place_recognition.spin'
+
+
 def spin_in_background(executor) -> threading.Thread:
     """Spin `executor` on a daemon thread until it (or the context) is shut down, without a stray traceback."""
     from rclpy.executors import ExternalShutdownException
@@ -130,7 +139,7 @@ def spin_in_background(executor) -> threading.Thread:
             executor.spin()
         except ExternalShutdownException:
             pass
-    thread = threading.Thread(target=spin, daemon=True)
+    thread = threading.Thread(target=spin, name=SPIN_THREAD, daemon=True)
     thread.start()
     return thread
 
@@ -154,8 +163,10 @@ class Worker:
             except Exception as e:  # noqa: BLE001 - a node keeps running; the error is logged
                 self._logger.error(f'internal error: {type(e).__name__}: {e}', throttle_duration_sec=5.0)
 
-    def stop(self, wake: Callable[[], None] | None = None, timeout: float = 2.0) -> None:
+    def stop(self, condition: threading.Condition | None = None, timeout: float = 2.0) -> None:
+        """Stop the loop; `condition` (the one `step` waits on, if any) is notified so it wakes at once."""
         self._stop.set()
-        if wake is not None:
-            wake()
+        if condition is not None:
+            with condition:
+                condition.notify_all()
         self._thread.join(timeout)

@@ -27,7 +27,8 @@ from ..images import FrameError, decode_compressed, decode_image
 from ..integration import Cascade, CascadeState, CueOutput
 from ..messages import PlaceDecision, PlaceSet, Stamp
 from ..multiclass import METHODS
-from .common import ERROR, OK, WARN, Rolling, StartupError, Worker, diagnostic_array, guarded, load_model, run
+from .common import (ERROR, OK, WARN, Rolling, StartupError, Worker, diagnostic_array, diagnostics_publisher, guarded,
+                     load_model, run)
 from .protocol import ProtocolError, SiftReply, SiftRequest
 
 REMOTE_CUE = 'sift'
@@ -147,7 +148,7 @@ class PlaceNode(Node):
         self._decision_pub = self.create_publisher(String, '~/decision', RELIABLE_QOS)
         self._place_pub = self.create_publisher(String, '~/place', LATCHED_QOS)
         self._places_pub = self.create_publisher(String, '~/places', LATCHED_QOS)
-        self._diag_pub = self.create_publisher(_diagnostic_array_type(), '/diagnostics', 10)
+        self._diag_pub = diagnostics_publisher(self)
         self._debug_pub = (self.create_publisher(Image, '~/debug_image', QoSProfile(depth=2))
                            if self.get_parameter('debug_image').value else None)
         if self._needs_remote:
@@ -435,15 +436,7 @@ class PlaceNode(Node):
 
     def close(self) -> None:
         """Stop the worker thread (called once before the node is destroyed)."""
-        def wake():
-            with self._lock:
-                self._lock.notify_all()
-        self._worker.stop(wake)
-
-
-def _diagnostic_array_type():
-    from diagnostic_msgs.msg import DiagnosticArray
-    return DiagnosticArray
+        self._worker.stop(self._lock)
 
 
 def main(args: list[str] | None = None) -> int:

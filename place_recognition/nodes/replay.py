@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..bags import (COMPRESSED_TYPE, IMAGE_TYPES, STRING_TYPE, assign_labels, pick_topic,
-                    read_labels_csv, stamp_ns, typestore)
+from ..bags import (COMPRESSED_TYPE, IMAGE_TYPES, STRING_TYPE, assign_labels, open_bag_request, pick_topic, stamp_ns,
+                    typestore)
 from ..datasets import DatasetError
 from ..images import FrameError, decode_compressed, decode_image
 from ..progress import progress as show_progress
@@ -54,12 +54,7 @@ def read_bag_frames(path: str, image_topic: str | None = None, label_topic: str 
                     labels_csv: str | None = None) -> BagFrames:
     """One pass over a bag: raw image messages, their stamps and labels (a String topic or a CSV)."""
     from rosbags.rosbag2 import Reader
-    path = os.fspath(path)
-    if not os.path.exists(path):
-        raise DatasetError(f'{path}: no such bag')
-    if labels_csv is not None and label_topic is not None:
-        raise DatasetError(f'{path}: give either a label topic or a labels CSV, not both')
-    intervals = read_labels_csv(labels_csv) if labels_csv is not None else None
+    path, intervals = open_bag_request(path, label_topic, labels_csv)
     store = typestore()
     raw, receive, stamps, frame_ids, label_times, label_texts = [], [], [], [], [], []
     try:
@@ -155,6 +150,7 @@ def replay(frames: BagFrames, *, rate: float = 1.0, image_topic: str = 'image',
     if own_context:
         rclpy.init(args=['replay'])
     node = Node(f'place_recognition_replay_{os.getpid()}')
+    executor = rclpy.executors.SingleThreadedExecutor()
     try:
         reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -195,7 +191,6 @@ def replay(frames: BagFrames, *, rate: float = 1.0, image_topic: str = 'image',
         node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
         msg_class = CompressedImage if frames.msgtype == COMPRESSED_TYPE else Image
         publisher = node.create_publisher(msg_class, image_topic, QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
-        executor = rclpy.executors.SingleThreadedExecutor()
         executor.add_node(node)
         spin_in_background(executor)
 
@@ -227,8 +222,8 @@ def replay(frames: BagFrames, *, rate: float = 1.0, image_topic: str = 'image',
         with decided:
             decided.wait_for(lambda: len(rec.decisions) >= len(frames), timeout=settle + frame_timeout)
         time.sleep(min(settle, 1.2))     # one more diagnostics period with the final counters
-        executor.shutdown()
     finally:
+        executor.shutdown()              # on errors too: a spinning executor left behind busy-waits for ever
         node.destroy_node()
         if own_context:
             rclpy.try_shutdown()

@@ -18,7 +18,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import String
 
 from ..images import FrameError, decode_compressed, decode_image
-from .common import OK, WARN, Rolling, StartupError, Worker, diagnostic_array, guarded, load_model, run
+from .common import (OK, WARN, Rolling, StartupError, Worker, diagnostic_array, diagnostics_publisher, guarded, load_model,
+                     run)
 from .protocol import COMPRESSED, ProtocolError, SiftReply, SiftRequest
 
 CUE = 'sift'
@@ -50,7 +51,7 @@ class SiftNode(Node):
         self._extract_ms, self._total_ms = Rolling(), Rolling()
         self._reply_pub = self.create_publisher(String, 'sift_reply', RELIABLE_QOS)
         self._request_sub = self.create_subscription(String, 'sift_request', self._on_request, RELIABLE_QOS)
-        self._diag_pub = self.create_publisher(_diagnostic_array_type(), '/diagnostics', 10)
+        self._diag_pub = diagnostics_publisher(self)
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
         self._worker = Worker('sift_node.sift', self._work, self.get_logger()).start()
         self.get_logger().info(f'model {self.model.identity}: answering SIFT requests on {self._request_sub.topic_name}')
@@ -141,15 +142,7 @@ class SiftNode(Node):
                                                 message, values))
 
     def close(self) -> None:
-        def wake():
-            with self._lock:
-                self._lock.notify_all()
-        self._worker.stop(wake)
-
-
-def _diagnostic_array_type():
-    from diagnostic_msgs.msg import DiagnosticArray
-    return DiagnosticArray
+        self._worker.stop(self._lock)
 
 
 def main(args: list[str] | None = None) -> int:

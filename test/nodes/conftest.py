@@ -37,6 +37,7 @@ class NodeProcess:
         env = dict(os.environ, PYTHONUNBUFFERED='1', RCUTILS_LOGGING_BUFFERED_STREAM='0')
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
         self.lines: list[str] = []
+        self._interrupted = False
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
 
@@ -59,9 +60,15 @@ class NodeProcess:
             time.sleep(0.05)
         raise AssertionError(f'{self.node} not ready after {timeout} s:\n{self.output}')
 
+    def interrupt(self, sig=signal.SIGINT) -> None:
+        """Send `sig` once (a second SIGINT would interrupt the node's own clean shutdown)."""
+        if self.proc.poll() is None and not self._interrupted:
+            self.proc.send_signal(sig)
+            self._interrupted = True
+
     def stop(self, sig=signal.SIGINT, timeout: float = 15.0) -> int:
         if self.proc.poll() is None:
-            self.proc.send_signal(sig)
+            self.interrupt(sig)
             try:
                 self.proc.wait(timeout)
             except subprocess.TimeoutExpired:
@@ -249,5 +256,7 @@ def graph(live_model, tau_split):
             n.wait_ready()
         yield nodes
     finally:
+        for n in nodes.values():          # all at once: each node's shutdown overlaps the others'
+            n.interrupt()
         for n in nodes.values():
             n.stop()

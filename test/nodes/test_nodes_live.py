@@ -14,6 +14,7 @@ from conftest import diag_values, image_msg  # test/nodes/conftest.py helpers
 from place_recognition.evaluation.live import asked_sift, evaluate_live, live_tau
 from place_recognition.integration import Cascade
 from place_recognition.messages import PlaceDecision, PlaceSet
+from place_recognition.nodes.common import SPIN_THREAD
 from place_recognition.nodes.replay import offline_decisions, read_bag_frames, replay
 
 pytestmark = pytest.mark.usefixtures('graph')
@@ -57,7 +58,8 @@ def test_replay_every_frame_decided_in_order_sift_exactly_when_unsure_and_equal_
     assert result['sift_fraction'] == pytest.approx(len(asked) / len(frames))
 
 
-def test_replay_command_writes_json_and_report_and_refuses_another_model(live_model, live_bags, tmp_path, capsys):
+def test_replay_command_writes_json_and_report_and_refuses_another_model(probe, live_model, live_bags, tmp_path,
+                                                                          capsys):
     import json
 
     from place_recognition.cli import main
@@ -74,9 +76,15 @@ def test_replay_command_writes_json_and_report_and_refuses_another_model(live_mo
     assert (tmp_path / 'report' / 'report.md').is_file() and (tmp_path / 'report' / 'timeline.png').is_file()
     code = main(['replay', str(live_bags[0]), '--model', str(live_model[2]), '--rate', '0', '--quiet'])
     assert code == 2 and 'pass the same model' in capsys.readouterr().err
+    spinning = {t for t in threading.enumerate() if t.name == SPIN_THREAD}
     code = main(['replay', str(live_bags[0]), '--publish-topic', '/nobody/image', '--decision-topic',
                  '/nobody/place_node/decision', '--wait', '1', '--no-offline', '--quiet'])
     assert code == 2 and 'no node subscribes to /nobody/image' in capsys.readouterr().err
+    # a failed replay leaves no executor spinning behind it (one busy-waited and starved the test process)
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline and {t for t in threading.enumerate() if t.name == SPIN_THREAD} - spinning:
+        time.sleep(0.05)
+    assert not {t for t in threading.enumerate() if t.name == SPIN_THREAD} - spinning
 
 
 def test_the_readme_navigation_example_decodes_live_decisions(probe, live_bags, monkeypatch):
