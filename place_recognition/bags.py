@@ -152,7 +152,7 @@ def load_bag(path: str, *, image_topic: str | None = None, label_topic: str | No
             image_topic = pick_topic(path, topics, image_topic, IMAGE_TYPES, 'image', '--image-topic')
             if intervals is None:
                 label_topic = pick_topic(path, topics, label_topic, (STRING_TYPE,), 'label (String)',
-                                         '--label-topic or --labels-csv')
+                                         '--label-topic or --labels')
             wanted = [c for c in reader.connections if c.topic in (image_topic, label_topic)]
             for connection, receive_ns, raw in reader.messages(connections=wanted):
                 if connection.topic == label_topic:

@@ -270,6 +270,8 @@ def test_topic_selection_errors(tmp_path: Path) -> None:
         load_bag(str(bag))
     with pytest.raises(DatasetError, match=r'several label \(String\) topics \(/floor, /room\)'):
         load_bag(str(bag), image_topic='/right')
+    with pytest.raises(DatasetError, match=r'choose one with --label-topic or --labels$'):   # the CLI's flags
+        load_bag(str(bag), image_topic='/right')
     with pytest.raises(DatasetError, match="topic '/front' is not in the bag; topics: /floor"):
         load_bag(str(bag), image_topic='/front', label_topic='/room')
     with pytest.raises(DatasetError, match="topic '/kitchen' is not in the bag; topics: .*/room"):
