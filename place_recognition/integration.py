@@ -21,7 +21,7 @@ import numpy as np
 
 from .calibration import Calibration
 from .multiclass import Decisions, decide, scores
-from .openset import UNKNOWN, dissimilarity, subset_key
+from .openset import UNKNOWN, dissimilarity, open_cascade, subset_key
 from .quality import ImageQuality, assess
 
 
@@ -45,20 +45,12 @@ def cascade(method: str, per_cue_scores: Sequence[np.ndarray], weights: Sequence
     """The cascade on precomputed scores of every cue: (decisions, number of cues each sample used).
 
     Equivalent to running it frame by frame (the scores of a cue a frame did not need are ignored),
-    which is what the evaluation needs to sweep tau without re-extracting features.
+    which is what the evaluation needs to sweep tau without re-extracting features. It is the
+    open-set cascade (`openset.open_cascade`) without its rules: a frame moves on while its
+    accumulated confidence is below tau.
     """
-    total = weights[0] * np.asarray(per_cue_scores[0], np.float64)
-    used = np.ones(total.shape[0], np.int64)
-    result = decide(method, total)
-    for k in range(1, len(per_cue_scores)):
-        need = result.confidence < tau
-        if not need.any():
-            break
-        total = total.copy()
-        total[need] += weights[k] * np.asarray(per_cue_scores[k], np.float64)[need]
-        used[need] += 1
-        result = decide(method, total)
-    return result, used
+    r = open_cascade(method, per_cue_scores, weights, tau)
+    return Decisions(r.best, r.gaps, r.confidence, r.order), r.used
 
 
 @dataclass

@@ -255,6 +255,7 @@ class OpenDecisions:
     reliable: np.ndarray        # (n,) bool (False everywhere when not calibrated)
     novelty_triggered: np.ndarray  # (n,) frames sent to a further cue by novelty alone
     novelty_cues: list[str | None]  # (n,) the informative cues the novelty was computed on ('crfh+sift')
+    order: np.ndarray           # (n, M) place indices, best first, then by increasing gap (as `Decisions`)
 
 
 def open_cascade(method: str, per_cue_scores: Sequence[np.ndarray], weights: Sequence[float], tau: float,
@@ -309,7 +310,7 @@ def open_cascade(method: str, per_cue_scores: Sequence[np.ndarray], weights: Seq
     else:
         rel = np.zeros(n, bool)
     return OpenDecisions(result.best, result.confidence, result.gaps, used, nov, unknown, bad, rel, triggered,
-                         subsets)
+                         subsets, result.order)
 
 
 def calibrate_reliable(per_cue_holdout: dict[str, list[np.ndarray]], weights: dict, taus: dict, y: np.ndarray,
