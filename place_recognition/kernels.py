@@ -24,6 +24,8 @@ import cv2
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from . import jit
+
 # Elements per chunk of the dense chi-square block (fits in the L2 cache), the memory bound of the dense
 # block, and matrix elements per block of dot products: bounded temporaries whatever the data size.
 _CHI2_CHUNK_ELEMENTS = 131_072
@@ -196,6 +198,8 @@ class Chi2Layout:
         self.chunk_rows = max(8, _CHI2_CHUNK_ELEMENTS // max(1, n))
         self._ones = np.ones(self.chunk_rows, self.dtype)
         self._scratch = _Scratch()
+        if jit.AVAILABLE:
+            jit.warm_up(self.dtype)      # compiled now, not on a node's first frame
 
     def __getstate__(self):
         state = self.__dict__.copy()
@@ -211,14 +215,20 @@ class Chi2Layout:
         out[:] = 0.0
         if len(keys) == 0 or len(self.keys) == 0 or self.size == 0:
             return out
+        if jit.AVAILABLE:
+            with np.errstate(divide='ignore'):
+                u = (1.0 / np.asarray(values, np.float64)).astype(self.dtype)
+            jit.chi2_common_row(self.keys, self.slot, self.dense, self.sparse_offsets, self.sparse_owners,
+                                self.sparse_recip, np.asarray(keys, np.int64), u, self.dtype.type(1.0), out)
+            return out
         pos = np.searchsorted(self.keys, keys)
         np.minimum(pos, len(self.keys) - 1, out=pos)
         hit = self.keys[pos] == keys
         slot = self.slot[pos[hit]]
         with np.errstate(divide='ignore'):
-            u = 1.0 / values[hit]
+            u = (1.0 / values[hit]).astype(self.dtype)
         is_dense = slot >= 0
-        rows, ud = slot[is_dense], u[is_dense].astype(self.dtype)
+        rows, ud = slot[is_dense], u[is_dense]
         step, n = self.chunk_rows, self.size
         buffer = self._scratch.get(step * n, self.dtype)
         for a in range(0, len(rows), step):
@@ -229,11 +239,11 @@ class Chi2Layout:
             np.reciprocal(block, out=block)
             out += self._ones[:k] @ block
         if not is_dense.all():
-            srows = -1 - slot[~is_dense]
+            srows, us = -1 - slot[~is_dense], u[~is_dense]
             starts = self.sparse_offsets[srows]
             lengths = self.sparse_offsets[srows + 1] - starts
             take = _ragged_arange(starts, lengths)
-            terms = self.sparse_recip[take] + np.repeat(u[~is_dense].astype(self.dtype), lengths)
+            terms = self.sparse_recip[take] + np.repeat(us, lengths)
             np.reciprocal(terms, out=terms)
             out += np.bincount(self.sparse_owners[take], weights=terms, minlength=n)
         return out

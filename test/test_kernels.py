@@ -1,15 +1,27 @@
 """Chi-square and match kernels on packed banks, checked against brute-force dense references."""
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from place_recognition import kernels
+from place_recognition import jit, kernels
 from place_recognition.cues.crfh import Histogram
 from place_recognition.kernels import (Chi2Distances, DescriptorBank, HistogramBank, MatchSimilarities,
                                        chi2_kernel, match_kernel)
+
+
+@pytest.fixture(params=['numpy', 'numba'])
+def inner_loops(request, monkeypatch):
+    """Runs a test on both implementations of the per-frame inner loops: NumPy and the compiled one."""
+    if request.param == 'numba' and not jit.AVAILABLE:
+        pytest.skip('numba is not installed (or PLACE_RECOGNITION_JIT=0): only the NumPy loops exist')
+    monkeypatch.setattr(jit, 'AVAILABLE', request.param == 'numba')
+    return request.param
 
 
 # --------------------------------------------------------------------------- references
@@ -171,7 +183,7 @@ def test_chi2_empty_histograms_and_empty_banks():
 @pytest.mark.parametrize('chunk', [1, 7, 10 ** 6])
 @pytest.mark.parametrize('dtype, tol', [(np.float64, 1e-12), (np.float32, 2e-6)])
 def test_chi2_layout_dense_sparse_split_and_chunking(rng, monkeypatch, dense_share, max_dense_bytes, chunk,
-                                                     dtype, tol):
+                                                     dtype, tol, inner_loops):
     """Every split of the bins into dense and sparse parts, and every chunk size, gives the dense reference."""
     hists = random_histograms(rng, 15, empty={2, 11})
     monkeypatch.setattr(kernels, '_CHI2_CHUNK_ELEMENTS', chunk)
@@ -190,14 +202,27 @@ def test_chi2_layout_dense_sparse_split_and_chunking(rng, monkeypatch, dense_sha
                                rtol=tol, atol=tol)
 
 
+@pytest.mark.parametrize('dtype', [np.float32, np.float64])
+def test_chi2_layout_query_keys_in_any_order(rng, dtype, inner_loops):
+    """The compiled lookup walks the query's keys forward; keys out of order still find their bins."""
+    hists = random_histograms(rng, 9, pool_size=30)
+    layout = kernels.Chi2Layout(HistogramBank.from_histograms(hists[:5]), dtype, dense_share=0.5)
+    shuffled = [(k[order], v[order]) for k, v in hists for order in [rng.permutation(len(k))]]
+    np.testing.assert_allclose(layout.distances(HistogramBank.from_histograms(shuffled)),
+                               dense_chi2(hists, hists[:5]), rtol=2e-6, atol=2e-6)
+
+
 @pytest.mark.filterwarnings('error::RuntimeWarning')
-def test_chi2_explicit_zero_entries_are_harmless():
+def test_chi2_explicit_zero_entries_are_harmless(inner_loops):
     with_zero = [(np.array([1, 5]), np.array([0.0, 1.0])), (np.array([1, 7]), np.array([0.0, 1.0]))]
     without = [(np.array([5]), np.array([1.0])), (np.array([7]), np.array([1.0]))]
     bank = HistogramBank.from_histograms(with_zero)
     assert bank.validate() is None
     np.testing.assert_allclose(Chi2Distances.compute(bank).distances,
                                Chi2Distances.compute(HistogramBank.from_histograms(without)).distances)
+    for dtype in (np.float32, np.float64):      # the classification layout too (zeros in the query and the layout)
+        layout = kernels.Chi2Layout(bank, dtype, dense_share=0.6)
+        np.testing.assert_allclose(layout.distances(bank), [[0, 2], [2, 0]], atol=1e-6)
 
 
 def test_chi2_gamma_grid_around_inverse_mean_distance(rng):
@@ -347,6 +372,9 @@ def test_match_blocking_gives_identical_results(rng, monkeypatch, elements):
     np.testing.assert_allclose(cross, cross_ref, rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(sym, dense_match(sets, sets, 1.5), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(cross, dense_match(sets, other, 1.5), rtol=1e-5, atol=1e-6)
+    monkeypatch.setattr(kernels, '_MATCH_ROW_COLUMNS', max(1, elements // 4))   # per-frame rows in blocks
+    layout = kernels.MatchLayout(b)
+    np.testing.assert_allclose(layout.kernel(a, 1.5), dense_match(sets, other, 1.5), rtol=1e-5, atol=1e-6)
 
 
 # --------------------------------------------------------------------------- descriptor bank
@@ -448,7 +476,7 @@ def brute_match(support, queries, gamma) -> np.ndarray:
     return out
 
 
-def test_fast_kernels_equal_brute_force_on_robot_frames(multifloor_features):
+def test_fast_kernels_equal_brute_force_on_robot_frames(multifloor_features, inner_loops):
     """The by-bin chi-square layout (float32 for classification, float64 for training) and the one-product
     match kernel give the brute-force kernel values on real frames, within float round-off."""
     from place_recognition.cues.cue import make_cue
@@ -472,7 +500,7 @@ def test_fast_kernels_equal_brute_force_on_robot_frames(multifloor_features):
     np.testing.assert_allclose(sym, brute_match(support[:24], support[:24], 2.0), rtol=0, atol=1e-6)
 
 
-def test_fast_decisions_equal_brute_force_decisions_on_robot_frames(multifloor_features):
+def test_fast_decisions_equal_brute_force_decisions_on_robot_frames(multifloor_features, inner_loops):
     """A CueModel's fast path (`decision`) decides every query frame as the brute-force kernel does, for
     every method, with decision values within round-off."""
     from place_recognition.cues.cue import make_cue
@@ -498,3 +526,25 @@ def test_fast_decisions_equal_brute_force_decisions_on_robot_frames(multifloor_f
             d_ref = decide(method, scores(method, *ref, svm.dhat_))
             np.testing.assert_array_equal(d_fast.best, d_ref.best)
             np.testing.assert_allclose(d_fast.confidence, d_ref.confidence, rtol=0, atol=5e-4)
+
+
+def test_jit_can_be_switched_off_and_both_loops_agree_on_robot_frames(multifloor_features, monkeypatch):
+    """PLACE_RECOGNITION_JIT=0 selects the NumPy loop; where numba is installed, both give the same rows."""
+    code = 'from place_recognition import jit; print(jit.AVAILABLE)'
+    off = subprocess.run([sys.executable, '-c', code], env={**os.environ, 'PLACE_RECOGNITION_JIT': '0'},
+                         capture_output=True, text=True, check=True)
+    assert off.stdout.strip() == 'False'
+    if not jit.AVAILABLE:
+        pytest.skip('numba is not installed: only the NumPy loops exist')
+    from place_recognition.cues.cue import make_cue
+    feats, _, _ = multifloor_features
+    rows = {}
+    for compiled in (False, True):
+        monkeypatch.setattr(jit, 'AVAILABLE', compiled)
+        crfh = make_cue('crfh')
+        support, queries = feats['crfh']
+        for dtype in (np.float32, np.float64):
+            layout = kernels.Chi2Layout(crfh.bank(support), dtype)
+            rows[compiled, dtype] = layout.distances(crfh.bank(queries))
+    np.testing.assert_allclose(rows[True, np.float32], rows[False, np.float32], rtol=0, atol=2e-6)  # other order
+    np.testing.assert_allclose(rows[True, np.float64], rows[False, np.float64], rtol=0, atol=1e-13)
