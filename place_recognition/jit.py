@@ -29,10 +29,20 @@ if os.environ.get('PLACE_RECOGNITION_JIT', '1') != '0':
 # (float32 sums of at most this many terms, as in the NumPy path's chunks); a multiple of 4.
 FOLD_ROWS = 128
 
-if AVAILABLE:
-    _options = dict(nogil=True, boundscheck=False, error_model='numpy', cache=True)
 
-    @njit(**_options)
+def _compiled(function):
+    """njit with numba's on-disk cache; without it where numba finds no writable cache folder (a
+    read-only install and no writable home), rather than failing at import: then each process compiles
+    once, about a second, when its first layout is built."""
+    options = dict(nogil=True, boundscheck=False, error_model='numpy')
+    try:
+        return njit(cache=True, **options)(function)
+    except RuntimeError:         # numba: "cannot cache function ...: no locator available"
+        return njit(cache=False, **options)(function)
+
+
+if AVAILABLE:
+    @_compiled
     def chi2_common_row(layout_keys, slot, dense, sparse_offsets, sparse_owners, sparse_recip,
                         keys, u, one, out):  # pragma: no cover - compiled
         """out[j] += sum over bins held by the query and by laid-out histogram j of 1 / (u + 1/y).
@@ -80,7 +90,7 @@ if AVAILABLE:
                 for t in range(sparse_offsets[r], sparse_offsets[r + 1]):
                     out[sparse_owners[t]] += one / (ui + sparse_recip[t])
         # Four rows at a time: the rows a query holds are scattered over the block, so a single stream
-        # waits on memory at every row start; four streams keep more loads in flight (about 25 % faster
+        # waits on memory at every row start; four streams keep more loads in flight (15-25 % faster
         # per frame once extraction has evicted the block from the cache) and a quarter of the
         # accumulator traffic.
         acc = np.zeros(n, u.dtype)

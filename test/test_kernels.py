@@ -548,3 +548,25 @@ def test_jit_can_be_switched_off_and_both_loops_agree_on_robot_frames(multifloor
             rows[compiled, dtype] = layout.distances(crfh.bank(queries))
     np.testing.assert_allclose(rows[True, np.float32], rows[False, np.float32], rtol=0, atol=2e-6)  # other order
     np.testing.assert_allclose(rows[True, np.float64], rows[False, np.float64], rtol=0, atol=1e-13)
+
+
+def test_jit_without_a_writable_cache_compiles_uncached():
+    """Where numba finds no cache folder (it raises at decoration), the loop is compiled without one."""
+    if not jit.AVAILABLE:
+        pytest.skip('numba is not installed: only the NumPy loop exists')
+    code = """
+import numba
+real = numba.njit
+def njit(*args, cache=False, **kw):
+    if cache:
+        raise RuntimeError('cannot cache function: no locator available for file')
+    return real(*args, **kw)
+numba.njit = njit
+import numpy as np
+from place_recognition import jit, kernels
+assert jit.AVAILABLE and type(jit.chi2_common_row._cache).__name__ == 'NullCache'
+bank = kernels.HistogramBank.from_histograms([(np.array([1, 5]), np.array([0.5, 0.5]))])
+print(kernels.Chi2Layout(bank, np.float32).distances(bank)[0, 0])
+"""
+    run = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, check=True)
+    assert float(run.stdout.strip()) == pytest.approx(0.0, abs=1e-6)
