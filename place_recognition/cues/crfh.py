@@ -5,10 +5,12 @@ scale-normalised Gaussian derivative filters applied to the illumination channel
 (Linde & Lindeberg; used as the global cue in Pronobis & Caputo, "Confidence-based
 cue integration", section III-C).  This module reproduces the reference C++
 implementation (pronobis/rocs) bit for bit when ``exact=True`` (NumPy, every float
-operation in the C++ order) and offers a faster OpenCV path (``exact=False``).  The
-fast path smooths with cv2.filter2D, which on the tested OpenCV build accumulates in
-the same order and so gives the same counts; that is not guaranteed by OpenCV, but
-any difference is confined to responses within round-off of a bin edge.
+operation in the C++ order) and offers a fast path (``exact=False``).  With numba the
+fast path is one compiled pass (``jit.crfh_keys``) that repeats those operations in the
+same order, so it gives the oracle's counts too.  Without numba it smooths with
+cv2.filter2D, which on the tested OpenCV build accumulates in the same order and so
+gives the same counts; that is not guaranteed by OpenCV, but any difference is confined
+to responses within round-off of a bin edge.
 
 Algorithm (see ``shared/data/crfh_oracle/README.md``):
 
@@ -37,6 +39,8 @@ from typing import Iterable
 import cv2
 import numpy as np
 
+from .. import jit
+
 __all__ = [
     "DEFAULT_DESCRIPTOR",
     "FILTER_NAMES",
@@ -61,6 +65,8 @@ _RANGE_L = (0.0, 255.0)
 _RANGE_DERIVATIVE = (-128.0, 128.0)
 # Derivative order (x, y) of each filter.
 _ORDERS = {"L": (0, 0), "Lx": (1, 0), "Ly": (0, 1), "Lxx": (2, 0), "Lxy": (1, 1), "Lyy": (0, 2)}
+# Filter codes of the compiled pass (jit.crfh_keys).
+_KINDS = {name: code for code, name in enumerate(FILTER_NAMES)}
 
 
 # --------------------------------------------------------------------------- descriptor
@@ -82,6 +88,13 @@ class Filter:
     def order(self) -> int:
         """Total derivative order (0, 1 or 2): the response is multiplied by t**(order/2)."""
         return sum(_ORDERS[self.name])
+
+    @property
+    def factor(self) -> float:
+        """Scale normalisation of the response: t for second, sqrt(t) for first derivatives, 1 for L."""
+        if not self.order:
+            return 1.0
+        return self.scale if self.order == 2 else math.sqrt(self.scale)
 
 
 _FILTER_RE = re.compile(r"^([A-Za-z]+)\(([^()]*)\)$")
@@ -285,26 +298,35 @@ def _is_power_of_two(x: float) -> bool:
     return x > 0 and math.isfinite(x) and math.frexp(x)[0] == 0.5
 
 
-def _to_bin_coordinates(v: np.ndarray, factor: float, lo: float, hi: float, bins: int) -> np.ndarray:
-    """In place: v <- ((v * factor) - lo) * (bins - DBL_EPSILON) / (hi - lo), bit for bit in the reference's order.
+def _binning_steps(factor: float, lo: float, hi: float, bins: int) -> tuple[float, float, float, float]:
+    """(m1, s1, m2, d) with ((v * m1 - s1) * m2) / d, bit for bit, equal to the reference's binning
+    ((v * factor) - lo) * (bins - DBL_EPSILON) / (hi - lo).
 
     Folding the steps into one multiply-add would move values at bin edges. But scaling by a power of
     two is exact and commutes with rounding, so where the factor (t = 2, 8) or the span (256) is one,
-    steps fold without changing a bit: (v*p - lo) == p*(v - lo/p) and x*c/p == x*(c/p).
+    steps fold without changing a bit: (v*p - lo) == p*(v - lo/p) and x*c/p == x*(c/p). The folded
+    steps become multiplications and divisions by 1, which are exact.
     """
     span = hi - lo
     if _is_power_of_two(factor):
-        np.subtract(v, lo / factor, out=v)
-        scale = factor * (bins - _DBL_EPSILON)
+        m1, s1, scale = 1.0, lo / factor, factor * (bins - _DBL_EPSILON)
     else:
-        np.multiply(v, factor, out=v)
-        np.subtract(v, lo, out=v)
-        scale = bins - _DBL_EPSILON
+        m1, s1, scale = factor, lo, bins - _DBL_EPSILON
     if _is_power_of_two(span):
-        np.multiply(v, scale / span, out=v)
-    else:
-        np.multiply(v, scale, out=v)
-        np.divide(v, span, out=v)
+        return m1, s1, scale / span, 1.0
+    return m1, s1, scale, span
+
+
+def _to_bin_coordinates(v: np.ndarray, factor: float, lo: float, hi: float, bins: int) -> np.ndarray:
+    """In place: v <- ((v * factor) - lo) * (bins - DBL_EPSILON) / (hi - lo), bit for bit in the
+    reference's order (with the exact folds of `_binning_steps`)."""
+    m1, s1, m2, d = _binning_steps(factor, lo, hi, bins)
+    if m1 != 1.0:
+        np.multiply(v, m1, out=v)
+    np.subtract(v, s1, out=v)
+    np.multiply(v, m2, out=v)
+    if d != 1.0:
+        np.divide(v, d, out=v)
     return v
 
 
@@ -394,11 +416,13 @@ def _correlate_flat(src: np.ndarray, kernel: np.ndarray, step: int, out: np.ndar
 
 
 class CRFH:
-    """CRFH extractor. exact=True: bit-exact reference order (oracle counts);
-    exact=False: OpenCV filtering (fast).
+    """CRFH extractor. exact=True: bit-exact reference order in NumPy (oracle counts);
+    exact=False: fast.
 
-    exact=False smooths with two 1-D cv2.filter2D passes (cv2.sepFilter2D for
-    kernels of 50+ taps); everything after the smoothing is shared with exact=True.
+    exact=False runs the compiled pass (numba; the same operations in the same order,
+    so the same counts) when numba is available.  Otherwise it smooths with two 1-D
+    cv2.filter2D passes (cv2.sepFilter2D for kernels of 50+ taps), and everything after
+    the smoothing is shared with exact=True.  responses() always uses the NumPy/OpenCV code.
 
     Only the part of the image that feeds the counted pixels is processed.  Every
     intermediate is a flat row-major buffer with one common row length (the
@@ -416,6 +440,7 @@ class CRFH:
         self.exact: bool = bool(exact)
         self._kernels = {f.scale: gaussian_kernel(f.scale) for f in self.filters}
         self._margin = max(k.size // 2 for k in self._kernels.values()) + 1
+        self._plan = _CompiledPlan(self.filters, self._kernels) if not self.exact and jit.AVAILABLE else None
 
     # ------------------------------------------------------------------ config
 
@@ -571,7 +596,7 @@ class CRFH:
             flat, base = smoothed[f.scale]
             v = self._derivative(flat, base, width, n, f.name, ws.get(("response", k), n), ws)
             lo, hi = f.value_range
-            factor = (f.scale if f.order == 2 else math.sqrt(f.scale)) if f.order else 1.0
+            factor = f.factor
             if not bin_values:
                 if f.order:
                     np.multiply(v, factor, out=v)
@@ -607,19 +632,22 @@ class CRFH:
                              f"{2 * skip + 1}x{2 * skip + 1})")
         ws = _WORKSPACE
         rows, cols = height - 2 * skip, width - 2 * skip
-        coords, stride = self._compute(image, (skip, height - skip), (skip, width - skip), True, ws)
-        # Key = b_0 + B_0*(b_1 + B_1*(...)), Horner from the last dimension; the cast
-        # truncates toward zero like the C++ one (no clipping).
-        n = rows * stride
-        keys = ws.get("keys", n, np.int64)
-        bins = ws.get("bins", n, np.int64)
-        np.copyto(keys, coords[-1], casting="unsafe")
-        for f, coord in zip(reversed(self.filters[:-1]), reversed(coords[:-1])):
-            np.multiply(keys, f.bins, out=keys)
-            np.copyto(bins, coord, casting="unsafe")
-            np.add(keys, bins, out=keys)
-        # Drop the canvas margin; sort in int32 when the keys allow it (about 2x faster).
-        valid = keys.reshape(rows, stride)[:, :cols]
+        if self._plan is not None:
+            valid = self._plan.keys(image, skip, rows, cols, ws)
+        else:
+            coords, stride = self._compute(image, (skip, height - skip), (skip, width - skip), True, ws)
+            # Key = b_0 + B_0*(b_1 + B_1*(...)), Horner from the last dimension; the cast
+            # truncates toward zero like the C++ one (no clipping).
+            n = rows * stride
+            keys = ws.get("keys", n, np.int64)
+            bins = ws.get("bins", n, np.int64)
+            np.copyto(keys, coords[-1], casting="unsafe")
+            for f, coord in zip(reversed(self.filters[:-1]), reversed(coords[:-1])):
+                np.multiply(keys, f.bins, out=keys)
+                np.copyto(bins, coord, casting="unsafe")
+                np.add(keys, bins, out=keys)
+            valid = keys.reshape(rows, stride)[:, :cols]   # without the canvas margin
+        # Sort in int32 when the keys allow it (about 2x faster).
         small = _INT32_MIN <= valid.min() and valid.max() <= _INT32_MAX
         counted = ws.get("counted32" if small else "counted", rows * cols,
                          np.int32 if small else np.int64)
@@ -632,3 +660,43 @@ class CRFH:
         return Histogram(counted[first], np.diff(first, append=counted.size), counted.size)
 
     __call__ = extract
+
+
+class _CompiledPlan:
+    """The fast path's one compiled pass (jit.crfh_keys): its constant arrays, built once per extractor.
+
+    It repeats the exact path's float64 operations in the same order, so its keys equal exact=True's bit
+    for bit (tested on the oracle images and the robot frames); about a quarter of the two filter2D
+    passes' cost, because the image is read once and no intermediate makes a trip through memory.
+    """
+
+    def __init__(self, filters: tuple[Filter, ...], kernels: dict) -> None:
+        scales = list(kernels)
+        width = max(k.size for k in kernels.values())
+        self.taps = np.zeros((len(scales), width))
+        for s, t in enumerate(scales):
+            self.taps[s, :kernels[t].size] = kernels[t]
+        self.radii = np.array([kernels[t].size // 2 for t in scales], np.int64)
+        self.radius = int(self.radii.max())
+        self.kinds = np.array([_KINDS[f.name] for f in filters], np.int64)
+        self.scale_of = np.array([scales.index(f.scale) for f in filters], np.int64)
+        steps = np.array([_binning_steps(f.factor, *f.value_range, f.bins) for f in filters])
+        self.m1, self.s1, self.m2, self.dv = (np.ascontiguousarray(c) for c in steps.T)
+        self.bins = np.array([f.bins for f in filters], np.int64)
+        self.keys(np.zeros((3, 3, 3), np.uint8), 1, 1, 1, _Workspace())   # compile (or load) now
+
+    def keys(self, image: np.ndarray, skip: int, rows: int, cols: int, ws: _Workspace) -> np.ndarray:
+        """(rows, cols) int64 keys of the pixels inside the skip border (a view of a scratch buffer)."""
+        image = np.ascontiguousarray(image)
+        if image.ndim == 2:
+            image = image[:, :, None]
+        big = 2 * self.radius + 2
+        canvas = ws.get("jit_canvas", (rows + big) * (cols + big)).reshape(rows + big, cols + big)
+        vertical = ws.get("jit_vertical", cols + big)
+        smooth = ws.get("jit_smooth", self.radii.size * (rows + 2) * (cols + 2)).reshape(
+            self.radii.size, rows + 2, cols + 2)
+        keys = ws.get("jit_keys", rows * cols, np.int64).reshape(rows, cols)
+        jit.crfh_keys(image, _L_LUT, skip, skip, rows, cols, self.taps, self.radii, self.kinds,
+                      self.scale_of, self.m1, self.s1, self.m2, self.dv, self.bins, canvas, vertical,
+                      smooth, keys)
+        return keys

@@ -15,6 +15,8 @@ import cv2
 import numpy as np
 import pytest
 
+from place_recognition import jit
+from place_recognition.cues import crfh as crfh_module
 from place_recognition.cues.crfh import (
     CRFH, DEFAULT_DESCRIPTOR, FILTER_NAMES, Filter, Histogram, format_descriptor,
     format_histogram, gaussian_kernel, illumination, parse_descriptor, parse_histogram_text,
@@ -32,6 +34,17 @@ IMAGES = {
     'metro_cover_small': ('metro_cover_small.png', 11711, 45360),
 }
 D6 = 'Lxx(8,28)+Lxy(8,28)+Lyy(8,28)+Lxx(2,28)+Lxy(2,28)+Lyy(2,28)'
+
+
+@pytest.fixture(params=['compiled', 'filter2D'])
+def fast_path(request, monkeypatch):
+    """Runs a test on both implementations of the fast path (exact=False): the compiled pass and the two
+    cv2.filter2D passes that run without numba."""
+    if request.param == 'compiled' and not jit.AVAILABLE:
+        pytest.skip('numba is not installed (or PLACE_RECOGNITION_JIT=0): only the filter2D path exists')
+    monkeypatch.setattr(jit, 'AVAILABLE', request.param == 'compiled')
+    assert (CRFH()._plan is not None) == (request.param == 'compiled')
+    return request.param
 
 
 def need_oracle() -> None:
@@ -145,12 +158,58 @@ def test_responses_bit_exact(name):
 
 
 @pytest.mark.parametrize('name', IMAGES)
-def test_fast_path_matches_nearly_all_mass(name):
+def test_fast_path_matches_nearly_all_mass(name, fast_path):
     file = IMAGES[name][0]
-    fast = histogram(file, exact=False)
+    fast = CRFH(D6, exact=False).extract(load(file))
     keys, counts = parse_histogram_text(oracle_text(f'{name}_6D.counts'))
     assert fast.n_pixels == IMAGES[name][2]
     assert l1_distance(fast, keys, counts / counts.sum()) < 1e-3
+
+
+ODD = 'L(0,8)+Lx(4,6)+Ly(3,5)+Lxx(0.25,4)+Lxy(2,9)+Lyy(8,7)'   # scale 0 smoothing, non-power-of-two factors
+
+
+@pytest.mark.parametrize('name', IMAGES)
+@pytest.mark.parametrize('descriptor, skip', [(D6, 15), (D6, 0), ('Lxx(8,28)', 0), (ODD, 1), (ODD, 15),
+                                              ('Lx(100,16)+Lyy(1,8)', 3), ('L(0,28)+Lx(0,9)', 0)])
+def test_compiled_pass_equals_the_exact_path_bit_for_bit(name, descriptor, skip):
+    """The compiled fast path repeats the reference's operations in its order: the same counts as
+    exact=True (the oracle path), on the oracle images, borders touching the image edge, scale 0 and a
+    61-tap kernel included; on the 6-D descriptor these are the oracle's counts."""
+    if not jit.AVAILABLE:
+        pytest.skip('numba is not installed (or PLACE_RECOGNITION_JIT=0): no compiled pass')
+    image = load(IMAGES[name][0])
+    compiled = CRFH(descriptor, skip_border=skip, exact=False)
+    assert compiled._plan is not None
+    expected = histogram(IMAGES[name][0], descriptor, exact=True, skip=skip)
+    assert compiled(image) == expected
+    assert compiled(image[5:-9, 7:-4]) == CRFH(descriptor, skip_border=skip, exact=True)(image[5:-9, 7:-4])
+    if (descriptor, skip) == (D6, 15):
+        assert format_histogram(expected, counts=True) + '\n' == oracle_text(f'{name}_6D.counts')
+
+
+def test_compiled_pass_equals_the_exact_path_on_robot_frames():
+    """The shared robot frames (320x180 colour JPEGs): every histogram bit-identical to exact=True."""
+    if not jit.AVAILABLE:
+        pytest.skip('numba is not installed (or PLACE_RECOGNITION_JIT=0): no compiled pass')
+    files = sorted((SHARED / 'data' / 'multifloor').rglob('*.jpg'))[::25]
+    if not files:
+        pytest.skip(f'multifloor frames not found under {SHARED / "data" / "multifloor"}')
+    compiled, exact = CRFH(), CRFH(exact=True)
+    for file in files:
+        image = cv2.imread(str(file))
+        assert compiled(image) == exact(image), file.name
+        grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        assert compiled(grey) == exact(grey), file.name
+
+
+def test_compiled_pass_is_not_used_without_numba(monkeypatch):
+    """jit.AVAILABLE False (numba missing or PLACE_RECOGNITION_JIT=0): the filter2D passes run instead."""
+    monkeypatch.setattr(jit, 'AVAILABLE', False)
+    extractor = CRFH()
+    assert extractor._plan is None
+    monkeypatch.setattr(crfh_module, '_CompiledPlan', None)     # would raise if it were reached
+    assert extractor(np.full((40, 40), 9, np.uint8)).n_pixels == 100
 
 
 # --------------------------------------------------------------------------- consistency
@@ -168,7 +227,7 @@ def test_cropped_extraction_equals_full_computation():
 
 @pytest.mark.parametrize('exact', [True, False])
 @pytest.mark.parametrize('descriptor', [D6, 'L(0,8)+Lx(4,6)+Ly(3,5)+Lxx(0.25,4)+Lxy(2,9)+Lyy(8,7)'])
-def test_power_of_two_folds_in_the_binning_change_no_bit(exact, descriptor):
+def test_power_of_two_folds_in_the_binning_change_no_bit(exact, descriptor, fast_path):
     """The binning folds scalings by t = 2^k and by the 256 span into fewer steps; the keys must equal the
     unfolded formula ((v * factor - min) * (B - eps)) / (max - min) applied to the responses, on both paths,
     out-of-range responses included (skip border 0, hard edges)."""
@@ -212,7 +271,7 @@ def test_gaussian_kernel_radius_and_normalisation():
 
 
 @pytest.mark.parametrize('descriptor', [DEFAULT_DESCRIPTOR, 'Lx(100,16)+Lyy(1,8)'])
-def test_fast_and_exact_agree_on_a_natural_like_image(descriptor):
+def test_fast_and_exact_agree_on_a_natural_like_image(descriptor, fast_path):
     # Lx(100,..) has a 61-tap kernel: the fast path's sepFilter2D branch.
     rng = np.random.default_rng(5)
     image = cv2.GaussianBlur(rng.integers(0, 256, (90, 110, 3), dtype=np.uint8), (0, 0), 2.0)
@@ -227,7 +286,7 @@ def test_fast_and_exact_agree_on_a_natural_like_image(descriptor):
     assert l1_distance(hf, he.keys, he.values) < 1e-3
 
 
-def test_grey_and_equal_channel_bgr_give_same_histogram():
+def test_grey_and_equal_channel_bgr_give_same_histogram(fast_path):
     rng = np.random.default_rng(6)
     grey = rng.integers(0, 256, (48, 52), dtype=np.uint8)
     bgr = np.dstack([grey, grey, grey])
@@ -245,7 +304,7 @@ def test_illumination_of_colour_is_hls_lightness():
     assert np.array_equal(illumination(bgr[5:20, 3:30]), expected[5:20, 3:30])  # views
 
 
-def test_histogram_sums_to_one_and_counts_pixels():
+def test_histogram_sums_to_one_and_counts_pixels(fast_path):
     rng = np.random.default_rng(8)
     image = rng.integers(0, 256, (61, 77, 3), dtype=np.uint8)
     hist = CRFH()(image)
@@ -256,7 +315,7 @@ def test_histogram_sums_to_one_and_counts_pixels():
     assert len(hist) == hist.keys.size > 1
 
 
-def test_tiny_image_raises_clear_error():
+def test_tiny_image_raises_clear_error(fast_path):
     extractor = CRFH()
     for shape in ((30, 100), (100, 30), (5, 5), (0, 0)):
         with pytest.raises(ValueError, match='skip border of 15 pixels'):
@@ -278,7 +337,7 @@ def test_bad_images_raise(image, message):
         CRFH().extract(image)
 
 
-def test_threads_share_no_state():
+def test_threads_share_no_state(fast_path):
     rng = np.random.default_rng(9)
     images = [rng.integers(0, 256, (60 + 7 * i, 70, 3), dtype=np.uint8) for i in range(4)]
     extractor = CRFH()
