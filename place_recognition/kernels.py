@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from . import jit
+from . import jit, vnni
 
 # Elements per chunk of the dense chi-square block (fits in the L2 cache), the memory bound of the dense
 # block, and matrix elements per block of dot products: bounded temporaries whatever the data size.
@@ -479,6 +479,9 @@ class MatchLayout:
         self.nonempty = np.flatnonzero(bank.lengths > 0)
         self.starts = bank.offsets[self.nonempty]
         self.lengths = bank.lengths[self.nonempty].astype(np.float64)
+        # Integer tiles for the exact 8-bit product where the CPU has AVX-512 VNNI and the descriptors
+        # are OpenCV SIFT's (vnni.py); otherwise every row takes the float32 product.
+        self.tiles = vnni.MatchTiles.from_bank(bank.descriptors, bank.offsets) if vnni.AVAILABLE else None
 
     def kernel_row(self, query: np.ndarray, gamma: float) -> np.ndarray:
         """K(query, B_j) for every set j of the bank (0 where either set is empty), float64."""
@@ -486,6 +489,19 @@ class MatchLayout:
         a = np.asarray(query, np.float32)
         if len(a) == 0 or len(self.nonempty) == 0:
             return out
+        best = self.tiles.best_matches(a) if self.tiles is not None else None
+        if best is not None:
+            best_ab, best_ba = best
+        else:
+            best_ab, best_ba = self._best_matches_float32(a)
+        khat_ab = _similarity(best_ab, gamma).mean(axis=0)
+        khat_ba = np.add.reduceat(_similarity(best_ba, gamma), self.starts) / self.lengths
+        out[self.nonempty] = 0.5 * (khat_ab + khat_ba)
+        return out
+
+    def _best_matches_float32(self, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Best dot product of each query row with each non-empty image, and of each support row with
+        the query rows, from float32 products in blocks of whole images."""
         total = self.columns.shape[1]
         best_ab = np.empty((len(a), len(self.nonempty)), np.float32)
         best_ba = np.empty(total, np.float32)
@@ -500,10 +516,7 @@ class MatchLayout:
             best_ab[:, i:j] = np.maximum.reduceat(dots, self.starts[i:j] - r0, axis=1)
             np.max(dots, axis=0, out=best_ba[r0:r1])
             i = j
-        khat_ab = _similarity(best_ab, gamma).mean(axis=0)
-        khat_ba = np.add.reduceat(_similarity(best_ba, gamma), self.starts) / self.lengths
-        out[self.nonempty] = 0.5 * (khat_ab + khat_ba)
-        return out
+        return best_ab, best_ba
 
     def kernel(self, queries: DescriptorBank, gamma: float) -> np.ndarray:
         """(len(queries), len(bank)) match kernel."""

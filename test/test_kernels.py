@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from place_recognition import jit, kernels
+from place_recognition import jit, kernels, vnni
 from place_recognition.cues.crfh import Histogram
 from place_recognition.kernels import (Chi2Distances, DescriptorBank, HistogramBank, MatchSimilarities,
                                        chi2_kernel, match_kernel)
@@ -17,10 +17,12 @@ from place_recognition.kernels import (Chi2Distances, DescriptorBank, HistogramB
 
 @pytest.fixture(params=['numpy', 'numba'])
 def inner_loops(request, monkeypatch):
-    """Runs a test on both implementations of the per-frame inner loops: NumPy and the compiled one."""
+    """Runs a test on both implementations of the per-frame inner loops: NumPy and the compiled ones (the
+    chi-square row, and the 8-bit match product where the CPU has AVX-512 VNNI)."""
     if request.param == 'numba' and not jit.AVAILABLE:
         pytest.skip('numba is not installed (or PLACE_RECOGNITION_JIT=0): only the NumPy loops exist')
     monkeypatch.setattr(jit, 'AVAILABLE', request.param == 'numba')
+    monkeypatch.setattr(vnni, 'AVAILABLE', vnni.AVAILABLE and request.param == 'numba')   # 8-bit SIFT product
     return request.param
 
 
@@ -563,7 +565,7 @@ def njit(*args, cache=False, **kw):
     return real(*args, **kw)
 numba.njit = njit
 import numpy as np
-from place_recognition import jit, kernels
+from place_recognition import jit, kernels, vnni
 assert jit.AVAILABLE and type(jit.chi2_common_row._cache).__name__ == 'NullCache'
 bank = kernels.HistogramBank.from_histograms([(np.array([1, 5]), np.array([0.5, 0.5]))])
 print(kernels.Chi2Layout(bank, np.float32).distances(bank)[0, 0])
