@@ -27,10 +27,12 @@ import os
 import numpy as np
 
 from . import jit
+from .cues.sift import l2_normalise
 
 QUERY_REGISTERS = 6          # frame descriptors per tile: 6 x 16 lanes
 TILE_SUPPORT = 4             # support descriptors per tile (all of one image)
 _GROUPS = 32                 # 128 dimensions in groups of four bytes (one int32 lane each)
+_RECOVERY_ROWS = 4096        # rows per chunk of the integer recovery
 
 
 def _host_has_vnni() -> bool:
@@ -54,26 +56,37 @@ AVAILABLE = _host_has_vnni()
 def integer_descriptors(rows: np.ndarray) -> np.ndarray | None:
     """The 0..255 integer vectors whose L2 normalisation gives `rows` (float32, (n, 128)) bit for bit, as
     uint8; None when any row has no such vector (descriptors that are not OpenCV SIFT)."""
-    from .cues.sift import l2_normalise
     x = np.asarray(rows, np.float32)
-    if x.ndim != 2 or x.shape[1] != 4 * _GROUPS or (x.size and (x.min() < 0 or not np.isfinite(x).all())):
+    if x.ndim != 2 or x.shape[1] != 4 * _GROUPS:
         return None
-    # The integer vector's norm: about 512 (SIFT scales to 512), less where the largest entry saturated at
-    # 255 (then it is 255 / max). Two refinements from the rounded vector's own norm settle it.
-    with np.errstate(divide='ignore'):
-        scale = np.minimum(512.0, 255.0 / x.max(axis=1, keepdims=True, initial=0.0).astype(np.float64))
-    v = np.rint(x * scale)
-    for _ in range(2):
-        v = np.rint(x * np.sqrt(np.square(v).sum(axis=1, keepdims=True)))
-    if v.size and (v.max() > 255 or not np.array_equal(l2_normalise(v), x)):
-        return None
-    return v.astype(np.uint8)
+    out = np.empty(x.shape, np.uint8)
+    for a in range(0, len(x), _RECOVERY_ROWS):          # bounded float64 temporaries for large banks
+        chunk = x[a:a + _RECOVERY_ROWS]
+        if chunk.min() < 0 or not np.isfinite(chunk).all():
+            return None
+        # The integer vector's norm: about 512 (SIFT scales to 512), less where the largest entry
+        # saturated at 255 (then it is 255 / max). Two refinements from the rounded vector's own norm
+        # settle it.
+        with np.errstate(divide='ignore'):
+            scale = np.minimum(512.0, 255.0 / chunk.max(axis=1, keepdims=True).astype(np.float64))
+        v = np.rint(chunk * scale)
+        for _ in range(2):
+            v = np.rint(chunk * np.sqrt(np.square(v).sum(axis=1, keepdims=True)))
+        if v.max() > 255 or not np.array_equal(l2_normalise(v), chunk):
+            return None
+        out[a:a + len(chunk)] = v
+    return out
 
 
 def _inverse_norms(v: np.ndarray) -> np.ndarray:
     """1 / |v| per row in float32 (0 for a zero row, whose dot products are all 0)."""
-    norms = np.sqrt(np.square(v.astype(np.float64)).sum(axis=1))
-    return np.divide(1.0, norms, out=np.zeros_like(norms), where=norms > 0).astype(np.float32)
+    out = np.zeros(len(v), np.float32)
+    for a in range(0, len(v), _RECOVERY_ROWS):
+        squares = np.square(v[a:a + _RECOVERY_ROWS], dtype=np.int32).sum(axis=1)   # exact: < 2^31
+        norms = np.sqrt(squares.astype(np.float64))
+        np.divide(1.0, norms, out=norms, where=norms > 0)
+        out[a:a + len(norms)] = np.where(squares > 0, norms, 0.0)
+    return out
 
 
 class MatchTiles:
@@ -90,7 +103,7 @@ class MatchTiles:
         within = np.arange(int(starts[-1])) - starts[slot_image]
         rows = offsets[self.nonempty][slot_image] + np.where(within < lengths[self.nonempty][slot_image], within, 0)
         v = integers[rows]
-        self.support = np.ascontiguousarray((v.astype(np.int16) - 128).astype(np.int8)).view(np.int32)
+        self.support = (v ^ np.uint8(0x80)).view(np.int8).view(np.int32)     # v - 128 as signed bytes
         self.inverse_norms = _inverse_norms(v)
         self.tile_image = np.ascontiguousarray(slot_image[::TILE_SUPPORT], np.int64)
         first_slot = np.full(len(integers), -1, np.int64)
