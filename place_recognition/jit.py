@@ -15,8 +15,7 @@ formulation and `cues/crfh.py` its filter2D passes, which give the same values. 
 on disk (numba's cache, beside the module or in the user's cache folder), so a new process loads it
 instead of compiling.
 
-The match kernel has no compiled loop: its row is one BLAS product plus maxima that NumPy already
-takes in one pass each (a fused loop measured 12 % faster on those maxima, under 1 ms of a 20 ms row).
+The match kernel's compiled product (8-bit integers, AVX-512 VNNI) is in `vnni.py`.
 """
 from __future__ import annotations
 
