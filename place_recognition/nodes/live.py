@@ -22,6 +22,7 @@ from ..integration import Classification, CueTiming
 from .common import spin_in_background
 
 READY = {'place_node': 'listening on', 'sift_node': 'answering SIFT requests'}
+CONNECTED = 'SIFT node connected'      # the place node's line once it reaches the SIFT node
 
 
 class GraphError(Exception):
@@ -50,6 +51,9 @@ class NodeGraph:
             deadline = time.monotonic() + startup_timeout
             for name in self._procs:
                 self._wait_ready(name, deadline)
+            # DDS discovery between the two nodes can take seconds; frames sent before it ends would be
+            # decided on CRFH alone (flagged 'sift: no SIFT node'), so wait for the place node to reach it.
+            self._wait_line('place_node', CONNECTED, deadline)
         except BaseException:
             self.stop()
             raise
@@ -64,16 +68,21 @@ class NodeGraph:
         self._procs[name], self._logs[name] = proc, lines
 
     def _wait_ready(self, name: str, deadline: float) -> None:
+        self._wait_line(name, READY[name], deadline)
+
+    def _wait_line(self, name: str, text: str, deadline: float) -> None:
+        """Until a log line of `name` holds `text`; GraphError if it exits first or the deadline passes."""
         proc, lines = self._procs[name], self._logs[name]
         while time.monotonic() < deadline:
-            if any(READY[name] in line for line in lines):
+            if any(text in line for line in lines):
                 return
             if proc.poll() is not None:
                 time.sleep(0.2)
                 last = next((line for line in reversed(lines) if line.strip()), f'exit code {proc.returncode}')
                 raise GraphError(f'{name} did not start: {last}')
             time.sleep(0.05)
-        raise GraphError(f'{name} did not start within the timeout')
+        raise GraphError(f'{name} did not start within the timeout' if text == READY[name] else
+                         f'{name} did not reach the other node within the timeout ({text!r} not logged)')
 
     def log(self, name: str) -> str:
         return '\n'.join(self._logs.get(name, []))

@@ -33,6 +33,7 @@ from .protocol import ProtocolError, SiftReply, SiftRequest
 
 REMOTE_CUE = 'sift'
 WARN_WINDOW = 5      # diagnostics ticks (s): a problem seen within this window keeps the status at WARN
+SIFT_WATCH_PERIOD = 0.2   # s between checks whether a SIFT node is reachable (logged when that changes)
 
 SENSOR_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5, reliability=ReliabilityPolicy.BEST_EFFORT,
                         durability=DurabilityPolicy.VOLATILE)
@@ -160,6 +161,9 @@ class PlaceNode(Node):
             self._on_image, SENSOR_QOS)
         self._publish_places()
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
+        self._sift_connected = False
+        if self._needs_remote:
+            self._sift_watch = self.create_timer(SIFT_WATCH_PERIOD, self._watch_sift_node)
         self._worker = Worker('place_node.crfh', self._work, self.get_logger()).start()
         self.get_logger().info(
             f'model {self.model.identity} ({len(self.model.places)} places: {", ".join(self.model.places)}; cues '
@@ -387,6 +391,19 @@ class PlaceNode(Node):
 
     # ------------------------------------------------------------------ diagnostics (executor thread, 1 Hz)
     @guarded
+    def _watch_sift_node(self) -> None:
+        """Log when a SIFT node becomes reachable (its request subscription and reply publisher are matched)
+        and when it goes away: until then unsure frames are decided on CRFH alone, flagged."""
+        connected = self._request_pub.get_subscription_count() > 0 and self._reply_sub.get_publisher_count() > 0
+        if connected == self._sift_connected:
+            return
+        self._sift_connected = connected
+        if connected:
+            self.get_logger().info(f'SIFT node connected on {self._request_pub.topic_name}')
+        else:
+            self.get_logger().warn(f'SIFT node gone from {self._request_pub.topic_name}: unsure frames are '
+                                   'decided on CRFH alone (flagged) until it is back')
+
     def _publish_diagnostics(self) -> None:
         with self._lock:
             c = self.counters
@@ -429,6 +446,7 @@ class PlaceNode(Node):
             ('decision latency p95 ms', self._latency_decision.percentile(95)),
             ('SIFT decision latency p95 ms', self._latency_sift_decision.percentile(95)),
             ('queued frames', queued), ('pending SIFT requests', pending),
+            ('SIFT node connected', ('yes' if self._sift_connected else 'no') if self._needs_remote else 'not needed'),
             ('tau', tau), ('sift_timeout s', timeout), ('method', self.cascade.method), ('model', self.model.identity),
         ]
         message = '; '.join(problems) if problems else 'ok'

@@ -18,6 +18,7 @@ import pytest
 rclpy = pytest.importorskip('rclpy', reason='ROS 2 Python (rclpy) is not installed')
 
 READY = {'place_node': 'listening on', 'sift_node': 'answering SIFT requests'}
+CONNECTED = 'SIFT node connected'      # place_node's line once it reaches a SIFT node
 
 
 class NodeProcess:
@@ -59,6 +60,14 @@ class NodeProcess:
                 raise AssertionError(f'{self.node} exited with {self.proc.returncode}:\n{self.output}')
             time.sleep(0.05)
         raise AssertionError(f'{self.node} not ready after {timeout} s:\n{self.output}')
+
+    def wait_for(self, text: str, timeout: float = 30.0) -> None:
+        """Until a log line holds `text` (AssertionError with the log after `timeout`)."""
+        deadline = time.monotonic() + timeout
+        while text not in self.output:
+            if time.monotonic() > deadline or self.proc.poll() is not None:
+                raise AssertionError(f'{self.node}: {text!r} not logged within {timeout} s:\n{self.output}')
+            time.sleep(0.05)
 
     def interrupt(self, sig=signal.SIGINT) -> None:
         """Send `sig` once (a second SIGINT would interrupt the node's own clean shutdown)."""
@@ -254,6 +263,8 @@ def graph(live_model, tau_split):
     try:
         for n in nodes.values():
             n.wait_ready()
+        for name in ('place', 'mismatch_place', 'killed_place', 'comp_place', 'robot1', 'robot2'):
+            nodes[name].wait_for(CONNECTED)     # DDS discovery of the SIFT node: else frames go CRFH-only
         yield nodes
     finally:
         for n in nodes.values():          # all at once: each node's shutdown overlaps the others'

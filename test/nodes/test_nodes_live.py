@@ -9,7 +9,7 @@ import time
 import cv2
 import numpy as np
 import pytest
-from conftest import diag_values, image_msg  # test/nodes/conftest.py helpers
+from conftest import CONNECTED, NodeProcess, diag_values, image_msg  # test/nodes/conftest.py helpers
 
 from place_recognition.evaluation.live import asked_sift, evaluate_live, live_tau
 from place_recognition.integration import Cascade
@@ -153,6 +153,27 @@ def test_diagnostics_follow_diagnostic_updater_conventions(probe):
     assert int(values['decisions']) >= 12
     sift = probe.diagnostic('sift_node: SIFT cue')
     assert int(diag_values(sift)['replies']) >= 1
+
+
+def test_place_node_says_when_it_reaches_the_sift_node_and_when_it_loses_it(graph, live_model, probe):
+    """A line (and a diagnostics value) when the SIFT node becomes reachable and when it leaves; a place
+    node without one never claims it (the demo waits for the first line before it sends frames)."""
+    assert CONNECTED in graph['place'].output and CONNECTED not in graph['alone'].output
+    values = diag_values(probe.diagnostic('place_node: place recognition'))
+    assert values['SIFT node connected'] in ('yes', 'no')
+    common = {'model': str(live_model[1])}
+    place = NodeProcess('place_node', common, '/watch')
+    sift = NodeProcess('sift_node', common, '/watch')
+    try:
+        place.wait_ready()
+        sift.wait_ready()
+        place.wait_for(CONNECTED)
+        assert sift.stop() == 0                  # a clean exit removes its endpoints at once
+        place.wait_for('SIFT node gone from /watch/sift_request')
+        assert 'decided on CRFH alone (flagged)' in place.output
+    finally:
+        sift.stop()
+        place.stop()
 
 
 def test_sift_node_with_another_model_is_refused(probe, live_bags):
