@@ -176,6 +176,31 @@ def test_place_node_says_when_it_reaches_the_sift_node_and_when_it_loses_it(grap
         place.stop()
 
 
+def test_replay_waits_for_the_place_node_to_reach_a_sift_node_that_starts_late(live_model, live_bags, tau_split):
+    """A SIFT node started after the replay: the replay holds the frames until the place node reports it
+    connected, so every frame that needs SIFT gets it (none decided CRFH-only with 'sift: no SIFT node')."""
+    common = {'model': str(live_model[1]), 'method': 'moaa', 'tau': f'{tau_split:.12f}', 'sift_timeout': 3.0}
+    place = NodeProcess('place_node', common, '/late')
+    sift = None
+    try:
+        place.wait_ready()
+        holder = {}
+        thread = threading.Thread(target=lambda: holder.update(rec=run_replay(live_bags[0], ns='/late')))
+        thread.start()
+        time.sleep(3.0)                            # the replay is waiting; no SIFT node yet
+        assert 'rec' not in holder
+        sift = NodeProcess('sift_node', {'model': str(live_model[1])}, '/late')
+        thread.join(90)
+        frames, rec = holder['rec']
+        assert len(rec.decisions) == len(frames)
+        asked = [r.doc for r in rec.decisions.values() if asked_sift(r.doc)]
+        assert asked and all('sift' in d.cues and not d.flags for d in asked)
+    finally:
+        if sift is not None:
+            sift.stop()
+        place.stop()
+
+
 def test_sift_node_with_another_model_is_refused(probe, live_bags):
     frames, rec = run_replay(live_bags[0], ns='/mismatch')
     assert len(rec.decisions) == len(frames)
