@@ -128,12 +128,18 @@ def test_tau_changes_at_run_time_and_invalid_values_are_refused(probe, live_bags
     assert probe.set_parameter('/place_node', 'tau', tau_split).successful
 
 
-def test_latched_places_and_current_place_reach_late_subscribers(probe, live_model):
+def test_latched_places_and_current_place_reach_late_subscribers(probe, live_model, live_frames):
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Image
     from std_msgs.msg import String
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
     places = probe.record(String, '/place_node/places', latched)
     place = probe.record(String, '/place_node/place', latched)
+    deadline = time.monotonic() + 3
+    while not place and time.monotonic() < deadline:
+        time.sleep(0.05)
+    if not place:      # run alone: the node has decided nothing yet, so ~/place has nothing to latch
+        probe.publisher(Image, '/image').publish(image_msg(next(iter(live_frames.iter_images())), 9000))
     deadline = time.monotonic() + 10
     while (not places or not place) and time.monotonic() < deadline:
         time.sleep(0.05)
