@@ -213,10 +213,12 @@ class PlaceSet:
     method: str = ''
     tau: float | None = None
     cues: list[str] = field(default_factory=list)
+    sift_connected: bool | None = None   # whether the node reaches a SIFT node (None: no SIFT cue, or not said)
 
     def to_dict(self) -> dict:
         return {'schema': PLACES_SCHEMA, 'version': VERSION, 'places': list(self.places), 'model': self.model,
-                'method': self.method, 'tau': _finite_or_none(self.tau), 'cues': list(self.cues)}
+                'method': self.method, 'tau': _finite_or_none(self.tau), 'cues': list(self.cues),
+                'sift_connected': self.sift_connected}
 
     def to_json(self) -> str:
         return _dump(self.to_dict())
@@ -225,8 +227,12 @@ class PlaceSet:
     def from_json(cls, text: str) -> 'PlaceSet':
         doc = _load(text, PLACES_SCHEMA)
         try:
+            connected = doc.get('sift_connected')
+            if connected is not None and not isinstance(connected, bool):
+                raise ValueError(f'sift_connected must be true, false or null, got {connected!r}')
             return cls([str(p) for p in doc['places']], str(doc.get('model', '')), str(doc.get('method', '')),
-                       None if doc.get('tau') is None else float(doc['tau']), [str(c) for c in doc.get('cues', [])])
+                       None if doc.get('tau') is None else float(doc['tau']), [str(c) for c in doc.get('cues', [])],
+                       connected)
         except (KeyError, TypeError, ValueError) as e:
             raise MessageError(f'malformed {PLACES_SCHEMA} document ({type(e).__name__}: {e})') from None
 

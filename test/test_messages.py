@@ -75,3 +75,13 @@ def test_place_set_round_trip():
     assert back.places == ['a', 'b'] and back.model == 'sha256:01' and back.tau is None and back.cues == ['crfh', 'sift']
     with pytest.raises(MessageError):
         PlaceSet.from_json(json.dumps({'schema': 'place_recognition/PlaceSet', 'version': 1}))
+
+
+def test_place_set_says_whether_the_sift_node_is_reached():
+    for connected in (True, False, None):
+        doc = PlaceSet(['a'], 'sha256:01', 'moaa', 0.5, ['crfh', 'sift'], connected)
+        assert PlaceSet.from_msg(doc.to_msg()).sift_connected is connected
+    older = {'schema': 'place_recognition/PlaceSet', 'version': 1, 'places': ['a'], 'cues': ['crfh', 'sift']}
+    assert PlaceSet.from_json(json.dumps(older)).sift_connected is None       # a node that does not say
+    with pytest.raises(MessageError, match='sift_connected'):
+        PlaceSet.from_json(json.dumps({**older, 'sift_connected': 'yes'}))

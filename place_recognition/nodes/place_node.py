@@ -159,9 +159,9 @@ class PlaceNode(Node):
         self._image_sub = self.create_subscription(
             CompressedImage if compressed else Image, 'image/compressed' if compressed else 'image',
             self._on_image, SENSOR_QOS)
+        self._sift_connected = False
         self._publish_places()
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
-        self._sift_connected = False
         if self._needs_remote:
             self._sift_watch = self.create_timer(SIFT_WATCH_PERIOD, self._watch_sift_node)
         self._worker = Worker('place_node.crfh', self._work, self.get_logger()).start()
@@ -196,7 +196,7 @@ class PlaceNode(Node):
 
     def _publish_places(self) -> None:
         doc = PlaceSet(list(self.model.places), self.model.identity, self.cascade.method, self.cascade.tau,
-                       self.model.cue_names)
+                       self.model.cue_names, self._sift_connected if self._needs_remote else None)
         self._places_pub.publish(doc.to_msg())
 
     # ------------------------------------------------------------------ callbacks (executor thread)
@@ -392,12 +392,14 @@ class PlaceNode(Node):
     # ------------------------------------------------------------------ diagnostics (executor thread, 1 Hz)
     @guarded
     def _watch_sift_node(self) -> None:
-        """Log when a SIFT node becomes reachable (its request subscription and reply publisher are matched)
-        and when it goes away: until then unsure frames are decided on CRFH alone, flagged."""
+        """Log (and say on ~/places) when a SIFT node becomes reachable (its request subscription and reply
+        publisher are matched) and when it goes away: until then unsure frames are decided on CRFH alone,
+        flagged."""
         connected = self._request_pub.get_subscription_count() > 0 and self._reply_sub.get_publisher_count() > 0
         if connected == self._sift_connected:
             return
         self._sift_connected = connected
+        self._publish_places()                 # ~/places says it too (latched: replay waits on it)
         if connected:
             self.get_logger().info(f'SIFT node connected on {self._request_pub.topic_name}')
         else:

@@ -204,16 +204,9 @@ def replay(frames: BagFrames, *, rate: float = 1.0, image_topic: str = 'image',
             raise ReplayError(f'nothing on {node.resolve_topic_name(places_topic)} within {wait_for_nodes:g} s '
                               '(is place_node running?)')
         # Frames sent before the place node reaches its SIFT node (DDS discovery can take seconds) would be
-        # decided on CRFH alone: wait, within wait_for_nodes, until its diagnostics say it is connected. No
-        # diagnostics of that node within 2.5 s (another node name, an older node): go on.
-        status = f"{node.resolve_topic_name(base or 'place_node').lstrip('/')}: place recognition"
-        quiet_until = time.monotonic() + 2.5          # diagnostics come at 1 Hz
-        while time.monotonic() < deadline:
-            values = rec.diagnostics.get(status)
-            if values is None and time.monotonic() > quiet_until:
-                break
-            if values is not None and values.get('SIFT node connected', 'yes') != 'no':
-                break
+        # decided on CRFH alone: wait, within wait_for_nodes, until its latched ~/places says it does (a
+        # model without SIFT, or an older node that does not say, gives None: go on).
+        while time.monotonic() < deadline and rec.places.sift_connected is False:
             time.sleep(0.05)
         time.sleep(0.3)              # let the reliable reader of the node match our writer
         t_start = time.monotonic()

@@ -167,6 +167,19 @@ def test_place_node_says_when_it_reaches_the_sift_node_and_when_it_loses_it(grap
     assert CONNECTED in graph['place'].output and CONNECTED not in graph['alone'].output
     values = diag_values(probe.diagnostic('place_node: place recognition'))
     assert values['SIFT node connected'] in ('yes', 'no')
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+    latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    places = probe.record(String, '/watch/place_node/places', latched)
+
+    def latest_connected(expected, timeout=10.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if places and PlaceSet.from_msg(places[-1][1]).sift_connected is expected:
+                return True
+            time.sleep(0.05)
+        return False
+
     common = {'model': str(live_model[1])}
     place = NodeProcess('place_node', common, '/watch')
     sift = NodeProcess('sift_node', common, '/watch')
@@ -174,9 +187,11 @@ def test_place_node_says_when_it_reaches_the_sift_node_and_when_it_loses_it(grap
         place.wait_ready()
         sift.wait_ready()
         place.wait_for(CONNECTED)
+        assert latest_connected(True)            # ~/places says it too
         assert sift.stop() == 0                  # a clean exit removes its endpoints at once
         place.wait_for('SIFT node gone from /watch/sift_request')
         assert 'decided on CRFH alone (flagged)' in place.output
+        assert latest_connected(False)
     finally:
         sift.stop()
         place.stop()
@@ -191,7 +206,7 @@ def test_replay_waits_for_the_place_node_to_reach_a_sift_node_that_starts_late(l
     try:
         place.wait_ready()
         holder = {}
-        thread = threading.Thread(target=lambda: holder.update(rec=run_replay(live_bags[0], ns='/late')))
+        thread = threading.Thread(target=lambda: holder.update(rec=run_replay(live_bags[0], ns='/late', wait_for_nodes=60)))
         thread.start()
         time.sleep(3.0)                            # the replay is waiting; no SIFT node yet
         assert 'rec' not in holder
