@@ -17,7 +17,4 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$(( (RANDOM % 100) 
 $BIN/sift_node --ros-args -p model:="$OUT/model" > "$OUT/sift_node.log" 2>&1 & SIFT=$!
 $BIN/place_node --ros-args -p model:="$OUT/model" > "$OUT/place_node.log" 2>&1 & PLACE=$!
 trap 'kill -INT $PLACE $SIFT 2>/dev/null; wait' EXIT
-# wait for DDS discovery between the nodes (frames sent before it would be decided on CRFH alone)
-for _ in $(seq 300); do grep -q 'SIFT node connected' "$OUT/place_node.log" && break; sleep 0.1; done
-grep -q 'SIFT node connected' "$OUT/place_node.log" || echo "bench_nodes: place_node has not reached sift_node after 30 s; replaying anyway" >&2
 $BIN/place-recognition replay "$OUT/bag15" --model "$OUT/model" --json "$OUT/replay.json" --report "$OUT/report" --overwrite

@@ -22,7 +22,6 @@ from ..integration import Classification, CueTiming
 from .common import spin_in_background
 
 READY = {'place_node': 'listening on', 'sift_node': 'answering SIFT requests'}
-CONNECTED = 'SIFT node connected'      # the place node's line once it reaches the SIFT node
 
 
 class GraphError(Exception):
@@ -51,9 +50,6 @@ class NodeGraph:
             deadline = time.monotonic() + startup_timeout
             for name in self._procs:
                 self._wait_ready(name, deadline)
-            # DDS discovery between the two nodes can take seconds; frames sent before it ends would be
-            # decided on CRFH alone (flagged 'sift: no SIFT node'), so wait for the place node to reach it.
-            self._wait_line('place_node', CONNECTED, deadline)
         except BaseException:
             self.stop()
             raise
@@ -68,21 +64,16 @@ class NodeGraph:
         self._procs[name], self._logs[name] = proc, lines
 
     def _wait_ready(self, name: str, deadline: float) -> None:
-        self._wait_line(name, READY[name], deadline)
-
-    def _wait_line(self, name: str, text: str, deadline: float) -> None:
-        """Until a log line of `name` holds `text`; GraphError if it exits first or the deadline passes."""
         proc, lines = self._procs[name], self._logs[name]
         while time.monotonic() < deadline:
-            if any(text in line for line in lines):
+            if any(READY[name] in line for line in lines):
                 return
             if proc.poll() is not None:
                 time.sleep(0.2)
                 last = next((line for line in reversed(lines) if line.strip()), f'exit code {proc.returncode}')
                 raise GraphError(f'{name} did not start: {last}')
             time.sleep(0.05)
-        raise GraphError(f'{name} did not start within the timeout' if text == READY[name] else
-                         f'{name} did not reach the other node within the timeout ({text!r} not logged)')
+        raise GraphError(f'{name} did not start within the timeout')
 
     def log(self, name: str) -> str:
         return '\n'.join(self._logs.get(name, []))
@@ -143,6 +134,14 @@ class NodeClassifier:
         if self._pub.get_subscription_count() == 0 or self.places is None:
             self.close()
             raise GraphError(f'the place node in {namespace} does not answer')
+        # DDS discovery between the two nodes can take seconds; frames sent before it ends would be decided
+        # on CRFH alone, so wait (as `replay` does) until the latched ~/places says the SIFT node is reached.
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and self.places.sift_connected is False:
+            time.sleep(0.05)
+        if self.places.sift_connected is False:
+            self.close()
+            raise GraphError(f'the place node in {namespace} does not reach the SIFT node')
         time.sleep(0.3)
         self._count = 0
 
