@@ -2,9 +2,12 @@
 CRFH pass from image to bin keys.
 
 Chi-square row: NumPy needs one pass over memory per operation: a chi-square kernel row costs a lookup,
-a gather, an add, a reciprocal and a sum over about 1.25 million (bin, support vector) entries per frame
+a gather, an add, a reciprocal and a sum over about 1.5 million (bin, support vector) entries per frame
 with a large model. Fused into one loop, the same arithmetic (IEEE division in the layout's dtype; only
-the order of the float sums differs, within round-off) takes about half the time.
+the order of the float sums differs, within round-off) takes about half the time (`chi2_common_row`,
+training's float64 layout). A frame's classification row (`chi2_count_row`, `chi2_count_kernel_row`)
+reads 8-bit pixel counts instead of float32 reciprocals, finds bins through a hash table, and where
+the CPU has AVX-512 takes 32 rows per pass with a reciprocal estimate and one Newton step.
 
 CRFH: illumination, the two Gaussian passes per scale, the six derivatives, the binning and the keys in
 one pass, with the reference's float64 operations in the reference's order, so the keys equal the exact
@@ -34,6 +37,36 @@ if os.environ.get('PLACE_RECOGNITION_JIT', '1') != '0':
 # Rows of a chi-square block summed in the layout's dtype before they are added to the float64 row
 # (float32 sums of at most this many terms, as in the NumPy path's chunks); a multiple of 4.
 FOLD_ROWS = 128
+# Rows of an 8-bit count block taken per pass over the columns (`chi2_count_row`): that many streams from
+# memory at once, which keeps the loads of rows the cache evicted in flight; FOLD_ROWS is a multiple.
+COUNT_GROUP = 32
+# Columns of a count block come in whole cache lines (64 one-byte counts); the padding columns are zero.
+COUNT_LINE = 64
+# Query values x below 1 / COUNT_HUGE add less than that to any term (x y / (x + y) <= x): the count rows
+# skip them (u = 1/x above COUNT_HUGE, or infinite for x = 0), so every term stays finite.
+COUNT_HUGE = 1e30
+# Sparse ranges of a count row prefetched ahead of the one being summed.
+PREFETCH_AHEAD = 8
+
+
+def host_has(*features: str) -> bool:
+    """True when numba compiles for this machine's CPU (not cross-compiling) and that CPU has `features`
+    (LLVM's names, e.g. 'avx512f')."""
+    if not AVAILABLE:
+        return False
+    try:
+        import llvmlite.binding as llvm
+        from numba.core import config
+    except ImportError:
+        return False
+    if config.CPU_NAME not in (None, 'host'):          # NUMBA_CPU_NAME: the target's features are unknown
+        return False
+    found = llvm.get_host_cpu_features()
+    return all(found.get(f, False) for f in features)
+
+
+# The count rows' AVX-512 loop (reciprocal estimate plus one Newton step instead of a division).
+AVX512 = host_has('avx512f')
 
 
 def _compiled(function):
@@ -126,6 +159,288 @@ if AVAILABLE:
         i64 = np.zeros(1, np.int64)
         chi2_common_row(i64, i64, np.ones((1, 2), dtype), np.array([0, 1], np.int64), np.zeros(1, np.intp),
                         np.ones(1, dtype), i64, np.ones(1, dtype), dtype.type(1.0), np.zeros(2, np.float64))
+
+
+if AVAILABLE:
+    from llvmlite import ir as _ir
+    from numba import types as _types
+    from numba.core import cgutils as _cgutils
+    from numba.extending import intrinsic as _intrinsic
+
+    @_intrinsic
+    def prefetch(typingctx, array, index):
+        """Hint the cache to load array[index] (llvm.prefetch: read, keep in all levels); never faults."""
+        sig = _types.void(array, index)
+
+        def codegen(context, builder, signature, args):
+            data = context.make_array(signature.args[0])(context, builder, args[0]).data
+            i = context.cast(builder, args[1], signature.args[1], _types.int64)
+            address = builder.bitcast(builder.gep(data, [i]), _ir.IntType(8).as_pointer())
+            hint = _cgutils.get_or_insert_function(
+                builder.module, _ir.FunctionType(_ir.VoidType(), [address.type] + [_ir.IntType(32)] * 3),
+                'llvm.prefetch.p0i8')
+            builder.call(hint, [address] + [_ir.Constant(_ir.IntType(32), v) for v in (0, 3, 1)])
+            return context.get_dummy_value()
+
+        return sig, codegen
+
+    _HASH_MULTIPLIER = np.uint64(0x9E3779B97F4A7C15)      # Fibonacci hashing: 2^64 / golden ratio
+
+    @_compiled
+    def key_table(keys, dense_row, sparse_offsets, table):  # pragma: no cover - compiled
+        """Fills `table` ((2^bits, 4), int32 or int64) with a count layout's bins as an open-addressing
+        table (linear probing): one record per slot, (key, dense row or -1, start, end of its sparse
+        range), end = -1 where the slot is empty, so a lookup reads one record (one cache line) instead
+        of four arrays. The caller sizes it (at most 80 % full) and picks int32 where every value fits."""
+        slots = table.shape[0]
+        bits = 0
+        while (1 << bits) < slots:
+            bits += 1
+        mask = slots - 1
+        shift = np.uint64(64 - bits)
+        table[:, :] = 0
+        table[:, 3] = -1
+        for p in range(keys.size):
+            h = np.int64((np.uint64(keys[p]) * _HASH_MULTIPLIER) >> shift)
+            while table[h, 3] >= 0:
+                h = (h + 1) & mask
+            table[h, 0] = keys[p]
+            table[h, 1] = dense_row[p]
+            table[h, 2] = sparse_offsets[p]
+            table[h, 3] = sparse_offsets[p + 1]
+
+    @_compiled
+    def _count_lookup(table, sparse_owners, sparse_recip, keys, u, out, rows, us,
+                      zero_row):  # pragma: no cover - compiled
+        """The query's walk over an 8-bit count layout: sparse terms 1 / (u + 1/y) go to the float64 row
+        `out`; the dense rows the query holds and its u = 1/x there go to rows / us, padded with the zero
+        row (u = 1) to a multiple of COUNT_GROUP, and the group after it filled with it too (the dense
+        loop prefetches one group ahead). Returns that padded length.
+
+        Keys are found in the layout's hash table (`key_table`: no data-dependent search), and the
+        sparse ranges are summed in a second pass that prefetches the range PREFETCH_AHEAD places on:
+        each range starts at a cache miss, and this keeps several in flight."""
+        slots = table.shape[0]
+        bits = 0
+        while (1 << bits) < slots:
+            bits += 1
+        mask = slots - 1
+        shift = np.uint64(64 - bits)
+        starts = np.empty(keys.size, np.int64)
+        ends = np.empty(keys.size, np.int64)
+        sparse_us = np.empty(keys.size, np.float32)
+        m = 0
+        n_sparse = 0
+        for i in range(keys.size):
+            ui = u[i]
+            if not ui <= COUNT_HUGE:            # x = 0 (u = inf) adds nothing; so does a denormal x
+                continue
+            key = keys[i]
+            h = np.int64((np.uint64(key) * _HASH_MULTIPLIER) >> shift)
+            while table[h, 3] >= 0 and table[h, 0] != key:
+                h = (h + 1) & mask
+            end = table[h, 3]
+            if end < 0:
+                continue
+            if table[h, 1] >= 0:
+                rows[m] = table[h, 1]
+                us[m] = ui
+                m += 1
+            if end > table[h, 2]:
+                starts[n_sparse] = table[h, 2]
+                ends[n_sparse] = end
+                sparse_us[n_sparse] = ui
+                n_sparse += 1
+        for k in range(n_sparse):
+            if k + PREFETCH_AHEAD < n_sparse:
+                ahead = starts[k + PREFETCH_AHEAD]
+                prefetch(sparse_owners, ahead)
+                prefetch(sparse_recip, ahead)
+            ui = sparse_us[k]
+            for t in range(starts[k], ends[k]):
+                out[sparse_owners[t]] += np.float32(1.0) / (ui + sparse_recip[t])
+        while m % COUNT_GROUP:
+            rows[m] = zero_row
+            us[m] = 1.0
+            m += 1
+        for k in range(m, min(m + COUNT_GROUP, rows.size)):
+            rows[k] = zero_row
+            us[k] = 1.0
+        return m
+
+    @_compiled
+    def chi2_count_row(table, sparse_owners, sparse_recip, block, totals, keys, u,
+                       out):  # pragma: no cover - compiled
+        """out[j] += sum over bins held by the query and by histogram j of x y / (x + y). With y = b / N_j
+        (the block's 8-bit count b, the histogram's total N_j in `totals`) and u = 1/x (float32, inf
+        where x = 0) the term is b / (b u + N_j): a float32 division per term, four rows at a time."""
+        rows = np.empty(keys.size + 2 * COUNT_GROUP, np.int64)
+        us = np.empty(keys.size + 2 * COUNT_GROUP, np.float32)
+        m = _count_lookup(table, sparse_owners, sparse_recip, keys, u, out, rows, us, block.shape[0] - 1)
+        n = out.size
+        acc = np.zeros(block.shape[1], np.float32)
+        for i in range(0, m, 4):
+            r0, r1, r2, r3 = block[rows[i]], block[rows[i + 1]], block[rows[i + 2]], block[rows[i + 3]]
+            u0, u1, u2, u3 = us[i], us[i + 1], us[i + 2], us[i + 3]
+            for j in range(n):
+                c = totals[j]
+                b0, b1, b2, b3 = np.float32(r0[j]), np.float32(r1[j]), np.float32(r2[j]), np.float32(r3[j])
+                acc[j] += ((b0 / (b0 * u0 + c) + b1 / (b1 * u1 + c)) + (b2 / (b2 * u2 + c) + b3 / (b3 * u3 + c)))
+            if (i + 4) % FOLD_ROWS == 0 or i + 4 == m:
+                for j in range(n):
+                    out[j] += acc[j]
+                    acc[j] = 0.0
+
+    @_compiled
+    def _count_reciprocals(values, divisor, u):  # pragma: no cover - compiled
+        """u = 1/x in float32 (inf where x = 0) and the query's L1 mass, x = values / divisor (float64:
+        a CRFH histogram's counts / n_pixels, as its `.values` computes them, or values / 1)."""
+        mass = 0.0
+        for i in range(values.size):
+            x = values[i] / divisor
+            mass += x
+            u[i] = np.float32(1.0 / x) if x > 0 else np.float32(np.inf)
+        return mass
+
+    @_compiled
+    def _count_to_kernel(out, mass, masses, gamma):  # pragma: no cover - compiled
+        """Common terms -> exp(-gamma chi2), chi2 = |x|_1 + |y_j|_1 - 4 common_j (>= 0), in place."""
+        for j in range(out.size):
+            d = (mass + masses[j]) - 4.0 * out[j]
+            out[j] = np.exp(-gamma * max(d, 0.0))
+
+    @_compiled
+    def chi2_count_kernel_row(table, sparse_owners, sparse_recip, block, totals, masses, keys, values, divisor,
+                              gamma, out):  # pragma: no cover - compiled
+        """The kernel row exp(-gamma chi2) of one query (values / divisor) against a count layout, in one
+        call (a robot's frame: NumPy's per-call overhead would cost a fifth of the row)."""
+        u = np.empty(values.size, np.float32)
+        mass = _count_reciprocals(values, divisor, u)
+        out[:] = 0.0
+        chi2_count_row(table, sparse_owners, sparse_recip, block, totals, keys, u, out)
+        _count_to_kernel(out, mass, masses, gamma)
+
+    def warm_up_counts() -> None:
+        """Compile (or load from numba's cache) the count rows for the arguments a layout passes."""
+        i64, f32 = np.zeros(1, np.int64), np.ones(1, np.float32)
+        table = np.empty((2, 4), np.int32)
+        key_table(i64, np.full(1, -1, np.int64), np.zeros(2, np.int64), table)
+        args = (table, np.zeros(0, np.int32), np.zeros(0, np.float32), np.zeros((1, COUNT_LINE), np.uint8),
+                np.ones(COUNT_LINE, np.float32), i64, f32, np.zeros(1, np.float64))
+        for row, kernel_row in ((chi2_count_row, chi2_count_kernel_row),
+                                (chi2_count_row_avx512, chi2_count_kernel_row_avx512) if AVX512 else (None, None)):
+            if row is None:
+                continue
+            row(*args)
+            frozen = i64.copy()
+            frozen.flags.writeable = False          # CRFH histograms hold read-only keys and values
+            counts = np.ones(1, np.int64)
+            counts.flags.writeable = False
+            for keys, values in ((i64, np.ones(1)), (frozen, np.ones(1)), (frozen, counts)):
+                kernel_row(*args[:5], np.ones(1), keys, values, 1.0, 1.0, np.zeros(1, np.float64))
+
+
+if AVAILABLE and AVX512:
+    from llvmlite import ir
+    from numba import types
+    from numba.core import cgutils
+    from numba.extending import intrinsic
+
+    _I8, _I16, _I32, _I64, _F32 = ir.IntType(8), ir.IntType(16), ir.IntType(32), ir.IntType(64), ir.FloatType()
+    _V16I, _V16F, _V16B = ir.VectorType(_I32, 16), ir.VectorType(_F32, 16), ir.VectorType(_I8, 16)
+
+    @intrinsic
+    def _count_group(typingctx, block, acc, totals, rows, us, first):
+        """acc[j] += sum over rows[first:first + COUNT_GROUP] (with their u) of b / (b u + N_j), 64
+        columns (a cache line of each row) per step while the next group's lines are prefetched.
+
+        1 / d comes from VRCP14PS (relative error below 2^-14) and one Newton step, r (2 - d r), taken
+        into the sum as an FMA of b r0 and (2 - d r0): a few float32 ulps, where a division would cost
+        several times more. d = b u + N_j >= 1 (u <= COUNT_HUGE, N_j >= 1): no infinity or NaN."""
+        sig = types.void(block, acc, totals, rows, us, first)
+
+        def codegen(context, builder, signature, args):
+            blk, acc_a, tot_a, rows_a, us_a = (context.make_array(t)(context, builder, v)
+                                               for t, v in zip(signature.args[:5], args[:5]))
+            first_index = context.cast(builder, args[5], signature.args[5], types.int64)
+            stride = builder.extract_value(blk.strides, 0)
+            block_ptr = builder.bitcast(blk.data, _I8.as_pointer())
+            acc_ptr, tot_ptr = builder.bitcast(acc_a.data, _F32.as_pointer()), builder.bitcast(tot_a.data, _F32.as_pointer())
+            rows_ptr, us_ptr = builder.bitcast(rows_a.data, _I64.as_pointer()), builder.bitcast(us_a.data, _F32.as_pointer())
+
+            def splat(value):
+                v = builder.insert_element(ir.Constant(_V16F, None), value, ir.Constant(_I32, 0))
+                return builder.shuffle_vector(v, ir.Constant(_V16F, None), ir.Constant(_V16I, [0] * 16))
+
+            def vector_at(ptr, offset, kind, align):
+                return builder.load(builder.bitcast(builder.gep(ptr, [offset]), kind.as_pointer()), align=align)
+
+            module = builder.module
+            rcp = cgutils.get_or_insert_function(module, ir.FunctionType(_V16F, [_V16F, _V16F, _I16]),
+                                                 'llvm.x86.avx512.rcp14.ps.512')
+            fma = cgutils.get_or_insert_function(module, ir.FunctionType(_V16F, [_V16F] * 3), 'llvm.fma.v16f32')
+            prefetch_hint = cgutils.get_or_insert_function(
+                module, ir.FunctionType(ir.VoidType(), [_I8.as_pointer(), _I32, _I32, _I32]), 'llvm.prefetch.p0i8')
+
+            def row_start(i):
+                return builder.gep(block_ptr, [builder.mul(builder.load(builder.gep(rows_ptr, [i])), stride)])
+
+            starts, inverses, following = [], [], []
+            for k in range(COUNT_GROUP):
+                i = builder.add(first_index, ir.Constant(_I64, k))
+                starts.append(row_start(i))
+                inverses.append(splat(builder.load(builder.gep(us_ptr, [i]))))
+                following.append(row_start(builder.add(i, ir.Constant(_I64, COUNT_GROUP))))
+            two, zeros, all_lanes = ir.Constant(_V16F, [2.0] * 16), ir.Constant(_V16F, [0.0] * 16), ir.Constant(_I16, -1)
+            lines = builder.udiv(builder.extract_value(blk.shape, 1), ir.Constant(_I64, COUNT_LINE))
+            with cgutils.for_range(builder, lines) as loop:
+                line = builder.mul(loop.index, ir.Constant(_I64, COUNT_LINE))
+                for k in range(COUNT_GROUP):
+                    builder.call(prefetch_hint, [builder.gep(following[k], [line])]
+                                 + [ir.Constant(_I32, v) for v in (0, 2, 1)])
+                for quarter in range(COUNT_LINE // 16):
+                    j = builder.add(line, ir.Constant(_I64, 16 * quarter))
+                    total_n = vector_at(tot_ptr, j, _V16F, 4)
+                    partial = [None] * 4        # four sums of eight rows: short chains, small round-off
+                    for k in range(COUNT_GROUP):
+                        b = builder.uitofp(vector_at(starts[k], j, _V16B, 1), _V16F)
+                        d = builder.call(fma, [b, inverses[k], total_n])
+                        r = builder.call(rcp, [d, zeros, all_lanes])
+                        newton = builder.call(fma, [builder.fneg(d), r, two])
+                        q = k % 4
+                        partial[q] = (builder.fmul(builder.fmul(b, r), newton) if partial[q] is None
+                                      else builder.call(fma, [builder.fmul(b, r), newton, partial[q]]))
+                    total = builder.fadd(builder.fadd(partial[0], partial[1]), builder.fadd(partial[2], partial[3]))
+                    p = builder.bitcast(builder.gep(acc_ptr, [j]), _V16F.as_pointer())
+                    builder.store(builder.fadd(builder.load(p, align=4), total), p, align=4)
+            return context.get_dummy_value()
+
+        return sig, codegen
+
+    @_compiled
+    def chi2_count_row_avx512(table, sparse_owners, sparse_recip, block, totals, keys, u,
+                              out):  # pragma: no cover - compiled
+        """`chi2_count_row` with COUNT_GROUP rows per pass and the AVX-512 reciprocal (`_count_group`)."""
+        rows = np.empty(keys.size + 2 * COUNT_GROUP, np.int64)
+        us = np.empty(keys.size + 2 * COUNT_GROUP, np.float32)
+        m = _count_lookup(table, sparse_owners, sparse_recip, keys, u, out, rows, us, block.shape[0] - 1)
+        acc = np.zeros(block.shape[1], np.float32)
+        for i in range(0, m, COUNT_GROUP):
+            _count_group(block, acc, totals, rows, us, i)
+            if (i + COUNT_GROUP) % FOLD_ROWS == 0 or i + COUNT_GROUP == m:
+                for j in range(out.size):
+                    out[j] += acc[j]
+                    acc[j] = 0.0
+
+    @_compiled
+    def chi2_count_kernel_row_avx512(table, sparse_owners, sparse_recip, block, totals, masses, keys, values,
+                                     divisor, gamma, out):  # pragma: no cover - compiled
+        """`chi2_count_kernel_row` with the AVX-512 dense loop."""
+        u = np.empty(values.size, np.float32)
+        mass = _count_reciprocals(values, divisor, u)
+        out[:] = 0.0
+        chi2_count_row_avx512(table, sparse_owners, sparse_recip, block, totals, keys, u, out)
+        _count_to_kernel(out, mass, masses, gamma)
 
 
 if AVAILABLE:

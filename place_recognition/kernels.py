@@ -4,6 +4,8 @@
   = |x|_1 + |y|_1 - 4 * sum over common bins of x_i y_i / (x_i + y_i). Only bins both histograms hold
   are visited: the second bank is indexed by bin key once, the first bank's entries are looked up in it
   and the matching entries gathered in blocks, so the cost is the number of shared (image, bin) pairs.
+  Training kernels use `Chi2Layout` in float64; a frame's classification row uses `Chi2CountLayout`,
+  the support histograms' frequent bins as 8-bit pixel counts.
 * match kernel on local descriptor sets (Wallraven, Caputo, Graf 2003):
   K(A, B) = (Khat(A, B) + Khat(B, A)) / 2, Khat(A, B) = mean_a max_b exp(-gamma |a - b|^2). With unit
   descriptors |a - b|^2 = 2 - 2 a.b and exp is monotone, so max_b needs only the largest dot product:
@@ -152,7 +154,52 @@ class _Scratch(threading.local):
         return self.buffer[:size]
 
 
-class Chi2Layout:
+class _Chi2Rows:
+    """What a chi-square layout derives from its `common_row`: whole matrices of common terms, distances
+    and kernel values against many query histograms."""
+
+    size: int
+    masses: np.ndarray
+
+    def common_row(self, keys: np.ndarray, values: np.ndarray, out: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def common_terms(self, bank: HistogramBank, workers: int = 1) -> np.ndarray:
+        """S[i, j] = sum over bins held by both bank[i] and laid-out histogram j of x y / (x + y)."""
+        out = np.zeros((len(bank), self.size), np.float64)
+
+        def rows(chunk: range) -> None:
+            for i in chunk:
+                a, b = bank.offsets[i], bank.offsets[i + 1]
+                self.common_row(bank.keys[a:b], bank.values[a:b], out[i])
+
+        step = 16
+        _parallel(rows, [range(i, min(i + step, len(bank))) for i in range(0, len(bank), step)], workers)
+        return out
+
+    def distances(self, bank: HistogramBank, workers: int = 1) -> np.ndarray:
+        """chi2 between every histogram of `bank` (rows) and the laid-out histograms (columns)."""
+        d = bank.masses()[:, None] + self.masses[None, :] - 4.0 * self.common_terms(bank, workers)
+        np.maximum(d, 0.0, out=d)      # round-off only; chi2 >= 0
+        return d
+
+    def kernel(self, bank: HistogramBank, gamma: float) -> np.ndarray:
+        """exp(-gamma * chi2) between every histogram of `bank` (rows) and the laid-out histograms."""
+        return np.exp(-gamma * self.distances(bank))
+
+    def kernel_row(self, histogram, gamma: float) -> np.ndarray:
+        """exp(-gamma * chi2) of one histogram (`.keys`/`.values`, or a (keys, values) pair) against the
+        laid-out histograms: `kernel` without packing a bank, for a robot's one frame at a time."""
+        keys, values = (histogram.keys, histogram.values) if hasattr(histogram, 'keys') else histogram
+        values = np.asarray(values, np.float64)
+        row = self.common_row(np.asarray(keys, np.int64), values, np.empty(self.size, np.float64))
+        d = (float(values.sum()) + self.masses) - 4.0 * row
+        np.maximum(d, 0.0, out=d)
+        d *= -gamma
+        return np.exp(d, out=d)
+
+
+class Chi2Layout(_Chi2Rows):
     """The histograms of a bank laid out by bin, for chi-square rows of many query histograms against them.
 
     With u = 1/x and r = 1/y the common term is x y / (x + y) = 1 / (u + r) (0 when either value is 0,
@@ -248,28 +295,136 @@ class Chi2Layout:
             out += np.bincount(self.sparse_owners[take], weights=terms, minlength=n)
         return out
 
-    def common_terms(self, bank: HistogramBank, workers: int = 1) -> np.ndarray:
-        """S[i, j] = sum over bins held by both bank[i] and laid-out histogram j of x y / (x + y)."""
-        out = np.zeros((len(bank), self.size), np.float64)
 
-        def rows(chunk: range) -> None:
-            for i in chunk:
-                a, b = bank.offsets[i], bank.offsets[i + 1]
-                self.common_row(bank.keys[a:b], bank.values[a:b], out[i])
+def histogram_totals(bank: HistogramBank, max_smallest_count: int = 8) -> np.ndarray:
+    """For each histogram a total N such that every value is exactly (in float64) an integer count / N, as
+    CRFH's count / n_pixels are; NaN where there is none (values that are not counts) or it is empty.
 
-        step = 16
-        _parallel(rows, [range(i, min(i + step, len(bank))) for i in range(0, len(bank), step)], workers)
+    The smallest count m is tried from 1 (it is 1 in almost every CRFH histogram) up to
+    `max_smallest_count`: N = m / smallest value, then each value must equal rint(value N) / N bit for bit.
+    """
+    n = len(bank)
+    totals = np.full(n, np.nan)
+    lengths = bank.lengths
+    positive = np.where(bank.values > 0, bank.values, np.inf)
+    has = np.flatnonzero(lengths > 0)
+    if len(has) == 0:
+        return totals
+    smallest = np.full(n, np.inf)
+    smallest[has] = np.minimum.reduceat(positive, bank.offsets[has])
+    owners = bank.owners
+    for m in range(1, max_smallest_count + 1):
+        open_ = np.isnan(totals) & np.isfinite(smallest)
+        if not open_.any():
+            break
+        candidate = np.rint(m / smallest)
+        with np.errstate(invalid='ignore', divide='ignore'):
+            per_entry = candidate[owners]
+            ok = np.rint(bank.values * per_entry) / per_entry == bank.values
+        bad = np.bincount(owners[~ok], minlength=n) > 0
+        found = open_ & ~bad & (candidate >= 1) & np.isfinite(candidate)
+        totals[found] = candidate[found]
+    return totals
+
+
+class Chi2CountLayout(_Chi2Rows):
+    """The classification layout of histograms of pixel counts (CRFH): the frequent bins as 8-bit counts.
+
+    A CRFH value is y = b / N_j (b pixels of the N_j counted in histogram j), so with u = 1/x the common
+    term is x y / (x + y) = b / (b u + N_j): the dense block stores b in one byte per (bin, histogram), a
+    quarter of float32's memory traffic, and N_j once per histogram (`histogram_totals`). Entries that do
+    not fit (b > 255, or a histogram whose values are not counts) and the bins held by fewer than
+    `dense_share` of the histograms stay sparse: (histogram, 1/y) by bin as in `Chi2Layout`. Bins are
+    found through a hash table of one record per bin (`jit.key_table`).
+
+    The compiled row (`jit.chi2_count_row`) computes the dense terms in float32 and sums at most FOLD_ROWS
+    of them before adding to the float64 row; where the CPU has AVX-512 the reciprocal is an estimate
+    refined by one Newton step (a few float32 ulps). The values match `Chi2Layout`'s float32 ones within
+    round-off. `kernel_row` does a whole frame's kernel row in one compiled call. Needs numba
+    (`jit.AVAILABLE`); `HistogramCue.support_layout` falls back to `Chi2Layout` without it.
+    """
+
+    def __init__(self, bank: HistogramBank, dense_share: float = 0.05, max_dense_bytes: int | None = None):
+        index = bank.index
+        self.size = n = len(bank)
+        self.keys = index.unique_keys
+        self.masses = bank.masses()
+        self.columns = columns = -(-n // jit.COUNT_LINE) * jit.COUNT_LINE    # padding columns are zero
+        totals = histogram_totals(bank)
+        key_of = np.repeat(np.arange(len(self.keys), dtype=np.int64), index.counts)
+        owners, values = index.owners, index.values
+        held = values > 0                                 # explicit zeros add nothing: dropped
+        with np.errstate(invalid='ignore'):
+            counts = np.rint(values * totals[owners])     # NaN where the histogram has no total
+            fits = held & (counts >= 1) & (counts <= 255)
+        dense_key = index.counts >= max(1, int(np.ceil(dense_share * n)))
+        limit = _CHI2_DENSE_BYTES if max_dense_bytes is None else max_dense_bytes
+        max_rows = max(0, limit // columns - 1) if n else 0
+        if int(dense_key.sum()) > max_rows:               # keep the most widely held bins within the bound
+            keep = np.argsort(-index.counts, kind='stable')[:max_rows]
+            dense_key = np.zeros_like(dense_key)
+            dense_key[keep] = True
+        n_dense = int(dense_key.sum())
+        self.dense_row = np.where(dense_key, np.cumsum(dense_key) - 1, -1).astype(np.int64)
+        in_block = fits & dense_key[key_of]
+        # The last row is all zeros: the compiled loop pads the query's rows with it.
+        self.block = np.zeros((n_dense + 1, columns), np.uint8)
+        self.block[self.dense_row[key_of[in_block]], owners[in_block]] = counts[in_block]
+        self.totals = np.ones(columns, np.float32)
+        has_total = np.isfinite(totals)
+        self.totals[:n][has_total] = totals[has_total]
+        sparse = held & ~in_block                         # index order: by key, so ranges per key
+        self.sparse_offsets = _offsets(np.bincount(key_of[sparse], minlength=len(self.keys)))
+        self.sparse_owners = owners[sparse].astype(np.int32)
+        with np.errstate(over='ignore'):                      # y < 1e-38: 1/y = inf, a term of 0
+            self.sparse_recip = (1.0 / values[sparse]).astype(np.float32)
+        bits = max(1, int(np.ceil(np.log2(1.25 * max(1, len(self.keys))))))   # at most 80 % full
+        small = (len(self.keys) == 0 or (self.keys.min() >= 0 and self.keys.max() < 2 ** 31)) \
+            and self.sparse_offsets[-1] < 2 ** 31 and n_dense < 2 ** 31
+        self.table = np.empty((1 << bits, 4), np.int32 if small else np.int64)    # int32: half the misses
+        jit.key_table(self.keys, self.dense_row, self.sparse_offsets, self.table)
+        self._choose_loops()
+        jit.warm_up_counts()          # compiled now, not on a node's first frame
+
+    def _choose_loops(self) -> None:
+        if jit.AVX512:
+            self._row, self._kernel_row = jit.chi2_count_row_avx512, jit.chi2_count_kernel_row_avx512
+        else:
+            self._row, self._kernel_row = jit.chi2_count_row, jit.chi2_count_kernel_row
+
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        del state['_row'], state['_kernel_row']      # compiled functions are not pickled: chosen on load
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._choose_loops()
+
+    def kernel_row(self, histogram, gamma: float) -> np.ndarray:
+        """exp(-gamma * chi2) of one histogram against the laid-out ones, in one compiled call."""
+        if hasattr(histogram, 'counts') and hasattr(histogram, 'n_pixels'):    # cues.crfh.Histogram
+            keys, values, divisor = histogram.keys, histogram.counts, float(histogram.n_pixels)
+        else:
+            keys, values = (histogram.keys, histogram.values) if hasattr(histogram, 'keys') else histogram
+            values, divisor = np.asarray(values, np.float64), 1.0
+        if len(keys) == 0 or len(self.keys) == 0 or self.size == 0:
+            return super().kernel_row((keys, np.asarray(values) / divisor), gamma)
+        out = np.empty(self.size, np.float64)
+        self._kernel_row(self.table, self.sparse_owners, self.sparse_recip, self.block, self.totals, self.masses,
+                         np.asarray(keys, np.int64), values, divisor, float(gamma), out)
         return out
 
-    def distances(self, bank: HistogramBank, workers: int = 1) -> np.ndarray:
-        """chi2 between every histogram of `bank` (rows) and the laid-out histograms (columns)."""
-        d = bank.masses()[:, None] + self.masses[None, :] - 4.0 * self.common_terms(bank, workers)
-        np.maximum(d, 0.0, out=d)      # round-off only; chi2 >= 0
-        return d
-
-    def kernel(self, bank: HistogramBank, gamma: float) -> np.ndarray:
-        """exp(-gamma * chi2) between every histogram of `bank` (rows) and the laid-out histograms."""
-        return np.exp(-gamma * self.distances(bank))
+    def common_row(self, keys: np.ndarray, values: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """out[j] = sum over bins held by the query and by histogram j of x y / (x + y) (float64)."""
+        out[:] = 0.0
+        if len(keys) == 0 or len(self.keys) == 0 or self.size == 0:
+            return out
+        with np.errstate(divide='ignore', over='ignore'):      # x = 0 or x < 1e-38: u = inf, skipped
+            u = (1.0 / np.asarray(values, np.float64)).astype(np.float32)
+        self._row(self.table, self.sparse_owners, self.sparse_recip, self.block, self.totals,
+                  np.asarray(keys, np.int64), u, out)
+        return out
 
 
 @dataclass

@@ -58,7 +58,14 @@ class CueModel:
 
     def decision(self, features: Sequence) -> tuple[np.ndarray, np.ndarray]:
         """(f_oaa, f_oao) for a list of this cue's features."""
-        return self.decision_bank(self.cue.bank(features))
+        return self.svm.decision_function(self._kernel_rows(features))
+
+    def _kernel_rows(self, features: Sequence) -> np.ndarray:
+        """Kernel rows of features against the support vectors; one feature (a robot's frame) goes
+        straight to the layout's row, many are packed into a bank first."""
+        if len(features) == 1:
+            return self.layout.kernel_row(features[0], self.svm.gamma)[None, :]
+        return self.layout.kernel(self.cue.bank(features), self.svm.gamma)
 
     def decision_and_similarity(self, features: Sequence) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(f_oaa, f_oao, similarity): similarity = largest kernel value against the support vectors.
@@ -66,7 +73,7 @@ class CueModel:
         It comes from the same kernel rows as the decision values (no extra kernel work) and is what the
         novelty score (`openset`) is built on.
         """
-        k = self.layout.kernel(self.cue.bank(features), self.svm.gamma)     # the fast per-frame layout
+        k = self._kernel_rows(features)
         f_oaa, f_oao = self.svm.decision_function(k)
         similarity = k.max(axis=1) if k.shape[1] else np.zeros(k.shape[0])
         return f_oaa, f_oao, similarity

@@ -37,17 +37,9 @@ _RECOVERY_ROWS = 4096        # rows per chunk of the integer recovery
 
 def _host_has_vnni() -> bool:
     """True when numba compiles for this machine's CPU and that CPU has AVX-512 F, BW and VNNI."""
-    if not jit.AVAILABLE or os.environ.get('PLACE_RECOGNITION_VNNI', '1') == '0':
+    if os.environ.get('PLACE_RECOGNITION_VNNI', '1') == '0':
         return False
-    try:
-        import llvmlite.binding as llvm
-        from numba.core import config
-    except ImportError:
-        return False
-    if config.CPU_NAME not in (None, 'host'):          # cross-compiling (NUMBA_CPU_NAME): features unknown
-        return False
-    features = llvm.get_host_cpu_features()
-    return all(features.get(f, False) for f in ('avx512f', 'avx512bw', 'avx512vnni'))
+    return jit.host_has('avx512f', 'avx512bw', 'avx512vnni')
 
 
 AVAILABLE = _host_has_vnni()

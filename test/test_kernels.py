@@ -235,6 +235,149 @@ def test_chi2_gamma_grid_around_inverse_mean_distance(rng):
     np.testing.assert_allclose(stats.gamma_grid(), [f / mean_off for f in (0.25, 0.5, 1, 2, 4, 8)], rtol=1e-10)
 
 
+# --------------------------------------------------------------------------- 8-bit count layout
+@pytest.fixture(params=['avx512', 'portable'])
+def count_loops(request, monkeypatch):
+    """Runs a test on both compiled loops of the count layout: the AVX-512 one (reciprocal estimate, 32
+    rows per pass) where the CPU has it, and the portable one (float32 division, four rows per pass)."""
+    if not jit.AVAILABLE:
+        pytest.skip('numba is not installed (or PLACE_RECOGNITION_JIT=0): the count layout needs it')
+    if request.param == 'avx512' and not jit.AVX512:
+        pytest.skip('this CPU (or numba target) has no AVX-512: only the portable loop runs here')
+    monkeypatch.setattr(jit, 'AVX512', request.param == 'avx512')
+    return request.param
+
+
+def count_histograms(rng, n, pool_size=60, max_entries=30, high=(), pool=None):
+    """n histograms of pixel counts / their total, as CRFH's; in the histograms of `high` one count is
+    above 255 (it cannot be a byte). Keys from one pool so that histograms share bins."""
+    pool = rng.choice(10 ** 8, pool_size, replace=False) if pool is None else pool
+    out = []
+    for i in range(n):
+        k = int(rng.integers(1, max_entries + 1))
+        keys = np.sort(rng.choice(pool, k, replace=False)).astype(np.int64)
+        counts = rng.integers(1, 12, k) * rng.choice([1, 1, 1, 5, 20], k)
+        counts[0] = 1
+        if i in high:
+            counts[-1] = int(rng.integers(256, 4000))
+        out.append((keys, counts / float(counts.sum())))
+    return out
+
+
+def test_histogram_totals_recover_the_counted_pixels(rng):
+    hists = count_histograms(rng, 6)
+    hists.append((np.array([3, 8, 9]), np.array([2.0, 4.0, 6.0]) / 12.0))      # smallest count 2: N = 6 works
+    hists.append((np.zeros(0, np.int64), np.zeros(0)))                         # empty: no total
+    hists.append((np.array([1, 2]), np.array([0.3, 0.7 + 1e-12])))             # not counts
+    hists.append((np.array([1, 2, 4]), np.array([0.0, 0.25, 0.75])))           # an explicit zero is fine
+    totals = kernels.histogram_totals(HistogramBank.from_histograms(hists))
+    for (keys, values), total in zip(hists[:6], totals[:6]):
+        assert total >= 1
+        np.testing.assert_array_equal(np.rint(values * total) / total, values)   # bit for bit
+    assert totals[6] in (6.0, 12.0)
+    assert np.isnan(totals[7]) and np.isnan(totals[8])
+    assert totals[9] == 4.0
+    assert np.all(np.isnan(kernels.histogram_totals(HistogramBank.from_histograms(random_histograms(rng, 4)))))
+
+
+@pytest.mark.parametrize('dense_share, max_dense_bytes', [(0.0, None), (0.3, None), (2.0, None), (0.0, 300)])
+def test_count_layout_equals_the_dense_reference(rng, dense_share, max_dense_bytes, count_loops):
+    """Every split of the bins into the byte block and the sparse part gives the dense reference: counts
+    above 255 and a support histogram whose values are not counts go to the sparse part; queries may be
+    counts or not."""
+    support = count_histograms(rng, 11, high={2, 7})
+    support.insert(4, random_histograms(rng, 1, pool_size=60)[0])        # not counts: all of it sparse
+    support[4] = (np.sort(rng.choice(np.unique(np.concatenate([k for k, _ in support])), 10, replace=False)),
+                  support[4][1][:10] / support[4][1][:10].sum())
+    bank = HistogramBank.from_histograms(support)
+    layout = kernels.Chi2CountLayout(bank, dense_share=dense_share, max_dense_bytes=max_dense_bytes)
+    n_dense = layout.block.shape[0] - 1
+    assert layout.block.shape[1] % jit.COUNT_LINE == 0 and not layout.block[-1].any()   # the zero row
+    assert not layout.block[:, 4].any()                     # the histogram of no counts stays sparse
+    if dense_share == 0.0 and max_dense_bytes is None:
+        assert n_dense == len(layout.keys)
+        assert len(layout.sparse_recip) == 2 + len(support[4][0])   # the two counts above 255 and row 4
+    if dense_share > 1.0:
+        assert n_dense == 0 and len(layout.sparse_recip) == len(bank.keys)
+    if max_dense_bytes is not None:
+        assert 0 < (n_dense + 1) * layout.block.shape[1] <= max_dense_bytes
+    queries = count_histograms(rng, 9, high={3}) + random_histograms(rng, 3, empty={1})
+    queries[-1] = (support[5][0], rng.uniform(0.01, 1, len(support[5][0])))   # every bin shared, not normalised
+    ref = dense_chi2(queries, support)
+    np.testing.assert_allclose(layout.distances(HistogramBank.from_histograms(queries)), ref, rtol=2e-6, atol=2e-6)
+    for gamma in (0.4, 3.0):
+        rows = np.array([layout.kernel_row(q, gamma) for q in queries])
+        np.testing.assert_allclose(rows, np.exp(-gamma * ref), rtol=2e-6, atol=2e-6)
+        np.testing.assert_allclose(layout.kernel(HistogramBank.from_histograms(queries), gamma), rows,
+                                   rtol=1e-12, atol=1e-12)
+
+
+def test_count_layout_rows_of_histogram_objects_equal_their_values(rng, count_loops):
+    """A `cues.crfh.Histogram` goes in as counts and n_pixels (its values are computed in the loop, as
+    `.values` computes them), a pair as values: the same row."""
+    support = count_histograms(rng, 8)
+    layout = kernels.Chi2CountLayout(HistogramBank.from_histograms(support), dense_share=0.2)
+    for keys, values in count_histograms(rng, 5):
+        n_pixels = int(round(1 / values.min()))
+        h = Histogram(keys, np.rint(values * n_pixels).astype(np.int64), n_pixels)
+        np.testing.assert_array_equal(layout.kernel_row(h, 1.7), layout.kernel_row((h.keys, h.values), 1.7))
+        np.testing.assert_allclose(layout.kernel_row(h, 1.7), np.exp(-1.7 * dense_chi2([(keys, values)], support)[0]),
+                                   rtol=2e-6, atol=2e-6)
+    empty = Histogram(np.zeros(0, np.int64), np.zeros(0, np.int64), 5)
+    np.testing.assert_allclose(layout.kernel_row(empty, 0.5), np.exp(-0.5 * layout.masses))   # chi2 = |y|_1
+
+
+@pytest.mark.filterwarnings('error::RuntimeWarning')
+def test_count_layout_query_edge_cases(rng, count_loops):
+    """Zero and denormal query values add nothing (and no infinity or NaN); keys out of order and keys the
+    layout lacks are found or skipped as in the reference."""
+    support = count_histograms(rng, 7)
+    layout = kernels.Chi2CountLayout(HistogramBank.from_histograms(support), dense_share=0.0)
+    keys = np.unique(np.concatenate([k for k, _ in support]))[:12]
+    values = rng.uniform(0.05, 1.0, 12)
+    values[[2, 5]] = [0.0, 1e-40]
+    queries = [(keys, values),
+               (keys[::-1].copy(), values[::-1].copy()),
+               (np.array([-7, keys[0], 2 ** 40]), np.array([0.2, 0.5, 0.3]))]
+    rows = layout.distances(HistogramBank.from_histograms(queries))
+    assert np.isfinite(rows).all()
+    ref = dense_chi2(queries, support)
+    np.testing.assert_allclose(rows, ref, rtol=2e-6, atol=2e-6)
+    np.testing.assert_allclose([layout.kernel_row(q, 2.0) for q in queries], np.exp(-2.0 * ref), rtol=2e-6, atol=2e-6)
+
+
+def test_count_layout_table_width_follows_the_keys(rng, count_loops):
+    """Keys of 31 bits make an int32 table (half the memory per lookup); larger or negative keys an int64
+    one, with the same rows."""
+    support = count_histograms(rng, 6)
+    shifted = [(k * 8 - 2 ** 35, v) for k, v in support]
+    narrow = kernels.Chi2CountLayout(HistogramBank.from_histograms(support))
+    wide = kernels.Chi2CountLayout(HistogramBank.from_histograms(shifted))
+    assert narrow.table.dtype == np.int32 and wide.table.dtype == np.int64
+    queries = count_histograms(rng, 4, pool=np.unique(np.concatenate([k for k, _ in support])))
+    np.testing.assert_allclose(narrow.distances(HistogramBank.from_histograms(queries)),
+                               wide.distances(HistogramBank.from_histograms([(k * 8 - 2 ** 35, v) for k, v in queries])),
+                               rtol=0, atol=1e-15)
+
+
+def test_count_layout_survives_pickling(rng, count_loops):
+    import pickle
+    support = count_histograms(rng, 6)
+    layout = kernels.Chi2CountLayout(HistogramBank.from_histograms(support))
+    back = pickle.loads(pickle.dumps(layout))
+    q = count_histograms(rng, 1)[0]
+    np.testing.assert_array_equal(back.kernel_row(q, 1.0), layout.kernel_row(q, 1.0))
+
+
+def test_count_layout_is_empty_safe(count_loops):
+    empty = HistogramBank.from_histograms([])
+    layout = kernels.Chi2CountLayout(empty)
+    assert layout.distances(HistogramBank.from_histograms([(np.array([1]), np.array([1.0]))])).shape == (1, 0)
+    only_empty = kernels.Chi2CountLayout(HistogramBank.from_histograms([(np.zeros(0, np.int64), np.zeros(0))] * 2))
+    np.testing.assert_allclose(only_empty.distances(HistogramBank.from_histograms([(np.array([1]), np.array([1.0]))])),
+                               [[1.0, 1.0]])
+
+
 # --------------------------------------------------------------------------- histogram bank
 def test_histogram_bank_from_histogram_objects_and_pairs():
     h1 = Histogram(np.array([3, 10 ** 8]), np.array([1, 3]), 4)
@@ -500,6 +643,23 @@ def test_fast_kernels_equal_brute_force_on_robot_frames(multifloor_features, inn
     np.testing.assert_allclose(pair, ref, rtol=0, atol=1e-6)
     sym = MatchSimilarities.compute(sift.bank(support[:24]), workers=2).kernel(2.0)
     np.testing.assert_allclose(sym, brute_match(support[:24], support[:24], 2.0), rtol=0, atol=1e-6)
+
+
+def test_count_layout_loops_equal_brute_force_on_robot_frames(multifloor_features, count_loops):
+    """Both compiled loops of the classification layout give the brute-force chi-square on real frames
+    (float32 terms, float64 sums), through packed banks and through one frame's kernel row."""
+    from place_recognition.cues.cue import make_cue
+    feats, _, _ = multifloor_features
+    crfh = make_cue('crfh')
+    support, queries = feats['crfh']
+    layout = crfh.support_layout(crfh.bank(support))
+    assert isinstance(layout, kernels.Chi2CountLayout)
+    assert np.isfinite(kernels.histogram_totals(crfh.bank(support))).all()     # CRFH values are counts
+    assert layout.block.shape[0] > 1 and layout.block.max() > 1
+    ref = brute_chi2(support, queries)
+    np.testing.assert_allclose(layout.distances(crfh.bank(queries)), ref, rtol=0, atol=2e-5)
+    rows = np.array([layout.kernel_row(h, 1.3) for h in queries])
+    np.testing.assert_allclose(rows, np.exp(-1.3 * ref), rtol=0, atol=2e-5)
 
 
 def test_fast_decisions_equal_brute_force_decisions_on_robot_frames(multifloor_features, inner_loops):

@@ -8,7 +8,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..kernels import Chi2Distances, Chi2Layout, DescriptorBank, HistogramBank, MatchLayout, MatchSimilarities
+from .. import jit
+from ..kernels import Chi2CountLayout, Chi2Distances, Chi2Layout, DescriptorBank, HistogramBank, MatchLayout, MatchSimilarities
 from .crfh import CRFH
 from .sift import SIFT
 
@@ -36,9 +37,10 @@ class CRFHCue:
         return Chi2Distances.compute(a, b, workers)
 
     @staticmethod
-    def support_layout(bank: HistogramBank) -> Chi2Layout:
-        """Support histograms laid out by bin (float32) for fast kernel rows: `.kernel(queries, gamma)`."""
-        return Chi2Layout(bank, np.float32)
+    def support_layout(bank: HistogramBank) -> Chi2CountLayout | Chi2Layout:
+        """Support histograms laid out by bin for fast kernel rows, `.kernel(queries, gamma)`: 8-bit counts
+        with the compiled row where numba is available, float32 reciprocals otherwise."""
+        return Chi2CountLayout(bank) if jit.AVAILABLE else Chi2Layout(bank, np.float32)
 
     @staticmethod
     def is_empty(feature) -> bool:
