@@ -7,7 +7,7 @@ with a large model. Fused into one loop, the same arithmetic (IEEE division in t
 the order of the float sums differs, within round-off) takes about half the time (`chi2_common_row`,
 training's float64 layout). A frame's classification row (`chi2_count_row`, `chi2_count_kernel_row`)
 reads 8-bit pixel counts instead of float32 reciprocals, finds bins through a hash table, and where
-the CPU has AVX-512 takes 32 rows per pass with a reciprocal estimate and one Newton step.
+the CPU has AVX-512 takes 16 rows per pass with a reciprocal estimate and one Newton step.
 
 CRFH: illumination, the two Gaussian passes per scale, the six derivatives, the binning and the keys in
 one pass, with the reference's float64 operations in the reference's order, so the keys equal the exact
@@ -37,16 +37,19 @@ if os.environ.get('PLACE_RECOGNITION_JIT', '1') != '0':
 # Rows of a chi-square block summed in the layout's dtype before they are added to the float64 row
 # (float32 sums of at most this many terms, as in the NumPy path's chunks); a multiple of 4.
 FOLD_ROWS = 128
-# Rows of an 8-bit count block taken per pass over the columns (`chi2_count_row`): that many streams from
-# memory at once, which keeps the loads of rows the cache evicted in flight; FOLD_ROWS is a multiple.
-COUNT_GROUP = 32
+# Rows of an 8-bit count block taken per pass over the columns (AVX-512 `chi2_count_row_avx512`), the next
+# group's lines prefetched meanwhile: after SIFT work, 16 ran faster than 8, 24 or 32 (and than prefetching
+# two groups ahead). FOLD_ROWS is a multiple.
+COUNT_GROUP = 16
 # Columns of a count block come in whole cache lines (64 one-byte counts); the padding columns are zero.
 COUNT_LINE = 64
 # Query values x below 1 / COUNT_HUGE add less than that to any term (x y / (x + y) <= x): the count rows
 # skip them (u = 1/x above COUNT_HUGE, or infinite for x = 0), so every term stays finite.
 COUNT_HUGE = 1e30
-# Sparse ranges of a count row prefetched ahead of the one being summed.
+# Sparse ranges of a count row prefetched ahead of the one being summed, and query keys whose hash-table
+# record is prefetched ahead of the one being looked up (each is a cache miss once SIFT work has run).
 PREFETCH_AHEAD = 8
+LOOKUP_AHEAD = 24
 
 
 def host_has(*features: str) -> bool:
@@ -210,28 +213,24 @@ if AVAILABLE:
             table[h, 3] = sparse_offsets[p + 1]
 
     @_compiled
-    def _count_lookup(table, sparse_owners, sparse_recip, keys, u, out, rows, us,
-                      zero_row):  # pragma: no cover - compiled
-        """The query's walk over an 8-bit count layout: sparse terms 1 / (u + 1/y) go to the float64 row
-        `out`; the dense rows the query holds and its u = 1/x there go to rows / us, padded with the zero
-        row (u = 1) to a multiple of COUNT_GROUP, and the group after it filled with it too (the dense
-        loop prefetches one group ahead). Returns that padded length.
-
-        Keys are found in the layout's hash table (`key_table`: no data-dependent search), and the
-        sparse ranges are summed in a second pass that prefetches the range PREFETCH_AHEAD places on:
-        each range starts at a cache miss, and this keeps several in flight."""
+    def _count_lookup(table, keys, u, rows, us, starts, ends, sparse_us, zero_row):  # pragma: no cover - compiled
+        """The query's bins in an 8-bit count layout, found in its hash table (`key_table`: no
+        data-dependent search; the record LOOKUP_AHEAD keys on is prefetched). The dense rows the query
+        holds and its u = 1/x there go to rows / us, padded with the zero row (u = 1) to a multiple of
+        COUNT_GROUP, and the group after it filled with it too (the dense loop prefetches one group
+        ahead); the sparse ranges and their u to starts / ends / sparse_us. Returns (padded rows, ranges)."""
         slots = table.shape[0]
         bits = 0
         while (1 << bits) < slots:
             bits += 1
         mask = slots - 1
         shift = np.uint64(64 - bits)
-        starts = np.empty(keys.size, np.int64)
-        ends = np.empty(keys.size, np.int64)
-        sparse_us = np.empty(keys.size, np.float32)
         m = 0
         n_sparse = 0
         for i in range(keys.size):
+            if i + LOOKUP_AHEAD < keys.size:         # the record of a key further on: misses overlap
+                ahead = np.int64((np.uint64(keys[i + LOOKUP_AHEAD]) * _HASH_MULTIPLIER) >> shift)
+                prefetch(table, ahead * table.shape[1])
             ui = u[i]
             if not ui <= COUNT_HUGE:            # x = 0 (u = inf) adds nothing; so does a denormal x
                 continue
@@ -251,14 +250,6 @@ if AVAILABLE:
                 ends[n_sparse] = end
                 sparse_us[n_sparse] = ui
                 n_sparse += 1
-        for k in range(n_sparse):
-            if k + PREFETCH_AHEAD < n_sparse:
-                ahead = starts[k + PREFETCH_AHEAD]
-                prefetch(sparse_owners, ahead)
-                prefetch(sparse_recip, ahead)
-            ui = sparse_us[k]
-            for t in range(starts[k], ends[k]):
-                out[sparse_owners[t]] += np.float32(1.0) / (ui + sparse_recip[t])
         while m % COUNT_GROUP:
             rows[m] = zero_row
             us[m] = 1.0
@@ -266,7 +257,20 @@ if AVAILABLE:
         for k in range(m, min(m + COUNT_GROUP, rows.size)):
             rows[k] = zero_row
             us[k] = 1.0
-        return m
+        return m, n_sparse
+
+    @_compiled
+    def _sparse_terms(out, sparse_owners, sparse_recip, starts, ends, sparse_us,
+                      n_sparse):  # pragma: no cover - compiled
+        """out[owner] += 1 / (u + 1/y) over the query's sparse ranges, prefetching the range PREFETCH_AHEAD
+        places on: each range starts at a cache miss, and this keeps several in flight."""
+        for k in range(n_sparse):
+            if k + PREFETCH_AHEAD < n_sparse:
+                prefetch(sparse_owners, starts[k + PREFETCH_AHEAD])
+                prefetch(sparse_recip, starts[k + PREFETCH_AHEAD])
+            ui = sparse_us[k]
+            for t in range(starts[k], ends[k]):
+                out[sparse_owners[t]] += np.float32(1.0) / (ui + sparse_recip[t])
 
     @_compiled
     def chi2_count_row(table, sparse_owners, sparse_recip, block, totals, keys, u,
@@ -276,7 +280,9 @@ if AVAILABLE:
         where x = 0) the term is b / (b u + N_j): a float32 division per term, four rows at a time."""
         rows = np.empty(keys.size + 2 * COUNT_GROUP, np.int64)
         us = np.empty(keys.size + 2 * COUNT_GROUP, np.float32)
-        m = _count_lookup(table, sparse_owners, sparse_recip, keys, u, out, rows, us, block.shape[0] - 1)
+        starts, ends, sparse_us = np.empty(keys.size, np.int64), np.empty(keys.size, np.int64), np.empty(keys.size, np.float32)
+        m, n_sparse = _count_lookup(table, keys, u, rows, us, starts, ends, sparse_us, block.shape[0] - 1)
+        _sparse_terms(out, sparse_owners, sparse_recip, starts, ends, sparse_us, n_sparse)
         n = out.size
         acc = np.zeros(block.shape[1], np.float32)
         for i in range(0, m, 4):
@@ -347,6 +353,7 @@ if AVAILABLE and AVX512:
     from numba.extending import intrinsic
 
     _I8, _I16, _I32, _I64, _F32 = ir.IntType(8), ir.IntType(16), ir.IntType(32), ir.IntType(64), ir.FloatType()
+    _F64 = ir.DoubleType()
     _V16I, _V16F, _V16B = ir.VectorType(_I32, 16), ir.VectorType(_F32, 16), ir.VectorType(_I8, 16)
 
     @intrinsic
@@ -401,7 +408,7 @@ if AVAILABLE and AVX512:
                 for quarter in range(COUNT_LINE // 16):
                     j = builder.add(line, ir.Constant(_I64, 16 * quarter))
                     total_n = vector_at(tot_ptr, j, _V16F, 4)
-                    partial = [None] * 4        # four sums of eight rows: short chains, small round-off
+                    partial = [None] * 4        # four sums of four rows: short chains, small round-off
                     for k in range(COUNT_GROUP):
                         b = builder.uitofp(vector_at(starts[k], j, _V16B, 1), _V16F)
                         d = builder.call(fma, [b, inverses[k], total_n])
@@ -417,13 +424,77 @@ if AVAILABLE and AVX512:
 
         return sig, codegen
 
+    @intrinsic
+    def _sparse_chunks(typingctx, out, owners, recip, start, chunks, u):
+        """out[owners[t]] += 1 / (u + recip[t]) for t in start .. start + 16 chunks, 16 at a time: the
+        reciprocal as in `_count_group`, then a gather and a scatter of the 16 float64 sums. The owners of
+        one range are distinct histograms, so the scatter never writes one place twice. u + recip is
+        finite and positive: u <= COUNT_HUGE and the layout keeps no infinite 1/y (`Chi2CountLayout`)."""
+        sig = types.void(out, owners, recip, start, chunks, u)
+
+        def codegen(context, builder, signature, args):
+            out_a, owners_a, recip_a = (context.make_array(t)(context, builder, v)
+                                        for t, v in zip(signature.args[:3], args[:3]))
+            first, n_chunks = (context.cast(builder, v, t, types.int64) for v, t in zip(args[3:5], signature.args[3:5]))
+            _V16D, _V16L = ir.VectorType(_F64, 16), ir.VectorType(_I64, 16)
+            _V16P, _V16M = ir.VectorType(_F64.as_pointer(), 16), ir.VectorType(ir.IntType(1), 16)
+            owners_ptr = builder.bitcast(owners_a.data, _I32.as_pointer())
+            recip_ptr = builder.bitcast(recip_a.data, _F32.as_pointer())
+            module = builder.module
+            rcp = cgutils.get_or_insert_function(module, ir.FunctionType(_V16F, [_V16F, _V16F, _I16]),
+                                                 'llvm.x86.avx512.rcp14.ps.512')
+            fma = cgutils.get_or_insert_function(module, ir.FunctionType(_V16F, [_V16F] * 3), 'llvm.fma.v16f32')
+            gather = cgutils.get_or_insert_function(module, ir.FunctionType(_V16D, [_V16P, _I32, _V16M, _V16D]),
+                                                    'llvm.masked.gather.v16f64.v16p0')
+            scatter = cgutils.get_or_insert_function(
+                module, ir.FunctionType(ir.VoidType(), [_V16D, _V16P, _I32, _V16M]), 'llvm.masked.scatter.v16f64.v16p0')
+
+            def splat(value, kind):
+                v = builder.insert_element(ir.Constant(kind, None), value, ir.Constant(_I32, 0))
+                return builder.shuffle_vector(v, ir.Constant(kind, None), ir.Constant(_V16I, [0] * 16))
+
+            u16 = splat(args[5], _V16F)
+            out_base = splat(builder.ptrtoint(out_a.data, _I64), _V16L)
+            all_lanes, align = ir.Constant(_V16M, [1] * 16), ir.Constant(_I32, 8)
+            with cgutils.for_range(builder, n_chunks) as loop:
+                t = builder.add(first, builder.mul(loop.index, ir.Constant(_I64, 16)))
+                owner = builder.load(builder.bitcast(builder.gep(owners_ptr, [t]), _V16I.as_pointer()), align=4)
+                d = builder.fadd(u16, builder.load(builder.bitcast(builder.gep(recip_ptr, [t]), _V16F.as_pointer()),
+                                                   align=4))
+                r = builder.call(rcp, [d, ir.Constant(_V16F, [0.0] * 16), ir.Constant(_I16, -1)])
+                r = builder.fmul(r, builder.call(fma, [builder.fneg(d), r, ir.Constant(_V16F, [2.0] * 16)]))
+                offsets = builder.mul(builder.sext(owner, _V16L), ir.Constant(_V16L, [8] * 16))
+                places = builder.inttoptr(builder.add(out_base, offsets), _V16P)
+                sums = builder.call(gather, [places, align, all_lanes, ir.Constant(_V16D, [0.0] * 16)])
+                builder.call(scatter, [builder.fadd(sums, builder.fpext(r, _V16D)), places, align, all_lanes])
+            return context.get_dummy_value()
+
+        return sig, codegen
+
+    @_compiled
+    def _sparse_terms_avx512(out, sparse_owners, sparse_recip, starts, ends, sparse_us,
+                             n_sparse):  # pragma: no cover - compiled
+        """`_sparse_terms` with whole runs of 16 entries by `_sparse_chunks`, the rest one by one."""
+        for k in range(n_sparse):
+            if k + PREFETCH_AHEAD < n_sparse:
+                prefetch(sparse_owners, starts[k + PREFETCH_AHEAD])
+                prefetch(sparse_recip, starts[k + PREFETCH_AHEAD])
+            ui = sparse_us[k]
+            chunks = (ends[k] - starts[k]) // 16
+            if chunks > 0:
+                _sparse_chunks(out, sparse_owners, sparse_recip, starts[k], chunks, ui)
+            for t in range(starts[k] + 16 * chunks, ends[k]):
+                out[sparse_owners[t]] += np.float32(1.0) / (ui + sparse_recip[t])
+
     @_compiled
     def chi2_count_row_avx512(table, sparse_owners, sparse_recip, block, totals, keys, u,
                               out):  # pragma: no cover - compiled
         """`chi2_count_row` with COUNT_GROUP rows per pass and the AVX-512 reciprocal (`_count_group`)."""
         rows = np.empty(keys.size + 2 * COUNT_GROUP, np.int64)
         us = np.empty(keys.size + 2 * COUNT_GROUP, np.float32)
-        m = _count_lookup(table, sparse_owners, sparse_recip, keys, u, out, rows, us, block.shape[0] - 1)
+        starts, ends, sparse_us = np.empty(keys.size, np.int64), np.empty(keys.size, np.int64), np.empty(keys.size, np.float32)
+        m, n_sparse = _count_lookup(table, keys, u, rows, us, starts, ends, sparse_us, block.shape[0] - 1)
+        _sparse_terms_avx512(out, sparse_owners, sparse_recip, starts, ends, sparse_us, n_sparse)
         acc = np.zeros(block.shape[1], np.float32)
         for i in range(0, m, COUNT_GROUP):
             _count_group(block, acc, totals, rows, us, i)

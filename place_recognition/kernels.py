@@ -353,7 +353,7 @@ class Chi2CountLayout(_Chi2Rows):
         totals = histogram_totals(bank)
         key_of = np.repeat(np.arange(len(self.keys), dtype=np.int64), index.counts)
         owners, values = index.owners, index.values
-        held = values > 0                                 # explicit zeros add nothing: dropped
+        held = values >= 1.0 / jit.COUNT_HUGE             # zeros (and y < 1e-30) add nothing: dropped
         with np.errstate(invalid='ignore'):
             counts = np.rint(values * totals[owners])     # NaN where the histogram has no total
             fits = held & (counts >= 1) & (counts <= 255)
@@ -376,8 +376,7 @@ class Chi2CountLayout(_Chi2Rows):
         sparse = held & ~in_block                         # index order: by key, so ranges per key
         self.sparse_offsets = _offsets(np.bincount(key_of[sparse], minlength=len(self.keys)))
         self.sparse_owners = owners[sparse].astype(np.int32)
-        with np.errstate(over='ignore'):                      # y < 1e-38: 1/y = inf, a term of 0
-            self.sparse_recip = (1.0 / values[sparse]).astype(np.float32)
+        self.sparse_recip = (1.0 / values[sparse]).astype(np.float32)          # <= 1e30: finite
         bits = max(1, int(np.ceil(np.log2(1.25 * max(1, len(self.keys))))))   # at most 80 % full
         small = (len(self.keys) == 0 or (self.keys.min() >= 0 and self.keys.max() < 2 ** 31)) \
             and self.sparse_offsets[-1] < 2 ** 31 and n_dense < 2 ** 31

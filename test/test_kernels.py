@@ -238,7 +238,7 @@ def test_chi2_gamma_grid_around_inverse_mean_distance(rng):
 # --------------------------------------------------------------------------- 8-bit count layout
 @pytest.fixture(params=['avx512', 'portable'])
 def count_loops(request, monkeypatch):
-    """Runs a test on both compiled loops of the count layout: the AVX-512 one (reciprocal estimate, 32
+    """Runs a test on both compiled loops of the count layout: the AVX-512 one (reciprocal estimate, 16
     rows per pass) where the CPU has it, and the portable one (float32 division, four rows per pass)."""
     if not jit.AVAILABLE:
         pytest.skip('numba is not installed (or PLACE_RECOGNITION_JIT=0): the count layout needs it')
@@ -310,6 +310,25 @@ def test_count_layout_equals_the_dense_reference(rng, dense_share, max_dense_byt
         np.testing.assert_allclose(rows, np.exp(-gamma * ref), rtol=2e-6, atol=2e-6)
         np.testing.assert_allclose(layout.kernel(HistogramBank.from_histograms(queries), gamma), rows,
                                    rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.filterwarnings('error::RuntimeWarning')
+def test_count_layout_long_sparse_ranges(rng, count_loops):
+    """Sparse bins held by many histograms: the AVX-512 loop takes their ranges 16 entries at a time
+    (gather, add, scatter) and the rest one by one; a support value below 1e-30 is dropped (it adds
+    less than that), leaving no infinite reciprocal."""
+    support = count_histograms(rng, 80, pool_size=24, max_entries=20)
+    keys, values = support[3]
+    support[3] = (keys, np.concatenate([[1e-35], values[1:]]))
+    bank = HistogramBank.from_histograms(support)
+    layout = kernels.Chi2CountLayout(bank, dense_share=2.0)           # every bin sparse
+    lengths = np.diff(layout.sparse_offsets)
+    assert lengths.max() >= 32 and np.any(lengths % 16 > 0)           # whole runs of 16 and remainders
+    assert np.isfinite(layout.sparse_recip).all()
+    queries = count_histograms(rng, 6, max_entries=20, pool=np.unique(bank.keys))
+    ref = dense_chi2(queries, support)
+    np.testing.assert_allclose(layout.distances(HistogramBank.from_histograms(queries)), ref, rtol=2e-6, atol=2e-6)
+    np.testing.assert_allclose([layout.kernel_row(q, 0.8) for q in queries], np.exp(-0.8 * ref), rtol=2e-6, atol=2e-6)
 
 
 def test_count_layout_rows_of_histogram_objects_equal_their_values(rng, count_loops):
