@@ -326,24 +326,20 @@ if AVAILABLE:
         chi2_count_row(table, sparse_owners, sparse_recip, block, totals, keys, u, out)
         _count_to_kernel(out, mass, masses, gamma)
 
-    def warm_up_counts() -> None:
-        """Compile (or load from numba's cache) the count rows for the arguments a layout passes."""
+    def warm_up_counts(row, kernel_row) -> None:
+        """Compile (or load from numba's cache) a layout's chosen count loops for the arguments it passes
+        most: packed banks (`row`) and a CRFH histogram, read-only keys and int64 counts (`kernel_row`).
+        Other argument types (a pair of writable arrays, an int64 table) compile on first use. Without a
+        writable cache each process compiles these two, about 2 s with AVX-512."""
         i64, f32 = np.zeros(1, np.int64), np.ones(1, np.float32)
         table = np.empty((2, 4), np.int32)
         key_table(i64, np.full(1, -1, np.int64), np.zeros(2, np.int64), table)
         args = (table, np.zeros(0, np.int32), np.zeros(0, np.float32), np.zeros((1, COUNT_LINE), np.uint8),
                 np.ones(COUNT_LINE, np.float32), i64, f32, np.zeros(1, np.float64))
-        for row, kernel_row in ((chi2_count_row, chi2_count_kernel_row),
-                                (chi2_count_row_avx512, chi2_count_kernel_row_avx512) if AVX512 else (None, None)):
-            if row is None:
-                continue
-            row(*args)
-            frozen = i64.copy()
-            frozen.flags.writeable = False          # CRFH histograms hold read-only keys and values
-            counts = np.ones(1, np.int64)
-            counts.flags.writeable = False
-            for keys, values in ((i64, np.ones(1)), (frozen, np.ones(1)), (frozen, counts)):
-                kernel_row(*args[:5], np.ones(1), keys, values, 1.0, 1.0, np.zeros(1, np.float64))
+        row(*args)
+        keys, counts = i64.copy(), np.ones(1, np.int64)
+        keys.flags.writeable = counts.flags.writeable = False      # as `cues.crfh.Histogram` holds them
+        kernel_row(*args[:5], np.ones(1), keys, counts, 1.0, 1.0, np.zeros(1, np.float64))
 
 
 if AVAILABLE and AVX512:

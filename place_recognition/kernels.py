@@ -341,7 +341,7 @@ class Chi2CountLayout(_Chi2Rows):
     of them before adding to the float64 row; where the CPU has AVX-512 the reciprocal is an estimate
     refined by one Newton step (a few float32 ulps). The values match `Chi2Layout`'s float32 ones within
     round-off. `kernel_row` does a whole frame's kernel row in one compiled call. Needs numba
-    (`jit.AVAILABLE`); `HistogramCue.support_layout` falls back to `Chi2Layout` without it.
+    (`jit.AVAILABLE`); `CRFHCue.support_layout` falls back to `Chi2Layout` without it.
     """
 
     def __init__(self, bank: HistogramBank, dense_share: float = 0.05, max_dense_bytes: int | None = None):
@@ -383,7 +383,7 @@ class Chi2CountLayout(_Chi2Rows):
         self.table = np.empty((1 << bits, 4), np.int32 if small else np.int64)    # int32: half the misses
         jit.key_table(self.keys, self.dense_row, self.sparse_offsets, self.table)
         self._choose_loops()
-        jit.warm_up_counts()          # compiled now, not on a node's first frame
+        jit.warm_up_counts(self._row, self._kernel_row)       # compiled now, not on a node's first frame
 
     def _choose_loops(self) -> None:
         if jit.AVX512:

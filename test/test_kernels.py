@@ -214,6 +214,19 @@ def test_chi2_layout_query_keys_in_any_order(rng, dtype, inner_loops):
                                dense_chi2(hists, hists[:5]), rtol=2e-6, atol=2e-6)
 
 
+@pytest.mark.parametrize('dtype', [np.float32, np.float64])
+def test_chi2_layout_kernel_row_equals_the_packed_kernel(rng, dtype, inner_loops):
+    """One frame's row (no bank packed) is the packed kernel's row, for a Histogram and for a pair."""
+    hists = random_histograms(rng, 9, empty={3})
+    layout = kernels.Chi2Layout(HistogramBank.from_histograms(hists[:6]), dtype, dense_share=0.3)
+    packed = layout.kernel(HistogramBank.from_histograms(hists), 0.9)
+    for i, (keys, values) in enumerate(hists):
+        np.testing.assert_allclose(layout.kernel_row((keys, values), 0.9), packed[i], rtol=1e-12, atol=1e-12)
+    h = Histogram(np.array([5, 9]), np.array([1, 3]), 4)
+    np.testing.assert_allclose(layout.kernel_row(h, 0.9),
+                               layout.kernel(HistogramBank.from_histograms([h]), 0.9)[0], rtol=1e-12, atol=1e-12)
+
+
 @pytest.mark.filterwarnings('error::RuntimeWarning')
 def test_chi2_explicit_zero_entries_are_harmless(inner_loops):
     with_zero = [(np.array([1, 5]), np.array([0.0, 1.0])), (np.array([1, 7]), np.array([0.0, 1.0]))]
