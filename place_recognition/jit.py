@@ -190,21 +190,29 @@ if AVAILABLE:
     _HASH_MULTIPLIER = np.uint64(0x9E3779B97F4A7C15)      # Fibonacci hashing: 2^64 / golden ratio
 
     @_compiled
+    def _hash_shape(slots):  # pragma: no cover - compiled
+        """(mask, shift) of a table of `slots` = 2^bits slots."""
+        bits = 0
+        while (1 << bits) < slots:
+            bits += 1
+        return slots - 1, np.uint64(64 - bits)
+
+    @_compiled
+    def _slot(key, shift):  # pragma: no cover - compiled
+        """A key's first slot: the top bits of key * 2^64 / golden ratio (Fibonacci hashing)."""
+        return np.int64((np.uint64(key) * _HASH_MULTIPLIER) >> shift)
+
+    @_compiled
     def key_table(keys, dense_row, sparse_offsets, table):  # pragma: no cover - compiled
         """Fills `table` ((2^bits, 4), int32 or int64) with a count layout's bins as an open-addressing
         table (linear probing): one record per slot, (key, dense row or -1, start, end of its sparse
         range), end = -1 where the slot is empty, so a lookup reads one record (one cache line) instead
         of four arrays. The caller sizes it (at most 80 % full) and picks int32 where every value fits."""
-        slots = table.shape[0]
-        bits = 0
-        while (1 << bits) < slots:
-            bits += 1
-        mask = slots - 1
-        shift = np.uint64(64 - bits)
+        mask, shift = _hash_shape(table.shape[0])
         table[:, :] = 0
         table[:, 3] = -1
         for p in range(keys.size):
-            h = np.int64((np.uint64(keys[p]) * _HASH_MULTIPLIER) >> shift)
+            h = _slot(keys[p], shift)
             while table[h, 3] >= 0:
                 h = (h + 1) & mask
             table[h, 0] = keys[p]
@@ -219,23 +227,17 @@ if AVAILABLE:
         holds and its u = 1/x there go to rows / us, padded with the zero row (u = 1) to a multiple of
         COUNT_GROUP, and the group after it filled with it too (the dense loop prefetches one group
         ahead); the sparse ranges and their u to starts / ends / sparse_us. Returns (padded rows, ranges)."""
-        slots = table.shape[0]
-        bits = 0
-        while (1 << bits) < slots:
-            bits += 1
-        mask = slots - 1
-        shift = np.uint64(64 - bits)
+        mask, shift = _hash_shape(table.shape[0])
         m = 0
         n_sparse = 0
         for i in range(keys.size):
             if i + LOOKUP_AHEAD < keys.size:         # the record of a key further on: misses overlap
-                ahead = np.int64((np.uint64(keys[i + LOOKUP_AHEAD]) * _HASH_MULTIPLIER) >> shift)
-                prefetch(table, ahead * table.shape[1])
+                prefetch(table, _slot(keys[i + LOOKUP_AHEAD], shift) * table.shape[1])
             ui = u[i]
             if not ui <= COUNT_HUGE:            # x = 0 (u = inf) adds nothing; so does a denormal x
                 continue
             key = keys[i]
-            h = np.int64((np.uint64(key) * _HASH_MULTIPLIER) >> shift)
+            h = _slot(key, shift)
             while table[h, 3] >= 0 and table[h, 0] != key:
                 h = (h + 1) & mask
             end = table[h, 3]
