@@ -165,24 +165,24 @@ if AVAILABLE:
 
 
 if AVAILABLE:
-    from llvmlite import ir as _ir
-    from numba import types as _types
-    from numba.core import cgutils as _cgutils
-    from numba.extending import intrinsic as _intrinsic
+    from llvmlite import ir
+    from numba import types
+    from numba.core import cgutils
+    from numba.extending import intrinsic
 
-    @_intrinsic
+    @intrinsic
     def prefetch(typingctx, array, index):
         """Hint the cache to load array[index] (llvm.prefetch: read, keep in all levels); never faults."""
-        sig = _types.void(array, index)
+        sig = types.void(array, index)
 
         def codegen(context, builder, signature, args):
             data = context.make_array(signature.args[0])(context, builder, args[0]).data
-            i = context.cast(builder, args[1], signature.args[1], _types.int64)
-            address = builder.bitcast(builder.gep(data, [i]), _ir.IntType(8).as_pointer())
-            hint = _cgutils.get_or_insert_function(
-                builder.module, _ir.FunctionType(_ir.VoidType(), [address.type] + [_ir.IntType(32)] * 3),
+            i = context.cast(builder, args[1], signature.args[1], types.int64)
+            address = builder.bitcast(builder.gep(data, [i]), ir.IntType(8).as_pointer())
+            hint = cgutils.get_or_insert_function(
+                builder.module, ir.FunctionType(ir.VoidType(), [address.type] + [ir.IntType(32)] * 3),
                 'llvm.prefetch.p0i8')
-            builder.call(hint, [address] + [_ir.Constant(_ir.IntType(32), v) for v in (0, 3, 1)])
+            builder.call(hint, [address] + [ir.Constant(ir.IntType(32), v) for v in (0, 3, 1)])
             return context.get_dummy_value()
 
         return sig, codegen
@@ -345,11 +345,6 @@ if AVAILABLE:
 
 
 if AVAILABLE and AVX512:
-    from llvmlite import ir
-    from numba import types
-    from numba.core import cgutils
-    from numba.extending import intrinsic
-
     _I8, _I16, _I32, _I64, _F32 = ir.IntType(8), ir.IntType(16), ir.IntType(32), ir.IntType(64), ir.FloatType()
     _F64 = ir.DoubleType()
     _V16I, _V16F, _V16B = ir.VectorType(_I32, 16), ir.VectorType(_F32, 16), ir.VectorType(_I8, 16)
@@ -357,7 +352,8 @@ if AVAILABLE and AVX512:
     @intrinsic
     def _count_group(typingctx, block, acc, totals, rows, us, first):
         """acc[j] += sum over rows[first:first + COUNT_GROUP] (with their u) of b / (b u + N_j), 64
-        columns (a cache line of each row) per step while the next group's lines are prefetched.
+        columns (a cache line of each row) per step while the next group's lines are prefetched (locality
+        hint 2, to the L2 cache: a little faster after SIFT work than 3, to L1).
 
         1 / d comes from VRCP14PS (relative error below 2^-14) and one Newton step, r (2 - d r), taken
         into the sum as an FMA of b r0 and (2 - d r0): a few float32 ulps, where a division would cost
