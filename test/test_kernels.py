@@ -15,13 +15,18 @@ from place_recognition.kernels import (Chi2Distances, DescriptorBank, HistogramB
                                        chi2_kernel, match_kernel)
 
 
-@pytest.fixture(params=['numpy', 'numba'])
+@pytest.fixture(params=['numpy', 'numba', 'numba-portable'])
 def inner_loops(request, monkeypatch):
-    """Runs a test on both implementations of the per-frame inner loops: NumPy and the compiled ones (the
-    chi-square row, and the 8-bit match product where the CPU has AVX-512 VNNI)."""
-    if request.param == 'numba' and not jit.AVAILABLE:
+    """Runs a test on every implementation of the per-frame inner loops: NumPy, the compiled ones (the
+    chi-square rows, with their AVX-512 forms, and the 8-bit match product where the CPU has AVX-512
+    VNNI), and the compiled ones a CPU without AVX-512 runs (the portable count loop, float32 matching)."""
+    compiled = request.param != 'numpy'
+    if compiled and not jit.AVAILABLE:
         pytest.skip('numba is not installed (or PLACE_RECOGNITION_JIT=0): only the NumPy loops exist')
-    monkeypatch.setattr(jit, 'AVAILABLE', request.param == 'numba')
+    if request.param == 'numba-portable' and not (jit.AVX512 or vnni.AVAILABLE):
+        pytest.skip('this CPU has no AVX-512: the numba case already runs the portable loops')
+    monkeypatch.setattr(jit, 'AVAILABLE', compiled)
+    monkeypatch.setattr(jit, 'AVX512', jit.AVX512 and request.param == 'numba')
     monkeypatch.setattr(vnni, 'AVAILABLE', vnni.AVAILABLE and request.param == 'numba')   # 8-bit SIFT product
     return request.param
 
