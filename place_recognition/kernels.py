@@ -349,7 +349,7 @@ class Chi2CountLayout(_Chi2Rows):
         self.size = n = len(bank)
         self.keys = index.unique_keys
         self.masses = bank.masses()
-        self.columns = columns = -(-n // jit.COUNT_LINE) * jit.COUNT_LINE    # padding columns are zero
+        columns = -(-n // jit.COUNT_LINE) * jit.COUNT_LINE    # whole cache lines; padding columns are zero
         totals = histogram_totals(bank)
         key_of = np.repeat(np.arange(len(self.keys), dtype=np.int64), index.counts)
         owners, values = index.owners, index.values
@@ -365,11 +365,11 @@ class Chi2CountLayout(_Chi2Rows):
             dense_key = np.zeros_like(dense_key)
             dense_key[keep] = True
         n_dense = int(dense_key.sum())
-        self.dense_row = np.where(dense_key, np.cumsum(dense_key) - 1, -1).astype(np.int64)
+        dense_row = np.where(dense_key, np.cumsum(dense_key) - 1, -1).astype(np.int64)
         in_block = fits & dense_key[key_of]
         # The last row is all zeros: the compiled loop pads the query's rows with it.
         self.block = np.zeros((n_dense + 1, columns), np.uint8)
-        self.block[self.dense_row[key_of[in_block]], owners[in_block]] = counts[in_block]
+        self.block[dense_row[key_of[in_block]], owners[in_block]] = counts[in_block]
         self.totals = np.ones(columns, np.float32)
         has_total = np.isfinite(totals)
         self.totals[:n][has_total] = totals[has_total]
@@ -381,7 +381,7 @@ class Chi2CountLayout(_Chi2Rows):
         small = (len(self.keys) == 0 or (self.keys.min() >= 0 and self.keys.max() < 2 ** 31)) \
             and self.sparse_offsets[-1] < 2 ** 31 and n_dense < 2 ** 31
         self.table = np.empty((1 << bits, 4), np.int32 if small else np.int64)    # int32: half the misses
-        jit.key_table(self.keys, self.dense_row, self.sparse_offsets, self.table)
+        jit.key_table(self.keys, dense_row, self.sparse_offsets, self.table)
         self._choose_loops()
         jit.warm_up_counts(self._row, self._kernel_row)       # compiled now, not on a node's first frame
 

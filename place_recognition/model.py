@@ -87,10 +87,6 @@ class CueModel:
         return CueOutput(self.name, f_oaa[0], f_oao[0], bool(self.cue.is_empty(feature)), float(extract_ms),
                          classify_ms, similarity=float(similarity[0]))
 
-    def decision_bank(self, bank) -> tuple[np.ndarray, np.ndarray]:
-        """(f_oaa, f_oao) for a packed bank of features: kernel rows against the support vectors, then the SVMs."""
-        return self.svm.decision_function(self.layout.kernel(bank, self.svm.gamma))
-
     def dhat_for(self, method: str) -> np.ndarray | None:
         if method == 'moaa':
             return self.svm.dhat_
