@@ -10,6 +10,8 @@ Everything here is a pure function of arrays; the curves are computed from sorte
 * Fig. 5: place-averaged rate of each cue alone and of G-DAS (`training.avg_class_rate`).
 * Fig. 7 (`cascade_curve`, `cascade_at_gdas`): the confidence cascade's rate against the fraction
   of frames that needed more than the first cue, and the cheapest tau within 0.5 points of G-DAS.
+  `cascade_oracle` is the bound no confidence can beat: the fewest frames that must go on to reach
+  that rate, when exactly the first cue's mistakes that G-DAS mends are sent.
 * Selective classification (`risk_coverage`, `aurc`, `auroc`): risk-coverage curve, its area
   (Geifman & El-Yaniv) and the AUROC of the confidence for right vs wrong decisions.
 
@@ -32,7 +34,7 @@ MAX_POINTS = 200
 __all__ = [
     'MAX_POINTS', 'avg_class_rate', 'confusion_matrix', 'overall_accuracy', 'per_place_rate',
     'downsample', 'tau_sweep', 'confidence_curve', 'risk_coverage', 'aurc', 'auroc', 'selective',
-    'cascade_curve', 'cascade_at_gdas', 'cascade_point', 'cascade_cost', 'compute_saving',
+    'cascade_curve', 'cascade_at_gdas', 'cascade_point', 'cascade_oracle', 'cascade_cost', 'compute_saving',
     'evaluate_scored', 'jsonable', 'nothing_to_rate', 'frames_in_training',
 ]
 
@@ -302,6 +304,36 @@ def cascade_point(method: str, per_cue_scores: Sequence[np.ndarray], weights: Se
             'compute_saving': compute_saving(cue_ms, fractions)}
 
 
+def cascade_oracle(method: str, per_cue_scores: Sequence[np.ndarray], weights: Sequence[float], y: np.ndarray,
+                   n_classes: int, cue_ms: Sequence[float] | None = None,
+                   tolerance: float = TAU_TOLERANCE) -> dict:
+    """The cheapest cascade any confidence could give at the G-DAS level (`cascade_at_gdas`'s rate target).
+
+    An ideal confidence keeps the first cue's decision where it is right and sends on only frames it
+    gets wrong and G-DAS on every cue gets right, as few as reach G-DAS's rate minus `tolerance` (the
+    largest place-averaged gains first). So `sift_fraction` is a lower bound on the fraction of
+    frames any tau, confidence or method of choosing must send on for that rate, and `compute_saving`
+    (such frames go through every cue) the most a cascade between the first cue and G-DAS can save.
+    Returns {sift_fraction, avg_class_rate, compute_saving, gdas_avg_class_rate, mendable_fraction}
+    (the last: the frames the first cue gets wrong and G-DAS right).
+    """
+    y = np.asarray(y, np.int64)
+    first = decide(method, per_cue_scores[0]).best
+    full = decide(method, accumulate(per_cue_scores, weights)).best
+    target = avg_class_rate(y, full, n_classes)
+    n_place = np.bincount(y, minlength=n_classes).astype(np.float64)
+    present = int(np.count_nonzero(n_place))
+    mendable = (first != y) & (full == y)
+    gains = np.sort(1.0 / (present * n_place[y[mendable]]))[::-1]
+    start = avg_class_rate(y, first, n_classes)
+    reached = start + np.r_[0.0, np.cumsum(gains)]
+    need = int(np.argmax(reached >= target - tolerance - 1e-12))
+    fraction = need / max(len(y), 1)
+    return {'sift_fraction': float(fraction), 'avg_class_rate': float(reached[need]),
+            'compute_saving': compute_saving(cue_ms, [fraction] * (len(per_cue_scores) - 1)),
+            'gdas_avg_class_rate': float(target), 'mendable_fraction': float(np.mean(mendable))}
+
+
 # --------------------------------------------------------------------------- a whole test set
 def _timing(values: dict, cue: str, fn) -> float:
     v = np.asarray(values.get(cue, []), np.float64)
@@ -344,7 +376,7 @@ def evaluate_scored(model, scored, peers: dict | None = None, meta: dict | None 
     unknown_labels, test_frames_per_place, test_places (places with test frames),
     methods_unusable (method -> reason, from training), empty_feature_fraction,
     methods.<cue|gdas>.<method>: {avg_class_rate, accuracy, per_place_rate, confusion},
-    cascade.<method>: {curve, at_gdas, at_model_tau, crfh_avg_class_rate, gdas_avg_class_rate} (2+ cues),
+    cascade.<method>: {curve, at_gdas, at_model_tau, oracle, crfh_avg_class_rate, gdas_avg_class_rate} (2+ cues),
     confidence.<method> (first cue) and confidence_gdas.<method> (2+ cues):
     {cue, curve, aurc, auroc, auroc_note, risk_coverage}, timing_ms / timing_ms_mean:
     {<cue>_extract, <cue>_classify}, peers (passed through), meta (passed through, plus
@@ -407,6 +439,7 @@ def evaluate_scored(model, scored, peers: dict | None = None, meta: dict | None 
                 'curve': cascade_curve(method, per_cue, weights, y, m, max_points=MAX_POINTS),
                 'at_gdas': cascade_at_gdas(method, per_cue, weights, y, m, cue_ms),
                 'at_model_tau': cascade_point(method, per_cue, weights, y, m, model.tau[method], cue_ms),
+                'oracle': cascade_oracle(method, per_cue, weights, y, m, cue_ms),
                 'crfh_avg_class_rate': result['methods'][cues[0]][method]['avg_class_rate'],
                 'gdas_avg_class_rate': result['methods']['gdas'][method]['avg_class_rate'],
             }

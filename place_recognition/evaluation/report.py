@@ -180,12 +180,13 @@ def _fig7(result: dict, path: Path) -> None:
             v = _num(c.get(key))
             if v is not None:
                 ax.axhline(100 * v, color='0.35', ls=ls, lw=1, label=label)
-        for key, marker, label in (('at_gdas', '*', 'at G-DAS level'), ('at_model_tau', 'o', 'at model tau')):
+        for key, marker, label in (('at_gdas', '*', 'at G-DAS level'), ('at_model_tau', 'o', 'at model tau'),
+                                   ('oracle', 'D', 'ideal confidence')):
             p = c.get(key) or {}
             x, y = _num(p.get('sift_fraction')), _num(p.get('avg_class_rate'))
             if x is not None and y is not None:
                 ax.plot([100 * x], [100 * y], marker=marker, ms=11 if marker == '*' else 6, color='k',
-                        ls='none', label=f'{label} ({100 * x:.0f} %)', zorder=5)
+                        mfc='none' if marker == 'D' else 'k', ls='none', label=f'{label} ({100 * x:.0f} %)', zorder=5)
         ax.set_xlim(0, 100)
         ax.set_title(_method_label(method), fontsize=10)
         ax.set_xlabel(f'% frames that used {second}')
@@ -384,13 +385,19 @@ def _markdown(result: dict) -> str:
         rows = []
         for m in _methods(casc):
             c = casc[m]
-            for key, label in (('at_model_tau', 'model tau'), ('at_gdas', 'G-DAS level')):
-                p = c.get(key) or {}
-                rows.append([_method_label(m), label, _fix(p.get('tau'), 4), _pct(p.get('sift_fraction')),
+            for key, label in (('at_model_tau', 'model tau'), ('at_gdas', 'G-DAS level'),
+                               ('oracle', 'ideal confidence')):
+                p = c.get(key)
+                if p is None:
+                    continue
+                rows.append([_method_label(m), label, _fix(p.get('tau'), 4) if 'tau' in p else '-',
+                             _pct(p.get('sift_fraction')),
                              _pct(p.get('avg_class_rate')), _pct(p.get('compute_saving')),
                              _pct(c.get('crfh_avg_class_rate')), _pct(c.get('gdas_avg_class_rate'))])
         out += [f'"G-DAS level": the smallest fraction of frames using {second} whose rate is within 0.5 points '
-                f'of G-DAS on every frame. Compute saving = 1 - cost(cascade) / cost(G-DAS on every frame), '
+                f'of G-DAS on every frame. "Ideal confidence": the bound no confidence can beat, sending on '
+                f'only the {_cue_label(cues[0])} mistakes that G-DAS mends, as few as reach the G-DAS level. '
+                'Compute saving = 1 - cost(cascade) / cost(G-DAS on every frame), '
                 'from the mean measured per-frame extraction and classification times.', '',
                 _table(['method', 'at', 'tau', f'% frames with {second}', 'rate (%)', 'compute saving (%)',
                         f'{_cue_label(cues[0])} only (%)', 'G-DAS (%)'], rows), '']

@@ -200,6 +200,55 @@ def test_cascade_at_gdas_needing_every_frame_gives_finite_tau():
     assert at['compute_saving'] == pytest.approx(0.0)
 
 
+def test_cascade_oracle_by_hand():
+    # OaA, place 0 has 3 frames, place 1 one. CRFH: frame 0 right but barely (0.1), frame 1 wrong and
+    # sure of it (3.0), frame 2 wrong (0.2), frame 3 (place 1) wrong (0.3). SIFT mends 1, 2 and 3.
+    y = np.array([0, 0, 0, 1])
+    crfh = np.array([[0.1, 0.0], [0.0, 3.0], [0.0, 0.2], [0.3, 0.0]])
+    sift = np.array([[1.0, 0.0], [5.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    o = mt.cascade_oracle('oaa', [crfh, sift], [1.0, 1.0], y, 2, cue_ms=[5.0, 25.0])
+    # start (1/3 + 0) / 2; G-DAS 1.0; gains: frame 3 1/2, frames 1 and 2 1/6 each: all three needed
+    assert o['gdas_avg_class_rate'] == 1.0 and o['mendable_fraction'] == 0.75
+    assert o['sift_fraction'] == 0.75 and o['avg_class_rate'] == pytest.approx(1.0)
+    assert o['compute_saving'] == pytest.approx(1 - (5 + 0.75 * 25) / 30)
+    # a looser tolerance: the place-1 frame (gain 1/2) and one place-0 frame reach 1 - 1/6
+    o = mt.cascade_oracle('oaa', [crfh, sift], [1.0, 1.0], y, 2, tolerance=0.2)
+    assert o['sift_fraction'] == 0.5 and o['avg_class_rate'] == pytest.approx(5 / 6)
+    assert math.isnan(o['compute_saving'])
+    # the confidence cascade must send frame 1 (confidence 3.0) and so frame 0 too: every frame
+    at = mt.cascade_at_gdas('oaa', [crfh, sift], [1.0, 1.0], y, 2)
+    assert at['sift_fraction'] == 1.0
+    # nothing to mend: the first cue alone is at the G-DAS level
+    o = mt.cascade_oracle('oaa', [sift, crfh], [1.0, 0.1], y, 2)
+    assert o['sift_fraction'] == 0.0 and o['mendable_fraction'] == 0.0
+
+
+@pytest.mark.parametrize('method', ['oao', 'oaa', 'moaa'])
+def test_cascade_oracle_bounds_every_tau_and_is_minimal(method):
+    rng = np.random.default_rng(3)
+    m = 3
+    per_cue, y = _random_cues(rng, 90, m, method, 2)
+    weights = [1.0, 0.9]
+    o = mt.cascade_oracle(method, per_cue, weights, y, m)
+    target = o['gdas_avg_class_rate'] - mt.TAU_TOLERANCE - 1e-12
+    assert o['avg_class_rate'] >= target and o['sift_fraction'] > 0
+    # no tau of the confidence cascade reaches the level with fewer frames sent on
+    taus, fractions, rates = mt._cascade_sweep(method, per_cue, weights, y, m)
+    assert np.all(fractions[0][rates >= target] >= o['sift_fraction'] - 1e-12)
+    assert o['sift_fraction'] <= mt.cascade_at_gdas(method, per_cue, weights, y, m)['sift_fraction']
+    # brute force over how many mendable frames of each place are sent on
+    first = decide(method, per_cue[0]).best
+    full = decide(method, accumulate(per_cue, weights)).best
+    n_j = np.bincount(y, minlength=m)
+    mend_j = np.bincount(y[(first != y) & (full == y)], minlength=m)
+    start = avg_class_rate(y, first, m)
+    grid = np.stack(np.meshgrid(*[np.arange(k + 1) for k in mend_j], indexing='ij'), -1).reshape(-1, m)
+    reach = start + (grid / (m * n_j)).sum(axis=1)
+    fewest = grid.sum(axis=1)[reach >= target].min()
+    assert o['sift_fraction'] == pytest.approx(fewest / len(y))
+    assert o['mendable_fraction'] == pytest.approx(mend_j.sum() / len(y))
+
+
 # --------------------------------------------------------------------------- evaluate_scored
 def synthetic_scored(rng, n=80, places=('a', 'b', 'c'), cues=('crfh', 'sift'), n_unknown=5):
     m = len(places)
@@ -242,7 +291,9 @@ def test_evaluate_scored_layout_and_json():
             assert cm.shape == (3, 3) and cm.sum() == 75
     for method in METHODS:
         c = r['cascade'][method]
-        assert set(c) >= {'curve', 'at_gdas', 'at_model_tau'} and 2 <= len(c['curve']) <= mt.MAX_POINTS
+        assert set(c) >= {'curve', 'at_gdas', 'at_model_tau', 'oracle'} and 2 <= len(c['curve']) <= mt.MAX_POINTS
+        assert c['oracle']['sift_fraction'] <= c['at_gdas']['sift_fraction']
+        assert c['oracle']['compute_saving'] >= c['at_gdas']['compute_saving'] - 1e-12
         assert set(c['curve'][0]) == {'tau', 'sift_fraction', 'avg_class_rate'}
         assert set(c['at_gdas']) >= {'tau', 'sift_fraction', 'avg_class_rate', 'compute_saving'}
         assert set(c['at_model_tau']) >= {'tau', 'sift_fraction', 'avg_class_rate'}

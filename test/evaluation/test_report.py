@@ -72,7 +72,7 @@ def test_write_report_files_and_content(result, tmp_path):
     assert f"| modified OaA | {100 * result['methods']['crfh']['moaa']['avg_class_rate']:.1f} |" in text
     assert f'{100 * gdas:.1f}' in text
     assert f"{100 * result['cascade']['oaa']['at_gdas']['compute_saving']:.1f}" in text
-    assert 'G-DAS level' in text and 'model tau' in text
+    assert 'G-DAS level' in text and 'model tau' in text and 'ideal confidence' in text
     assert '4 with a label the model does not know' in text
 
 
