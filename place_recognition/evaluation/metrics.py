@@ -311,9 +311,10 @@ def cascade_oracle(method: str, per_cue_scores: Sequence[np.ndarray], weights: S
 
     An ideal confidence keeps the first cue's decision where it is right and sends on only frames it
     gets wrong and G-DAS on every cue gets right, as few as reach G-DAS's rate minus `tolerance` (the
-    largest place-averaged gains first). So `sift_fraction` is a lower bound on the fraction of
-    frames any tau, confidence or method of choosing must send on for that rate, and `compute_saving`
-    (such frames go through every cue) the most a cascade between the first cue and G-DAS can save.
+    largest place-averaged gains first). With two cues `sift_fraction` is a lower bound on the
+    fraction of frames any tau, confidence or way of choosing must send on for that rate, and
+    `compute_saving` the most a cascade can save (with more cues these frames are taken through every
+    cue, and a cascade that stops some at a middle cue is not bounded).
     Returns {sift_fraction, avg_class_rate, compute_saving, gdas_avg_class_rate, mendable_fraction}
     (the last: the frames the first cue gets wrong and G-DAS right).
     """

@@ -390,8 +390,7 @@ def _markdown(result: dict) -> str:
                 p = c.get(key)
                 if p is None:
                     continue
-                rows.append([_method_label(m), label, _fix(p.get('tau'), 4) if 'tau' in p else '-',
-                             _pct(p.get('sift_fraction')),
+                rows.append([_method_label(m), label, _fix(p.get('tau'), 4), _pct(p.get('sift_fraction')),
                              _pct(p.get('avg_class_rate')), _pct(p.get('compute_saving')),
                              _pct(c.get('crfh_avg_class_rate')), _pct(c.get('gdas_avg_class_rate'))])
         out += [f'"G-DAS level": the smallest fraction of frames using {second} whose rate is within 0.5 points '
