@@ -81,7 +81,10 @@ OK, WARN, ERROR = 0, 1, 2
 
 
 def guarded(method):
-    """A node callback that logs (throttled) instead of raising: an exception in a callback would end spin()."""
+    """A node callback that logs (throttled) instead of raising: an exception in a callback would end spin().
+
+    What it catches is counted in the node's `callback_errors` (callback name -> count), which the
+    node's diagnostics report as internal errors."""
     import functools
 
     @functools.wraps(method)
@@ -90,10 +93,13 @@ def guarded(method):
             return method(self, *args, **kwargs)
         except Exception as e:  # noqa: BLE001 - a node keeps running; the error is logged and counted
             self.get_logger().error(f'{method.__name__}: {type(e).__name__}: {e}', throttle_duration_sec=5.0)
-            errors = getattr(self, 'callback_errors', None)
-            if isinstance(errors, dict):
-                errors[method.__name__] = errors.get(method.__name__, 0) + 1
+            self.callback_errors[method.__name__] = self.callback_errors.get(method.__name__, 0) + 1
     return wrapper
+
+
+def internal_errors(callback_errors: dict, worker: 'Worker') -> int:
+    """Exceptions caught so far in a node's callbacks (`guarded`) and in its worker thread."""
+    return sum(callback_errors.values()) + worker.errors
 
 
 def run(node_factory: Callable[[], object], args: list[str] | None = None) -> int:
@@ -145,9 +151,11 @@ def spin_in_background(executor) -> threading.Thread:
 
 
 class Worker:
-    """A daemon thread running `step(stop_event)` in a loop until `stop()`; exceptions are logged, not fatal."""
+    """A daemon thread running `step(stop_event)` in a loop until `stop()`; exceptions are logged (throttled)
+    and counted in `errors`, not fatal."""
 
     def __init__(self, name: str, step: Callable[[threading.Event], None], logger):
+        self.errors = 0
         self._stop = threading.Event()
         self._step, self._logger = step, logger
         self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
@@ -160,7 +168,8 @@ class Worker:
         while not self._stop.is_set():
             try:
                 self._step(self._stop)
-            except Exception as e:  # noqa: BLE001 - a node keeps running; the error is logged
+            except Exception as e:  # noqa: BLE001 - a node keeps running; the error is logged and counted
+                self.errors += 1
                 self._logger.error(f'internal error: {type(e).__name__}: {e}', throttle_duration_sec=5.0)
 
     def stop(self, condition: threading.Condition | None = None, timeout: float = 2.0) -> None:

@@ -28,7 +28,7 @@ from ..integration import Cascade, CascadeState, CueOutput
 from ..messages import PlaceDecision, PlaceSet, Stamp
 from ..multiclass import METHODS
 from .common import (ERROR, OK, WARN, Rolling, StartupError, Worker, diagnostic_array, diagnostics_publisher, guarded,
-                     load_model, run)
+                     internal_errors, load_model, run)
 from .protocol import ProtocolError, SiftReply, SiftRequest
 
 REMOTE_CUE = 'sift'
@@ -76,6 +76,7 @@ class Counters:
     sift_late_replies: int = 0
     sift_unavailable: int = 0
     sift_overloaded: int = 0
+    internal_errors: int = 0      # caught in callbacks and the worker (common.internal_errors), logged
 
 
 def _descriptor(text: str, read_only: bool = False, **ranges) -> ParameterDescriptor:
@@ -87,6 +88,7 @@ class PlaceNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('place_node', **kwargs)
+        self.callback_errors: dict[str, int] = {}     # counted by `guarded`
         self.declare_parameter('model', '', _descriptor(
             'model folder (model.json + npz); empty: the bundled share/place_recognition/models/default',
             read_only=True))
@@ -406,9 +408,11 @@ class PlaceNode(Node):
             self.get_logger().warn(f'SIFT node gone from {self._request_pub.topic_name}: unsure frames are '
                                    'decided on CRFH alone (flagged) until it is back')
 
+    @guarded
     def _publish_diagnostics(self) -> None:
         with self._lock:
             c = self.counters
+            c.internal_errors = internal_errors(self.callback_errors, self._worker)
             snapshot = Counters(**{k: (dict(v) if isinstance(v, dict) else v) for k, v in vars(c).items()})
             last = self._history[0] if self._history else Counters()
             self._history.append(snapshot)
@@ -416,6 +420,7 @@ class PlaceNode(Node):
             bad = c.frames_bad - last.frames_bad
             silent = (c.sift_timeouts - last.sift_timeouts) + (c.sift_unavailable - last.sift_unavailable)
             errors = c.sift_errors - last.sift_errors
+            internal = c.internal_errors - last.internal_errors
             queued, pending = len(self._queue), len(self._pending)
             tau, timeout = self.cascade.tau, self.sift_timeout
         problems = []                     # within the last WARN_WINDOW seconds
@@ -427,6 +432,8 @@ class PlaceNode(Node):
             problems.append(f'{errors} SIFT errors')
         if bad:
             problems.append(f'{bad} bad frames')
+        if internal:
+            problems.append(f'{internal} internal errors (see the log)')
         level = WARN if problems else OK
         if snapshot.frames_in and snapshot.frames_bad == snapshot.frames_in and bad:
             level = ERROR
@@ -441,7 +448,7 @@ class PlaceNode(Node):
             ('SIFT requests', snapshot.sift_requests), ('SIFT replies', snapshot.sift_replies),
             ('SIFT timeouts', snapshot.sift_timeouts), ('SIFT errors', snapshot.sift_errors),
             ('SIFT late replies', snapshot.sift_late_replies), ('SIFT node absent', snapshot.sift_unavailable),
-            ('SIFT overloaded', snapshot.sift_overloaded),
+            ('SIFT overloaded', snapshot.sift_overloaded), ('internal errors', snapshot.internal_errors),
             ('hypothesis latency p50 ms', self._latency_hypothesis.percentile(50)),
             ('hypothesis latency p95 ms', self._latency_hypothesis.percentile(95)),
             ('decision latency p50 ms', self._latency_decision.percentile(50)),

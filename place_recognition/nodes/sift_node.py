@@ -18,8 +18,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import String
 
 from ..images import FrameError, decode_compressed, decode_image
-from .common import (OK, WARN, Rolling, StartupError, Worker, diagnostic_array, diagnostics_publisher, guarded, load_model,
-                     run)
+from .common import (OK, WARN, Rolling, StartupError, Worker, diagnostic_array, diagnostics_publisher, guarded,
+                     internal_errors, load_model, run)
 from .protocol import COMPRESSED, ProtocolError, SiftReply, SiftRequest
 
 CUE = 'sift'
@@ -32,6 +32,7 @@ class SiftNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('sift_node', **kwargs)
+        self.callback_errors: dict[str, int] = {}     # counted by `guarded`
         self.declare_parameter('model', '', ParameterDescriptor(
             description='model folder; empty: the bundled share/place_recognition/models/default. Must be the '
                         'model the place nodes hold (requests name its content hash)', read_only=True))
@@ -46,7 +47,7 @@ class SiftNode(Node):
         self._lock = threading.Condition()
         self._queue: deque[SiftRequest] = deque()
         self.counts = {'requests': 0, 'replies': 0, 'dropped': 0, 'model mismatches': 0, 'bad frames': 0,
-                       'bad requests': 0}
+                       'bad requests': 0, 'internal errors': 0}
         self._history: deque[dict] = deque(maxlen=5)     # counts at the last diagnostics ticks (WARN window)
         self._extract_ms, self._total_ms = Rolling(), Rolling()
         self._reply_pub = self.create_publisher(String, 'sift_reply', RELIABLE_QOS)
@@ -127,11 +128,13 @@ class SiftNode(Node):
     @guarded
     def _publish_diagnostics(self) -> None:
         with self._lock:
+            self.counts['internal errors'] = internal_errors(self.callback_errors, self._worker)
             counts = dict(self.counts)
             last = self._history[0] if self._history else {k: 0 for k in counts}
             self._history.append(counts)
             queued = len(self._queue)
-        problems = [f'{counts[k] - last[k]} {k}' for k in ('dropped', 'model mismatches', 'bad frames', 'bad requests')
+        problems = [f'{counts[k] - last[k]} {k}' for k in ('dropped', 'model mismatches', 'bad frames', 'bad requests',
+                                                          'internal errors')
                     if counts[k] != last[k]]
         values = [*counts.items(), ('queued requests', queued),
                   ('SIFT extraction p50 ms', self._extract_ms.percentile(50)),

@@ -1,0 +1,105 @@
+"""What the nodes do with an unexpected exception: log it, count it, report it in diagnostics, keep running."""
+from __future__ import annotations
+
+import time
+from types import SimpleNamespace
+
+import pytest
+from conftest import image_msg
+
+from rclpy.parameter import Parameter
+
+from place_recognition.nodes.common import WARN, Worker, guarded, internal_errors
+
+
+class _Logger:
+    def __init__(self):
+        self.lines = []
+
+    def error(self, text, **kwargs):
+        self.lines.append(text)
+
+
+def test_guarded_logs_and_counts_instead_of_raising():
+    class Thing:
+        def __init__(self):
+            self.callback_errors, self.logger = {}, _Logger()
+
+        def get_logger(self):
+            return self.logger
+
+        @guarded
+        def on_message(self, value):
+            if value < 0:
+                raise ValueError(f'bad value {value}')
+            return value
+
+    t = Thing()
+    assert t.on_message(3) == 3 and t.callback_errors == {}
+    assert t.on_message(-1) is None and t.on_message(-2) is None
+    assert t.callback_errors == {'on_message': 2}
+    assert t.logger.lines == ['on_message: ValueError: bad value -1', 'on_message: ValueError: bad value -2']
+
+
+def test_worker_counts_the_errors_of_its_steps_and_keeps_running():
+    calls = []
+
+    def step(stop):
+        calls.append(1)
+        if len(calls) <= 3:
+            raise RuntimeError('broken step')
+        stop.wait(0.01)
+
+    logger = _Logger()
+    worker = Worker('test.worker', step, logger).start()
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline and len(calls) < 6:
+        time.sleep(0.01)
+    worker.stop()
+    assert len(calls) >= 6 and worker.errors == 3
+    assert logger.lines[0] == 'internal error: RuntimeError: broken step'
+    assert internal_errors({'a': 2, 'b': 1}, worker) == 6
+    assert internal_errors({}, SimpleNamespace(errors=0)) == 0
+
+
+def _status(msg):
+    status = msg.status[0]
+    return status.level[0], status.message, {kv.key: kv.value for kv in status.values}
+
+
+@pytest.mark.parametrize('node_name', ['place_node', 'sift_node'])
+def test_a_failing_callback_is_counted_and_reported_by_the_nodes_diagnostics(probe, live_model, live_frames,
+                                                                            monkeypatch, node_name):
+    if node_name == 'place_node':
+        from place_recognition.nodes.place_node import PlaceNode as NodeClass
+    else:
+        from place_recognition.nodes.sift_node import SiftNode as NodeClass
+    node = NodeClass(namespace=f'/faults_{node_name}', parameter_overrides=[
+        Parameter('model', value=str(live_model[1]))])
+    published = []
+    real_publish = node._diag_pub.publish
+    try:
+        def broken_publish(msg):
+            raise RuntimeError('publisher gone')
+        monkeypatch.setattr(node._diag_pub, 'publish', broken_publish)
+        node._publish_diagnostics()                       # raises inside: logged and counted, not raised
+        assert node.callback_errors == {'_publish_diagnostics': 1}
+        monkeypatch.setattr(node._diag_pub, 'publish', lambda msg: published.append(msg))
+        if node_name == 'place_node':                     # and one failure in the worker thread
+            def broken_evaluate(*args, **kwargs):
+                raise RuntimeError('classifier broken')
+            monkeypatch.setattr(node.cascade, 'evaluate', broken_evaluate)
+            node._on_image(image_msg(next(live_frames.iter_images()), 100))
+            deadline = time.monotonic() + 5
+            while time.monotonic() < deadline and node._worker.errors == 0:
+                time.sleep(0.01)
+            assert node._worker.errors == 1
+        node._publish_diagnostics()
+    finally:
+        monkeypatch.setattr(node._diag_pub, 'publish', real_publish)
+        node.close()
+        node.destroy_node()
+    expected = 2 if node_name == 'place_node' else 1
+    level, message, values = _status(published[0])
+    assert values['internal errors'] == str(expected)
+    assert level == WARN and f'{expected} internal errors' in message
