@@ -7,6 +7,8 @@ place_node:
     compressed: false       # true: sensor_msgs/CompressedImage on image/compressed
     # tau: 0.5              # confidence threshold (default: the model's tau for the method); run-time settable
     sift_timeout: 0.5       # s to wait for sift_node before deciding by CRFH alone; run-time settable
+    # temporal_gate: 0.9    # unsure frames whose CRFH place the temporal filter backs this much skip SIFT;
+                            # 0 = off (default: the model's gate for the method); run-time settable
     queue_size: 2           # frames waiting for CRFH; the oldest is dropped beyond it
     max_pending_sift: 8     # SIFT requests in flight
     debug_image: false      # publish ~/debug_image

@@ -159,21 +159,27 @@ def cmd_classify(args) -> int:
     if args.tau is not None and args.tau != args.tau:
         raise UsageError('--tau must be a number, got nan')
     runner = Cascade(model, method=method, tau=args.tau)
-    temporal = None
+    temporal, gate = None, None
     if args.temporal:
+        from .gate import TemporalGate
         from .temporal import TemporalFilter
         temporal = TemporalFilter.from_model(model, method)
         fps = model.calibration.fps if args.fps is None else args.fps
         if not 0 < fps < float('inf'):
             raise UsageError(f'--fps must be a positive number, got {fps}')
-    elif args.fps is not None:
-        raise UsageError('--fps only applies with --temporal')
+        threshold = model.calibration.gate.get(method) if args.gate is None else (args.gate or None)
+        if threshold is not None and not 0 < threshold <= 1:
+            raise UsageError(f'--gate must be in (0, 1], or 0 for off, got {args.gate}')
+        gate = TemporalGate(threshold)
+    elif args.fps is not None or args.gate is not None:
+        raise UsageError(f'{"--fps" if args.fps is not None else "--gate"} only applies with --temporal')
     failures = 0
     for i, path in enumerate(_image_paths(args.images)):
         try:
             if Path(path).is_dir():
                 raise UsageError(f'{path}: folder holds no image files')
-            result = runner.run(_read_image(path))
+            result = runner.run(_read_image(path), gate=None if temporal is None else (
+                lambda state: gate.flag(temporal, state, i / fps)))
         except UsageError as e:
             print(f'{PROG}: error: {e}', file=sys.stderr)
             failures += 1
@@ -184,6 +190,7 @@ def cmd_classify(args) -> int:
             continue
         if temporal is not None:
             temporal.update(result, i / fps)      # the images are one sequence, in the order given
+            gate.record(result)
         if args.json:
             print(jsonio.dumps({'image': path, **result.to_json()}), flush=True)
         else:
@@ -323,6 +330,13 @@ def format_open_set(result: dict) -> list[str]:
         lines.append(f"temporal filter ({t['method']}): {pct(t.get('avg_class_rate'))} (per frame "
                      f"{pct(t.get('raw_avg_class_rate'))}), switches {t['switches']} (per frame {t['raw_switches']}, "
                      f"true {t['true_switches']}), median delay {'n/a' if delay is None else f'{delay:g}'} frames")
+        g = t.get('gate')
+        if g:
+            a, w = g['at_model_gate'], g['without']
+            gate = 'off' if g['gate'] is None else f"{g['gate']:g}"
+            lines.append(f"temporal gate ({g['method']}, {gate}): "
+                         f"per frame {pct(a['avg_class_rate'])} with {pct(a['second_cue_fraction'])} of frames to "
+                         f"SIFT (without the gate {pct(w['avg_class_rate'])} with {pct(w['second_cue_fraction'])})")
     return lines
 
 
@@ -479,7 +493,7 @@ def cmd_replay(args) -> int:
             raise UsageError(f'the place node holds model {recording.places.model}, --model {args.model or "(bundled)"} '
                              f'is {model.identity}: pass the same model, or --no-offline')
         taus = {k: live_tau(r.doc) for k, r in recording.decisions.items()}
-        offline = offline_decisions(model, frames, recording.places.method, taus)
+        offline = offline_decisions(model, frames, recording.places.method, taus, recording.places.temporal_gate)
     meta = {'bag': str(args.bag), 'rate': args.rate, 'image_topic': frames.topic, 'published_on': args.publish_topic,
             'decision_topic': args.decision_topic, 'model': recording.places.model, 'method': recording.places.method}
     result = evaluate_live(frames, recording, places, offline, meta)
@@ -700,6 +714,8 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument('--temporal', action='store_true',
                    help='filter over time: the images are one sequence in the order given')
     k.add_argument('--fps', type=float, help="with --temporal: frame rate of the sequence (default: the model's)")
+    k.add_argument('--gate', type=float, help="with --temporal: the temporal gate, in (0, 1], 0 for off "
+                   "(default: the model's for the method)")
     k.set_defaults(func=cmd_classify)
 
     def open_set_options(q):

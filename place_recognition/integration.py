@@ -310,11 +310,20 @@ class Cascade:
     # ------------------------------------------------------------------ whole frame
     def run(self, image: np.ndarray | None, *, features: dict | None = None,
             stop_after: int | None = None,
-            feature_source: Callable[[str], object] | None = None) -> Classification:
-        """Classify one BGR frame (or supplied features) with the cascade."""
+            feature_source: Callable[[str], object] | None = None,
+            gate: Callable[[CascadeState], str | None] | None = None) -> Classification:
+        """Classify one BGR frame (or supplied features) with the cascade.
+
+        `gate(state)`, asked before each further cue, may return a flag to stop there instead (the
+        temporal gate, `gate.gate_flag`)."""
         features = dict(features or {})
         state = self.begin()
         while self.wants_more(state):
+            if gate is not None and state.outputs:
+                flag = gate(state)
+                if flag:
+                    state.flags.append(flag)
+                    break
             name = self.next_cue(state)
             t0 = time.perf_counter()
             quality = self._quality(image) if not state.outputs else None

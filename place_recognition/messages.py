@@ -204,6 +204,14 @@ class PlaceDecision:
         return cls.from_json(msg.data)
 
 
+def _gate_or_none(value) -> float | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value <= 1:
+        raise ValueError(f'temporal_gate must be a number in (0, 1] or null, got {value!r}')
+    return float(value)
+
+
 @dataclass
 class PlaceSet:
     """What the node's model knows (`~/places`, transient-local: late subscribers get it too)."""
@@ -214,11 +222,12 @@ class PlaceSet:
     tau: float | None = None
     cues: list[str] = field(default_factory=list)
     sift_connected: bool | None = None   # whether the node reaches a SIFT node (None: no SIFT cue, or not said)
+    temporal_gate: float | None = None   # the node's temporal gate (None: off, see `place_recognition.gate`)
 
     def to_dict(self) -> dict:
         return {'schema': PLACES_SCHEMA, 'version': VERSION, 'places': list(self.places), 'model': self.model,
                 'method': self.method, 'tau': _finite_or_none(self.tau), 'cues': list(self.cues),
-                'sift_connected': self.sift_connected}
+                'sift_connected': self.sift_connected, 'temporal_gate': self.temporal_gate}
 
     def to_json(self) -> str:
         return _dump(self.to_dict())
@@ -232,7 +241,7 @@ class PlaceSet:
                 raise ValueError(f'sift_connected must be true, false or null, got {connected!r}')
             return cls([str(p) for p in doc['places']], str(doc.get('model', '')), str(doc.get('method', '')),
                        None if doc.get('tau') is None else float(doc['tau']), [str(c) for c in doc.get('cues', [])],
-                       connected)
+                       connected, _gate_or_none(doc.get('temporal_gate')))
         except (KeyError, TypeError, ValueError) as e:
             raise MessageError(f'malformed {PLACES_SCHEMA} document ({type(e).__name__}: {e})') from None
 

@@ -280,9 +280,23 @@ class TemporalFilter:
     def reset(self) -> None:
         """Forget the past. The belief starts at 1/2 on `unknown` and 1/2 shared by the places: before
         any evidence the filtered place is `unknown`."""
-        m = len(self.places)
-        self.belief = np.r_[np.full(m, 0.5 / m), 0.5]
+        self.belief = self._start()
         self.last_stamp: float | None = None
+
+    def _start(self) -> np.ndarray:
+        m = len(self.places)
+        return np.r_[np.full(m, 0.5 / m), 0.5]
+
+    def predict(self, stamp_sec: float) -> np.ndarray:
+        """(M + 1,) belief over the states at `stamp_sec`, before that frame is folded in (the prior).
+
+        A stamp earlier than the last one gives the starting belief, as `update` would restart."""
+        stamp = float(stamp_sec)
+        if self.last_stamp is None:
+            return self.belief.copy()
+        if stamp < self.last_stamp:
+            return self._start()
+        return self.belief @ self.transitions.matrix(stamp - self.last_stamp)
 
     def update(self, classification, stamp_sec: float) -> FilteredPlace:
         """Fold in one frame's `integration.Classification` taken at `stamp_sec` seconds.
@@ -307,7 +321,7 @@ class TemporalFilter:
         stamp = float(stamp_sec)
         if self.last_stamp is not None and stamp < self.last_stamp:
             self.reset()
-        prior = self.belief if self.last_stamp is None else self.belief @ self.transitions.matrix(stamp - self.last_stamp)
+        prior = self.predict(stamp)
         like = self.evidence.likelihoods(self.method, gaps, n_cues, uninformative, exceeded, novelty_cues)
         post = prior * like
         total = post.sum()

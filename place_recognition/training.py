@@ -422,11 +422,13 @@ def train_model(dataset, options: TrainingOptions | None = None, *, features: di
     else:
         step = 1
     times = sequence_times(len(sequence), getattr(sequence, 'stamps', None), opt.fps, step)
+    # each training frame stands for `every` frames of the drive when the stamps do not say
+    holdout_times = sequence_times(len(train), getattr(train, 'stamps', None), opt.fps, opt.every)
     calibration, calibration_facts = calibrate_model(
         places, [c.name for c in cues], y,
         {method: [oof.scores(method, dh) for oof, dh in per_cue_holdout] for method in METHODS},
         np.stack([oof.similarity for oof, _ in per_cue_holdout], axis=1), weights, taus,
-        list(sequence.labels), times, opt.unknown_rate, opt.target_precision, opt.fps)
+        list(sequence.labels), times, holdout_times, opt.unknown_rate, opt.target_precision, opt.fps)
     calibration_facts['sequence'] = {'frames': int(len(sequence)),
                                      'times': 'stamps' if getattr(sequence, 'stamps', None) is not None
                                      else f'frame order at {opt.fps:g} fps' + (f', every {step}th frame' if step > 1 else '')}

@@ -489,6 +489,30 @@ def test_classify_fps_needs_temporal(tiny_set, tiny_model, capsys):
     capsys.readouterr()
     assert main(['classify', str(tiny_model), image, '--fps', '5']) == 2
     assert '--fps only applies with --temporal' in capsys.readouterr().err
+    assert main(['classify', str(tiny_model), image, '--gate', '0.9']) == 2
+    assert '--gate only applies with --temporal' in capsys.readouterr().err
+    for bad in ('1.5', '-0.2', 'nan'):
+        assert main(['classify', str(tiny_model), image, '--temporal', '--gate', bad]) == 2
+        err = capsys.readouterr().err
+        assert '--gate must be in (0, 1]' in err and err.count('\n') == 1
+
+
+def test_classify_temporal_gate_skips_sift_on_a_run_of_one_place(tiny_set, tiny_model, capsys):
+    """One room's frames in order, every frame unsure (--tau inf): after the first check the gate decides
+    the frames the filter backs by CRFH alone, checking again at least every 2 s; --gate 0 turns it off."""
+    images = sorted(str(p) for p in (tiny_set / 'room1').iterdir())
+    capsys.readouterr()
+    argv = ['classify', str(tiny_model), *images, '--json', '--temporal', '--fps', '5', '--tau', 'inf']
+    assert main(argv + ['--gate', '0.5']) == 0
+    lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    gated = [any(f.startswith('temporal gate: prior') for f in d['flags']) for d in lines]
+    assert not gated[0] and any(gated)
+    assert all((d['cues'] == ['crfh']) == g for d, g in zip(lines, gated))
+    checks = [i for i, g in enumerate(gated) if not g]
+    assert max(np.diff(checks + [len(lines)])) <= 10            # 2 s at 5 fps
+    assert main(argv + ['--gate', '0']) == 0
+    off = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert all(d['cues'] == ['crfh', 'sift'] for d in off)
 
 
 def test_experiment_unknown_and_temporal(tiny_set, tmp_path, capsys):
@@ -510,6 +534,13 @@ def test_experiment_unknown_and_temporal(tiny_set, tmp_path, capsys):
     assert {'precision', 'coverage', 'target_precision'} <= set(r['reliable'])
     t = r['temporal']
     assert {'avg_class_rate', 'switches', 'true_switches', 'delay_frames_median'} <= set(t)
+    g = t['gate']
+    assert {'method', 'gate', 'at_model_gate', 'without', 'sweep'} <= set(g)
+    for row in [g['at_model_gate'], g['without'], *g['sweep']]:
+        assert {'gate', 'avg_class_rate', 'filtered_avg_class_rate', 'second_cue_fraction', 'gated_fraction',
+                'compute_saving', 'harm', 'help'} <= set(row)
+    assert g['without']['gated_fraction'] == 0 and 'temporal gate (moaa' in printed
+    assert 'Temporal gate' in (report / 'report.md').read_text()
     assert t['true_switches'] == 1 and t['frames'] == 16 and t['then_unknown']['frames'] == 8
     assert (report / 'temporal.png').is_file() and (report / 'novelty.png').is_file()
     assert 'Knowing what it does not know' in (report / 'report.md').read_text()

@@ -77,6 +77,17 @@ def test_place_set_round_trip():
         PlaceSet.from_json(json.dumps({'schema': 'place_recognition/PlaceSet', 'version': 1}))
 
 
+def test_place_set_carries_the_temporal_gate():
+    for gate in (0.9, 1.0, None):
+        doc = PlaceSet(['a'], 'sha256:01', 'moaa', 0.5, ['crfh', 'sift'], True, gate)
+        assert PlaceSet.from_msg(doc.to_msg()).temporal_gate == gate
+    older = {'schema': 'place_recognition/PlaceSet', 'version': 1, 'places': ['a'], 'cues': ['crfh', 'sift']}
+    assert PlaceSet.from_json(json.dumps(older)).temporal_gate is None        # a node without the gate: off
+    for bad in (0, 1.5, 'x', True):
+        with pytest.raises(MessageError, match='temporal_gate'):
+            PlaceSet.from_json(json.dumps({**older, 'temporal_gate': bad}))
+
+
 def test_place_set_says_whether_the_sift_node_is_reached():
     for connected in (True, False, None):
         doc = PlaceSet(['a'], 'sha256:01', 'moaa', 0.5, ['crfh', 'sift'], connected)

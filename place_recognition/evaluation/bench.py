@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from ..gate import TemporalGate
 from ..integration import Cascade
 from ..memory import keep_freed_memory
 from ..progress import progress as show_progress
@@ -41,6 +42,11 @@ def run_bench(model, dataset, method: str | None = None, max_frames: int | None 
     quality_ms, filter_us = np.zeros(n), np.zeros(n)
     cal = getattr(model, 'calibration', None)
     temporal = TemporalFilter.from_model(model, method) if cal is not None and cal.temporal else None
+    threshold = cal.gate.get(method) if temporal is not None else None
+    # the cascade with the model's temporal gate: its own cascade, filter and gate, timed together
+    gated = (Cascade(model, method=method), TemporalFilter.from_model(model, method), TemporalGate(threshold)) \
+        if threshold is not None and len(model.cues) > 1 else None
+    gated_ms, gated_cues = np.zeros(n), np.zeros(n, np.int64)
     bow = None
     if peers and 'sift' in model.cue_names:
         from .peers import BagOfWordsPeer
@@ -75,6 +81,15 @@ def run_bench(model, dataset, method: str | None = None, max_frames: int | None 
                     t0 = time.perf_counter()
                     temporal.update(result, i / cal.fps)
                     filter_us[i] = 1e6 * (time.perf_counter() - t0)
+                if gated is not None:
+                    runner, filt, gate = gated
+                    stamp = i / cal.fps
+                    t0 = time.perf_counter()
+                    g = runner.run(image, gate=lambda state: gate.flag(filt, state, stamp))
+                    filt.update(g, stamp)
+                    gate.record(g)
+                    gated_ms[i] = 1e3 * (time.perf_counter() - t0)
+                    gated_cues[i] = len(g.cues)
     finally:
         cv2.setNumThreads(old_threads)
     first = model.cue_names[0]
@@ -98,6 +113,10 @@ def run_bench(model, dataset, method: str | None = None, max_frames: int | None 
                       for c in model.cues}},
         'peak_rss_mb': resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
     }
+    if gated is not None:
+        out['gated_cascade'] = {'gate': threshold, 'ms': _stats(gated_ms),
+                                'second_cue_fraction': float(np.mean(gated_cues > 1))}
+        out['ratios']['gated_cascade_over_gdas'] = float(np.mean(gated_ms) / np.mean(gdas_ms))
     if 'sift' in model.cue_names and 'crfh' in model.cue_names:
         sift_ms = times['sift_extract'] + times['sift_classify']
         out['ratios']['crfh_over_sift'] = float(np.mean(first_ms) / np.mean(sift_ms))
@@ -127,6 +146,9 @@ def _format_one(b: dict) -> str:
     if len(cues) > 1:
         rows += [('G-DAS on every frame', b['gdas_every_frame_ms']),
                  (f"cascade ({100 * b['cascade_second_cue_fraction']:.1f}% to {cues[1]})", b['cascade_ms'])]
+        if 'gated_cascade' in b:
+            g = b['gated_cascade']
+            rows.append((f"gated {g['gate']:g} ({100 * g['second_cue_fraction']:.1f}% to {cues[1]})", g['ms']))
     else:      # one cue: the "cascade" is that cue on every frame
         rows += [(f'cascade (one cue: {cues[0]} on every frame)', b['cascade_ms'])]
     if 'bow_peer_ms' in b:

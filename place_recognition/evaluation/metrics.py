@@ -448,5 +448,5 @@ def evaluate_scored(model, scored, peers: dict | None = None, meta: dict | None 
     result['open_set'] = open_set_metrics(model, scored, unknown_scored)
     result['reliable'] = reliable_metrics(model, scored)
     if temporal:
-        result['temporal'] = temporal_metrics(model, scored, unknown_scored)
+        result['temporal'] = temporal_metrics(model, scored, unknown_scored, cue_ms=cue_ms)
     return jsonable(result)

@@ -11,19 +11,20 @@ decides frame by frame:
 * `temporal_metrics`: the temporal filter run over the known test frames in data set order (bag
   stamps, else frame order at the model's frame rate): place-averaged rate of the filtered
   decisions, how often the filtered and the true place change, the delay from a true change to the
-  filtered one, and the timeline for the report's plot.
+  filtered one, and the timeline for the report's plot; with two cues also the temporal gate
+  (`gate_metrics`: the cascade that skips the costly cue where the filter's prior backs the first
+  cue, at the model's gate and over a sweep of gates).
 """
 from __future__ import annotations
-
-import time
 
 import numpy as np
 
 from ..calibration import Calibration
+from ..gate import GATE_GRID, decided_rate, harm_and_help, run_gated
 from ..openset import UNKNOWN, OpenDecisions, open_cascade
 from ..temporal import TemporalFilter, sequence_times
 from ..training import avg_class_rate
-from .metrics import auroc
+from .metrics import auroc, compute_saving
 
 
 def calibration_of(model) -> Calibration:
@@ -134,18 +135,40 @@ def reliable_metrics(model, scored, method: str | None = None) -> dict:
 
 def run_filter(model, d: OpenDecisions, times: np.ndarray, method: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(filtered state index, its posterior, microseconds per update) over frames in time order."""
-    filt = TemporalFilter.from_model(model, method)
-    n = len(d.best)
-    states = np.zeros(n, np.int64)
-    posterior = np.zeros(n)
-    us = np.zeros(n)
-    for i in range(n):
-        exceeded = None if not np.isfinite(d.novelty[i]) else bool(d.novelty[i] > 1.0)
-        t0 = time.perf_counter()
-        states[i], posterior[i] = filt.update_values(d.gaps[i], int(d.used[i]), bool(d.uninformative[i]), exceeded,
-                                                     d.novelty_cues[i], times[i])
-        us[i] = 1e6 * (time.perf_counter() - t0)
-    return states, posterior, us
+    run = run_gated(TemporalFilter.from_model(model, method), d, d, times, None)
+    return run.states, run.posterior, run.update_us
+
+
+def first_cue_decisions(model, scored, method: str, mask: np.ndarray | None = None) -> OpenDecisions:
+    """The open-set cascade of `method` stopped after the first cue (what a gated frame is decided by)."""
+    cal = calibration_of(model)
+    sel = slice(None) if mask is None else np.asarray(mask, bool)
+    first = scored.per_cue(method)[0][sel]
+    d = scored.dissimilarity()[sel][:, :1] if scored.similarity else None
+    bad = None if scored.uninformative is None else np.asarray(scored.uninformative, bool)[sel]
+    return open_cascade(method, [first], model.weights[method][:1], model.tau[method], d, cal.novelty, bad,
+                        cal.reliable)
+
+
+def gate_metrics(model, d: OpenDecisions, first: OpenDecisions, y: np.ndarray, times: np.ndarray, method: str,
+                 cue_ms=None) -> dict:
+    """The gated cascade at the model's gate of `method` against the cascade without it, and a sweep of
+    gates (the sweep is for reading only: the model's gate was chosen on held-out frames)."""
+    m = len(model.places)
+    threshold = calibration_of(model).gate.get(method)
+
+    def row(g):
+        run = run_gated(TemporalFilter.from_model(model, method), d, first, times, g)
+        fraction = float(np.mean(run.decisions.used > 1)) if len(y) else 0.0
+        harm, help_ = harm_and_help(run.decisions, d, y, m)
+        return {'gate': g, 'avg_class_rate': decided_rate(run.decisions, y, m), 'harm': harm, 'help': help_,
+                'filtered_avg_class_rate': avg_class_rate(y, run.states, m), 'second_cue_fraction': fraction,
+                'gated_fraction': float(np.mean(run.gated)) if len(y) else 0.0,
+                'compute_saving': compute_saving(cue_ms, [fraction] * (len(model.cues) - 1))}
+
+    out = {'method': method, 'gate': threshold, 'at_model_gate': row(threshold), 'without': row(None),
+           'sweep': [row(g) for g in GATE_GRID]}
+    return out
 
 
 def switches(labels: np.ndarray) -> int:
@@ -173,14 +196,16 @@ def _times(model, scored, mask=None) -> np.ndarray:
     return t if mask is None else t[np.asarray(mask, bool)]
 
 
-def temporal_metrics(model, scored, unknown_scored=None, method: str | None = None) -> dict:
-    """The temporal filter on the known test frames in order (see the module docstring)."""
+def temporal_metrics(model, scored, unknown_scored=None, method: str | None = None, cue_ms=None) -> dict:
+    """The temporal filter on the known test frames in order (see the module docstring), and with more
+    than one cue the temporal gate (`gate`, see `gate_metrics`; cue_ms: mean ms per cue, for its saving)."""
     method = method or model.default_method
     known = scored.known
     y = scored.y[known]
     m = len(model.places)
     d = open_decisions(model, scored, method, known)
-    states, posterior, us = run_filter(model, d, _times(model, scored, known), method)
+    times = _times(model, scored, known)
+    states, posterior, us = run_filter(model, d, times, method)
     raw = np.where(d.unknown, m, d.best)
     out = {'method': method, 'frames': int(len(y)),
            'avg_class_rate': avg_class_rate(y, states, m), 'accuracy': float(np.mean(states == y)),
@@ -193,6 +218,9 @@ def temporal_metrics(model, scored, unknown_scored=None, method: str | None = No
                         'filtered': states.tolist(), 'posterior': posterior.tolist()}}
     if out['delays_frames']:
         out['delay_frames_median'] = float(np.median(out['delays_frames']))
+    if len(model.cues) > 1:
+        out['gate'] = gate_metrics(model, d, first_cue_decisions(model, scored, method, known), y, times, method,
+                                   cue_ms)
     if unknown_scored is not None and len(unknown_scored.y):
         # The known test sequence followed by the unknown frames: does the filter move to `unknown`?
         du = open_decisions(model, unknown_scored, method)

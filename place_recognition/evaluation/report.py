@@ -555,6 +555,19 @@ def _open_markdown(result: dict) -> list[str]:
                     f"{_pct(u.get('filtered_unknown_fraction'))} % of them (per frame {_pct(u.get('raw_unknown_fraction'))} %), "
                     f"first after {u.get('delay_frames')} frames.", '']
         out += ['![temporal](temporal.png)', '']
+        g = t.get('gate')
+        if g:
+            def row(name, v):
+                return [name, _pct(v.get('avg_class_rate')), _pct(v.get('filtered_avg_class_rate')),
+                        _pct(v.get('second_cue_fraction')), _pct(v.get('compute_saving'))]
+            rows = [row('without the gate', g['without']),
+                    row(f"the model's gate ({'off' if g['gate'] is None else _fix(g['gate'])})", g['at_model_gate'])]
+            rows += [row(f"gate {_fix(v['gate'])}", v) for v in g.get('sweep') or []]
+            out += [f"Temporal gate ({_method_label(g.get('method'))}): an unsure frame whose first-cue place the "
+                    "filter's prior backs with at least the gate's probability is decided without the next cue. "
+                    "The model's gate was chosen on held-out training frames; the sweep is for reading only:", '',
+                    _table(['cascade', 'rate per frame (%)', 'filtered rate (%)', 'frames to the next cue (%)',
+                            'compute saving (%)'], rows), '']
     return out
 
 

@@ -3,7 +3,9 @@
 Per frame: decode, CRFH, classify, publish the hypothesis on `~/hypothesis` at once. If its confidence
 is at least tau the hypothesis is the decision; otherwise the frame's bytes go to the SIFT node and
 the G-DAS decision is published when the reply arrives, or the CRFH decision flagged
-`sift: timeout` after `sift_timeout`. Decisions leave `~/decision` in frame order. The image callback
+`sift: timeout` after `sift_timeout`. With the temporal gate (`temporal_gate`, see
+`place_recognition.gate`) an unsure frame whose CRFH place the temporal filter already backs is
+decided by CRFH without asking. Decisions leave `~/decision` in frame order. The image callback
 only queues the frame (bounded; the oldest frame is dropped and counted under overload); one worker
 thread does the science, which lives in `place_recognition.integration.Cascade`.
 """
@@ -23,6 +25,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import String
 
+from ..gate import TemporalGate
 from ..images import FrameError, decode_compressed, decode_image
 from ..integration import Cascade, CascadeState, CueOutput
 from ..messages import PlaceDecision, PlaceSet, Stamp
@@ -76,6 +79,7 @@ class Counters:
     sift_late_replies: int = 0
     sift_unavailable: int = 0
     sift_overloaded: int = 0
+    sift_gated: int = 0           # unsure frames the temporal gate decided by CRFH (their place backed by the filter)
     internal_errors: int = 0      # caught in callbacks and the worker (common.internal_errors), logged
 
 
@@ -126,6 +130,13 @@ class PlaceNode(Node):
             raise StartupError("parameter 'tau' must be a number, got nan")
         self.cascade.tau = tau
         self.sift_timeout = float(self.get_parameter('sift_timeout').value)
+        model_gate = self.model.calibration.gate.get(method) if self.model.calibration.temporal else None
+        self.declare_parameter('temporal_gate', float(model_gate or 0.0), _descriptor(
+            "an unsure frame whose CRFH place has at least this probability under the temporal filter's prior is "
+            "decided by CRFH, without SIFT (flagged 'temporal gate'); 0: off (default: the model's gate for the "
+            "method, 0 when it has none); changeable at run time",
+            floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0, step=0.0)]))
+        self._gate = TemporalGate(float(self.get_parameter('temporal_gate').value) or None)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._queue_size = int(self.get_parameter('queue_size').value)
@@ -169,7 +180,8 @@ class PlaceNode(Node):
         self._worker = Worker('place_node.crfh', self._work, self.get_logger()).start()
         self.get_logger().info(
             f'model {self.model.identity} ({len(self.model.places)} places: {", ".join(self.model.places)}; cues '
-            f'{"+".join(self.model.cue_names)}), method {method}, tau {self.cascade.tau:.4g}, listening on '
+            f'{"+".join(self.model.cue_names)}), method {method}, tau {self.cascade.tau:.4g}, temporal gate '
+            f'{"off" if self._gate.threshold is None or self._filter is None else f"{self._gate.threshold:g}"}, listening on '
             f'{self._image_sub.topic_name}')
 
     # ------------------------------------------------------------------ parameters
@@ -181,6 +193,11 @@ class PlaceNode(Node):
                 if not isinstance(value, float) or math.isnan(value):
                     return SetParametersResult(successful=False, reason=f'tau must be a number, got {value!r}')
                 updates['tau'] = float(value)
+            elif p.name == 'temporal_gate':
+                if not isinstance(p.value, float) or not 0.0 <= p.value <= 1.0:
+                    return SetParametersResult(successful=False,
+                                               reason=f'temporal_gate must be in [0, 1], got {p.value!r}')
+                updates['temporal_gate'] = float(p.value) or None
             elif p.name == 'sift_timeout':
                 if not isinstance(p.value, float) or not 0.01 <= p.value <= 60.0:
                     return SetParametersResult(successful=False,
@@ -191,14 +208,21 @@ class PlaceNode(Node):
                 self.cascade.tau = updates['tau']
             if 'sift_timeout' in updates:
                 self.sift_timeout = updates['sift_timeout']
+            if 'temporal_gate' in updates:
+                self._gate.threshold = updates['temporal_gate']
         if 'tau' in updates:
             self.get_logger().info(f'tau set to {updates["tau"]:.4g}')
+        if 'temporal_gate' in updates:
+            gate = updates['temporal_gate']
+            self.get_logger().info(f'temporal gate set to {"off" if gate is None else f"{gate:g}"}')
+        if 'tau' in updates or 'temporal_gate' in updates:
             self._publish_places()
         return SetParametersResult(successful=True)
 
     def _publish_places(self) -> None:
         doc = PlaceSet(list(self.model.places), self.model.identity, self.cascade.method, self.cascade.tau,
-                       self.model.cue_names, self._sift_connected if self._needs_remote else None)
+                       self.model.cue_names, self._sift_connected if self._needs_remote else None,
+                       self._gate.threshold if self._filter is not None else None)
         self._places_pub.publish(doc.to_msg())
 
     # ------------------------------------------------------------------ callbacks (executor thread)
@@ -298,8 +322,14 @@ class PlaceNode(Node):
             # SIFT is wanted when the CRFH confidence is below tau or the frame looks novel (never when uninformative)
             unsure = (self._needs_remote and self.cascade.wants_more(state, tau)
                       and self.cascade.next_cue(state) == REMOTE_CUE)
+            # the filter holds the decisions released so far (those of earlier frames still waiting for
+            # SIFT are not in it yet)
+            gated = self._gate.flag(self._filter, state, self._stamp_sec(frame)) if unsure else None
             if not unsure:
                 self._finish(frame, state, tau, [])
+            elif gated:
+                self.counters.sift_gated += 1
+                self._finish(frame, state, tau, [gated])
             elif self._request_pub.get_subscription_count() == 0:
                 self.counters.sift_unavailable += 1
                 self._finish(frame, state, tau, ['sift: no SIFT node'])
@@ -342,6 +372,7 @@ class PlaceNode(Node):
                 place = result.label
                 if self._filter is not None:               # decisions arrive here in frame order: causal
                     place = self._filter.update(result, self._stamp_sec(frame)).label
+                    self._gate.record(result)
                 latency = self._publish(self._decision_pub, result, 'decision', frame)
                 self.counters.decisions += 1
                 self._latency_decision.add(latency)
@@ -422,7 +453,7 @@ class PlaceNode(Node):
             errors = c.sift_errors - last.sift_errors
             internal = c.internal_errors - last.internal_errors
             queued, pending = len(self._queue), len(self._pending)
-            tau, timeout = self.cascade.tau, self.sift_timeout
+            tau, timeout, gate = self.cascade.tau, self.sift_timeout, self._gate.threshold
         problems = []                     # within the last WARN_WINDOW seconds
         if dropped:
             problems.append(f'{dropped} frames dropped')
@@ -448,7 +479,8 @@ class PlaceNode(Node):
             ('SIFT requests', snapshot.sift_requests), ('SIFT replies', snapshot.sift_replies),
             ('SIFT timeouts', snapshot.sift_timeouts), ('SIFT errors', snapshot.sift_errors),
             ('SIFT late replies', snapshot.sift_late_replies), ('SIFT node absent', snapshot.sift_unavailable),
-            ('SIFT overloaded', snapshot.sift_overloaded), ('internal errors', snapshot.internal_errors),
+            ('SIFT overloaded', snapshot.sift_overloaded), ('SIFT skipped by temporal gate', snapshot.sift_gated),
+            ('internal errors', snapshot.internal_errors),
             ('hypothesis latency p50 ms', self._latency_hypothesis.percentile(50)),
             ('hypothesis latency p95 ms', self._latency_hypothesis.percentile(95)),
             ('decision latency p50 ms', self._latency_decision.percentile(50)),
@@ -456,7 +488,8 @@ class PlaceNode(Node):
             ('SIFT decision latency p95 ms', self._latency_sift_decision.percentile(95)),
             ('queued frames', queued), ('pending SIFT requests', pending),
             ('SIFT node connected', ('yes' if self._sift_connected else 'no') if self._needs_remote else 'not needed'),
-            ('tau', tau), ('sift_timeout s', timeout), ('method', self.cascade.method), ('model', self.model.identity),
+            ('tau', tau), ('sift_timeout s', timeout), ('temporal_gate', gate if gate is not None else 'off'),
+            ('method', self.cascade.method), ('model', self.model.identity),
         ]
         message = '; '.join(problems) if problems else 'ok'
         self._diag_pub.publish(diagnostic_array(self, 'place recognition', self._hardware_id, level, message, values))

@@ -235,10 +235,20 @@ def replay(frames: BagFrames, *, rate: float = 1.0, image_topic: str = 'image',
     return rec
 
 
-def offline_decisions(model, frames: BagFrames, method: str, taus: dict[int, float]) -> dict:
-    """stamp_ns -> the in-process cascade's Classification at the tau the live node used (or FrameError text)."""
+def offline_decisions(model, frames: BagFrames, method: str, taus: dict[int, float],
+                      temporal_gate: float | None = None) -> dict:
+    """stamp_ns -> the in-process cascade's Classification at the tau the live node used (or FrameError text).
+
+    With `temporal_gate` (the node's, from `~/places`) the frames decided live go through the model's
+    temporal filter in stamp order, gated as the node gates them.
+    """
+    from ..gate import TemporalGate
     from ..integration import Cascade
+    from ..temporal import TemporalFilter
     runner = Cascade(model, method=method)
+    filt = TemporalFilter.from_model(model, method) if temporal_gate is not None and model.calibration.temporal \
+        else None
+    gate = TemporalGate(temporal_gate)
     out = {}
     for i, key in enumerate(frames.stamps_ns):
         if key not in taus:
@@ -249,5 +259,11 @@ def offline_decisions(model, frames: BagFrames, method: str, taus: dict[int, flo
             out[key] = str(e)
             continue
         runner.tau = taus[key]
-        out[key] = runner.run(image)
+        stamp = key * 1e-9
+        result = runner.run(image, gate=None if filt is None else (
+            lambda state: gate.flag(filt, state, stamp)))
+        if filt is not None:
+            filt.update(result, stamp)
+            gate.record(result)
+        out[key] = result
     return out

@@ -63,3 +63,18 @@ def test_bench_cli_missing_compared_model_is_a_clear_error(saved_model, synth_da
     assert main(['bench', str(saved_model), synth_dataset.root, '--compare-model', str(tmp_path / 'nope'),
                  '--quiet']) == 2
     assert 'no such model folder' in capsys.readouterr().err
+
+
+def test_bench_times_the_cascade_with_the_models_temporal_gate(synth_model, synth_dataset):
+    saved = dict(synth_model.calibration.gate)
+    try:
+        synth_model.calibration.gate = {m: None for m in saved}
+        assert 'gated_cascade' not in run_bench(synth_model, synth_dataset, max_frames=4, peers=False)
+        synth_model.calibration.gate = {m: 0.5 for m in saved}
+        b = run_bench(synth_model, synth_dataset, max_frames=12, peers=False)   # room after room, in order
+    finally:
+        synth_model.calibration.gate = saved
+    g = b['gated_cascade']
+    assert g['gate'] == 0.5 and 0 <= g['second_cue_fraction'] <= b['cascade_second_cue_fraction']
+    assert b['ratios']['gated_cascade_over_gdas'] == pytest.approx(g['ms']['mean'] / b['gdas_every_frame_ms']['mean'])
+    assert 'gated 0.5 (' in format_bench(b)

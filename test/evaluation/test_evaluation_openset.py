@@ -9,6 +9,7 @@ import pytest
 from place_recognition.evaluation.openset import (change_delays, open_set_metrics, reliable_metrics, switches,
                                                   temporal_metrics)
 from place_recognition.evaluation.scoring import score_dataset
+from place_recognition.gate import GATE_GRID
 
 
 def test_switches_and_change_delays_by_hand():
@@ -49,3 +50,10 @@ def test_metrics_on_the_training_frames(synth_model, scored_synth):
     assert len(t['timeline']['filtered']) == 30 and t['timeline']['states'][-1] == 'unknown'
     assert 0 <= t['avg_class_rate'] <= 1 and t['update_us_median'] > 0
     assert len(t['delays_frames']) == 2
+    g = t['gate']
+    assert g['gate'] == synth_model.calibration.gate['moaa'] and len(g['sweep']) == len(GATE_GRID)
+    w = g['without']
+    assert w['gated_fraction'] == 0 and w['harm'] == 0 and w['avg_class_rate'] == pytest.approx(t['raw_avg_class_rate'])
+    assert w['filtered_avg_class_rate'] == pytest.approx(t['avg_class_rate'])
+    for row in g['sweep']:
+        assert row['second_cue_fraction'] + row['gated_fraction'] == pytest.approx(w['second_cue_fraction'])

@@ -241,9 +241,11 @@ def graph(live_model, tau_split):
     /bad       place_node for bad raw frames
     /comp      place_node (compressed) + sift_node
     /r1, /r2   two place nodes (robots) sharing the SIFT node of /shared
+    /gated     place_node (every frame unsure, temporal gate 0.5) + sift_node
     """
     model, path, other = live_model
-    common = {'model': str(path), 'method': 'moaa', 'tau': f'{tau_split:.12f}'}
+    # the plain cascade (the temporal gate has its own pair below)
+    common = {'model': str(path), 'method': 'moaa', 'tau': f'{tau_split:.12f}', 'temporal_gate': 0.0}
     nodes = {
         'place': NodeProcess('place_node', {**common, 'sift_timeout': 3.0}),
         'sift': NodeProcess('sift_node', {'model': str(path)}),
@@ -256,6 +258,9 @@ def graph(live_model, tau_split):
         'comp_place': NodeProcess('place_node', {**common, 'compressed': 'true', 'sift_timeout': 3.0}, '/comp'),
         'comp_sift': NodeProcess('sift_node', {'model': str(path)}, '/comp'),
         'shared_sift': NodeProcess('sift_node', {'model': str(path)}, '/shared'),
+        'gated_place': NodeProcess('place_node', {**common, 'tau': 1e9, 'temporal_gate': 0.5, 'sift_timeout': 3.0},
+                                   '/gated'),
+        'gated_sift': NodeProcess('sift_node', {'model': str(path)}, '/gated'),
         **{f'robot{i}': NodeProcess('place_node', {**common, 'sift_timeout': 3.0}, f'/r{i}',
                                     remaps={'sift_request': '/shared/sift_request', 'sift_reply': '/shared/sift_reply'})
            for i in (1, 2)},
@@ -263,7 +268,7 @@ def graph(live_model, tau_split):
     try:
         for n in nodes.values():
             n.wait_ready()
-        for name in ('place', 'mismatch_place', 'killed_place', 'comp_place', 'robot1', 'robot2'):
+        for name in ('place', 'mismatch_place', 'killed_place', 'comp_place', 'robot1', 'robot2', 'gated_place'):
             nodes[name].wait_for(CONNECTED)     # DDS discovery of the SIFT node: else frames go CRFH-only
         yield nodes
     finally:

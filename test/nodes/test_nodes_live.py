@@ -419,3 +419,32 @@ def test_demo_replays_the_simulated_run_into_both_nodes(sim_run, tmp_path, capsy
     assert 'listening on /place_recognition_demo_' in log and 'Traceback' not in log
     summary = __import__('json').loads((out / 'summary.json').read_text())
     assert summary['n_frames'] == 20 and summary['latency_ms']['median'] > 0
+
+
+def test_the_temporal_gate_skips_sift_where_the_filter_backs_crfh_and_equals_offline(live_model, live_frames,
+                                                                                       live_dir, probe):
+    """Frames in runs of one place, every frame unsure: the gated node asks SIFT only for checks and
+    decides as the offline cascade with the same gate does."""
+    from place_recognition.bags import export_bag
+    model = live_model[0]
+    order = np.argsort(live_frames.labels, kind='stable')       # 4 alpha, 4 beta, 4 gamma
+    bag = live_dir / 'runs_bag'
+    if not bag.exists():
+        export_bag(live_frames.subset(order), str(bag), fps=5.0, t0=200.0)
+    frames, rec = run_replay(bag, ns='/gated')                  # rate 0: each decision before the next frame
+    assert rec.places.temporal_gate == 0.5 and set(rec.decisions) == set(frames.stamps_ns)
+    offline = offline_decisions(model, frames, 'moaa', {k: live_tau(r.doc) for k, r in rec.decisions.items()},
+                                rec.places.temporal_gate)
+    gated = [k for k, r in rec.decisions.items() if any(f.startswith('temporal gate') for f in r.doc.flags)]
+    assert gated and len(gated) < len(frames)                   # some frames gated, the checks not
+    assert sum(any(f.startswith('temporal gate') for f in d.flags) for d in offline.values()) == len(gated)
+    result = evaluate_live(frames, rec, model.places, offline)
+    assert result['live_equals_offline'] is True, result['offline_mismatch_examples']
+    for k in gated:
+        doc = rec.decisions[k].doc
+        assert doc.cues == ['crfh'] and not asked_sift(doc) and not doc.confident
+    asked = [k for k, r in rec.decisions.items() if asked_sift(r.doc)]
+    assert len(asked) + len(gated) == len(frames)               # tau is huge: every other frame asked SIFT
+    place = diag_values(probe.diagnostic('gated/place_node: place recognition', newer_than=time.monotonic()))
+    assert int(place['SIFT skipped by temporal gate']) == len(gated) and place['temporal_gate'] == '0.5'
+    assert int(place['SIFT requests']) == len(asked)

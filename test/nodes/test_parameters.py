@@ -36,6 +36,8 @@ def test_yaml_names_declared_parameters_with_descriptions(probe, live_model, cls
             assert not node.describe_parameter('tau').read_only and not node.describe_parameter('sift_timeout').read_only
             assert node.describe_parameter('queue_size').integer_range[0].from_value == 1
             assert node.get_parameter('tau').value == pytest.approx(live_model[0].tau['moaa'])   # the model's
+            assert not node.describe_parameter('temporal_gate').read_only
+            assert node.get_parameter('temporal_gate').value == (live_model[0].calibration.gate['moaa'] or 0.0)
     finally:
         node.close()
         node.destroy_node()
@@ -51,6 +53,12 @@ def test_out_of_range_values_are_refused_by_the_declared_ranges(probe, live_mode
         assert node.set_parameters([Parameter('tau', value=float('inf'))])[0].successful
         assert node.cascade.tau == float('inf')
         assert not node.set_parameters([Parameter('model', value='/elsewhere')])[0].successful    # read-only
+        for bad in (1.5, -0.1, float('nan')):
+            assert not node.set_parameters([Parameter('temporal_gate', value=bad)])[0].successful
+        assert node.set_parameters([Parameter('temporal_gate', value=0.0)])[0].successful
+        assert node._gate.threshold is None                                                       # 0: off
+        assert node.set_parameters([Parameter('temporal_gate', value=0.9)])[0].successful
+        assert node._gate.threshold == 0.9
     finally:
         node.close()
         node.destroy_node()
