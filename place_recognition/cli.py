@@ -605,7 +605,7 @@ def _demo_classify(args, model, model_dir, dataset, out: Path):
                 print('--method applies to the offline cascade only (the nodes use the model default)', flush=True)
             print('starting place_node and sift_node (separate processes, DDS on this machine only)...', flush=True)
             graph = NodeGraph(model_dir, log_dir=out / 'nodes')
-            classify = graph.classifier()
+            classify = graph.classifier(fps=model.calibration.fps)
         except (ImportError, GraphError) as e:
             if graph is not None:
                 graph.stop()

@@ -3,7 +3,8 @@
 `run_demo(dataset, classify, places)` is independent of where the classification happens: `classify`
 is any callable that takes a BGR frame and returns an `integration.Classification` (label, confidence,
 cues used, per-cue timings). `cascade_classifier(model)` is the in-process one (the confidence cascade,
-SIFT only when CRFH is unsure); a ROS front end can pass a callable that publishes the frame to the
+SIFT only when CRFH is unsure, with the model's temporal filter and gate as the place node runs them,
+frames 1 / fps apart); a ROS front end can pass a callable that publishes the frame to the
 nodes and waits for their answer. The summary is computed from what the classifier returned plus
 the latency measured around each call.
 """
@@ -18,16 +19,41 @@ import numpy as np
 from tqdm import tqdm
 
 from .evaluation.metrics import compute_saving, confusion_matrix, overall_accuracy
+from .gate import FLAG_PREFIX, TemporalGate
 from .integration import Cascade, Classification
 from .progress import progress as show_progress
+from .temporal import TemporalFilter
 from .training import avg_class_rate
 
 Classifier = Callable[[np.ndarray], Classification]
 
 
+class SequenceClassifier:
+    """The offline classifier of one drive: the cascade frame by frame in this process, with the model's
+    temporal filter and gate when it is calibrated for them (frame k at k / fps seconds), as `place_node`."""
+
+    def __init__(self, model, method: str | None = None, tau: float | None = None, fps: float | None = None):
+        self.cascade = Cascade(model, method=method, tau=tau)
+        cal = model.calibration
+        self.filter = TemporalFilter.from_model(model, self.cascade.method) if cal.temporal else None
+        self.gate = TemporalGate(cal.gate.get(self.cascade.method) if self.filter is not None else None)
+        self.fps = float(fps or cal.fps)
+        self._count = 0
+
+    def __call__(self, image: np.ndarray) -> Classification:
+        stamp = self._count / self.fps
+        self._count += 1
+        if self.filter is None:
+            return self.cascade.run(image)
+        result = self.cascade.run(image, gate=lambda state: self.gate.flag(self.filter, state, stamp))
+        self.filter.update(result, stamp)
+        self.gate.record(result)
+        return result
+
+
 def cascade_classifier(model, method: str | None = None, tau: float | None = None) -> Classifier:
-    """The offline classifier: the model's confidence cascade run in this process."""
-    return Cascade(model, method=method, tau=tau).run
+    """The offline classifier: the model's confidence cascade run in this process (`SequenceClassifier`)."""
+    return SequenceClassifier(model, method, tau)
 
 
 @dataclass
@@ -48,6 +74,7 @@ class DemoSummary:
     latency_ms: dict[str, float] = field(default_factory=dict)   # median, p95, max, mean of the whole call
     method: str = ''
     tau: float = float('nan')
+    gated_fraction: float = 0.0              # unsure frames the temporal gate decided without SIFT
 
     def format(self) -> str:
         pct = (lambda v: 'n/a' if not np.isfinite(v) else f'{100 * v:.1f} %')
@@ -56,7 +83,8 @@ class DemoSummary:
             f'summary over {self.n_frames} frames ({self.n_known} of known places); method {self.method}, tau {self.tau:.3g}',
             f'  per-place-averaged classification rate  {pct(self.avg_class_rate)}   (overall accuracy {pct(self.accuracy)})',
             '  per place: ' + ', '.join(f'{p} {pct(r)}' for p, r in self.per_place_rate.items()),
-            f'  frames that needed SIFT                 {pct(self.second_cue_fraction)}',
+            f'  frames that needed SIFT                 {pct(self.second_cue_fraction)}'
+            + (f'   (the temporal gate kept {pct(self.gated_fraction)} more from it)' if self.gated_fraction else ''),
             f'  decisions still unsure after all cues   {pct(self.unsure_fraction)}',
             f'  compute saving vs. G-DAS on every frame {pct(self.compute_saving)}   (mean per cue: {cues})',
             '  latency per frame                       ' + ', '.join(
@@ -88,6 +116,7 @@ def run_demo(dataset, classify: Classifier, places: list[str], every: int = 10, 
     y = np.full(n, -1, np.int64)
     pred = np.full(n, -1, np.int64)
     n_cues = np.zeros(n, np.int64)
+    gated = np.zeros(n, bool)
     confident = np.zeros(n, bool)
     latency = np.zeros(n)
     cue_times: dict[str, list[float]] = {}
@@ -105,6 +134,7 @@ def run_demo(dataset, classify: Classifier, places: list[str], every: int = 10, 
         y[i] = index.get(truth, -1)
         pred[i] = index.get(result.label, -1)
         n_cues[i] = len(result.cues)
+        gated[i] = any(f.startswith(FLAG_PREFIX) for f in result.flags)
         confident[i] = result.confident
         method, tau = result.method, result.tau
         for cue, timing in result.timing_ms.items():
@@ -135,4 +165,4 @@ def run_demo(dataset, classify: Classifier, places: list[str], every: int = 10, 
         cue_ms=cue_ms, compute_saving=saving,
         latency_ms={'median': float(np.median(latency)), 'p95': float(np.percentile(latency, 95)),
                     'max': float(latency.max()), 'mean': float(latency.mean())} if n else {},
-        method=method, tau=tau)
+        method=method, tau=tau, gated_fraction=float(np.mean(gated)) if n else 0.0)

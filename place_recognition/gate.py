@@ -99,9 +99,8 @@ class TemporalGate:
             self.last_check = float(stamp_sec)
             return None
         best = int(state.decisions.best[0])
-        prior = float(filt.predict(stamp_sec)[best])
-        if self.allows(prior, filt.places[best], stamp_sec):
-            return f'{FLAG_PREFIX}: prior {prior:.3f} >= {self.threshold:g}'
+        if self.allows(float(filt.predict(stamp_sec)[best]), filt.places[best], stamp_sec):
+            return f'{FLAG_PREFIX}: prior >= {self.threshold:g}'
         return None
 
 

@@ -108,7 +108,7 @@ def test_flag_on_cascade_states():
     assert g.flag(f, _state(0), 1.8) is None                  # the first frame asked is a check
     g.record(_result('hall', ['crfh', 'sift']))
     flag = g.flag(f, _state(0), 2.0)
-    assert flag.startswith('temporal gate: prior 0.9') and flag.endswith('>= 0.95')
+    assert flag == 'temporal gate: prior >= 0.95'
     assert g.flag(f, _state(1), 2.2) is None                  # the first cue says another place: checked
     assert g.flag(f, _state(0, exceeded=True), 2.4) is None   # novel: both cues must see it
     assert g.flag(f, _state(0, uninformative=True), 2.6) is None

@@ -95,14 +95,14 @@ class NodeGraph:
                 (self.log_dir / f'{name}.log').write_text(self.log(name) + '\n')
         return codes
 
-    def classifier(self, timeout: float = 10.0) -> 'NodeClassifier':
-        return NodeClassifier(self.namespace, timeout)
+    def classifier(self, timeout: float = 10.0, fps: float = 5.0) -> 'NodeClassifier':
+        return NodeClassifier(self.namespace, timeout, fps)
 
 
 class NodeClassifier:
     """Publish a frame to the place node and return its decision (a callable for `demo.run_demo`)."""
 
-    def __init__(self, namespace: str, timeout: float = 10.0):
+    def __init__(self, namespace: str, timeout: float = 10.0, fps: float = 5.0):
         import rclpy
         import rclpy.executors
         from rclpy.node import Node
@@ -113,6 +113,7 @@ class NodeClassifier:
         from ..messages import PlaceSet
 
         self._Image, self.timeout = Image, timeout
+        self.fps = float(fps)                                  # frames are stamped 1 / fps seconds apart
         self._own_context = not rclpy.ok()
         if self._own_context:
             rclpy.init(args=['place_recognition_demo'])
@@ -164,11 +165,12 @@ class NodeClassifier:
 
     def __call__(self, image: np.ndarray) -> Classification:
         self._count += 1
-        key = self._count * 1_000_000_000                       # stamp: frame k at k seconds
+        key = round(self._count * 1e9 / self.fps)              # stamp: frame k at k / fps seconds
         h, w = image.shape[:2]
         msg = self._Image(height=h, width=w, encoding='bgr8', is_bigendian=0, step=w * 3,
                           data=np.ascontiguousarray(image).tobytes())
-        msg.header.stamp.sec, msg.header.frame_id = self._count, 'camera'
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(key, 1_000_000_000)
+        msg.header.frame_id = 'camera'
         self._pub.publish(msg)
         with self._cond:
             self._cond.wait_for(lambda: key in self._decisions, timeout=self.timeout)
