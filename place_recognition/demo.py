@@ -34,7 +34,7 @@ class SequenceClassifier:
 
     def __init__(self, model, method: str | None = None, tau: float | None = None, fps: float | None = None):
         self.cascade = Cascade(model, method=method, tau=tau)
-        cal = model.calibration
+        cal = self.cascade.calibration                  # an empty one for a model saved before calibration
         self.filter = TemporalFilter.from_model(model, self.cascade.method) if cal.temporal else None
         self.gate = TemporalGate(cal.gate.get(self.cascade.method) if self.filter is not None else None)
         self.fps = float(fps or cal.fps)

@@ -1,4 +1,5 @@
-"""The demo loop on any classifier: live lines, summary numbers, decisions outside the model's places."""
+"""The demo loop on any classifier: live lines, summary numbers, decisions outside the model's places; the
+offline classifier with the model's temporal filter and gate."""
 import io
 
 import numpy as np
@@ -27,8 +28,10 @@ class Scripted:
         timing = {'crfh': CueTiming(2.0, 1.0)}
         if 'sift' in cues:
             timing['sift'] = CueTiming(10.0, 2.0)
+        flags = ['temporal gate: prior >= 0.8'] if cues == ['crfh'] and not confident else []
         return Classification(label=label, confidence=0.5 if confident else 0.1, confident=confident,
-                              ranking=[(label, 0.0)], cues=list(cues), timing_ms=timing, method='moaa', tau=0.3)
+                              ranking=[(label, 0.0)], cues=list(cues), timing_ms=timing, method='moaa', tau=0.3,
+                              flags=flags)
 
 
 def test_summary_and_live_lines():
@@ -52,6 +55,34 @@ def test_summary_and_live_lines():
     assert set(s.latency_ms) == {'median', 'p95', 'max', 'mean'} and s.method == 'moaa'
     text = s.format()
     assert 'per-place-averaged classification rate  66.7 %' in text and 'needed SIFT' in text
+    assert s.gated_fraction == 0 and 'temporal gate' not in text
+    answers[2] = ('b', ['crfh'], False)                         # an unsure CRFH decision: the gate's
+    gated = run_demo(_dataset(labels), Scripted(answers), PLACES, every=3, out=io.StringIO())
+    assert gated.gated_fraction == pytest.approx(1 / 7)
+    assert 'the temporal gate kept 14.3 % more from it' in gated.format()
+
+
+def test_the_offline_classifier_runs_the_models_filter_and_gate(synth_model, synth_test_frames):
+    from place_recognition.demo import SequenceClassifier
+    from place_recognition.gate import TemporalGate
+    from place_recognition.integration import Cascade
+    from place_recognition.temporal import TemporalFilter
+    runs = [img for p in range(3) for q, img in synth_test_frames if q == p]     # 4 frames of each place in turn
+    classify = SequenceClassifier(synth_model, tau=np.inf)
+    classify.gate = TemporalGate(0.5)
+    results = [classify(img) for img in runs]
+    gated = [any(f.startswith('temporal gate') for f in r.flags) for r in results]
+    assert any(gated) and not gated[0]
+    assert all((r.cues == ['crfh']) == g for r, g in zip(results, gated))
+    assert all(r.filtered is not None for r in results)
+    # the same frames through a filter and gate of their own, frame k at k / 5 s, as place_node would
+    filt, gate = TemporalFilter.from_model(synth_model), TemporalGate(0.5)
+    runner = Cascade(synth_model, tau=np.inf)
+    for k, (img, r) in enumerate(zip(runs, results)):
+        again = runner.run(img, gate=lambda state: gate.flag(filt, state, k / 5.0))
+        filt.update(again, k / 5.0)
+        gate.record(again)
+        assert again.label == r.label and again.cues == r.cues and again.flags == r.flags
 
 
 def test_every_must_be_positive():

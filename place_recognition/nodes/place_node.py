@@ -130,7 +130,8 @@ class PlaceNode(Node):
             raise StartupError("parameter 'tau' must be a number, got nan")
         self.cascade.tau = tau
         self.sift_timeout = float(self.get_parameter('sift_timeout').value)
-        model_gate = self.model.calibration.gate.get(method) if self.model.calibration.temporal else None
+        cal = getattr(self.model, 'calibration', None)
+        model_gate = cal.gate.get(method) if cal is not None and cal.temporal else None
         self.declare_parameter('temporal_gate', float(model_gate or 0.0), _descriptor(
             "an unsure frame whose CRFH place has at least this probability under the temporal filter's prior is "
             "decided by CRFH, without SIFT (flagged 'temporal gate'); 0: off (default: the model's gate for the "
