@@ -2,9 +2,10 @@
 
 `Calibration` bundles the image-quality thresholds (`quality`), the novelty calibration (`openset`),
 the reliable thresholds (`openset`), the temporal filter's transition and likelihood models
-(`temporal`) and the temporal gate of each method (`gate`). It is stored in `model.json` under `calibration` (plain JSON). A model saved before
-these existed has none: its frames are still checked for image quality (fixed thresholds), but
-`novelty` and `reliable` report as not calibrated (null) and temporal filtering is refused.
+(`temporal`) and the temporal gate of each method (`gate`). It is stored in `model.json` under
+`calibration` (plain JSON). A model saved before these existed has none: its frames are still
+checked for image quality (fixed thresholds), but `novelty` and `reliable` report as not calibrated
+(null) and temporal filtering is refused; one saved before the gate has it off.
 
 `calibrate_model` is what training calls: it works on the out-of-fold values of the contiguous
 hold-out stretches (the frames of one stretch scored by a model trained on the others), which
@@ -17,10 +18,10 @@ from typing import Sequence
 
 import numpy as np
 
+from .gate import check_gate, choose_gate
 from .multiclass import METHODS
 from .openset import (DEFAULT_TARGET_PRECISION, DEFAULT_UNKNOWN_RATE, NoveltyCalibration, ReliableCalibration,
                       calibrate_novelty, calibrate_reliable, dissimilarity, finite_or_none, open_cascade)
-from .gate import check_gate, choose_gate
 from .quality import DEFAULT_THRESHOLDS, check_thresholds
 from .temporal import (DEFAULT_FPS, DEFAULT_SMOOTHING, EvidenceModel, TemporalFilter, TransitionModel,
                        calibrate_evidence, fit_transitions)
@@ -85,8 +86,9 @@ class Calibration:
 def calibrate_model(places: Sequence[str], cue_names: Sequence[str], y: np.ndarray,
                     holdout_scores: dict[str, list[np.ndarray]], holdout_similarity: np.ndarray,
                     weights: dict, taus: dict, sequence_labels: Sequence[str], sequence_times: np.ndarray,
-                    holdout_times: np.ndarray, unknown_rate: float = DEFAULT_UNKNOWN_RATE, target_precision: float = DEFAULT_TARGET_PRECISION,
-                    fps: float = DEFAULT_FPS, smoothing: float = DEFAULT_SMOOTHING) -> tuple[Calibration, dict]:
+                    holdout_times: np.ndarray, unknown_rate: float = DEFAULT_UNKNOWN_RATE,
+                    target_precision: float = DEFAULT_TARGET_PRECISION, fps: float = DEFAULT_FPS,
+                    smoothing: float = DEFAULT_SMOOTHING) -> tuple[Calibration, dict]:
     """The calibration of a model and the facts about it (stored under `training.calibration`).
 
     holdout_scores: method -> per-cue held-out scores (n, M) or (n, M, M); holdout_similarity: (n, P)

@@ -23,6 +23,7 @@ while the held-out place-averaged rate stays within `GATE_TOLERANCE` of the casc
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -83,20 +84,28 @@ class TemporalGate:
         if (self.threshold is not None and recent and place == self.last_place
                 and prior_of_place >= self.threshold):
             return True
-        self.last_check = stamp
+        self.checked(stamp)
         return False
+
+    def checked(self, stamp_sec: float) -> None:
+        """A frame went on to the costly cue at this stamp."""
+        self.last_check = float(stamp_sec)
 
     def record(self, result) -> None:
         """Note a final decision (`integration.Classification`); those that used more than one cue count."""
         if len(result.cues) > 1:
-            self.last_place = None if result.unknown else result.label
+            self.record_place(None if result.unknown else result.label)
+
+    def record_place(self, place: str | None) -> None:
+        """The place a decision with the costly cue named (None: unknown)."""
+        self.last_place = place
 
     def flag(self, filt: TemporalFilter | None, state, stamp_sec: float) -> str | None:
         """See the class docstring. `state` is an `integration.CascadeState` after its first cue; the filter
         holds the decisions of the frames before this one (it is not changed here)."""
         if (self.threshold is None or filt is None or len(state.outputs) != 1 or state.exceeded
                 or state.uninformative or state.decisions is None):
-            self.last_check = float(stamp_sec)
+            self.checked(stamp_sec)
             return None
         best = int(state.decisions.best[0])
         if self.allows(float(filt.predict(stamp_sec)[best]), filt.places[best], stamp_sec):
@@ -134,7 +143,6 @@ def run_gated(filt: TemporalFilter, plain: OpenDecisions, first: OpenDecisions, 
     plain: the open-set cascade at the model's tau; first: the same with the first cue only (what a
     gated frame is decided by). With `threshold` None this is the plain cascade, filtered.
     """
-    import time
     n = len(plain.best)
     eligible = (plain.used > 1) & ~plain.uninformative & ~(np.nan_to_num(first.novelty, nan=0.0) > 1.0)
     gated = np.zeros(n, bool)
@@ -149,9 +157,9 @@ def run_gated(filt: TemporalFilter, plain: OpenDecisions, first: OpenDecisions, 
                 j = int(first.best[i])
                 gated[i] = gate.allows(float(filt.predict(times[i])[j]), filt.places[j], times[i])
             else:
-                gate.last_check = float(times[i])
+                gate.checked(times[i])
             if not gated[i]:
-                gate.last_place = None if plain.unknown[i] else filt.places[int(plain.best[i])]
+                gate.record_place(None if plain.unknown[i] else filt.places[int(plain.best[i])])
         d = first if gated[i] else plain
         exceeded = None if not np.isfinite(d.novelty[i]) else bool(d.novelty[i] > 1.0)
         states[i], posterior[i] = filt.update_values(d.gaps[i], int(d.used[i]), bool(d.uninformative[i]), exceeded,

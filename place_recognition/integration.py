@@ -315,7 +315,7 @@ class Cascade:
         """Classify one BGR frame (or supplied features) with the cascade.
 
         `gate(state)`, asked before each further cue, may return a flag to stop there instead (the
-        temporal gate, `gate.gate_flag`)."""
+        temporal gate, `gate.TemporalGate.flag`)."""
         features = dict(features or {})
         state = self.begin()
         while self.wants_more(state):

@@ -32,15 +32,19 @@ def calibration_of(model) -> Calibration:
     return getattr(model, 'calibration', None) or Calibration()
 
 
-def open_decisions(model, scored, method: str | None = None, mask: np.ndarray | None = None) -> OpenDecisions:
-    """The open-set cascade of `method` (default: the model's) at the model's tau on the scored frames."""
+def open_decisions(model, scored, method: str | None = None, mask: np.ndarray | None = None,
+                   n_cues: int | None = None) -> OpenDecisions:
+    """The open-set cascade of `method` (default: the model's) at the model's tau on the scored frames,
+    with its first `n_cues` cues only when given (1: what a frame the temporal gate stops is decided by)."""
     method = method or model.default_method
     cal = calibration_of(model)
     sel = slice(None) if mask is None else np.asarray(mask, bool)
-    per_cue = [v[sel] for v in scored.per_cue(method)]
-    d = scored.dissimilarity()[sel] if scored.similarity else None
+    cues = slice(None) if n_cues is None else slice(0, n_cues)
+    per_cue = [v[sel] for v in scored.per_cue(method)][cues]
+    d = scored.dissimilarity()[sel][:, cues] if scored.similarity else None
     bad = None if scored.uninformative is None else np.asarray(scored.uninformative, bool)[sel]
-    return open_cascade(method, per_cue, model.weights[method], model.tau[method], d, cal.novelty, bad, cal.reliable)
+    return open_cascade(method, per_cue, model.weights[method][cues], model.tau[method], d, cal.novelty, bad,
+                        cal.reliable)
 
 
 def _rank_novelty(d: OpenDecisions) -> np.ndarray:
@@ -139,17 +143,6 @@ def run_filter(model, d: OpenDecisions, times: np.ndarray, method: str) -> tuple
     return run.states, run.posterior, run.update_us
 
 
-def first_cue_decisions(model, scored, method: str, mask: np.ndarray | None = None) -> OpenDecisions:
-    """The open-set cascade of `method` stopped after the first cue (what a gated frame is decided by)."""
-    cal = calibration_of(model)
-    sel = slice(None) if mask is None else np.asarray(mask, bool)
-    first = scored.per_cue(method)[0][sel]
-    d = scored.dissimilarity()[sel][:, :1] if scored.similarity else None
-    bad = None if scored.uninformative is None else np.asarray(scored.uninformative, bool)[sel]
-    return open_cascade(method, [first], model.weights[method][:1], model.tau[method], d, cal.novelty, bad,
-                        cal.reliable)
-
-
 def gate_metrics(model, d: OpenDecisions, first: OpenDecisions, y: np.ndarray, times: np.ndarray, method: str,
                  cue_ms=None) -> dict:
     """The gated cascade at the model's gate of `method` against the cascade without it, and a sweep of
@@ -157,7 +150,7 @@ def gate_metrics(model, d: OpenDecisions, first: OpenDecisions, y: np.ndarray, t
     m = len(model.places)
     threshold = calibration_of(model).gate.get(method)
 
-    def row(g):
+    def row(g: float | None) -> dict:
         run = run_gated(TemporalFilter.from_model(model, method), d, first, times, g)
         fraction = float(np.mean(run.decisions.used > 1)) if len(y) else 0.0
         harm, help_ = harm_and_help(run.decisions, d, y, m)
@@ -166,9 +159,10 @@ def gate_metrics(model, d: OpenDecisions, first: OpenDecisions, y: np.ndarray, t
                 'gated_fraction': float(np.mean(run.gated)) if len(y) else 0.0,
                 'compute_saving': compute_saving(cue_ms, [fraction] * (len(model.cues) - 1))}
 
-    out = {'method': method, 'gate': threshold, 'at_model_gate': row(threshold), 'without': row(None),
-           'sweep': [row(g) for g in GATE_GRID]}
-    return out
+    without, sweep = row(None), [row(g) for g in GATE_GRID]
+    at_model = without if threshold is None else (next((r for r in sweep if r['gate'] == threshold), None)
+                                                  or row(threshold))
+    return {'method': method, 'gate': threshold, 'at_model_gate': at_model, 'without': without, 'sweep': sweep}
 
 
 def switches(labels: np.ndarray) -> int:
@@ -219,8 +213,8 @@ def temporal_metrics(model, scored, unknown_scored=None, method: str | None = No
     if out['delays_frames']:
         out['delay_frames_median'] = float(np.median(out['delays_frames']))
     if len(model.cues) > 1:
-        out['gate'] = gate_metrics(model, d, first_cue_decisions(model, scored, method, known), y, times, method,
-                                   cue_ms)
+        first = open_decisions(model, scored, method, known, n_cues=1)
+        out['gate'] = gate_metrics(model, d, first, y, times, method, cue_ms)
     if unknown_scored is not None and len(unknown_scored.y):
         # The known test sequence followed by the unknown frames: does the filter move to `unknown`?
         du = open_decisions(model, unknown_scored, method)

@@ -179,11 +179,11 @@ class PlaceNode(Node):
         if self._needs_remote:
             self._sift_watch = self.create_timer(SIFT_WATCH_PERIOD, self._watch_sift_node)
         self._worker = Worker('place_node.crfh', self._work, self.get_logger()).start()
+        gate = self._gate.threshold if self._filter is not None else None
         self.get_logger().info(
             f'model {self.model.identity} ({len(self.model.places)} places: {", ".join(self.model.places)}; cues '
             f'{"+".join(self.model.cue_names)}), method {method}, tau {self.cascade.tau:.4g}, temporal gate '
-            f'{"off" if self._gate.threshold is None or self._filter is None else f"{self._gate.threshold:g}"}, listening on '
-            f'{self._image_sub.topic_name}')
+            f'{"off" if gate is None else f"{gate:g}"}, listening on {self._image_sub.topic_name}')
 
     # ------------------------------------------------------------------ parameters
     def _on_set_parameters(self, params) -> SetParametersResult:
@@ -454,7 +454,8 @@ class PlaceNode(Node):
             errors = c.sift_errors - last.sift_errors
             internal = c.internal_errors - last.internal_errors
             queued, pending = len(self._queue), len(self._pending)
-            tau, timeout, gate = self.cascade.tau, self.sift_timeout, self._gate.threshold
+            tau, timeout = self.cascade.tau, self.sift_timeout
+            gate = self._gate.threshold if self._filter is not None else None     # no filter: nothing to gate on
         problems = []                     # within the last WARN_WINDOW seconds
         if dropped:
             problems.append(f'{dropped} frames dropped')
