@@ -212,8 +212,9 @@ def format_classification(path: str, result) -> str:
     if result.filtered is not None:
         extra += f"\tfiltered {result.filtered['label']} ({result.filtered['posterior']:.3f})"
     ranking = ' '.join(f'{p}:{g:.3g}' for p, g in result.ranking)
+    flags = f"\tflags: {'; '.join(result.flags)}" if result.flags else ''
     return (f'{path}\t{result.label}\tconfidence={result.confidence:.4g}\t{sure}{extra}\t'
-            f'cues={"+".join(result.cues)}\tgaps {ranking}')
+            f'cues={"+".join(result.cues)}{flags}\tgaps {ranking}')
 
 
 def _check_outputs(args) -> None:

@@ -513,6 +513,9 @@ def test_classify_temporal_gate_skips_sift_on_a_run_of_one_place(tiny_set, tiny_
     assert main(argv + ['--gate', '0']) == 0
     off = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
     assert all(d['cues'] == ['crfh', 'sift'] for d in off)
+    assert main([a for a in argv if a != '--json'] + ['--gate', '0.5']) == 0      # the text lines say it too
+    text = capsys.readouterr().out.splitlines()
+    assert [('\tflags: temporal gate: prior >= 0.5' in line) for line in text] == gated
 
 
 def test_experiment_unknown_and_temporal(tiny_set, tmp_path, capsys):
