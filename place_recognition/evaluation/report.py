@@ -187,6 +187,15 @@ def _fig7(result: dict, path: Path) -> None:
             if x is not None and y is not None:
                 ax.plot([100 * x], [100 * y], marker=marker, ms=11 if marker == '*' else 6, color='k',
                         mfc='none' if marker == 'D' else 'k', ls='none', label=f'{label} ({100 * x:.0f} %)', zorder=5)
+        gate = ((result.get('temporal') or {}).get('gate') or {})
+        if gate.get('method') == method and gate.get('gate') is not None:
+            # the cascade as it runs on a robot (open-set rules), in frame order, without and with the gate
+            for key, marker, label in (('without', 'x', 'model tau, open-set rules'),
+                                       ('at_model_gate', 's', f"... and temporal gate {gate['gate']:g}")):
+                x, y = _num(gate[key].get('second_cue_fraction')), _num(gate[key].get('avg_class_rate'))
+                if x is not None and y is not None:
+                    ax.plot([100 * x], [100 * y], marker=marker, ms=7, color='tab:red', ls='none',
+                            label=f'{label} ({100 * x:.0f} %)', zorder=6)
         ax.set_xlim(0, 100)
         ax.set_title(_method_label(method), fontsize=10)
         ax.set_xlabel(f'% frames that used {second}')

@@ -118,3 +118,25 @@ def test_peers_table_is_readable(tmp_path):
     assert 'AUROC undefined: every decision is right' in section          # platt is always right here
     assert 'gamma 1.235' in section and 'cv 1 entries (in the JSON)' in section
     assert '| margin confidence: AURC / AUROC |' in section
+
+
+def _legends(fig) -> dict:
+    return {ax.get_title(): [t.get_text() for t in ax.get_legend().get_texts()] for ax in fig.axes
+            if ax.get_visible() and ax.get_legend() is not None}
+
+
+def test_fig7_marks_the_cascade_with_and_without_the_temporal_gate(result, tmp_path, monkeypatch):
+    from place_recognition.evaluation import report
+    figures = []
+    monkeypatch.setattr(report, '_save', lambda fig, path: figures.append(fig))
+    gated = dict(result, temporal={'gate': {
+        'method': 'moaa', 'gate': 0.8,
+        'without': {'second_cue_fraction': 0.75, 'avg_class_rate': 0.882},
+        'at_model_gate': {'second_cue_fraction': 0.414, 'avg_class_rate': 0.878}}})
+    for doc in (result, gated):
+        report._fig7(doc, tmp_path / 'fig7.png')
+    plain, marked = _legends(figures[0]), _legends(figures[1])
+    assert not any('temporal gate' in t for texts in plain.values() for t in texts)
+    moaa = marked['modified OaA']
+    assert '... and temporal gate 0.8 (41 %)' in moaa and 'model tau, open-set rules (75 %)' in moaa
+    assert all(not any('gate' in t for t in texts) for title, texts in marked.items() if title != 'modified OaA')
