@@ -159,9 +159,9 @@ def cmd_classify(args) -> int:
     if args.tau is not None and args.tau != args.tau:
         raise UsageError('--tau must be a number, got nan')
     runner = Cascade(model, method=method, tau=args.tau)
-    temporal, gate = None, None
+    sequence = None
     if args.temporal:
-        from .gate import TemporalGate
+        from .gate import GatedCascade
         from .temporal import TemporalFilter
         temporal = TemporalFilter.from_model(model, method)
         fps = model.calibration.fps if args.fps is None else args.fps
@@ -170,7 +170,7 @@ def cmd_classify(args) -> int:
         threshold = model.calibration.gate.get(method) if args.gate is None else (args.gate or None)
         if threshold is not None and not 0 < threshold <= 1:
             raise UsageError(f'--gate must be in (0, 1], or 0 for off, got {args.gate}')
-        gate = TemporalGate(threshold)
+        sequence = GatedCascade(runner, temporal, threshold)
     elif args.fps is not None or args.gate is not None:
         raise UsageError(f'{"--fps" if args.fps is not None else "--gate"} only applies with --temporal')
     failures = 0
@@ -178,8 +178,9 @@ def cmd_classify(args) -> int:
         try:
             if Path(path).is_dir():
                 raise UsageError(f'{path}: folder holds no image files')
-            result = runner.run(_read_image(path), gate=None if temporal is None else (
-                lambda state: gate.flag(temporal, state, i / fps)))
+            image = _read_image(path)
+            # with --temporal the images are one sequence, in the order given
+            result = runner.run(image) if sequence is None else sequence.run(image, i / fps)
         except UsageError as e:
             print(f'{PROG}: error: {e}', file=sys.stderr)
             failures += 1
@@ -188,9 +189,6 @@ def cmd_classify(args) -> int:
             print(f'{PROG}: error: {path}: {_one_line(e)}', file=sys.stderr)
             failures += 1
             continue
-        if temporal is not None:
-            temporal.update(result, i / fps)      # the images are one sequence, in the order given
-            gate.record(result)
         if args.json:
             print(jsonio.dumps({'image': path, **result.to_json()}), flush=True)
         else:

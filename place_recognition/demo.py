@@ -19,7 +19,7 @@ import numpy as np
 from tqdm import tqdm
 
 from .evaluation.metrics import compute_saving, confusion_matrix, overall_accuracy
-from .gate import FLAG_PREFIX, TemporalGate
+from .gate import FLAG_PREFIX, GatedCascade
 from .integration import Cascade, Classification
 from .progress import progress as show_progress
 from .temporal import TemporalFilter
@@ -33,22 +33,17 @@ class SequenceClassifier:
     temporal filter and gate when it is calibrated for them (frame k at k / fps seconds), as `place_node`."""
 
     def __init__(self, model, method: str | None = None, tau: float | None = None, fps: float | None = None):
-        self.cascade = Cascade(model, method=method, tau=tau)
-        cal = self.cascade.calibration                  # an empty one for a model saved before calibration
-        self.filter = TemporalFilter.from_model(model, self.cascade.method) if cal.temporal else None
-        self.gate = TemporalGate(cal.gate.get(self.cascade.method) if self.filter is not None else None)
+        cascade = Cascade(model, method=method, tau=tau)
+        cal = cascade.calibration                       # an empty one for a model saved before calibration
+        filt = TemporalFilter.from_model(model, cascade.method) if cal.temporal else None
+        self.runner = GatedCascade(cascade, filt, cal.gate.get(cascade.method) if filt is not None else None)
         self.fps = float(fps or cal.fps)
         self._count = 0
 
     def __call__(self, image: np.ndarray) -> Classification:
         stamp = self._count / self.fps
         self._count += 1
-        if self.filter is None:
-            return self.cascade.run(image)
-        result = self.cascade.run(image, gate=lambda state: self.gate.flag(self.filter, state, stamp))
-        self.filter.update(result, stamp)
-        self.gate.record(result)
-        return result
+        return self.runner.run(image, stamp)
 
 
 def cascade_classifier(model, method: str | None = None, tau: float | None = None) -> Classifier:

@@ -113,6 +113,27 @@ class TemporalGate:
         return None
 
 
+class GatedCascade:
+    """A cascade over one stream of frames with a temporal filter and gate, as `place_node` runs them:
+    each frame, in time order, is gated, decided, folded into the filter and noted by the gate.
+
+    `cascade` is an `integration.Cascade` (its tau may change between frames); with `filt` None (a model
+    without temporal calibration) frames are plain cascade runs.
+    """
+
+    def __init__(self, cascade, filt: TemporalFilter | None, threshold: float | None):
+        self.cascade, self.filter, self.gate = cascade, filt, TemporalGate(threshold)
+
+    def run(self, image, stamp_sec: float):
+        """The `integration.Classification` of one frame taken at `stamp_sec` seconds."""
+        if self.filter is None:
+            return self.cascade.run(image)
+        result = self.cascade.run(image, gate=lambda state: self.gate.flag(self.filter, state, stamp_sec))
+        self.filter.update(result, stamp_sec)
+        self.gate.record(result)
+        return result
+
+
 @dataclass
 class GatedRun:
     """The gated cascade over a sequence of frames, and the filter after each of them."""

@@ -69,7 +69,7 @@ def test_the_offline_classifier_runs_the_models_filter_and_gate(synth_model, syn
     from place_recognition.temporal import TemporalFilter
     runs = [img for p in range(3) for q, img in synth_test_frames if q == p]     # 4 frames of each place in turn
     classify = SequenceClassifier(synth_model, tau=np.inf)
-    classify.gate = TemporalGate(0.5)
+    classify.runner.gate = TemporalGate(0.5)
     results = [classify(img) for img in runs]
     gated = [any(f.startswith('temporal gate') for f in r.flags) for r in results]
     assert any(gated) and not gated[0]

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from ..gate import TemporalGate
+from ..gate import GatedCascade
 from ..integration import Cascade
 from ..memory import keep_freed_memory
 from ..progress import progress as show_progress
@@ -44,7 +44,7 @@ def run_bench(model, dataset, method: str | None = None, max_frames: int | None 
     temporal = TemporalFilter.from_model(model, method) if cal is not None and cal.temporal else None
     threshold = cal.gate.get(method) if temporal is not None else None
     # the cascade with the model's temporal gate: its own cascade, filter and gate, timed together
-    gated = (Cascade(model, method=method), TemporalFilter.from_model(model, method), TemporalGate(threshold)) \
+    gated = GatedCascade(Cascade(model, method=method), TemporalFilter.from_model(model, method), threshold) \
         if threshold is not None and len(model.cues) > 1 else None
     gated_ms, gated_cues = np.zeros(n), np.zeros(n, np.int64)
     bow = None
@@ -82,12 +82,8 @@ def run_bench(model, dataset, method: str | None = None, max_frames: int | None 
                     temporal.update(result, i / cal.fps)
                     filter_us[i] = 1e6 * (time.perf_counter() - t0)
                 if gated is not None:
-                    runner, filt, gate = gated
-                    stamp = i / cal.fps
                     t0 = time.perf_counter()
-                    g = runner.run(image, gate=lambda state: gate.flag(filt, state, stamp))
-                    filt.update(g, stamp)
-                    gate.record(g)
+                    g = gated.run(image, i / cal.fps)
                     gated_ms[i] = 1e3 * (time.perf_counter() - t0)
                     gated_cues[i] = len(g.cues)
     finally:

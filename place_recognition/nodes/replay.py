@@ -242,13 +242,13 @@ def offline_decisions(model, frames: BagFrames, method: str, taus: dict[int, flo
     With `temporal_gate` (the node's, from `~/places`) the frames decided live go through the model's
     temporal filter in stamp order, gated as the node gates them.
     """
-    from ..gate import TemporalGate
+    from ..gate import GatedCascade
     from ..integration import Cascade
     from ..temporal import TemporalFilter
     runner = Cascade(model, method=method)
     filt = TemporalFilter.from_model(model, method) if temporal_gate is not None and model.calibration.temporal \
         else None
-    gate = TemporalGate(temporal_gate)
+    sequence = GatedCascade(runner, filt, temporal_gate)
     out = {}
     for i, key in enumerate(frames.stamps_ns):
         if key not in taus:
@@ -259,11 +259,5 @@ def offline_decisions(model, frames: BagFrames, method: str, taus: dict[int, flo
             out[key] = str(e)
             continue
         runner.tau = taus[key]
-        stamp = key * 1e-9
-        result = runner.run(image, gate=None if filt is None else (
-            lambda state: gate.flag(filt, state, stamp)))
-        if filt is not None:
-            filt.update(result, stamp)
-            gate.record(result)
-        out[key] = result
+        out[key] = sequence.run(image, key * 1e-9)
     return out
