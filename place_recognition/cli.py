@@ -99,11 +99,12 @@ def _check_writable(path: Path, option: str) -> None:
 
 def _check_out(path: str, overwrite: bool, option: str = '--out') -> None:
     """A model folder may be written at `path` (checked before any work)."""
+    from .model import ModelError, check_model_out
     out = Path(path)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f'{option} {out}: exists and is not a folder; choose another {option}')
-    if out.exists() and not overwrite and any(out.iterdir()):
-        raise UsageError(f'{out}: already exists; remove it, choose another {option}, or pass --overwrite')
+    try:
+        check_model_out(out, overwrite)
+    except ModelError as e:
+        raise UsageError(f'{option} {e}') from None
     _check_writable(out, option)
 
 
@@ -232,6 +233,11 @@ def _check_outputs(args) -> None:
         if (out / 'report.md').exists() and not overwrite:
             raise UsageError(f'{out / "report.md"} exists; choose another --report folder or pass --overwrite')
         _check_writable(out, '--report')
+    if getattr(args, 'json', None) and getattr(args, 'report', None):
+        js, report = Path(args.json).resolve(), Path(args.report).resolve()
+        if js == report or (js.parent == report and (js.name == 'report.md' or js.suffix == '.png')):
+            raise UsageError(f'--json {args.json} and --report {args.report}: the report would replace the JSON; '
+                             'give them different paths')
     if getattr(args, 'save_model', None):
         _check_out(args.save_model, overwrite, '--save-model')
 
@@ -659,10 +665,17 @@ def format_quick_report(report: dict, unusable: dict | None = None) -> str:
 
 
 # --------------------------------------------------------------------------- parser
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error (the usage block is what --help is for)."""
+
+    def error(self, message: str):
+        self.exit(2, f'{self.prog}: error: {message} (see {self.prog} --help)\n')
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .cues.crfh import DEFAULT_DESCRIPTOR
     from .multiclass import METHODS
-    p = argparse.ArgumentParser(prog=PROG, description='Visual place recognition with confidence (CRFH + SIFT, G-DAS).')
+    p = _Parser(prog=PROG, description='Visual place recognition with confidence (CRFH + SIFT, G-DAS).')
     sub = p.add_subparsers(dest='command', required=True, metavar='COMMAND')
 
     c = sub.add_parser('crfh', help='print the CRFH histogram of an image in the reference text format')
@@ -867,11 +880,11 @@ def _quiet_stdout() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from .memory import keep_freed_memory
-    keep_freed_memory()        # per-frame buffers are reused instead of page-faulted anew (see memory.py)
-    parser = build_parser()
-    args = parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else list(argv)))
     try:
+        from .memory import keep_freed_memory
+        keep_freed_memory()        # per-frame buffers are reused instead of page-faulted anew (see memory.py)
+        parser = build_parser()
+        args = parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else list(argv)))
         code = args.func(args)
         sys.stdout.flush()
         return code

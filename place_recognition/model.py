@@ -41,6 +41,43 @@ class ModelError(ValueError):
     """A model folder that cannot be used: the message names the file and the problem."""
 
 
+def check_model_out(folder: str | os.PathLike, overwrite: bool) -> None:
+    """Refuse (ModelError, nothing written) a model output folder that would replace something the user saved.
+
+    An empty or missing folder is fine. An existing one is replaced only with `overwrite`, and only when
+    it is a model folder `save` made: it holds this format's model.json and nothing but it and `.npz`
+    arrays. So `--out .`, a data set's folder or a folder with the user's own files is never emptied,
+    and neither is a symbolic link (its target may be anything).
+    """
+    folder = Path(folder)
+    if folder.is_symlink():
+        raise ModelError(f'{folder}: is a symbolic link; give the folder itself (nothing was written)')
+    if not folder.exists():
+        return
+    if not folder.is_dir():
+        raise ModelError(f'{folder}: exists and is not a folder (nothing was written)')
+    resolved, cwd = folder.resolve(), Path.cwd().resolve()
+    if resolved == cwd or resolved in cwd.parents:
+        raise ModelError(f'{folder}: is the current folder or one above it; choose a new folder for the model '
+                         '(nothing was written)')
+    entries = list(folder.iterdir())
+    if not entries:
+        return
+    if not overwrite:
+        raise ModelError(f'{folder}: already exists; remove it, choose another folder, or pass --overwrite '
+                         '(nothing was written)')
+    try:
+        manifest = json.loads((folder / MANIFEST).read_text()) if (folder / MANIFEST).is_file() else None
+    except (OSError, UnicodeDecodeError, ValueError):
+        manifest = None
+    foreign = [e.name for e in entries
+               if not (e.is_file() and not e.is_symlink() and (e.name == MANIFEST or e.suffix == '.npz'))]
+    if not isinstance(manifest, dict) or manifest.get('format') != FORMAT or foreign:
+        what = f'it holds {foreign[0]!r}' if foreign else f'no {FORMAT} {MANIFEST}'
+        raise ModelError(f'{folder}: is not a model folder ({what}); --overwrite replaces only a model folder, '
+                         'so nothing was written')
+
+
 @dataclass
 class CueModel:
     """One cue of a model: its extractor, its SVMs and the features of its support vectors."""
@@ -133,12 +170,10 @@ class PlaceModel:
 
     # ------------------------------------------------------------------ saving
     def save(self, folder: str | os.PathLike, overwrite: bool = False) -> Path:
-        """Write the model folder; refuses to replace an existing one unless overwrite=True."""
+        """Write the model folder; refuses to replace an existing one unless overwrite=True, and even
+        then replaces only a model folder (see `check_model_out`)."""
         folder = Path(folder)
-        if folder.exists() and not folder.is_dir():
-            raise ModelError(f'{folder}: exists and is not a folder (nothing was written)')
-        if folder.exists() and any(folder.iterdir()) and not overwrite:
-            raise ModelError(f'{folder}: already exists; remove it or choose another folder (nothing was written)')
+        check_model_out(folder, overwrite)
         if any(np.isnan(float(t)) for t in self.tau.values()):
             raise ModelError(f'{folder}: a tau is not a number (nothing was written)')
         folder.parent.mkdir(parents=True, exist_ok=True)

@@ -25,6 +25,7 @@ from __future__ import annotations
 import datetime as _dt
 import multiprocessing
 import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Sequence
@@ -301,6 +302,22 @@ def _extract_in_worker(image: np.ndarray) -> list:
     return [c.extract(image) for c in _WORKER_CUES]
 
 
+def _pool_ignoring_sigint(context, workers: int, specs: list[tuple[str, dict]]):
+    """A worker pool whose processes ignore Ctrl-C: the parent alone handles it (and terminates them when
+    the `with` block ends), so an interrupt prints one line instead of a traceback from every worker.
+
+    The workers are started while SIGINT is ignored; an ignored signal stays ignored across exec, and
+    Python installs its own Ctrl-C handler only where SIGINT is at its default."""
+    import signal
+    if threading.current_thread() is not threading.main_thread():
+        return context.Pool(workers, initializer=_init_worker, initargs=(specs,))
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        return context.Pool(workers, initializer=_init_worker, initargs=(specs,))
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def extract_features(dataset, cues: Sequence, progress: bool = False, workers: int | None = 1) -> dict[str, list]:
     """Every cue's feature of every frame, decoding each image once.
 
@@ -324,7 +341,7 @@ def extract_features(dataset, cues: Sequence, progress: bool = False, workers: i
             return out
         specs = [(c.name, c.config()) for c in cues]
         context = multiprocessing.get_context('spawn')    # no fork of a process with BLAS/OpenCV threads
-        with context.Pool(workers, initializer=_init_worker, initargs=(specs,)) as pool:
+        with _pool_ignoring_sigint(context, workers, specs) as pool:
             for features in pool.imap(_extract_in_worker, images, chunksize=4):
                 for c, f in zip(cues, features):
                     out[c.name].append(f)

@@ -351,10 +351,17 @@ def test_output_paths_are_checked_before_any_work(tiny_set, tiny_model, tmp_path
         (['evaluate', str(tiny_model), str(tiny_set), '--json', str(file / 'r.json')],
          f'--json {file / "r.json"}: {file} is not a folder'),
         (['experiment', '--train', str(tiny_set), '--test', str(tiny_set), '--save-model', str(tiny_model)],
-         'already exists; remove it, choose another --save-model, or pass --overwrite'),
+         f'--save-model {tiny_model}: already exists; remove it, choose another folder, or pass --overwrite'),
         (['experiment', '--train', str(tiny_set), '--test', str(tiny_set), '--save-model', str(file)],
          f'--save-model {file}: exists and is not a folder'),
         (['train', str(tiny_set), '--out', str(file)], f'--out {file}: exists and is not a folder'),
+        (['train', str(tiny_set), '--out', str(tiny_set), '--overwrite'],
+         f"--out {tiny_set}: is not a model folder (it holds 'room0')"),
+        (['train', str(tiny_set), '--out', str(tmp_path), '--overwrite'], 'is not a model folder'),
+        (['evaluate', str(tiny_model), str(tiny_set), '--json', str(tmp_path / 'cx'), '--report', str(tmp_path / 'cx')],
+         'the report would replace the JSON'),
+        (['evaluate', str(tiny_model), str(tiny_set), '--json', str(tmp_path / 'r' / 'report.md'),
+          '--report', str(tmp_path / 'r')], 'the report would replace the JSON'),
     ]
     for argv, needle in cases:
         capsys.readouterr()
@@ -362,6 +369,7 @@ def test_output_paths_are_checked_before_any_work(tiny_set, tiny_model, tmp_path
         err = capsys.readouterr().err
         assert err.count('\n') == 1 and needle in err, (argv, err)
     assert file.read_text() == 'keep me'
+    assert len(list(tiny_set.glob('room*/*.png'))) == 24
 
 
 def test_classify_a_folder_of_images(tiny_set, tiny_model, tmp_path, capsys):

@@ -131,7 +131,7 @@ def test_refuses_to_overwrite_existing_model_and_leaves_it(synth_model, copy):
 
 
 def test_overwrite_true_replaces_folder(synth_model, copy):
-    (copy / 'stale.txt').write_text('old')
+    (copy / 'stale.npz').write_bytes(b'old arrays of an earlier model')
     manifest = read_manifest(copy)
     manifest['places'] = ['x', 'y']
     write_manifest(copy, manifest)
@@ -139,6 +139,35 @@ def test_overwrite_true_replaces_folder(synth_model, copy):
     assert sorted(os.listdir(copy)) == ['crfh.npz', MANIFEST, 'sift.npz']
     assert PlaceModel.load(copy).places == synth_model.places
     assert sorted(os.listdir(copy.parent)) == ['m']
+
+
+def test_overwrite_replaces_only_a_model_folder(synth_model, copy, tmp_path, monkeypatch):
+    """--overwrite never empties a folder of the user's own files, the current folder or a symlink's target."""
+    (copy / 'notes.txt').write_text('precious')
+    before = {p: (copy / p).read_bytes() for p in os.listdir(copy)}
+    with pytest.raises(ModelError, match="is not a model folder .it holds 'notes.txt'."):
+        synth_model.save(copy, overwrite=True)
+    assert {p: (copy / p).read_bytes() for p in os.listdir(copy)} == before
+    data = tmp_path / 'images'
+    (data / 'room1').mkdir(parents=True)
+    (data / 'room1' / 'a.png').write_bytes(b'png')
+    with pytest.raises(ModelError, match="it holds 'room1'"):
+        synth_model.save(data, overwrite=True)
+    fake = tmp_path / 'fake'
+    fake.mkdir()
+    (fake / MANIFEST).write_text('{"format": "something else"}')
+    with pytest.raises(ModelError, match='no place_recognition.model model.json'):
+        synth_model.save(fake, overwrite=True)
+    link = tmp_path / 'link'
+    link.symlink_to(copy)
+    with pytest.raises(ModelError, match='symbolic link'):
+        synth_model.save(link, overwrite=True)
+    monkeypatch.chdir(data / 'room1')
+    for here in ('.', '..', ''):
+        with pytest.raises(ModelError, match='current folder or one above it'):
+            synth_model.save(here, overwrite=True)
+    assert (data / 'room1' / 'a.png').read_bytes() == b'png'
+    assert {p: (copy / p).read_bytes() for p in os.listdir(copy)} == before
 
 
 def test_save_into_empty_existing_folder_and_new_nested_folder(synth_model, tmp_path):

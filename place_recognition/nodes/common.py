@@ -150,6 +150,16 @@ def spin_in_background(executor) -> threading.Thread:
     return thread
 
 
+def stop_spinning(executor, thread: threading.Thread | None, timeout: float = 5.0) -> None:
+    """Shut `executor` down and wait for its spin thread to return.
+
+    A spin thread still inside rclpy's wait when the interpreter exits aborts the process
+    ("terminate called without an active exception", ros2/rclpy#1484), so it is joined first."""
+    executor.shutdown()
+    if thread is not None and thread is not threading.current_thread():
+        thread.join(timeout)
+
+
 class Worker:
     """A daemon thread running `step(stop_event)` in a loop until `stop()`; exceptions are logged (throttled)
     and counted in `errors`, not fatal."""

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..integration import Classification, CueTiming
-from .common import spin_in_background
+from .common import spin_in_background, stop_spinning
 
 READY = {'place_node': 'listening on', 'sift_node': 'answering SIFT requests'}
 
@@ -128,7 +128,7 @@ class NodeClassifier:
         self._pub = self.node.create_publisher(Image, f'{namespace}/image', reliable)
         self._executor = rclpy.executors.SingleThreadedExecutor()
         self._executor.add_node(self.node)
-        spin_in_background(self._executor)
+        self._spinner = spin_in_background(self._executor)
         deadline = time.monotonic() + 20
         while time.monotonic() < deadline and (self._pub.get_subscription_count() == 0 or self.places is None):
             time.sleep(0.05)
@@ -182,7 +182,7 @@ class NodeClassifier:
 
     def close(self) -> None:
         import rclpy
-        self._executor.shutdown()
+        stop_spinning(self._executor, self._spinner)
         self.node.destroy_node()
         if self._own_context:
             rclpy.try_shutdown()

@@ -21,7 +21,7 @@ from ..bags import (COMPRESSED_TYPE, IMAGE_TYPES, STRING_TYPE, assign_labels, op
 from ..datasets import DatasetError
 from ..images import FrameError, decode_compressed, decode_image
 from ..progress import progress as show_progress
-from .common import spin_in_background
+from .common import spin_in_background, stop_spinning
 
 
 class ReplayError(Exception):
@@ -125,6 +125,7 @@ def replay(frames: BagFrames, *, rate: float = 1.0, image_topic: str = 'image',
     import rclpy
     import rclpy.executors
     from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.exceptions import NameValidationException
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import CompressedImage, Image
@@ -151,6 +152,7 @@ def replay(frames: BagFrames, *, rate: float = 1.0, image_topic: str = 'image',
         rclpy.init(args=['replay'])
     node = Node(f'place_recognition_replay_{os.getpid()}')
     executor = rclpy.executors.SingleThreadedExecutor()
+    spinner = None
     try:
         reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -185,14 +187,19 @@ def replay(frames: BagFrames, *, rate: float = 1.0, image_topic: str = 'image',
             for status in msg.status:
                 rec.diagnostics[status.name] = {kv.key: kv.value for kv in status.values}
 
-        node.create_subscription(String, decision_topic, on_result(rec.decisions), reliable)
-        node.create_subscription(String, hypothesis_topic, on_result(rec.hypotheses), reliable)
-        node.create_subscription(String, places_topic, on_places, latched)
-        node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
         msg_class = CompressedImage if frames.msgtype == COMPRESSED_TYPE else Image
-        publisher = node.create_publisher(msg_class, image_topic, QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        try:
+            node.create_subscription(String, decision_topic, on_result(rec.decisions), reliable)
+            node.create_subscription(String, hypothesis_topic, on_result(rec.hypotheses), reliable)
+            node.create_subscription(String, places_topic, on_places, latched)
+            node.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 10)
+            publisher = node.create_publisher(msg_class, image_topic,
+                                              QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        except NameValidationException as e:
+            lines = [line.strip() for line in str(e).splitlines() if line.strip()]
+            raise ReplayError(' '.join(lines[:2])) from None
         executor.add_node(node)
-        spin_in_background(executor)
+        spinner = spin_in_background(executor)
 
         deadline = time.monotonic() + wait_for_nodes
         while time.monotonic() < deadline and (publisher.get_subscription_count() == 0 or rec.places is None):
@@ -228,7 +235,7 @@ def replay(frames: BagFrames, *, rate: float = 1.0, image_topic: str = 'image',
             decided.wait_for(lambda: len(rec.decisions) >= len(frames), timeout=settle + frame_timeout)
         time.sleep(min(settle, 1.2))     # one more diagnostics period with the final counters
     finally:
-        executor.shutdown()              # on errors too: a spinning executor left behind busy-waits for ever
+        stop_spinning(executor, spinner)  # on errors too: a spinning executor left behind busy-waits for ever
         node.destroy_node()
         if own_context:
             rclpy.try_shutdown()
