@@ -34,6 +34,8 @@ def _warn(message: str) -> None:
 
 def _read_image(path: str):
     import cv2
+    if not path:
+        raise UsageError('no image path given (an empty argument)')
     if Path(path).is_dir():
         raise UsageError(f'{path}: is a folder, not an image file')
     if not Path(path).is_file():
@@ -75,14 +77,24 @@ def _training_options(args):
         raise UsageError(f'--unknown-rate must be in (0, 0.5), got {args.unknown_rate}')
     if not 0 < args.precision < 1:
         raise UsageError(f'--precision must be in (0, 1), got {args.precision}')
-    if not 0 < args.fps < float('inf'):
-        raise UsageError(f'--fps must be a positive number, got {args.fps}')
+    _check_fps(args.fps)
+    if not 0 <= args.seed < 2 ** 32:
+        raise UsageError(f'--seed must be a whole number from 0 to 2**32 - 1, got {args.seed}')
     if args.workers is not None and args.workers < 1:
         raise UsageError(f'--workers must be >= 1, got {args.workers}')
     return TrainingOptions(cues=parse_cues(args.cues), cue_configs=configs, every=args.every, folds=args.folds,
                            seed=args.seed, default_method=args.method, progress=_progress(args),
                            unknown_rate=args.unknown_rate, target_precision=args.precision, fps=args.fps,
                            workers=args.workers)
+
+
+FPS_RANGE = (1e-3, 1e4)     # one frame in 17 minutes .. 10 kHz: beyond it stamps and time steps lose meaning
+
+
+def _check_fps(fps: float, option: str = '--fps') -> None:
+    lo, hi = FPS_RANGE
+    if not lo <= fps <= hi:
+        raise UsageError(f'{option} must be between {lo:g} and {hi:g} frames per second, got {fps:g}')
 
 
 def _check_writable(path: Path, option: str) -> None:
@@ -166,8 +178,7 @@ def cmd_classify(args) -> int:
         from .temporal import TemporalFilter
         temporal = TemporalFilter.from_model(model, method)
         fps = model.calibration.fps if args.fps is None else args.fps
-        if not 0 < fps < float('inf'):
-            raise UsageError(f'--fps must be a positive number, got {fps}')
+        _check_fps(fps)
         threshold = model.calibration.gate.get(method) if args.gate is None else (args.gate or None)
         if threshold is not None and not 0 < threshold <= 1:
             raise UsageError(f'--gate must be in (0, 1], or 0 for off, got {args.gate}')
@@ -219,6 +230,9 @@ def format_classification(path: str, result) -> str:
 def _check_outputs(args) -> None:
     """Fail before any work if an output path cannot be written or would replace something the user saved."""
     overwrite = getattr(args, 'overwrite', False)
+    for option in ('json', 'report', 'save_model'):
+        if getattr(args, option, None) == '':
+            raise UsageError(f"--{option.replace('_', '-')} needs a path, got an empty one")
     if getattr(args, 'json', None):
         out = Path(args.json)
         if out.is_dir():
@@ -352,6 +366,11 @@ def _warn_overlap(result: dict) -> None:
               'images): their rates do not measure recognition of new frames (recorded as meta.test_frames_in_training)')
 
 
+def _check_block_size(args) -> None:
+    if args.block_size < 1:
+        raise UsageError(f'--block-size must be >= 1, got {args.block_size}')
+
+
 def _blocks_selection(dataset, text: str, block_size: int, option: str):
     selected = dataset.select_blocks(_blocks(text), block_size)
     if len(selected) == 0:
@@ -364,6 +383,7 @@ def _blocks_selection(dataset, text: str, block_size: int, option: str):
 def cmd_experiment(args) -> int:
     from .evaluation.experiment import run_experiment
     _check_outputs(args)
+    _check_block_size(args)
     options = _training_options(args)
     train, test = _load_dataset(args, args.train), _load_dataset(args, args.test)
     if args.train_blocks:
@@ -422,6 +442,7 @@ def cmd_bench(args) -> int:
     from .evaluation.bench import format_bench, run_bench
     from .model import PlaceModel
     _check_outputs(args)
+    _check_block_size(args)
     model = PlaceModel.load(args.model)
     if args.frames is not None and args.frames < 1:
         raise UsageError(f'--frames must be >= 1, got {args.frames}')
@@ -462,6 +483,8 @@ def _bench_frames(args, dataset):
 
 def cmd_export_bag(args) -> int:
     from .bags import export_bag
+    _check_fps(args.fps)
+    _check_writable(Path(args.out), 'out')
     dataset = _load_dataset(args, args.dataset)
     n = export_bag(dataset, args.out, storage=args.storage, image_topic=args.image_topic_out,
                    label_topic=args.label_topic_out, compressed=args.compressed, fps=args.fps,
@@ -472,6 +495,8 @@ def cmd_export_bag(args) -> int:
 
 def cmd_replay(args) -> int:
     _check_outputs(args)
+    if not 0 <= args.wait <= 3600:
+        raise UsageError(f'--wait must be from 0 to 3600 seconds, got {args.wait:g}')
     try:
         from .nodes.replay import ReplayError, offline_decisions, read_bag_frames, replay
     except ImportError as e:
@@ -522,6 +547,7 @@ def _number(text: str, kind, what: str):
 
 def cmd_simulate(args) -> int:
     from .simulation import write_run
+    _check_writable(Path(args.out), 'out')
     height = _number(args.camera_height, float, '--camera-height')
     seed = _number(args.seed, int, '--seed')
     frames = None if args.frames is None else _number(args.frames, int, '--frames')
@@ -561,6 +587,12 @@ def _prepare_demo_out(out: Path, overwrite: bool) -> None:
 
 def cmd_demo(args) -> int:
     if args.multifloor:
+        given = [o for o, v, default in (('--out', args.out, 'demo-out'), ('--model', args.model, None),
+                                          ('--overwrite', args.overwrite, False), ('--offline', args.offline, False),
+                                          ('--no-report', args.no_report, False)) if v != default]
+        if given:
+            raise UsageError(f"{given[0]} does not apply with --multifloor (it trains on the shared frames and "
+                             "prints its table)")
         return _demo_multifloor(args)
     from .bundled import default_model_dir
     from .datasets import load_list_file
@@ -576,7 +608,12 @@ def cmd_demo(args) -> int:
         raise UsageError(f'--every must be >= 1, got {args.every}')
     model_dir = Path(args.model) if args.model else default_model_dir()
     model = PlaceModel.load(model_dir)
+    from .simulation.building import PLACES
+    if not set(PLACES) & set(model.places):
+        raise UsageError(f"model {model_dir} knows none of the simulated office's places ({', '.join(PLACES)}): "
+                         f"it knows {', '.join(model.places)}; the demo needs a model of the office")
     out = Path(args.out)
+    _check_writable(out, '--out')
     _prepare_demo_out(out, args.overwrite)
     trained = model.training.get('dataset', '?')
     print(f"model {model_dir}: {len(model.places)} places, cues {'+'.join(model.cue_names)}, "

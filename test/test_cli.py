@@ -149,6 +149,22 @@ def tiny_bags(tiny_set, tmp_path_factory):
     return bags
 
 
+@pytest.mark.parametrize('fps', ['inf', '1e-9', '1e-300', 'nan', '0'])
+def test_export_bag_refuses_an_unusable_frame_rate(tiny_set, tmp_path, capsys, fps):
+    capsys.readouterr()
+    assert main(['export-bag', str(tiny_set), str(tmp_path / 'bag'), '--fps', fps]) == 2
+    err = capsys.readouterr().err
+    assert '--fps must be between 0.001 and 10000' in err and err.count('\n') == 1
+    assert not (tmp_path / 'bag').exists()
+
+
+def test_classify_temporal_refuses_an_unusable_frame_rate(tiny_set, tiny_model, capsys):
+    image = str(sorted((tiny_set / 'room0').iterdir())[0])
+    capsys.readouterr()
+    assert main(['classify', str(tiny_model), image, image, '--temporal', '--fps', '1e-20']) == 2
+    assert '--fps must be between' in capsys.readouterr().err
+
+
 def test_export_bag_refuses_to_overwrite(tiny_set, tiny_bags, capsys):
     capsys.readouterr()
     assert main(['export-bag', str(tiny_set), str(tiny_bags['mcap'])]) == 2
@@ -482,7 +498,8 @@ def test_classify_json_open_set_fields_and_temporal(tiny_set, tiny_model, tmp_pa
 @pytest.mark.parametrize('argv, needle', [
     (['--precision', '1.5'], '--precision must be in (0, 1)'),
     (['--unknown-rate', '0.7'], '--unknown-rate must be in (0, 0.5)'),
-    (['--fps', '0'], '--fps must be a positive number'),
+    (['--fps', '0'], '--fps must be between 0.001 and 10000 frames per second, got 0'),
+    (['--fps', '1e-20'], '--fps must be between 0.001 and 10000'),
 ])
 def test_train_calibration_options_checked(tiny_set, tmp_path, capsys, argv, needle):
     capsys.readouterr()
@@ -641,3 +658,30 @@ def tmp_model_for_demo(sim_run, tmp_path_factory):
     out = tmp_path_factory.mktemp('models') / 'sim'
     assert main(['train', str(run / 'places.lst'), '--out', str(out), '--every', '1', '--folds', '2', '--quiet']) == 0
     return out
+
+
+@pytest.mark.parametrize('argv, needle', [
+    (['crfh', ''], 'no image path given'),
+    (['train', '__SET__', '--out', '__TMP__/m', '--seed', '-1'], '--seed must be a whole number from 0 to 2**32 - 1'),
+    (['evaluate', '__MODEL__', '__SET__', '--json', ''], '--json needs a path, got an empty one'),
+    (['replay', '__TMP__/no-bag', '--wait', 'nan'], '--wait must be from 0 to 3600 seconds'),
+    (['simulate', '__TMP__/run', '--lighting', 'sunny', '--camera-height', '1', '--seed', '1',
+      '--frames', '1000000000'], 'frames must be a whole number from 20'),
+    (['demo', '--multifloor', '--out', '__TMP__/d'], '--out does not apply with --multifloor'),
+    (['demo', '--model', '__MODEL__', '--out', '__TMP__/d', '--offline'], "knows none of the simulated office's places"),
+    (['experiment', '--train', '__SET__', '--test', '__SET__', '--block-size', '0'], '--block-size must be >= 1'),
+    (['train', '__SET__', '--every', 'abc'], "argument --every: invalid int value: 'abc'"),
+    (['classify', '__MODEL__', 'x.png', '--method', 'bogus'], "invalid choice: 'bogus'"),
+])
+def test_user_mistakes_are_one_line_before_any_work(tiny_set, tiny_model, tmp_path, capsys, argv, needle):
+    """Each mistake is one error line with exit code 2, and nothing is written."""
+    argv = [a.replace('__SET__', str(tiny_set)).replace('__MODEL__', str(tiny_model)).replace('__TMP__', str(tmp_path))
+            for a in argv]
+    capsys.readouterr()
+    try:
+        code = main(argv)
+    except SystemExit as e:         # argparse's own errors exit from inside parse_args
+        code = e.code
+    err = capsys.readouterr().err
+    assert code == 2 and needle in err and err.count('\n') == 1, err
+    assert list(tmp_path.iterdir()) == []

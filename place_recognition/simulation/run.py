@@ -32,6 +32,7 @@ from .textures import material_table
 SIMULATOR_VERSION = 1
 MIN_HEIGHT, MAX_HEIGHT = 0.2, 2.0
 MIN_FRAMES = 20
+MAX_FRAMES = 100_000
 JPEG_QUALITY = 92
 
 
@@ -63,8 +64,9 @@ def check_request(lighting: str, camera_height: float, seed: int, frames: int | 
                               f'(the ceiling is at {CEILING} m), got {camera_height}')
     if isinstance(seed, bool) or int(seed) != seed or seed < 0:
         raise SimulationError(f'seed must be a whole number >= 0, got {seed}')
-    if frames is not None and (isinstance(frames, bool) or int(frames) != frames or frames < MIN_FRAMES):
-        raise SimulationError(f'frames must be a whole number >= {MIN_FRAMES} (the tour visits five rooms), got {frames}')
+    if frames is not None and (isinstance(frames, bool) or int(frames) != frames or not MIN_FRAMES <= frames <= MAX_FRAMES):
+        raise SimulationError(f'frames must be a whole number from {MIN_FRAMES} (the tour visits five rooms) to '
+                              f'{MAX_FRAMES} (about 5.5 hours at 5 fps), got {frames}')
 
 
 class Simulation:
