@@ -20,6 +20,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .calibration import Calibration
+from .framesize import conform
 from .multiclass import Decisions, decide, scores
 from .openset import UNKNOWN, dissimilarity, open_cascade, subset_key
 from .quality import ImageQuality, assess
@@ -217,6 +218,10 @@ class Cascade:
             return None
         return assess(image, self.calibration.quality).to_dict()
 
+    def conform(self, image: np.ndarray | None) -> tuple[np.ndarray | None, str | None]:
+        """(frame, flag): the frame at the training frames' width (`framesize.conform`); flag None if unchanged."""
+        return conform(image, getattr(self.model, 'frame_size', None))
+
     def evaluate(self, cue: str, image: np.ndarray | None = None, feature=None) -> CueOutput:
         """Extract (unless `feature` is given) and classify one cue on one BGR frame.
 
@@ -318,6 +323,9 @@ class Cascade:
         temporal gate, `gate.TemporalGate.flag`)."""
         features = dict(features or {})
         state = self.begin()
+        image, resized = self.conform(image)
+        if resized:
+            state.flags.append(resized)
         while self.wants_more(state):
             if gate is not None and state.outputs:
                 flag = gate(state)

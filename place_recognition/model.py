@@ -30,6 +30,7 @@ import numpy as np
 from . import jsonio
 from .calibration import Calibration
 from .cues.cue import CUE_NAMES, make_cue
+from .framesize import check_frame_size
 from .multiclass import METHODS, CueSVM, check_method, class_pairs
 
 FORMAT = 'place_recognition.model'
@@ -150,6 +151,11 @@ class PlaceModel:
         return [c.name for c in self.cues]
 
     @property
+    def frame_size(self) -> tuple[int, int] | None:
+        """(width, height) of the training frames (`framesize`), None for a model saved before it was stored."""
+        return check_frame_size(self.training.get('frame_size'))
+
+    @property
     def methods_unusable(self) -> dict[str, str]:
         """Method -> why training found it unsound for this model (`training.methods_unusable`)."""
         return {str(k): str(v) for k, v in (self.training.get('methods_unusable') or {}).items()}
@@ -255,6 +261,7 @@ class PlaceModel:
             if len(weights[m]) != len(cues) or any(not np.isfinite(a) or a <= 0 for a in weights[m]):
                 raise ModelError(f'{path}: method {m!r} needs {len(cues)} positive weights, got {weights[m]}')
         try:
+            check_frame_size(training.get('frame_size'))
             calibration = Calibration.from_dict(manifest.get('calibration'), places, names)
         except ValueError as e:
             raise ModelError(f'{path}: {e}') from None

@@ -36,6 +36,7 @@ from sklearn.model_selection import StratifiedKFold
 from threadpoolctl import threadpool_limits
 
 from .cues.cue import make_cue
+from .framesize import common_size
 from .integration import accumulate, cascade
 from .model import CueModel, PlaceModel
 from .multiclass import METHODS, CueSVM, class_means, decide, scores
@@ -450,6 +451,10 @@ def train_model(dataset, options: TrainingOptions | None = None, *, features: di
                                      'times': 'stamps' if getattr(sequence, 'stamps', None) is not None
                                      else f'frame order at {opt.fps:g} fps' + (f', every {step}th frame' if step > 1 else '')}
 
+    digests, shapes = [], []
+    for image in train.iter_images():
+        digests.append(image_digest(image))
+        shapes.append(image.shape)
     training = {
         'dataset': str(getattr(dataset, 'root', '')), 'n_frames': int(len(dataset)), 'n_train': int(len(y)),
         'every': opt.every, 'folds': len(splits), 'seed': opt.seed,
@@ -458,7 +463,8 @@ def train_model(dataset, options: TrainingOptions | None = None, *, features: di
         'cross_validation': cv_tables, 'holdout_avg_class_rate': oof_rates, 'tau_choice': tau_facts,
         'methods_unusable': unusable,
         # which frames the model was trained on, so an evaluation can flag test frames that are training frames
-        'frame_digests': [image_digest(image) for image in train.iter_images()],
+        'frame_digests': digests,
+        'frame_size': common_size(shapes),     # later frames of another width are resized to it (framesize.py)
         'calibration': calibration_facts,
         'scikit_learn': sklearn.__version__,
         'trained_at': _dt.datetime.now(_dt.timezone.utc).isoformat(timespec='seconds'),

@@ -16,6 +16,7 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from ..gate import GatedCascade
+from ..framesize import conform
 from ..integration import Cascade
 from ..memory import keep_freed_memory
 from ..progress import progress as show_progress
@@ -41,6 +42,7 @@ def run_bench(model, dataset, method: str | None = None, max_frames: int | None 
     bow_ms = np.zeros(n)
     quality_ms, filter_us = np.zeros(n), np.zeros(n)
     cal = getattr(model, 'calibration', None)
+    frame_size = getattr(model, 'frame_size', None)
     temporal = TemporalFilter.from_model(model, method) if cal is not None and cal.temporal else None
     threshold = cal.gate.get(method) if temporal is not None else None
     # the cascade with the model's temporal gate: its own cascade, filter and gate, timed together
@@ -60,6 +62,7 @@ def run_bench(model, dataset, method: str | None = None, max_frames: int | None 
                                                     unit='frame', enabled=progress)):
                 features = {}
                 t0 = time.perf_counter()
+                image, _ = conform(image, frame_size)      # part of the per-frame cost when sizes differ
                 assess(image, cal.quality if cal is not None else None)
                 quality_ms[i] = 1e3 * (time.perf_counter() - t0)
                 for c in model.cues:

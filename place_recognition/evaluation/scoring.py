@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..datasets import image_digest
+from ..framesize import conform
 from ..integration import accumulate, cascade
 from ..multiclass import METHODS, decide, scores
 from ..progress import progress as show_progress
@@ -74,9 +75,11 @@ def score_dataset(model, dataset, progress: bool = False, keep_features: bool = 
     sim = {c.name: np.zeros(n) for c in model.cues}
     uninformative = np.zeros(n, bool)
     thresholds = getattr(getattr(model, 'calibration', None), 'quality', None)
+    frame_size = getattr(model, 'frame_size', None)
     for i, image in enumerate(show_progress(dataset.iter_images(), total=n, desc='scoring frames', unit='frame',
                                             enabled=progress)):
         digests.append(image_digest(image))
+        image, _ = conform(image, frame_size)       # as the cascade sees it (framesize.py)
         uninformative[i] = assess(image, thresholds).uninformative
         for c in model.cues:
             t0 = time.perf_counter()

@@ -51,7 +51,7 @@ def test_bench_cli_leaves_out_training_blocks_and_benches_the_compared_model(sav
     (['--train-blocks', '0,1', '--test-blocks', '1'], 'share blocks [1]'),
     (['--test-blocks', '7'], 'no frames left to benchmark'),
     (['--train-blocks', 'x'], 'comma-separated integers'),
-    (['--block-size', '0', '--test-blocks', '1'], 'block size'),
+    (['--block-size', '0', '--test-blocks', '1'], '--block-size must be >= 1'),
 ])
 def test_bench_cli_block_errors_are_one_line(saved_model, synth_dataset, capsys, args, message):
     assert main(['bench', str(saved_model), synth_dataset.root, '--no-peers', '--quiet'] + args) == 2
