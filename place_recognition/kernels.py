@@ -125,6 +125,13 @@ class HistogramBank:
             return f'offsets do not cover the {len(self.keys)} entries'
         if len(self.values) != len(self.keys):
             return f'{len(self.keys)} keys but {len(self.values)} values'
+        # keys strictly ascending within each histogram (the bin index and the layouts rely on it):
+        # every step between neighbouring entries rises, except where a new histogram starts
+        rising = np.diff(self.keys) > 0
+        rising[self.offsets[1:-1][(self.offsets[1:-1] > 0) & (self.offsets[1:-1] < len(self.keys))] - 1] = True
+        if not rising.all():
+            i = int(np.searchsorted(self.offsets, np.argmin(rising) + 1, side='right')) - 1
+            return f'keys of histogram {i} are not strictly ascending'
         if not np.all(np.isfinite(self.values)) or np.any(self.values < 0):
             return 'histogram values must be finite and non-negative'
         return None

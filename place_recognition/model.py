@@ -9,8 +9,10 @@ A model is a folder `models/<name>/`:
 * `<cue>.npz`, one per cue: the support vectors' features and places, dual coefficients, intercepts, the
   class pairs of the OaO machines, Dhat (in-sample) and Dhat (out-of-fold).
 Arrays are loaded with `allow_pickle=False` and the manifest is plain JSON, so loading a model never
-executes code. Loading checks the version, every shape and that all cues agree on the places, and
-fails with one `ModelError` line naming the file and the problem. Saving refuses to replace an
+executes code. Loading checks the version, the type and range of every manifest field it uses, every
+array's dtype, shape and invariants (finite values, ascending keys and indices, normalised histograms,
+unit descriptors) and that all cues agree on the places, and fails with one `ModelError` line naming
+the file and the problem; a file that is not a regular file (a FIFO would block) is never opened. Saving refuses to replace an
 existing model unless asked to, and writes to a temporary folder first so a crash leaves no half model.
 """
 from __future__ import annotations
@@ -30,11 +32,16 @@ import numpy as np
 from . import jsonio
 from .calibration import Calibration
 from .cues.cue import CUE_NAMES, make_cue
+from .files import not_regular
 from .multiclass import METHODS, CueSVM, check_method, class_pairs
 
 FORMAT = 'place_recognition.model'
 VERSION = 1
 MANIFEST = 'model.json'
+# Largest kernel gamma a model may hold. Cross-validation's grids end at 8 (match kernel) and 8 / mean
+# distance (chi-square); far beyond them, exp(-gamma d) is 0 for any two different frames and the float
+# round-off of a distance (about -1e-7 for identical SIFT descriptors in float32) overflows the exponent.
+MAX_GAMMA = 1e6
 
 
 class ModelError(ValueError):
@@ -178,13 +185,21 @@ class PlaceModel:
     # ------------------------------------------------------------------ loading
     @classmethod
     def load(cls, folder: str | os.PathLike) -> 'PlaceModel':
-        """Read and check a model folder (no code is executed: JSON + npz without pickle)."""
+        """Read and check a model folder (no code is executed: JSON + npz without pickle).
+
+        Every manifest field used after loading is checked for its type and range here, and every array
+        for its dtype, shape and invariants (`_array_problem`), so a broken model fails in one ModelError
+        line instead of a traceback, or wrong answers, later.
+        """
         folder = Path(folder)
         path = folder / MANIFEST
         if not folder.is_dir():
             raise ModelError(f'{folder}: no such model folder')
-        if not path.is_file():
+        problem = not_regular(path)
+        if problem == 'missing':
             raise ModelError(f'{path}: missing (not a place_recognition model folder)')
+        if problem:
+            raise ModelError(f'{path}: {problem} (refusing to open it)')
         try:
             manifest = json.loads(path.read_text())
         except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
@@ -195,21 +210,25 @@ class PlaceModel:
         if manifest.get('version') != VERSION:
             raise ModelError(f'{path}: model version {manifest.get("version")!r} is not supported '
                              f'(this build reads version {VERSION})')
-        try:
-            places = [str(p) for p in manifest['places']]
-            weights = {str(m): [float(a) for a in w] for m, w in manifest['weights'].items()}
-            tau = {str(m): float('inf') if t is None else float(t) for m, t in manifest['tau'].items()}
-            default_method = check_method(manifest['default_method'])
-            cue_entries = list(manifest['cues'])
-            training = dict(manifest.get('training', {}))
-        except (KeyError, TypeError, ValueError, AttributeError) as e:
-            raise ModelError(f'{path}: malformed manifest ({type(e).__name__}: {e})') from None
+        check = _Checker(path)
+        places = check.strings(check.get(manifest, 'places'), 'places')
+        weights = {m: [check.number(a, f'weights.{m}') for a in check.array(w, f'weights.{m}')]
+                   for m, w in check.mapping(check.get(manifest, 'weights'), 'weights').items()}
+        tau = {m: float('inf') if t is None else check.number(t, f'tau.{m}')
+               for m, t in check.mapping(check.get(manifest, 'tau'), 'tau').items()}
+        default_method = check.get(manifest, 'default_method')
+        if default_method not in METHODS:
+            raise ModelError(f"{path}: default_method must be one of {', '.join(METHODS)}, got {default_method!r}")
+        cue_entries = check.array(check.get(manifest, 'cues'), 'cues')
+        training = check.mapping(manifest.get('training', {}), 'training')
+        _check_training(check, training)
         if len(places) < 2 or len(set(places)) != len(places):
             raise ModelError(f'{path}: needs at least two distinct places, got {places}')
         if not cue_entries:
             raise ModelError(f'{path}: lists no cues')
-        cues = [cls._load_cue(folder, path, entry, places) for entry in cue_entries]
-        names = [c.name for c in cues]
+        entries = [cls._cue_entry(check, i, entry, places) for i, entry in enumerate(cue_entries)]
+        cues = [cls._load_cue(folder, path, entry, places) for entry in entries]
+        names = [e['name'] for e in entries]
         if len(set(names)) != len(names):
             raise ModelError(f'{path}: a cue is listed twice ({names})')
         for m in METHODS:
@@ -217,73 +236,169 @@ class PlaceModel:
                 raise ModelError(f'{path}: no G-DAS weights or tau for method {m!r}')
             if np.isnan(tau[m]):
                 raise ModelError(f'{path}: tau of method {m!r} is not a number')
-            if len(weights[m]) != len(cues) or any(not np.isfinite(a) or a <= 0 for a in weights[m]):
-                raise ModelError(f'{path}: method {m!r} needs {len(cues)} positive weights, got {weights[m]}')
+            if len(weights[m]) != len(entries) or any(not np.isfinite(a) or a <= 0 for a in weights[m]):
+                raise ModelError(f'{path}: method {m!r} needs {len(entries)} positive weights, got {weights[m]}')
         try:
             calibration = Calibration.from_dict(manifest.get('calibration'), places, names)
-        except ValueError as e:
-            raise ModelError(f'{path}: {e}') from None
-        model = cls(places, cues, weights, tau, default_method, training, calibration,
-                    identity=content_identity(folder))
-        if default_method in model.methods_unusable:
+        except (ValueError, TypeError, AttributeError, KeyError, OverflowError) as e:   # wrong types too
+            raise ModelError(f'{path}: malformed calibration ({_one_line(e)})') from None
+        unusable = {str(k): str(v) for k, v in training.get('methods_unusable', {}).items()}
+        if default_method in unusable:
             raise ModelError(f'{path}: the default method {default_method} is marked not usable '
-                             f'({model.methods_unusable[default_method]})')
-        return model
+                             f'({unusable[default_method]})')
+        return cls(places, cues, weights, tau, default_method, training, calibration,
+                   identity=content_identity(folder))
+
+    @staticmethod
+    def _cue_entry(check: '_Checker', i: int, entry, places: list[str]) -> dict:
+        """Cue entry i of the manifest, every field checked: name, config, C, gamma, arrays, places."""
+        where = f'cues[{i}]'
+        entry = check.mapping(entry, where)
+        name = check.get(entry, 'name', where)
+        if name not in CUE_NAMES:
+            raise ModelError(f'{check.path}: unknown cue {name!r}')
+        out = {'name': name, 'config': check.mapping(check.get(entry, 'config', where), f'{where}.config')}
+        for key, top in (('C', np.inf), ('gamma', MAX_GAMMA)):   # NaN, inf, 0 or < 0 give wrong answers
+            value = check.number(check.get(entry, key, where), f'{name} {key}')
+            if not (np.isfinite(value) and 0 < value <= top):
+                bound = f'a finite {key} > 0' + (f' and <= {top:g}' if np.isfinite(top) else '')
+                raise ModelError(f'{check.path}: cue {name!r} needs {bound}, got {value!r}')
+            out[key] = value
+        arrays = check.get(entry, 'arrays', where)
+        if not isinstance(arrays, str) or Path(arrays).name != arrays or arrays in ('', '.', '..'):
+            raise ModelError(f'{check.path}: cue {name!r} arrays must be a file in the model folder')
+        out['arrays'] = arrays
+        cue_places = check.strings(entry.get('places', places), f'{where}.places')
+        if cue_places != places:
+            raise ModelError(f'{check.path}: cue {name!r} was trained on places {cue_places}, '
+                             f'the model on {places}')
+        n_support = entry.get('n_support')
+        if n_support is not None and (isinstance(n_support, bool) or not isinstance(n_support, int) or n_support < 0):
+            raise ModelError(f'{check.path}: cue {name!r} n_support must be a whole number, got {n_support!r}')
+        out['n_support'] = n_support
+        return out
 
     @staticmethod
     def _load_cue(folder: Path, manifest_path: Path, entry: dict, places: list[str]) -> CueModel:
+        name, config = entry['name'], entry['config']
+        npz = folder / entry['arrays']
+        problem = not_regular(npz)
+        if problem:
+            raise ModelError(f'{npz}: {problem}' + ('' if problem == 'missing' else ' (refusing to open it)'))
         try:
-            name = str(entry['name'])
-            config = dict(entry['config'])
-            C, gamma = float(entry['C']), float(entry['gamma'])
-            arrays_name = str(entry['arrays'])
-            cue_places = [str(p) for p in entry.get('places', places)]
-        except (KeyError, TypeError, ValueError, AttributeError) as e:
-            raise ModelError(f'{manifest_path}: malformed cue entry ({type(e).__name__}: {e})') from None
-        if name not in CUE_NAMES:
-            raise ModelError(f'{manifest_path}: unknown cue {name!r}')
-        if cue_places != places:
-            raise ModelError(f'{manifest_path}: cue {name!r} was trained on places {cue_places}, '
-                             f'the model on {places}')
-        if Path(arrays_name).name != arrays_name:
-            raise ModelError(f'{manifest_path}: cue {name!r} arrays must be a file in the model folder')
-        npz = folder / arrays_name
+            cue = make_cue(name, config)
+        except (TypeError, ValueError) as e:
+            raise ModelError(f'{manifest_path}: bad {name} configuration ({_one_line(e)})') from None
         try:
             with np.load(npz, allow_pickle=False) as data:
                 arrays = {k: data[k] for k in data.files}
         except FileNotFoundError:
             raise ModelError(f'{npz}: missing') from None
         except Exception as e:   # zipfile/format errors, object arrays refused without pickle, ...
-            raise ModelError(f'{npz}: unreadable ({type(e).__name__}: {e})') from None
-        try:
-            cue = make_cue(name, config)
-        except (TypeError, ValueError) as e:
-            raise ModelError(f'{manifest_path}: bad {name} configuration ({e})') from None
+            raise ModelError(f'{npz}: unreadable ({type(e).__name__}: {_one_line(e)})') from None
+        problem = _array_problem(arrays)
+        if problem:
+            raise ModelError(f'{npz}: {problem}')
         try:
             bank = cue.bank_type.from_arrays(arrays, 'support_')
-            coef, intercept = np.asarray(arrays['coef'], np.float64), np.asarray(arrays['intercept'], np.float64)
-            pairs, support = np.asarray(arrays['pairs'], np.int64), np.asarray(arrays['support_index'], np.int64)
-            support_labels = np.asarray(arrays['support_labels'], np.int64)
-            dhat, dhat_oof = np.asarray(arrays['dhat'], np.float64), np.asarray(arrays['dhat_oof'], np.float64)
         except KeyError as e:
             raise ModelError(f'{npz}: missing array {e}') from None
-        except (TypeError, ValueError) as e:
-            raise ModelError(f'{npz}: arrays of the wrong type ({e})') from None
+        coef, intercept = np.asarray(arrays['coef'], np.float64), np.asarray(arrays['intercept'], np.float64)
+        pairs, support = np.asarray(arrays['pairs'], np.int64), np.asarray(arrays['support_index'], np.int64)
+        support_labels = np.asarray(arrays['support_labels'], np.int64)
+        dhat, dhat_oof = np.asarray(arrays['dhat'], np.float64), np.asarray(arrays['dhat_oof'], np.float64)
         m = len(places)
         p = m * (m - 1) // 2
-        problem = bank.validate()
+        problem = bank.validate() or cue.support_problem(bank)
         if problem is None:
             problem = _shape_problem(coef, intercept, pairs, support, dhat, dhat_oof, len(bank), m, p)
         if problem is None and (support_labels.shape != support.shape or np.any(support_labels < 0)
                                 or np.any(support_labels >= m)):
             problem = f'support_labels must hold one place index in 0..{m - 1} per support vector'
+        if problem is None and entry['n_support'] is not None and entry['n_support'] != len(bank):
+            problem = f"{len(bank)} support vectors, but the manifest says {entry['n_support']}"
         if problem:
             raise ModelError(f'{npz}: {problem}')
-        svm = CueSVM(C=C, gamma=gamma)
+        svm = CueSVM(C=entry['C'], gamma=entry['gamma'])
         svm.n_classes_, svm.pairs_, svm.support_ = m, pairs, support
         svm.coef_, svm.intercept_, svm.dhat_ = coef, intercept, dhat
         svm.support_labels_ = support_labels
         return CueModel(name, config, svm, bank, dhat_oof)
+
+
+class _Checker:
+    """Typed access to manifest fields: each wrong type is one ModelError line naming the file and field."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def fail(self, what: str, expected: str, value) -> ModelError:
+        shown = repr(value) if len(repr(value)) <= 60 else f'{type(value).__name__} {repr(value)[:50]}...'
+        return ModelError(f'{self.path}: malformed manifest: {what} must be {expected}, got {shown}')
+
+    def get(self, d: dict, key: str, where: str = ''):
+        if key not in d:
+            raise ModelError(f'{self.path}: malformed manifest: {where + "." if where else ""}{key} is missing')
+        return d[key]
+
+    def mapping(self, value, what: str) -> dict:
+        """A JSON object with string keys."""
+        if not isinstance(value, dict):
+            raise self.fail(what, 'an object', value)
+        return value
+
+    def array(self, value, what: str) -> list:
+        if not isinstance(value, list):
+            raise self.fail(what, 'a list', value)
+        return value
+
+    def strings(self, value, what: str) -> list[str]:
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            raise self.fail(what, 'a list of strings', value)
+        return list(value)
+
+    def number(self, value, what: str) -> float:
+        """A JSON number (not a string or a boolean) as a float."""
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.fail(what, 'a number', value)
+        return float(value)
+
+
+def _check_training(check: _Checker, training: dict) -> None:
+    """The training facts read after loading: `methods_unusable` (method -> reason) and `frame_digests`
+    (the training frames' `datasets.image_digest`, which evaluations compare test frames with)."""
+    unusable = check.mapping(training.get('methods_unusable', {}), 'training.methods_unusable')
+    for method, reason in unusable.items():
+        if method not in METHODS or not isinstance(reason, str) or not reason:
+            raise check.fail('training.methods_unusable', f'an object of method ({", ".join(METHODS)}) -> reason',
+                             unusable)
+    digests = training.get('frame_digests', [])
+    if not isinstance(digests, list) or not all(isinstance(d, str) for d in digests):
+        raise check.fail('training.frame_digests', 'a list of strings', digests)
+
+
+def _one_line(e: BaseException) -> str:
+    text = str(e).strip()
+    return text.splitlines()[0] if text else type(e).__name__
+
+
+# dtype kind each stored array must have: integer ('iu') for keys, offsets and indices, float ('f') for
+# values (an integer or boolean array cast to float64 would hide a wrong file; float keys would be truncated).
+_ARRAY_KINDS = {'coef': 'f', 'intercept': 'f', 'dhat': 'f', 'dhat_oof': 'f', 'pairs': 'iu', 'support_index': 'iu',
+                'support_labels': 'iu', 'support_keys': 'iu', 'support_offsets': 'iu', 'support_values': 'f',
+                'support_descriptors': 'f'}
+
+
+def _array_problem(arrays: dict) -> str | None:
+    """Why the stored arrays of a cue are missing or of the wrong dtype (None when they are fine)."""
+    for name in ('coef', 'intercept', 'pairs', 'support_index', 'support_labels', 'dhat', 'dhat_oof'):
+        if name not in arrays:
+            return f"missing array '{name}'"
+    for name, kinds in _ARRAY_KINDS.items():
+        if name in arrays and arrays[name].dtype.kind not in kinds:
+            what = 'integers' if kinds == 'iu' else 'floating-point numbers'
+            return f'{name} must hold {what}, got dtype {arrays[name].dtype}'
+    return None
 
 
 def content_identity(folder: str | os.PathLike) -> str:
@@ -316,6 +431,8 @@ def _shape_problem(coef, intercept, pairs, support, dhat, dhat_oof, n_bank, m, p
         return f'pairs do not list the {p} place pairs of {m} places'
     if support.shape != (n_bank,):
         return f'support_index has shape {support.shape}, expected ({n_bank},)'
+    if n_bank and (support[0] < 0 or np.any(np.diff(support) <= 0)):
+        return 'support_index must hold strictly ascending training frame indices >= 0'
     for label, arr in (('dhat', dhat), ('dhat_oof', dhat_oof)):
         if arr.shape != (m,):
             return f'{label} has shape {arr.shape}, expected ({m},)'

@@ -127,7 +127,7 @@ class NoveltyCalibration:
                       {str(k): float(v) for k, v in d['threshold'].items()},
                       {str(k): float(v) for k, v in d.get('holdout_exceed', {}).items()},
                       float(d['rate']), int(d.get('n_holdout', 0)))
-        except (KeyError, TypeError, ValueError, AttributeError) as e:
+        except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as e:
             raise ValueError(f'malformed novelty calibration ({type(e).__name__}: {e})') from None
         if out.cues != list(cues):
             raise ValueError(f'novelty calibration is for cues {out.cues}, the model has {list(cues)}')
@@ -139,6 +139,8 @@ class NoveltyCalibration:
             for what in (out.center, out.threshold):
                 if key not in what or not np.isfinite(what[key]):
                     raise ValueError(f'novelty calibration has no finite centre and threshold for cues {key!r}')
+            if out.threshold[key] < out.center[key]:      # the threshold is a quantile above the centre
+                raise ValueError(f'novelty threshold for cues {key!r} is below its centre')
         if not 0 < out.rate < 1:
             raise ValueError(f'novelty rate must be in (0, 1), got {out.rate}')
         return out

@@ -86,3 +86,30 @@ def sim_run(tmp_path_factory):
     out = tmp_path_factory.mktemp('sim') / 'run'
     facts = write_run(out, 'cloudy', 0.98, seed=3, frames=24, bag=True)
     return out, facts
+
+
+# --------------------------------------------------------------------------- calls that must not block
+@pytest.fixture
+def within():
+    """within(seconds, fn, *args): what fn(*args) returns, or the exception it raises, re-raised here; the
+    test fails instead of hanging when fn blocks longer (e.g. opening a FIFO). The call runs in a daemon
+    thread, which a blocked open() leaves behind harmlessly."""
+    import threading
+
+    def call(seconds, fn, *args):
+        outcome = {}
+
+        def target():
+            try:
+                outcome['value'] = fn(*args)
+            except BaseException as e:     # noqa: BLE001 - handed back to the test
+                outcome['error'] = e
+        worker = threading.Thread(target=target, daemon=True)
+        worker.start()
+        worker.join(timeout=seconds)
+        if worker.is_alive():
+            pytest.fail(f'{getattr(fn, "__name__", fn)} blocked for more than {seconds} s')
+        if 'error' in outcome:
+            raise outcome['error']
+        return outcome.get('value')
+    return call

@@ -468,6 +468,8 @@ def test_histogram_bank_arrays_round_trip(rng):
     (lambda b: b.values.__setitem__(1, -0.5), 'non-negative'),
     (lambda b: b.values.__setitem__(0, np.nan), 'finite'),
     (lambda b: b.values.__setitem__(4, np.inf), 'finite'),
+    (lambda b: b.keys.__setitem__(slice(0, 2), [2, 1]), 'keys of histogram 0 are not strictly ascending'),
+    (lambda b: b.keys.__setitem__(4, 1), 'keys of histogram 2 are not strictly ascending'),     # a repeat
 ])
 def test_histogram_bank_validate_catches_inconsistencies(mutate, fragment):
     bank = HistogramBank.from_histograms([(np.array([1, 2]), np.array([0.5, 0.5])),

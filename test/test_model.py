@@ -519,3 +519,186 @@ def test_per_frame_evaluate_uses_the_fast_layout(synth_model, synth_test_frames,
         np.testing.assert_allclose(out.f_oaa, expected[c.name][0][0], rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(out.f_oao, expected[c.name][1][0], rtol=1e-12, atol=1e-12)
         assert out.similarity == pytest.approx(float(rows[c.name].max()))
+
+
+# --------------------------------------------------------------------------- every field checked on load
+@pytest.mark.parametrize('value', [['moaa'], 'moaa', 5, {'moaa': 5}, {'moaa': ''}, {'votes': 'why'}])
+def test_methods_unusable_of_the_wrong_type_is_one_model_error(copy, value):
+    manifest = read_manifest(copy)
+    manifest['training']['methods_unusable'] = value
+    write_manifest(copy, manifest)
+    message = load_error(copy)
+    assert str(copy / MANIFEST) in message and 'methods_unusable' in message
+
+
+@pytest.mark.parametrize('value', ['abc', [1, 2], {'a': 'b'}])
+def test_frame_digests_of_the_wrong_type_is_one_model_error(copy, value):
+    manifest = read_manifest(copy)
+    manifest['training']['frame_digests'] = value
+    write_manifest(copy, manifest)
+    assert 'frame_digests' in load_error(copy)
+
+
+def _manifest_paths(doc, prefix=()):
+    """Every path into the manifest that loading reads (the training facts only where they are used)."""
+    if prefix[:1] == ('training',) and prefix[1:2] not in ((), ('methods_unusable',), ('frame_digests',)):
+        return
+    yield prefix
+    if isinstance(doc, dict):
+        for key, value in doc.items():
+            yield from _manifest_paths(value, prefix + (key,))
+    elif isinstance(doc, list) and doc:           # lists hold items of one kind: the first stands for all
+        yield from _manifest_paths(doc[0], prefix + (0,))
+
+
+def test_any_field_of_the_wrong_type_is_one_model_error_or_a_usable_model(saved, tmp_path, synth_test_frames,
+                                                                         monkeypatch):
+    """Every field replaced by values of other types (and NaN, inf, negative): loading either refuses it
+    in one ModelError line or gives a model that classifies with finite answers (no traceback later).
+
+    The cues' arrays and the test image do not change here, so a cue built once from the same checked
+    entry, and its feature of the image, are reused (building the layouts and extracting are most of the time).
+    """
+    from place_recognition.cues.cue import CRFHCue, SIFTCue
+    from place_recognition.gate import GatedCascade
+    from place_recognition.temporal import TemporalFilter
+    built, features = {}, {}
+    real = PlaceModel._load_cue
+
+    def load_cue(folder, manifest_path, entry, places):
+        key = json.dumps([entry, places], sort_keys=True)
+        if key not in built:
+            built[key] = real(folder, manifest_path, entry, places)
+        return built[key]
+    monkeypatch.setattr(PlaceModel, '_load_cue', staticmethod(load_cue))
+    for cls in (CRFHCue, SIFTCue):
+        def extract(self, image, _real=cls.extract):
+            key = (self.name, json.dumps(self.config(), sort_keys=True))
+            if key not in features:
+                features[key] = _real(self, image)
+            return features[key]
+        monkeypatch.setattr(cls, 'extract', extract)
+    folder = tmp_path / 'm'
+    shutil.copytree(saved, folder)
+    base = read_manifest(saved)
+    image = synth_test_frames[0][1]
+    for path in list(_manifest_paths(base))[1:]:
+        for value in (None, 'x', [1], {'a': 1}, float('nan'), float('inf'), -1):
+            manifest = json.loads(json.dumps(base))
+            parent = manifest
+            for key in path[:-1]:
+                parent = parent[key]
+            parent[path[-1]] = value
+            (folder / MANIFEST).write_text(json.dumps(manifest))
+            try:
+                model = PlaceModel.load(folder)
+            except ModelError as e:
+                assert '\n' not in str(e)
+                continue
+            with np.errstate(all='raise'):
+                methods = [m for m in METHODS if m in path] or [model.default_method]   # what the change touches
+                for method in set(methods) - set(model.methods_unusable):
+                    cascade = Cascade(model, method=method)
+                    assert np.isfinite(cascade.run(image).confidence), (path, value)
+                    if model.calibration.temporal:
+                        run = GatedCascade(cascade, TemporalFilter.from_model(model, method),
+                                           model.calibration.gate.get(method))
+                        for i in range(2):
+                            posterior = run.run(image, i / model.calibration.fps).filtered['posterior']
+                            assert np.isfinite(posterior), (path, value)
+
+
+@pytest.mark.parametrize('key', ['gamma', 'C'])
+@pytest.mark.parametrize('value', [float('nan'), float('inf'), 0.0, -1.0, '2.5', True])
+def test_kernel_parameters_must_be_finite_positive_numbers(copy, key, value):
+    manifest = read_manifest(copy)
+    manifest['cues'][0][key] = value
+    write_manifest(copy, manifest)
+    message = load_error(copy)
+    assert str(copy / MANIFEST) in message and key in message
+
+
+def test_gamma_far_beyond_any_cross_validation_grid_is_refused(copy):
+    manifest = read_manifest(copy)
+    manifest['cues'][1]['gamma'] = 1e300
+    write_manifest(copy, manifest)
+    assert 'gamma' in load_error(copy)
+
+
+def _edit_array(folder: Path, cue: str, name: str, change) -> Path:
+    path = folder / f'{cue}.npz'
+    with np.load(path, allow_pickle=False) as data:
+        original = data[name]
+    edit_npz(path, **{name: change(original.copy())})
+    return path
+
+
+def test_support_keys_not_ascending_within_a_histogram_are_refused(copy):
+    with np.load(copy / 'crfh.npz', allow_pickle=False) as data:
+        a, b = data['support_offsets'][2:4]
+
+    def swap(keys):
+        keys[a], keys[a + 1] = keys[a + 1], keys[a]
+        return keys
+    path = _edit_array(copy, 'crfh', 'support_keys', swap)
+    message = load_error(copy)
+    assert str(path) in message and 'keys of histogram 2 are not strictly ascending' in message
+
+
+def test_support_keys_may_fall_between_histograms(copy):
+    """Keys restart at each histogram: only the order within one histogram is checked."""
+    with np.load(copy / 'crfh.npz', allow_pickle=False) as data:
+        keys, offsets = data['support_keys'], data['support_offsets']
+    assert np.any(np.diff(keys)[offsets[1:-1] - 1] <= 0)      # the saved model has such steps
+    PlaceModel.load(copy)
+
+
+@pytest.mark.parametrize('cue, name, change, fragment', [
+    ('crfh', 'support_keys', lambda a: a.astype(np.float64) + 0.5, 'support_keys must hold integers'),
+    ('crfh', 'support_offsets', lambda a: a.astype(np.float32), 'support_offsets must hold integers'),
+    ('crfh', 'pairs', lambda a: a.astype(np.float64), 'pairs must hold integers'),
+    ('crfh', 'coef', lambda a: a.astype(np.int64), 'coef must hold floating-point'),
+    ('sift', 'support_labels', lambda a: a.astype(bool), 'support_labels must hold integers'),
+    ('crfh', 'coef', lambda a: a.astype(np.complex128), 'coef must hold floating-point'),
+    ('crfh', 'support_index', lambda a: a[::-1].copy(), 'support_index must hold strictly ascending'),
+    ('crfh', 'support_index', lambda a: a - a[0] - 1, 'support_index must hold strictly ascending'),
+    ('crfh', 'support_values', lambda a: a * 2, 'not normalised'),
+    ('sift', 'support_descriptors', lambda a: a * 3, 'unit length'),
+])
+def test_arrays_of_the_wrong_dtype_or_breaking_their_invariants(copy, cue, name, change, fragment):
+    path = _edit_array(copy, cue, name, change)
+    message = load_error(copy)
+    assert str(path) in message and fragment in message
+
+
+def test_empty_support_histogram_is_refused(copy):
+    with np.load(copy / 'crfh.npz', allow_pickle=False) as data:
+        offsets, keys, values = data['support_offsets'], data['support_keys'], data['support_values']
+    a, b = offsets[1], offsets[2]          # drop histogram 1's entries: it becomes empty
+    edit_npz(copy / 'crfh.npz', support_keys=np.delete(keys, np.s_[a:b]), support_values=np.delete(values, np.s_[a:b]),
+             support_offsets=np.concatenate([offsets[:2], offsets[2:] - (b - a)]))
+    assert 'support histogram 1 is empty' in load_error(copy)
+
+
+def test_n_support_must_match_the_arrays(copy):
+    manifest = read_manifest(copy)
+    manifest['cues'][0]['n_support'] += 1
+    write_manifest(copy, manifest)
+    assert 'support vectors, but the manifest says' in load_error(copy)
+
+
+@pytest.mark.parametrize('name', ['crfh.npz', MANIFEST])
+def test_fifo_in_a_model_folder_is_refused_without_opening_it(copy, name, within):
+    """A FIFO would block open() until a writer comes: it must be refused from its type alone."""
+    (copy / name).unlink()
+    os.mkfifo(copy / name)
+    with pytest.raises(ModelError) as info:
+        within(20, PlaceModel.load, copy)
+    message = str(info.value)
+    assert '\n' not in message and str(copy / name) in message and 'FIFO' in message
+
+
+def test_a_device_as_arrays_is_refused(copy):
+    (copy / 'sift.npz').unlink()
+    os.symlink('/dev/zero', copy / 'sift.npz')
+    assert 'a device, not a regular file' in load_error(copy)

@@ -46,6 +46,18 @@ class CRFHCue:
     def is_empty(feature) -> bool:
         return len(feature.keys) == 0
 
+    @staticmethod
+    def support_problem(bank: HistogramBank) -> str | None:
+        """Why a loaded bank cannot hold CRFH histograms (None if it can): each one counts at least one
+        pixel and is normalised to 1, which the chi-square kernel's |x|_1 + |y|_1 terms assume."""
+        lengths = bank.lengths
+        if np.any(lengths == 0):
+            return f'support histogram {int(np.argmax(lengths == 0))} is empty (a CRFH counts at least one pixel)'
+        off = np.abs(bank.masses() - 1.0) > 1e-6
+        if np.any(off):
+            return f'support histogram {int(np.argmax(off))} is not normalised (its values sum to {bank.masses()[off][0]:.6g})'
+        return None
+
     def config(self) -> dict:
         return self.extractor.config()
 
@@ -78,6 +90,16 @@ class SIFTCue:
     @staticmethod
     def is_empty(feature: np.ndarray) -> bool:
         return len(feature) == 0
+
+    @staticmethod
+    def support_problem(bank: DescriptorBank) -> str | None:
+        """Why a loaded bank cannot hold SIFT descriptors (None if it can): the match kernel's
+        |a - b|^2 = 2 - 2 a.b needs unit rows (`sift.l2_normalise`; an all-zero row stays zero)."""
+        norms = np.linalg.norm(bank.descriptors.astype(np.float64), axis=1)
+        bad = (np.abs(norms - 1.0) > 1e-3) & (norms != 0)
+        if np.any(bad):
+            return f'support descriptor {int(np.argmax(bad))} does not have unit length (norm {norms[bad][0]:.6g})'
+        return None
 
     def config(self) -> dict:
         return self.extractor.config()

@@ -31,8 +31,18 @@ class SIFT:
     layers: int = 4
 
     def __post_init__(self) -> None:
-        if self.detector not in DETECTORS:
+        """Check the parameters (they also come from model files): ValueError naming the bad one."""
+        if not isinstance(self.detector, str) or self.detector not in DETECTORS:
             raise ValueError(f"unknown SIFT detector {self.detector!r} (expected one of {', '.join(DETECTORS)})")
+        for name in ('max_points', 'octaves', 'layers'):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+                raise ValueError(f'{name} must be a whole number, got {value!r}')
+        for name in ('corner_threshold', 'dog_threshold'):     # NaN would silently change the points found
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) \
+                    or not np.isfinite(value) or value < 0:
+                raise ValueError(f'{name} must be a finite number >= 0, got {value!r}')
         if int(self.max_points) < 1:
             raise ValueError(f'max_points must be >= 1, got {self.max_points}')
         self.max_points = int(self.max_points)

@@ -163,3 +163,15 @@ def test_to_grey_and_l2_normalise():
     x = l2_normalise(np.array([[3.0, 4.0], [0.0, 0.0]]))
     np.testing.assert_allclose(x, [[0.6, 0.8], [0.0, 0.0]])
     assert x.dtype == np.float32
+
+
+@pytest.mark.parametrize('params, name', [
+    ({'max_points': '300'}, 'max_points'), ({'max_points': 2.5}, 'max_points'), ({'octaves': True}, 'octaves'),
+    ({'corner_threshold': float('nan')}, 'corner_threshold'), ({'corner_threshold': -1.0}, 'corner_threshold'),
+    ({'dog_threshold': float('inf')}, 'dog_threshold'), ({'dog_threshold': '0.01'}, 'dog_threshold'),
+    ({'detector': ['dog']}, 'detector'),
+])
+def test_parameters_from_a_model_file_are_type_checked(params, name):
+    """These came from model.json: each used to load and change the points found without a word."""
+    with pytest.raises(ValueError, match=name):
+        SIFT.from_config(params)
