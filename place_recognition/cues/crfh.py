@@ -44,6 +44,7 @@ from .. import jit
 __all__ = [
     "DEFAULT_DESCRIPTOR",
     "FILTER_NAMES",
+    "MAX_SCALE",
     "Filter",
     "Histogram",
     "CRFH",
@@ -57,6 +58,13 @@ __all__ = [
 DEFAULT_DESCRIPTOR = "Lxx(8,28)+Lxy(8,28)+Lyy(8,28)+Lxx(2,28)+Lxy(2,28)+Lyy(2,28)"
 FILTER_NAMES = ("L", "Lx", "Ly", "Lxx", "Lxy", "Lyy")
 
+# Largest scale (Gaussian variance t) a descriptor may ask for: sigma 64 px, a smoothing radius of
+# ceil(3 sigma) = 192 px and a 385-tap kernel, already wider than the frames this package is built for
+# (320x240 and smaller) so a coarser scale only measures the zero padding around the image; the
+# smoothed crop grows as (H + 6 sigma)(W + 6 sigma) and the work with sigma times that, so without a
+# bound a typo such as 1e9 asks for hundreds of GB and 1e7 for minutes per frame. Lxx(4096,28) takes
+# about 10 ms on a 320x180 frame.
+MAX_SCALE = 4096.0
 _DBL_EPSILON = sys.float_info.epsilon
 _INT64_MAX = np.iinfo(np.int64).max
 _INT32_MIN, _INT32_MAX = int(np.iinfo(np.int32).min), int(np.iinfo(np.int32).max)
@@ -107,8 +115,8 @@ def parse_descriptor(text: str) -> tuple[Filter, ...]:
     """Parse a descriptor string such as ``"Lxx(8,28)+Lxy(8,28)"`` into filters.
 
     Whitespace is ignored. Raises ValueError (one line naming the bad part) for unknown
-    filter names, malformed or non-finite numbers, scale < 0, bins < 1, an empty string
-    or a total number of bins that does not fit in an int64 key.
+    filter names, malformed or non-finite numbers, scale < 0 or > MAX_SCALE (4096: see there
+    why), bins < 1, an empty string or a total number of bins that does not fit in an int64 key.
     """
     if not isinstance(text, str):
         raise ValueError(f"descriptor must be a string, got {type(text).__name__}")
@@ -140,6 +148,10 @@ def parse_descriptor(text: str) -> tuple[Filter, ...]:
             raise ValueError(
                 f"scale must be a finite number >= 0, got {args[0]!r} in {part!r} "
                 f"of descriptor {text!r}")
+        if scale > MAX_SCALE:
+            raise ValueError(
+                f"scale {args[0]} in {part!r} of descriptor {text!r} is above the largest, "
+                f"{MAX_SCALE:g} (a Gaussian of sigma {math.sqrt(MAX_SCALE):g} px, wider than the frames)")
         if not _BINS_RE.match(args[1]):
             raise ValueError(f"bad bin count {args[1]!r} in {part!r} of descriptor {text!r} "
                              f"(expected an integer >= 1)")
@@ -437,6 +449,8 @@ class CRFH:
                 or skip_border < 0:
             raise ValueError(f"skip_border must be an integer >= 0, got {skip_border!r}")
         self.skip_border: int = int(skip_border)
+        if not isinstance(exact, (bool, np.bool_)):
+            raise ValueError(f"exact must be true or false, got {exact!r}")
         self.exact: bool = bool(exact)
         self._kernels = {f.scale: gaussian_kernel(f.scale) for f in self.filters}
         self._margin = max(k.size // 2 for k in self._kernels.values()) + 1

@@ -408,6 +408,9 @@ def test_descriptor_round_trip(text, canonical):
     ('Lxx(8,0)', 'bin count must be >= 1, got 0'),
     ('Lxx(8,-3)', 'bin count must be >= 1, got -3'),
     ('Lxx(8,100000)+Lyy(8,100000)+Lxy(8,100000)+Lxx(2,100000)', 'exceeds int64'),
+    ('Lxx(1e9,28)', "scale 1e9 in 'Lxx(1e9,28)' of descriptor 'Lxx(1e9,28)' is above the largest, 4096"),
+    ('Lxx(8,28)+Lyy(1e7,28)', "scale 1e7 in 'Lyy(1e7,28)'"),
+    ('L(4096.001,4)', 'is above the largest, 4096'),
 ])
 def test_descriptor_errors(text, message):
     with pytest.raises(ValueError) as info:
@@ -495,3 +498,22 @@ def test_bin_coordinates_equal_the_unfolded_formula_bit_for_bit(factor, lo, hi, 
     expected = ((v * factor) - lo) * (bins - eps) / (hi - lo)
     got = _to_bin_coordinates(v.copy(), factor, lo, hi, bins)
     np.testing.assert_array_equal(got, expected)
+
+
+def test_largest_scale_is_accepted_and_quick():
+    """The bound (MAX_SCALE, sigma 64 px) itself works on a frame, in well under a second."""
+    import time
+    assert crfh_module.MAX_SCALE == 4096
+    image = np.random.default_rng(0).integers(0, 256, (180, 320, 3), dtype=np.uint8)
+    t0 = time.perf_counter()
+    for exact in (False, True):
+        hist = CRFH('Lxx(4096,28)+Lyy(8,28)', exact=exact).extract(image)
+        assert hist.n_pixels == (180 - 30) * (320 - 30)
+    assert time.perf_counter() - t0 < 5
+
+
+@pytest.mark.parametrize('exact', ['yes', 1, None])
+def test_exact_must_be_a_boolean(exact):
+    """A model file's `exact: "no"` must not silently switch to the oracle path."""
+    with pytest.raises(ValueError, match='exact must be true or false'):
+        CRFH(exact=exact)
