@@ -24,6 +24,7 @@ from rosbags.typesys.store import Typestore
 from place_recognition.datasets import Dataset, DatasetError
 from place_recognition.images import ENCODINGS, UnsupportedEncoding, decode_compressed, decode_image  # noqa: F401
 from place_recognition.progress import progress as show_progress
+from place_recognition.temporal import check_fps
 
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
 COMPRESSED_TYPE = 'sensor_msgs/msg/CompressedImage'
@@ -225,8 +226,10 @@ def export_bag(dataset: Dataset, out_path: str, *, storage: str = 'sqlite3',
     plugins = {'sqlite3': StoragePlugin.SQLITE3, 'mcap': StoragePlugin.MCAP}
     if storage not in plugins:
         raise DatasetError(f'{out_path}: unknown bag storage {storage!r}; use sqlite3 or mcap')
-    if not fps > 0:
-        raise DatasetError(f'{out_path}: fps must be > 0, got {fps}')
+    try:
+        fps = check_fps(fps, 'fps')     # the stamps feed the temporal filter of a model trained on the bag
+    except ValueError as e:
+        raise DatasetError(f'{out_path}: {e}') from None
     if image_topic == label_topic:
         raise DatasetError(f'{out_path}: image and label topics must differ, both are {image_topic}')
     store = typestore()

@@ -24,7 +24,7 @@ from .openset import (DEFAULT_TARGET_PRECISION, DEFAULT_UNKNOWN_RATE, NoveltyCal
                       calibrate_novelty, calibrate_reliable, dissimilarity, finite_or_none, open_cascade)
 from .quality import DEFAULT_THRESHOLDS, check_thresholds
 from .temporal import (DEFAULT_FPS, DEFAULT_SMOOTHING, EvidenceModel, TemporalFilter, TransitionModel,
-                       calibrate_evidence, fit_transitions)
+                       calibrate_evidence, check_fps, fit_transitions)
 
 
 @dataclass
@@ -59,8 +59,7 @@ class Calibration:
             fps = float(d.get('fps', DEFAULT_FPS))
         except (TypeError, ValueError):
             raise ValueError(f"calibration fps must be a number, got {d.get('fps')!r}") from None
-        if not fps > 0 or not np.isfinite(fps):
-            raise ValueError(f'calibration fps must be positive, got {fps}')
+        fps = check_fps(fps, 'calibration fps')
         out = cls(check_thresholds(d.get('quality')), fps=fps)
         if 'novelty' in d:
             out.novelty = NoveltyCalibration.from_dict(d['novelty'], cues)

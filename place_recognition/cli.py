@@ -33,15 +33,15 @@ def _warn(message: str) -> None:
 
 
 def _read_image(path: str):
-    import cv2
+    from .images import ImageFileError, read_image_file
     if Path(path).is_dir():
         raise UsageError(f'{path}: is a folder, not an image file')
-    if not Path(path).is_file():
+    if not Path(path).exists():
         raise UsageError(f'{path}: no such image file')
-    image = cv2.imread(path, cv2.IMREAD_COLOR)
-    if image is None:
-        raise UsageError(f'{path}: not a readable image')
-    return image
+    try:
+        return read_image_file(path)        # also refuses a FIFO and a truncated JPEG
+    except ImageFileError as e:
+        raise UsageError(str(e)) from None
 
 
 # --------------------------------------------------------------------------- commands
@@ -61,6 +61,7 @@ def _load_dataset(args, spec: str):
 
 def _training_options(args):
     from .cues.cue import parse_cues
+    from .temporal import check_fps
     from .training import TrainingOptions
     if args.every < 1:
         raise UsageError(f'--every must be >= 1, got {args.every}')
@@ -75,8 +76,7 @@ def _training_options(args):
         raise UsageError(f'--unknown-rate must be in (0, 0.5), got {args.unknown_rate}')
     if not 0 < args.precision < 1:
         raise UsageError(f'--precision must be in (0, 1), got {args.precision}')
-    if not 0 < args.fps < float('inf'):
-        raise UsageError(f'--fps must be a positive number, got {args.fps}')
+    check_fps(args.fps, '--fps')
     if args.workers is not None and args.workers < 1:
         raise UsageError(f'--workers must be >= 1, got {args.workers}')
     return TrainingOptions(cues=parse_cues(args.cues), cue_configs=configs, every=args.every, folds=args.folds,
@@ -162,11 +162,9 @@ def cmd_classify(args) -> int:
     sequence = None
     if args.temporal:
         from .gate import GatedCascade
-        from .temporal import TemporalFilter
+        from .temporal import TemporalFilter, check_fps
         temporal = TemporalFilter.from_model(model, method)
-        fps = model.calibration.fps if args.fps is None else args.fps
-        if not 0 < fps < float('inf'):
-            raise UsageError(f'--fps must be a positive number, got {fps}')
+        fps = model.calibration.fps if args.fps is None else check_fps(args.fps, '--fps')
         threshold = model.calibration.gate.get(method) if args.gate is None else (args.gate or None)
         if threshold is not None and not 0 < threshold <= 1:
             raise UsageError(f'--gate must be in (0, 1], or 0 for off, got {args.gate}')

@@ -22,7 +22,7 @@ from .evaluation.metrics import compute_saving, confusion_matrix, overall_accura
 from .gate import FLAG_PREFIX, GatedCascade
 from .integration import Cascade, Classification
 from .progress import progress as show_progress
-from .temporal import TemporalFilter
+from .temporal import TemporalFilter, check_fps
 from .training import avg_class_rate
 
 Classifier = Callable[[np.ndarray], Classification]
@@ -37,7 +37,7 @@ class SequenceClassifier:
         cal = cascade.calibration                       # an empty one for a model saved before calibration
         filt = TemporalFilter.from_model(model, cascade.method) if cal.temporal else None
         self.runner = GatedCascade(cascade, filt, cal.gate.get(cascade.method) if filt is not None else None)
-        self.fps = float(fps or cal.fps)
+        self.fps = check_fps(fps or cal.fps)
         self._count = 0
 
     def __call__(self, image: np.ndarray) -> Classification:

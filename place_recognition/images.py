@@ -1,18 +1,25 @@
-"""Camera messages to BGR frames, shared by the bag reader and the ROS nodes (ROS-free, duck-typed).
+"""Image files and camera messages to BGR frames, shared by the data sets, the bag reader and the ROS nodes
+(ROS-free, duck-typed).
 
-Works on any object with the fields of `sensor_msgs/msg/Image` (`encoding`, `height`, `width`,
-`step`, `is_bigendian`, `data`) or `sensor_msgs/msg/CompressedImage` (`format`, `data`): rclpy
-messages and `rosbags` messages alike, so a frame decodes to the same array in a live node and in
-an offline evaluation of the bag it came from.
+The message decoders work on any object with the fields of `sensor_msgs/msg/Image` (`encoding`,
+`height`, `width`, `step`, `is_bigendian`, `data`) or `sensor_msgs/msg/CompressedImage` (`format`,
+`data`): rclpy messages and `rosbags` messages alike, so a frame decodes to the same array in a live
+node and in an offline evaluation of the bag it came from. `FrameError` says in one line why a frame
+cannot be used; the nodes count it by `kind`.
 
-`FrameError` says in one line why a frame cannot be used; the nodes count it by `kind`.
+`read_image_file` reads an image file the user named (data sets, `crfh`, `classify`): only a regular
+file, and a JPEG only when it is complete (OpenCV decodes a truncated JPEG into a partly grey frame,
+with a libjpeg warning on stderr that names no file); `ImageFileError` names the file.
 """
 from __future__ import annotations
 
+import os
 from typing import Any
 
 import cv2
 import numpy as np
+
+from .files import not_regular
 
 # encoding -> (channels, bytes per channel, channel order to take for BGR, or None for grey)
 ENCODINGS: dict[str, tuple[int, int, tuple[int, ...] | None]] = {
@@ -28,6 +35,83 @@ ENCODINGS: dict[str, tuple[int, int, tuple[int, ...] | None]] = {
 }
 SIXTEEN_BIT = frozenset(e for e, (_, depth, _) in ENCODINGS.items() if depth == 2)
 COMPRESSIONS = ('jpeg', 'jpg', 'png', 'tiff', 'webp', 'bmp')
+
+
+class ImageFileError(ValueError):
+    """An image file that cannot be used: the message is one line naming the file and the problem."""
+
+
+# JPEG markers that stand alone (no length field): TEM and the restart markers RST0..RST7.
+_STANDALONE = frozenset([0x01, *range(0xD0, 0xD8)])
+
+
+def jpeg_problem(data: bytes) -> str | None:
+    """Why the bytes of a JPEG file (starting with the SOI marker) are incomplete, or None.
+
+    The marker segments are walked by their lengths to the first start of scan (so an EXIF thumbnail,
+    which holds an end-of-image marker of its own, is skipped); after it, a marker is an 0xFF byte
+    followed by anything but 0x00 (byte stuffing), 0xFF (fill) or a restart marker, and the segments
+    between the scans of a progressive JPEG are skipped by their lengths too. The file is complete when
+    an end-of-image marker (FFD9) follows; bytes after it (padding, appended data) are allowed. The
+    marker search is vectorised: about 20 us for a 50 kB frame.
+    """
+    n = len(data)
+    pos = 2
+    while True:                                    # header segments up to the first start of scan
+        while pos + 1 < n and data[pos] == 0xFF and data[pos + 1] == 0xFF:
+            pos += 1                               # fill bytes before a marker
+        if pos + 4 > n:
+            return f'truncated JPEG: it ends in the header after {n} bytes'
+        if data[pos] != 0xFF:
+            return f'corrupt JPEG: no marker at byte {pos} of the header'
+        marker = data[pos + 1]
+        if marker == 0xD9:                         # an image without a scan: the decoder refuses it
+            return None
+        if marker in _STANDALONE:
+            pos += 2
+            continue
+        pos += 2 + int.from_bytes(data[pos + 2:pos + 4], 'big')
+        if marker == 0xDA:
+            break
+    body = np.frombuffer(data, np.uint8)
+    ff = np.flatnonzero(body[pos:-1] == 0xFF) + pos
+    follow = body[ff + 1]
+    markers = ff[(follow != 0x00) & (follow != 0xFF) & ((follow < 0xD0) | (follow > 0xD7))]
+    k = int(np.searchsorted(markers, pos))
+    while k < len(markers):                        # the end, or a segment between scans to skip
+        at = int(markers[k])
+        if data[at + 1] == 0xD9:
+            return None
+        if at + 4 > n:
+            break
+        pos = at + 2 + int.from_bytes(data[at + 2:at + 4], 'big')
+        k = int(np.searchsorted(markers, pos))
+    return f'truncated JPEG: no end-of-image marker after the image data ({n} bytes)'
+
+
+def read_image_file(path: str | os.PathLike) -> np.ndarray:
+    """The image file at `path` as BGR uint8 HxWx3 (EXIF orientation applied, as cv2.imread).
+
+    Refuses, with an ImageFileError naming the file: a path that is not a regular file (a FIFO would
+    block), a file OpenCV cannot decode, and a JPEG without its end-of-image marker (`jpeg_problem`).
+    The file is read once and decoded from memory, as fast as cv2.imread.
+    """
+    problem = not_regular(path)
+    if problem:
+        raise ImageFileError(f'{path}: image file is {problem}' if problem == 'missing' else f'{path}: {problem}')
+    try:
+        with open(path, 'rb') as stream:
+            data = stream.read()
+    except OSError as e:
+        raise ImageFileError(f'{path}: cannot read image file ({e.strerror})') from None
+    if data[:3] == b'\xff\xd8\xff':
+        problem = jpeg_problem(data)
+        if problem:
+            raise ImageFileError(f'{path}: {problem}')
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR) if data else None
+    if image is None or image.size == 0:
+        raise ImageFileError(f'{path}: not a readable image (corrupt or unsupported file)')
+    return image
 
 
 class FrameError(ValueError):

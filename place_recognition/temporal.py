@@ -11,7 +11,9 @@ it does not care whether the camera runs at 5 or 30 frames per second:
   T_mean (so a place never left in training is still left eventually). Where it goes is
   J_ij ∝ count(i -> j) + `smoothing` (0.5): every transition never seen in training, into
   `unknown` too, stays possible. `unknown` is left at rate 1 / T_mean, to any place alike.
-  Between two frames dt seconds apart the transition matrix is expm(Q dt) (cached per dt).
+  Between two frames dt seconds apart the transition matrix is expm(Q dt) (cached per dt); however
+  long the gap it stays a stochastic matrix, and a huge gap relaxes the belief to the chain's
+  stationary distribution.
 * per-frame likelihoods, calibrated on the training set's contiguous hold-out stretches: the gaps of
   the final decision give q_j ∝ exp(-beta_k gap_j) (beta per method and number of cues used, fitted by
   maximum likelihood on the held-out decisions), used as the scaled likelihood M q_j of place j
@@ -38,10 +40,28 @@ from .multiclass import METHODS
 from .openset import UNKNOWN
 
 DEFAULT_FPS = 5.0
+# Frame rates a sequence without stamps may be given (`check_fps`). Times are kept to the nanosecond
+# (ROS stamps; the transition matrices are cached per nanosecond of dt), so frames 1e-4 s apart are
+# resolved to 1e-5 of their period; below 1e-3 fps (over 16 minutes between frames) the filter forgets
+# everything between two frames anyway, and a rate such as 1e-20 only overflows the times.
+FPS_MIN, FPS_MAX = 1e-3, 1e4
 DEFAULT_SMOOTHING = 0.5
 UNKNOWN_EXCEED = 0.5
 BETA_MAX = 1000.0
 _MIN_FRAMES_PER_STAGE = 5
+_EXPM_SPAN = 64.0      # largest (fastest rate x dt) handed to expm at once (see TransitionModel.matrix)
+
+
+def check_fps(fps: float, what: str = 'the frame rate') -> float:
+    """`fps` as a float when it is a number in [FPS_MIN, FPS_MAX], else a ValueError naming `what`."""
+    try:
+        value = float(fps)
+    except (TypeError, ValueError):
+        raise ValueError(f'{what} must be a positive number of frames per second, got {fps!r}') from None
+    if not FPS_MIN <= value <= FPS_MAX:
+        raise ValueError(f'{what} must be a positive number of frames per second from {FPS_MIN:g} to '
+                         f'{FPS_MAX:g}, got {fps!r}')
+    return value
 
 
 # --------------------------------------------------------------------------- transitions
@@ -61,16 +81,39 @@ class TransitionModel:
         return q
 
     def matrix(self, dt: float) -> np.ndarray:
-        """P[i, j] = probability of being in j dt seconds after being in i (expm(Q dt), cached per nanosecond of dt)."""
-        key = round(max(float(dt), 0.0), 9)      # stamps are nanoseconds: float noise below that
+        """P[i, j] = probability of being in j dt seconds after being in i (expm(Q dt), cached per nanosecond of dt).
+
+        Any dt >= 0 gives a stochastic matrix, an infinite one the stationary distribution in every row.
+        expm of a huge Q dt (an hour-long gap, a rate of 1e-20 fps) overflows: its scaling and squaring
+        multiplies round-off by 2^(squarings). So a span beyond _EXPM_SPAN is expm of a short step
+        squared here instead, the rows renormalised after each squaring, and the squaring stops once
+        the rows no longer change (the chain has forgotten its start): at most ~60 small products.
+        """
+        dt = float(dt)
+        if np.isnan(dt):
+            raise ValueError('the time between two frames is not a number')
+        key = round(max(dt, 0.0), 9) if np.isfinite(dt) else float('inf')   # stamps are nanoseconds
         m = self._cache.get(key)
         if m is None:
-            m = expm(self.generator() * key)
-            m = np.clip(m, 0.0, None)
-            m /= m.sum(axis=1, keepdims=True)
+            m = self._propagator(key)
             if len(self._cache) > 256:
                 self._cache.clear()
             self._cache[key] = m
+        return m
+
+    def _propagator(self, dt: float) -> np.ndarray:
+        q = self.generator()
+        span = float(self.rates.max()) * dt
+        squarings = 0 if span <= _EXPM_SPAN else (
+            int(np.ceil(np.log2(span / _EXPM_SPAN))) if np.isfinite(span) else 2048)
+        step = dt if squarings == 0 else (np.ldexp(dt, -squarings) if np.isfinite(dt)
+                                         else _EXPM_SPAN / float(self.rates.max()))
+        m = _stochastic(expm(q * step))
+        for _ in range(squarings):
+            nxt = _stochastic(m @ m)
+            if np.max(np.abs(nxt - m)) <= 1e-15:
+                return nxt
+            m = nxt
         return m
 
     def to_dict(self) -> dict:
@@ -96,13 +139,17 @@ class TransitionModel:
         return cls(states, rates, jump, dict(d.get('facts', {})))
 
 
+def _stochastic(m: np.ndarray) -> np.ndarray:
+    """Rows clipped at 0 and renormalised to sum to 1 (round-off of expm and of squaring)."""
+    m = np.clip(m, 0.0, None)
+    return m / m.sum(axis=1, keepdims=True)
+
+
 def sequence_times(n: int, stamps: Sequence[float] | None, fps: float, step: int = 1) -> np.ndarray:
     """Seconds of each frame: the stamps when given, else position * step / fps (list or name order)."""
     if stamps is not None:
         return np.asarray(stamps, np.float64)
-    if not fps > 0:
-        raise ValueError(f'the frame rate must be positive, got {fps}')
-    return np.arange(n, dtype=np.float64) * step / fps
+    return np.arange(n, dtype=np.float64) * step / check_fps(fps)
 
 
 def fit_transitions(labels: Sequence[str], times: np.ndarray, places: Sequence[str],
@@ -319,6 +366,8 @@ class TemporalFilter:
                       novelty_cues: str | None, stamp_sec: float) -> tuple[int, float]:
         """`update` on plain values: gaps in place order; returns (state index, its posterior)."""
         stamp = float(stamp_sec)
+        if not np.isfinite(stamp):
+            raise ValueError(f'a frame stamp must be a finite number of seconds, got {stamp_sec!r}')
         if self.last_stamp is not None and stamp < self.last_stamp:
             self.reset()
         prior = self.predict(stamp)

@@ -35,12 +35,13 @@ from sklearn.model_selection import StratifiedKFold
 from threadpoolctl import threadpool_limits
 
 from .cues.cue import make_cue
+from .datasets import naming_frame
 from .integration import accumulate, cascade
 from .model import CueModel, PlaceModel
 from .multiclass import METHODS, CueSVM, class_means, decide, scores
 from .progress import progress as show_progress
 from .openset import DEFAULT_TARGET_PRECISION, DEFAULT_UNKNOWN_RATE, UNKNOWN
-from .temporal import DEFAULT_FPS, sequence_times
+from .temporal import DEFAULT_FPS, check_fps, sequence_times
 
 C_GRID = (0.1, 1.0, 10.0, 100.0, 1000.0)
 WEIGHT_GRID = tuple(float(2.0 ** k) for k in np.arange(-4, 4.5, 0.5))
@@ -297,8 +298,13 @@ def _init_worker(specs: list[tuple[str, dict]]) -> None:
     _WORKER_CUES[:] = [make_cue(name, config) for name, config in specs]
 
 
-def _extract_in_worker(image: np.ndarray) -> list:
-    return [c.extract(image) for c in _WORKER_CUES]
+def _extract_in_worker(image: np.ndarray) -> list | ValueError:
+    """The features of one frame, or the ValueError it raised: returned, not raised, because a raised
+    error comes back for its whole chunk of frames and would no longer say which frame it was."""
+    try:
+        return [c.extract(image) for c in _WORKER_CUES]
+    except ValueError as e:
+        return e
 
 
 def extract_features(dataset, cues: Sequence, progress: bool = False, workers: int | None = 1) -> dict[str, list]:
@@ -315,19 +321,28 @@ def extract_features(dataset, cues: Sequence, progress: bool = False, workers: i
     out = {c.name: [] for c in cues}
     images = dataset.iter_images()
     ticks = iter(show_progress(range(len(dataset)), desc='extracting features', enabled=progress, unit='frame'))
+    done = 0            # frames finished: an error is about the next one, and names its file (naming_frame)
     try:
         if workers == 1:
             for image in images:
-                for c in cues:
-                    out[c.name].append(c.extract(image))
+                with naming_frame(dataset, done):
+                    for c in cues:
+                        out[c.name].append(c.extract(image))
+                done += 1
                 next(ticks, None)
             return out
         specs = [(c.name, c.config()) for c in cues]
         context = multiprocessing.get_context('spawn')    # no fork of a process with BLAS/OpenCV threads
         with context.Pool(workers, initializer=_init_worker, initargs=(specs,)) as pool:
-            for features in pool.imap(_extract_in_worker, images, chunksize=4):
+            results = pool.imap(_extract_in_worker, images, chunksize=4)
+            while done < len(dataset):
+                with naming_frame(dataset, done):
+                    features = next(results)
+                    if isinstance(features, ValueError):
+                        raise features
                 for c, f in zip(cues, features):
                     out[c.name].append(f)
+                done += 1
                 next(ticks, None)
     finally:
         for _ in ticks:
@@ -350,6 +365,10 @@ class TrainingOptions:
     fps: float = DEFAULT_FPS                          # frame rate of a training sequence without stamps
     workers: int | None = 1         # cores for extraction and SVM fits (None: all available; the CLI default); same results
 
+    def __post_init__(self) -> None:
+        """Refuse a frame rate the temporal filter cannot use (`temporal.check_fps`) before any work."""
+        self.fps = check_fps(self.fps, 'the training frame rate (fps)')
+
 
 def train_model(dataset, options: TrainingOptions | None = None, *, features: dict | None = None,
                 sequence=None) -> PlaceModel:
@@ -361,8 +380,9 @@ def train_model(dataset, options: TrainingOptions | None = None, *, features: di
     passed subsampled, each frame stands for `every` frames of the drive).
     """
     from .calibration import calibrate_model
-    from .datasets import every_nth, image_digest
+    from .datasets import check_consistent_labels, every_nth, image_digest
     opt = options or TrainingOptions()
+    cues = [make_cue(n, opt.cue_configs.get(n)) for n in opt.cues]     # a bad option is refused before any work
     train = every_nth(dataset, opt.every) if features is None else dataset
     places = list(train.places)
     if len(places) < 2:
@@ -380,7 +400,10 @@ def train_model(dataset, options: TrainingOptions | None = None, *, features: di
               if features is None and opt.every > 1 else '')
         raise ValueError(f"place '{places[j]}' has {counts[j]} training frame{of}; every place needs at least "
                          'two for cross-validation')
-    cues = [make_cue(n, opt.cue_configs.get(n)) for n in opt.cues]
+    # which frames the model is trained on (stored, so an evaluation can flag test frames that are training
+    # frames); two frames with the same pixels and different labels are refused before any work
+    digests = [image_digest(image) for image in train.iter_images()]
+    check_consistent_labels(train, digests)
     workers = available_cores() if opt.workers is None else max(1, int(opt.workers))
     feats = features if features is not None else extract_features(train, cues, opt.progress, workers)
     splits = folds_for(y, opt.folds, opt.seed)
@@ -440,8 +463,7 @@ def train_model(dataset, options: TrainingOptions | None = None, *, features: di
         'frames_per_place': {p: int(np.sum(y == j)) for j, p in enumerate(places)},
         'cross_validation': cv_tables, 'holdout_avg_class_rate': oof_rates, 'tau_choice': tau_facts,
         'methods_unusable': unusable,
-        # which frames the model was trained on, so an evaluation can flag test frames that are training frames
-        'frame_digests': [image_digest(image) for image in train.iter_images()],
+        'frame_digests': digests,
         'calibration': calibration_facts,
         'scikit_learn': sklearn.__version__,
         'trained_at': _dt.datetime.now(_dt.timezone.utc).isoformat(timespec='seconds'),

@@ -135,7 +135,7 @@ def test_export_refuses_to_overwrite(tmp_path: Path, image_set) -> None:
 
 def test_export_failure_leaves_nothing(tmp_path: Path, image_set) -> None:
     Path(image_set.path(3)).write_bytes(b'not a png')
-    with pytest.raises(DatasetError, match='cannot read image'):
+    with pytest.raises(DatasetError, match='not a readable image'):
         export_bag(image_set, str(tmp_path / 'out'))
     assert not (tmp_path / 'out').exists()
 

@@ -228,3 +228,88 @@ def test_place_folder_without_images_says_sub_folders_were_searched(place_folder
     (place_folders / 'attic' / 'empty').mkdir(parents=True)
     with pytest.raises(DatasetError, match=re.escape('(its sub-folders searched too)')):
         load_dataset(str(place_folders))
+
+
+# --------------------------------------------------------------------------- files that are not what they seem
+def test_truncated_jpeg_is_refused_naming_file_and_line(tmp_path: Path) -> None:
+    ok, buffer = cv2.imencode('.jpg', pattern(3))
+    (tmp_path / 'good.jpg').write_bytes(buffer.tobytes())
+    (tmp_path / 'cut.jpg').write_bytes(buffer.tobytes()[:300])      # as `head -c 300 good.jpg`
+    path = write_list(tmp_path, ['good.jpg a', 'cut.jpg b'])
+    ds = load_dataset(str(path))
+    assert ds.image(0).shape == (24, 32, 3)
+    with pytest.raises(DatasetError) as err:
+        ds.image(1)
+    assert str(err.value).startswith(f'{path}:2: {tmp_path / "cut.jpg"}: truncated JPEG')
+
+
+def test_fifo_list_file_and_fifo_image_are_refused_without_blocking(tmp_path: Path, within) -> None:
+    import os
+    os.mkfifo(tmp_path / 'places.lst')
+    with pytest.raises(DatasetError, match=re.escape('a FIFO (named pipe), not a regular file')):
+        within(20, load_dataset, str(tmp_path / 'places.lst'))
+    os.mkfifo(tmp_path / 'pipe.png')
+    assert cv2.imwrite(str(tmp_path / 'ok.png'), pattern(0))
+    path = write_list(tmp_path, ['ok.png a', 'pipe.png b'], name='list.lst')
+    with pytest.raises(DatasetError, match=re.escape(f'{path}:2: image {tmp_path / "pipe.png"} is a FIFO')):
+        within(20, load_dataset, str(path))
+
+
+# --------------------------------------------------------------------------- links in folder data sets
+def _loop(tmp_path: Path) -> Path:
+    """mkdir -p loop/a loop/b; two images in each; ln -s .. loop/a/up (the tester's loop)."""
+    root = tmp_path / 'loop'
+    for p, place in enumerate('ab'):
+        (root / place).mkdir(parents=True)
+        for k in range(2):
+            assert cv2.imwrite(str(root / place / f'{k}.png'), pattern(10 * p + k))
+    (root / 'a' / 'up').symlink_to('..')
+    return root
+
+
+def test_a_link_back_up_is_not_followed(tmp_path: Path) -> None:
+    from place_recognition.datasets import image_files_below
+    root = _loop(tmp_path)
+    ds = load_dataset(str(root))
+    assert ds.names == ['a/0.png', 'a/1.png', 'b/0.png', 'b/1.png'] and ds.skipped == {}
+    assert image_files_below(str(root)) == ['a/0.png', 'a/1.png', 'b/0.png', 'b/1.png']     # classify FOLDER
+    (root / 'b' / 'deep').mkdir()
+    (root / 'b' / 'deep' / 'back').symlink_to('../..')             # to an ancestor two levels up
+    assert len(load_dataset(str(root))) == 4
+
+
+def test_a_linked_run_is_followed_and_a_file_reached_twice_counted_once(tmp_path: Path) -> None:
+    root = _loop(tmp_path)
+    (root / 'a' / 'up').unlink()
+    elsewhere = tmp_path / 'runs' / 'run9'
+    elsewhere.mkdir(parents=True)
+    assert cv2.imwrite(str(elsewhere / 'x.png'), pattern(99))
+    (root / 'a' / 'run9').symlink_to(elsewhere)                    # a run kept elsewhere, linked in
+    (root / 'a' / 'again').symlink_to(elsewhere)                   # ... twice
+    (root / 'a' / 'copy.png').symlink_to(root / 'a' / '0.png')     # a file linked next to itself
+    ds = load_dataset(str(root))
+    assert [n for n in ds.names if n.startswith('a/')] == ['a/0.png', 'a/1.png', 'a/again/x.png']
+    assert ds.skipped == {'same file reached twice': 1}
+
+
+@pytest.mark.parametrize('link, target', [('a/sneak', '../b'), ('a/b0.png', '../b/0.png'), ('c', 'a')])
+def test_a_file_or_folder_in_two_places_is_refused(tmp_path: Path, link: str, target: str) -> None:
+    root = _loop(tmp_path)
+    (root / 'a' / 'up').unlink()
+    (root / link).symlink_to(target)
+    with pytest.raises(DatasetError) as err:
+        load_dataset(str(root))
+    message = str(err.value)
+    assert '\n' not in message and str(root / link) in message
+
+
+# --------------------------------------------------------------------------- contradictory labels
+def test_one_file_with_two_labels_is_refused_naming_both_lines(tmp_path: Path) -> None:
+    for k in range(3):
+        assert cv2.imwrite(str(tmp_path / f'{k}.png'), pattern(k))
+    path = write_list(tmp_path, ['0.png floor1', '1.png floor1', '2.png floor2', './0.png floor2'])
+    with pytest.raises(DatasetError) as err:
+        load_dataset(str(path))
+    assert str(err.value) == f'{path}:4: image ./0.png is labelled floor2 here but floor1 on line 1'
+    same = write_list(tmp_path, ['0.png floor1', '0.png floor1', '2.png floor2'], name='same.lst')
+    assert load_dataset(str(same)).labels == ['floor1', 'floor1', 'floor2']     # twice, one label: as asked

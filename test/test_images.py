@@ -1,6 +1,7 @@
 """Camera messages to BGR frames: every encoding the nodes and the bag reader accept, and every refusal."""
 from __future__ import annotations
 
+import re
 from types import SimpleNamespace
 
 import cv2
@@ -98,3 +99,69 @@ def test_compressed_decodes_and_refuses():
             decode_compressed(SimpleNamespace(format=fmt, data=data), strict=True)
         assert e.value.kind == kind, fmt
 
+
+
+# --------------------------------------------------------------------------- image files
+from place_recognition.images import ImageFileError, jpeg_problem, read_image_file  # noqa: E402
+
+
+def _jpeg(progressive: bool = False) -> bytes:
+    image = np.random.default_rng(5).integers(0, 256, (48, 64, 3), dtype=np.uint8)
+    params = [cv2.IMWRITE_JPEG_PROGRESSIVE, 1] if progressive else []
+    ok, buffer = cv2.imencode('.jpg', image, params)
+    assert ok
+    return buffer.tobytes()
+
+
+@pytest.mark.parametrize('progressive', [False, True])
+def test_a_jpeg_cut_anywhere_is_refused(progressive):
+    data = _jpeg(progressive)
+    assert jpeg_problem(data) is None
+    for cut in range(4, len(data) - 1, 37):
+        assert jpeg_problem(data[:cut]), cut
+    assert jpeg_problem(data[:-1]) and jpeg_problem(data[:-2])        # the end marker cut in two, or off
+
+
+def test_bytes_after_the_end_marker_are_allowed():
+    data = _jpeg()
+    assert jpeg_problem(data + b'\0' * 64) is None                    # padding
+    assert jpeg_problem(data + b'\xff' * 3 + b'trailer of a camera') is None
+
+
+def test_an_end_marker_inside_a_header_segment_does_not_count():
+    """An EXIF thumbnail holds a whole JPEG, end marker included, before the image data."""
+    data, thumbnail = _jpeg(), _jpeg()
+    segment = b'\xff\xfe' + (len(thumbnail) + 2).to_bytes(2, 'big') + thumbnail    # a comment holding a JPEG
+    with_thumbnail = data[:2] + segment + data[2:]
+    assert jpeg_problem(with_thumbnail) is None
+    assert cv2.imdecode(np.frombuffer(with_thumbnail, np.uint8), cv2.IMREAD_COLOR) is not None
+    assert jpeg_problem(with_thumbnail[:len(segment) + 600])
+
+
+def test_read_image_file_refuses_a_truncated_jpeg_naming_it(tmp_path):
+    path = tmp_path / 'frame.jpg'
+    path.write_bytes(_jpeg()[:600])
+    with pytest.raises(ImageFileError) as info:
+        read_image_file(path)
+    assert str(info.value).startswith(f'{path}: truncated JPEG') and '\n' not in str(info.value)
+
+
+def test_read_image_file_equals_imread(tmp_path):
+    for name, data in (('a.jpg', _jpeg()), ('b.jpg', _jpeg(True))):
+        (tmp_path / name).write_bytes(data)
+        np.testing.assert_array_equal(read_image_file(tmp_path / name), cv2.imread(str(tmp_path / name)))
+    grey = np.arange(35, dtype=np.uint8).reshape(5, 7)
+    assert cv2.imwrite(str(tmp_path / 'g.png'), grey)
+    np.testing.assert_array_equal(read_image_file(str(tmp_path / 'g.png')), cv2.imread(str(tmp_path / 'g.png')))
+
+
+def test_read_image_file_refuses_fifos_folders_and_junk_without_blocking(tmp_path, within):
+    import os
+    os.mkfifo(tmp_path / 'pipe.jpg')              # opening it would block until a writer comes
+    (tmp_path / 'junk.png').write_bytes(b'not an image')
+    (tmp_path / 'empty.jpg').write_bytes(b'')
+    for name, fragment in (('pipe.jpg', 'a FIFO (named pipe), not a regular file'), ('.', 'a folder'),
+                           ('junk.png', 'not a readable image'), ('empty.jpg', 'not a readable image'),
+                           ('gone.jpg', 'image file is missing')):
+        with pytest.raises(ImageFileError, match=re.escape(fragment)):
+            within(20, read_image_file, tmp_path / name)

@@ -9,8 +9,8 @@ import pytest
 from place_recognition.integration import Classification
 from place_recognition.multiclass import METHODS
 from place_recognition.openset import UNKNOWN
-from place_recognition.temporal import (EvidenceModel, TemporalFilter, TransitionModel, fit_beta, fit_transitions,
-                                        sequence_times, softmax_gaps)
+from place_recognition.temporal import (FPS_MAX, FPS_MIN, EvidenceModel, TemporalFilter, TransitionModel, check_fps,
+                                        fit_beta, fit_transitions, sequence_times, softmax_gaps)
 
 PLACES = ['hall', 'kitchen', 'office']
 
@@ -213,3 +213,65 @@ def test_a_model_without_temporal_calibration_is_refused(synth_model):
     bare = replace(synth_model, calibration=Calibration())
     with pytest.raises(ValueError, match='no temporal calibration'):
         TemporalFilter.from_model(bare)
+
+
+# --------------------------------------------------------------------------- frame rates and huge gaps
+@pytest.mark.parametrize('fps', [1e-20, 0.0, -5.0, 1e-4, 2e4, float('inf'), float('nan'), 'x', None])
+def test_frame_rates_outside_the_bounds_are_refused(fps):
+    with pytest.raises(ValueError, match='positive number of frames per second') as info:
+        check_fps(fps, '--fps')
+    assert str(info.value).startswith('--fps ') and '\n' not in str(info.value)
+    with pytest.raises(ValueError):
+        sequence_times(3, None, fps)
+
+
+def test_frame_rates_inside_the_bounds_are_accepted():
+    assert (FPS_MIN, FPS_MAX) == (1e-3, 1e4)
+    for fps in (FPS_MIN, 5, 30.0, FPS_MAX):
+        assert check_fps(fps) == float(fps)
+
+
+def test_training_options_and_calibration_refuse_a_frame_rate_out_of_bounds():
+    from place_recognition.calibration import Calibration
+    from place_recognition.training import TrainingOptions
+    with pytest.raises(ValueError, match='frames per second'):
+        TrainingOptions(fps=1e-20)          # before any work, not after extracting every frame
+    with pytest.raises(ValueError, match='calibration fps'):
+        Calibration.from_dict({'fps': 1e-20}, PLACES, ['crfh'])
+
+
+@pytest.mark.filterwarnings('error::RuntimeWarning')
+@pytest.mark.parametrize('dt', [1e4, 1e7, 1e20, 1e300, float('inf')])
+def test_a_huge_gap_gives_the_stationary_distribution(dt):
+    """expm of a huge Q dt overflowed into NaN; now any gap gives a stochastic matrix, a huge one the
+    stationary distribution (pi Q = 0) in every row."""
+    t = fit_transitions(['hall'] * 3 + ['kitchen'] * 6 + ['office'] * 4, np.arange(13.0) / 5, PLACES)
+    q = t.generator()
+    a = np.vstack([q.T, np.ones(len(q))])
+    pi = np.linalg.lstsq(a, np.r_[np.zeros(len(q)), 1.0], rcond=None)[0]
+    m = t.matrix(dt)
+    assert np.all(np.isfinite(m)) and np.all(m >= 0)
+    np.testing.assert_allclose(m.sum(axis=1), 1.0)
+    np.testing.assert_allclose(m, np.repeat(pi[None, :], len(pi), axis=0), atol=1e-9)
+
+
+def test_squaring_equals_expm_where_expm_is_exact():
+    """A gap just past the span handed to expm at once gives what expm gives on it directly."""
+    from scipy.linalg import expm
+    t = fit_transitions(['hall'] * 3 + ['kitchen'] * 6 + ['office'] * 4, np.arange(13.0) / 5, PLACES)
+    for dt in (10.0, 100.0, 500.0):
+        np.testing.assert_allclose(t.matrix(dt), expm(t.generator() * dt), atol=1e-12)
+
+
+@pytest.mark.filterwarnings('error::RuntimeWarning')
+def test_filter_over_a_huge_time_gap_relaxes_to_the_stationary_belief():
+    """`classify --temporal --fps 1e-20`: frames 1e20 s apart printed overflow warnings and a nan posterior."""
+    f = _filter()
+    for i in range(10):
+        f.update(_frame('kitchen'), i / 5.0)
+    prior = f.predict(1e20)
+    np.testing.assert_allclose(prior, f.transitions.matrix(float('inf'))[0], atol=1e-9)
+    out = f.update(_frame('office'), 1e20)
+    assert np.isfinite(out.posterior) and 0 < out.posterior <= 1 and out.label == 'office'
+    with pytest.raises(ValueError, match='finite'):
+        f.update(_frame('office'), float('nan'))

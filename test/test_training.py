@@ -505,3 +505,80 @@ def test_choose_tau_sends_most_first_cue_errors_on_even_when_gdas_gains_little()
     _, used = cascade('oaa', [v1, v2], [1.0, 1.0], tau)
     assert used[:10].tolist() == [2] * 8 + [1] * 2 and np.all(used[10:] == 1)
     assert facts['holdout_second_cue_fraction'] == pytest.approx(0.4)
+
+
+# --------------------------------------------------------------------------- errors name the frame
+@pytest.fixture
+def list_with_a_bad_frame(tmp_path, synth_image):
+    """A list of 2 places x 4 synthetic frames whose 6th line is a 1x1 PNG: (list path, bad line)."""
+    import cv2
+    rng = np.random.default_rng(4)
+    lines = []
+    for p in range(2):
+        for k in range(4):
+            name = f'p{p}_{k}.png'
+            assert cv2.imwrite(str(tmp_path / name), synth_image(p, rng))
+            lines.append(f'{name} place{p}')
+    assert cv2.imwrite(str(tmp_path / 'tiny.png'), np.zeros((1, 1, 3), np.uint8))
+    lines.insert(5, 'tiny.png place1')
+    path = tmp_path / 'places.lst'
+    path.write_text('\n'.join(lines) + '\n')
+    return path, 6
+
+
+def _assert_names_the_bad_frame(error, path, line):
+    message = str(error.value)
+    assert message.startswith(f'{path}:{line}: {path.parent / "tiny.png"}: image of size 1x1 leaves no pixel')
+    assert '\n' not in message
+
+
+def test_an_error_extracting_one_frame_names_its_file_and_line(list_with_a_bad_frame):
+    from place_recognition.datasets import DatasetError, load_dataset
+    path, line = list_with_a_bad_frame
+    with pytest.raises(DatasetError) as err:
+        train_model(load_dataset(str(path)), TrainingOptions(cues=('crfh',), every=1, folds=2))
+    _assert_names_the_bad_frame(err, path, line)
+
+
+def test_an_error_in_a_worker_process_names_its_frame(list_with_a_bad_frame, monkeypatch):
+    """The pool returns a frame's error instead of raising it: raised, it would come back for its whole
+    chunk of frames and name the chunk's first frame."""
+    from place_recognition import training
+    from place_recognition.datasets import DatasetError, load_dataset
+    path, line = list_with_a_bad_frame
+    monkeypatch.setattr(training, '_MIN_FRAMES_PER_WORKER', 4)
+    with pytest.raises(DatasetError) as err:
+        training.extract_features(load_dataset(str(path)), [make_cue('crfh')], workers=2)
+    _assert_names_the_bad_frame(err, path, line)
+
+
+def test_evaluate_and_bench_name_the_frame_too(list_with_a_bad_frame, synth_model):
+    from place_recognition.datasets import DatasetError, load_dataset
+    from place_recognition.evaluation.bench import run_bench
+    from place_recognition.evaluation.scoring import score_dataset
+    path, line = list_with_a_bad_frame
+    data = load_dataset(str(path))
+    for run in (lambda: score_dataset(synth_model, data), lambda: run_bench(synth_model, data, peers=False)):
+        with pytest.raises(DatasetError) as err:
+            run()
+        _assert_names_the_bad_frame(err, path, line)
+
+
+def test_the_same_image_under_two_labels_is_refused_naming_both(tmp_path, synth_image):
+    """Two files with the same pixels (a copy), labelled differently: one of them is mislabelled."""
+    import cv2
+    from place_recognition.datasets import DatasetError, load_dataset
+    rng = np.random.default_rng(9)
+    lines = []
+    for p in range(2):
+        for k in range(3):
+            assert cv2.imwrite(str(tmp_path / f'p{p}_{k}.png'), synth_image(p, rng))
+            lines.append(f'p{p}_{k}.png place{p}')
+    (tmp_path / 'copy.png').write_bytes((tmp_path / 'p0_1.png').read_bytes())
+    lines.append('copy.png place1')
+    path = tmp_path / 'places.lst'
+    path.write_text('\n'.join(lines) + '\n')
+    with pytest.raises(DatasetError) as err:
+        train_model(load_dataset(str(path)), TrainingOptions(cues=('crfh',), every=1, folds=2))
+    assert str(err.value) == (f'{path}:7: {tmp_path / "copy.png"}: the same image as {path}:2: '
+                              f'{tmp_path / "p0_1.png"}, but labelled place1 here and place0 there')

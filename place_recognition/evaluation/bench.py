@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from ..datasets import naming_frame
 from ..gate import GatedCascade
 from ..integration import Cascade
 from ..memory import keep_freed_memory
@@ -58,34 +59,35 @@ def run_bench(model, dataset, method: str | None = None, max_frames: int | None 
         with threadpool_limits(1):
             for i, image in enumerate(show_progress(dataset.iter_images(idx), total=n, desc='benchmarking',
                                                     unit='frame', enabled=progress)):
-                features = {}
-                t0 = time.perf_counter()
-                assess(image, cal.quality if cal is not None else None)
-                quality_ms[i] = 1e3 * (time.perf_counter() - t0)
-                for c in model.cues:
+                with naming_frame(dataset, i):      # an error about one frame names its file
+                    features = {}
                     t0 = time.perf_counter()
-                    features[c.name] = c.cue.extract(image)
-                    t1 = time.perf_counter()
-                    c.decision([features[c.name]])
-                    t2 = time.perf_counter()
-                    times[f'{c.name}_extract'][i], times[f'{c.name}_classify'][i] = 1e3 * (t1 - t0), 1e3 * (t2 - t1)
-                if bow is not None:
+                    assess(image, cal.quality if cal is not None else None)
+                    quality_ms[i] = 1e3 * (time.perf_counter() - t0)
+                    for c in model.cues:
+                        t0 = time.perf_counter()
+                        features[c.name] = c.cue.extract(image)
+                        t1 = time.perf_counter()
+                        c.decision([features[c.name]])
+                        t2 = time.perf_counter()
+                        times[f'{c.name}_extract'][i], times[f'{c.name}_classify'][i] = 1e3 * (t1 - t0), 1e3 * (t2 - t1)
+                    if bow is not None:
+                        t0 = time.perf_counter()
+                        bow.predict_one(features['sift'])
+                        bow_ms[i] = 1e3 * (time.perf_counter() - t0)
                     t0 = time.perf_counter()
-                    bow.predict_one(features['sift'])
-                    bow_ms[i] = 1e3 * (time.perf_counter() - t0)
-                t0 = time.perf_counter()
-                result = cascade.run(image)
-                cascade_ms[i] = 1e3 * (time.perf_counter() - t0)
-                cascade_cues[i] = len(result.cues)
-                if temporal is not None:
-                    t0 = time.perf_counter()
-                    temporal.update(result, i / cal.fps)
-                    filter_us[i] = 1e6 * (time.perf_counter() - t0)
-                if gated is not None:
-                    t0 = time.perf_counter()
-                    g = gated.run(image, i / cal.fps)
-                    gated_ms[i] = 1e3 * (time.perf_counter() - t0)
-                    gated_cues[i] = len(g.cues)
+                    result = cascade.run(image)
+                    cascade_ms[i] = 1e3 * (time.perf_counter() - t0)
+                    cascade_cues[i] = len(result.cues)
+                    if temporal is not None:
+                        t0 = time.perf_counter()
+                        temporal.update(result, i / cal.fps)
+                        filter_us[i] = 1e6 * (time.perf_counter() - t0)
+                    if gated is not None:
+                        t0 = time.perf_counter()
+                        g = gated.run(image, i / cal.fps)
+                        gated_ms[i] = 1e3 * (time.perf_counter() - t0)
+                        gated_cues[i] = len(g.cues)
     finally:
         cv2.setNumThreads(old_threads)
     first = model.cue_names[0]

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..datasets import image_digest
+from ..datasets import image_digest, naming_frame
 from ..integration import accumulate, cascade
 from ..multiclass import METHODS, decide, scores
 from ..progress import progress as show_progress
@@ -76,19 +76,20 @@ def score_dataset(model, dataset, progress: bool = False, keep_features: bool = 
     thresholds = getattr(getattr(model, 'calibration', None), 'quality', None)
     for i, image in enumerate(show_progress(dataset.iter_images(), total=n, desc='scoring frames', unit='frame',
                                             enabled=progress)):
-        digests.append(image_digest(image))
-        uninformative[i] = assess(image, thresholds).uninformative
-        for c in model.cues:
-            t0 = time.perf_counter()
-            feature = c.cue.extract(image)
-            t1 = time.perf_counter()
-            a, b, similarity = c.decision_and_similarity([feature])
-            t2 = time.perf_counter()
-            f_oaa[c.name][i], f_oao[c.name][i], sim[c.name][i] = a[0], b[0], similarity[0]
-            ext[c.name][i], cls[c.name][i] = 1000 * (t1 - t0), 1000 * (t2 - t1)
-            empty[c.name][i] = c.cue.is_empty(feature)
-            if keep_features:
-                kept[c.name].append(feature)
+        with naming_frame(dataset, i):          # an error about one frame names its file
+            digests.append(image_digest(image))
+            uninformative[i] = assess(image, thresholds).uninformative
+            for c in model.cues:
+                t0 = time.perf_counter()
+                feature = c.cue.extract(image)
+                t1 = time.perf_counter()
+                a, b, similarity = c.decision_and_similarity([feature])
+                t2 = time.perf_counter()
+                f_oaa[c.name][i], f_oao[c.name][i], sim[c.name][i] = a[0], b[0], similarity[0]
+                ext[c.name][i], cls[c.name][i] = 1000 * (t1 - t0), 1000 * (t2 - t1)
+                empty[c.name][i] = c.cue.is_empty(feature)
+                if keep_features:
+                    kept[c.name].append(feature)
     dhat = {c.name: {'moaa': c.svm.dhat_, 'moaa-oof': c.dhat_oof} for c in model.cues}
     stamps = getattr(dataset, 'stamps', None)
     return ScoredSet(places, model.cue_names, y, list(dataset.labels), f_oaa, f_oao, dhat, ext, cls, empty, kept,
