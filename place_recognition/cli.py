@@ -33,17 +33,17 @@ def _warn(message: str) -> None:
 
 
 def _read_image(path: str):
-    import cv2
+    from .images import ImageFileError, read_image_file
     if not path:
         raise UsageError('no image path given (an empty argument)')
     if Path(path).is_dir():
         raise UsageError(f'{path}: is a folder, not an image file')
-    if not Path(path).is_file():
+    if not Path(path).exists():
         raise UsageError(f'{path}: no such image file')
-    image = cv2.imread(path, cv2.IMREAD_COLOR)
-    if image is None:
-        raise UsageError(f'{path}: not a readable image')
-    return image
+    try:
+        return read_image_file(path)        # also refuses a FIFO and a truncated JPEG
+    except ImageFileError as e:
+        raise UsageError(str(e)) from None
 
 
 # --------------------------------------------------------------------------- commands
@@ -63,6 +63,7 @@ def _load_dataset(args, spec: str):
 
 def _training_options(args):
     from .cues.cue import parse_cues
+    from .temporal import check_fps
     from .training import TrainingOptions
     if args.every < 1:
         raise UsageError(f'--every must be >= 1, got {args.every}')
@@ -77,7 +78,7 @@ def _training_options(args):
         raise UsageError(f'--unknown-rate must be in (0, 0.5), got {args.unknown_rate}')
     if not 0 < args.precision < 1:
         raise UsageError(f'--precision must be in (0, 1), got {args.precision}')
-    _check_fps(args.fps)
+    check_fps(args.fps, '--fps')
     if not 0 <= args.seed < 2 ** 32:
         raise UsageError(f'--seed must be a whole number from 0 to 2**32 - 1, got {args.seed}')
     if args.workers is not None and args.workers < 1:
@@ -86,15 +87,6 @@ def _training_options(args):
                            seed=args.seed, default_method=args.method, progress=_progress(args),
                            unknown_rate=args.unknown_rate, target_precision=args.precision, fps=args.fps,
                            workers=args.workers)
-
-
-FPS_RANGE = (1e-3, 1e4)     # one frame in 17 minutes .. 10 kHz: beyond it stamps and time steps lose meaning
-
-
-def _check_fps(fps: float, option: str = '--fps') -> None:
-    lo, hi = FPS_RANGE
-    if not lo <= fps <= hi:
-        raise UsageError(f'{option} must be between {lo:g} and {hi:g} frames per second, got {fps:g}')
 
 
 def _check_writable(path: Path, option: str) -> None:
@@ -175,10 +167,9 @@ def cmd_classify(args) -> int:
     sequence = None
     if args.temporal:
         from .gate import GatedCascade
-        from .temporal import TemporalFilter
+        from .temporal import TemporalFilter, check_fps
         temporal = TemporalFilter.from_model(model, method)
-        fps = model.calibration.fps if args.fps is None else args.fps
-        _check_fps(fps)
+        fps = model.calibration.fps if args.fps is None else check_fps(args.fps, '--fps')
         threshold = model.calibration.gate.get(method) if args.gate is None else (args.gate or None)
         if threshold is not None and not 0 < threshold <= 1:
             raise UsageError(f'--gate must be in (0, 1], or 0 for off, got {args.gate}')
@@ -483,7 +474,8 @@ def _bench_frames(args, dataset):
 
 def cmd_export_bag(args) -> int:
     from .bags import export_bag
-    _check_fps(args.fps)
+    from .temporal import check_fps
+    check_fps(args.fps, '--fps')
     _check_writable(Path(args.out), 'out')
     dataset = _load_dataset(args, args.dataset)
     n = export_bag(dataset, args.out, storage=args.storage, image_topic=args.image_topic_out,

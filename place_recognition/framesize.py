@@ -6,7 +6,8 @@ is given the same views at 640 x 360 decides them at another scale, and loses ac
 noticing it (on the multifloor test frames of the `train --every 5` model: 88 % at the training size,
 75 % at twice and 64 % at half of it; the novelty does not flag them). So every frame whose width
 differs from the training frames' by more than `TOLERANCE` is resized to that width, keeping its aspect
-ratio (INTER_AREA when shrinking, INTER_LINEAR when enlarging), and its decision is flagged. Matching the
+ratio (INTER_AREA when shrinking, INTER_LINEAR when enlarging), and its decision is flagged. A frame
+more than `MAX_ENLARGE` times narrower is not enlarged (flagged so) but taken as it comes. Matching the
 width assumes the new camera sees about the same horizontal field of view.
 
 The training frames' size is stored by `train` in `model.json` (`training.frame_size`, [width,
@@ -20,6 +21,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 TOLERANCE = 0.1      # widths within 10 % of the training width are taken as they are
+MAX_ENLARGE = 2.0    # a frame is enlarged at most twice: detail it never had cannot be made up
 
 
 def common_size(shapes: Iterable[Sequence[int]]) -> list[int] | None:
@@ -52,6 +54,9 @@ def conform(image: np.ndarray, frame_size: tuple[int, int] | None) -> tuple[np.n
         return image, None
     import cv2
     scale = target_width / width
+    if scale > MAX_ENLARGE:
+        return image, (f'not resized: {width}x{height} is more than {MAX_ENLARGE:g} times narrower than the '
+                       f'{frame_size[0]}x{frame_size[1]} frames the model was trained on')
     target_height = max(1, int(round(height * scale)))
     interpolation = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
     resized = cv2.resize(image, (target_width, target_height), interpolation=interpolation)

@@ -154,7 +154,7 @@ def test_export_bag_refuses_an_unusable_frame_rate(tiny_set, tmp_path, capsys, f
     capsys.readouterr()
     assert main(['export-bag', str(tiny_set), str(tmp_path / 'bag'), '--fps', fps]) == 2
     err = capsys.readouterr().err
-    assert '--fps must be between 0.001 and 10000' in err and err.count('\n') == 1
+    assert '--fps must be a positive number of frames per second from 0.001 to 10000' in err and err.count('\n') == 1
     assert not (tmp_path / 'bag').exists()
 
 
@@ -162,7 +162,7 @@ def test_classify_temporal_refuses_an_unusable_frame_rate(tiny_set, tiny_model, 
     image = str(sorted((tiny_set / 'room0').iterdir())[0])
     capsys.readouterr()
     assert main(['classify', str(tiny_model), image, image, '--temporal', '--fps', '1e-20']) == 2
-    assert '--fps must be between' in capsys.readouterr().err
+    assert '--fps must be a positive number of frames per second from' in capsys.readouterr().err
 
 
 def test_export_bag_refuses_to_overwrite(tiny_set, tiny_bags, capsys):
@@ -498,8 +498,8 @@ def test_classify_json_open_set_fields_and_temporal(tiny_set, tiny_model, tmp_pa
 @pytest.mark.parametrize('argv, needle', [
     (['--precision', '1.5'], '--precision must be in (0, 1)'),
     (['--unknown-rate', '0.7'], '--unknown-rate must be in (0, 0.5)'),
-    (['--fps', '0'], '--fps must be between 0.001 and 10000 frames per second, got 0'),
-    (['--fps', '1e-20'], '--fps must be between 0.001 and 10000'),
+    (['--fps', '0'], '--fps must be a positive number of frames per second from 0.001 to 10000, got 0'),
+    (['--fps', '1e-20'], '--fps must be a positive number of frames per second from 0.001 to 10000'),
 ])
 def test_train_calibration_options_checked(tiny_set, tmp_path, capsys, argv, needle):
     capsys.readouterr()

@@ -42,6 +42,9 @@ def test_conform_resizes_only_beyond_the_tolerance_and_keeps_the_aspect():
     assert flag == 'resized 640x480 to 320x240 (the model was trained on 320x180 frames)'
     small, flag = conform(np.zeros((90, 160), np.uint8), (320, 180))
     assert small.shape == (180, 320) and flag.startswith('resized 160x90 to 320x180')
+    tiny = np.zeros((60, 100), np.uint8)
+    same, flag = conform(tiny, (320, 180))
+    assert same is tiny and flag.startswith('not resized: 100x60 is more than 2 times narrower')
 
 
 def test_training_stores_the_frame_size_and_loading_checks_it(synth_model, tmp_path):
