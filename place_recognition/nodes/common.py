@@ -5,7 +5,8 @@ import math
 import sys
 import threading
 from collections import deque
-from typing import Callable, Iterable
+from dataclasses import dataclass
+from typing import Any, Callable, Iterable
 
 import numpy as np
 
@@ -31,6 +32,124 @@ def load_model(path: str, parameter: str = 'model'):
         return PlaceModel.load(path)
     except ModelError as e:
         raise StartupError(f"parameter '{parameter}' = {path!r}: {e}") from None
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """One node parameter: its default (which gives its type), description, range and whether it is read-only.
+
+    `check` is the one validation of a value, at startup and at run time: a double parameter takes an
+    integer too (a params file's `sift_timeout: 1`, `ros2 param set ... temporal_gate 0`), NaN never,
+    infinities only where `finite` is false."""
+
+    name: str
+    default: Any
+    description: str
+    read_only: bool = True
+    low: float | None = None
+    high: float | None = None
+    finite: bool = True
+
+    @property
+    def kind(self) -> type:
+        return type(self.default)
+
+    def expected(self) -> str:
+        if self.kind is bool:
+            return 'true or false'
+        if self.kind is str:
+            return 'a string'
+        what, show = ('an integer', int) if self.kind is int else ('a number', lambda x: f'{x:g}')
+        if self.low is not None and self.high is not None:
+            return f'{what} from {show(self.low)} to {show(self.high)}'
+        return what
+
+    def check(self, value: Any) -> Any:
+        """`value` as the parameter's type; ValueError('must be ..., got ...') when it is not one."""
+        kind, given = self.kind, value
+        if kind is bool or kind is str:
+            ok = isinstance(value, kind)
+        elif isinstance(value, bool) or not isinstance(value, (int, float)):
+            ok = False
+        elif kind is int:
+            ok = isinstance(value, int)
+        else:
+            value = float(value)
+            ok = not math.isnan(value) and (math.isfinite(value) or not self.finite)
+        if ok and kind in (int, float):
+            ok = (self.low is None or value >= self.low) and (self.high is None or value <= self.high)
+        if not ok:
+            raise ValueError(f'must be {self.expected()}, got {given!r}')
+        return value
+
+    def descriptor(self):
+        from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+        ranges = {}
+        if self.low is not None and self.high is not None:
+            if self.kind is int:
+                ranges['integer_range'] = [IntegerRange(from_value=int(self.low), to_value=int(self.high), step=1)]
+            elif self.kind is float:
+                ranges['floating_point_range'] = [FloatingPointRange(from_value=float(self.low),
+                                                                     to_value=float(self.high), step=0.0)]
+        return ParameterDescriptor(description=self.description, read_only=self.read_only, **ranges)
+
+
+def declare(node, spec: ParameterSpec) -> Any:
+    """Declare `spec` on `node` and return its value; StartupError (one line naming it) for a bad value.
+
+    The value given at startup (command line, params file, `parameter_overrides`) is checked by
+    `spec.check` before it is declared, so a wrong type or range is a one-line reason, not rclpy's
+    traceback, and a YAML integer for a double parameter is taken as that number."""
+    from rclpy.exceptions import ParameterException
+    given = getattr(node, '_parameter_overrides', {})      # rclpy's startup values of this node
+    try:
+        if spec.name in given:
+            raw = given[spec.name].value
+            try:
+                value = spec.check(raw)
+            except ValueError as e:
+                raise StartupError(f"parameter '{spec.name}' {e}") from None
+            return node.declare_parameter(spec.name, value, spec.descriptor(), ignore_override=True).value
+        return node.declare_parameter(spec.name, spec.check(spec.default), spec.descriptor()).value
+    except ParameterException as e:            # not expected after the check above; still one line
+        raise StartupError(f"parameter '{spec.name}': {e}") from None
+
+
+def integers_as_doubles(specs: Iterable[ParameterSpec]) -> Callable:
+    """A pre-set-parameters callback: an integer set for a double parameter at run time becomes that double
+    (`ros2 param set /place_node temporal_gate 0`), so the declared type and range apply to it."""
+    from rclpy.parameter import Parameter
+    doubles = {s.name for s in specs if s.kind is float}
+
+    def coerce(params):
+        return [Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+                if p.name in doubles and p.type_ == Parameter.Type.INTEGER else p for p in params]
+    return coerce
+
+
+# 1920x1200: 1920x1080 cameras fit; SIFT there took 1.3 GB and 1 s per frame (README, "Parameters")
+MAX_IMAGE_PIXELS = 1920 * 1200
+
+
+def max_image_pixels_spec() -> ParameterSpec:
+    """`max_image_pixels`, the same parameter in both nodes."""
+    return ParameterSpec('max_image_pixels', MAX_IMAGE_PIXELS,
+                         'frames with more pixels (width x height) are refused as bad frames (too large) before '
+                         'they are decoded (compressed: from the size in their header); the default 2304000 '
+                         '(1920x1200) keeps 1920x1080 working', low=1, high=1_000_000_000)
+
+
+def one_line(error: Exception) -> str:
+    """An exception's text on one line (OpenCV's messages span two, with a trailing newline)."""
+    text = getattr(error, 'err', None) or str(error)
+    return ' '.join(str(text).split())
+
+
+def context_ok(node) -> bool:
+    """False once the node's context was shut down (Ctrl-C: rclpy's signal handler shuts it down while the
+    worker may still be publishing); True for objects without one."""
+    context = getattr(node, 'context', None)
+    return context is None or context.ok()
 
 
 class Rolling:
@@ -84,7 +203,8 @@ def guarded(method):
     """A node callback that logs (throttled) instead of raising: an exception in a callback would end spin().
 
     What it catches is counted in the node's `callback_errors` (callback name -> count), which the
-    node's diagnostics report as internal errors."""
+    node's diagnostics report as internal errors. After the context was shut down (Ctrl-C) a failing
+    callback (a publish or graph query into the dead context) is neither logged nor counted."""
     import functools
 
     @functools.wraps(method)
@@ -92,6 +212,8 @@ def guarded(method):
         try:
             return method(self, *args, **kwargs)
         except Exception as e:  # noqa: BLE001 - a node keeps running; the error is logged and counted
+            if not context_ok(self):
+                return None
             self.get_logger().error(f'{method.__name__}: {type(e).__name__}: {e}', throttle_duration_sec=5.0)
             self.callback_errors[method.__name__] = self.callback_errors.get(method.__name__, 0) + 1
     return wrapper
@@ -162,12 +284,17 @@ def stop_spinning(executor, thread: threading.Thread | None, timeout: float = 5.
 
 class Worker:
     """A daemon thread running `step(stop_event)` in a loop until `stop()`; exceptions are logged (throttled)
-    and counted in `errors`, not fatal."""
+    and counted in `errors`, not fatal.
 
-    def __init__(self, name: str, step: Callable[[threading.Event], None], logger):
+    `alive` (e.g. the node's context.ok): a step that fails once it is false failed because the node
+    is shutting down (Ctrl-C shuts the context down before the node stops its worker: a publish then
+    raises "publisher's context is invalid"); the loop ends quietly, nothing logged or counted."""
+
+    def __init__(self, name: str, step: Callable[[threading.Event], None], logger,
+                 alive: Callable[[], bool] | None = None):
         self.errors = 0
         self._stop = threading.Event()
-        self._step, self._logger = step, logger
+        self._step, self._logger, self._alive = step, logger, alive
         self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
 
     def start(self) -> 'Worker':
@@ -179,8 +306,14 @@ class Worker:
             try:
                 self._step(self._stop)
             except Exception as e:  # noqa: BLE001 - a node keeps running; the error is logged and counted
+                if self._alive is not None and not self._alive():
+                    return
                 self.errors += 1
                 self._logger.error(f'internal error: {type(e).__name__}: {e}', throttle_duration_sec=5.0)
+
+    @property
+    def running(self) -> bool:
+        return self._thread.is_alive()
 
     def stop(self, condition: threading.Condition | None = None, timeout: float = 2.0) -> None:
         """Stop the loop; `condition` (the one `step` waits on, if any) is notified so it wakes at once."""

@@ -19,10 +19,28 @@ REQUEST_SCHEMA = 'place_recognition/SiftRequest'
 REPLY_SCHEMA = 'place_recognition/SiftReply'
 VERSION = 1
 RAW, COMPRESSED = 'sensor_msgs/msg/Image', 'sensor_msgs/msg/CompressedImage'
+OVERLOADED = 'overloaded'        # the error of a reply to a request the SIFT node's full queue refused
 
 
 class ProtocolError(ValueError):
-    """A request or reply document that cannot be read."""
+    """A request or reply document that cannot be read.
+
+    For a request whose id, client and model are readable but whose image is not, `request` holds a
+    SiftRequest with those (and no image), so the SIFT node can still answer `bad frame: ...`."""
+
+    def __init__(self, text: str, request: 'SiftRequest | None' = None):
+        super().__init__(text)
+        self.request = request
+
+
+def integer(value: Any, what: str) -> int:
+    """`value` as an int: JSON integers, and floats only when integral (2.0); ValueError for 1.5, 1e400
+    (inf), NaN, booleans, strings and the rest."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f'{what} must be an integer, got {value!r}')
+    if isinstance(value, float) and not value.is_integer():     # also inf and nan
+        raise ValueError(f'{what} must be an integer, got {value!r}')
+    return int(value)
 
 
 def _load(text: str, schema: str) -> dict:
@@ -75,23 +93,33 @@ class SiftRequest:
 
     @classmethod
     def from_json(cls, text: str) -> 'SiftRequest':
+        """The request; ProtocolError when it cannot be read (with `.request` set when only its image is bad)."""
         doc = _load(text, REQUEST_SCHEMA)
+        try:
+            if not isinstance(doc.get('client'), str) or not isinstance(doc.get('model'), str):
+                raise ValueError('client and model must be strings')
+            envelope = cls(integer(doc['id'], 'id'), doc['client'], doc['model'], '', {}, b'')
+        except (KeyError, TypeError, ValueError) as e:
+            raise ProtocolError(f'malformed {REQUEST_SCHEMA} ({type(e).__name__}: {e})') from None
         try:
             image = dict(doc['image'])
             image_type = image.pop('type')
             data = base64.b64decode(image.pop('data_base64'), validate=True)
             if image_type == RAW:
-                fields = {k: (str(image[k]) if k == 'encoding' else int(image[k]))
+                fields = {k: (str(image[k]) if k == 'encoding' else integer(image[k], k))
                           for k in ('encoding', 'height', 'width', 'step', 'is_bigendian')}
             elif image_type == COMPRESSED:
                 fields = {'format': str(image['format'])}
             else:
                 raise ValueError(f'unknown image type {image_type!r}')
             stamp = doc.get('stamp', {})
-            return cls(int(doc['id']), str(doc['client']), str(doc['model']), image_type, fields, data,
-                       (int(stamp.get('sec', 0)), int(stamp.get('nanosec', 0))))
-        except (KeyError, TypeError, ValueError, binascii.Error) as e:
-            raise ProtocolError(f'malformed {REQUEST_SCHEMA} ({type(e).__name__}: {e})') from None
+            envelope.stamp = (integer(stamp.get('sec', 0), 'stamp.sec'),
+                              integer(stamp.get('nanosec', 0), 'stamp.nanosec'))
+            envelope.image_type, envelope.fields, envelope.data = image_type, fields, data
+            return envelope
+        except (KeyError, TypeError, ValueError, AttributeError, binascii.Error) as e:
+            raise ProtocolError(f'malformed image in {REQUEST_SCHEMA} ({type(e).__name__}: {e})',
+                                envelope) from None
 
 
 @dataclass
@@ -116,10 +144,10 @@ class SiftReply:
     def from_json(cls, text: str) -> 'SiftReply':
         doc = _load(text, REPLY_SCHEMA)
         try:
-            reply = cls(int(doc['id']), str(doc['client']), str(doc['model']), doc.get('output'),
+            reply = cls(integer(doc['id'], 'id'), str(doc['client']), str(doc['model']), doc.get('output'),
                         None if doc.get('error') is None else str(doc['error']), str(doc.get('node', '')),
                         dict(doc.get('timing_ms') or {}))
-        except (KeyError, TypeError, ValueError) as e:
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
             raise ProtocolError(f'malformed {REPLY_SCHEMA} ({type(e).__name__}: {e})') from None
         if (reply.output is None) == (reply.error is None):
             raise ProtocolError(f'{REPLY_SCHEMA} must hold exactly one of output and error')

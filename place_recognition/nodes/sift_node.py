@@ -4,7 +4,8 @@ Listens on `sift_request` (JSON requests from one or more place nodes, see `prot
 the frame exactly as the place node does, checks that the request names the model it holds, and
 answers on `sift_reply` with the SIFT cue's discriminant values (or an error: another model, a bad
 frame, overloaded). Idle when nothing is asked; one worker thread, a bounded queue (the oldest
-request is refused with `overloaded` when it overflows).
+request is refused with `overloaded` when it overflows). A frame above `max_image_pixels` is
+answered `bad frame: too large: ...` before it is decoded.
 """
 from __future__ import annotations
 
@@ -12,38 +13,36 @@ import threading
 import time
 from collections import deque
 
-from rcl_interfaces.msg import IntegerRange, ParameterDescriptor
+import cv2
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
-from ..images import FrameError, decode_compressed, decode_image
-from .common import (OK, WARN, Rolling, StartupError, Worker, diagnostic_array, diagnostics_publisher, guarded,
-                     internal_errors, load_model, run)
-from .protocol import COMPRESSED, ProtocolError, SiftReply, SiftRequest
+from ..images import FrameError
+from .common import (OK, WARN, ParameterSpec, Rolling, StartupError, Worker, context_ok, declare, diagnostic_array,
+                     diagnostics_publisher, guarded, internal_errors, load_model, max_image_pixels_spec, one_line, run)
+from .frames import decode_frame
+from .protocol import COMPRESSED, OVERLOADED, ProtocolError, SiftReply, SiftRequest
 
 CUE = 'sift'
 RELIABLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE)
-
-
 class SiftNode(Node):
     """Evaluates the SIFT cue for the frames place nodes ask about."""
 
     def __init__(self, **kwargs):
         super().__init__('sift_node', **kwargs)
         self.callback_errors: dict[str, int] = {}     # counted by `guarded`
-        self.declare_parameter('model', '', ParameterDescriptor(
-            description='model folder; empty: the bundled share/place_recognition/models/default. Must be the '
-                        'model the place nodes hold (requests name its content hash)', read_only=True))
-        self.declare_parameter('queue_size', 4, ParameterDescriptor(
-            description='requests waiting; when full the oldest is answered "overloaded"', read_only=True,
-            integer_range=[IntegerRange(from_value=1, to_value=1000, step=1)]))
-        self.model = load_model(self.get_parameter('model').value)
+        model = declare(self, ParameterSpec(
+            'model', '', 'model folder; empty: the bundled share/place_recognition/models/default. Must be the '
+                         'model the place nodes hold (requests name its content hash)'))
+        self._queue_size = declare(self, ParameterSpec(
+            'queue_size', 4, 'requests waiting; when full the oldest is answered "overloaded"', low=1, high=1000))
+        self._max_pixels = declare(self, max_image_pixels_spec())
+        self.model = load_model(model)
         if CUE not in self.model.cue_names:
             raise StartupError(f'model {self.model.identity} has no {CUE} cue (cues: {", ".join(self.model.cue_names)})')
         self._cue = self.model.cue(CUE)
-        self._queue_size = int(self.get_parameter('queue_size').value)
         self._lock = threading.Condition()
         self._queue: deque[SiftRequest] = deque()
         self.counts = {'requests': 0, 'replies': 0, 'dropped': 0, 'model mismatches': 0, 'bad frames': 0,
@@ -54,7 +53,7 @@ class SiftNode(Node):
         self._request_sub = self.create_subscription(String, 'sift_request', self._on_request, RELIABLE_QOS)
         self._diag_pub = diagnostics_publisher(self)
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
-        self._worker = Worker('sift_node.sift', self._work, self.get_logger()).start()
+        self._worker = Worker('sift_node.sift', self._work, self.get_logger(), alive=lambda: context_ok(self)).start()
         self.get_logger().info(f'model {self.model.identity}: answering SIFT requests on {self._request_sub.topic_name}')
 
     @guarded
@@ -64,7 +63,12 @@ class SiftNode(Node):
         except ProtocolError as e:
             with self._lock:
                 self.counts['bad requests'] += 1
-            self.get_logger().warn(f'unreadable SIFT request: {e}', throttle_duration_sec=5.0)
+            if e.request is None:          # no id or client to answer to
+                self.get_logger().warn(f'unreadable SIFT request: {e}', throttle_duration_sec=5.0)
+            else:
+                self.get_logger().warn(f'SIFT request {e.request.request_id} of {e.request.client}: {e}',
+                                       throttle_duration_sec=5.0)
+                self._reply(e.request, error=f'bad frame: {e}')
             return
         refused = None
         with self._lock:
@@ -73,9 +77,13 @@ class SiftNode(Node):
             if len(self._queue) > self._queue_size:
                 refused = self._queue.popleft()
                 self.counts['dropped'] += 1
+                dropped = self.counts['dropped']
             self._lock.notify()
         if refused is not None:
-            self._reply(refused, error='overloaded: request dropped by the SIFT node')
+            self.get_logger().warn(f'queue full ({self._queue_size} requests waiting): request {refused.request_id} '
+                                   f'of {refused.client} answered {OVERLOADED} ({dropped} so far)',
+                                   throttle_duration_sec=5.0)
+            self._reply(refused, error=OVERLOADED)
 
     def _work(self, stop: threading.Event) -> None:
         with self._lock:
@@ -96,18 +104,20 @@ class SiftNode(Node):
                                        f'the request names {request.model}')
             return
         try:
-            image_msg = request.image_message()
-            if request.image_type == COMPRESSED:
-                image = decode_compressed(image_msg, strict=True)
-            else:
-                image = decode_image(image_msg, strict=True)
+            image = decode_frame(request.image_message(), request.image_type == COMPRESSED, self._max_pixels)
             t1 = time.perf_counter()
-            feature = self._cue.cue.extract(image)
+            try:
+                feature = self._cue.cue.extract(image)
+            except cv2.error as e:             # e.g. a 2x2 or 1x5000 frame: no scale space to detect in
+                raise FrameError('unusable image', f'{image.shape[1]}x{image.shape[0]}: Harris-Laplace SIFT failed '
+                                                   f'(OpenCV: {one_line(e)})') from None
             t2 = time.perf_counter()
             output = self._cue.evaluate(feature, extract_ms=1000 * (t2 - t1))
         except (FrameError, ValueError) as e:
             with self._lock:
                 self.counts['bad frames'] += 1
+            self.get_logger().warn(f'SIFT request {request.request_id} of {request.client}: bad frame: {e}',
+                                   throttle_duration_sec=5.0)
             self._reply(request, error=f'bad frame: {e}')
             return
         total = 1000 * (time.perf_counter() - t0)
@@ -136,7 +146,7 @@ class SiftNode(Node):
         problems = [f'{counts[k] - last[k]} {k}' for k in ('dropped', 'model mismatches', 'bad frames', 'bad requests',
                                                           'internal errors')
                     if counts[k] != last[k]]
-        values = [*counts.items(), ('queued requests', queued),
+        values = [*counts.items(), ('queued requests', queued), ('max_image_pixels', self._max_pixels),
                   ('SIFT extraction p50 ms', self._extract_ms.percentile(50)),
                   ('SIFT extraction p95 ms', self._extract_ms.percentile(95)),
                   ('request p95 ms', self._total_ms.percentile(95)), ('model', self.model.identity)]

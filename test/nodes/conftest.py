@@ -7,10 +7,12 @@ from __future__ import annotations
 import json
 import os
 import signal
+import struct
 import subprocess
 import sys
 import threading
 import time
+import zlib
 
 import numpy as np
 import pytest
@@ -25,9 +27,11 @@ class NodeProcess:
     """One node in its own process; its log lines are collected; `stop()` sends SIGINT and returns the exit code."""
 
     def __init__(self, node: str, params: dict | None = None, namespace: str | None = None, executable=None,
-                 remaps: dict | None = None):
+                 remaps: dict | None = None, params_file: str | None = None):
         cmd = list(executable) if executable else [sys.executable, '-m', f'place_recognition.nodes.{node}']
         cmd += ['--ros-args']
+        if params_file:
+            cmd += ['--params-file', str(params_file)]
         for k, v in (params or {}).items():
             cmd += ['-p', f'{k}:={v}']
         if namespace:
@@ -87,6 +91,35 @@ class NodeProcess:
         return self.proc.returncode
 
 
+class RecordingLogger:
+    """Stands in for a node's logger (`monkeypatch.setattr(node, 'get_logger', lambda: rec)`): records
+    (level, text, keyword arguments) of every call, throttled or not. It does not pass them on: rclpy keys
+    a logger's severity and throttling by call site, and here every call would come from one."""
+
+    def __init__(self):
+        self.lines: list[tuple] = []
+
+    def __getattr__(self, level):
+        def log(text, **kwargs):
+            self.lines.append((level, text, kwargs))
+            return True
+        return log
+
+    def said(self, level: str, text: str) -> list[tuple]:
+        """The records at `level` ('warning' and 'warn' alike) whose text holds `text`."""
+        levels = {'warn', 'warning'} if level in ('warn', 'warning') else {level}
+        return [r for r in self.lines if r[0] in levels and text in r[1]]
+
+
+def wait_until(condition, timeout: float = 20.0, what: str = 'condition') -> None:
+    """Poll `condition()` until true (AssertionError after `timeout` s: generous, for a loaded machine)."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f'{what} not reached within {timeout} s')
+        time.sleep(0.02)
+
+
 class Probe:
     """The test's own rclpy node: publishes frames, records topics, sets parameters; spun in a thread."""
 
@@ -131,11 +164,13 @@ class Probe:
                                                         qos))
         return got
 
-    def publisher(self, msg_type, topic: str):
+    def publisher(self, msg_type, topic: str, qos=None, wait: bool = True):
+        """A publisher on `topic` (reliable, depth 100 unless `qos`); with `wait`, once a subscriber matched."""
         from rclpy.qos import QoSProfile, ReliabilityPolicy
-        pub = self.node.create_publisher(msg_type, topic, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        pub = self.node.create_publisher(msg_type, topic,
+                                         qos or QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
         deadline = time.monotonic() + 20
-        while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+        while wait and pub.get_subscription_count() == 0 and time.monotonic() < deadline:
             time.sleep(0.05)
         time.sleep(0.3)
         return pub
@@ -169,6 +204,12 @@ def image_msg(image: np.ndarray, stamp_sec: int, frame_id: str = 'camera'):
     msg.header.stamp.sec = int(stamp_sec)
     msg.header.frame_id = frame_id
     return msg
+
+
+def png_header(width: int, height: int) -> bytes:
+    """The first bytes of a PNG of width x height (signature and IHDR), nothing after: what a size check reads."""
+    ihdr = struct.pack('>IIBBBBB', width, height, 8, 2, 0, 0, 0)
+    return b'\x89PNG\r\n\x1a\n' + struct.pack('>I', 13) + b'IHDR' + ihdr + struct.pack('>I', zlib.crc32(b'IHDR' + ihdr))
 
 
 @pytest.fixture(scope='session')
@@ -242,6 +283,8 @@ def graph(live_model, tau_split):
     /comp      place_node (compressed) + sift_node
     /r1, /r2   two place nodes (robots) sharing the SIFT node of /shared
     /gated     place_node (every frame unsure, temporal gate 0.5) + sift_node
+    /qos       place_node with the default image QoS (reliable), no SIFT node
+    /qos_be    place_node whose image subscription is made best effort by its qos_overrides parameter
     """
     model, path, other = live_model
     # the plain cascade (the temporal gate has its own pair below)
@@ -261,6 +304,10 @@ def graph(live_model, tau_split):
         'gated_place': NodeProcess('place_node', {**common, 'tau': 1e9, 'temporal_gate': 0.5, 'sift_timeout': 3.0},
                                    '/gated'),
         'gated_sift': NodeProcess('sift_node', {'model': str(path)}, '/gated'),
+        'qos_place': NodeProcess('place_node', {**common, 'tau': -1e9}, '/qos'),
+        'qos_be_place': NodeProcess('place_node', {**common, 'tau': -1e9,
+                                                   'qos_overrides./qos_be/image.subscription.reliability': 'best_effort'},
+                                    '/qos_be'),
         **{f'robot{i}': NodeProcess('place_node', {**common, 'sift_timeout': 3.0}, f'/r{i}',
                                     remaps={'sift_request': '/shared/sift_request', 'sift_reply': '/shared/sift_reply'})
            for i in (1, 2)},

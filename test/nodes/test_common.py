@@ -41,6 +41,47 @@ def test_guarded_logs_and_counts_instead_of_raising():
     assert t.logger.lines == ['on_message: ValueError: bad value -1', 'on_message: ValueError: bad value -2']
 
 
+def test_after_shutdown_a_failing_callback_or_worker_step_is_silent_and_not_counted():
+    """Ctrl-C shuts the context down before the node stops: what then fails (a publish, a graph query)
+    fails because of the shutdown, not a bug."""
+    class Context:
+        def __init__(self):
+            self.alive = True
+
+        def ok(self):
+            return self.alive
+
+    class Thing:
+        def __init__(self):
+            self.callback_errors, self.logger, self.context = {}, _Logger(), Context()
+
+        def get_logger(self):
+            return self.logger
+
+        @guarded
+        def on_timer(self):
+            raise RuntimeError("Failed to publish: publisher's context is invalid")
+
+    t = Thing()
+    t.on_timer()
+    assert t.callback_errors == {'on_timer': 1}
+    t.context.alive = False
+    t.on_timer()
+    assert t.callback_errors == {'on_timer': 1} and len(t.logger.lines) == 1
+
+    alive = [True]
+
+    def step(stop):
+        if not alive[0]:
+            raise RuntimeError("Failed to publish: publisher's context is invalid")
+        stop.wait(0.01)
+    logger = _Logger()
+    worker = Worker('test.shutdown', step, logger, alive=lambda: alive[0]).start()
+    alive[0] = False
+    worker._thread.join(10)
+    assert not worker.running and worker.errors == 0 and logger.lines == []
+
+
 def test_worker_counts_the_errors_of_its_steps_and_keeps_running():
     calls = []
 

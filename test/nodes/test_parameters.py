@@ -85,3 +85,54 @@ def test_sift_node_needs_a_model_with_a_sift_cue(tmp_path, synth_dataset):
     node.proc.wait(60)
     node.stop()
     assert node.proc.returncode == 1 and 'has no sift cue' in node.output
+
+
+STARTUP_FAILURES = [       # (node, parameters, the one line's text)
+    ('place_node', {'tau': 'abc'}, "parameter 'tau' must be a number, got 'abc'"),
+    ('place_node', {'sift_timeout': -1}, "parameter 'sift_timeout' must be a number from 0.01 to 60, got -1"),
+    ('place_node', {'temporal_gate': 2}, "parameter 'temporal_gate' must be a number from 0 to 1, got 2"),
+    ('place_node', {'queue_size': 0}, "parameter 'queue_size' must be an integer from 1 to 100, got 0"),
+    ('place_node', {'queue_size': 'abc'}, "parameter 'queue_size' must be an integer from 1 to 100, got 'abc'"),
+    ('place_node', {'max_pending_sift': 0}, "parameter 'max_pending_sift' must be an integer from 1 to 1000, got 0"),
+    ('place_node', {'max_image_pixels': 0}, "parameter 'max_image_pixels' must be an integer from 1 to"),
+    ('place_node', {'compressed': 'maybe'}, "parameter 'compressed' must be true or false, got 'maybe'"),
+    ('place_node', {'qos_overrides.{ns}/image.subscription.reliability': 'sometimes'},
+     'qos_overrides.{ns}/image.subscription.{{reliability,history,depth}}: Unexpected QoS override'),
+    ('place_node', {'qos_overrides.{ns}/image.subscription.depth': 0}, 'depth must be at least 1 with keep_last'),
+    ('sift_node', {'queue_size': 0}, "parameter 'queue_size' must be an integer from 1 to 1000, got 0"),
+    ('sift_node', {'max_image_pixels': 'big'}, "parameter 'max_image_pixels' must be an integer"),
+]
+
+
+def test_bad_startup_parameters_are_one_fatal_line_and_exit_1_and_yaml_integers_start(live_model, tmp_path):
+    """Out of range or of the wrong type: one FATAL line naming the parameter, exit 1, no traceback. A
+    params file writing integers for double parameters (`sift_timeout: 1`, `temporal_gate: 0`) starts."""
+    yaml = tmp_path / 'ints.yaml'
+    yaml.write_text('/**:\n  ros__parameters:\n    sift_timeout: 1\n    temporal_gate: 0\n    tau: 1\n')
+    model = {'model': str(live_model[1])}
+    started = NodeProcess('place_node', model, '/yaml_ints', params_file=str(yaml))
+    failing = [(NodeProcess(node, {**model, **{k.format(ns=f'/bad_start_{i}'): v for k, v in params.items()}},
+                            f'/bad_start_{i}'), text.format(ns=f'/bad_start_{i}'))
+               for i, (node, params, text) in enumerate(STARTUP_FAILURES)]
+    try:
+        started.wait_ready()
+        assert 'tau 1, temporal gate off' in started.output
+        for process, text in failing:
+            process.proc.wait(90)
+            process.stop()
+            lines = [line for line in process.lines if line.strip()]
+            assert process.proc.returncode == 1, process.output
+            assert len(lines) == 1 and '[FATAL]' in lines[0] and text in lines[0], process.output
+    finally:
+        started.stop()
+        for process, _ in failing:
+            process.stop()
+    assert started.proc.returncode == 0
+
+
+def test_integers_are_accepted_for_double_parameters_through_the_parameter_service(probe, graph):
+    """`ros2 param set /place_node sift_timeout 3` sends an integer; it was refused as the wrong type."""
+    assert probe.set_parameter('/place_node', 'sift_timeout', 3).successful
+    assert probe.set_parameter('/place_node', 'temporal_gate', 0).successful
+    refused = probe.set_parameter('/place_node', 'sift_timeout', 0)
+    assert not refused.successful

@@ -51,3 +51,22 @@ def test_reply_holds_output_or_error():
 def test_bad_requests_are_protocol_errors(text):
     with pytest.raises(ProtocolError):
         SiftRequest.from_json(text)
+
+
+def test_ids_and_sizes_must_be_integers_and_a_request_with_a_bad_image_can_still_be_answered():
+    msg = Image(height=2, width=2, encoding='bgr8', step=6, is_bigendian=0, data=bytes(12))
+    text = SiftRequest.from_image_msg(msg, request_id=7, client='/robot1/place_node', model='sha256:aa').to_json()
+    assert SiftRequest.from_json(text.replace('"id":7', '"id":7.0')).request_id == 7          # integral: taken
+    for bad_id in ('1.5', '1e400', 'NaN', 'true', '"7"'):
+        with pytest.raises(ProtocolError, match='id must be an integer') as e:
+            SiftRequest.from_json(text.replace('"id":7', f'"id":{bad_id}'))
+        assert e.value.request is None                                     # nobody to answer
+    for field, value in (('"height":2', '"height":1e400'), ('"width":2', '"width":2.5'),
+                         ('"data_base64":"', '"data_base64":"!')):
+        with pytest.raises(ProtocolError, match='malformed image') as e:
+            SiftRequest.from_json(text.replace(field, value))
+        assert (e.value.request.request_id, e.value.request.client) == (7, '/robot1/place_node')
+    reply = SiftReply(3, 'c', 'm', error='x').to_json()
+    for bad_id in ('1e400', '2.5'):
+        with pytest.raises(ProtocolError, match='id must be an integer'):
+            SiftReply.from_json(reply.replace('"id":3', f'"id":{bad_id}'))

@@ -1,0 +1,108 @@
+"""The SIFT node in process: every request it can name is answered (scores or `bad frame: ...`), frames above
+max_image_pixels are refused before extraction, a full queue answers `overloaded` and says so in the log."""
+from __future__ import annotations
+
+import threading
+
+import cv2
+import numpy as np
+import pytest
+from conftest import RecordingLogger, png_header, wait_until
+
+from rclpy.parameter import Parameter
+
+from place_recognition.nodes.protocol import COMPRESSED, RAW, SiftReply, SiftRequest
+from place_recognition.nodes.sift_node import SiftNode
+
+
+@pytest.fixture
+def sift(probe, live_model, monkeypatch):
+    made = []
+
+    def factory(ns, **params):
+        node = SiftNode(namespace=ns, parameter_overrides=[Parameter('model', value=str(live_model[1])),
+                                                           *[Parameter(k, value=v) for k, v in params.items()]])
+        node.replies = []
+        monkeypatch.setattr(node._reply_pub, 'publish', lambda m: node.replies.append(SiftReply.from_json(m.data)))
+        node.log = RecordingLogger()
+        monkeypatch.setattr(node, 'get_logger', lambda: node.log)
+        made.append(node)
+        return node
+    yield factory
+    for node in made:
+        node.close()
+        node.destroy_node()
+
+
+def _raw(node, request_id, image):
+    h, w = image.shape[:2]
+    return SiftRequest(request_id, '/client', node.model.identity, RAW,
+                       {'encoding': 'bgr8', 'height': h, 'width': w, 'step': w * 3, 'is_bigendian': 0},
+                       image.tobytes()).to_json()
+
+
+def _compressed(node, request_id, data, fmt='png'):
+    return SiftRequest(request_id, '/client', node.model.identity, COMPRESSED, {'format': fmt}, data).to_json()
+
+
+def _send(node, text):
+    from std_msgs.msg import String
+    node._on_request(String(data=text))
+
+
+def test_every_bad_frame_or_malformed_image_is_answered_bad_frame(sift, live_frames):
+    node = sift('/sift_bad')
+    rng = np.random.default_rng(0)
+    good = next(live_frames.iter_images())
+    _send(node, _raw(node, 1, rng.integers(0, 255, (2, 2, 3), np.uint8)))         # OpenCV's Harris-Laplace fails
+    _send(node, _raw(node, 2, rng.integers(0, 255, (1, 5000, 3), np.uint8)))
+    _send(node, _compressed(node, 3, cv2.imencode('.png', np.zeros((2, 2, 3), np.uint8))[1].tobytes()))
+    _send(node, _raw(node, 4, good).replace(f'"height":{good.shape[0]}', '"height":1e400'))
+    _send(node, _raw(node, 5, good).replace('"id":5', '"id":1.5'))                  # no integral id: no answer
+    _send(node, _raw(node, 6, good))
+    wait_until(lambda: len(node.replies) == 5, what='five replies')
+    by_id = {r.request_id: r for r in node.replies}
+    assert sorted(by_id) == [1, 2, 3, 4, 6]
+    for i in (1, 2, 3):
+        assert by_id[i].error.startswith('bad frame: unusable image: ') and 'Harris-Laplace' in by_id[i].error
+        assert '\n' not in by_id[i].error
+    assert by_id[4].error.startswith('bad frame: malformed image') and 'height must be an integer' in by_id[4].error
+    assert by_id[6].error is None and by_id[6].output['cue'] == 'sift'
+    assert node.counts['bad frames'] == 3 and node.counts['bad requests'] == 2
+    node._publish_diagnostics()
+    assert node.counts['internal errors'] == 0 and node._worker.errors == 0 and not node.callback_errors
+
+
+def test_frames_above_max_image_pixels_are_refused_before_extraction(sift, live_frames, monkeypatch):
+    node = sift('/sift_large', max_image_pixels=100 * 100)
+    extracted = []
+    real = node._cue.cue.extract
+    monkeypatch.setattr(node._cue.cue, 'extract', lambda image: extracted.append(image.shape) or real(image))
+    good = next(live_frames.iter_images())                                          # 96x96
+    _send(node, _raw(node, 1, cv2.resize(good, (200, 150))))
+    _send(node, _compressed(node, 2, png_header(16000, 16000)))
+    _send(node, _raw(node, 3, good))
+    wait_until(lambda: len(node.replies) == 3, what='three replies')
+    by_id = {r.request_id: r for r in node.replies}
+    assert by_id[1].error == 'bad frame: too large: image of 200x150 = 30000 pixels, more than max_image_pixels 10000'
+    assert by_id[2].error.startswith('bad frame: too large: compressed image of 16000x16000')
+    assert by_id[3].error is None and extracted == [good.shape]
+
+
+def test_a_full_queue_answers_overloaded_and_logs_it(sift, live_frames, monkeypatch):
+    node = sift('/sift_full', queue_size=1)
+    release = threading.Event()
+    answer = node._answer
+    monkeypatch.setattr(node, '_answer', lambda request: release.wait(30) and answer(request))   # a busy worker
+    good = next(live_frames.iter_images())
+    try:
+        for i in range(4):
+            _send(node, _raw(node, i + 1, good))
+        wait_until(lambda: node.counts['dropped'] >= 2, what='requests refused')
+    finally:
+        release.set()
+    wait_until(lambda: len(node.replies) == 4, what='every request answered')
+    refused = [r for r in node.replies if r.error is not None]
+    assert len(refused) == node.counts['dropped'] and all(r.error == 'overloaded' for r in refused)
+    said = node.log.said('warn', 'queue full (1 requests waiting)')
+    assert said and said[0][2].get('throttle_duration_sec')
