@@ -12,7 +12,14 @@ place_node:
     queue_size: 2           # frames waiting for CRFH; the oldest is dropped beyond it
     max_pending_sift: 8     # SIFT requests in flight
     debug_image: false      # publish ~/debug_image
+    max_image_pixels: 2304000   # frames with more pixels (1920x1200) are refused as too large, before decoding
+    # The camera subscription is reliable; for a best-effort camera (topic after remapping, e.g. image:=/cam):
+    # qos_overrides:
+    #   /cam:
+    #     subscription:
+    #       reliability: best_effort
 sift_node:
   ros__parameters:
     model: ""               # must be the same model as place_node's (requests name its content hash)
     queue_size: 4           # requests waiting; the oldest is answered "overloaded" beyond it
+    max_image_pixels: 2304000   # as place_node's: larger frames are answered "bad frame: too large"
