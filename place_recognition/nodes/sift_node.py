@@ -18,6 +18,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
+from ..framesize import conform
 from ..images import FrameError
 from .common import (OK, WARN, ParameterSpec, Rolling, StartupError, Worker, context_ok, declare, diagnostic_array,
                      diagnostics_publisher, guarded, internal_errors, load_model, max_image_pixels_spec, one_line, run)
@@ -106,6 +107,7 @@ class SiftNode(Node):
         try:
             image = decode_frame(request.image_message(), request.image_type == COMPRESSED, self._max_pixels)
             t1 = time.perf_counter()
+            image, _ = conform(image, self.model.frame_size)   # as the place node saw it (framesize.py)
             try:
                 feature = self._cue.cue.extract(image)
             except cv2.error as e:             # e.g. a 2x2 or 1x5000 frame: no scale space to detect in

@@ -448,3 +448,27 @@ def test_the_temporal_gate_skips_sift_where_the_filter_backs_crfh_and_equals_off
     place = diag_values(probe.diagnostic('gated/place_node: place recognition', newer_than=time.monotonic()))
     assert int(place['SIFT skipped by temporal gate']) == len(gated) and place['temporal_gate'] == '0.5'
     assert int(place['SIFT requests']) == len(asked)
+
+
+def test_frames_twice_the_training_size_are_resized_by_both_nodes(live_model, live_frames, live_bags, tmp_path):
+    """A camera at twice the model's frame size: both nodes resize to the training width (framesize.py),
+    so every decision is the one of the training-sized frame, flagged, and equals the offline cascade."""
+    from place_recognition.bags import export_bag
+    from place_recognition.datasets import Dataset
+    model = live_model[0]
+    big = Dataset(names=list(live_frames.names), labels=list(live_frames.labels), root='synthetic',
+                  _frames=[cv2.resize(img, None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST)
+                           for img in live_frames.iter_images()])
+    export_bag(big, str(tmp_path / 'big_bag'), fps=5.0, t0=100.0)
+    frames, rec = run_replay(tmp_path / 'big_bag')
+    _, plain = run_replay(live_bags[0])
+    assert set(rec.decisions) == set(frames.stamps_ns) == set(plain.decisions)
+    flag = 'resized 192x192 to 96x96 (the model was trained on 96x96 frames)'
+    for key, r in rec.decisions.items():
+        doc, ref = r.doc, plain.decisions[key].doc
+        assert doc.flags == [flag] and ref.flags == [], doc.flags
+        assert (doc.label, doc.cues, doc.ranking) == (ref.label, ref.cues, ref.ranking)
+    assert any('sift' in r.doc.cues for r in rec.decisions.values())
+    offline = offline_decisions(model, frames, 'moaa', {k: live_tau(r.doc) for k, r in rec.decisions.items()})
+    result = evaluate_live(frames, rec, model.places, offline)
+    assert result['live_equals_offline'] is True, result['offline_mismatch_examples']
