@@ -603,24 +603,16 @@ class PlaceNode(Node):
         no_frames = self._watch_frames(window_full, grown('frames_in'))
         if no_frames:
             problems.append(no_frames)
-        if grown('frames_lost'):
-            problems.append(f'{grown("frames_lost")} frames lost in transport')
-        if grown('frames_dropped'):
-            problems.append(f'{grown("frames_dropped")} frames dropped')
         if grown('sift_timeouts') or grown('sift_unavailable'):
             problems.append('SIFT node does not answer')
-        if grown('sift_errors'):
-            problems.append(f'{grown("sift_errors")} SIFT errors')
-        if grown('sift_unreadable'):
-            problems.append(f'{grown("sift_unreadable")} unreadable SIFT replies')
-        if grown('sift_overloaded'):
-            problems.append(f'{grown("sift_overloaded")} frames decided without SIFT (overloaded)')
-        if grown('frames_bad'):
-            problems.append(f'{grown("frames_bad")} bad frames')
-        if grown('filter_restarts'):
-            problems.append(f'{grown("filter_restarts")} temporal filter restarts (stamps went back)')
-        if grown('internal_errors'):
-            problems.append(f'{grown("internal_errors")} internal errors (see the log)')
+        for counter, what in (('frames_lost', 'frames lost in transport'), ('frames_dropped', 'frames dropped'),
+                              ('sift_errors', 'SIFT errors'), ('sift_unreadable', 'unreadable SIFT replies'),
+                              ('sift_overloaded', 'frames decided without SIFT (overloaded)'),
+                              ('frames_bad', 'bad frames'),
+                              ('filter_restarts', 'temporal filter restarts (stamps went back)'),
+                              ('internal_errors', 'internal errors (see the log)')):
+            if grown(counter):
+                problems.append(f'{grown(counter)} {what}')
         level = WARN if problems else OK
         if grown('frames_bad') and not grown('hypotheses'):       # every frame of the window was bad
             level = ERROR
