@@ -95,7 +95,8 @@ class SIFTCue:
     def support_problem(bank: DescriptorBank) -> str | None:
         """Why a loaded bank cannot hold SIFT descriptors (None if it can): the match kernel's
         |a - b|^2 = 2 - 2 a.b needs unit rows (`sift.l2_normalise`; an all-zero row stays zero)."""
-        norms = np.linalg.norm(bank.descriptors.astype(np.float64), axis=1)
+        d = bank.descriptors
+        norms = np.sqrt(np.einsum('ij,ij->i', d, d, dtype=np.float64))     # no float64 copy of the bank
         bad = (np.abs(norms - 1.0) > 1e-3) & (norms != 0)
         if np.any(bad):
             return f'support descriptor {int(np.argmax(bad))} does not have unit length (norm {norms[bad][0]:.6g})'
