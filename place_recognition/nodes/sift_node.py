@@ -26,8 +26,11 @@ from .frames import decode_frame
 from .protocol import COMPRESSED, OVERLOADED, ProtocolError, SiftReply, SiftRequest
 
 CUE = 'sift'
+REPLY_MATCH_WAIT = 1.0      # seconds the first reply waits for the requester's reply reader to be discovered
 RELIABLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE)
+
+
 class SiftNode(Node):
     """Evaluates the SIFT cue for the frames place nodes ask about."""
 
@@ -51,6 +54,7 @@ class SiftNode(Node):
         self._history: deque[dict] = deque(maxlen=5)     # counts at the last diagnostics ticks (WARN window)
         self._extract_ms, self._total_ms = Rolling(), Rolling()
         self._reply_pub = self.create_publisher(String, 'sift_reply', RELIABLE_QOS)
+        self._reply_reader_missing = False      # a reply waited in vain for a reader (see _await_reply_reader)
         self._request_sub = self.create_subscription(String, 'sift_request', self._on_request, RELIABLE_QOS)
         self._diag_pub = diagnostics_publisher(self)
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
@@ -129,10 +133,31 @@ class SiftNode(Node):
                     timing_ms={'decode': 1000 * (t1 - t0), 'extract': output.extract_ms,
                                'classify': output.classify_ms, 'total': total})
 
+    def _await_reply_reader(self) -> None:
+        """Wait (up to REPLY_MATCH_WAIT s) until the reply topic has a reader, when it has none yet.
+
+        Discovery is not symmetric: a place node may see this node's request reader and reply writer, and
+        send a request, before this node has discovered the place node's reply reader; a reply published
+        then reaches nobody and the frame waits out sift_timeout. A request is proof that a reader is
+        coming, so the first reply waits for it; when none comes, later replies do not wait again until
+        a reader has been seen."""
+        if self._reply_pub.get_subscription_count() > 0:
+            self._reply_reader_missing = False
+            return
+        if self._reply_reader_missing:
+            return
+        deadline = time.monotonic() + REPLY_MATCH_WAIT
+        while self._reply_pub.get_subscription_count() == 0:
+            if time.monotonic() >= deadline:
+                self._reply_reader_missing = True
+                return
+            time.sleep(0.005)
+
     def _reply(self, request: SiftRequest, output: dict | None = None, error: str | None = None,
                timing_ms: dict | None = None) -> None:
         reply = SiftReply(request.request_id, request.client, self.model.identity, output, error,
                           self.get_fully_qualified_name(), timing_ms or {})
+        self._await_reply_reader()
         self._reply_pub.publish(String(data=reply.to_json()))
         with self._lock:
             self.counts['replies'] += 1

@@ -215,7 +215,8 @@ def test_replay_waits_for_the_place_node_to_reach_a_sift_node_that_starts_late(l
         frames, rec = holder['rec']
         assert len(rec.decisions) == len(frames)
         asked = [r.doc for r in rec.decisions.values() if asked_sift(r.doc)]
-        assert asked and all('sift' in d.cues and not d.flags for d in asked)
+        assert asked and all('sift' in d.cues and not d.flags for d in asked), \
+            [(d.stamp.nanoseconds, d.cues, d.flags) for d in asked if d.flags or 'sift' not in d.cues]
     finally:
         if sift is not None:
             sift.stop()

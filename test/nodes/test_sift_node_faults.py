@@ -106,3 +106,24 @@ def test_a_full_queue_answers_overloaded_and_logs_it(sift, live_frames, monkeypa
     assert len(refused) == node.counts['dropped'] and all(r.error == 'overloaded' for r in refused)
     said = node.log.said('warn', 'queue full (1 requests waiting)')
     assert said and said[0][2].get('throttle_duration_sec')
+
+
+def test_the_first_reply_waits_for_a_reply_reader_then_never_again_in_vain(sift, monkeypatch):
+    """A request can come before this node has discovered the requester's reply reader: the first reply
+    waits for it (up to REPLY_MATCH_WAIT); a reply that waited in vain makes later ones go at once."""
+    import time
+
+    import place_recognition.nodes.sift_node as sift_node
+    node = sift('/sift_wait')
+    monkeypatch.setattr(sift_node, 'REPLY_MATCH_WAIT', 0.3)
+    seen = iter([0, 0, 0, 1])                       # the reader is discovered on the fourth look
+    monkeypatch.setattr(node._reply_pub, 'get_subscription_count', lambda: next(seen, 1))
+    node._await_reply_reader()
+    assert not node._reply_reader_missing
+    monkeypatch.setattr(node._reply_pub, 'get_subscription_count', lambda: 0)
+    t0 = time.monotonic()
+    node._await_reply_reader()                      # none comes: waits REPLY_MATCH_WAIT once
+    assert node._reply_reader_missing and time.monotonic() - t0 >= 0.3
+    t0 = time.monotonic()
+    node._await_reply_reader()                      # and not again
+    assert time.monotonic() - t0 < 0.1
