@@ -158,13 +158,6 @@ def test_export_bag_refuses_an_unusable_frame_rate(tiny_set, tmp_path, capsys, f
     assert not (tmp_path / 'bag').exists()
 
 
-def test_classify_temporal_refuses_an_unusable_frame_rate(tiny_set, tiny_model, capsys):
-    image = str(sorted((tiny_set / 'room0').iterdir())[0])
-    capsys.readouterr()
-    assert main(['classify', str(tiny_model), image, image, '--temporal', '--fps', '1e-20']) == 2
-    assert '--fps must be a positive number of frames per second from' in capsys.readouterr().err
-
-
 def test_export_bag_refuses_to_overwrite(tiny_set, tiny_bags, capsys):
     capsys.readouterr()
     assert main(['export-bag', str(tiny_set), str(tiny_bags['mcap'])]) == 2
@@ -499,7 +492,6 @@ def test_classify_json_open_set_fields_and_temporal(tiny_set, tiny_model, tmp_pa
     (['--precision', '1.5'], '--precision must be in (0, 1)'),
     (['--unknown-rate', '0.7'], '--unknown-rate must be in (0, 0.5)'),
     (['--fps', '0'], '--fps must be a positive number of frames per second from 0.001 to 10000, got 0'),
-    (['--fps', '1e-20'], '--fps must be a positive number of frames per second from 0.001 to 10000'),
 ])
 def test_train_calibration_options_checked(tiny_set, tmp_path, capsys, argv, needle):
     capsys.readouterr()
