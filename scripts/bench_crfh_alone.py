@@ -15,8 +15,8 @@ import cv2
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from place_recognition.datasets import load_dataset
-from place_recognition.model import PlaceModel
+from place_recognition.data.load import load_dataset
+from place_recognition.model.place_model import PlaceModel
 
 
 def main() -> None:

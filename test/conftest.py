@@ -42,7 +42,7 @@ def synth_image():
 @pytest.fixture(scope='session')
 def synth_dataset(tmp_path_factory):
     """Folder-per-place Dataset of the synthetic places (3 x 10 png frames)."""
-    from place_recognition.datasets import load_place_folders
+    from place_recognition.data.folders import load_place_folders
     root = tmp_path_factory.mktemp('synth_places')
     rng = np.random.default_rng(20240601)
     for p, name in enumerate(SYNTH_PLACES):
@@ -63,7 +63,7 @@ def synth_test_frames():
 @pytest.fixture(scope='session')
 def synth_model(synth_dataset):
     """A PlaceModel (crfh then sift) trained once on the synthetic data set."""
-    from place_recognition.training import TrainingOptions, train_model
+    from place_recognition.training.train import TrainingOptions, train_model
     return train_model(synth_dataset, TrainingOptions(cues=('crfh', 'sift'), every=1, folds=3))
 
 

@@ -4,7 +4,7 @@ import re
 from pathlib import Path
 
 from place_recognition.cli import build_parser
-from place_recognition.evaluation.report import FIGURES
+from place_recognition.evaluation.figures import FIGURES
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / 'README.md').read_text(encoding='utf-8')

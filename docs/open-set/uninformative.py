@@ -13,9 +13,9 @@ import argparse
 import cv2
 import numpy as np
 
-from place_recognition.datasets import load_dataset
-from place_recognition.integration import Cascade
-from place_recognition.model import PlaceModel
+from place_recognition.data.load import load_dataset
+from place_recognition.model.place_model import PlaceModel
+from place_recognition.runtime.cascade import Cascade
 
 VARIANTS = {
     'black frame': lambda im: np.zeros_like(im),

@@ -6,7 +6,7 @@ scale-normalised Gaussian derivative filters applied to the illumination channel
 cue integration", section III-C).  This module reproduces the reference C++
 implementation (pronobis/rocs) bit for bit when ``exact=True`` (NumPy, every float
 operation in the C++ order) and offers a fast path (``exact=False``).  With numba the
-fast path is one compiled pass (``jit.crfh_keys``) that repeats those operations in the
+fast path is one compiled pass (``crfh_jit.crfh_keys``) that repeats those operations in the
 same order, so it gives the oracle's counts too.  Without numba it smooths with
 cv2.filter2D, which on the tested OpenCV build accumulates in the same order and so
 gives the same counts; that is not guaranteed by OpenCV, but any difference is confined
@@ -25,406 +25,36 @@ Algorithm (see ``shared/data/crfh_oracle/README.md``):
    key = b_0 + B_0 * (b_1 + B_1 * (...)); value = count / N.
 
 Only the region that feeds the counted pixels is computed (a zero-padded crop), so
-the result equals the full-image computation.
-"""
+the result equals the full-image computation."""
 from __future__ import annotations
-
-import math
-import re
-import sys
-import threading
-from dataclasses import dataclass
-from typing import Iterable
 
 import cv2
 import numpy as np
 
-from .. import jit
-
-__all__ = [
-    "DEFAULT_DESCRIPTOR",
-    "FILTER_NAMES",
-    "MAX_SCALE",
-    "Filter",
-    "Histogram",
-    "CRFH",
-    "parse_descriptor",
-    "format_descriptor",
-    "illumination",
-    "format_histogram",
-    "parse_histogram_text",
-]
-
-DEFAULT_DESCRIPTOR = "Lxx(8,28)+Lxy(8,28)+Lyy(8,28)+Lxx(2,28)+Lxy(2,28)+Lyy(2,28)"
-FILTER_NAMES = ("L", "Lx", "Ly", "Lxx", "Lxy", "Lyy")
-
-# Largest scale (Gaussian variance t) a descriptor may ask for: sigma 64 px, a smoothing radius of
-# ceil(3 sigma) = 192 px and a 385-tap kernel, already wider than the frames this package is built for
-# (320x240 and smaller) so a coarser scale only measures the zero padding around the image; the
-# smoothed crop grows as (H + 6 sigma)(W + 6 sigma) and the work with sigma times that, so without a
-# bound a typo such as 1e9 asks for hundreds of GB and 1e7 for minutes per frame. Lxx(4096,28) takes
-# about 10 ms on a 320x180 frame.
-MAX_SCALE = 4096.0
-_DBL_EPSILON = sys.float_info.epsilon
-_INT64_MAX = np.iinfo(np.int64).max
-_INT32_MIN, _INT32_MAX = int(np.iinfo(np.int32).min), int(np.iinfo(np.int32).max)
-# Value range [min, max] mapped onto the bins of one histogram dimension.
-_RANGE_L = (0.0, 255.0)
-_RANGE_DERIVATIVE = (-128.0, 128.0)
-# Derivative order (x, y) of each filter.
-_ORDERS = {"L": (0, 0), "Lx": (1, 0), "Ly": (0, 1), "Lxx": (2, 0), "Lxy": (1, 1), "Lyy": (0, 2)}
-# Filter codes of the compiled pass (jit.crfh_keys).
-_KINDS = {name: code for code, name in enumerate(FILTER_NAMES)}
-
-
-# --------------------------------------------------------------------------- descriptor
-
-@dataclass(frozen=True)
-class Filter:
-    """One histogram dimension: filter `name` at Gaussian variance `scale`, `bins` bins."""
-
-    name: str
-    scale: float
-    bins: int
-
-    @property
-    def value_range(self) -> tuple[float, float]:
-        """[min, max] of the response mapped onto the bins."""
-        return _RANGE_L if self.name == "L" else _RANGE_DERIVATIVE
-
-    @property
-    def order(self) -> int:
-        """Total derivative order (0, 1 or 2): the response is multiplied by t**(order/2)."""
-        return sum(_ORDERS[self.name])
-
-    @property
-    def factor(self) -> float:
-        """Scale normalisation of the response: t for second, sqrt(t) for first derivatives, 1 for L."""
-        if not self.order:
-            return 1.0
-        return self.scale if self.order == 2 else math.sqrt(self.scale)
-
-
-_FILTER_RE = re.compile(r"^([A-Za-z]+)\(([^()]*)\)$")
-_SCALE_RE = re.compile(r"^[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?$")  # ASCII only
-_BINS_RE = re.compile(r"^[+-]?[0-9]+$")
-_TERM_SPLIT_RE = re.compile(r"\+(?![^()]*\))")
-
-
-def parse_descriptor(text: str) -> tuple[Filter, ...]:
-    """Parse a descriptor string such as ``"Lxx(8,28)+Lxy(8,28)"`` into filters.
-
-    Whitespace is ignored. Raises ValueError (one line naming the bad part) for unknown
-    filter names, malformed or non-finite numbers, scale < 0 or > MAX_SCALE (4096: see there
-    why), bins < 1, an empty string or a total number of bins that does not fit in an int64 key.
-    """
-    if not isinstance(text, str):
-        raise ValueError(f"descriptor must be a string, got {type(text).__name__}")
-    compact = re.sub(r"\s+", "", text)
-    if not compact:
-        raise ValueError("empty CRFH descriptor (expected e.g. 'Lxx(8,28)+Lyy(8,28)')")
-    filters = []
-    total_bins = 1
-    for part in _TERM_SPLIT_RE.split(compact):  # '+' outside parentheses ('1e+1' is fine)
-        if not part:
-            raise ValueError(f"empty filter term in descriptor {text!r} (stray '+')")
-        match = _FILTER_RE.match(part)
-        if match is None:
-            raise ValueError(
-                f"malformed filter {part!r} in descriptor {text!r} "
-                f"(expected Name(scale,bins) terms joined by '+')")
-        name, args = match.group(1), match.group(2).split(",")
-        if name not in FILTER_NAMES:
-            raise ValueError(f"unknown filter {name!r} in descriptor {text!r} "
-                             f"(expected one of {', '.join(FILTER_NAMES)})")
-        if len(args) != 2:
-            raise ValueError(
-                f"filter {part!r} in descriptor {text!r} needs exactly two numbers (scale,bins)")
-        if not _SCALE_RE.match(args[0]):
-            raise ValueError(f"bad scale {args[0]!r} in {part!r} of descriptor {text!r} "
-                             f"(expected a number >= 0)")
-        scale = float(args[0])
-        if not math.isfinite(scale) or scale < 0:
-            raise ValueError(
-                f"scale must be a finite number >= 0, got {args[0]!r} in {part!r} "
-                f"of descriptor {text!r}")
-        if scale > MAX_SCALE:
-            raise ValueError(
-                f"scale {args[0]} in {part!r} of descriptor {text!r} is above the largest, "
-                f"{MAX_SCALE:g} (a Gaussian of sigma {math.sqrt(MAX_SCALE):g} px, wider than the frames)")
-        if not _BINS_RE.match(args[1]):
-            raise ValueError(f"bad bin count {args[1]!r} in {part!r} of descriptor {text!r} "
-                             f"(expected an integer >= 1)")
-        bins = int(args[1])
-        if bins < 1:
-            raise ValueError(
-                f"bin count must be >= 1, got {bins} in {part!r} of descriptor {text!r}")
-        total_bins *= bins
-        if total_bins > _INT64_MAX:
-            raise ValueError(
-                f"too many bins in descriptor {text!r}: product of bin counts exceeds int64")
-        filters.append(Filter(name, scale, bins))
-    return tuple(filters)
-
-
-def _format_scale(scale: float) -> str:
-    """'%g' (8 -> '8'), or the shortest exact repr when '%g' would round the value."""
-    text = f"{scale:g}"
-    return text if float(text) == scale else repr(float(scale))
-
-
-def format_descriptor(filters: Iterable[Filter]) -> str:
-    """Canonical descriptor text of `filters` (inverse of parse_descriptor), e.g. 'Lxx(8,28)'."""
-    return "+".join(f"{f.name}({_format_scale(f.scale)},{f.bins})" for f in filters)
-
-
-# --------------------------------------------------------------------------- histogram
-
-@dataclass(frozen=True)
-class Histogram:
-    """Sparse, ordered CRFH histogram: non-empty bins only, keys strictly ascending."""
-
-    keys: np.ndarray
-    counts: np.ndarray
-    n_pixels: int
-
-    def __post_init__(self) -> None:
-        keys = np.asarray(self.keys)
-        counts = np.asarray(self.counts)
-        if keys.ndim != 1 or counts.shape != keys.shape:
-            raise ValueError(f"keys and counts must be 1-D of equal length, got shapes "
-                             f"{keys.shape} and {counts.shape}")
-        keys = np.array(keys, dtype=np.int64)        # own copies: made read-only below
-        counts = np.array(counts, dtype=np.int64)
-        if keys.size > 1 and not np.all(keys[1:] > keys[:-1]):
-            raise ValueError("histogram keys must be strictly ascending")
-        if counts.size and counts.min() <= 0:
-            raise ValueError("histogram counts must be > 0 (sparse histogram)")
-        if int(self.n_pixels) <= 0:
-            raise ValueError(f"n_pixels must be > 0, got {self.n_pixels}")
-        keys.flags.writeable = False
-        counts.flags.writeable = False
-        object.__setattr__(self, "keys", keys)
-        object.__setattr__(self, "counts", counts)
-        object.__setattr__(self, "n_pixels", int(self.n_pixels))
-
-    @property
-    def values(self) -> np.ndarray:
-        """Normalised bin values, counts / n_pixels (float64, sums to 1)."""
-        return self.counts / float(self.n_pixels)
-
-    def __len__(self) -> int:
-        return int(self.keys.size)
-
-    def __eq__(self, other: object) -> bool:
-        if not isinstance(other, Histogram):
-            return NotImplemented
-        return (self.n_pixels == other.n_pixels and np.array_equal(self.keys, other.keys)
-                and np.array_equal(self.counts, other.counts))
-
-    __hash__ = None  # type: ignore[assignment]  # holds arrays: not hashable
-
-
-def format_histogram(hist: Histogram, counts: bool = False) -> str:
-    """The oracle text format: ``"key:value "`` pairs, trailing space, no newline.
-
-    Values are printed like C++'s default ostream (6 significant digits, '%g');
-    with ``counts=True`` the integer pixel counts are printed instead.
-    """
-    keys = hist.keys.tolist()
-    if counts:
-        return "".join(f"{k}:{c} " for k, c in zip(keys, hist.counts.tolist()))
-    return "".join(f"{k}:{v:g} " for k, v in zip(keys, hist.values.tolist()))
-
-
-def parse_histogram_text(text: str) -> tuple[np.ndarray, np.ndarray]:
-    """Parse ``"key:value key:value ..."`` text into (int64 keys, float64 values)."""
-    pairs = text.split()
-    keys = np.empty(len(pairs), dtype=np.int64)
-    values = np.empty(len(pairs), dtype=np.float64)
-    for i, pair in enumerate(pairs):
-        key, sep, value = pair.partition(":")
-        if not sep:
-            raise ValueError(f"bad histogram entry {pair!r} (expected key:value)")
-        try:
-            keys[i] = int(key)
-            values[i] = float(value)
-        except ValueError:
-            raise ValueError(f"bad histogram entry {pair!r} (expected key:value)") from None
-    return keys, values
-
-
-# --------------------------------------------------------------------------- illumination
-
-def _illumination_lut() -> np.ndarray:
-    """L of HLS for every (max, min) pair of 8-bit channels, as OpenCV's 8-bit BGR2HLS.
-
-    OpenCV computes l = (max/255 + min/255) / 2 with x/255 evaluated as x * (1.f/255.f)
-    in float32 and stores round-half-even(l * 255.f); the table holds that value.
-    """
-    scaled = np.arange(256, dtype=np.float32) * (np.float32(1.0) / np.float32(255.0))
-    light = (scaled[:, None] + scaled[None, :]) * np.float32(0.5) * np.float32(255.0)
-    return np.rint(light).astype(np.float64).ravel()
-
-
-_L_LUT = _illumination_lut()
-
-
-class _Workspace(threading.local):
-    """Per-thread scratch buffers reused across frames.
-
-    Fresh ~0.5 MB NumPy temporaries cost a page fault per 4 KiB on every frame
-    (about 1200 faults, >2 ms per 320x240 frame here); reusing buffers removes
-    that.  Buffers above _CACHE_LIMIT elements are not kept, to bound memory.
-    """
-
-    def __init__(self) -> None:
-        self.buffers: dict = {}
-        self.zeroed: dict = {}      # buffer name -> geometry whose outside is known to be zero
-
-    def get(self, name: object, size: int, dtype: type = np.float64) -> np.ndarray:
-        """A 1-D buffer of `size` elements (uninitialised contents)."""
-        if size > _CACHE_LIMIT:
-            return np.empty(size, dtype)
-        buf = self.buffers.get(name)
-        if buf is None or buf.size < size or buf.dtype != dtype:
-            buf = np.empty(size, dtype)
-            self.buffers[name] = buf
-        return buf[:size]
-
-
-_FILTER2D_MAX_TAPS = 50  # cv2.filter2D uses a DFT for float64 kernels of >= 50 taps
-_CACHE_LIMIT = 1 << 20  # elements (8 MB of float64) per cached buffer
-_WORKSPACE = _Workspace()
-
-
-def _into(dst: np.ndarray, result: np.ndarray) -> np.ndarray:
-    """Make sure an OpenCV call given ``dst=`` wrote there (it may reallocate instead)."""
-    if result is not dst:
-        np.copyto(dst, result.reshape(dst.shape))
-    return dst
-
-
-def _is_power_of_two(x: float) -> bool:
-    """x == 2**k for an integer k (then multiplying or dividing by x is exact in binary floating point)."""
-    return x > 0 and math.isfinite(x) and math.frexp(x)[0] == 0.5
-
-
-def _binning_steps(factor: float, lo: float, hi: float, bins: int) -> tuple[float, float, float, float]:
-    """(m1, s1, m2, d) with ((v * m1 - s1) * m2) / d, bit for bit, equal to the reference's binning
-    ((v * factor) - lo) * (bins - DBL_EPSILON) / (hi - lo).
-
-    Folding the steps into one multiply-add would move values at bin edges. But scaling by a power of
-    two is exact and commutes with rounding, so where the factor (t = 2, 8) or the span (256) is one,
-    steps fold without changing a bit: (v*p - lo) == p*(v - lo/p) and x*c/p == x*(c/p). The folded
-    steps become multiplications and divisions by 1, which are exact.
-    """
-    span = hi - lo
-    if _is_power_of_two(factor):
-        m1, s1, scale = 1.0, lo / factor, factor * (bins - _DBL_EPSILON)
-    else:
-        m1, s1, scale = factor, lo, bins - _DBL_EPSILON
-    if _is_power_of_two(span):
-        return m1, s1, scale / span, 1.0
-    return m1, s1, scale, span
-
-
-def _to_bin_coordinates(v: np.ndarray, factor: float, lo: float, hi: float, bins: int) -> np.ndarray:
-    """In place: v <- ((v * factor) - lo) * (bins - DBL_EPSILON) / (hi - lo), bit for bit in the
-    reference's order (with the exact folds of `_binning_steps`)."""
-    m1, s1, m2, d = _binning_steps(factor, lo, hi, bins)
-    if m1 != 1.0:
-        np.multiply(v, m1, out=v)
-    np.subtract(v, s1, out=v)
-    np.multiply(v, m2, out=v)
-    if d != 1.0:
-        np.divide(v, d, out=v)
-    return v
-
-
-def _check_image(image: np.ndarray) -> None:
-    """ValueError unless `image` is HxW or HxWx3 uint8."""
-    if not isinstance(image, np.ndarray):
-        raise ValueError(f"image must be a numpy array, got {type(image).__name__}")
-    if image.dtype != np.uint8:
-        raise ValueError(f"image must be uint8 (8-bit grey or BGR), got dtype {image.dtype}")
-    if not (image.ndim == 2 or (image.ndim == 3 and image.shape[2] == 3)):
-        raise ValueError(f"image must be HxW (grey) or HxWx3 (BGR), got shape {image.shape}")
-
-
-def _illumination_into(image: np.ndarray, out: np.ndarray, ws: _Workspace) -> np.ndarray:
-    """illumination(image) written into the float64 array `out` (same HxW), no allocation."""
-    if image.ndim == 2:
-        np.copyto(out, image)
-        return out
-    n = image.shape[0] * image.shape[1]
-    shape = image.shape[:2]
-    hi = ws.get("l_hi", n, np.uint8).reshape(shape)
-    lo = ws.get("l_lo", n, np.uint8).reshape(shape)
-    pair = ws.get("l_pair", 2 * n, np.uint8).reshape(shape + (2,))
-    index = ws.get("l_index", n, np.intp).reshape(shape)
-    blue, green, red = cv2.split(image)          # planar copies: faster than strided ops
-    _into(hi, cv2.max(blue, green, dst=hi))
-    _into(hi, cv2.max(hi, red, dst=hi))
-    _into(lo, cv2.min(blue, green, dst=lo))
-    _into(lo, cv2.min(lo, red, dst=lo))
-    # Little-endian uint16 of the (lo, hi) byte pair is the table index hi * 256 + lo.
-    _into(pair, cv2.merge([lo, hi], dst=pair))
-    np.copyto(index, pair.view("<u2")[..., 0])
-    np.take(_L_LUT, index, out=out, mode="clip")  # indices are always in range
-    return out
-
-
-def illumination(image: np.ndarray) -> np.ndarray:
-    """Illumination channel (L of HLS) of an 8-bit image as float64.
-
-    Accepts HxW uint8 grey (returned as is) or HxWx3 uint8 BGR as cv2.imread gives;
-    equals OpenCV's 8-bit BGR2HLS L, which the reference uses.
-    """
-    _check_image(image)
-    return _illumination_into(image, np.empty(image.shape[:2]), _Workspace())
-
-
-# --------------------------------------------------------------------------- filtering
-
-def gaussian_radius(scale: float) -> int:
-    """Kernel half-width max(ceil(3*sigma), 1) for variance `scale` (0 for no smoothing)."""
-    return 0 if scale == 0 else max(math.ceil(3.0 * math.sqrt(scale)), 1)
-
-
-def gaussian_kernel(scale: float) -> np.ndarray:
-    """Normalised Gaussian taps exp(-x^2/(2t)), x = -r..r, as the reference computes them.
-
-    libm exp (math.exp) and a sequential sum, so the taps match the C++ code exactly.
-    Scale 0 gives the identity kernel [1].
-    """
-    radius = gaussian_radius(scale)
-    if radius == 0:
-        return np.ones(1)
-    taps = [math.exp(-(x * x) / (2.0 * scale)) for x in range(-radius, radius + 1)]
-    total = 0.0
-    for tap in taps:
-        total += tap
-    return np.array([tap / total for tap in taps], dtype=np.float64)
-
-
-def _correlate_flat(src: np.ndarray, kernel: np.ndarray, step: int, out: np.ndarray,
-                    tmp: np.ndarray) -> None:
-    """out[q] = sum_d src[q + d*step] * kernel[d] over len(out), in the reference's order.
-
-    ((0 + s0*k0) + s1*k1) + ...: one whole-array multiply and add per tap, ascending,
-    so every sample sees the float64 operations of the C++ loop (zero samples add +0,
-    a no-op).  `step` 1 is a horizontal pass on a row-major buffer, `step` = row
-    length a vertical one; all slices are 1-D contiguous, the fastest NumPy path.
-    """
-    n = out.size
-    for d, weight in enumerate(kernel.tolist()):
-        window = src[d * step:d * step + n]
-        if d == 0:
-            np.multiply(window, weight, out=out)
-        else:
-            np.multiply(window, weight, out=tmp)
-            np.add(out, tmp, out=out)
+from place_recognition.cues import compiled, crfh_jit
+from place_recognition.cues.crfh_filters import (
+    _FILTER2D_MAX_TAPS,
+    _L_LUT,
+    _WORKSPACE,
+    _binning_steps,
+    _check_image,
+    _correlate_flat,
+    _illumination_into,
+    _into,
+    _to_bin_coordinates,
+    _Workspace,
+    gaussian_kernel,
+)
+from place_recognition.cues.crfh_format import (
+    _INT32_MAX,
+    _INT32_MIN,
+    _KINDS,
+    DEFAULT_DESCRIPTOR,
+    Filter,
+    Histogram,
+    format_descriptor,
+    parse_descriptor,
+)
 
 
 class CRFH:
@@ -454,7 +84,7 @@ class CRFH:
         self.exact: bool = bool(exact)
         self._kernels = {f.scale: gaussian_kernel(f.scale) for f in self.filters}
         self._margin = max(k.size // 2 for k in self._kernels.values()) + 1
-        self._plan = _CompiledPlan(self.filters, self._kernels) if not self.exact and jit.AVAILABLE else None
+        self._plan = _CompiledPlan(self.filters, self._kernels) if not self.exact and compiled.AVAILABLE else None
 
     # ------------------------------------------------------------------ config
 
@@ -677,7 +307,7 @@ class CRFH:
 
 
 class _CompiledPlan:
-    """The fast path's one compiled pass (jit.crfh_keys): its constant arrays, built once per extractor.
+    """The fast path's one compiled pass (crfh_jit.crfh_keys): its constant arrays, built once per extractor.
 
     It repeats the exact path's float64 operations in the same order, so its keys equal exact=True's bit
     for bit (tested on the oracle images and the robot frames); about a quarter of the two filter2D
@@ -710,7 +340,7 @@ class _CompiledPlan:
         smooth = ws.get("jit_smooth", self.radii.size * (rows + 2) * (cols + 2)).reshape(
             self.radii.size, rows + 2, cols + 2)
         keys = ws.get("jit_keys", rows * cols, np.int64).reshape(rows, cols)
-        jit.crfh_keys(image, _L_LUT, skip, skip, rows, cols, self.taps, self.radii, self.kinds,
+        crfh_jit.crfh_keys(image, _L_LUT, skip, skip, rows, cols, self.taps, self.radii, self.kinds,
                       self.scale_of, self.m1, self.s1, self.m2, self.dv, self.bins, canvas, vertical,
                       smooth, keys)
         return keys

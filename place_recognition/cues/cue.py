@@ -8,10 +8,11 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .. import jit
-from ..kernels import Chi2CountLayout, Chi2Distances, Chi2Layout, DescriptorBank, HistogramBank, MatchLayout, MatchSimilarities
-from .crfh import CRFH
-from .sift import SIFT
+from place_recognition.cues import compiled
+from place_recognition.cues.chi2 import Chi2CountLayout, Chi2Distances, Chi2Layout, HistogramBank
+from place_recognition.cues.crfh import CRFH
+from place_recognition.cues.match import DescriptorBank, MatchLayout, MatchSimilarities
+from place_recognition.cues.sift import SIFT
 
 CUE_NAMES = ('crfh', 'sift')
 
@@ -40,7 +41,7 @@ class CRFHCue:
     def support_layout(bank: HistogramBank) -> Chi2CountLayout | Chi2Layout:
         """Support histograms laid out by bin for fast kernel rows, `.kernel(queries, gamma)`: 8-bit counts
         with the compiled row where numba is available, float32 reciprocals otherwise."""
-        return Chi2CountLayout(bank) if jit.AVAILABLE else Chi2Layout(bank, np.float32)
+        return Chi2CountLayout(bank) if compiled.AVAILABLE else Chi2Layout(bank, np.float32)
 
     @staticmethod
     def is_empty(feature) -> bool:

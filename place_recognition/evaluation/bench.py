@@ -15,14 +15,14 @@ import cv2
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from ..datasets import naming_frame
-from ..gate import GatedCascade
-from ..framesize import conform
-from ..integration import Cascade
-from ..memory import keep_freed_memory
-from ..progress import progress as show_progress
-from ..quality import assess
-from ..temporal import TemporalFilter
+from place_recognition.data.dataset import naming_frame
+from place_recognition.data.framesize import conform
+from place_recognition.data.quality import assess
+from place_recognition.reliability.temporal import TemporalFilter
+from place_recognition.runtime.cascade import Cascade
+from place_recognition.runtime.gated import GatedCascade
+from place_recognition.util.memory import keep_freed_memory
+from place_recognition.util.progress import progress as show_progress
 
 
 def _stats(ms: np.ndarray) -> dict:
@@ -52,7 +52,7 @@ def run_bench(model, dataset, method: str | None = None, max_frames: int | None 
     gated_ms, gated_cues = np.zeros(n), np.zeros(n, np.int64)
     bow = None
     if peers and 'sift' in model.cue_names:
-        from .peers import BagOfWordsPeer
+        from place_recognition.evaluation.peers import BagOfWordsPeer
         s = model.cue('sift')
         bow = BagOfWordsPeer().fit(s.support_bank, s.svm.support_labels_, len(model.places))
     old_threads = cv2.getNumThreads()

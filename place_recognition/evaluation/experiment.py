@@ -9,17 +9,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..cues.cue import make_cue
-from ..datasets import every_nth
-from ..training import TrainingOptions, extract_features, train_model
-from .metrics import evaluate_scored, nothing_to_rate
-from .scoring import ScoredSet, score_dataset
+from place_recognition.cues.cue import make_cue
+from place_recognition.data.dataset import every_nth
+from place_recognition.evaluation.results import evaluate_scored, nothing_to_rate
+from place_recognition.evaluation.scoring import ScoredSet, score_dataset
+from place_recognition.training.extraction import extract_features
+from place_recognition.training.train import TrainingOptions, train_model
 
 
 def peer_results(train_features: dict, y_train: np.ndarray, model, scored: ScoredSet,
                  progress: bool = False) -> dict:
     """Platt (on the CRFH SVM's C and gamma) and bag-of-words peers on the same frames: name -> summary."""
-    from .peers import BagOfWordsPeer, PlattPeer
+    from place_recognition.evaluation.peers import BagOfWordsPeer, PlattPeer
     known = scored.known
     y, m = scored.y[known], len(model.places)
     out = {}
@@ -37,7 +38,7 @@ def peer_results(train_features: dict, y_train: np.ndarray, model, scored: Score
 
 
 def _summary(name, pred, conf, ms, y, m, info) -> dict:
-    from .peers import PeerResult
+    from place_recognition.evaluation.peers import PeerResult
     return PeerResult(name, np.asarray(pred), np.asarray(conf), 0.0, np.asarray(ms), dict(info)).summary(y, m)
 
 

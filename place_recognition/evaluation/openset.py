@@ -19,12 +19,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..calibration import Calibration
-from ..gate import GATE_GRID, decided_rate, harm_and_help, run_gated
-from ..openset import UNKNOWN, OpenDecisions, open_cascade
-from ..temporal import TemporalFilter, sequence_times
-from ..training import avg_class_rate
-from .metrics import auroc, compute_saving
+from place_recognition.evaluation.metrics import auroc, compute_saving
+from place_recognition.reliability.calibration import Calibration
+from place_recognition.reliability.gate import GATE_GRID, decided_rate, harm_and_help, run_gated
+from place_recognition.reliability.novelty import UNKNOWN, OpenDecisions, open_cascade
+from place_recognition.reliability.temporal import TemporalFilter, sequence_times
+from place_recognition.svm.rates import avg_class_rate
 
 
 def calibration_of(model) -> Calibration:

@@ -45,9 +45,12 @@ from sklearn.feature_extraction.text import TfidfTransformer
 from sklearn.model_selection import StratifiedKFold
 from sklearn.svm import SVC, LinearSVC
 
-from ..kernels import Chi2Distances, DescriptorBank, HistogramBank
-from ..training import avg_class_rate, folds_for
-from .metrics import confusion_matrix, jsonable, overall_accuracy, per_place_rate, selective
+from place_recognition.cues.chi2 import Chi2Distances, HistogramBank
+from place_recognition.cues.match import DescriptorBank
+from place_recognition.evaluation.metrics import confusion_matrix, overall_accuracy, per_place_rate, selective
+from place_recognition.svm.rates import avg_class_rate
+from place_recognition.training.folds import folds_for
+from place_recognition.util.jsonio import jsonable
 
 BOW_C_GRID = (0.01, 0.1, 1.0, 10.0, 100.0)
 

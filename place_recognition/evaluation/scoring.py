@@ -10,13 +10,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..datasets import image_digest, naming_frame
-from ..framesize import conform
-from ..integration import accumulate, cascade
-from ..multiclass import METHODS, decide, scores
-from ..progress import progress as show_progress
-from ..quality import assess
-from ..training import avg_class_rate
+from place_recognition.data.dataset import image_digest, naming_frame
+from place_recognition.data.framesize import conform
+from place_recognition.data.quality import assess
+from place_recognition.runtime.gdas import accumulate, cascade
+from place_recognition.svm.multiclass import METHODS, decide, scores
+from place_recognition.svm.rates import avg_class_rate
+from place_recognition.util.progress import progress as show_progress
 
 
 @dataclass
@@ -41,7 +41,7 @@ class ScoredSet:
 
     def dissimilarity(self) -> np.ndarray:
         """(n, P) novelty dissimilarities (inf where a cue's feature was empty)."""
-        from ..openset import dissimilarity
+        from place_recognition.reliability.novelty import dissimilarity
         d = np.stack([dissimilarity(self.similarity[c]) for c in self.cue_names], axis=1)
         for k, c in enumerate(self.cue_names):
             if c in self.empty:

@@ -19,8 +19,9 @@ class StartupError(Exception):
 
 def load_model(path: str, parameter: str = 'model'):
     """The `PlaceModel` at `path` (the bundled default when empty); StartupError naming the parameter."""
-    from ..bundled import default_model_dir
-    from ..model import ModelError, PlaceModel
+    from place_recognition.model.bundled import default_model_dir
+    from place_recognition.model.format import ModelError
+    from place_recognition.model.place_model import PlaceModel
     if not path:
         try:
             path = str(default_model_dir())
@@ -232,7 +233,7 @@ def run(node_factory: Callable[[], object], args: list[str] | None = None) -> in
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    from ..memory import keep_freed_memory
+    from place_recognition.util.memory import keep_freed_memory
     keep_freed_memory()         # per-frame buffers are reused, not page-faulted in again (see memory.py)
     rclpy.init(args=sys.argv if args is None else args)
     node = None

@@ -33,16 +33,34 @@ from rclpy.qos_overriding_options import InvalidQosOverridesError, QoSOverriding
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import String
 
-from ..gate import TemporalGate
-from ..images import FrameError
-from ..integration import Cascade, CascadeState, CueOutput
-from ..messages import PlaceDecision, PlaceSet, Stamp
-from ..multiclass import METHODS
-from .common import (ERROR, OK, WARN, ParameterSpec, Rolling, StartupError, Worker, context_ok, declare,
-                     diagnostic_array, diagnostics_publisher, guarded, integers_as_doubles, internal_errors,
-                     load_model, max_image_pixels_spec, one_line, run)
-from .frames import decode_frame
-from .protocol import OVERLOADED, ProtocolError, SiftReply, SiftRequest
+from place_recognition.cues.output import CueOutput
+from place_recognition.data.frames import decode_frame
+from place_recognition.data.images import FrameError
+from place_recognition.nodes.common import (
+    ERROR,
+    OK,
+    WARN,
+    ParameterSpec,
+    Rolling,
+    StartupError,
+    Worker,
+    context_ok,
+    declare,
+    diagnostic_array,
+    diagnostics_publisher,
+    guarded,
+    integers_as_doubles,
+    internal_errors,
+    load_model,
+    max_image_pixels_spec,
+    one_line,
+    run,
+)
+from place_recognition.reliability.gate import TemporalGate
+from place_recognition.runtime.cascade import Cascade, CascadeState
+from place_recognition.svm.multiclass import METHODS
+from place_recognition.wire.decisions import PlaceDecision, PlaceSet, Stamp
+from place_recognition.wire.sift import OVERLOADED, ProtocolError, SiftReply, SiftRequest
 
 REMOTE_CUE = 'sift'
 WARN_WINDOW = 5      # diagnostics ticks (s): a problem seen within this window keeps the status at WARN
@@ -509,7 +527,7 @@ class PlaceNode(Node):
         if not getattr(self.model.calibration, 'temporal', None):
             self.get_logger().info('model has no temporal calibration: ~/place follows the per-frame decisions')
             return None
-        from ..temporal import TemporalFilter
+        from place_recognition.reliability.temporal import TemporalFilter
         return TemporalFilter.from_model(self.model, method)
 
     def _publish(self, publisher, result, kind: str, frame: Frame) -> float:
@@ -524,7 +542,7 @@ class PlaceNode(Node):
         return latency
 
     def _publish_debug(self, frame: Frame, result) -> None:
-        from .debug_image import render
+        from place_recognition.nodes.debug_image import render
         picture = render(frame.image, result.label, result.confidence, result.confident, result.ranking,
                          result.tau, result.cues, result.flags)
         msg = Image(header=frame.msg.header, height=picture.shape[0], width=picture.shape[1], encoding='bgr8',

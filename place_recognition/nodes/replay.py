@@ -16,12 +16,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..bags import (COMPRESSED_TYPE, IMAGE_TYPES, STRING_TYPE, assign_labels, open_bag_request, pick_topic, stamp_ns,
-                    typestore)
-from ..datasets import DatasetError
-from ..images import FrameError, decode_compressed, decode_image
-from ..progress import progress as show_progress
-from .common import spin_in_background, stop_spinning
+from place_recognition.data.bags import (
+    COMPRESSED_TYPE,
+    IMAGE_TYPES,
+    STRING_TYPE,
+    assign_labels,
+    open_bag_request,
+    pick_topic,
+    stamp_ns,
+    typestore,
+)
+from place_recognition.data.dataset import DatasetError
+from place_recognition.data.images import FrameError, decode_compressed, decode_image
+from place_recognition.nodes.common import spin_in_background, stop_spinning
+from place_recognition.util.progress import progress as show_progress
 
 
 class ReplayError(Exception):
@@ -131,7 +139,7 @@ def replay(frames: BagFrames, *, rate: float = 1.0, image_topic: str = 'image',
     from sensor_msgs.msg import CompressedImage, Image
     from std_msgs.msg import String
 
-    from ..messages import MessageError, PlaceDecision, PlaceSet
+    from place_recognition.wire.decisions import MessageError, PlaceDecision, PlaceSet
 
     if not (rate >= 0 and math.isfinite(rate)):
         raise ReplayError(f'--rate must be a finite number >= 0, got {rate}')
@@ -249,9 +257,9 @@ def offline_decisions(model, frames: BagFrames, method: str, taus: dict[int, flo
     With `temporal_gate` (the node's, from `~/places`) the frames decided live go through the model's
     temporal filter in stamp order, gated as the node gates them.
     """
-    from ..gate import GatedCascade
-    from ..integration import Cascade
-    from ..temporal import TemporalFilter
+    from place_recognition.reliability.temporal import TemporalFilter
+    from place_recognition.runtime.cascade import Cascade
+    from place_recognition.runtime.gated import GatedCascade
     runner = Cascade(model, method=method)
     filt = TemporalFilter.from_model(model, method) if temporal_gate is not None and model.calibration.temporal \
         else None

@@ -18,12 +18,28 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
-from ..framesize import conform
-from ..images import FrameError
-from .common import (OK, WARN, ParameterSpec, Rolling, StartupError, Worker, context_ok, declare, diagnostic_array,
-                     diagnostics_publisher, guarded, internal_errors, load_model, max_image_pixels_spec, one_line, run)
-from .frames import decode_frame
-from .protocol import COMPRESSED, OVERLOADED, ProtocolError, SiftReply, SiftRequest
+from place_recognition.data.frames import decode_frame
+from place_recognition.data.framesize import conform
+from place_recognition.data.images import FrameError
+from place_recognition.nodes.common import (
+    OK,
+    WARN,
+    ParameterSpec,
+    Rolling,
+    StartupError,
+    Worker,
+    context_ok,
+    declare,
+    diagnostic_array,
+    diagnostics_publisher,
+    guarded,
+    internal_errors,
+    load_model,
+    max_image_pixels_spec,
+    one_line,
+    run,
+)
+from place_recognition.wire.sift import COMPRESSED, OVERLOADED, ProtocolError, SiftReply, SiftRequest
 
 CUE = 'sift'
 REPLY_MATCH_WAIT = 1.0      # seconds the first reply waits for the requester's reply reader to be discovered

@@ -6,8 +6,8 @@ gives the frames in memory. It is a simulation: vectorised ray casting of boxes,
 spheres with procedural textures, baked lamp and sky light with shadows, per-pixel sun, and a camera
 with auto-exposure, blur and noise. See README, section "Simulated office".
 """
-from .building import PLACES
-from .lighting import LIGHTINGS
-from .run import SimFrame, Simulation, SimulationError, check_request, write_run
+from place_recognition.simulation.building import PLACES
+from place_recognition.simulation.lighting import LIGHTINGS
+from place_recognition.simulation.run import SimFrame, Simulation, SimulationError, check_request, write_run
 
 __all__ = ['LIGHTINGS', 'PLACES', 'SimFrame', 'Simulation', 'SimulationError', 'check_request', 'write_run']

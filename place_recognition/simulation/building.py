@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .geometry import Box, Cylinder, Sphere, box_from_bounds
+from place_recognition.simulation.geometry import Box, Cylinder, Sphere, box_from_bounds
 
 CEILING = 2.7
 HALF_WALL = 0.06
@@ -307,7 +307,7 @@ def _along(axis: str, pos: float, b0: float, b1: float, n0: float, n1: float, z0
 
 def outdoors(night: bool, level: float) -> list[Box]:
     """What the windows look out on: a backdrop on every side and the ground (emissive, unlit, no shadows)."""
-    from .textures import OUTSIDE_SPAN
+    from place_recognition.simulation.textures import OUTSIDE_SPAN
     mat = 'outside_night' if night else 'outside_day'
     kw = dict(emit=level, occluder=False)
     top = OUTSIDE_SPAN[1] - 1.0

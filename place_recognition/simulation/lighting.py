@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .building import CEILING, Room, Window
-from .geometry import FACE_AXIS, FACE_SIGN, Scene, segment_blocked
+from place_recognition.simulation.building import CEILING, Room, Window
+from place_recognition.simulation.geometry import FACE_AXIS, FACE_SIGN, Scene, segment_blocked
 
 LIGHTINGS = ('cloudy', 'sunny', 'night')
 LIGHTMAP_CELL = 0.12            # metres per light-map cell
@@ -127,7 +127,7 @@ class ShadowCube:
 
     @classmethod
     def render(cls, occluders: Scene, origin: np.ndarray, axis: np.ndarray, size: int = SHADOW_MAP) -> ShadowCube:
-        from .geometry import cast_camera
+        from place_recognition.simulation.geometry import cast_camera
         j, i = np.meshgrid(np.arange(size) + 0.5, np.arange(size) + 0.5)
         f = size / 2
         cam = np.stack([(j - f) / f, -(i - f) / f, np.ones_like(j)])
@@ -295,7 +295,7 @@ def face_frame(scene: Scene, i: int, face: int, fu: np.ndarray, fv: np.ndarray):
 def bake(scene: Scene, room_list: list[Room], lighting: Lighting, lit: np.ndarray,
          sun: np.ndarray | None = None) -> LightMaps:
     """Light maps of every lit box face: lamps and sky with shadows, plus the per-room ambient."""
-    from .building import room_at
+    from place_recognition.simulation.building import room_at
     n = len(scene.box_c)
     nu = np.ones((n, 6), np.int64)
     nv = np.ones((n, 6), np.int64)

@@ -94,7 +94,7 @@ class _Timeline:
 
 def _timeline(seed: int) -> _Timeline:
     """The tour at the natural pace, finely sampled in time."""
-    from .building import rooms, room_at
+    from place_recognition.simulation.building import room_at, rooms
     rng = np.random.default_rng([seed, 7001])
     way = np.array([(x + rng.uniform(-j, j), y + rng.uniform(-j, j)) for x, y, j, _ in TOUR])
     spins = [k for k, w in enumerate(TOUR) if w[3]]

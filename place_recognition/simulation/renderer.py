@@ -12,11 +12,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .building import CEILING, Room, room_at
-from .camera import Intrinsics, camera_basis
-from .geometry import BOX, CYLINDER, SPHERE, Scene, cast_camera
-from .lighting import Lighting, LightMaps, RoomLights, bake, direct_light, room_lights, sun_light
-from .textures import MaterialTable
+from place_recognition.simulation.building import CEILING, Room, room_at
+from place_recognition.simulation.camera import Intrinsics, camera_basis
+from place_recognition.simulation.geometry import BOX, CYLINDER, SPHERE, Scene, cast_camera
+from place_recognition.simulation.lighting import (
+    Lighting,
+    LightMaps,
+    RoomLights,
+    bake,
+    direct_light,
+    room_lights,
+    sun_light,
+)
+from place_recognition.simulation.textures import MaterialTable
 
 # sign of the texture's u axis per box face so that fit textures (posters, doors) read left to right
 _U_SIGN = np.array([-1.0, 1.0, 1.0, -1.0, 1.0, 1.0])

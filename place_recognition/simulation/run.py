@@ -20,14 +20,14 @@ from typing import Iterator
 import cv2
 import numpy as np
 
-from ..progress import progress as show_progress
-from .building import CEILING, PLACES, furnish, outdoors, room_at
-from .camera import Intrinsics, Sensor
-from .geometry import Scene
-from .lighting import LIGHTINGS, condition, sun_direction
-from .path import FPS, default_frames, plan_drive
-from .renderer import Renderer, World, lit_boxes
-from .textures import material_table
+from place_recognition.simulation.building import CEILING, PLACES, furnish, outdoors, room_at
+from place_recognition.simulation.camera import Intrinsics, Sensor
+from place_recognition.simulation.geometry import Scene
+from place_recognition.simulation.lighting import LIGHTINGS, condition, sun_direction
+from place_recognition.simulation.path import FPS, default_frames, plan_drive
+from place_recognition.simulation.renderer import Renderer, World, lit_boxes
+from place_recognition.simulation.textures import material_table
+from place_recognition.util.progress import progress as show_progress
 
 SIMULATOR_VERSION = 1
 MIN_HEIGHT, MAX_HEIGHT = 0.2, 2.0
@@ -170,8 +170,8 @@ def write_run(out: str | os.PathLike, lighting: str, camera_height: float, seed:
         facts['render_seconds'] = round(render_s, 3)
         facts['setup_seconds'] = round(sim.setup_seconds, 3)
         if bag:
-            from ..bags import export_bag
-            from ..datasets import load_list_file
+            from place_recognition.data.bags import export_bag
+            from place_recognition.data.folders import load_list_file
             export_bag(load_list_file(str(tmp / 'places.lst')), str(tmp / 'bag'), fps=FPS)
             facts['bag'] = 'bag'
         timing = {k: facts.pop(k) for k in ('render_seconds', 'setup_seconds')}

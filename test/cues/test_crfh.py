@@ -15,11 +15,20 @@ import cv2
 import numpy as np
 import pytest
 
-from place_recognition import jit
+from place_recognition.cues import compiled as accel
 from place_recognition.cues import crfh as crfh_module
-from place_recognition.cues.crfh import (
-    CRFH, DEFAULT_DESCRIPTOR, FILTER_NAMES, Filter, Histogram, format_descriptor,
-    format_histogram, gaussian_kernel, illumination, parse_descriptor, parse_histogram_text,
+from place_recognition.cues import crfh_format
+from place_recognition.cues.crfh import CRFH
+from place_recognition.cues.crfh_filters import gaussian_kernel, illumination
+from place_recognition.cues.crfh_format import (
+    DEFAULT_DESCRIPTOR,
+    FILTER_NAMES,
+    Filter,
+    Histogram,
+    format_descriptor,
+    format_histogram,
+    parse_descriptor,
+    parse_histogram_text,
 )
 
 SHARED = Path(__file__).resolve().parents[2].parent / 'shared'
@@ -40,9 +49,9 @@ D6 = 'Lxx(8,28)+Lxy(8,28)+Lyy(8,28)+Lxx(2,28)+Lxy(2,28)+Lyy(2,28)'
 def fast_path(request, monkeypatch):
     """Runs a test on both implementations of the fast path (exact=False): the compiled pass and the two
     cv2.filter2D passes that run without numba."""
-    if request.param == 'compiled' and not jit.AVAILABLE:
+    if request.param == 'compiled' and not accel.AVAILABLE:
         pytest.skip('numba is not installed (or PLACE_RECOGNITION_JIT=0): only the filter2D path exists')
-    monkeypatch.setattr(jit, 'AVAILABLE', request.param == 'compiled')
+    monkeypatch.setattr(accel, 'AVAILABLE', request.param == 'compiled')
     assert (CRFH()._plan is not None) == (request.param == 'compiled')
     return request.param
 
@@ -176,7 +185,7 @@ def test_compiled_pass_equals_the_exact_path_bit_for_bit(name, descriptor, skip)
     """The compiled fast path repeats the reference's operations in its order: the same counts as
     exact=True (the oracle path), on the oracle images, borders touching the image edge, scale 0 and a
     61-tap kernel included; on the 6-D descriptor these are the oracle's counts."""
-    if not jit.AVAILABLE:
+    if not accel.AVAILABLE:
         pytest.skip('numba is not installed (or PLACE_RECOGNITION_JIT=0): no compiled pass')
     image = load(IMAGES[name][0])
     compiled = CRFH(descriptor, skip_border=skip, exact=False)
@@ -190,7 +199,7 @@ def test_compiled_pass_equals_the_exact_path_bit_for_bit(name, descriptor, skip)
 
 def test_compiled_pass_equals_the_exact_path_on_robot_frames():
     """The shared robot frames (320x180 colour JPEGs): every histogram bit-identical to exact=True."""
-    if not jit.AVAILABLE:
+    if not accel.AVAILABLE:
         pytest.skip('numba is not installed (or PLACE_RECOGNITION_JIT=0): no compiled pass')
     files = sorted((SHARED / 'data' / 'multifloor').rglob('*.jpg'))[::25]
     if not files:
@@ -204,8 +213,8 @@ def test_compiled_pass_equals_the_exact_path_on_robot_frames():
 
 
 def test_compiled_pass_is_not_used_without_numba(monkeypatch):
-    """jit.AVAILABLE False (numba missing or PLACE_RECOGNITION_JIT=0): the filter2D passes run instead."""
-    monkeypatch.setattr(jit, 'AVAILABLE', False)
+    """accel.AVAILABLE False (numba missing or PLACE_RECOGNITION_JIT=0): the filter2D passes run instead."""
+    monkeypatch.setattr(accel, 'AVAILABLE', False)
     extractor = CRFH()
     assert extractor._plan is None
     monkeypatch.setattr(crfh_module, '_CompiledPlan', None)     # would raise if it were reached
@@ -488,7 +497,7 @@ def test_histogram_validation():
 def test_bin_coordinates_equal_the_unfolded_formula_bit_for_bit(factor, lo, hi, bins):
     """The folded binning against ((v * factor) - lo) * (bins - eps) / (hi - lo) on 400,000 values, half
     of them within a few ulps of the responses that land exactly on a bin edge."""
-    from place_recognition.cues.crfh import _to_bin_coordinates
+    from place_recognition.cues.crfh_filters import _to_bin_coordinates
     rng = np.random.default_rng(int(factor * 1000) + bins)
     eps = np.finfo(np.float64).eps
     edges = lo + np.arange(-bins, 2 * bins) * (hi - lo) / (bins - eps)         # coordinate k at v * factor
@@ -503,7 +512,7 @@ def test_bin_coordinates_equal_the_unfolded_formula_bit_for_bit(factor, lo, hi, 
 def test_largest_scale_is_accepted_and_quick():
     """The bound (MAX_SCALE, sigma 64 px) itself works on a frame, in well under a second."""
     import time
-    assert crfh_module.MAX_SCALE == 4096
+    assert crfh_format.MAX_SCALE == 4096
     image = np.random.default_rng(0).integers(0, 256, (180, 320, 3), dtype=np.uint8)
     t0 = time.perf_counter()
     for exact in (False, True):

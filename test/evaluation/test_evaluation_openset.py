@@ -6,10 +6,15 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from place_recognition.evaluation.openset import (change_delays, open_set_metrics, reliable_metrics, switches,
-                                                  temporal_metrics)
+from place_recognition.evaluation.openset import (
+    change_delays,
+    open_set_metrics,
+    reliable_metrics,
+    switches,
+    temporal_metrics,
+)
 from place_recognition.evaluation.scoring import score_dataset
-from place_recognition.gate import GATE_GRID
+from place_recognition.reliability.gate import GATE_GRID
 
 
 def test_switches_and_change_delays_by_hand():

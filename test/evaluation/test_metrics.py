@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 
 from place_recognition.evaluation import metrics as mt
+from place_recognition.evaluation import results
 from place_recognition.evaluation.scoring import ScoredSet, method_summary
-from place_recognition.integration import accumulate, cascade
-from place_recognition.multiclass import METHODS, Decisions, decide
-from place_recognition.training import avg_class_rate
+from place_recognition.runtime.gdas import accumulate, cascade
+from place_recognition.svm.multiclass import METHODS, Decisions, decide
+from place_recognition.svm.rates import avg_class_rate
 
 
 # --------------------------------------------------------------------------- hard decisions
@@ -277,7 +278,7 @@ def synthetic_scored(rng, n=80, places=('a', 'b', 'c'), cues=('crfh', 'sift'), n
 def test_evaluate_scored_layout_and_json():
     model, scored = synthetic_scored(np.random.default_rng(7))
     peers = {'knn': {'avg_class_rate': 0.7, 'accuracy': 0.72, 'aurc': 0.1, 'auroc': 0.8, 'k': 5}}
-    r = mt.evaluate_scored(model, scored, peers=peers)
+    r = results.evaluate_scored(model, scored, peers=peers)
     text = json.dumps(r, allow_nan=False)
     assert json.loads(text) == r
     assert r['places'] == ['a', 'b', 'c'] and r['n_test'] == 80 and r['n_unknown_label'] == 5 and r['n_known'] == 75
@@ -328,7 +329,7 @@ def test_evaluate_scored_single_cue_and_nan_to_none():
     model, scored = synthetic_scored(np.random.default_rng(3), cues=('crfh',), n_unknown=0)
     scored.y[:] = 0                                   # one place only, always decided right by OaA
     scored.f_oaa['crfh'][:, 0] += 100.0
-    r = mt.evaluate_scored(model, scored)
+    r = results.evaluate_scored(model, scored)
     json.dumps(r, allow_nan=False)
     assert 'gdas' not in r['methods'] and r['cascade'] == {} and r['confidence_gdas'] == {}
     assert r['confidence']['oaa']['curve'][-1]['confident_avg_class_rate'] is None   # nan -> None
@@ -339,7 +340,8 @@ def test_evaluate_scored_single_cue_and_nan_to_none():
 def test_nothing_to_rate_is_a_clear_error():
     """Issue 10, item 4: no frame of a known place -> one clear ValueError, not a reshape error."""
     from types import SimpleNamespace
-    from place_recognition.evaluation.metrics import evaluate_scored
+
+    from place_recognition.evaluation.results import evaluate_scored
     from place_recognition.evaluation.scoring import ScoredSet
     places, cues, n = ['a', 'b'], ['crfh'], 3
     f = {'crfh': np.zeros((n, 2))}

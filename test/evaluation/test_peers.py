@@ -6,9 +6,10 @@ import pytest
 from sklearn.calibration import CalibratedClassifierCV
 from sklearn.svm import SVC
 
+from place_recognition.cues.chi2 import Chi2Distances, HistogramBank
+from place_recognition.cues.match import DescriptorBank
 from place_recognition.evaluation.peers import BagOfWordsPeer, KernelRowSVM, PeerResult, PlattPeer, top_two_margin
-from place_recognition.kernels import Chi2Distances, DescriptorBank, HistogramBank
-from place_recognition.training import avg_class_rate
+from place_recognition.svm.rates import avg_class_rate
 
 N_CLASSES = 3
 

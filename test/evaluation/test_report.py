@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 from matplotlib import image as mpimg
 
-from place_recognition.evaluation.metrics import evaluate_scored
-from place_recognition.evaluation.report import FIGURES, write_report
+from place_recognition.evaluation.figures import FIGURES
+from place_recognition.evaluation.report import write_report
+from place_recognition.evaluation.results import evaluate_scored
 from place_recognition.evaluation.scoring import ScoredSet
-from place_recognition.multiclass import METHODS
+from place_recognition.svm.multiclass import METHODS
 
 PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
 
@@ -98,8 +99,9 @@ def test_write_report_from_json_and_single_cue(tmp_path):
 
 def test_peers_table_is_readable(tmp_path):
     """Issue 10, item 13: no raw Python dicts/lists, no 'None', no 15-digit times in the Peers section."""
-    from place_recognition.evaluation.peers import PeerResult
     import re
+
+    from place_recognition.evaluation.peers import PeerResult
     base = _scored(seed=3)
     rng = np.random.default_rng(4)
     y = np.asarray([base['places'].index(p) for p in base['places']] * 10)
@@ -126,7 +128,7 @@ def _legends(fig) -> dict:
 
 
 def test_fig7_marks_the_cascade_with_and_without_the_temporal_gate(result, tmp_path, monkeypatch):
-    from place_recognition.evaluation import report
+    from place_recognition.evaluation import figures as report
     figures = []
     monkeypatch.setattr(report, '_save', lambda fig, path: figures.append(fig))
     gated = dict(result, temporal={'gate': {

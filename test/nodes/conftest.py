@@ -227,7 +227,7 @@ def live_dir(tmp_path_factory):
 @pytest.fixture(scope='session')
 def live_model(synth_model, live_dir):
     """The synthetic model saved for the nodes, and a copy that differs (another identity)."""
-    from place_recognition.model import PlaceModel
+    from place_recognition.model.place_model import PlaceModel
     path = live_dir / 'model'
     synth_model.save(path, overwrite=True)
     other = live_dir / 'other_model'
@@ -243,8 +243,8 @@ def live_model(synth_model, live_dir):
 @pytest.fixture(scope='session')
 def live_frames(synth_test_frames):
     """The synthetic test frames (4 per place) as a Dataset, in a fixed interleaved order."""
-    from place_recognition.datasets import Dataset
-    from place_recognition.training import TrainingOptions  # noqa: F401  (conftest's synth places)
+    from place_recognition.data.dataset import Dataset
+    from place_recognition.training.train import TrainingOptions  # noqa: F401  (conftest's synth places)
     labels = ['alpha', 'beta', 'gamma']
     return Dataset(names=[f'f{i:02d}' for i in range(len(synth_test_frames))],
                    labels=[labels[p] for p, _ in synth_test_frames], root='synthetic',
@@ -253,7 +253,7 @@ def live_frames(synth_test_frames):
 
 @pytest.fixture(scope='session')
 def live_bags(live_frames, live_dir):
-    from place_recognition.bags import export_bag
+    from place_recognition.data.bags import export_bag
     raw, comp = live_dir / 'raw_bag', live_dir / 'compressed_bag'
     export_bag(live_frames, str(raw), fps=5.0, t0=100.0)
     export_bag(live_frames, str(comp), fps=5.0, t0=100.0, compressed=True)
@@ -263,7 +263,7 @@ def live_bags(live_frames, live_dir):
 @pytest.fixture(scope='session')
 def tau_split(live_model, live_frames):
     """A tau between two CRFH confidences of the test frames: some frames need SIFT, some do not."""
-    from place_recognition.integration import Cascade
+    from place_recognition.runtime.cascade import Cascade
     model = live_model[0]
     runner = Cascade(model, 'moaa', np.inf)
     conf = np.unique([runner.run(img, stop_after=1).confidence for img in live_frames.iter_images()])

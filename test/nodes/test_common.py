@@ -6,7 +6,6 @@ from types import SimpleNamespace
 
 import pytest
 from conftest import image_msg
-
 from rclpy.parameter import Parameter
 
 from place_recognition.nodes.common import WARN, Worker, guarded, internal_errors

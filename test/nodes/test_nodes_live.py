@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 from conftest import CONNECTED, NodeProcess, diag_values, image_msg  # test/nodes/conftest.py helpers
 
-from place_recognition.evaluation.live import asked_sift, evaluate_live, live_tau
-from place_recognition.integration import Cascade
-from place_recognition.messages import PlaceDecision, PlaceSet
+from place_recognition.evaluation.live_rating import asked_sift, evaluate_live, live_tau
 from place_recognition.nodes.common import SPIN_THREAD
 from place_recognition.nodes.replay import offline_decisions, read_bag_frames, replay
+from place_recognition.runtime.cascade import Cascade
+from place_recognition.wire.decisions import PlaceDecision, PlaceSet
 
 pytestmark = pytest.mark.usefixtures('graph')
 
@@ -426,7 +426,7 @@ def test_the_temporal_gate_skips_sift_where_the_filter_backs_crfh_and_equals_off
                                                                                        live_dir, probe):
     """Frames in runs of one place, every frame unsure: the gated node asks SIFT only for checks and
     decides as the offline cascade with the same gate does."""
-    from place_recognition.bags import export_bag
+    from place_recognition.data.bags import export_bag
     model = live_model[0]
     order = np.argsort(live_frames.labels, kind='stable')       # 4 alpha, 4 beta, 4 gamma
     bag = live_dir / 'runs_bag'
@@ -454,8 +454,8 @@ def test_the_temporal_gate_skips_sift_where_the_filter_backs_crfh_and_equals_off
 def test_frames_twice_the_training_size_are_resized_by_both_nodes(live_model, live_frames, live_bags, tmp_path):
     """A camera at twice the model's frame size: both nodes resize to the training width (framesize.py),
     so every decision is the one of the training-sized frame, flagged, and equals the offline cascade."""
-    from place_recognition.bags import export_bag
-    from place_recognition.datasets import Dataset
+    from place_recognition.data.bags import export_bag
+    from place_recognition.data.dataset import Dataset
     model = live_model[0]
     big = Dataset(names=list(live_frames.names), labels=list(live_frames.labels), root='synthetic',
                   _frames=[cv2.resize(img, None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST)

@@ -5,7 +5,6 @@ from pathlib import Path
 
 import pytest
 from conftest import NodeProcess
-
 from rclpy.parameter import Parameter, parameter_dict_from_yaml_file
 
 from place_recognition.nodes.place_node import PlaceNode
@@ -78,7 +77,7 @@ def test_a_node_that_cannot_start_says_why_in_one_line_and_exits_1(live_model, p
 
 
 def test_sift_node_needs_a_model_with_a_sift_cue(tmp_path, synth_dataset):
-    from place_recognition.training import TrainingOptions, train_model
+    from place_recognition.training.train import TrainingOptions, train_model
     crfh_only = train_model(synth_dataset, TrainingOptions(cues=('crfh',), every=2, folds=2))
     crfh_only.save(tmp_path / 'crfh')
     node = NodeProcess('sift_node', {'model': str(tmp_path / 'crfh')})

@@ -10,14 +10,13 @@ import cv2
 import numpy as np
 import pytest
 from conftest import RecordingLogger, diag_values, image_msg, png_header, wait_until
-
 from rclpy.parameter import Parameter
 
-from place_recognition.messages import PlaceDecision
-from place_recognition.nodes import frames
+from place_recognition.data import frames
 from place_recognition.nodes.common import ERROR, WARN
 from place_recognition.nodes.place_node import WARN_WINDOW, PlaceNode
-from place_recognition.nodes.protocol import OVERLOADED, SiftReply, SiftRequest
+from place_recognition.wire.decisions import PlaceDecision
+from place_recognition.wire.sift import OVERLOADED, SiftReply, SiftRequest
 
 
 class Node:

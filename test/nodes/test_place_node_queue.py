@@ -5,7 +5,6 @@ import time
 
 import numpy as np
 from conftest import image_msg
-
 from rclpy.parameter import Parameter
 
 from place_recognition.nodes.place_node import PlaceNode
@@ -37,7 +36,7 @@ def test_overload_drops_the_oldest_frames_counts_them_and_keeps_frame_order(prob
     finally:
         node.close()
         node.destroy_node()
-    from place_recognition.messages import PlaceDecision
+    from place_recognition.wire.decisions import PlaceDecision
     stamps = [PlaceDecision.from_msg(m).stamp.sec for m in published]
     c = node.counters
     assert callback_s < 0.05 * 3               # 20 callbacks took less than three classifications: no waiting

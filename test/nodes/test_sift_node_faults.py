@@ -8,11 +8,10 @@ import cv2
 import numpy as np
 import pytest
 from conftest import RecordingLogger, png_header, wait_until
-
 from rclpy.parameter import Parameter
 
-from place_recognition.nodes.protocol import COMPRESSED, RAW, SiftReply, SiftRequest
 from place_recognition.nodes.sift_node import SiftNode
+from place_recognition.wire.sift import COMPRESSED, RAW, SiftReply, SiftRequest
 
 
 @pytest.fixture

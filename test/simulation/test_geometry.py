@@ -1,9 +1,21 @@
 """Ray casting: the culled, front-to-back camera cast must equal testing every primitive on every ray."""
 import numpy as np
 
-from place_recognition.simulation.geometry import (BOX, CYLINDER, SPHERE, Box, Cylinder, Scene, Sphere, cast_camera,
-                                                   ray_box, ray_cylinder, ray_sphere, segment_blocked)
 from place_recognition.simulation.camera import Intrinsics, camera_basis
+from place_recognition.simulation.geometry import (
+    BOX,
+    CYLINDER,
+    SPHERE,
+    Box,
+    Cylinder,
+    Scene,
+    Sphere,
+    cast_camera,
+    ray_box,
+    ray_cylinder,
+    ray_sphere,
+    segment_blocked,
+)
 
 MATS = {'m': 0}
 

@@ -55,8 +55,8 @@ def test_labels_are_the_room_the_camera_is_in(sim_run):
 
 
 def test_bag_holds_the_same_frames(sim_run):
-    from place_recognition.bags import load_bag
-    from place_recognition.datasets import load_list_file
+    from place_recognition.data.bags import load_bag
+    from place_recognition.data.folders import load_list_file
     out, _ = sim_run
     bag = load_bag(str(out / 'bag'))
     files = load_list_file(str(out / 'places.lst'))
@@ -91,7 +91,7 @@ def test_bad_requests_are_one_clear_error(args, message):
 
 def test_progress_in_a_log_is_plain_lines(tmp_path, capsys, monkeypatch):
     """With stderr sent to a log (not a terminal), rendering reports plain lines, not tqdm's carriage returns."""
-    from place_recognition import progress
+    from place_recognition.util import progress
     monkeypatch.setattr(progress, 'INTERVAL_S', 0.0)
     write_run(tmp_path / 'run', 'cloudy', 0.98, 3, frames=20, progress=True)
     err = capsys.readouterr().err

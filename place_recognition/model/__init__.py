@@ -1,0 +1,1 @@
+"""Trained models and their checked, versioned on-disk format; the bundled default model."""

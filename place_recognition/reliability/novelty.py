@@ -1,0 +1,339 @@
+"""Knowing what the model does not know: a novelty score for unknown places and the `reliable` flag.
+
+Novelty (open set). Each cue's SVMs hold the features of their support vectors; with C chosen by
+cross-validation nearly every training frame is one. A frame of a place the model was never shown
+is far from all of them, so each cue gives the kernel-induced dissimilarity to its nearest support
+vector, d_c = -log max_sv K_c(x, sv) (0 for a copy of a support vector; gamma * chi2 distance for
+CRFH). Each d_c is standardised with the median and interquartile range of the held-out training
+frames, z_c = (d_c - median_c) / IQR_c, and the cues that were computed are combined by their
+minimum, s = min_c z_c: a frame is novel only when every cue computed finds it far from what the
+model holds (one cue alone is easily fooled: CRFH by a new stretch of a known corridor, SIFT by a
+frame with few points). For each set of cues S, the threshold t_S is the (1 - rate) quantile of s
+over the held-out frames (the training set's contiguous hold-out stretches, as for tau), so about
+`rate` of known-place frames exceed it. The score reported is normalised,
+novelty = (s - c_S) / (t_S - c_S) with c_S the held-out median of s: 0 is a typical known-place frame,
+above 1 the frame is decided `unknown`. A feature that is empty (no SIFT points) says nothing about
+novelty and is left out of S.
+
+Reliable. Separate from tau (which decides when to spend the next cue), a final decision is
+`reliable` when its accumulated confidence is at least a threshold chosen on the held-out frames
+for a target precision: per method and per number of cues the decision used (the accumulated
+scores of one and of two cues live on different scales), the smallest threshold whose held-out
+decisions at or above it are right at least `target` of the time. A frame decided unknown or
+uninformative is never reliable.
+
+`open_cascade` runs the cascade with both on arrays of per-frame values (training calibrates on it,
+the evaluation scores with it); `integration.Cascade` does the same frame by frame.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from itertools import combinations
+from typing import Sequence
+
+import numpy as np
+
+from place_recognition.svm.multiclass import METHODS, decide
+
+UNKNOWN = 'unknown'
+DEFAULT_UNKNOWN_RATE = 0.01
+DEFAULT_TARGET_PRECISION = 0.99
+_MIN_SPREAD = 1e-9
+
+
+def dissimilarity(similarity) -> np.ndarray:
+    """d = -log(largest kernel value against the support vectors); inf where it is 0 (empty feature)."""
+    s = np.asarray(similarity, np.float64)
+    with np.errstate(divide='ignore'):
+        return np.where(s > 0, -np.log(np.clip(s, 1e-300, None)), np.inf)
+
+
+def subset_key(names: Sequence[str]) -> str:
+    """'crfh+sift': the key of a set of cues (in cascade order) in the calibration tables."""
+    return '+'.join(names)
+
+
+def finite_or_none(obj):
+    """Nested dicts/lists with nan and +-inf replaced by None (strict JSON)."""
+    if isinstance(obj, dict):
+        return {str(k): finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite_or_none(v) for v in obj]
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if np.isfinite(obj) else None
+    return obj
+
+
+# --------------------------------------------------------------------------- novelty
+@dataclass
+class NoveltyCalibration:
+    """Per-cue standardisation and, per set of cues, the centre and threshold of the combined score."""
+
+    cues: list[str]
+    median: list[float]
+    scale: list[float]
+    center: dict[str, float]         # subset key -> held-out median of s
+    threshold: dict[str, float]      # subset key -> (1 - rate) quantile of s
+    holdout_exceed: dict[str, float]  # subset key -> fraction of held-out frames above the threshold
+    rate: float
+    n_holdout: int
+
+    def standardise(self, dissim: np.ndarray) -> np.ndarray:
+        """(n, P) dissimilarities -> z, nan where a cue's feature was empty (d = inf) or not computed (nan)."""
+        d = np.asarray(dissim, np.float64)
+        z = (d - np.asarray(self.median)[None, :d.shape[1]]) / np.asarray(self.scale)[None, :d.shape[1]]
+        z[~np.isfinite(d)] = np.nan
+        return z
+
+    def score(self, dissim: np.ndarray, computed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(novelty, exceeded) of n frames from (n, P) dissimilarities; `computed` (n, P) marks the cues used.
+
+        novelty is nan (and exceeded False) for a frame none of whose computed cues is informative.
+        """
+        z = self.standardise(dissim)
+        if computed is not None:
+            z = np.where(np.asarray(computed, bool), z, np.nan)
+        n, p = z.shape
+        novelty = np.full(n, np.nan)
+        valid = ~np.isnan(z)
+        codes = valid @ (1 << np.arange(p))
+        for code in np.unique(codes):
+            if code == 0:
+                continue
+            rows = codes == code
+            key = subset_key([self.cues[c] for c in range(p) if code >> c & 1])
+            s = np.nanmin(z[rows], axis=1)
+            centre, thr = self.center[key], self.threshold[key]
+            novelty[rows] = (s - centre) / max(thr - centre, _MIN_SPREAD)
+        return novelty, np.nan_to_num(novelty, nan=-np.inf) > 1.0
+
+    def to_dict(self) -> dict:
+        return {'cues': list(self.cues), 'median': [float(v) for v in self.median],
+                'scale': [float(v) for v in self.scale], 'center': {k: float(v) for k, v in self.center.items()},
+                'threshold': {k: float(v) for k, v in self.threshold.items()},
+                'holdout_exceed': {k: float(v) for k, v in self.holdout_exceed.items()},
+                'rate': float(self.rate), 'n_holdout': int(self.n_holdout)}
+
+    @classmethod
+    def from_dict(cls, d: dict, cues: Sequence[str]) -> 'NoveltyCalibration':
+        """Rebuild and check a `to_dict()` document for a model with these cues (ValueError if wrong)."""
+        try:
+            out = cls([str(c) for c in d['cues']], [float(v) for v in d['median']], [float(v) for v in d['scale']],
+                      {str(k): float(v) for k, v in d['center'].items()},
+                      {str(k): float(v) for k, v in d['threshold'].items()},
+                      {str(k): float(v) for k, v in d.get('holdout_exceed', {}).items()},
+                      float(d['rate']), int(d.get('n_holdout', 0)))
+        except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as e:
+            raise ValueError(f'malformed novelty calibration ({type(e).__name__}: {e})') from None
+        if out.cues != list(cues):
+            raise ValueError(f'novelty calibration is for cues {out.cues}, the model has {list(cues)}')
+        p = len(out.cues)
+        if len(out.median) != p or len(out.scale) != p or not all(np.isfinite(out.median)) \
+                or not all(np.isfinite(s) and s > 0 for s in out.scale):
+            raise ValueError('novelty calibration needs a finite median and a positive scale per cue')
+        for key in _subset_keys(out.cues):
+            for what in (out.center, out.threshold):
+                if key not in what or not np.isfinite(what[key]):
+                    raise ValueError(f'novelty calibration has no finite centre and threshold for cues {key!r}')
+            if out.threshold[key] < out.center[key]:      # the threshold is a quantile above the centre
+                raise ValueError(f'novelty threshold for cues {key!r} is below its centre')
+        if not 0 < out.rate < 1:
+            raise ValueError(f'novelty rate must be in (0, 1), got {out.rate}')
+        return out
+
+
+def _subset_keys(cues: Sequence[str]) -> list[str]:
+    return [subset_key([cues[i] for i in combo]) for r in range(1, len(cues) + 1)
+            for combo in combinations(range(len(cues)), r)]
+
+
+def calibrate_novelty(cues: Sequence[str], holdout_dissim: np.ndarray, rate: float = DEFAULT_UNKNOWN_RATE
+                      ) -> NoveltyCalibration:
+    """Novelty calibration from the (n, P) held-out dissimilarities of known-place training frames."""
+    if not 0 < rate < 0.5:
+        raise ValueError(f'the unknown rate must be in (0, 0.5), got {rate}')
+    d = np.asarray(holdout_dissim, np.float64)
+    median, scale = [], []
+    for c in range(d.shape[1]):
+        v = d[np.isfinite(d[:, c]), c]
+        if v.size < 2:
+            raise ValueError(f'cue {cues[c]!r}: fewer than two held-out frames with a feature; cannot calibrate novelty')
+        q25, q50, q75 = np.percentile(v, [25, 50, 75])
+        spread = q75 - q25
+        if not spread > 0:
+            spread = max(float(np.std(v)), 1e-6 * max(abs(q50), 1.0))
+        median.append(float(q50))
+        scale.append(float(spread))
+    cal = NoveltyCalibration(list(cues), median, scale, {}, {}, {}, float(rate), int(len(d)))
+    z = cal.standardise(d)
+    for r in range(1, len(cues) + 1):
+        for combo in combinations(range(len(cues)), r):
+            key = subset_key([cues[i] for i in combo])
+            sub = z[:, list(combo)]
+            s = np.min(sub[~np.isnan(sub).any(axis=1)], axis=1)
+            if s.size == 0:
+                s = np.zeros(1)
+            thr = float(np.quantile(s, 1.0 - rate, method='higher'))
+            cal.center[key] = float(np.median(s))
+            cal.threshold[key] = thr
+            cal.holdout_exceed[key] = float(np.mean(s > thr))
+    return cal
+
+
+# --------------------------------------------------------------------------- reliable
+def choose_reliable_threshold(confidence: np.ndarray, correct: np.ndarray, target: float) -> tuple[float, dict]:
+    """The smallest t whose decisions with confidence >= t are right at least `target` of the time.
+
+    Returns (t, {n, precision, coverage} of the held-out decisions at t); t = inf (never reliable)
+    when no threshold reaches the target or there are no decisions.
+    """
+    conf = np.asarray(confidence, np.float64)
+    ok = np.asarray(correct, bool)
+    if conf.size == 0:
+        return float('inf'), {'n': 0, 'precision': float('nan'), 'coverage': float('nan')}
+    order = np.argsort(-conf, kind='stable')
+    c, o = conf[order], ok[order]
+    last_of_group = np.r_[c[1:] != c[:-1], True]        # sets {conf >= t} end where the value changes
+    count = np.arange(1, len(c) + 1)[last_of_group]
+    precision = np.cumsum(o)[last_of_group] / count
+    good = np.flatnonzero(precision >= target - 1e-12)
+    if good.size == 0:
+        return float('inf'), {'n': int(len(c)), 'precision': float('nan'), 'coverage': 0.0}
+    i = int(good[-1])
+    return float(c[last_of_group][i]), {'n': int(len(c)), 'precision': float(precision[i]),
+                                        'coverage': float(count[i] / len(c))}
+
+
+@dataclass
+class ReliableCalibration:
+    """Per method, the confidence a decision of k cues needs to be reliable (index k - 1)."""
+
+    target: float
+    thresholds: dict[str, list[float]]
+    holdout: dict[str, dict]
+
+    def reliable(self, method: str, confidence: np.ndarray, used: np.ndarray) -> np.ndarray:
+        t = np.asarray(self.thresholds[method], np.float64)
+        return np.asarray(confidence, np.float64) >= t[np.asarray(used, np.int64) - 1]
+
+    def to_dict(self) -> dict:
+        """JSON-able; a threshold of inf (never reliable) is written as null."""
+        return {'target_precision': float(self.target),
+                'thresholds': {m: [float(t) if np.isfinite(t) else None for t in v] for m, v in self.thresholds.items()},
+                'holdout': finite_or_none(self.holdout)}
+
+    @classmethod
+    def from_dict(cls, d: dict, n_cues: int) -> 'ReliableCalibration':
+        try:
+            out = cls(float(d['target_precision']),
+                      {str(m): [float('inf') if t is None else float(t) for t in v] for m, v in d['thresholds'].items()},
+                      dict(d.get('holdout', {})))
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
+            raise ValueError(f'malformed reliable calibration ({type(e).__name__}: {e})') from None
+        for m in METHODS:
+            if len(out.thresholds.get(m, [])) != n_cues or any(np.isnan(t) for t in out.thresholds[m]):
+                raise ValueError(f'reliable calibration needs {n_cues} thresholds for method {m!r}')
+        if not 0 < out.target < 1:
+            raise ValueError(f'target precision must be in (0, 1), got {out.target}')
+        return out
+
+
+# --------------------------------------------------------------------------- the cascade on arrays
+@dataclass
+class OpenDecisions:
+    """Final decisions of the open-set cascade for n frames."""
+
+    best: np.ndarray            # (n,) best known place (the best guess, also for unknown frames)
+    confidence: np.ndarray      # (n,) confidence of the accumulated scores of the cues used
+    gaps: np.ndarray            # (n, M)
+    used: np.ndarray            # (n,) number of cues used
+    novelty: np.ndarray         # (n,) normalised novelty (nan when not calibrated)
+    unknown: np.ndarray         # (n,) decided unknown (novel or uninformative)
+    uninformative: np.ndarray   # (n,)
+    reliable: np.ndarray        # (n,) bool (False everywhere when not calibrated)
+    novelty_triggered: np.ndarray  # (n,) frames sent to a further cue by novelty alone
+    novelty_cues: list[str | None]  # (n,) the informative cues the novelty was computed on ('crfh+sift')
+    order: np.ndarray           # (n, M) place indices, best first, then by increasing gap (as `Decisions`)
+
+
+def open_cascade(method: str, per_cue_scores: Sequence[np.ndarray], weights: Sequence[float], tau: float,
+                 dissim: np.ndarray | None = None, novelty: NoveltyCalibration | None = None,
+                 uninformative: np.ndarray | None = None, reliable: ReliableCalibration | None = None
+                 ) -> OpenDecisions:
+    """The cascade with the open-set rules, on precomputed per-cue scores (equal to `Cascade` frame by frame).
+
+    A frame moves on to cue k+1 when it is informative and either its accumulated confidence is
+    below tau or its novelty over the cues so far exceeds 1. It is decided unknown when it is
+    uninformative or its final novelty exceeds 1; reliable when it is not unknown and its
+    confidence reaches the threshold of its method and number of cues.
+    """
+    p = len(per_cue_scores)
+    n = np.asarray(per_cue_scores[0]).shape[0]
+    bad = np.zeros(n, bool) if uninformative is None else np.asarray(uninformative, bool)
+    d = None if dissim is None else np.asarray(dissim, np.float64)
+    total = weights[0] * np.asarray(per_cue_scores[0], np.float64)
+    used = np.ones(n, np.int64)
+    result = decide(method, total)
+    nov = np.full(n, np.nan)
+    exceed = np.zeros(n, bool)
+    triggered = np.zeros(n, bool)
+    if novelty is not None and d is not None:
+        nov, exceed = novelty.score(d[:, :1])
+    for k in range(1, p):
+        active = used == k
+        unsure = result.confidence < tau
+        need = active & ~bad & (unsure | exceed)
+        triggered |= need & ~unsure
+        if not need.any():
+            break
+        total = total.copy()
+        total[need] += weights[k] * np.asarray(per_cue_scores[k], np.float64)[need]
+        used[need] += 1
+        result = decide(method, total)
+        if novelty is not None and d is not None:
+            computed = np.arange(p)[None, :] < used[:, None]
+            nov_k, exceed_k = novelty.score(np.where(computed, d, np.nan)[need])
+            nov[need], exceed[need] = nov_k, exceed_k
+    unknown = bad | exceed
+    subsets: list[str | None] = [None] * n
+    if d is not None:
+        informative = np.isfinite(d) & (np.arange(p)[None, :] < used[:, None])
+        codes = informative @ (1 << np.arange(p))
+        cue_names = novelty.cues if novelty is not None else [str(c) for c in range(p)]
+        lookup = {int(c): subset_key([cue_names[j] for j in range(p) if int(c) >> j & 1]) or None
+                  for c in np.unique(codes)}
+        subsets = [lookup[int(c)] for c in codes]
+    if reliable is not None:
+        rel = reliable.reliable(method, result.confidence, used) & ~unknown
+    else:
+        rel = np.zeros(n, bool)
+    return OpenDecisions(result.best, result.confidence, result.gaps, used, nov, unknown, bad, rel, triggered,
+                         subsets, result.order)
+
+
+def calibrate_reliable(per_cue_holdout: dict[str, list[np.ndarray]], weights: dict, taus: dict, y: np.ndarray,
+                       dissim: np.ndarray | None, novelty: NoveltyCalibration | None,
+                       target: float = DEFAULT_TARGET_PRECISION) -> ReliableCalibration:
+    """Reliable thresholds per method and number of cues, from the open-set cascade on the held-out frames."""
+    if not 0 < target < 1:
+        raise ValueError(f'the target precision must be in (0, 1), got {target}')
+    thresholds, facts = {}, {}
+    for method in METHODS:
+        per_cue = per_cue_holdout[method]
+        r = open_cascade(method, per_cue, weights[method], taus[method], dissim, novelty)
+        right = (r.best == y) & ~r.unknown
+        thresholds[method], stages = [], []
+        for k in range(1, len(per_cue) + 1):
+            sel = (r.used == k) & ~r.unknown
+            t, f = choose_reliable_threshold(r.confidence[sel], right[sel], target)
+            thresholds[method].append(t)
+            stages.append(f)
+        rel = ReliableCalibration(target, {method: thresholds[method]}, {}).reliable(method, r.confidence, r.used) \
+            & ~r.unknown
+        facts[method] = {'holdout_precision': float(np.mean(right[rel])) if rel.any() else float('nan'),
+                         'holdout_coverage': float(np.mean(rel)), 'stages': stages}
+    return ReliableCalibration(target, thresholds, facts)

@@ -1,0 +1,373 @@
+"""Temporal filtering: an online (causal) Bayes filter over the places plus `unknown`.
+
+A robot does not jump between floors from one frame to the next, so a run of frames is better
+judged together than one by one. The filter is a hidden Markov model in continuous time, so that
+it does not care whether the camera runs at 5 or 30 frames per second:
+
+* transitions: a continuous-time Markov chain over the places and `unknown`, learned from the
+  training sequence in its order (bag stamps; list order or name order at an assumed frame rate,
+  `fps`, for files). Place i is left at rate lambda_i = (exits_i + 1) / (T_i + T_mean): exits_i
+  transitions out of i were seen in T_i seconds in i, plus one pseudo-exit per mean run length
+  T_mean (so a place never left in training is still left eventually). Where it goes is
+  J_ij ∝ count(i -> j) + `smoothing` (0.5): every transition never seen in training, into
+  `unknown` too, stays possible. `unknown` is left at rate 1 / T_mean, to any place alike.
+  Between two frames dt seconds apart the transition matrix is expm(Q dt) (cached per dt); however
+  long the gap it stays a stochastic matrix, and a huge gap relaxes the belief to the chain's
+  stationary distribution.
+* per-frame likelihoods, calibrated on the training set's contiguous hold-out stretches: the gaps of
+  the final decision give q_j ∝ exp(-beta_k gap_j) (beta per method and number of cues used, fitted by
+  maximum likelihood on the held-out decisions), used as the scaled likelihood M q_j of place j
+  against 1 for `unknown` (whose frames favour no place). The novelty evidence multiplies them:
+  P(novelty > 1 | known place) is the held-out exceed rate of the cues used (about the unknown
+  rate), P(novelty > 1 | unknown place) is assumed to be `UNKNOWN_EXCEED` (0.5) since no unknown
+  frames exist at training time. An uninformative frame carries no evidence: the belief only moves
+  with time. The belief starts (and restarts after `reset`) at 1/2 on `unknown`.
+
+`TemporalFilter.update(classification, stamp_sec)` costs tens of microseconds per frame (an
+(M+1)-state matrix product, plus a matrix exponential for each new dt; measured in the README);
+`reset()` forgets the past (a new drive, a relocation)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+from scipy.linalg import expm
+from scipy.optimize import minimize_scalar
+
+from place_recognition.reliability.novelty import UNKNOWN
+from place_recognition.svm.multiclass import METHODS
+from place_recognition.util.checks import check_fps
+
+DEFAULT_FPS = 5.0
+
+
+DEFAULT_SMOOTHING = 0.5
+
+
+UNKNOWN_EXCEED = 0.5
+
+
+BETA_MAX = 1000.0
+
+
+_MIN_FRAMES_PER_STAGE = 5
+
+
+_EXPM_SPAN = 64.0      # largest (fastest rate x dt) handed to expm at once (see TransitionModel.matrix)
+
+
+# --------------------------------------------------------------------------- transitions
+@dataclass
+class TransitionModel:
+    """Continuous-time Markov chain over `states` (the places, then `unknown`)."""
+
+    states: list[str]
+    rates: np.ndarray     # (S,) rate of leaving each state, per second
+    jump: np.ndarray      # (S, S) where a state is left to: zero diagonal, rows sum to 1
+    facts: dict = field(default_factory=dict)
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def generator(self) -> np.ndarray:
+        q = self.rates[:, None] * self.jump
+        np.fill_diagonal(q, -self.rates)
+        return q
+
+    def matrix(self, dt: float) -> np.ndarray:
+        """P[i, j] = probability of being in j dt seconds after being in i (expm(Q dt), cached per nanosecond of dt).
+
+        Any dt >= 0 gives a stochastic matrix, an infinite one the stationary distribution in every row.
+        expm of a huge Q dt (an hour-long gap, a rate of 1e-20 fps) overflows: its scaling and squaring
+        multiplies round-off by 2^(squarings). So a span beyond _EXPM_SPAN is expm of a short step
+        squared here instead, the rows renormalised after each squaring, and the squaring stops once
+        the rows no longer change (the chain has forgotten its start): at most ~60 small products.
+        """
+        dt = float(dt)
+        if np.isnan(dt):
+            raise ValueError('the time between two frames is not a number')
+        key = round(max(dt, 0.0), 9) if np.isfinite(dt) else float('inf')   # stamps are nanoseconds
+        m = self._cache.get(key)
+        if m is None:
+            m = self._propagator(key)
+            if len(self._cache) > 256:
+                self._cache.clear()
+            self._cache[key] = m
+        return m
+
+    def _propagator(self, dt: float) -> np.ndarray:
+        q = self.generator()
+        span = float(self.rates.max()) * dt
+        squarings = 0 if span <= _EXPM_SPAN else (
+            int(np.ceil(np.log2(span / _EXPM_SPAN))) if np.isfinite(span) else 2048)
+        step = dt if squarings == 0 else (np.ldexp(dt, -squarings) if np.isfinite(dt)
+                                         else _EXPM_SPAN / float(self.rates.max()))
+        m = _stochastic(expm(q * step))
+        for _ in range(squarings):
+            nxt = _stochastic(m @ m)
+            if np.max(np.abs(nxt - m)) <= 1e-15:
+                return nxt
+            m = nxt
+        return m
+
+    def to_dict(self) -> dict:
+        return {'states': list(self.states), 'rates_per_sec': [float(r) for r in self.rates],
+                'jump': [[float(v) for v in row] for row in self.jump], 'facts': self.facts}
+
+    @classmethod
+    def from_dict(cls, d: dict, places: Sequence[str]) -> 'TransitionModel':
+        try:
+            states = [str(s) for s in d['states']]
+            rates = np.asarray(d['rates_per_sec'], np.float64)
+            jump = np.asarray(d['jump'], np.float64)
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f'malformed transition model ({type(e).__name__}: {e})') from None
+        if states != list(places) + [UNKNOWN]:
+            raise ValueError(f'transition model states {states} do not match the places {list(places)} + unknown')
+        s = len(states)
+        if rates.shape != (s,) or jump.shape != (s, s) or not (np.all(np.isfinite(rates)) and np.all(rates > 0)):
+            raise ValueError('transition model needs a positive rate per state and an S x S jump matrix')
+        if not np.all(np.isfinite(jump)) or np.any(jump < 0) or np.any(np.diag(jump) != 0) \
+                or not np.allclose(jump.sum(axis=1), 1.0, atol=1e-6):
+            raise ValueError('transition model jump rows must be probabilities with a zero diagonal')
+        return cls(states, rates, jump, dict(d.get('facts', {})))
+
+
+def _stochastic(m: np.ndarray) -> np.ndarray:
+    """Rows clipped at 0 and renormalised to sum to 1 (round-off of expm and of squaring)."""
+    m = np.clip(m, 0.0, None)
+    return m / m.sum(axis=1, keepdims=True)
+
+
+def sequence_times(n: int, stamps: Sequence[float] | None, fps: float, step: int = 1) -> np.ndarray:
+    """Seconds of each frame: the stamps when given, else position * step / fps (list or name order)."""
+    if stamps is not None:
+        return np.asarray(stamps, np.float64)
+    return np.arange(n, dtype=np.float64) * step / check_fps(fps)
+
+
+def fit_transitions(labels: Sequence[str], times: np.ndarray, places: Sequence[str],
+                    smoothing: float = DEFAULT_SMOOTHING) -> TransitionModel:
+    """Transition model from a labelled training sequence in drive order (see the module docstring)."""
+    places = list(places)
+    labels = list(labels)
+    t = np.asarray(times, np.float64)
+    if len(labels) != len(t) or not labels:
+        raise ValueError('the training sequence needs one time per label and at least one frame')
+    if smoothing <= 0:
+        raise ValueError(f'the transition smoothing must be positive, got {smoothing}')
+    steps = np.diff(t)
+    positive = steps[steps > 0]
+    period = float(np.median(positive)) if positive.size else 1.0 / DEFAULT_FPS
+    index = {p: i for i, p in enumerate(places)}
+    strangers = sorted(set(labels) - set(index))
+    if strangers:
+        raise ValueError(f'the training sequence has frames of {strangers[0]!r}, which is not a place of the model')
+    s = len(places) + 1
+    counts = np.zeros((s, s))
+    time_in = np.zeros(s)
+    exits = np.zeros(s)
+    runs = []
+    start = 0
+    for i in range(1, len(labels) + 1):
+        if i == len(labels) or labels[i] != labels[start]:
+            a = index[labels[start]]
+            duration = max(float(t[i - 1] - t[start]), 0.0) + period
+            time_in[a] += duration
+            runs.append(duration)
+            if i < len(labels):
+                counts[a, index[labels[i]]] += 1
+                exits[a] += 1
+            start = i
+    mean_run = float(np.mean(runs))
+    rates = (exits + 1.0) / (time_in + mean_run)
+    rates[-1] = 1.0 / mean_run
+    jump = counts + smoothing
+    np.fill_diagonal(jump, 0.0)
+    jump[-1, :-1] = 1.0
+    jump[-1, -1] = 0.0
+    jump /= jump.sum(axis=1, keepdims=True)
+    facts = {'runs': len(runs), 'mean_run_sec': mean_run, 'frame_period_sec': period,
+             'seconds_in_place': {p: float(time_in[i]) for i, p in enumerate(places)},
+             'transitions_seen': {f'{places[i]}->{places[j]}': int(counts[i, j]) for i in range(s - 1)
+                                  for j in range(s - 1) if counts[i, j]},
+             'smoothing': float(smoothing)}
+    return TransitionModel(places + [UNKNOWN], rates, jump, facts)
+
+
+# --------------------------------------------------------------------------- likelihoods
+def softmax_gaps(gaps: np.ndarray, beta: float) -> np.ndarray:
+    """q_j ∝ exp(-beta gap_j) per row."""
+    a = -beta * np.asarray(gaps, np.float64)
+    a -= a.max(axis=-1, keepdims=True)
+    e = np.exp(a)
+    return e / e.sum(axis=-1, keepdims=True)
+
+
+def fit_beta(gaps: np.ndarray, y: np.ndarray) -> float:
+    """Maximum-likelihood beta of q_j ∝ exp(-beta gap_j) for true places y (held-out decisions)."""
+    g = np.asarray(gaps, np.float64)
+    y = np.asarray(y, np.int64)
+    if g.shape[0] == 0:
+        return 1.0
+    true_gap = g[np.arange(len(y)), y]
+
+    def nll(beta: float) -> float:
+        a = -beta * g
+        top = a.max(axis=1)
+        return float(np.sum(beta * true_gap + top + np.log(np.exp(a - top[:, None]).sum(axis=1))))
+
+    res = minimize_scalar(nll, bounds=(0.0, BETA_MAX), method='bounded', options={'xatol': 1e-4})
+    return float(res.x)
+
+
+@dataclass
+class EvidenceModel:
+    """How one final decision weighs on each state (see the module docstring)."""
+
+    beta: dict[str, list[float]]          # method -> beta per number of cues used
+    exceed_known: dict[str, float]        # cue subset key -> P(novelty > 1 | known place)
+    exceed_unknown: float = UNKNOWN_EXCEED
+
+    def likelihoods(self, method: str, gaps: np.ndarray, used: int, uninformative: bool,
+                    exceeded: bool | None, subset: str | None) -> np.ndarray:
+        """(M + 1,) likelihood of the places and `unknown` for one decision."""
+        m = len(gaps)
+        if uninformative:
+            return np.ones(m + 1)
+        betas = self.beta[method]
+        q = softmax_gaps(np.asarray(gaps, np.float64)[None, :], betas[min(used, len(betas)) - 1])[0]
+        out = np.empty(m + 1)
+        out[:m] = m * q
+        out[m] = 1.0
+        if exceeded is not None and subset in self.exceed_known:
+            known = self.exceed_known[subset]
+            if exceeded:
+                out[:m] *= known
+                out[m] *= self.exceed_unknown
+            else:
+                out[:m] *= 1.0 - known
+                out[m] *= 1.0 - self.exceed_unknown
+        return out
+
+    def to_dict(self) -> dict:
+        return {'beta': {k: [float(b) for b in v] for k, v in self.beta.items()},
+                'exceed_known': {k: float(v) for k, v in self.exceed_known.items()},
+                'exceed_unknown': float(self.exceed_unknown)}
+
+    @classmethod
+    def from_dict(cls, d: dict, n_cues: int) -> 'EvidenceModel':
+        try:
+            out = cls({str(k): [float(b) for b in v] for k, v in d['beta'].items()},
+                      {str(k): float(v) for k, v in d['exceed_known'].items()}, float(d['exceed_unknown']))
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
+            raise ValueError(f'malformed temporal likelihood model ({type(e).__name__}: {e})') from None
+        for mth in METHODS:
+            b = out.beta.get(mth, [])
+            if len(b) != n_cues or not all(np.isfinite(v) and v >= 0 for v in b):
+                raise ValueError(f'temporal likelihood model needs {n_cues} betas >= 0 for method {mth!r}')
+        if not all(0 < v < 1 for v in out.exceed_known.values()) or not 0 < out.exceed_unknown < 1:
+            raise ValueError('temporal likelihood exceed probabilities must be in (0, 1)')
+        return out
+
+
+def calibrate_evidence(holdout_gaps: dict[str, tuple[np.ndarray, np.ndarray]], y: np.ndarray, n_cues: int,
+                       holdout_exceed: dict[str, float] | None, n_holdout: int) -> EvidenceModel:
+    """betas per method and number of cues from the held-out final decisions {method: (gaps, used)}."""
+    beta = {}
+    for method, (gaps, used) in holdout_gaps.items():
+        pooled = fit_beta(gaps, y)
+        beta[method] = []
+        for k in range(1, n_cues + 1):
+            sel = used == k
+            beta[method].append(fit_beta(gaps[sel], y[sel]) if sel.sum() >= _MIN_FRAMES_PER_STAGE else pooled)
+    floor = 1.0 / (n_holdout + 1)
+    exceed = {k: float(min(max(v, floor), 1 - floor)) for k, v in (holdout_exceed or {}).items()}
+    return EvidenceModel(beta, exceed)
+
+
+# --------------------------------------------------------------------------- the filter
+@dataclass
+class FilteredPlace:
+    label: str
+    posterior: float
+    probabilities: dict[str, float]
+
+    def to_json(self) -> dict:
+        return {'label': self.label, 'posterior': float(self.posterior)}
+
+
+class TemporalFilter:
+    """Online forward filter: call `update` once per frame in time order; `reset` to start over."""
+
+    def __init__(self, transitions: TransitionModel, evidence: EvidenceModel, method: str):
+        self.transitions = transitions
+        self.evidence = evidence
+        self.method = method
+        self.states = list(transitions.states)
+        self.places = self.states[:-1]
+        self._index = {p: i for i, p in enumerate(self.places)}
+        self.reset()
+
+    @classmethod
+    def from_model(cls, model, method: str | None = None) -> 'TemporalFilter':
+        """The filter of a trained model (ValueError when the model has no temporal calibration)."""
+        cal = getattr(model, 'calibration', None)
+        if cal is None or not cal.temporal:
+            raise ValueError('this model has no temporal calibration (it was saved before temporal filtering '
+                             'existed): retrain it to filter over time')
+        return cls(cal.transitions, cal.evidence, method or model.default_method)
+
+    def reset(self) -> None:
+        """Forget the past. The belief starts at 1/2 on `unknown` and 1/2 shared by the places: before
+        any evidence the filtered place is `unknown`."""
+        self.belief = self._start()
+        self.last_stamp: float | None = None
+
+    def _start(self) -> np.ndarray:
+        m = len(self.places)
+        return np.r_[np.full(m, 0.5 / m), 0.5]
+
+    def predict(self, stamp_sec: float) -> np.ndarray:
+        """(M + 1,) belief over the states at `stamp_sec`, before that frame is folded in (the prior).
+
+        A stamp earlier than the last one gives the starting belief, as `update` would restart."""
+        stamp = float(stamp_sec)
+        if self.last_stamp is None:
+            return self.belief.copy()
+        if stamp < self.last_stamp:
+            return self._start()
+        return self.belief @ self.transitions.matrix(stamp - self.last_stamp)
+
+    def update(self, classification, stamp_sec: float) -> FilteredPlace:
+        """Fold in one frame's `integration.Classification` taken at `stamp_sec` seconds.
+
+        Returns the filtered place and its posterior, and records them in `classification.filtered`.
+        A stamp earlier than the previous one (a replayed bag) restarts the filter.
+        """
+        gaps = np.zeros(len(self.places))
+        for place, gap in classification.ranking:
+            gaps[self._index[place]] = gap
+        novelty = classification.novelty
+        exceeded = None if novelty is None or not np.isfinite(novelty) else bool(novelty > 1.0)
+        j, posterior = self.update_values(gaps, max(len(classification.cues), 1), classification.uninformative,
+                                          exceeded, classification.novelty_cues, stamp_sec)
+        out = FilteredPlace(self.states[j], posterior, {s: float(v) for s, v in zip(self.states, self.belief)})
+        classification.filtered = out.to_json()
+        return out
+
+    def update_values(self, gaps: np.ndarray, n_cues: int, uninformative: bool, exceeded: bool | None,
+                      novelty_cues: str | None, stamp_sec: float) -> tuple[int, float]:
+        """`update` on plain values: gaps in place order; returns (state index, its posterior)."""
+        stamp = float(stamp_sec)
+        if not np.isfinite(stamp):
+            raise ValueError(f'a frame stamp must be a finite number of seconds, got {stamp_sec!r}')
+        if self.last_stamp is not None and stamp < self.last_stamp:
+            self.reset()
+        prior = self.predict(stamp)
+        like = self.evidence.likelihoods(self.method, gaps, n_cues, uninformative, exceeded, novelty_cues)
+        post = prior * like
+        total = post.sum()
+        self.belief = post / total if total > 0 and np.isfinite(total) else prior
+        self.last_stamp = stamp
+        j = int(np.argmax(self.belief))
+        return j, float(self.belief[j])

@@ -1,0 +1,255 @@
+"""The confidence cascade frame by frame: the first cue on every frame, the costly one only when unsure, G-DAS and the open-set rules."""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from place_recognition.cues.output import CueOutput, CueTiming
+from place_recognition.data.framesize import conform
+from place_recognition.data.quality import assess
+from place_recognition.reliability.calibration import Calibration
+from place_recognition.reliability.novelty import UNKNOWN, dissimilarity, subset_key
+from place_recognition.svm.multiclass import Decisions, decide, scores
+
+
+@dataclass
+class Classification:
+    """What a classification says about one frame.
+
+    `label` is the decided place, or 'unknown' when the frame is uninformative or novel (its best
+    known place is then `best_guess`, first in `ranking`). `novelty` and `reliable` are None when
+    the model has no calibration (saved before they existed); `filtered` is set by a
+    `temporal.TemporalFilter`.
+    """
+
+    label: str
+    confidence: float
+    confident: bool
+    ranking: list[tuple[str, float]]          # (place, gap behind the best), best first
+    cues: list[str]                           # cues used, in order
+    timing_ms: dict[str, CueTiming] = field(default_factory=dict)
+    flags: list[str] = field(default_factory=list)   # e.g. 'sift: no interest points'
+    method: str = ''
+    tau: float = 0.0
+    uninformative: bool = False               # too little image content (see `quality`)
+    unknown: bool = False                     # decided unknown: uninformative or novelty > 1
+    novelty: float | None = None              # 0 typical known-place frame, > 1 unknown (see `openset`)
+    reliable: bool | None = None              # confidence reaches the model's target-precision threshold
+    quality: dict | None = None               # image statistics and uninformative reasons
+    novelty_cues: str | None = None           # the cues the novelty was computed on, e.g. 'crfh+sift'
+    filtered: dict | None = None              # {'label', 'posterior'} of the temporal filter
+
+    @property
+    def best_guess(self) -> str:
+        """The best known place (equal to `label` unless the frame was decided unknown)."""
+        return self.ranking[0][0] if self.ranking else self.label
+
+    def unsure_between(self) -> list[str]:
+        """Hypotheses whose gap behind the best is below tau (the best itself included)."""
+        return [self.best_guess] + [p for p, g in self.ranking[1:] if g < self.tau]
+
+    def to_json(self) -> dict:
+        out = {
+            'label': self.label, 'confidence': float(self.confidence), 'confident': bool(self.confident),
+            'ranking': [[p, float(g)] for p, g in self.ranking], 'cues': list(self.cues),
+            'unsure_between': self.unsure_between() if not self.confident else [self.label],
+            'method': self.method, 'tau': float(self.tau), 'flags': list(self.flags),
+            'timing_ms': {c: {'extract': t.extract_ms, 'classify': t.classify_ms} for c, t in self.timing_ms.items()},
+            'best_guess': self.best_guess, 'uninformative': bool(self.uninformative), 'unknown': bool(self.unknown),
+            'novelty': None if self.novelty is None or not np.isfinite(self.novelty) else float(self.novelty),
+            'reliable': None if self.reliable is None else bool(self.reliable),
+            'quality': None if self.quality is None else dict(self.quality),
+        }
+        if self.filtered is not None:
+            out['filtered'] = dict(self.filtered)
+        return out
+
+
+@dataclass
+class CascadeState:
+    """A frame part-way through the cascade: the cue outputs so far and their accumulated scores."""
+
+    outputs: list[CueOutput] = field(default_factory=list)
+    total: np.ndarray | None = None       # accumulated scores of the method, shape (1, M) or (1, M, M)
+    decisions: Decisions | None = None    # decision on `total`
+    flags: list[str] = field(default_factory=list)
+    uninformative: bool = False           # the first cue's image was uninformative: stop, decide unknown
+    quality: dict | None = None
+    novelty: float | None = None          # normalised novelty over the informative cues so far
+    novelty_cues: str | None = None
+    exceeded: bool = False                # novelty > 1
+
+    @property
+    def cues(self) -> list[str]:
+        return [o.cue for o in self.outputs]
+
+    @property
+    def confidence(self) -> float:
+        return float(self.decisions.confidence[0]) if self.decisions is not None else float('-inf')
+
+
+class Cascade:
+    """Frame-by-frame confidence cascade over a trained `PlaceModel`.
+
+    `run(image)` extracts the first cue, decides, and only while the confidence is below tau (or the
+    frame looks novel) extracts and adds the next cue. The same steps are available one by one for
+    callers that get a cue's output from elsewhere (the ROS nodes): `evaluate` one cue, `advance`
+    the state with its output, ask `wants_more` / `next_cue`, and read the `result`. `tau` may be
+    changed between frames. `open_set=False` turns the novelty rules off (the paper's cascade, plus
+    the image-quality check unless `check_quality=False`).
+    """
+
+    def __init__(self, model, method: str | None = None, tau: float | None = None, *,
+                 open_set: bool = True, check_quality: bool = True):
+        self.model = model
+        self.method = method or model.default_method
+        if hasattr(model, 'check_usable'):
+            model.check_usable(self.method)     # e.g. moaa-oof on a model trained on too few frames
+        self.tau = float(model.tau[self.method] if tau is None else tau)
+        if np.isnan(self.tau):
+            raise ValueError('tau must be a number, got nan')
+        self.weights = model.weights[self.method]
+        self.calibration = getattr(model, 'calibration', None) or Calibration()
+        self.novelty = self.calibration.novelty if open_set else None
+        self.reliable = self.calibration.reliable
+        self.check_quality = check_quality
+
+    # ------------------------------------------------------------------ steps
+    def _quality(self, image) -> dict | None:
+        if not self.check_quality or image is None:
+            return None
+        return assess(image, self.calibration.quality).to_dict()
+
+    def conform(self, image: np.ndarray | None) -> tuple[np.ndarray | None, str | None]:
+        """(frame, flag): the frame at the training frames' width (`framesize.conform`); flag None if unchanged."""
+        return conform(image, getattr(self.model, 'frame_size', None))
+
+    def evaluate(self, cue: str, image: np.ndarray | None = None, feature=None) -> CueOutput:
+        """Extract (unless `feature` is given) and classify one cue on one BGR frame.
+
+        For the first cue with an image, the image statistics (`quality`) are computed too and timed
+        with the extraction: they decide whether the frame is uninformative.
+        """
+        cue_model = self.model.cue(cue)
+        t0 = time.perf_counter()
+        quality = self._quality(image) if cue == self.model.cues[0].name else None
+        if feature is None:
+            feature = cue_model.cue.extract(image)
+        extract_ms = 1000 * (time.perf_counter() - t0)
+        out = cue_model.evaluate(feature, extract_ms=extract_ms)
+        out.quality = quality
+        return out
+
+    def begin(self) -> CascadeState:
+        return CascadeState()
+
+    def next_cue(self, state: CascadeState) -> str | None:
+        """The cue the cascade would evaluate next, or None when it has none left."""
+        k = len(state.outputs)
+        return self.model.cues[k].name if k < len(self.model.cues) else None
+
+    def wants_more(self, state: CascadeState, tau: float | None = None) -> bool:
+        """True when no cue was evaluated yet, or a cue is left for an informative frame whose
+        confidence is below tau (default: the cascade's current one) or whose novelty exceeds the threshold."""
+        if not state.outputs:
+            return True
+        if state.uninformative or self.next_cue(state) is None:
+            return False
+        return state.confidence < (self.tau if tau is None else float(tau)) or state.exceeded
+
+    def _novelty(self, outputs: Sequence[CueOutput]) -> tuple[float | None, str | None, bool]:
+        if self.novelty is None:
+            return None, None, False
+        d = np.array([[dissimilarity(o.similarity) if o.similarity is not None and not o.empty else np.nan
+                       for o in outputs]])
+        novelty, exceeded = self.novelty.score(d)
+        used = [o.cue for o, v in zip(outputs, d[0]) if np.isfinite(v)]
+        return float(novelty[0]), (subset_key(used) if used else None), bool(exceeded[0])
+
+    def advance(self, state: CascadeState, output: CueOutput) -> CascadeState:
+        """A new state with `output` (of the cue `next_cue(state)`) accumulated (eq. 4) and decided."""
+        expected = self.next_cue(state)
+        if output.cue != expected:
+            raise ValueError(f'cascade expected the output of cue {expected!r}, got {output.cue!r}')
+        k = len(state.outputs)
+        cue_model = self.model.cues[k]
+        v = scores(self.method, output.f_oaa[None, :], output.f_oao[None, :], cue_model.dhat_for(self.method))
+        total = self.weights[k] * v if state.total is None else state.total + self.weights[k] * v
+        flags = list(state.flags)
+        if output.empty:
+            flags.append(f'{output.cue}: empty feature (no interest points)')
+        quality, uninformative = state.quality, state.uninformative
+        if k == 0 and output.quality is not None:
+            quality = dict(output.quality)
+            uninformative = bool(quality.get('reasons'))
+            if uninformative:
+                flags.append('uninformative: ' + ', '.join(quality['reasons']))
+        outputs = state.outputs + [output]
+        novelty, novelty_cues, exceeded = self._novelty(outputs)
+        return CascadeState(outputs, total, decide(self.method, total), flags, uninformative, quality,
+                            novelty, novelty_cues, exceeded)
+
+    def result(self, state: CascadeState, flags: Sequence[str] = (), tau: float | None = None) -> Classification:
+        """The classification of the cues evaluated so far (plus extra `flags`, e.g. a timed-out cue).
+
+        `tau` (default: the cascade's current one) is the threshold the frame was run with, for callers
+        whose tau may have changed while the frame waited for a cue.
+        """
+        if state.decisions is None:
+            raise ValueError('no cue was evaluated yet')
+        tau = self.tau if tau is None else float(tau)
+        d = state.decisions
+        places = self.model.places
+        conf = float(d.confidence[0])
+        timing = {o.cue: CueTiming(o.extract_ms, o.classify_ms) for o in state.outputs}
+        unknown = state.uninformative or state.exceeded
+        best = places[int(d.best[0])]
+        reliable = None
+        if self.reliable is not None:
+            reliable = bool(not unknown and conf >= self.reliable.thresholds[self.method][len(state.outputs) - 1])
+        return Classification(
+            label=UNKNOWN if unknown else best, confidence=conf, confident=bool(conf >= tau and not unknown),
+            ranking=[(places[int(j)], float(d.gaps[0, j])) for j in d.order[0]], cues=state.cues,
+            timing_ms=timing, flags=list(state.flags) + list(flags), method=self.method, tau=tau,
+            uninformative=state.uninformative, unknown=unknown, novelty=state.novelty, reliable=reliable,
+            quality=state.quality, novelty_cues=state.novelty_cues)
+
+    # ------------------------------------------------------------------ whole frame
+    def run(self, image: np.ndarray | None, *, features: dict | None = None,
+            stop_after: int | None = None,
+            feature_source: Callable[[str], object] | None = None,
+            gate: Callable[[CascadeState], str | None] | None = None) -> Classification:
+        """Classify one BGR frame (or supplied features) with the cascade.
+
+        `gate(state)`, asked before each further cue, may return a flag to stop there instead (the
+        temporal gate, `gate.TemporalGate.flag`)."""
+        features = dict(features or {})
+        state = self.begin()
+        image, resized = self.conform(image)
+        if resized:
+            state.flags.append(resized)
+        while self.wants_more(state):
+            if gate is not None and state.outputs:
+                flag = gate(state)
+                if flag:
+                    state.flags.append(flag)
+                    break
+            name = self.next_cue(state)
+            t0 = time.perf_counter()
+            quality = self._quality(image) if not state.outputs else None
+            if name in features:
+                feature = features[name]
+            elif feature_source is not None:
+                feature = feature_source(name)
+            else:
+                feature = self.model.cue(name).cue.extract(image)
+            extract_ms = 1000 * (time.perf_counter() - t0)
+            out = self.model.cue(name).evaluate(feature, extract_ms=extract_ms)
+            out.quality = quality
+            state = self.advance(state, out)
+            if stop_after is not None and len(state.outputs) >= stop_after:
+                break
+        return self.result(state)

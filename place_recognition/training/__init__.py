@@ -1,0 +1,1 @@
+"""Training: features, cross-validation, the choices of weights and tau, and calibration."""

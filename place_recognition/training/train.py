@@ -1,0 +1,174 @@
+"""Training: features, kernel parameters by cross-validation, G-DAS weights and the default tau.
+
+Everything that is chosen is chosen on the training set only, with shuffled, stratified folds
+(contiguous folds of a drive hold whole stretches of one place out and bias the estimates):
+1. C and gamma per cue: the grid point with the best out-of-fold place-averaged OaA rate.
+2. Out-of-fold decision values of every training frame, with the chosen C and gamma. They give
+   Dhat_oof (mean out-of-fold f_j over place j: the `moaa-oof` method) and the scores on which the
+   weights and tau are chosen (for `moaa` each held-out frame uses the Dhat of the fold's model).
+   `moaa_oof_margins` checks that Dhat_oof can work with the final model; where it cannot (few frames
+   per place), `training.methods_unusable` records why and the method is refused downstream.
+3. G-DAS weights per method, on the contiguous hold-out stretches: a_1 = 1 for the first cue, each
+   further a_p from a log grid by the one-standard-error rule (among the weights whose hold-out rate is
+   within one standard error of the best, the one nearest equal weighting; see `choose_weights`).
+4. Default tau per method, on the same stretches: the larger of the smallest tau whose hold-out cascade
+   rate is within 0.5 points of hold-out G-DAS and the tau that sends 80 % of the first cue's hold-out
+   errors to the next cue (see `choose_tau`). A one-cue model has no cascade: its tau is the 90th
+   percentile of the hold-out confidence of the frames it got wrong (90 % of its errors flagged unsure).
+5. Calibration (`calibration.calibrate_model`), on the contiguous hold-out stretches as well: the
+   novelty thresholds (`unknown_rate` of held-out frames above them), the `reliable` thresholds for
+   `target_precision`, the temporal filter's likelihood temperatures, and its transitions from the
+   training sequence in order."""
+from __future__ import annotations
+
+import datetime as _dt
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+import sklearn
+
+from place_recognition.cues.cue import make_cue
+from place_recognition.data.framesize import common_size
+from place_recognition.model.place_model import CueModel, PlaceModel
+from place_recognition.reliability.novelty import DEFAULT_TARGET_PRECISION, DEFAULT_UNKNOWN_RATE, UNKNOWN
+from place_recognition.reliability.temporal import DEFAULT_FPS, sequence_times
+from place_recognition.runtime.gdas import accumulate
+from place_recognition.svm.multiclass import METHODS, CueSVM, class_means, decide
+from place_recognition.svm.rates import avg_class_rate
+from place_recognition.training.choices import choose_tau, choose_weights
+from place_recognition.training.extraction import available_cores, extract_features
+from place_recognition.training.folds import (
+    C_GRID,
+    cross_validate,
+    folds_for,
+    moaa_oof_margins,
+    moaa_oof_problem,
+    out_of_fold,
+)
+from place_recognition.util.checks import check_fps
+
+
+@dataclass
+class TrainingOptions:
+    cues: Sequence[str] = ('crfh', 'sift')
+    cue_configs: dict = field(default_factory=dict)
+    every: int = 5
+    folds: int = 5
+    seed: int = 0
+    C_grid: Sequence[float] = C_GRID
+    default_method: str = 'moaa'
+    progress: bool = False
+    unknown_rate: float = DEFAULT_UNKNOWN_RATE        # held-out known frames allowed above the novelty threshold
+    target_precision: float = DEFAULT_TARGET_PRECISION  # precision of the `reliable` flag on held-out frames
+    fps: float = DEFAULT_FPS                          # frame rate of a training sequence without stamps
+    workers: int | None = 1         # cores for extraction and SVM fits (None: all available; the CLI default); same results
+
+    def __post_init__(self) -> None:
+        """Refuse a frame rate the temporal filter cannot use (`temporal.check_fps`) before any work."""
+        self.fps = check_fps(self.fps, 'the training frame rate (fps)')
+
+
+def train_model(dataset, options: TrainingOptions | None = None, *, features: dict | None = None,
+                sequence=None) -> PlaceModel:
+    """Train a `PlaceModel` on a labelled data set (subsampled to every `options.every`-th frame per place).
+
+    `features` (cue name -> list aligned with `dataset`, already subsampled) skips extraction,
+    for callers that have them already. `sequence` is the whole training drive in order (labels,
+    stamps) the temporal filter learns its transitions from: by default `dataset` itself (when it was
+    passed subsampled, each frame stands for `every` frames of the drive).
+    """
+    from place_recognition.data.dataset import check_consistent_labels, every_nth, image_digest
+    from place_recognition.training.calibrate import calibrate_model
+    opt = options or TrainingOptions()
+    cues = [make_cue(n, opt.cue_configs.get(n)) for n in opt.cues]     # a bad option is refused before any work
+    train = every_nth(dataset, opt.every) if features is None else dataset
+    places = list(train.places)
+    if len(places) < 2:
+        raise ValueError(f"training needs at least two places, got {len(places)}"
+                         + (f" ({', '.join(places)})" if places else ''))
+    if UNKNOWN in places:
+        raise ValueError(f"a place is called {UNKNOWN!r}, which is reserved for frames of places the model does "
+                         f"not know: rename it or leave those frames out of training")
+    y = np.array([places.index(l) for l in train.labels], np.int64)
+    m = len(places)
+    counts = np.bincount(y, minlength=m)
+    if counts.min() < 2:
+        j = int(np.argmin(counts))
+        of = (f' (every {opt.every}-th of its {dataset.labels.count(places[j])} frames)'
+              if features is None and opt.every > 1 else '')
+        raise ValueError(f"place '{places[j]}' has {counts[j]} training frame{of}; every place needs at least "
+                         'two for cross-validation')
+    # which frames the model is trained on (stored, so an evaluation can flag test frames that are training
+    # frames); two frames with the same pixels and different labels are refused before any work
+    digests, shapes = [], []
+    for image in train.iter_images():
+        digests.append(image_digest(image))
+        shapes.append(image.shape)
+    check_consistent_labels(train, digests)
+    workers = available_cores() if opt.workers is None else max(1, int(opt.workers))
+    feats = features if features is not None else extract_features(train, cues, opt.progress, workers)
+    splits = folds_for(y, opt.folds, opt.seed)
+    holdout = folds_for(y, opt.folds, opt.seed, contiguous=True)
+
+    per_cue_holdout, cue_models, cv_tables, moaa_oof_problems = [], [], {}, []
+    for cue in cues:
+        bank = cue.bank(feats[cue.name])
+        stats = cue.pairwise(bank, workers=workers)
+        cv = cross_validate(stats, y, m, splits, opt.C_grid, opt.progress, cue.name, workers)
+        C, gamma, table, kernel = cv.C, cv.gamma, cv.table, cv.kernel
+        dhat_oof = class_means(cv.oof.f_oaa, y, m)      # the grid's out-of-fold pass at (C, gamma)
+        svm = CueSVM(C=C, gamma=gamma).fit(kernel, y, m)
+        margins = moaa_oof_margins(svm.dhat_, dhat_oof, cv.oof.f_oaa, y)
+        problem = moaa_oof_problem(margins, places, int(np.bincount(y).min()))
+        if problem:
+            moaa_oof_problems.append(f'{cue.name}: {problem}')
+        cue_models.append(CueModel(cue.name, cue.config(), svm, bank.subset(svm.support_), dhat_oof))
+        per_cue_holdout.append((out_of_fold(kernel, y, m, C, gamma, holdout, workers), dhat_oof))
+        cv_tables[cue.name] = {'C': C, 'gamma': gamma, 'grid': table, 'n_support': int(len(svm.support_)),
+                               'empty_features': int(sum(cue.is_empty(f) for f in feats[cue.name])),
+                               'moaa_oof_margins': {p: float(v) for p, v in zip(places, margins)}}
+
+    unusable = {'moaa-oof': '; '.join(moaa_oof_problems)} if moaa_oof_problems else {}
+    if opt.default_method in unusable:
+        raise ValueError(f'default method {opt.default_method} is not usable on this training set: '
+                         f'{unusable[opt.default_method]}; choose another method')
+    weights, taus, oof_rates, tau_facts = {}, {}, {}, {}
+    for method in METHODS:
+        v = [oof.scores(method, dh) for oof, dh in per_cue_holdout]
+        weights[method] = choose_weights(method, v, y, m)
+        taus[method], tau_facts[method] = choose_tau(method, v, weights[method], y, m)
+        oof_rates[method] = {c.name: avg_class_rate(y, decide(method, v[i]).best, m) for i, c in enumerate(cues)}
+        if len(cues) > 1:
+            oof_rates[method]['gdas'] = avg_class_rate(y, decide(method, accumulate(v, weights[method])).best, m)
+
+    if sequence is None:
+        sequence, step = (dataset, 1) if features is None else (dataset, opt.every)
+    else:
+        step = 1
+    times = sequence_times(len(sequence), getattr(sequence, 'stamps', None), opt.fps, step)
+    # each training frame stands for `every` frames of the drive when the stamps do not say
+    holdout_times = sequence_times(len(train), getattr(train, 'stamps', None), opt.fps, opt.every)
+    calibration, calibration_facts = calibrate_model(
+        places, [c.name for c in cues], y,
+        {method: [oof.scores(method, dh) for oof, dh in per_cue_holdout] for method in METHODS},
+        np.stack([oof.similarity for oof, _ in per_cue_holdout], axis=1), weights, taus,
+        list(sequence.labels), times, holdout_times, opt.unknown_rate, opt.target_precision, opt.fps)
+    calibration_facts['sequence'] = {'frames': int(len(sequence)),
+                                     'times': 'stamps' if getattr(sequence, 'stamps', None) is not None
+                                     else f'frame order at {opt.fps:g} fps' + (f', every {step}th frame' if step > 1 else '')}
+
+    training = {
+        'dataset': str(getattr(dataset, 'root', '')), 'n_frames': int(len(dataset)), 'n_train': int(len(y)),
+        'every': opt.every, 'folds': len(splits), 'seed': opt.seed,
+        'holdout_folds': len(holdout),
+        'frames_per_place': {p: int(np.sum(y == j)) for j, p in enumerate(places)},
+        'cross_validation': cv_tables, 'holdout_avg_class_rate': oof_rates, 'tau_choice': tau_facts,
+        'methods_unusable': unusable,
+        'frame_digests': digests,
+        'frame_size': common_size(shapes),     # later frames of another width are resized to it (framesize.py)
+        'calibration': calibration_facts,
+        'scikit_learn': sklearn.__version__,
+        'trained_at': _dt.datetime.now(_dt.timezone.utc).isoformat(timespec='seconds'),
+    }
+    return PlaceModel(places, cue_models, weights, taus, opt.default_method, training, calibration)

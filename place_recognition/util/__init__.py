@@ -1,0 +1,1 @@
+"""Plumbing with no domain knowledge: strict JSON, path checks, progress, memory, one-line errors."""

@@ -1,0 +1,1 @@
+"""What crosses a ROS topic, as versioned JSON documents (ROS-free schemas)."""

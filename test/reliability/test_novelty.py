@@ -1,0 +1,231 @@
+"""Novelty (unknown places), the reliable flag, and the open-set cascade on arrays and frame by frame."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from place_recognition.cues.output import CueOutput
+from place_recognition.reliability.novelty import (
+    UNKNOWN,
+    NoveltyCalibration,
+    ReliableCalibration,
+    calibrate_novelty,
+    choose_reliable_threshold,
+    dissimilarity,
+    open_cascade,
+)
+from place_recognition.runtime.cascade import Cascade
+from place_recognition.svm.multiclass import METHODS, decide
+from place_recognition.training.folds import folds_for, out_of_fold
+from place_recognition.training.train import TrainingOptions, train_model
+
+
+# --------------------------------------------------------------------------- novelty by hand
+def test_dissimilarity_is_minus_log_similarity():
+    np.testing.assert_allclose(dissimilarity([1.0, np.exp(-2.0), 0.5]), [0.0, 2.0, np.log(2.0)])
+    assert dissimilarity([0.0])[0] == np.inf          # an empty feature matches nothing
+
+
+def test_calibrate_novelty_by_hand():
+    # cue a: held-out d = 0..99 (median 49.5, IQR 49.5); cue b: d = 2 * (0..99) (median 99, IQR 99).
+    d = np.stack([np.arange(100.0), 2 * np.arange(100.0)], axis=1)
+    cal = calibrate_novelty(['a', 'b'], d, rate=0.05)
+    assert cal.median == [49.5, 99.0] and cal.scale == pytest.approx([49.5, 99.0])
+    # z is the same for both cues, so min(z_a, z_b) = z; (1 - 0.05) quantile, 'higher': the 95th of 100 values.
+    z = (np.arange(100.0) - 49.5) / 49.5
+    for key in ('a', 'b', 'a+b'):
+        assert cal.threshold[key] == pytest.approx(z[95])
+        assert cal.center[key] == pytest.approx(0.0)
+        assert cal.holdout_exceed[key] == pytest.approx(0.04)      # strictly above the threshold
+    # normalised: 0 at the held-out median, 1 at the threshold, > 1 above it
+    nov, exceeded = cal.score(np.array([[49.5, 99.0], [95.0, 190.0], [96.0, 192.0]]))
+    np.testing.assert_allclose(nov, [0.0, 1.0, z[96] / z[95]])
+    assert exceeded.tolist() == [False, False, True]
+
+
+def test_novel_only_when_every_computed_cue_is_far():
+    d = np.stack([np.arange(100.0), np.arange(100.0)], axis=1)
+    cal = calibrate_novelty(['crfh', 'sift'], d, rate=0.02)
+    far, near = 500.0, 10.0
+    _, exceeded = cal.score(np.array([[far, far], [far, near], [near, far], [far, np.nan], [far, np.inf]]))
+    # both far: novel; one near: known; a cue not computed (nan) or empty (inf) is left out of the set
+    assert exceeded.tolist() == [True, False, False, True, True]
+    nov, exceeded = cal.score(np.array([[np.inf, np.inf]]))
+    assert np.isnan(nov[0]) and not exceeded[0]             # nothing informative: no novelty evidence
+
+
+def test_calibrate_novelty_rejects_bad_rates_and_data():
+    d = np.random.default_rng(0).random((20, 1))
+    for rate in (0.0, 0.5, -0.1):
+        with pytest.raises(ValueError, match='rate'):
+            calibrate_novelty(['crfh'], d, rate)
+    with pytest.raises(ValueError, match='fewer than two'):
+        calibrate_novelty(['crfh'], np.array([[np.inf], [0.5]]), 0.01)
+
+
+def test_novelty_calibration_round_trip_and_checks():
+    cal = calibrate_novelty(['crfh', 'sift'], np.random.default_rng(1).random((40, 2)), 0.02)
+    again = NoveltyCalibration.from_dict(json.loads(json.dumps(cal.to_dict())), ['crfh', 'sift'])
+    assert again == cal
+    with pytest.raises(ValueError, match='cues'):
+        NoveltyCalibration.from_dict(cal.to_dict(), ['crfh'])
+    broken = cal.to_dict()
+    del broken['threshold']['crfh+sift']
+    with pytest.raises(ValueError, match="'crfh\\+sift'"):
+        NoveltyCalibration.from_dict(broken, ['crfh', 'sift'])
+    with pytest.raises(ValueError, match='scale'):
+        NoveltyCalibration.from_dict({**cal.to_dict(), 'scale': [1.0, 0.0]}, ['crfh', 'sift'])
+
+
+# --------------------------------------------------------------------------- reliable by hand
+def test_choose_reliable_threshold_by_hand():
+    conf = np.array([0.9, 0.8, 0.7, 0.6, 0.5, 0.4])
+    right = np.array([True, True, True, False, True, True])
+    # sets by decreasing threshold: precision 1, 1, 1, 3/4, 4/5, 5/6
+    t, facts = choose_reliable_threshold(conf, right, 0.99)
+    assert t == 0.7 and facts == {'n': 6, 'precision': 1.0, 'coverage': 0.5}
+    t, facts = choose_reliable_threshold(conf, right, 0.8)
+    assert t == 0.4 and facts['precision'] == pytest.approx(5 / 6) and facts['coverage'] == 1.0
+    # the most confident decision wrong, target unreachable: never reliable
+    assert choose_reliable_threshold(conf, ~right, 0.99)[0] == np.inf
+    assert choose_reliable_threshold(np.zeros(0), np.zeros(0, bool), 0.99)[0] == np.inf
+
+
+def test_choose_reliable_threshold_ties_are_one_set():
+    # two frames tie at 0.8, one right and one wrong: a threshold cannot split them
+    conf = np.array([0.9, 0.8, 0.8, 0.1])
+    right = np.array([True, True, False, True])
+    assert choose_reliable_threshold(conf, right, 0.99)[0] == 0.9
+
+
+def test_reliable_calibration_per_stage_and_round_trip():
+    rel = ReliableCalibration(0.99, {m: [0.5, np.inf] if m == 'oaa' else [0.1, 0.2] for m in METHODS}, {})
+    np.testing.assert_array_equal(rel.reliable('oaa', np.array([0.6, 0.4, 9.0]), np.array([1, 1, 2])),
+                                  [True, False, False])
+    doc = json.loads(json.dumps(rel.to_dict(), allow_nan=False))     # inf is written as null
+    assert doc['thresholds']['oaa'] == [0.5, None]
+    assert ReliableCalibration.from_dict(doc, 2).thresholds == rel.thresholds
+    with pytest.raises(ValueError, match='3 thresholds'):
+        ReliableCalibration.from_dict(doc, 3)
+
+
+# --------------------------------------------------------------------------- the open-set cascade on arrays
+def _hand_problem():
+    # OaA scores of 2 cues for 4 frames; tau = 0.5.
+    v1 = np.array([[2.0, 0.0], [0.3, 0.0], [2.0, 0.0], [0.1, 0.0]])      # confidences 2, 0.3, 2, 0.1
+    v2 = np.array([[0.0, 5.0], [0.0, 5.0], [0.0, 5.0], [0.0, 5.0]])
+    return [v1, v2]
+
+
+def test_open_cascade_rules_by_hand():
+    per_cue = _hand_problem()
+    cal = calibrate_novelty(['crfh', 'sift'], np.stack([np.arange(100.0)] * 2, axis=1), 0.02)
+    far, near = 1000.0, 10.0
+    d = np.array([[near, near], [near, near], [far, far], [far, near]])
+    bad = np.array([False, False, False, True])
+    r = open_cascade('oaa', per_cue, [1.0, 1.0], 0.5, d, cal, bad)
+    # frame 0 confident and typical: one cue; frame 1 unsure: two cues; frame 2 confident but novel:
+    # sent on by novelty, still novel with both cues -> unknown; frame 3 uninformative: stops, unknown.
+    assert r.used.tolist() == [1, 2, 2, 1]
+    assert r.novelty_triggered.tolist() == [False, False, True, False]
+    assert r.unknown.tolist() == [False, False, True, True]
+    assert r.uninformative.tolist() == [False, False, False, True]
+    assert r.best.tolist() == [0, 1, 1, 0]
+    assert r.novelty_cues == ['crfh', 'crfh+sift', 'crfh+sift', 'crfh']
+    # without calibration: the paper's cascade (frame 3 still stops: uninformative)
+    plain = open_cascade('oaa', per_cue, [1.0, 1.0], 0.5, None, None, bad)
+    assert plain.used.tolist() == [1, 2, 1, 1] and plain.unknown.tolist() == [False, False, False, True]
+    assert np.isnan(plain.novelty).all() and not plain.reliable.any()
+    rel = ReliableCalibration(0.99, {m: [1.0, 1.0] for m in METHODS}, {})
+    r = open_cascade('oaa', per_cue, [1.0, 1.0], 0.5, d, cal, bad, rel)
+    # confidences: 2 (1 cue), |5 - 0.3| = 4.7 (2 cues); unknown frames are never reliable
+    assert r.reliable.tolist() == [True, True, False, False]
+
+
+# --------------------------------------------------------------------------- on a trained model
+@pytest.fixture(scope='module')
+def two_place_model(synth_dataset):
+    """Trained on the synthetic places beta and gamma only: alpha is a place it must not know."""
+    known = [i for i, label in enumerate(synth_dataset.labels) if label != 'alpha']
+    return train_model(synth_dataset.subset(known), TrainingOptions(cues=('crfh', 'sift'), every=1, folds=3))
+
+
+def test_a_place_left_out_of_training_is_unknown(two_place_model, synth_image):
+    rng = np.random.default_rng(42)
+    runner = Cascade(two_place_model)
+    known = [runner.run(synth_image(p, rng)) for p in (1, 2) for _ in range(6)]
+    unknown = [runner.run(synth_image(0, rng)) for _ in range(12)]
+    assert sum(r.unknown for r in unknown) >= 11
+    assert sum(r.unknown for r in known) <= 1
+    for r in unknown:
+        if r.unknown:
+            assert r.label == UNKNOWN and not r.confident and r.reliable is False and r.novelty > 1
+            assert r.best_guess in ('beta', 'gamma') and r.cues == ['crfh', 'sift']   # both cues confirmed it
+    assert min(r.novelty for r in unknown) > np.median([r.novelty for r in known])
+    assert all(r.label in ('beta', 'gamma') for r in known if not r.unknown)
+
+
+def test_calibration_comes_from_the_contiguous_hold_out_folds_of_training(synth_model, synth_dataset):
+    """Re-derive the novelty thresholds from the training frames' contiguous out-of-fold values alone."""
+    model = synth_model
+    y = np.array([model.places.index(label) for label in synth_dataset.labels])
+    holdout = folds_for(y, 3, 0, contiguous=True)
+    sims = []
+    for c in model.cues:
+        bank = c.cue.bank([c.cue.extract(im) for im in synth_dataset.iter_images()])
+        kernel = c.cue.pairwise(bank).kernel(c.svm.gamma)
+        sims.append(out_of_fold(kernel, y, len(model.places), c.svm.C, c.svm.gamma, holdout).similarity)
+    expected = calibrate_novelty(model.cue_names, dissimilarity(np.stack(sims, axis=1)), 0.01)
+    got = model.calibration.novelty
+    assert got.threshold == pytest.approx(expected.threshold) and got.median == pytest.approx(expected.median)
+    assert got.rate == 0.01 and got.n_holdout == len(y)
+    assert model.training['calibration']['on'].startswith('contiguous hold-out')
+
+
+@pytest.mark.parametrize('method', METHODS)
+def test_open_cascade_equals_the_step_wise_cascade(two_place_model, synth_image, method):
+    model = two_place_model
+    rng = np.random.default_rng(7)
+    images = [synth_image(p, rng) for p in (0, 1, 2) for _ in range(4)] + [np.zeros((96, 96, 3), np.uint8)]
+    feats = {c.name: [c.cue.extract(im) for im in images] for c in model.cues}
+    per_cue, sims = [], []
+    from place_recognition.svm.multiclass import scores
+    for c in model.cues:
+        a, b, s = c.decision_and_similarity(feats[c.name])
+        per_cue.append(scores(method, a, b, c.dhat_for(method)))
+        sims.append(s)
+    conf = decide(method, model.weights[method][0] * per_cue[0]).confidence
+    c_sorted = np.unique(conf)
+    tau = float((c_sorted[len(c_sorted) // 2 - 1] + c_sorted[len(c_sorted) // 2]) / 2)   # no frame sits on it
+    from place_recognition.data.quality import assess
+    bad = np.array([assess(im).uninformative for im in images])
+    cal = model.calibration
+    r = open_cascade(method, per_cue, model.weights[method], tau, dissimilarity(np.stack(sims, axis=1)),
+                     cal.novelty, bad, cal.reliable)
+    runner = Cascade(model, method, tau)
+    m = len(model.places)
+    for i, image in enumerate(images):
+        state = runner.begin()
+        while runner.wants_more(state):
+            out = runner.evaluate(runner.next_cue(state), image)
+            state = runner.advance(state, CueOutput.from_dict(json.loads(json.dumps(out.to_dict())), m))
+        c = runner.result(state)
+        assert len(c.cues) == r.used[i]
+        assert c.unknown == r.unknown[i] and c.uninformative == r.uninformative[i]
+        assert c.reliable == r.reliable[i]
+        assert c.best_guess == model.places[r.best[i]]
+        assert c.novelty == pytest.approx(r.novelty[i], rel=1e-9, abs=1e-12)
+        assert c.novelty_cues == r.novelty_cues[i]
+        run = runner.run(image).to_json()
+        assert {k: v for k, v in run.items() if k != 'timing_ms'} == \
+            {k: v for k, v in c.to_json().items() if k != 'timing_ms'}
+    assert r.unknown.any() and (~r.unknown).any()
+
+
+def test_cascade_without_open_set_is_the_papers(two_place_model, synth_image):
+    image = synth_image(0, np.random.default_rng(3))
+    assert Cascade(two_place_model, tau=-np.inf).run(image).unknown
+    r = Cascade(two_place_model, open_set=False, tau=-np.inf).run(image)
+    assert r.cues == ['crfh'] and not r.unknown and r.novelty is None and r.label in ('beta', 'gamma')

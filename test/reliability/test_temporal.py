@@ -1,0 +1,286 @@
+"""The temporal filter: transitions from a training sequence, likelihoods, and the online filter."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from place_recognition.reliability.novelty import UNKNOWN
+from place_recognition.reliability.temporal import (
+    EvidenceModel,
+    TemporalFilter,
+    TransitionModel,
+    fit_beta,
+    fit_transitions,
+    sequence_times,
+    softmax_gaps,
+)
+from place_recognition.runtime.cascade import Classification
+from place_recognition.svm.multiclass import METHODS
+from place_recognition.util.checks import FPS_MAX, FPS_MIN, check_fps
+
+PLACES = ['hall', 'kitchen', 'office']
+
+
+# --------------------------------------------------------------------------- transitions
+def test_fit_transitions_by_hand():
+    # 1 s per frame: hall 4 s, kitchen 2 s, hall 2 s, office 2 s. Runs: 4 (mean 2.5 s).
+    labels = ['hall'] * 4 + ['kitchen'] * 2 + ['hall'] * 2 + ['office'] * 2
+    t = fit_transitions(labels, np.arange(10.0), PLACES, smoothing=0.5)
+    assert t.states == PLACES + [UNKNOWN]
+    assert t.facts['mean_run_sec'] == 2.5
+    assert t.facts['transitions_seen'] == {'hall->kitchen': 1, 'kitchen->hall': 1, 'hall->office': 1}
+    # rate = (exits + 1) / (seconds + mean run): hall (2 + 1) / (6 + 2.5), kitchen 2 / 4.5, office 1 / 4.5
+    np.testing.assert_allclose(t.rates, [3 / 8.5, 2 / 4.5, 1 / 4.5, 1 / 2.5])
+    # jumps ∝ counts + 0.5 over the other states, unknown included
+    np.testing.assert_allclose(t.jump[0], np.array([0, 1.5, 1.5, 0.5]) / 3.5)
+    np.testing.assert_allclose(t.jump[1], np.array([1.5, 0, 0.5, 0.5]) / 2.5)
+    np.testing.assert_allclose(t.jump[2], np.array([0.5, 0.5, 0, 0.5]) / 1.5)
+    np.testing.assert_allclose(t.jump[3], [1 / 3, 1 / 3, 1 / 3, 0])
+
+
+def test_a_transition_never_seen_stays_possible():
+    t = fit_transitions(['hall'] * 5 + ['kitchen'] * 5, np.arange(10.0), PLACES)
+    p = t.matrix(1.0)
+    assert p[1, 2] > 0 and p[0, 2] > 0 and p[2, 0] > 0 and p[0, 3] > 0      # kitchen->office etc. never seen
+    assert p[0, 1] > p[0, 2]                                                 # the seen one is likelier
+
+
+def test_transition_matrix_is_a_semigroup_in_time():
+    t = fit_transitions(['hall'] * 3 + ['kitchen'] * 6 + ['office'] * 4, np.arange(13.0) / 5, PLACES)
+    np.testing.assert_allclose(t.matrix(0.0), np.eye(4), atol=1e-12)
+    np.testing.assert_allclose(t.matrix(0.2).sum(axis=1), 1.0)
+    # five steps at 5 fps are one second: the frame rate does not change the dynamics
+    np.testing.assert_allclose(np.linalg.matrix_power(t.matrix(0.2), 5), t.matrix(1.0), atol=1e-9)
+    np.testing.assert_allclose(np.linalg.matrix_power(t.matrix(1 / 30), 30), t.matrix(1.0), atol=1e-6)
+    long = t.matrix(1e4)
+    np.testing.assert_allclose(long, np.repeat(long[:1], 4, axis=0), atol=1e-6)   # forgets where it was
+
+
+def test_fit_transitions_checks_its_input():
+    with pytest.raises(ValueError, match='not a place'):
+        fit_transitions(['hall', 'garage'], np.arange(2.0), PLACES)
+    with pytest.raises(ValueError, match='one time per label'):
+        fit_transitions(['hall'], np.arange(2.0), PLACES)
+
+
+def test_sequence_times():
+    np.testing.assert_allclose(sequence_times(3, None, 5.0), [0, 0.2, 0.4])
+    np.testing.assert_allclose(sequence_times(3, None, 5.0, step=5), [0, 1, 2])
+    np.testing.assert_allclose(sequence_times(2, [3.5, 3.7], 5.0), [3.5, 3.7])
+    with pytest.raises(ValueError, match='positive'):
+        sequence_times(2, None, 0.0)
+
+
+def test_transition_model_round_trip_and_checks():
+    t = fit_transitions(['hall'] * 3 + ['office'] * 3, np.arange(6.0), PLACES)
+    again = TransitionModel.from_dict(json.loads(json.dumps(t.to_dict())), PLACES)
+    np.testing.assert_allclose(again.rates, t.rates)
+    np.testing.assert_allclose(again.jump, t.jump)
+    with pytest.raises(ValueError, match='do not match'):
+        TransitionModel.from_dict(t.to_dict(), ['hall', 'office'])
+    bad = t.to_dict()
+    bad['jump'][0][0] = 0.5
+    with pytest.raises(ValueError, match='jump'):
+        TransitionModel.from_dict(bad, PLACES)
+
+
+# --------------------------------------------------------------------------- likelihoods
+def test_fit_beta_recovers_the_temperature_of_its_data():
+    rng = np.random.default_rng(0)
+    gaps = rng.uniform(0, 2, (4000, 3))
+    gaps -= gaps.min(axis=1, keepdims=True)
+    q = softmax_gaps(gaps, 2.5)
+    y = np.array([rng.choice(3, p=row) for row in q])
+    assert fit_beta(gaps, y) == pytest.approx(2.5, rel=0.1)
+
+
+def test_evidence_model():
+    e = EvidenceModel({m: [2.0, 1.0] for m in METHODS}, {'crfh': 0.02, 'crfh+sift': 0.01}, 0.5)
+    gaps = np.array([0.0, 1.0, 3.0])
+    like = e.likelihoods('oaa', gaps, 1, False, None, None)
+    np.testing.assert_allclose(like[:3], 3 * softmax_gaps(gaps[None], 2.0)[0])
+    assert like[3] == 1.0
+    np.testing.assert_allclose(e.likelihoods('oaa', gaps, 1, True, True, 'crfh'), np.ones(4))   # uninformative
+    novel = e.likelihoods('oaa', gaps, 2, False, True, 'crfh+sift')
+    np.testing.assert_allclose(novel, np.r_[3 * softmax_gaps(gaps[None], 1.0)[0] * 0.01, 0.5])
+    typical = e.likelihoods('oaa', gaps, 2, False, False, 'crfh+sift')
+    np.testing.assert_allclose(typical, np.r_[3 * softmax_gaps(gaps[None], 1.0)[0] * 0.99, 0.5])
+    again = EvidenceModel.from_dict(json.loads(json.dumps(e.to_dict())), 2)
+    assert again == e
+    with pytest.raises(ValueError, match='2 betas'):
+        EvidenceModel.from_dict({**e.to_dict(), 'beta': {m: [1.0] for m in METHODS}}, 2)
+
+
+# --------------------------------------------------------------------------- the filter on a synthetic sequence
+def _filter():
+    """hall -> kitchen -> office, 10 s each, at 5 fps (the training drive)."""
+    labels = ['hall'] * 50 + ['kitchen'] * 50 + ['office'] * 50
+    t = fit_transitions(labels, np.arange(150) / 5.0, PLACES)
+    e = EvidenceModel({m: [1.5, 1.5] for m in METHODS}, {'crfh': 0.01, 'crfh+sift': 0.01}, 0.5)
+    return TemporalFilter(t, e, 'oaa')
+
+
+def _frame(best: str, gap: float = 1.0, novelty: float | None = 0.0, uninformative: bool = False,
+           cues=('crfh',)) -> Classification:
+    ranking = [(best, 0.0)] + [(p, gap) for p in PLACES if p != best]
+    return Classification(label=best, confidence=gap, confident=True, ranking=ranking, cues=list(cues),
+                          method='oaa', tau=0.5, uninformative=uninformative, novelty=novelty,
+                          novelty_cues='+'.join(cues))
+
+
+def test_filter_corrects_isolated_errors_and_follows_a_real_change():
+    # truth: 40 frames hall, then 40 frames kitchen; per-frame errors at 10, 25, 26 and 55.
+    truth = ['hall'] * 40 + ['kitchen'] * 40
+    raw = list(truth)
+    for i, wrong in ((10, 'office'), (25, 'kitchen'), (26, 'kitchen'), (55, 'office')):
+        raw[i] = wrong
+    f = _filter()
+    out = [f.update(_frame(p), i / 5.0) for i, p in enumerate(raw)]
+    labels = [o.label for o in out]
+    assert labels[:40] == ['hall'] * 40          # the isolated errors are smoothed away
+    first = labels.index('kitchen', 30)
+    assert 40 <= first <= 43                     # the real change is followed within 3 frames
+    assert labels[first:] == ['kitchen'] * (80 - first)
+    assert all(0 < o.posterior <= 1 for o in out)
+    assert sum(a != b for a, b in zip(labels, labels[1:])) == 1
+
+
+def test_filter_records_its_answer_in_the_classification_json():
+    f = _filter()
+    c = _frame('hall')
+    out = f.update(c, 0.0)
+    assert c.filtered == {'label': out.label, 'posterior': out.posterior}
+    assert c.to_json()['filtered'] == c.filtered
+    assert set(out.probabilities) == set(PLACES + [UNKNOWN])
+    assert sum(out.probabilities.values()) == pytest.approx(1.0)
+
+
+def test_filter_moves_to_unknown_on_novel_frames_and_back():
+    f = _filter()
+    for i in range(20):
+        f.update(_frame('hall'), i / 5.0)
+    labels = [f.update(_frame('kitchen', novelty=3.0, cues=('crfh', 'sift')), (20 + i) / 5.0).label
+              for i in range(20)]
+    assert labels[0] == 'hall' and labels[-1] == UNKNOWN      # not after one novel frame, but after a few
+    back = [f.update(_frame('hall'), (40 + i) / 5.0).label for i in range(20)]
+    assert back[-1] == 'hall'
+
+
+def test_uninformative_frames_carry_no_evidence():
+    f = _filter()
+    for i in range(20):
+        f.update(_frame('kitchen'), i / 5.0)
+    before = f.belief.copy()
+    out = f.update(_frame('office', gap=5.0, uninformative=True), 20 / 5.0)
+    assert out.label == 'kitchen'
+    np.testing.assert_allclose(f.belief, before @ f.transitions.matrix(0.2))     # only time passed
+
+
+def test_filter_does_not_depend_on_the_frame_rate():
+    """Between evidence, the belief moves with elapsed time, not with the number of frames: a second of
+    uninformative frames at 30 fps leaves the same belief as a second of them at 5 fps."""
+    a, b = _filter(), _filter()
+    for f in (a, b):
+        for i in range(10):
+            f.update(_frame('kitchen'), i / 5.0)
+    for k in range(1, 6):
+        a.update(_frame('hall', uninformative=True), 1.8 + k / 5.0)
+    for k in range(1, 31):
+        b.update(_frame('hall', uninformative=True), 1.8 + k / 30.0)
+    np.testing.assert_allclose(a.belief, b.belief, atol=1e-6)
+
+
+def test_reset_and_a_stamp_going_back_restart_the_filter():
+    f = _filter()
+    for i in range(10):
+        f.update(_frame('office'), i / 5.0)
+    assert f.update(_frame('office'), 3.0).label == 'office'
+    out = f.update(_frame('hall'), 1.0)                 # bag replayed: stamps went back
+    assert out.label == 'hall' and f.last_stamp == 1.0  # the ten office frames are forgotten
+    f.reset()
+    assert f.last_stamp is None and f.belief[-1] == 0.5
+
+
+def test_filter_of_a_trained_model(synth_model, synth_test_frames):
+    from place_recognition.runtime.cascade import Cascade
+    f = TemporalFilter.from_model(synth_model)
+    runner = Cascade(synth_model)
+    frames = [img for p, img in synth_test_frames if p == 1]
+    labels = [f.update(runner.run(img), i / 5.0).label for i, img in enumerate(frames)]
+    assert labels[-1] == 'beta'
+    transitions = synth_model.calibration.transitions
+    assert transitions.states == synth_model.places + [UNKNOWN]
+    assert synth_model.training['calibration']['temporal']['transitions_seen'] == {'alpha->beta': 1, 'beta->gamma': 1}
+
+
+def test_a_model_without_temporal_calibration_is_refused(synth_model):
+    from dataclasses import replace
+
+    from place_recognition.reliability.calibration import Calibration
+    bare = replace(synth_model, calibration=Calibration())
+    with pytest.raises(ValueError, match='no temporal calibration'):
+        TemporalFilter.from_model(bare)
+
+
+# --------------------------------------------------------------------------- frame rates and huge gaps
+@pytest.mark.parametrize('fps', [1e-20, 0.0, -5.0, 1e-4, 2e4, float('inf'), float('nan'), 'x', None])
+def test_frame_rates_outside_the_bounds_are_refused(fps):
+    with pytest.raises(ValueError, match='positive number of frames per second') as info:
+        check_fps(fps, '--fps')
+    assert str(info.value).startswith('--fps ') and '\n' not in str(info.value)
+    with pytest.raises(ValueError):
+        sequence_times(3, None, fps)
+
+
+def test_frame_rates_inside_the_bounds_are_accepted():
+    assert (FPS_MIN, FPS_MAX) == (1e-3, 1e4)
+    for fps in (FPS_MIN, 5, 30.0, FPS_MAX):
+        assert check_fps(fps) == float(fps)
+
+
+def test_training_options_and_calibration_refuse_a_frame_rate_out_of_bounds():
+    from place_recognition.reliability.calibration import Calibration
+    from place_recognition.training.train import TrainingOptions
+    with pytest.raises(ValueError, match='frames per second'):
+        TrainingOptions(fps=1e-20)          # before any work, not after extracting every frame
+    with pytest.raises(ValueError, match='calibration fps'):
+        Calibration.from_dict({'fps': 1e-20}, PLACES, ['crfh'])
+
+
+@pytest.mark.filterwarnings('error::RuntimeWarning')
+@pytest.mark.parametrize('dt', [1e4, 1e7, 1e20, 1e300, float('inf')])
+def test_a_huge_gap_gives_the_stationary_distribution(dt):
+    """expm of a huge Q dt overflowed into NaN; now any gap gives a stochastic matrix, a huge one the
+    stationary distribution (pi Q = 0) in every row."""
+    t = fit_transitions(['hall'] * 3 + ['kitchen'] * 6 + ['office'] * 4, np.arange(13.0) / 5, PLACES)
+    q = t.generator()
+    a = np.vstack([q.T, np.ones(len(q))])
+    pi = np.linalg.lstsq(a, np.r_[np.zeros(len(q)), 1.0], rcond=None)[0]
+    m = t.matrix(dt)
+    assert np.all(np.isfinite(m)) and np.all(m >= 0)
+    np.testing.assert_allclose(m.sum(axis=1), 1.0)
+    np.testing.assert_allclose(m, np.repeat(pi[None, :], len(pi), axis=0), atol=1e-9)
+
+
+def test_squaring_equals_expm_where_expm_is_exact():
+    """A gap just past the span handed to expm at once gives what expm gives on it directly."""
+    from scipy.linalg import expm
+    t = fit_transitions(['hall'] * 3 + ['kitchen'] * 6 + ['office'] * 4, np.arange(13.0) / 5, PLACES)
+    for dt in (10.0, 100.0, 500.0):
+        np.testing.assert_allclose(t.matrix(dt), expm(t.generator() * dt), atol=1e-12)
+
+
+@pytest.mark.filterwarnings('error::RuntimeWarning')
+def test_filter_over_a_huge_time_gap_relaxes_to_the_stationary_belief():
+    """`classify --temporal --fps 1e-20`: frames 1e20 s apart printed overflow warnings and a nan posterior."""
+    f = _filter()
+    for i in range(10):
+        f.update(_frame('kitchen'), i / 5.0)
+    prior = f.predict(1e20)
+    np.testing.assert_allclose(prior, f.transitions.matrix(float('inf'))[0], atol=1e-9)
+    out = f.update(_frame('office'), 1e20)
+    assert np.isfinite(out.posterior) and 0 < out.posterior <= 1 and out.label == 'office'
+    with pytest.raises(ValueError, match='finite'):
+        f.update(_frame('office'), float('nan'))

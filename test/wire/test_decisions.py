@@ -1,0 +1,99 @@
+"""The published documents: PlaceDecision / PlaceSet JSON in std_msgs/String, and their decoders."""
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from place_recognition.cues.output import CueTiming
+from place_recognition.runtime.cascade import Classification
+from place_recognition.wire.decisions import DECISION_SCHEMA, MessageError, PlaceDecision, PlaceSet, Stamp
+
+
+def classification(**over):
+    base = dict(label='kitchen', confidence=0.25, confident=False,
+                ranking=[('kitchen', 0.0), ('corridor', 0.25), ('office', 1.5)], cues=['crfh', 'sift'],
+                timing_ms={'crfh': CueTiming(2.0, 1.0), 'sift': CueTiming(12.0, 3.0)}, flags=[], method='moaa',
+                tau=0.5)
+    base.update(over)
+    return Classification(**base)
+
+
+def test_decision_round_trips_through_a_string_message():
+    doc = PlaceDecision.from_classification(classification(), kind='decision', stamp=Stamp(12, 345),
+                                            frame_id='camera', frame=7, latency_ms=18.5, model='sha256:ab')
+    msg = doc.to_msg()
+    assert type(msg).__name__ == 'String'
+    back = PlaceDecision.from_msg(msg)
+    assert back == doc
+    raw = json.loads(msg.data)
+    assert raw['schema'] == DECISION_SCHEMA and raw['version'] == 1
+    assert raw['header'] == {'stamp': {'sec': 12, 'nanosec': 345}, 'frame_id': 'camera'}
+    # vision_msgs meaning: hypotheses best first, class_id + score, higher is better
+    assert [r['class_id'] for r in raw['results']] == ['kitchen', 'corridor', 'office']
+    assert [r['score'] for r in raw['results']] == [0.0, -0.25, -1.5]
+    assert raw['unsure_between'] == ['kitchen', 'corridor']       # gap < tau
+    assert raw['timing_ms'] == {'crfh': {'extract': 2.0, 'classify': 1.0}, 'sift': {'extract': 12.0, 'classify': 3.0}}
+    assert back.stamp.nanoseconds == 12_000_000_345
+
+
+def test_strict_json_for_infinite_values_and_later_fields_are_kept():
+    c = classification(confidence=math.inf, tau=-math.inf, confident=True)
+    c_json = c.to_json()
+    doc = PlaceDecision.from_classification(c, kind='hypothesis', stamp=Stamp(), frame_id='')
+    text = doc.to_json()
+    json.loads(text, parse_constant=lambda name: pytest.fail(f'non-strict JSON constant {name}'))
+    assert doc.confidence is None and doc.tau is None
+    # a field a later core version adds to Classification.to_json() reaches subscribers unchanged
+    extended = PlaceDecision.from_classification(type('C', (), {'to_json': lambda self: {**c_json, 'later': [1, 2]}})(),
+                                                 kind='decision', stamp=Stamp(), frame_id='')
+    extra = PlaceDecision.from_json(extended.to_json()).extra
+    assert extra['later'] == [1, 2]
+    assert {'unknown', 'uninformative', 'novelty', 'reliable', 'best_guess'} <= set(extra)     # issue 8's fields
+
+
+@pytest.mark.parametrize('text, match', [
+    ('not json', 'not JSON'),
+    ('[1, 2]', 'expected a place_recognition/PlaceDecision'),
+    (json.dumps({'schema': 'other'}), 'expected a place_recognition/PlaceDecision'),
+    (json.dumps({'schema': DECISION_SCHEMA, 'version': 99}), 'version 99'),
+    (json.dumps({'schema': DECISION_SCHEMA, 'version': 1, 'kind': 'decision'}), 'malformed'),
+])
+def test_decoder_refuses_what_it_cannot_read(text, match):
+    with pytest.raises(MessageError, match=match):
+        PlaceDecision.from_json(text)
+
+
+def test_kind_is_checked():
+    with pytest.raises(ValueError, match='kind'):
+        PlaceDecision.from_classification(classification(), kind='guess', stamp=Stamp(), frame_id='')
+
+
+def test_place_set_round_trip():
+    s = PlaceSet(['a', 'b'], 'sha256:01', 'moaa', math.inf, ['crfh', 'sift'])
+    back = PlaceSet.from_msg(s.to_msg())
+    assert back.places == ['a', 'b'] and back.model == 'sha256:01' and back.tau is None and back.cues == ['crfh', 'sift']
+    with pytest.raises(MessageError):
+        PlaceSet.from_json(json.dumps({'schema': 'place_recognition/PlaceSet', 'version': 1}))
+
+
+def test_place_set_carries_the_temporal_gate():
+    for gate in (0.9, 1.0, None):
+        doc = PlaceSet(['a'], 'sha256:01', 'moaa', 0.5, ['crfh', 'sift'], True, gate)
+        assert PlaceSet.from_msg(doc.to_msg()).temporal_gate == gate
+    older = {'schema': 'place_recognition/PlaceSet', 'version': 1, 'places': ['a'], 'cues': ['crfh', 'sift']}
+    assert PlaceSet.from_json(json.dumps(older)).temporal_gate is None        # a node without the gate: off
+    for bad in (0, 1.5, 'x', True):
+        with pytest.raises(MessageError, match='temporal_gate'):
+            PlaceSet.from_json(json.dumps({**older, 'temporal_gate': bad}))
+
+
+def test_place_set_says_whether_the_sift_node_is_reached():
+    for connected in (True, False, None):
+        doc = PlaceSet(['a'], 'sha256:01', 'moaa', 0.5, ['crfh', 'sift'], connected)
+        assert PlaceSet.from_msg(doc.to_msg()).sift_connected is connected
+    older = {'schema': 'place_recognition/PlaceSet', 'version': 1, 'places': ['a'], 'cues': ['crfh', 'sift']}
+    assert PlaceSet.from_json(json.dumps(older)).sift_connected is None       # a node that does not say
+    with pytest.raises(MessageError, match='sift_connected'):
+        PlaceSet.from_json(json.dumps({**older, 'sift_connected': 'yes'}))
