@@ -1,5 +1,6 @@
-"""The README is true where a test can check it (issue 10, items 15-17): synopsis defaults, installed
-folders, the files its experiment command writes to docs/, and the wording of measured figures."""
+"""The documentation is true where a test can check it: the README's length and installed folders,
+the synopsis defaults of docs/cli.md, the files the experiment command of docs/results.md writes to
+docs/, and the wording of measured figures in docs/performance.md and docs/cli.md."""
 import re
 from pathlib import Path
 
@@ -8,6 +9,9 @@ from place_recognition.evaluation.report import FIGURES
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / 'README.md').read_text(encoding='utf-8')
+CLI = (ROOT / 'docs' / 'cli.md').read_text(encoding='utf-8')
+RESULTS = (ROOT / 'docs' / 'results.md').read_text(encoding='utf-8')
+PERFORMANCE = (ROOT / 'docs' / 'performance.md').read_text(encoding='utf-8')
 
 
 def _subparser(name: str):
@@ -16,32 +20,45 @@ def _subparser(name: str):
     return action.choices[name]
 
 
+def test_readme_is_a_front_page():
+    """The README stays a front page of at most 300 lines; the reference lives in docs/."""
+    assert len(README.splitlines()) <= 300
+    assert '## Dependencies (why each is there)' in README
+
+
 def test_synopsis_method_is_the_default():
-    """Item 15: `[--method X]` in the train synopsis is what train uses without the option."""
-    synopsis = README[README.index('place-recognition train DATASET'):README.index('place-recognition classify')]
+    """`[--method X]` in the train synopsis of docs/cli.md is what train uses without the option."""
+    synopsis = CLI[CLI.index('place-recognition train DATASET'):CLI.index('place-recognition classify')]
     shown = re.search(r'\[--method ([\w-]+)\]', synopsis).group(1)
     default = next(a.default for a in _subparser('train')._actions if a.dest == 'method')
     assert shown == default == 'moaa'
 
 
 def test_readme_claims_only_folders_that_are_installed():
-    """Item 16: the README may say `models/` is installed only when there is a models/ folder."""
+    """The README may say `models/` is installed only when there is a models/ folder."""
     claims_models = re.search(r'`models/`[^.]*share/place_recognition', README.replace('\n', ' '))
     assert not claims_models or (ROOT / 'models').is_dir()
 
 
-def test_docs_hold_what_the_readme_experiment_writes():
-    """Item 17: the README's experiment command writes report.md and the plots to docs/multifloor."""
-    assert '--report docs/multifloor' in README
+def test_docs_hold_what_the_results_experiment_writes():
+    """The experiment command of docs/results.md writes report.md and the plots to docs/multifloor."""
+    assert '--report docs/multifloor' in RESULTS
     for name in ('report.md',) + FIGURES:
         assert (ROOT / 'docs' / 'multifloor' / name).is_file(), name
     report = (ROOT / 'docs' / 'multifloor' / 'report.md').read_text()
-    # the report is the run whose numbers the README quotes
-    assert '| modified OaA | 67.8 | 85.4 | 88.6 |' in report and '| modified OaA | 67.8 | 85.4 | 88.6 |' in README
+    # the report is the run whose numbers docs/results.md quotes
+    assert '| modified OaA | 67.8 | 85.4 | 88.6 |' in report and '| modified OaA | 67.8 | 85.4 | 88.6 |' in RESULTS
 
 
 def test_measured_figures_say_they_are_one_run():
-    """Item 17: timing tables say they are one run on this machine; the crfh newline is documented."""
-    performance = README[README.index('## Performance'):README.index('## Dependencies')]
-    assert performance.count('one run') >= 2 and '2-core machine' in performance
-    assert 'ends with a newline' in README and 'the reference `.crfh` files have none' in README
+    """Timing figures say they are one run on this machine; the crfh newline is documented."""
+    assert PERFORMANCE.count('one run') >= 2 and '2-core machine' in PERFORMANCE
+    assert 'ends with a newline' in CLI and 'the reference `.crfh` files have none' in CLI
+
+
+def test_readme_says_why_each_dependency_is_there():
+    """Every pinned package of requirements.txt has a row in the README's Dependencies table."""
+    table = README[README.index('## Dependencies (why each is there)'):]
+    pinned = [line.split('==')[0].strip() for line in (ROOT / 'requirements.txt').read_text().splitlines()
+              if line.strip() and not line.startswith('#')]
+    assert pinned and not [name for name in pinned if name not in table]

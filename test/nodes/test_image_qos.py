@@ -18,7 +18,7 @@ def _hypotheses(probe, ns):
 
 def test_large_frames_from_a_reliable_camera_reach_the_node(probe, graph, live_frames):
     """640x480 .. 1920x1080 bgr8 frames (0.9 to 6 MB): with a best-effort subscription DDS lost most of
-    them here (README: 4/10 at 640x480, 1/10 at 1280x720), with the default reliable one none."""
+    them here (docs/ros2.md: 4/10 at 640x480, 1/10 at 1280x720), with the default reliable one none."""
     from sensor_msgs.msg import Image
     got = _hypotheses(probe, '/qos')
     pub = probe.publisher(Image, '/qos/image')

@@ -87,12 +87,12 @@ def test_replay_command_writes_json_and_report_and_refuses_another_model(probe, 
     assert not {t for t in threading.enumerate() if t.name == SPIN_THREAD} - spinning
 
 
-def test_the_readme_navigation_example_decodes_live_decisions(probe, live_bags, monkeypatch):
+def test_the_docs_navigation_example_decodes_live_decisions(probe, live_bags, monkeypatch):
     import re
     from pathlib import Path
 
-    readme = (Path(__file__).resolve().parents[2] / 'README.md').read_text()
-    code = next(block for block in re.findall(r'```python\n(.*?)```', readme, re.S) if 'RoomListener' in block)
+    page = (Path(__file__).resolve().parents[2] / 'docs' / 'ros2.md').read_text()
+    code = next(block for block in re.findall(r'```python\n(.*?)```', page, re.S) if 'RoomListener' in block)
     lines = [line for line in code.splitlines() if not line.startswith('rclpy.init()')]
     namespace: dict = {}
     exec('\n'.join(lines), namespace)                               # the class, as a user would paste it
