@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""CRFH extraction and classification, each alone with warm caches (README "Performance").
+"""CRFH extraction and classification, each alone with warm caches (docs/performance.md).
 
 Usage: scripts/bench_crfh_alone.py MODEL DATASET [--frames 20] [--repeats 7]
 One OpenCV/BLAS thread; prints the median and best per-frame time over the repeats. `bench` times
