@@ -1,10 +1,11 @@
-"""The two cues behind one small interface: extract a feature, pack features, compare packs.
+"""The two cues behind one small interface (`Cue`): extract a feature, pack features, compare packs.
 
-Training, the model file and evaluation only talk to this interface, so a cue is one class here.
+Training, the model file and evaluation only talk to this interface, so a new cue is one class here that
+satisfies `Cue` (checked with `isinstance(obj, Cue)`), registered in `make_cue`.
 """
 from __future__ import annotations
 
-from typing import Any, Sequence
+from typing import Any, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
@@ -15,6 +16,36 @@ from place_recognition.cues.match import DescriptorBank, MatchLayout, MatchSimil
 from place_recognition.cues.sift import SIFT
 
 CUE_NAMES = ('crfh', 'sift')
+
+
+@runtime_checkable
+class Cue(Protocol):
+    """What training, the model file and the cascade need from a cue."""
+
+    name: str            # the cue's name in model files and messages ('crfh', 'sift')
+    kernel_name: str     # the kernel its SVMs use ('chi2', 'match')
+    bank_type: type      # the packed form of many features (`bank`), as stored in the model's .npz
+
+    def extract(self, image: np.ndarray) -> Any:
+        """The feature of one BGR or grey uint8 frame."""
+
+    def bank(self, features: Sequence) -> Any:
+        """Many features packed for the kernels (one array set, no Python objects per feature)."""
+
+    def pairwise(self, a: Any, b: Any | None = None, workers: int = 1) -> Any:
+        """Kernel inputs between two banks (or within one): `.kernel(gamma)` gives the Gram matrix."""
+
+    def support_layout(self, bank: Any) -> Any:
+        """Support features laid out for fast kernel rows: `.kernel(queries, gamma)`."""
+
+    def is_empty(self, feature: Any) -> bool:
+        """Whether a feature holds nothing (e.g. no interest points): the cue then abstains."""
+
+    def support_problem(self, bank: Any) -> str | None:
+        """Why a loaded bank cannot hold this cue's features (None if it can)."""
+
+    def config(self) -> dict:
+        """The extractor's parameters, as stored in the model file."""
 
 
 class CRFHCue:
@@ -107,7 +138,7 @@ class SIFTCue:
         return self.extractor.config()
 
 
-def make_cue(name: str, config: dict | None = None):
+def make_cue(name: str, config: dict | None = None) -> Cue:
     """The cue called `name` ('crfh' or 'sift') with its extractor parameters."""
     cues = {'crfh': CRFHCue, 'sift': SIFTCue}
     if name not in cues:
