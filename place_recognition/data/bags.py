@@ -24,6 +24,7 @@ from rosbags.typesys.store import Typestore
 from place_recognition.data.dataset import Dataset, DatasetError
 from place_recognition.data.images import ENCODINGS, UnsupportedEncoding, decode_compressed, decode_image  # noqa: F401
 from place_recognition.util.checks import check_fps
+from place_recognition.util.errors import one_line
 from place_recognition.util.progress import progress as show_progress
 
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
@@ -113,12 +114,6 @@ def pick_topic(bag: str, topics: dict[str, str], wanted: str | None, types: tupl
     raise DatasetError(f'{bag}: several {what} topics ({", ".join(candidates)}); choose one with {flag}')
 
 
-def one_line(err: BaseException) -> str:
-    """An exception as a single short line."""
-    text = str(err).strip().splitlines()
-    return f'{type(err).__name__}: {text[0]}' if text else type(err).__name__
-
-
 def open_bag_request(path, label_topic: str | None, labels_csv: str | None) -> tuple[str, list | None]:
     """Check a bag request before reading: the bag exists, at most one label source; the CSV's intervals."""
     path = os.fspath(path)
@@ -177,7 +172,7 @@ def load_bag(path: str, *, image_topic: str | None = None, label_topic: str | No
     except DatasetError:
         raise
     except Exception as err:  # noqa: BLE001 - rosbags/apsw/struct errors all mean "broken bag"
-        raise DatasetError(f'{path}: not a readable rosbag2 bag ({one_line(err)})') from None
+        raise DatasetError(f'{path}: not a readable rosbag2 bag ({one_line(err, with_type=True)})') from None
 
     labels = assign_labels(intervals, frame_stamps, frame_receive, label_times, label_texts)
     keep = [i for i, label in enumerate(labels) if label is not None]

@@ -117,11 +117,6 @@ def _check_training(check: _Checker, training: dict) -> None:
         raise check.fail('training.frame_digests', 'a list of strings', digests)
 
 
-def _one_line(e: BaseException) -> str:
-    text = str(e).strip()
-    return text.splitlines()[0] if text else type(e).__name__
-
-
 # dtype kind each stored array must have: integer ('iu') for keys, offsets and indices, float ('f') for
 # values (an integer or boolean array cast to float64 would hide a wrong file; float keys would be truncated).
 _ARRAY_KINDS = {'coef': 'f', 'intercept': 'f', 'dhat': 'f', 'dhat_oof': 'f', 'pairs': 'iu', 'support_index': 'iu',

@@ -38,7 +38,6 @@ from place_recognition.model.format import (
     _array_problem,
     _check_training,
     _Checker,
-    _one_line,
     _shape_problem,
     _umask,
     check_model_out,
@@ -47,6 +46,7 @@ from place_recognition.model.format import (
 from place_recognition.reliability.calibration import Calibration
 from place_recognition.svm.multiclass import METHODS, CueSVM, check_method
 from place_recognition.util import jsonio
+from place_recognition.util.errors import one_line
 from place_recognition.util.files import not_regular
 
 
@@ -247,7 +247,7 @@ class PlaceModel:
             check_frame_size(training.get('frame_size'))
             calibration = Calibration.from_dict(manifest.get('calibration'), places, names)
         except (ValueError, TypeError, AttributeError, KeyError, OverflowError) as e:   # wrong types too
-            raise ModelError(f'{path}: malformed calibration ({_one_line(e)})') from None
+            raise ModelError(f'{path}: malformed calibration ({one_line(e)})') from None
         unusable = {str(k): str(v) for k, v in training.get('methods_unusable', {}).items()}
         if default_method in unusable:
             raise ModelError(f'{path}: the default method {default_method} is marked not usable '
@@ -294,14 +294,14 @@ class PlaceModel:
         try:
             cue = make_cue(name, config)
         except (TypeError, ValueError) as e:
-            raise ModelError(f'{manifest_path}: bad {name} configuration ({_one_line(e)})') from None
+            raise ModelError(f'{manifest_path}: bad {name} configuration ({one_line(e)})') from None
         try:
             with np.load(npz, allow_pickle=False) as data:
                 arrays = {k: data[k] for k in data.files}
         except FileNotFoundError:
             raise ModelError(f'{npz}: missing') from None
         except Exception as e:   # zipfile/format errors, object arrays refused without pickle, ...
-            raise ModelError(f'{npz}: unreadable ({type(e).__name__}: {_one_line(e)})') from None
+            raise ModelError(f'{npz}: unreadable ({type(e).__name__}: {one_line(e)})') from None
         problem = _array_problem(arrays)
         if problem:
             raise ModelError(f'{npz}: {problem}')

@@ -140,12 +140,6 @@ def max_image_pixels_spec() -> ParameterSpec:
                          '(1920x1200) keeps 1920x1080 working', low=1, high=1_000_000_000)
 
 
-def one_line(error: Exception) -> str:
-    """An exception's text on one line (OpenCV's messages span two, with a trailing newline)."""
-    text = getattr(error, 'err', None) or str(error)
-    return ' '.join(str(text).split())
-
-
 def context_ok(node) -> bool:
     """False once the node's context was shut down (Ctrl-C: rclpy's signal handler shuts it down while the
     worker may still be publishing); True for objects without one."""

@@ -53,12 +53,12 @@ from place_recognition.nodes.common import (
     internal_errors,
     load_model,
     max_image_pixels_spec,
-    one_line,
     run,
 )
 from place_recognition.reliability.gate import TemporalGate
 from place_recognition.runtime.cascade import Cascade, CascadeState
 from place_recognition.svm.multiclass import METHODS
+from place_recognition.util.errors import one_line
 from place_recognition.wire.decisions import PlaceDecision, PlaceSet, Stamp
 from place_recognition.wire.sift import OVERLOADED, ProtocolError, SiftReply, SiftRequest
 
@@ -264,7 +264,7 @@ class PlaceNode(Node):
                     event_callbacks=events)
         except (ParameterException, InvalidQosOverridesError, RuntimeError, ValueError) as e:
             raise StartupError(f'parameters qos_overrides.{self.resolve_topic_name(topic)}.subscription.'
-                               f'{{reliability,history,depth}}: {one_line(e)}') from None
+                               f'{{reliability,history,depth}}: {one_line(e, whole=True)}') from None
         return sub, qos
 
     def _qos_parameter(self, policy: str = 'reliability') -> str:

@@ -36,9 +36,9 @@ from place_recognition.nodes.common import (
     internal_errors,
     load_model,
     max_image_pixels_spec,
-    one_line,
     run,
 )
+from place_recognition.util.errors import one_line
 from place_recognition.wire.sift import COMPRESSED, OVERLOADED, ProtocolError, SiftReply, SiftRequest
 
 CUE = 'sift'
@@ -132,7 +132,7 @@ class SiftNode(Node):
                 feature = self._cue.cue.extract(image)
             except cv2.error as e:             # e.g. a 2x2 or 1x5000 frame: no scale space to detect in
                 raise FrameError('unusable image', f'{image.shape[1]}x{image.shape[0]}: Harris-Laplace SIFT failed '
-                                                   f'(OpenCV: {one_line(e)})') from None
+                                                   f'(OpenCV: {one_line(e, whole=True)})') from None
             t2 = time.perf_counter()
             output = self._cue.evaluate(feature, extract_ms=1000 * (t2 - t1))
         except (FrameError, ValueError) as e:

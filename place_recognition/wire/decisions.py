@@ -22,6 +22,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+from place_recognition.wire.versioned import load_versioned
+
 DECISION_SCHEMA = 'place_recognition/PlaceDecision'
 PLACES_SCHEMA = 'place_recognition/PlaceSet'
 VERSION = 1
@@ -41,17 +43,7 @@ def _dump(doc: dict) -> str:
 
 
 def _load(text: str, schema: str) -> dict:
-    try:
-        doc = json.loads(text)
-    except (TypeError, ValueError) as e:
-        raise MessageError(f'not JSON ({e})') from None
-    if not isinstance(doc, dict) or doc.get('schema') != schema:
-        found = doc.get('schema') if isinstance(doc, dict) else type(doc).__name__
-        raise MessageError(f'expected a {schema} document, got {found!r}')
-    version = doc.get('version')
-    if not isinstance(version, int) or version < 1 or version > VERSION:
-        raise MessageError(f'{schema} version {version!r} is not readable by this decoder (reads 1..{VERSION})')
-    return doc
+    return load_versioned(text, schema, (1, VERSION), MessageError)
 
 
 @dataclass

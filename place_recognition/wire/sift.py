@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 from types import SimpleNamespace
 from typing import Any
 
+from place_recognition.wire.versioned import load_versioned
+
 REQUEST_SCHEMA = 'place_recognition/SiftRequest'
 REPLY_SCHEMA = 'place_recognition/SiftReply'
 VERSION = 1
@@ -44,15 +46,7 @@ def integer(value: Any, what: str) -> int:
 
 
 def _load(text: str, schema: str) -> dict:
-    try:
-        doc = json.loads(text)
-    except (TypeError, ValueError) as e:
-        raise ProtocolError(f'not JSON ({e})') from None
-    if not isinstance(doc, dict) or doc.get('schema') != schema:
-        raise ProtocolError(f'expected a {schema} document')
-    if doc.get('version') != VERSION:
-        raise ProtocolError(f'{schema} version {doc.get("version")!r} (this node speaks version {VERSION})')
-    return doc
+    return load_versioned(text, schema, (VERSION, VERSION), ProtocolError, 'this node')
 
 
 @dataclass
