@@ -28,7 +28,7 @@ from typing import Sequence
 import numpy as np
 import sklearn
 
-from place_recognition.cues.cue import make_cue
+from place_recognition.cues.cue import CUE_NAMES, make_cue, parse_cues
 from place_recognition.data.framesize import common_size
 from place_recognition.model.place_model import CueModel, PlaceModel
 from place_recognition.reliability.novelty import DEFAULT_TARGET_PRECISION, DEFAULT_UNKNOWN_RATE, UNKNOWN
@@ -49,8 +49,45 @@ from place_recognition.training.folds import (
 from place_recognition.util.checks import check_fps
 
 
+class InvalidOption(ValueError):
+    """A `TrainingOptions` field with a value training cannot use: `name` is the field, `problem` the rest
+    of the one-line message (`f'{name} {problem}'`), so a front end can name its own option instead."""
+
+    def __init__(self, name: str, problem: str):
+        super().__init__(f'{name} {problem}')
+        self.name, self.problem = name, problem
+
+
+def _whole(value) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+
+def _number(value) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+
+
+def _cue_names(cues) -> tuple[str, ...]:
+    """Cue names in cascade order from 'crfh,sift' or a sequence of names, with `parse_cues`' messages."""
+    if isinstance(cues, str):
+        return tuple(parse_cues(cues))
+    names = tuple(cues)
+    if not names:
+        raise ValueError('no cues given (expected e.g. crfh,sift)')
+    for n in names:
+        if n not in CUE_NAMES:
+            raise ValueError(f"unknown cue {n!r} (expected one of {', '.join(CUE_NAMES)})")
+    if len(set(names)) != len(names):
+        raise ValueError(f'cue listed twice in {names!r}')
+    return names
+
+
 @dataclass
 class TrainingOptions:
+    """What `train_model` does, each field checked when the options are made (a bad one is an
+    `InvalidOption`, or the cue's own ValueError for `cues` / `cue_configs`, before any work).
+
+    `cues` is a sequence of cue names in cascade order or their comma-separated text ('crfh,sift')."""
+
     cues: Sequence[str] = ('crfh', 'sift')
     cue_configs: dict = field(default_factory=dict)
     every: int = 5
@@ -65,8 +102,45 @@ class TrainingOptions:
     workers: int | None = 1         # cores for extraction and SVM fits (None: all available; the CLI default); same results
 
     def __post_init__(self) -> None:
-        """Refuse a frame rate the temporal filter cannot use (`temporal.check_fps`) before any work."""
-        self.fps = check_fps(self.fps, 'the training frame rate (fps)')
+        """Refuse every value training cannot use, in the order the CLI has always reported them."""
+        if not _whole(self.every) or self.every < 1:
+            raise InvalidOption('every', f'must be >= 1, got {self.every}')
+        if not _whole(self.folds) or self.folds < 2:
+            raise InvalidOption('folds', f'must be >= 2, got {self.folds}')
+        if not _number(self.unknown_rate) or not 0 < self.unknown_rate < 0.5:
+            raise InvalidOption('unknown_rate', f'must be in (0, 0.5), got {self.unknown_rate}')
+        if not _number(self.target_precision) or not 0 < self.target_precision < 1:
+            raise InvalidOption('target_precision', f'must be in (0, 1), got {self.target_precision}')
+        try:
+            self.fps = check_fps(self.fps, 'fps')       # a rate the temporal filter can use
+        except ValueError as e:
+            raise InvalidOption('fps', str(e).removeprefix('fps ')) from None
+        if not _whole(self.seed) or not 0 <= self.seed < 2 ** 32:
+            raise InvalidOption('seed', f'must be a whole number from 0 to 2**32 - 1, got {self.seed}')
+        if self.workers is not None and (not _whole(self.workers) or self.workers < 1):
+            raise InvalidOption('workers', f'must be >= 1, got {self.workers}')
+        self.cues = _cue_names(self.cues)
+        if self.default_method not in METHODS:
+            raise InvalidOption('default_method', f"must be one of {', '.join(METHODS)}, got {self.default_method!r}")
+        if not isinstance(self.cue_configs, dict) or not all(
+                n in CUE_NAMES and isinstance(c, dict) for n, c in self.cue_configs.items()):
+            raise InvalidOption('cue_configs', f'must map cue names ({", ".join(CUE_NAMES)}) to dicts of their '
+                                f'options, got {self.cue_configs!r}')
+        for name in self.cues:
+            try:
+                make_cue(name, self.cue_configs.get(name))  # the cue refuses a bad value (e.g. a CRFH descriptor)
+            except TypeError as e:                          # an option the cue does not have
+                raise InvalidOption('cue_configs', f'{name}: {e}') from None
+        try:
+            grid = tuple(self.C_grid) if not isinstance(self.C_grid, str) else ()
+        except TypeError:
+            grid = ()
+        if not grid or not all(_number(c) and 0 < c < np.inf for c in grid):
+            raise InvalidOption('C_grid', 'must be a non-empty sequence of positive finite numbers, '
+                                f'got {self.C_grid!r}')
+        self.C_grid = tuple(float(c) for c in grid)
+        if not isinstance(self.progress, (bool, np.bool_)):
+            raise InvalidOption('progress', f'must be True or False, got {self.progress!r}')
 
 
 def train_model(dataset, options: TrainingOptions | None = None, *, features: dict | None = None,
