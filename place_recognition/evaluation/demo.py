@@ -7,13 +7,19 @@ SIFT only when CRFH is unsure, with the model's temporal filter and gate as the 
 frames 1 / fps apart); a ROS front end can pass a callable that publishes the frame to the
 nodes and waits for their answer. The summary is computed from what the classifier returned plus
 the latency measured around each call.
+
+Around the loop, the steps of `place-recognition demo` that need neither the simulator nor ROS:
+the output folder (`prepare_demo_out`), the model check, `classify_run` (through the nodes a caller
+starts, falling back to this process), `report_demo` and `multifloor_demo`.
 """
 from __future__ import annotations
 
+import shutil
 import sys
 import time
 from dataclasses import dataclass, field
-from typing import Callable, TextIO
+from pathlib import Path
+from typing import Callable, Sequence, TextIO
 
 import numpy as np
 from tqdm import tqdm
@@ -163,3 +169,100 @@ def run_demo(dataset, classify: Classifier, places: list[str], every: int = 10, 
         latency_ms={'median': float(np.median(latency)), 'p95': float(np.percentile(latency, 95)),
                     'max': float(latency.max()), 'mean': float(latency.mean())} if n else {},
         method=method, tau=tau, gated_fraction=float(np.mean(gated)) if n else 0.0)
+
+
+# --------------------------------------------------------------------------- the demo's steps around the loop
+DEMO_MARKER = '.place_recognition_demo'
+
+
+class DemoError(ValueError):
+    """A demo request that cannot run (a one-line message, before any work)."""
+
+
+class NodesUnavailable(Exception):
+    """The ROS nodes could not be started; the demo then classifies in this process."""
+
+
+def _say(text: str) -> None:
+    print(text, flush=True)
+
+
+def prepare_demo_out(out: Path, overwrite: bool) -> None:
+    """Create the demo's output folder; replace an earlier one only with `overwrite`, and only if the
+    demo made it (marker file), so a mistyped --out never deletes anything else."""
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        if not overwrite:
+            raise DemoError(f'{out}: already exists; choose another --out, or pass --overwrite to replace '
+                            'an earlier demo there')
+        if not (out / DEMO_MARKER).is_file():
+            raise DemoError(f'{out}: exists and is not a demo output folder (no {DEMO_MARKER}); not replacing it')
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / DEMO_MARKER).write_text('made by place-recognition demo; --overwrite may replace this folder\n')
+
+
+def check_demo_model(model, model_dir, places: Sequence[str]) -> None:
+    """The model knows at least one of the simulated office's `places` (else the demo could rate nothing)."""
+    if not set(places) & set(model.places):
+        raise DemoError(f"model {model_dir} knows none of the simulated office's places ({', '.join(places)}): "
+                        f"it knows {', '.join(model.places)}; the demo needs a model of the office")
+
+
+StartNodes = Callable[[], tuple]          # () -> (classify with close(), stop() -> exit codes)
+
+
+def classify_run(dataset, model, start_nodes: StartNodes | None = None, *, method: str | None = None,
+                 every: int = 10, progress: bool = False, nodes_log: str = '',
+                 say: Callable[[str], None] = _say) -> DemoSummary:
+    """The demo loop on `dataset` through the nodes, else with the cascade in this process.
+
+    `start_nodes()` starts place_node and sift_node and returns (classify, stop): `classify` a classifier
+    with `close()`, `stop()` the nodes' exit codes by name; it raises `NodesUnavailable` when they cannot
+    run, and the run is then classified in this process (`cascade_classifier(model, method)`). `say`
+    narrates each step."""
+    if start_nodes is not None:
+        say('starting place_node and sift_node (separate processes, DDS on this machine only)...')
+        try:
+            classify, stop = start_nodes()
+        except NodesUnavailable as e:
+            say(f'the ROS nodes are not available ({e}): running the cascade in this process instead')
+        else:
+            try:
+                say(f'replaying the run into the nodes frame by frame; each line is what place_node decided '
+                    f'(a line every {every} frames; latency = camera frame published to decision received):')
+                summary = run_demo(dataset, classify, model.places, every=every, progress=progress)
+            finally:
+                classify.close()
+                codes = stop()
+            say(f"nodes stopped ({', '.join(f'{n} exit {c}' for n, c in codes.items())}); their logs: {nodes_log}")
+            return summary
+    say(f'classifying frame by frame with the cascade in this process (a line every {every} frames):')
+    return run_demo(dataset, cascade_classifier(model, method), model.places, every=every, progress=progress)
+
+
+def report_demo(model, dataset, out: Path, *, peers: bool = False, progress: bool = False,
+                show: Callable[[dict], None] | None = None) -> Path:
+    """Every cue on every frame of the run (`evaluate_model`): `show(result)`, then out/evaluation.json and
+    the report with its plots under out/report; returns the report's path."""
+    from place_recognition.evaluation.experiment import evaluate_model
+    from place_recognition.evaluation.report import write_report
+    from place_recognition.util import jsonio
+    result = evaluate_model(model, dataset, progress=progress, peers=peers)
+    if show is not None:
+        show(result)
+    (out / 'evaluation.json').write_text(jsonio.dumps(result, indent=1) + '\n')
+    return write_report(result, out / 'report')
+
+
+def multifloor_demo(places_list: str, progress: bool = False, say: Callable[[str], None] = _say):
+    """The earlier demo on the real multifloor frames (train blocks 0,2,4,6,8, test 1,3,5,7,9): returns the
+    model and `scoring.quick_report` of the test blocks."""
+    from place_recognition.data.load import load_dataset
+    from place_recognition.evaluation.scoring import quick_report, score_dataset
+    from place_recognition.training.train import TrainingOptions, train_model
+    data = load_dataset(places_list)
+    train, test = data.select_blocks([0, 2, 4, 6, 8]), data.select_blocks([1, 3, 5, 7, 9])
+    say(f'multifloor: {len(data.places)} places; training on blocks 0,2,4,6,8 (every 5th frame), '
+        f'testing on blocks 1,3,5,7,9 ({len(test)} frames)')
+    model = train_model(train, TrainingOptions(progress=progress))
+    return model, quick_report(model, score_dataset(model, test, progress=progress))

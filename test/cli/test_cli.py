@@ -424,7 +424,7 @@ def test_one_cue_outputs_say_what_they_are(tiny_set, crfh_model, tmp_path, capsy
 
 def test_fractions_keep_one_decimal(tiny_set, tiny_model, tmp_path):
     """Item 14: 99.5 % is not printed as 100 %."""
-    from place_recognition.cli import format_evaluation
+    from place_recognition.cli.experiment import format_evaluation
     from place_recognition.evaluation.bench import format_bench
     out_json = tmp_path / 'b.json'
     assert main(['bench', str(tiny_model), str(tiny_set), '--frames', '2', '--no-peers', '--json', str(out_json),

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from place_recognition.cli import format_quick_report
+from place_recognition.cli.demo import format_quick_report
 from place_recognition.data.load import load_dataset
 from place_recognition.evaluation.scoring import quick_report, score_dataset
 from place_recognition.svm.multiclass import METHODS

@@ -1,0 +1,208 @@
+"""What the commands of `place-recognition` share: the error policy, path checks, output and option groups.
+
+User mistakes end with one `place-recognition: error: ...` line on stderr and a non-zero exit, never a
+traceback (set PLACE_RECOGNITION_DEBUG=1 to see one): a command raises `UsageError` (or the library's
+ValueError / OSError) and `cli.main` prints its first line.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from place_recognition.util import jsonio
+
+PROG = 'place-recognition'
+
+
+class UsageError(Exception):
+    """A mistake in what the user asked for (exit code 2)."""
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with a one-line error (the usage block is what --help is for)."""
+
+    def error(self, message: str):
+        self.exit(2, f'{self.prog}: error: {message} (see {self.prog} --help)\n')
+
+
+def progress(args: argparse.Namespace) -> bool:
+    """Show progress unless --quiet: a bar on a terminal, a line every few seconds otherwise (progress.py)."""
+    return not getattr(args, 'quiet', False)
+
+
+def warn(message: str) -> None:
+    """One `place-recognition: warning: ...` line on stderr."""
+    print(f'{PROG}: warning: {message}', file=sys.stderr)
+
+
+def read_image(path: str):
+    """The image at `path` (BGR), or a UsageError saying why it cannot be read."""
+    from place_recognition.data.images import ImageFileError, read_image_file
+    if not path:
+        raise UsageError('no image path given (an empty argument)')
+    if Path(path).is_dir():
+        raise UsageError(f'{path}: is a folder, not an image file')
+    if not Path(path).exists():
+        raise UsageError(f'{path}: no such image file')
+    try:
+        return read_image_file(path)        # also refuses a FIFO and a truncated JPEG
+    except ImageFileError as e:
+        raise UsageError(str(e)) from None
+
+
+def number(text: str, kind, what: str):
+    """Parse a numeric option ourselves so a typo is one error line, not argparse's usage block."""
+    try:
+        return kind(text)
+    except (TypeError, ValueError):
+        raise UsageError(f'{what} must be {"a whole number" if kind is int else "a number"}, got {text!r}') from None
+
+
+# --------------------------------------------------------------------------- data sets
+def add_dataset_options(q: argparse.ArgumentParser) -> None:
+    """The options of a command that reads a bag data set."""
+    q.add_argument('--image-topic', help='bag data sets: the image topic (default: the only one)')
+    q.add_argument('--label-topic', help='bag data sets: std_msgs/String label topic (default: the only one)')
+    q.add_argument('--labels', help='bag data sets: CSV of start_sec,end_sec,label instead of a label topic')
+
+
+def load_dataset(args: argparse.Namespace, spec: str):
+    """The labelled data set `spec` (folder, list file or bag, with the bag options of `args`)."""
+    from place_recognition.data.load import load_dataset as load
+    return load(spec, image_topic=getattr(args, 'image_topic', None),
+                label_topic=getattr(args, 'label_topic', None), labels_csv=getattr(args, 'labels', None))
+
+
+def blocks(text: str) -> list[int]:
+    """'0,2,4' -> [0, 2, 4] (the blocks options of experiment and bench)."""
+    try:
+        found = [int(t) for t in text.split(',') if t.strip()]
+    except ValueError:
+        raise UsageError(f'blocks must be comma-separated integers, got {text!r}') from None
+    if not found or min(found) < 0:
+        raise UsageError(f'blocks must be non-negative integers, got {text!r}')
+    return found
+
+
+def check_block_size(args: argparse.Namespace) -> None:
+    if args.block_size < 1:
+        raise UsageError(f'--block-size must be >= 1, got {args.block_size}')
+
+
+# --------------------------------------------------------------------------- outputs
+def add_output_options(q: argparse.ArgumentParser) -> None:
+    """--json, --overwrite and --quiet of the commands that write results."""
+    q.add_argument('--json', help='write every number to this JSON file')
+    q.add_argument('--overwrite', action='store_true', help='replace an existing report/JSON')
+    q.add_argument('--quiet', action='store_true', help='no progress bars')
+
+
+def check_writable(path: Path, option: str) -> None:
+    """The folder that will hold `path` exists or can be created there, and is writable."""
+    ancestor = path if path.exists() else path.parent
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir() and ancestor != path:
+        raise UsageError(f'{option} {path}: {ancestor} is not a folder')
+    target = ancestor if ancestor.is_dir() else path
+    if not os.access(target, os.W_OK | (os.X_OK if target.is_dir() else 0)):
+        raise UsageError(f'{option} {path}: {target} is not writable')
+
+
+def check_out(path: str, overwrite: bool, option: str = '--out') -> None:
+    """A model folder may be written at `path` (checked before any work)."""
+    from place_recognition.model.format import ModelError, check_model_out
+    out = Path(path)
+    try:
+        check_model_out(out, overwrite)
+    except ModelError as e:
+        raise UsageError(f'{option} {e}') from None
+    check_writable(out, option)
+
+
+def check_outputs(args: argparse.Namespace) -> None:
+    """Fail before any work if an output path cannot be written or would replace something the user saved."""
+    overwrite = getattr(args, 'overwrite', False)
+    for option in ('json', 'report', 'save_model'):
+        if getattr(args, option, None) == '':
+            raise UsageError(f"--{option.replace('_', '-')} needs a path, got an empty one")
+    if getattr(args, 'json', None):
+        out = Path(args.json)
+        if out.is_dir():
+            raise UsageError(f'--json {out}: is a folder; give a file name, e.g. {out / "result.json"}')
+        if out.exists() and not overwrite:
+            raise UsageError(f'{out} exists; choose another --json file or pass --overwrite')
+        check_writable(out, '--json')
+    if getattr(args, 'report', None):
+        out = Path(args.report)
+        if out.exists() and not out.is_dir():
+            raise UsageError(f'--report {out}: exists and is not a folder; give a folder for report.md and the plots')
+        if (out / 'report.md').exists() and not overwrite:
+            raise UsageError(f'{out / "report.md"} exists; choose another --report folder or pass --overwrite')
+        check_writable(out, '--report')
+    if getattr(args, 'json', None) and getattr(args, 'report', None):
+        js, report = Path(args.json).resolve(), Path(args.report).resolve()
+        if js == report or (js.parent == report and (js.name == 'report.md' or js.suffix == '.png')):
+            raise UsageError(f'--json {args.json} and --report {args.report}: the report would replace the JSON; '
+                             'give them different paths')
+    if getattr(args, 'save_model', None):
+        check_out(args.save_model, overwrite, '--save-model')
+
+
+def write_json(path: str, result: dict) -> None:
+    """Write `result` as strict JSON to `path` and say so."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(jsonio.dumps(result, indent=1) + '\n')
+    print(f'wrote {path}')
+
+
+def write_outputs(args: argparse.Namespace, result: dict) -> None:
+    """--json and --report of an evaluation result."""
+    if args.json:
+        write_json(args.json, result)
+    if getattr(args, 'report', None):
+        from place_recognition.evaluation.report import write_report
+        path = write_report(result, args.report, overwrite=args.overwrite)
+        print(f'wrote {path}')
+
+
+def pct(x) -> str:
+    """A fraction as a percentage with one decimal ('n/a' for None/NaN), so 99.5 % never reads 100 %."""
+    return 'n/a' if x is None or x != x else f'{100 * x:.1f}%'
+
+
+# --------------------------------------------------------------------------- argv and stdout
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def join_negative_values(argv: list[str]) -> list[str]:
+    """`--tau -inf` -> `--tau=-inf`: argparse reads a value that starts with '-' as an option unless it
+    looks like -5 or -.5, so `-inf` and `-1e3` would need the `=` form."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        if (a.startswith('--') and '=' not in a and i + 1 < len(argv) and argv[i + 1].startswith('-')
+                and _is_number(argv[i + 1])):
+            out.append(f'{a}={argv[i + 1]}')
+            i += 2
+        else:
+            out.append(a)
+            i += 1
+    return out
+
+
+def quiet_stdout() -> None:
+    """Point stdout at /dev/null so the interpreter's final flush does not fail again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):
+        pass

@@ -1,0 +1,74 @@
+"""`place-recognition replay BAG`: play a bag into the running nodes and rate their decisions."""
+from __future__ import annotations
+
+import argparse
+
+from place_recognition.cli.common import (
+    UsageError,
+    add_dataset_options,
+    add_output_options,
+    check_outputs,
+    progress,
+    write_json,
+)
+
+
+def add_parser(subparsers) -> None:
+    r = subparsers.add_parser('replay',
+                              help='play a bag into the running place_node/sift_node and rate their decisions')
+    r.add_argument('bag', help='rosbag2 bag (folder with metadata.yaml, .db3 or .mcap)')
+    r.add_argument('--rate', type=float, default=1.0,
+                   help="times the bag's own timing (default 1; 0: each frame once the previous one is decided)")
+    r.add_argument('--publish-topic', default='image', help='topic to publish the frames on (default image)')
+    r.add_argument('--decision-topic', default='place_node/decision',
+                   help='decisions to record (default place_node/decision; hypotheses and places beside it)')
+    r.add_argument('--model', help='the model the nodes hold, for the offline comparison (default: the bundled one)')
+    r.add_argument('--no-offline', action='store_true', help='skip the comparison with the offline cascade')
+    r.add_argument('--wait', type=float, default=15.0, help='seconds to wait for place_node to appear (default 15)')
+    r.add_argument('--report', help='folder for report.md and its plots')
+    add_output_options(r)
+    add_dataset_options(r)
+    r.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    check_outputs(args)
+    if not 0 <= args.wait <= 3600:
+        raise UsageError(f'--wait must be from 0 to 3600 seconds, got {args.wait:g}')
+    try:
+        from place_recognition.nodes.replay import ReplayError, offline_decisions, read_bag_frames, replay
+    except ImportError as e:
+        raise UsageError(f'replay needs ROS 2 Python (rclpy): {e}') from None
+    from place_recognition.evaluation.live_rating import evaluate_live, format_live, live_tau, write_live_report
+    frames = read_bag_frames(args.bag, image_topic=args.image_topic, label_topic=args.label_topic,
+                             labels_csv=args.labels)
+    model = None
+    if not args.no_offline:
+        from place_recognition.nodes.common import StartupError, load_model
+        try:
+            model = load_model(args.model or '', parameter='--model')
+        except StartupError as e:
+            raise UsageError(str(e)) from None
+    try:
+        recording = replay(frames, rate=args.rate, image_topic=args.publish_topic, decision_topic=args.decision_topic,
+                           progress=progress(args), wait_for_nodes=args.wait)
+    except ReplayError as e:
+        raise UsageError(str(e)) from None
+    places = recording.places.places
+    offline = None
+    if model is not None:
+        if model.identity != recording.places.model:
+            given = args.model or '(bundled)'
+            raise UsageError(f'the place node holds model {recording.places.model}, --model {given} '
+                             f'is {model.identity}: pass the same model, or --no-offline')
+        taus = {k: live_tau(r.doc) for k, r in recording.decisions.items()}
+        offline = offline_decisions(model, frames, recording.places.method, taus, recording.places.temporal_gate)
+    meta = {'bag': str(args.bag), 'rate': args.rate, 'image_topic': frames.topic, 'published_on': args.publish_topic,
+            'decision_topic': args.decision_topic, 'model': recording.places.model, 'method': recording.places.method}
+    result = evaluate_live(frames, recording, places, offline, meta)
+    print(format_live(result))
+    if args.json:
+        write_json(args.json, result)
+    if args.report:
+        print(f'wrote {write_live_report(result, frames, recording, args.report, overwrite=args.overwrite)}')
+    return 0

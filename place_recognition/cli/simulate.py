@@ -1,0 +1,35 @@
+"""`place-recognition simulate OUT`: render a drive through the simulated five-room office."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from place_recognition.cli.common import check_writable, number, progress
+
+
+def add_parser(subparsers) -> None:
+    s = subparsers.add_parser('simulate',
+                              help='render a drive through the simulated five-room office (images + places.lst)')
+    s.add_argument('out', help='folder to create (must not exist, or be empty)')
+    s.add_argument('--lighting', required=True, help='cloudy, sunny or night')
+    s.add_argument('--camera-height', required=True, help='camera height in metres, e.g. 0.98 or 0.36')
+    s.add_argument('--seed', required=True, help='run seed: drive, furniture, doors, lamps, people, noise')
+    s.add_argument('--frames', help='frames of the whole tour at 5 fps (default: the tour at about 0.35 m/s)')
+    s.add_argument('--bag', action='store_true', help='also write OUT/bag, a rosbag2 bag as export-bag writes')
+    s.add_argument('--quiet', action='store_true', help='no progress bar')
+    s.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from place_recognition.simulation import write_run
+    check_writable(Path(args.out), 'out')
+    height = number(args.camera_height, float, '--camera-height')
+    seed = number(args.seed, int, '--seed')
+    frames = None if args.frames is None else number(args.frames, int, '--frames')
+    facts = write_run(args.out, args.lighting, height, seed, frames, bag=args.bag, progress=progress(args))
+    per_place = ', '.join(f'{p} {n}' for p, n in facts['frames_per_place'].items())
+    fps = facts['frames'] / max(facts['render_seconds'], 1e-9)
+    print(f"wrote {facts['frames']} frames ({per_place}) to {args.out}: {args.lighting}, camera at {height:g} m, "
+          f"seed {seed}, {facts['speed_m_per_s']:.2f} m/s{', with a rosbag2 bag' if args.bag else ''}")
+    print(f"rendered at {fps:.1f} frames/s after {facts['setup_seconds']:.1f} s of set-up (light bake)")
+    return 0
