@@ -545,8 +545,11 @@ def cmd_simulate(args) -> int:
     height = _number(args.camera_height, float, '--camera-height')
     seed = _number(args.seed, int, '--seed')
     frames = None if args.frames is None else _number(args.frames, int, '--frames')
-    facts = write_run(args.out, args.lighting, height, seed, frames, bag=args.bag, progress=_progress(args))
-    per_place = ', '.join(f'{p} {n}' for p, n in facts['frames_per_place'].items())
+    from place_recognition.simulation import visit_list
+    visit = visit_list(getattr(args, 'tour', None), getattr(args, 'visit', None))
+    facts = write_run(args.out, args.lighting, height, seed, frames, bag=args.bag, progress=_progress(args),
+                      visit=visit)
+    per_place = ', '.join(f'{p} {n}' for p, n in {**facts['frames_per_place'], **facts.get('frames_per_room', {})}.items())
     fps = facts['frames'] / max(facts['render_seconds'], 1e-9)
     print(f"wrote {facts['frames']} frames ({per_place}) to {args.out}: {args.lighting}, camera at {height:g} m, "
           f"seed {seed}, {facts['speed_m_per_s']:.2f} m/s{', with a rosbag2 bag' if args.bag else ''}")
@@ -845,6 +848,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument('--seed', required=True, help='run seed: drive, furniture, doors, lamps, people, noise')
     s.add_argument('--frames', help='frames of the whole tour at 5 fps (default: the tour at about 0.35 m/s)')
     s.add_argument('--bag', action='store_true', help='also write OUT/bag, a rosbag2 bag as export-bag writes')
+    s.add_argument('--tour', choices=('default', 'extended'), default='default',
+                   help='default: the five places of IDOL2; extended: also enters four rooms beyond them')
+    s.add_argument('--visit', help='rooms beyond the five places to enter as well, e.g. meeting,storage')
     s.add_argument('--quiet', action='store_true', help='no progress bar')
     s.set_defaults(func=cmd_simulate)
 

@@ -8,6 +8,6 @@ with auto-exposure, blur and noise. See README, section "Simulated office".
 """
 from place_recognition.simulation.building import PLACES
 from place_recognition.simulation.lighting import LIGHTINGS
-from place_recognition.simulation.run import SimFrame, Simulation, SimulationError, check_request, write_run
+from place_recognition.simulation.run import SimFrame, Simulation, SimulationError, check_request, visit_list, write_run
 
-__all__ = ['LIGHTINGS', 'PLACES', 'SimFrame', 'Simulation', 'SimulationError', 'check_request', 'write_run']
+__all__ = ['LIGHTINGS', 'PLACES', 'SimFrame', 'Simulation', 'SimulationError', 'check_request', 'visit_list', 'write_run']

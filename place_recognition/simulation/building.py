@@ -77,6 +77,7 @@ class Room:
     labelled: bool = True
     windows: list[Window] = field(default_factory=list)
     lamps_on: bool = True
+    entered: bool = False         # a room beyond the five places that this run's drive enters
 
     def contains(self, x, y):
         return (np.asarray(x) >= self.x0) & (np.asarray(x) < self.x1) & (np.asarray(y) >= self.y0) & (np.asarray(y) < self.y1)
@@ -132,6 +133,9 @@ class Door:
     sign: int                   # index into the sign materials
     entered: bool = False       # one of the robot's rooms: always open during a run
     hinge_at_end: bool = False  # hinged at a1 instead of a0
+
+
+DOOR_OF_ROOM = {'meeting': 3, 'office_south_1': 4, 'office_south_2': 5, 'office_south_3': 6, 'storage': 7}
 
 
 DOORS = [
@@ -478,10 +482,24 @@ def _keep_clear(footprint_xy: np.ndarray, radius: float, path_xy: np.ndarray, cl
     return bool(d.min() >= radius + clearance)
 
 
-def furnish(rng: np.random.Generator, path_xy: np.ndarray, lighting) -> Furnishing:
+def furnish(rng: np.random.Generator, path_xy: np.ndarray, lighting, visit=()) -> Furnishing:
     """The building furnished for one run: fixed furniture jittered, chairs, doors, lamps, screens,
-    small items and people drawn from `rng`, all kept clear of the drive `path_xy` (n, 2)."""
+    small items and people drawn from `rng`, all kept clear of the drive `path_xy` (n, 2).
+
+    `visit`: rooms beyond the five places that the drive enters. Then every such room is furnished
+    like the places, each with its own specifics (`_furnish_beyond`), the entered ones have their door
+    wide open and their lamps switched like a place's. With no `visit` (the IDOL2 tour) those rooms,
+    only seen through doors, keep a desk and a shelf each, exactly as before they could be entered."""
     room_list = rooms()
+    visit = tuple(visit)
+    full = bool(visit)
+    for r in room_list:
+        r.entered = r.name in visit
+        if full and r.name == 'storage':
+            r.floor = 'floor_concrete'
+        if full and r.name == 'office_south_3':
+            r.floor = 'carpet_green'
+    entered_doors = {DOOR_OF_ROOM[name] for name in visit}
     facts: dict = {'lamps_on': {}, 'doors_open': {}, 'people': 0}
     for r in room_list:
         r.lamps_on = lighting.lamps_on(r, rng)
@@ -513,7 +531,7 @@ def furnish(rng: np.random.Generator, path_xy: np.ndarray, lighting) -> Furnishi
 
     # doors: the robot's rooms open wide; the others open or closed
     for d in DOORS:
-        angle = rng.uniform(1.5, 1.68) if d.entered else (rng.uniform(0.3, 1.6) if rng.random() < 0.35 else 0.0)
+        angle = rng.uniform(1.5, 1.68) if d.entered or d.sign in entered_doors else (rng.uniform(0.3, 1.6) if rng.random() < 0.35 else 0.0)
         if d.sign == 8:
             angle = 0.0
         facts['doors_open'][f'{d.axis}{d.pos:+.1f}@{d.a0:.1f}'] = round(float(np.degrees(angle)))
@@ -602,7 +620,7 @@ def furnish(rng: np.random.Generator, path_xy: np.ndarray, lighting) -> Furnishi
     boxes.append(wall_item('x', 2.0, -1, 7.0, 7.8, 1.3, 1.85, 'picture_0'))
     # shared fittings: ceiling vents, smoke detectors, light switches beside the doors
     for r in room_list:
-        if not r.labelled:
+        if not r.labelled and not full:
             continue
         for k, (lx, ly) in enumerate(r.lamps):
             if k % 2 == 0:
@@ -667,8 +685,77 @@ def furnish(rng: np.random.Generator, path_xy: np.ndarray, lighting) -> Furnishi
             cyls.extend(c)
             spheres.extend(s)
             facts['people'] += 1
+    if full:
+        _furnish_beyond(rng, J, add, place, boxes, cyls, spheres, screens_on)
+        facts['entered_rooms'] = list(visit)
     facts['movable_items'] = len(placed)
     return Furnishing(boxes, cyls, spheres, room_list, facts)
+
+
+def _furnish_beyond(rng, J, add, place, boxes, cyls, spheres, screens_on) -> None:
+    """The rooms beyond the five places, furnished like them: the shared desks, chairs, lamps and
+    clutter, plus what each room alone has (kept clear of the drive by `place` where it moves)."""
+    def chair_at(x, y, yaw, fabric='chair', office=True, spread=0.15):
+        spot = place(lambda: (x + rng.uniform(-spread, spread), y + rng.uniform(-spread, spread)), 0.33, 0.25)
+        if spot:
+            add(chair(spot[0], spot[1], yaw + rng.uniform(-0.4, 0.4), fabric, office))
+
+    # meeting room: a long wooden table with red chairs, a projection screen, a whiteboard, a projector
+    boxes.append(Box((13.7, 4.3, 0.755), (1.2, 0.58, 0.02), 'table_meeting'))
+    for x in (12.9, 13.7, 14.5):
+        chair_at(x, 3.4, np.pi / 2, 'chair_meeting', spread=0.08)
+        chair_at(x, 5.2, -np.pi / 2, 'chair_meeting', spread=0.08)
+    boxes.append(wall_item('y', 11.5, +1, 3.1, 5.5, 0.95, 2.35, 'projection'))
+    boxes.append(wall_item('y', 16.0, -1, 3.3, 5.3, 0.9, 2.0, 'whiteboard_c'))
+    boxes.append(Box((13.9, 4.3, 2.52), (0.18, 0.15, 0.06), 'projector', occluder=False))
+    cyls.append(Cylinder(13.9, 4.3, 0.02, 2.58, CEILING, 'steel', occluder=False))
+    cyls.append(Cylinder(13.4 + J(0.2), 4.3, 0.11, 0.775, 0.81, 'black'))           # conference phone
+    boxes.append(wall_item('x', 2.0, +1, 13.7, 14.6, 1.2, 2.0, 'poster_8'))
+    boxes.append(wall_item('x', 2.0, +1, 15.2, 15.5, 2.0, 2.3, 'clock'))
+    spot = place(lambda: (rng.uniform(15.5, 15.7), rng.uniform(5.8, 6.0)), 0.3, 0.2)
+    if spot:
+        c, sp = plant(spot[0], spot[1], rng.uniform(1.0, 1.25))
+        cyls.extend(c)
+        spheres.extend(sp)
+    # office_south_1: one person's office like the others, a tall shelf, a filing cabinet and a map
+    x = 1.9
+    add(monitor(x, -3.62, np.pi / 2, screens_on, 'screen_b'))
+    chair_at(x, -2.75, -np.pi / 2)
+    boxes.append(unit(0.06, -3.2, 0.4, -1.5, 0.0, 2.1, 'bookshelf_d', 'desk_edge', '+x'))
+    boxes.append(unit(3.2, -3.94, 3.74, -3.4, 0.0, 1.3, 'filing', 'cabinet_side', '+y'))
+    boxes.append(wall_item('y', 3.8, -1, -2.9, -1.6, 1.1, 1.9, 'map'))
+    b, c = desk_clutter(rng, x, -3.4, 1.6, 0.8, 0.0)
+    boxes.extend(b)
+    cyls.extend(c)
+    # office_south_2 (seen through its door only, in the extended tour): a second desk on the west wall
+    add(desk(4.3, -2.0 + J(0.1), 1.4, 0.7, np.pi / 2, pedestal=True))
+    add(monitor(4.15, -2.0, 0.0, screens_on))
+    boxes.append(wall_item('y', 7.6, -1, -2.8, -1.9, 1.2, 2.0, 'poster_9'))
+    boxes.append(unit(6.8, -3.94, 7.54, -3.5, 0.0, 1.1, 'filing', 'cabinet_side', '+y'))
+    # office_south_3: a quiet room: sofa, low round table, a whiteboard, a poster, a green carpet
+    boxes.append(box_from_bounds((10.7, -2.9, 0.0), (11.44, -1.0, 0.42), 'sofa'))
+    boxes.append(box_from_bounds((11.2, -2.9, 0.42), (11.44, -1.0, 0.85), 'sofa'))
+    for y0, y1 in ((-3.1, -2.9), (-1.0, -0.8)):
+        boxes.append(box_from_bounds((10.7, y0, 0.0), (11.44, y1, 0.6), 'sofa'))
+    tx, ty = 10.05 + J(0.05), -3.0
+    cyls.append(Cylinder(tx, ty, 0.35, 0.45, 0.48, 'table_top'))
+    cyls.append(Cylinder(tx, ty, 0.04, 0.0, 0.45, 'steel'))
+    boxes.append(wall_item('y', 7.6, +1, -3.2, -1.6, 0.9, 1.9, 'whiteboard_d'))
+    boxes.append(wall_item('x', 0.0, -1, 7.9, 8.7, 1.2, 2.0, 'poster_10'))
+    chair_at(8.3, -3.35, np.pi / 4, 'chair_green', office=False, spread=0.1)
+    # storage: blue steel racks of boxes along the walls, stacked cartons, a yellow bucket
+    boxes.append(unit(11.56, -3.45, 12.0, -1.6, 0.0, 2.2, 'rack', 'rack_side', '+x'))
+    boxes.append(unit(12.3, -1.68, 14.3, -1.26, 0.0, 2.0, 'rack', 'rack_side', '-y'))
+    for _ in range(int(rng.integers(3, 6))):
+        spot = place(lambda: (rng.uniform(12.6, 15.6), rng.uniform(-3.4, -3.2)), 0.3, 0.2)
+        if spot:
+            yaw = rng.uniform(-0.3, 0.3)
+            for level in range(int(rng.integers(1, 4))):
+                boxes.append(Box((spot[0], spot[1], 0.15 + 0.3 * level), (0.22, 0.16, 0.15), 'cardboard',
+                                 yaw=yaw + 0.1 * level))
+    spot = place(lambda: (rng.uniform(15.5, 15.7), rng.uniform(-2.2, -1.6)), 0.16, 0.2)
+    if spot:
+        cyls.append(Cylinder(spot[0], spot[1], 0.15, 0.0, 0.32, 'bucket'))
 
 
 def door_leaf(d: Door, angle: float) -> list[Box]:

@@ -36,13 +36,14 @@ class Lighting:
     sun_colour: tuple[float, float, float] = (1.0, 0.93, 0.82)
     lamp: float = 3.2                         # intensity of one ceiling panel
     lamp_colour: tuple[float, float, float] = (1.0, 0.95, 0.86)
-    p_lamps: float = 1.0                      # probability that a labelled room's lamps are on
+    p_lamps: float = 1.0                      # probability that the lamps of a labelled (or entered) room are on
     p_screens: float = 0.6
 
     def lamps_on(self, room: Room, rng: np.random.Generator) -> bool:
         if room.name in ('corridor', 'printer_area'):
             return True                       # no daylight reaches the corridor: always lit
-        return bool(rng.random() < (self.p_lamps if room.labelled else 0.5 * self.p_lamps))
+        lit_like_a_place = room.labelled or room.entered
+        return bool(rng.random() < (self.p_lamps if lit_like_a_place else 0.5 * self.p_lamps))
 
     def screens_on(self, rng: np.random.Generator) -> bool:
         return bool(rng.random() < self.p_screens)

@@ -1,7 +1,9 @@
 """The robot's drive: a tour through the five rooms like the IDOL2 runs, different for every seed.
 
 The tour starts at the west end of the corridor, visits the one-person office, the two-person office,
-the kitchen and the printer area (a loop in each), and drives back along the corridor. Waypoints
+the kitchen and the printer area (a loop in each), and drives back along the corridor. With `visit`
+(the `extended` tour, or any rooms of ROOM_LOOPS) it also drives a loop into rooms that are not among
+the five places (the meeting room, the south offices, the storage room), where it passes their door. Waypoints
 are jittered by the seed (except in doorways, where the robot must pass the opening), joined by a
 Catmull-Rom spline and sampled at equal arc length, one pose per frame at 5 frames per second; the
 camera looks along the direction of travel plus a slow seeded look-around.
@@ -36,6 +38,46 @@ _CORRIDOR_BACK = [(10.5, 1.0, 0.2, False), (8.0, 1.05, 0.2, False), (5.5, 0.95, 
                   (1.2, 1.0, 0.1, False)]
 TOUR = _CORRIDOR_START + _ONE_PERSON + _TWO_PERSON + _KITCHEN + _PRINTER + _CORRIDOR_BACK
 _PER_SEGMENT = 40
+
+
+def _south_office(dx: float) -> list:
+    """A loop into a south office through its door (centre x = dx, wall y = 0; the leaf hinges at dx - 0.45)."""
+    return [(dx, 0.45, 0.0, False), (dx, -0.45, 0.0, False), (dx + 0.3, -1.3, 0.1, False),
+            (dx + 0.6, -2.1, 0.1, True), (dx - 0.6, -2.2, 0.1, False), (dx, -1.45, 0.05, False),
+            (dx, -0.45, 0.0, False), (dx, 0.45, 0.0, False)]
+
+
+# Loops into the rooms the default tour never enters: room -> (index of the TOUR waypoint after which the
+# loop is driven, its waypoints). Each leaves and rejoins the tour through the room's door.
+ROOM_LOOPS = {
+    'office_south_1': (1, _south_office(1.85)),
+    'office_south_2': (24, _south_office(5.65)),
+    'office_south_3': (25, _south_office(9.45)),
+    'storage': (42, [(15.05, -0.7, 0.0, False), (15.05, -1.7, 0.0, False), (15.0, -2.45, 0.05, False),
+                     (14.0, -2.4, 0.1, False), (13.2, -2.45, 0.1, True), (12.45, -2.65, 0.08, False),
+                     (13.6, -3.0, 0.08, False), (14.9, -3.0, 0.05, False), (15.3, -2.4, 0.05, False),
+                     (15.05, -1.7, 0.0, False), (15.05, -0.7, 0.0, False)]),
+    'meeting': (44, [(12.75, 1.35, 0.0, False), (12.75, 2.6, 0.0, False), (13.7, 2.75, 0.08, False),
+                     (14.8, 2.8, 0.08, True), (15.5, 3.5, 0.05, False), (14.5, 2.95, 0.08, False),
+                     (13.3, 2.6, 0.05, False), (12.75, 2.2, 0.0, False), (12.75, 1.35, 0.0, False)]),
+}
+UNSEEN_ROOMS = tuple(ROOM_LOOPS)
+TOURS = {'default': (), 'extended': ('office_south_1', 'office_south_3', 'storage', 'meeting')}
+
+
+def tour(visit=()) -> list:
+    """The tour's waypoints, with a loop into each room of `visit` (names of ROOM_LOOPS) in its place
+    along the drive; `visit` empty gives TOUR itself."""
+    unknown = [r for r in visit if r not in ROOM_LOOPS]
+    if unknown:
+        raise ValueError(f"cannot visit {', '.join(unknown)} (rooms the tour can enter: {', '.join(UNSEEN_ROOMS)})")
+    out = []
+    for k, w in enumerate(TOUR):
+        out.append(w)
+        for room in UNSEEN_ROOMS:
+            if room in visit and ROOM_LOOPS[room][0] == k:
+                out.extend(ROOM_LOOPS[room][1])
+    return out
 
 
 @dataclass
@@ -92,12 +134,13 @@ class _Timeline:
     drive_seconds: float
 
 
-def _timeline(seed: int) -> _Timeline:
-    """The tour at the natural pace, finely sampled in time."""
+def _timeline(seed: int, visit=()) -> _Timeline:
+    """The tour (with loops into the rooms of `visit`) at the natural pace, finely sampled in time."""
     from place_recognition.simulation.building import room_at, rooms
     rng = np.random.default_rng([seed, 7001])
-    way = np.array([(x + rng.uniform(-j, j), y + rng.uniform(-j, j)) for x, y, j, _ in TOUR])
-    spins = [k for k, w in enumerate(TOUR) if w[3]]
+    waypoints = tour(visit)
+    way = np.array([(x + rng.uniform(-j, j), y + rng.uniform(-j, j)) for x, y, j, _ in waypoints])
+    spins = [k for k, w in enumerate(waypoints) if w[3]]
     spin_angle = {k: float(rng.choice([-1.0, 1.0]) * 2 * np.pi) for k in spins}
     dense = _catmull_rom(way)
     seg = np.linalg.norm(np.diff(dense, axis=0), axis=1)
@@ -111,7 +154,7 @@ def _timeline(seed: int) -> _Timeline:
     heading = _smooth(np.unwrap(np.arctan2(np.gradient(y), np.gradient(x))), k)
     knots = np.arange(0, length + 2.5, 2.5)
     sway = _smooth(np.interp(s, knots, rng.uniform(-0.45, 0.45, len(knots))), k)
-    doors = np.array([(w[0], w[1]) for w in TOUR if w[2] == 0.0])
+    doors = np.array([(w[0], w[1]) for w in waypoints if w[2] == 0.0])
     near_door = np.min(np.hypot(x[:, None] - doors[None, :, 0], y[:, None] - doors[None, :, 1]), axis=1)
     sway *= np.clip((near_door - 0.5) / 0.8, 0.0, 1.0)
     # speed: slower in the rooms than in the corridor and printer area, slowest in doorways
@@ -162,16 +205,17 @@ def _rate_limited(t: np.ndarray, yaw: np.ndarray, rate: float = MAX_YAW_RATE) ->
     return out
 
 
-def default_frames(seed: int = 0) -> int:
+def default_frames(seed: int = 0, visit=()) -> int:
     """Frames of a run at the natural pace (0.3 m/s in rooms, 0.45 m/s in the corridor, 5 frames per second)."""
-    return int(_timeline(seed).t[-1] * FPS) + 1
+    return int(_timeline(seed, tuple(visit)).t[-1] * FPS) + 1
 
 
-def plan_drive(seed: int, frames: int) -> Drive:
-    """The seeded tour in `frames` frames at 5 fps: always the whole tour, so fewer frames drive faster."""
+def plan_drive(seed: int, frames: int, visit=()) -> Drive:
+    """The seeded tour in `frames` frames at 5 fps: always the whole tour, so fewer frames drive faster;
+    `visit`: rooms of ROOM_LOOPS the tour also enters (default none: the IDOL2 tour)."""
     if frames < 2:
         raise ValueError(f'a drive needs at least 2 frames, got {frames}')
-    tl = _timeline(seed)
+    tl = _timeline(seed, tuple(visit))
     natural = tl.t[-1]
     when = np.linspace(0.0, natural, frames)
     x, y = np.interp(when, tl.t, tl.x), np.interp(when, tl.t, tl.y)

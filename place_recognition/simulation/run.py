@@ -24,7 +24,7 @@ from place_recognition.simulation.building import CEILING, PLACES, furnish, outd
 from place_recognition.simulation.camera import Intrinsics, Sensor
 from place_recognition.simulation.geometry import Scene
 from place_recognition.simulation.lighting import LIGHTINGS, condition, sun_direction
-from place_recognition.simulation.path import FPS, default_frames, plan_drive
+from place_recognition.simulation.path import FPS, TOURS, UNSEEN_ROOMS, default_frames, plan_drive
 from place_recognition.simulation.renderer import Renderer, World, lit_boxes
 from place_recognition.simulation.textures import material_table
 from place_recognition.util.progress import progress as show_progress
@@ -54,6 +54,21 @@ class SimFrame:
     gain: float
 
 
+def visit_list(tour: str | None = None, visit=None) -> tuple[str, ...]:
+    """The rooms beyond the five places a drive enters: those of the named `tour` ('default': none,
+    'extended') plus the `visit` names (a comma-separated string or a sequence), in tour order."""
+    if tour is not None and tour not in TOURS:
+        raise SimulationError(f"unknown tour {tour!r} (expected one of {', '.join(TOURS)})")
+    names = list(TOURS[tour or 'default'])
+    extra = [v.strip() for v in visit.split(',')] if isinstance(visit, str) else list(visit or ())
+    bad = [v for v in extra if v not in UNSEEN_ROOMS]
+    if bad:
+        raise SimulationError(f"cannot visit {', '.join(bad) or 'an empty name'}: the rooms a drive can enter besides "
+                              f"the five places are {', '.join(UNSEEN_ROOMS)}")
+    names += extra
+    return tuple(r for r in UNSEEN_ROOMS if r in names)
+
+
 def check_request(lighting: str, camera_height: float, seed: int, frames: int | None) -> None:
     """Raise SimulationError for an impossible request."""
     if lighting not in LIGHTINGS:
@@ -72,17 +87,18 @@ def check_request(lighting: str, camera_height: float, seed: int, frames: int | 
 class Simulation:
     """A seeded run: drive, furniture, lighting and camera, ready to render."""
 
-    def __init__(self, lighting: str, camera_height: float, seed: int, frames: int | None = None):
+    def __init__(self, lighting: str, camera_height: float, seed: int, frames: int | None = None, visit=()):
         check_request(lighting, camera_height, seed, frames)
+        self.visit = visit_list(None, visit)
         self.lighting_name = lighting
         self.camera_height = float(camera_height)
         self.seed = int(seed)
-        self.n_frames = int(frames) if frames is not None else default_frames(self.seed)
+        self.n_frames = int(frames) if frames is not None else default_frames(self.seed, self.visit)
         self.lighting = condition(lighting)
         t0 = time.perf_counter()
-        self.drive = plan_drive(self.seed, self.n_frames)
+        self.drive = plan_drive(self.seed, self.n_frames, self.visit)
         rng = np.random.default_rng([self.seed, 11])
-        self.furnishing = furnish(rng, self.drive.dense_xy, self.lighting)
+        self.furnishing = furnish(rng, self.drive.dense_xy, self.lighting, self.visit)
         sun = sun_direction(rng) if self.lighting.sun > 0 else None
         out = outdoors(lighting == 'night', self.lighting.outside)
         table = material_table()
@@ -97,11 +113,14 @@ class Simulation:
         if np.any(at < 0):
             raise AssertionError('the drive leaves the building')   # a bug in the tour, not a user error
         self.labels = [rooms[i].name for i in at]
-        if any(label not in PLACES for label in self.labels):
-            raise AssertionError('the drive enters a room that is not one of the five places')
+        if any(label not in PLACES + self.visit for label in self.labels):
+            raise AssertionError('the drive enters a room that is neither one of the five places nor visited')
 
     def facts(self) -> dict:
-        """What the seed decided, for run.json."""
+        """What the seed decided, for run.json (`visit` and `frames_per_room` only for a drive that enters
+        rooms beyond the five places)."""
+        extra = {} if not self.visit else {
+            'visit': list(self.visit), 'frames_per_room': {r: self.labels.count(r) for r in self.visit}}
         return {'simulator_version': SIMULATOR_VERSION, 'lighting': self.lighting_name,
                 'camera_height_m': self.camera_height, 'seed': self.seed, 'frames': self.n_frames, 'fps': FPS,
                 'image_size': [Intrinsics().width, Intrinsics().height],
@@ -109,7 +128,7 @@ class Simulation:
                 'speed_m_per_s': round(self.drive.speed, 3),
                 'sun_direction': None if self.world.sun is None else [round(float(v), 4) for v in self.world.sun],
                 'places': list(PLACES),
-                'frames_per_place': {p: self.labels.count(p) for p in PLACES},
+                'frames_per_place': {p: self.labels.count(p) for p in PLACES}, **extra,
                 **self.furnishing.facts}
 
     def frames(self, progress: bool = False) -> Iterator[SimFrame]:
@@ -131,21 +150,24 @@ class Simulation:
 
 
 def write_run(out: str | os.PathLike, lighting: str, camera_height: float, seed: int, frames: int | None = None,
-              bag: bool = False, progress: bool = False) -> dict:
+              bag: bool = False, progress: bool = False, visit=()) -> dict:
     """Simulate a run into folder `out` (which must not exist or be empty): `images/*.jpg`, `places.lst`
     (`images/NNNNNN.jpg label` lines), `poses.csv`, `run.json`, and with `bag` a rosbag2 bag `bag/`.
+    `visit`: rooms beyond the five places the drive also enters (see `visit_list`); their frames are
+    labelled with the room's name.
     Written to a temporary folder first, so an interrupted run leaves nothing half-written."""
     out = Path(out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise SimulationError(f'{out}: already exists; remove it or choose another output folder (nothing was written)')
     check_request(lighting, camera_height, seed, frames)
+    visit = visit_list(None, visit)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f'.{out.name}.', dir=out.parent))
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(tmp, 0o777 & ~umask)        # mkdtemp makes it private; a run is an ordinary folder
     try:
-        sim = Simulation(lighting, camera_height, seed, frames)
+        sim = Simulation(lighting, camera_height, seed, frames, visit)
         (tmp / 'images').mkdir()
         lines, poses = [], []
         render_s = 0.0

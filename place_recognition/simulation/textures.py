@@ -460,6 +460,68 @@ def grille(rng, size=64) -> np.ndarray:
     return img
 
 
+def storage_rack(rng, size=(512, 384), shelves=4) -> np.ndarray:
+    """Front of a steel storage rack: grey uprights and boards, cardboard and plastic boxes, paper reams."""
+    h, w = size
+    img = _tint(_canvas(h, w, '#3a3c40'), noise((h, w), 6, rng, 2), 0.1)
+    board = h // shelves
+    for s_ in range(shelves):
+        top, bottom = s_ * board + 10, (s_ + 1) * board - 8
+        x = 14
+        while x < w - 20:
+            bw = int(rng.integers(40, 110))
+            if rng.random() < 0.12:
+                x += bw
+                continue
+            bh = int((bottom - top) * rng.uniform(0.45, 0.95))
+            colour = ['#b09060', '#a08050', '#c0a070', '#2050b0', '#d0d0c8', '#c04030', '#f0f0ea'][rng.integers(0, 7)]
+            x1 = min(x + bw, w - 14)
+            img[bottom - bh:bottom, x:x1] = _tint(_canvas(bh, x1 - x, colour), noise((bh, x1 - x), 3, rng, 2), 0.12)
+            if rng.random() < 0.6:                    # a label on the box
+                cv2.rectangle(img, (x + 8, bottom - bh + 8), (min(x + 48, x1 - 4), bottom - bh + 30), _cv('#f4f4ec'), -1)
+                _text_lines(img, rng, (x + 10, bottom - bh + 10, min(x + 46, x1 - 6), bottom - bh + 28), '#202020', 0.25)
+            x = x1 + int(rng.integers(2, 10))
+        img[bottom:bottom + 8] = _rgb('#9a9ca0')
+        cv2.line(img, (0, bottom + 8), (w, bottom + 8), _cv('#202020'), 1)
+    img[:, :12] = _rgb('#2a5aa0')                     # blue uprights with holes
+    img[:, -12:] = _rgb('#2a5aa0')
+    for y in range(6, h, 18):
+        img[y:y + 6, 3:9] = _rgb('#101010')
+        img[y:y + 6, -9:-3] = _rgb('#101010')
+    return img
+
+
+def projection(rng, size=(288, 384)) -> np.ndarray:
+    """A projection screen showing a slide: title bar, a bar chart and bullet lines."""
+    h, w = size
+    img = _tint(_canvas(h, w, '#f4f4f2'), noise((h, w), 4, rng, 2), 0.02)
+    cv2.rectangle(img, (20, 18), (w - 20, 58), _cv('#1f3a7a'), -1)
+    _text_lines(img, rng, (30, 26, w - 40, 52), '#f0f0f0', 0.6, lines=1, thickness=2)
+    base = int(h * 0.85)
+    for k in range(6):
+        bh = int(rng.integers(30, int(h * 0.5)))
+        x = 30 + k * 34
+        cv2.rectangle(img, (x, base - bh), (x + 24, base), _cv(['#c04020', '#2080a0', '#e0a020'][k % 3]), -1)
+    cv2.line(img, (24, base), (240, base), _cv('#303030'), 2)
+    _text_lines(img, rng, (250, 80, w - 20, h - 30), '#303030', 0.35)
+    cv2.rectangle(img, (0, 0), (w - 1, h - 1), _cv('#202020'), 4)
+    return img
+
+
+def city_map(rng, size=(256, 384)) -> np.ndarray:
+    """A framed map: pale land, blue water, a grid of roads."""
+    h, w = size
+    img = _tint(_canvas(h, w, '#ece4cc'), noise((h, w), 5, rng, 3), 0.08)
+    cv2.ellipse(img, (int(w * 0.7), int(h * 0.3)), (int(w * 0.3), int(h * 0.2)), 20, 0, 360, _cv('#8ab8e0'), -1)
+    for _ in range(14):
+        a = rng.integers(0, [w, h], 2)
+        b = rng.integers(0, [w, h], 2)
+        cv2.line(img, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])), _cv(['#e08a20', '#f8f8f0', '#c03030'][rng.integers(0, 3)]),
+                 int(rng.integers(1, 5)), cv2.LINE_AA)
+    cv2.rectangle(img, (0, 0), (w - 1, h - 1), _cv('#303030'), 8)
+    return img
+
+
 # ---------------------------------------------------------------------- the material table
 PERSON_COLOURS = ('#203a70', '#8a2020', '#2a2a2a', '#d8d0c0', '#3a6a3a', '#e08a20', '#6a6a70')
 SKIN = ('#e0b090', '#b07850', '#6a4430')
@@ -565,6 +627,29 @@ def _materials() -> list[Material]:
     for k, colour in enumerate(SKIN):
         add(f'skin_{k}', fabric(colour, rng, 32), size=(0.2, 0.2))
     add('hair', fabric('#2a1e14', rng, 32), size=(0.1, 0.1))
+    # the rooms beyond the five places (furnished when a drive enters them): appended with their own
+    # generator, so every material above keeps its texture and index
+    rng = np.random.default_rng([TEXTURE_SEED, 2])
+    add('chair_meeting', fabric('#8a2a2a', rng), size=(0.3, 0.3))
+    add('chair_green', fabric('#2f5a3a', rng), size=(0.3, 0.3))
+    add('table_meeting', wood('#a0724a', rng, 256, rings=14.0), size=(1.2, 1.2))
+    add('projection', projection(rng), mode='fit')
+    add('projector', brushed('#d0d0cc', rng, 64), size=(0.3, 0.3))
+    add('whiteboard_c', whiteboard(rng), mode='fit')
+    add('whiteboard_d', whiteboard(rng), mode='fit')
+    for k, pal in enumerate((['#f8f0d0', '#205080', '#d04020', '#303030'], ['#202020', '#f0d020', '#f0f0f0', '#40a040'],
+                             ['#e8e0f0', '#6040a0', '#40a0a0', '#f06080'])):
+        add(f'poster_{8 + k}', poster(rng, pal), mode='fit')
+    add('bookshelf_d', bookshelf(rng, shelves=6, fill=0.7), mode='fit')
+    add('filing', drawers('#6a7a8a', rng, rows=4, cols=1), mode='fit')
+    add('map', city_map(rng), mode='fit')
+    add('sofa', fabric('#3a4a6a', rng, 128), size=(0.4, 0.4))
+    add('rack', storage_rack(rng), mode='fit')
+    add('rack_side', brushed('#2a5aa0', rng, 64), size=(0.5, 0.5))
+    add('floor_concrete', tiles(['#8a8880', '#928f86'], '#6a6860', rng, n=2, jitter=0.03), size=(2.4, 2.4),
+        specular=0.03)
+    add('carpet_green', fabric('#4a5a48', rng, 256), size=(1.0, 1.0))
+    add('bucket', fabric('#e0c020', rng, 32), size=(0.2, 0.2))
     return m
 
 
