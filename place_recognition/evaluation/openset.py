@@ -5,11 +5,15 @@ All three are read off a `ScoredSet` (every cue on every frame), by running the 
 decides frame by frame:
 
 * `open_set_metrics`: AUROC of the novelty for known test frames against frames of places the
-  model must not know (`--unknown`), the fraction of those decided unknown (`unknown_recall`) and
-  of known frames decided unknown (`known_false_unknown`, by novelty or image quality);
+  model must not know (test frames labelled with a place the model does not have, e.g. the rooms
+  an extended simulated drive enters, and the `--unknown` frames), the fraction of those decided
+  unknown (`unknown_recall`) and of known frames decided unknown (`known_false_unknown`, by novelty
+  or image quality);
 * `reliable_metrics`: precision and coverage of the `reliable` flag on the known frames;
 * `temporal_metrics`: the temporal filter run over the known test frames in data set order (bag
-  stamps, else frame order at the model's frame rate): place-averaged rate of the filtered
+  stamps, else frame order at the model's frame rate; a test sequence that also holds frames of
+  places the model does not know is filtered whole, in order, and rated on its known frames):
+  place-averaged rate of the filtered
   decisions, how often the filtered and the true place change, the delay from a true change to the
   filtered one, and the timeline for the report's plot; with two cues also the temporal gate
   (`gate_metrics`: the cascade that skips the costly cue where the filter's prior backs the first
@@ -47,6 +51,25 @@ def open_decisions(model, scored, method: str | None = None, mask: np.ndarray | 
                         cal.reliable)
 
 
+def _concat(a: OpenDecisions, b: OpenDecisions) -> OpenDecisions:
+    return OpenDecisions(*[np.r_[x, y] if isinstance(x, np.ndarray) else list(x) + list(y)
+                           for x, y in zip(vars(a).values(), vars(b).values())])
+
+
+def _unknown_decisions(model, scored, unknown_scored, method: str) -> tuple[OpenDecisions | None, int]:
+    """Decisions on every frame of a place the model must not know: the test set's own frames of such
+    places, then the `unknown_scored` frames; and how many came from the test set."""
+    parts = []
+    in_test = ~scored.known
+    if in_test.any():
+        parts.append(open_decisions(model, scored, method, in_test))
+    if unknown_scored is not None and len(unknown_scored.y):
+        parts.append(open_decisions(model, unknown_scored, method))
+    if not parts:
+        return None, 0
+    return (parts[0] if len(parts) == 1 else _concat(*parts)), int(in_test.sum())
+
+
 def _rank_novelty(d: OpenDecisions) -> np.ndarray:
     """Novelty for ranking: an uninformative frame ranks as most novel (it is decided unknown)."""
     v = np.where(np.isfinite(d.novelty), d.novelty, -np.inf)
@@ -73,10 +96,12 @@ def open_set_metrics(model, scored, unknown_scored=None, method: str | None = No
         for subset in _subsets(len(model.cue_names)):
             _, exceeded = cal.novelty.score(np.where(subset[None, :], dis, np.nan))
             out['known_exceed_all_frames'][_key(model, subset)] = float(np.mean(exceeded))
-    if unknown_scored is None or len(unknown_scored.y) == 0:
+    du, n_in_test = _unknown_decisions(model, scored, unknown_scored, method)
+    if du is None:
         return out
-    du = open_decisions(model, unknown_scored, method)
-    out['n_unknown'] = int(len(unknown_scored.y))
+    if n_in_test:
+        out['n_unknown_in_test'] = n_in_test
+    out['n_unknown'] = int(len(du.best))
     out['unknown_recall'] = float(np.mean(du.unknown))
     out['unknown_uninformative'] = float(np.mean(du.uninformative))
     if cal.novelty is None:
@@ -91,7 +116,8 @@ def open_set_metrics(model, scored, unknown_scored=None, method: str | None = No
                         'known': np.histogram(np.clip(finite[0], edges[0], edges[-1]), edges)[0].tolist(),
                         'unknown': np.histogram(np.clip(finite[1], edges[0], edges[-1]), edges)[0].tolist()}
     # The same score with a fixed set of cues on every frame (all cues are computed in the evaluation).
-    dis = np.r_[scored.dissimilarity()[known], unknown_scored.dissimilarity()]
+    dis = np.r_[scored.dissimilarity()[known], scored.dissimilarity()[~known],
+                unknown_scored.dissimilarity() if unknown_scored is not None else np.zeros((0, len(model.cue_names)))]
     for subset in _subsets(len(model.cue_names)):
         nov, _ = cal.novelty.score(np.where(subset[None, :], dis, np.nan))
         v = np.where(np.isfinite(nov), nov, -np.inf)
@@ -199,7 +225,15 @@ def temporal_metrics(model, scored, unknown_scored=None, method: str | None = No
     m = len(model.places)
     d = open_decisions(model, scored, method, known)
     times = _times(model, scored, known)
-    states, posterior, us = run_filter(model, d, times, method)
+    if known.all():
+        states, posterior, us = run_filter(model, d, times, method)
+    else:       # the whole sequence in order, unknown places included, rated on its known frames
+        d_all = open_decisions(model, scored, method)
+        s_all, p_all, us = run_filter(model, d_all, _times(model, scored), method)
+        states, posterior = s_all[known], p_all[known]
+        inside = ~known
+        unknown_in_test = {'frames': int(inside.sum()), 'filtered_unknown_fraction': float(np.mean(s_all[inside] == m)),
+                           'raw_unknown_fraction': float(np.mean(d_all.unknown[inside]))}
     raw = np.where(d.unknown, m, d.best)
     out = {'method': method, 'frames': int(len(y)),
            'avg_class_rate': avg_class_rate(y, states, m), 'accuracy': float(np.mean(states == y)),
@@ -212,14 +246,15 @@ def temporal_metrics(model, scored, unknown_scored=None, method: str | None = No
                         'filtered': states.tolist(), 'posterior': posterior.tolist()}}
     if out['delays_frames']:
         out['delay_frames_median'] = float(np.median(out['delays_frames']))
+    if not known.all():
+        out['unknown_in_test'] = unknown_in_test
     if len(model.cues) > 1:
         first = open_decisions(model, scored, method, known, n_cues=1)
         out['gate'] = gate_metrics(model, d, first, y, times, method, cue_ms)
     if unknown_scored is not None and len(unknown_scored.y):
         # The known test sequence followed by the unknown frames: does the filter move to `unknown`?
         du = open_decisions(model, unknown_scored, method)
-        both = OpenDecisions(*[np.r_[a, b] if isinstance(a, np.ndarray) else list(a) + list(b)
-                               for a, b in zip(vars(d).values(), vars(du).values())])
+        both = _concat(d, du)
         t_known = _times(model, scored, known)
         period = float(np.median(np.diff(t_known))) if len(t_known) > 1 else 1.0 / calibration_of(model).fps
         t_unknown = t_known[-1] + period * (1 + np.arange(len(du.best))) if len(t_known) else \

@@ -62,3 +62,39 @@ def test_metrics_on_the_training_frames(synth_model, scored_synth):
     assert w['filtered_avg_class_rate'] == pytest.approx(t['avg_class_rate'])
     for row in g['sweep']:
         assert row['second_cue_fraction'] + row['gated_fraction'] == pytest.approx(w['second_cue_fraction'])
+
+
+def _subset(scored, mask):
+    """The frames of `mask` of a ScoredSet, as score_dataset would have given them."""
+    import dataclasses
+    mask = np.asarray(mask, bool)
+    pick = (lambda d: {k: np.asarray(v)[mask] for k, v in d.items()})
+    return dataclasses.replace(
+        scored, y=scored.y[mask], labels=[lab for lab, k in zip(scored.labels, mask) if k],
+        f_oaa=pick(scored.f_oaa), f_oao=pick(scored.f_oao), extract_ms=pick(scored.extract_ms),
+        classify_ms=pick(scored.classify_ms), empty=pick(scored.empty), similarity=pick(scored.similarity),
+        uninformative=scored.uninformative[mask], digests=[d for d, k in zip(scored.digests, mask) if k])
+
+
+def test_test_frames_of_places_the_model_does_not_know_count_as_unknown(synth_model, scored_synth):
+    import dataclasses
+    # the last place's frames, relabelled as a room the model never saw (as the extended drive labels them)
+    last = scored_synth.y == len(synth_model.places) - 1
+    mixed = dataclasses.replace(scored_synth, y=np.where(last, -1, scored_synth.y),
+                                labels=['meeting' if k else lab for lab, k in zip(scored_synth.labels, last)])
+    known_only, unknown_only = _subset(mixed, ~last), _subset(mixed, last)
+    unknown_only.y[:] = -1
+    a = open_set_metrics(synth_model, mixed)
+    b = open_set_metrics(synth_model, known_only, unknown_only)
+    assert a['n_unknown'] == b['n_unknown'] == int(last.sum()) and a['n_unknown_in_test'] == int(last.sum())
+    assert a['auroc'] == b['auroc'] and a['unknown_recall'] == b['unknown_recall']
+    assert a['known_false_unknown'] == b['known_false_unknown'] and a['n_known'] == int((~last).sum())
+    # with --unknown frames as well, both count
+    c = open_set_metrics(synth_model, mixed, unknown_only)
+    assert c['n_unknown'] == 2 * int(last.sum())
+    # the filter runs over the whole sequence, rated on its known frames
+    t = temporal_metrics(synth_model, mixed)
+    assert t['frames'] == int((~last).sum()) and t['unknown_in_test']['frames'] == int(last.sum())
+    assert 0 <= t['unknown_in_test']['filtered_unknown_fraction'] <= 1
+    assert 'unknown_in_test' not in temporal_metrics(synth_model, scored_synth)
+    assert 'n_unknown_in_test' not in open_set_metrics(synth_model, scored_synth)
