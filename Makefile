@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 SHARED ?= ../shared
 
-.PHONY: venv test demo model bench bench-nodes clean
+.PHONY: venv test demo model bench bench-nodes open-set-table clean
 
 venv: $(STAMP)
 
@@ -33,6 +33,12 @@ model: venv
 	    --lighting cloudy --camera-height 0.98 --seed 1 --quiet
 	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(BIN)/place-recognition train $(MODEL_RUN)/places.lst \
 	    --out models/default --overwrite --cues crfh,sift --every 5 --folds 5 --seed 0 --method moaa --quiet
+
+# The open-set table of docs/open-set.md: renders the simulated sets into build/open-set/ (kept for the
+# next run), rates them with the bundled model, trains a multifloor model on ../shared, and rewrites the
+# table (about half an hour on 2 cores; a progress line per step).
+open-set-table: venv
+	$(BIN)/python scripts/open_set_table.py --shared $(SHARED) --out build/open-set
 
 bench-nodes: venv
 	SHARED=$(SHARED) scripts/bench_nodes.sh out/bench_nodes
