@@ -16,6 +16,7 @@ from place_recognition.svm.rates import avg_class_rate
 from place_recognition.util.jsonio import jsonable
 
 CONFIDENCE_TOLERANCE = 1e-9
+UNKNOWN_COLUMN = 'unknown'      # the confusion column (and timeline row) of decisions outside the model's places
 
 
 def _stats(values) -> dict:
@@ -84,7 +85,10 @@ def evaluate_live(frames, recording, places: list[str], offline: dict | None, me
         result.update({
             'avg_class_rate': avg_class_rate(y, rate_pred, m), 'accuracy': overall_accuracy(y, rate_pred),
             'per_place_rate': per_place_rate(y, rate_pred, m),
-            'confusion': confusion_matrix(y[known_pred], pred[known_pred], m),
+            # columns: the model's places, then `unknown` (every decision outside them): rows sum to the rated frames
+            'confusion': confusion_matrix(y, np.where(known_pred, pred, m), m + 1)[:m],
+            'confusion_columns': list(places) + [UNKNOWN_COLUMN],
+            'decided_unknown': int(np.sum(~known_pred)),
             'confident_fraction': float(np.mean([d.confident for d in docs])),
             'confident_accuracy': (float(np.mean(correct[[d.confident for d in docs]]))
                                    if any(d.confident for d in docs) else None),
@@ -144,8 +148,9 @@ def format_live(result: dict) -> str:
     lines = [f"{result['frames']} frames replayed: {result['decided']} decided, {result['dropped']} without a decision "
              f"(dropped or bad); {result['rated']} rated, {result['unrated_unknown_place']} of places the model does "
              f"not know, {result['unlabelled']} unlabelled",
-             f"place-averaged rate {pct(result.get('avg_class_rate'))}, accuracy {pct(result.get('accuracy'))}, "
-             f"SIFT asked for {pct(result.get('sift_fraction'))} of the frames",
+             f"place-averaged rate {pct(result.get('avg_class_rate'))}, accuracy {pct(result.get('accuracy'))}"
+             + (f", {result['decided_unknown']} of the rated frames decided unknown" if result.get('decided_unknown')
+                else '') + f"; SIFT asked for {pct(result.get('sift_fraction'))} of the frames",
              f"latency p50 / p95 ms: hypothesis {ms(result['hypothesis_latency_ms'])}, decision {ms(result['latency_ms'])}, "
              f"decision with SIFT {ms(result['latency_ms_sift_decisions'])} (node clock); end to end: hypothesis "
              f"{ms(result['end_to_end_ms']['hypothesis'])}, decision {ms(result['end_to_end_ms']['decision'])}"]
@@ -156,6 +161,30 @@ def format_live(result: dict) -> str:
         lines.append('live decisions equal the offline cascade: ' + ('yes' if equal else
                      f"NO ({result['offline_mismatches']} differ, e.g. {result['offline_mismatch_examples'][:1]})"))
     return '\n'.join(lines)
+
+
+def draw_timeline(ax, places: list[str], frames, recording) -> None:
+    """True against decided place per frame on `ax`: a row per model place and an `unknown` row below them
+    (decisions outside the model's places, true labels it does not know); red crosses between: no decision."""
+    index = {p: i for i, p in enumerate(places)}
+    keys = list(frames.stamps_ns)
+    t = (np.array(keys, np.float64) - keys[0]) / 1e9
+    true_y = [index.get(label, -1) if label is not None else np.nan for label in frames.labels]
+    dec = [recording.decisions.get(k) for k in keys]
+    ax.plot(t, true_y, color='black', lw=2, label='true place', drawstyle='steps-post')
+    for sift, colour, name in ((False, '#2ca02c', 'decided by CRFH'), (True, '#ff7f0e', 'decided with SIFT')):
+        pts = [(ti, index.get(d.doc.label, -1)) for ti, d in zip(t, dec)
+               if d is not None and ('sift' in d.doc.cues) == sift]
+        if pts:
+            ax.scatter(*zip(*pts), s=8, color=colour, label=name, zorder=3)
+    missing = [ti for ti, d in zip(t, dec) if d is None]
+    if missing:
+        ax.scatter(missing, [-0.5] * len(missing), marker='x', color='red', s=12, label='no decision')
+    # row -1: decisions outside the model's places (and true labels the model does not know); -0.5: no decision
+    ax.set_yticks(range(-1, len(places)), [UNKNOWN_COLUMN] + list(places))
+    ax.set_xlabel('bag time (s)')
+    ax.set_title('live decisions over the replay')
+    ax.legend(loc='upper center', bbox_to_anchor=(0.5, -0.2), fontsize=7, ncol=4, frameon=False)
 
 
 def write_live_report(result: dict, frames, recording, folder, overwrite: bool = False) -> Path:
@@ -170,26 +199,9 @@ def write_live_report(result: dict, frames, recording, folder, overwrite: bool =
         raise FileExistsError(f'{report} exists; choose another --report folder or pass --overwrite')
     folder.mkdir(parents=True, exist_ok=True)
     places = result['places']
-    index = {p: i for i, p in enumerate(places)}
-    keys = list(frames.stamps_ns)
-    t = (np.array(keys, np.float64) - keys[0]) / 1e9
 
     fig, ax = plt.subplots(figsize=(10, 3.6))
-    true_y = [index.get(label, -1) if label is not None else np.nan for label in frames.labels]
-    dec = [recording.decisions.get(k) for k in keys]
-    ax.plot(t, true_y, color='black', lw=2, label='true place', drawstyle='steps-post')
-    for sift, colour, name in ((False, '#2ca02c', 'decided by CRFH'), (True, '#ff7f0e', 'decided with SIFT')):
-        pts = [(ti, index.get(d.doc.label, -1)) for ti, d in zip(t, dec)
-               if d is not None and ('sift' in d.doc.cues) == sift]
-        if pts:
-            ax.scatter(*zip(*pts), s=8, color=colour, label=name, zorder=3)
-    missing = [ti for ti, d in zip(t, dec) if d is None]
-    if missing:
-        ax.scatter(missing, [-0.5] * len(missing), marker='x', color='red', s=12, label='no decision')
-    ax.set_yticks(range(len(places)), places)
-    ax.set_xlabel('bag time (s)')
-    ax.set_title('live decisions over the replay')
-    ax.legend(loc='upper center', bbox_to_anchor=(0.5, -0.2), fontsize=7, ncol=4, frameon=False)
+    draw_timeline(ax, places, frames, recording)
     fig.tight_layout()
     fig.savefig(folder / 'timeline.png', dpi=110)
     plt.close(fig)
@@ -211,8 +223,9 @@ def write_live_report(result: dict, frames, recording, folder, overwrite: bool =
     lines = ['# Bag replay into the live nodes', '', '```', format_live(result), '```', '',
              '![timeline](timeline.png)', '', '![latency](latency.png)', '']
     if result.get('confusion') is not None:
-        lines += ['Confusion (rows: true place, columns: decided place)', '',
-                  '| true \\ decided | ' + ' | '.join(places) + ' |', '|---|' + '--:|' * len(places)]
+        columns = result['confusion_columns']
+        lines += ['Confusion (rows: true place, columns: decided place; a row sums to its rated frames)', '',
+                  '| true \\ decided | ' + ' | '.join(columns) + ' |', '|---|' + '--:|' * len(columns)]
         for p, row in zip(places, result['confusion']):
             lines.append(f'| {p} | ' + ' | '.join(str(v) for v in row) + ' |')
         lines.append('')
