@@ -59,7 +59,8 @@ def cmd_crfh(args) -> int:
 def _load_dataset(args, spec: str):
     from place_recognition.data.load import load_dataset
     return load_dataset(spec, image_topic=getattr(args, 'image_topic', None),
-                        label_topic=getattr(args, 'label_topic', None), labels_csv=getattr(args, 'labels', None))
+                        label_topic=getattr(args, 'label_topic', None), labels_csv=getattr(args, 'labels', None),
+                        labels_relative=getattr(args, 'labels_relative', False))
 
 
 def _training_options(args):
@@ -411,7 +412,8 @@ def _load_unknown(args):
     if not is_bag(args.unknown):      # the bag options are the test set's; a folder or list file takes none
         return load_unlabelled(args.unknown)
     return load_unlabelled(args.unknown, image_topic=getattr(args, 'image_topic', None),
-                           label_topic=getattr(args, 'label_topic', None), labels_csv=getattr(args, 'labels', None))
+                           label_topic=getattr(args, 'label_topic', None), labels_csv=getattr(args, 'labels', None),
+                           labels_relative=getattr(args, 'labels_relative', False))
 
 
 def cmd_evaluate(args) -> int:
@@ -497,7 +499,9 @@ def cmd_replay(args) -> int:
         raise UsageError(f'replay needs ROS 2 Python (rclpy): {e}') from None
     from place_recognition.evaluation.live_rating import evaluate_live, format_live, live_tau, write_live_report
     frames = read_bag_frames(args.bag, image_topic=args.image_topic, label_topic=args.label_topic,
-                             labels_csv=args.labels)
+                             labels_csv=args.labels, labels_relative=args.labels_relative)
+    for note in frames.notes:
+        _warn(note)
     model = None
     if not args.no_offline:
         from place_recognition.nodes.common import StartupError, load_model
@@ -721,6 +725,8 @@ def build_parser() -> argparse.ArgumentParser:
         q.add_argument('--image-topic', help='bag data sets: the image topic (default: the only one)')
         q.add_argument('--label-topic', help='bag data sets: std_msgs/String label topic (default: the only one)')
         q.add_argument('--labels', help='bag data sets: CSV of start_sec,end_sec,label instead of a label topic')
+        q.add_argument('--labels-relative', action='store_true',
+                       help="with --labels: the CSV's times count from the bag's first frame stamp")
 
     def training_options(q):
         q.add_argument('--cues', default='crfh,sift', help='cues in cascade order (default crfh,sift)')

@@ -50,15 +50,20 @@ def stamp_ns(msg: Any, receive_ns: int) -> int:
 
 @dataclass
 class Interval:
-    """One row of a labels CSV: `label` holds for stamps in [start_ns, end_ns)."""
+    """One row of a labels CSV: `label` holds for stamps in [start_ns, end_ns); `line` is its line in the file."""
 
     start_ns: int
     end_ns: int
     label: str
+    line: int = 0
 
 
 def read_labels_csv(path: str) -> list[Interval]:
-    """Rows `start_sec,end_sec,label` (an optional header line, blank lines and # comments allowed)."""
+    """Rows `start_sec,end_sec,label` (an optional header line, blank lines and # comments allowed).
+
+    Intervals may touch or overlap when they give the same label; overlapping intervals with different
+    labels are contradictory: a DatasetError naming both lines.
+    """
     if not os.path.isfile(path):
         raise DatasetError(f'{path}: labels CSV not found')
     intervals: list[Interval] = []
@@ -84,10 +89,55 @@ def read_labels_csv(path: str) -> list[Interval]:
                                f'got {cells[0]!r}, {cells[1]!r}') from None
         if not np.isfinite([start, end]).all() or end <= start:
             raise DatasetError(f'{path}:{number}: need start < end, got {cells[0]}, {cells[1]}')
-        intervals.append(Interval(round(start * 1e9), round(end * 1e9), cells[2]))
+        intervals.append(Interval(round(start * 1e9), round(end * 1e9), cells[2], number))
     if not intervals:
         raise DatasetError(f'{path}: no label intervals (expected start_sec,end_sec,label rows)')
+    check_contradictions(path, intervals)
     return intervals
+
+
+def check_contradictions(path: str, intervals: list[Interval]) -> None:
+    """DatasetError naming the first two overlapping intervals (in file order) whose labels differ."""
+    def text(iv: Interval) -> str:
+        return f'{path}:{iv.line} [{iv.start_ns / 1e9:g}, {iv.end_ns / 1e9:g}) {iv.label}'
+    clashes = []
+    active: list[Interval] = []          # intervals that began earlier and have not ended yet
+    for iv in sorted(intervals, key=lambda iv: (iv.start_ns, iv.line)):
+        active = [a for a in active if a.end_ns > iv.start_ns]
+        clashes += [tuple(sorted((a, iv), key=lambda x: x.line)) for a in active if a.label != iv.label]
+        active.append(iv)
+    if clashes:
+        first, second = min(clashes, key=lambda pair: (pair[1].line, pair[0].line))
+        raise DatasetError(f'{text(second)} overlaps {text(first)} with another label: contradictory labels')
+
+
+def span_text(start_ns: int, end_ns: int) -> str:
+    return f'{start_ns / 1e9:.3f}..{end_ns / 1e9:.3f} s'
+
+
+def relative_to(intervals: list[Interval], origin_ns: int) -> list[Interval]:
+    """The intervals of a CSV whose times count from `origin_ns` (the bag's first frame stamp), on the bag's clock."""
+    return [Interval(iv.start_ns + origin_ns, iv.end_ns + origin_ns, iv.label, iv.line) for iv in intervals]
+
+
+def csv_mismatch(labels_csv: str, intervals: list[Interval], stamps: list[int], topic: str,
+                 origin_ns: int | None) -> str:
+    """Why the CSV's intervals label no frame: both ranges, and the option to try (`origin_ns`: with --labels-relative)."""
+    lo, hi = min(iv.start_ns for iv in intervals), max(iv.end_ns for iv in intervals)
+    first, last = min(stamps), max(stamps)
+    if origin_ns is None:
+        csv_range = f'the CSV spans {span_text(lo, hi)}'
+    else:
+        csv_range = (f'the CSV spans {span_text(lo - origin_ns, hi - origin_ns)} after the first frame '
+                     f'({first / 1e9:.3f} s), i.e. {span_text(lo, hi)}')
+    text = f'{labels_csv}: no frame on {topic} falls in a label interval: {csv_range}, the frames are stamped ' \
+           f'{span_text(first, last)}'
+    if hi <= first or lo > last:
+        if origin_ns is None and lo < first:
+            text += "; if the CSV counts from the bag's first frame, pass --labels-relative"
+        elif origin_ns is not None and lo - origin_ns >= first:
+            text += '; the CSV holds bag stamps? then leave out --labels-relative'
+    return text
 
 
 def topics_text(topics: dict[str, str]) -> str:
@@ -96,8 +146,9 @@ def topics_text(topics: dict[str, str]) -> str:
 
 
 def pick_topic(bag: str, topics: dict[str, str], wanted: str | None, types: tuple[str, ...], what: str,
-               flag: str) -> str:
-    """The topic to read: `wanted` (checked against the bag), else the only topic of `types`."""
+               flag: str, hint: str = '') -> str:
+    """The topic to read: `wanted` (checked against the bag), else the only topic of `types` (`hint`: what to
+    do when the bag has none)."""
     if wanted is not None:
         if wanted not in topics:
             raise DatasetError(f"{bag}: topic '{wanted}' is not in the bag; topics: {topics_text(topics)}")
@@ -109,7 +160,7 @@ def pick_topic(bag: str, topics: dict[str, str], wanted: str | None, types: tupl
     if len(candidates) == 1:
         return candidates[0]
     if not candidates:
-        raise DatasetError(f'{bag}: no {what} topic ({" or ".join(types)}); topics: {topics_text(topics)}')
+        raise DatasetError(f'{bag}: no {what} topic ({" or ".join(types)}); topics: {topics_text(topics)}{hint}')
     raise DatasetError(f'{bag}: several {what} topics ({", ".join(candidates)}); choose one with {flag}')
 
 
@@ -119,31 +170,56 @@ def one_line(err: BaseException) -> str:
     return f'{type(err).__name__}: {text[0]}' if text else type(err).__name__
 
 
-def open_bag_request(path, label_topic: str | None, labels_csv: str | None) -> tuple[str, list | None]:
+NO_LABEL_TOPIC_HINT = '; give the labels as a CSV of start_sec,end_sec,label rows with --labels'
+
+
+def open_bag_request(path, label_topic: str | None, labels_csv: str | None,
+                     labels_relative: bool = False) -> tuple[str, list | None]:
     """Check a bag request before reading: the bag exists, at most one label source; the CSV's intervals."""
     path = os.fspath(path)
     if not os.path.exists(path):
         raise DatasetError(f'{path}: no such bag')
     if labels_csv is not None and label_topic is not None:
         raise DatasetError(f'{path}: give either a label topic or a labels CSV, not both')
+    if labels_relative and labels_csv is None:
+        raise DatasetError(f'{path}: --labels-relative applies to a --labels CSV only')
     return path, (read_labels_csv(labels_csv) if labels_csv is not None else None)
 
 
+def csv_labels(path: str, labels_csv: str, intervals: list[Interval], stamps: list[int], topic: str,
+               labels_relative: bool) -> list[Interval]:
+    """The CSV's intervals on the bag clock (shifted to the first frame stamp if `labels_relative`); a
+    DatasetError naming both ranges when no frame stamp falls in any interval."""
+    if not stamps:
+        return intervals
+    origin = min(stamps) if labels_relative else None
+    placed = relative_to(intervals, origin) if labels_relative else intervals
+    t = np.asarray(stamps, dtype=np.int64)[:, None]
+    inside = (t >= np.asarray([iv.start_ns for iv in placed])[None, :]) & \
+        (t < np.asarray([iv.end_ns for iv in placed])[None, :])
+    if not inside.any():
+        raise DatasetError(csv_mismatch(labels_csv, placed, stamps, topic, origin) + f' (bag {path})')
+    return placed
+
+
 def load_bag(path: str, *, image_topic: str | None = None, label_topic: str | None = None,
-             labels_csv: str | None = None) -> Dataset:
+             labels_csv: str | None = None, labels_relative: bool = False) -> Dataset:
     """A labelled image set from a rosbag2 bag (folder with metadata.yaml, or .mcap / .db3 file).
 
     Labels come from `labels_csv` (intervals on the image header stamps) or a String topic (each
     label holds from its receive time until the next one, compared with the frames' receive times,
-    which share the bag clock). Unlabelled, undecodable and unsupported frames are counted in
-    `Dataset.skipped`; a bag that cannot be read raises DatasetError naming it.
+    which share the bag clock). With `labels_relative` the CSV's times count from the first frame's stamp.
+    Unlabelled, undecodable and unsupported frames are counted in `Dataset.skipped`; a bag that cannot be
+    read raises DatasetError naming it, and so does a CSV whose intervals hold no frame stamp (naming both
+    ranges).
     """
-    path, intervals = open_bag_request(path, label_topic, labels_csv)
+    path, intervals = open_bag_request(path, label_topic, labels_csv, labels_relative)
 
     skipped: dict[str, int] = {}
     frames: list[np.ndarray] = []
     frame_stamps: list[int] = []     # header stamp (or receive time), ns
     frame_receive: list[int] = []    # bag receive time, ns
+    all_stamps: list[int] = []       # every image message's stamp (the receive time of one that does not parse)
     label_times: list[int] = []
     label_texts: list[str] = []
     store = typestore()
@@ -153,17 +229,18 @@ def load_bag(path: str, *, image_topic: str | None = None, label_topic: str | No
             image_topic = pick_topic(path, topics, image_topic, IMAGE_TYPES, 'image', '--image-topic')
             if intervals is None:
                 label_topic = pick_topic(path, topics, label_topic, (STRING_TYPE,), 'label (String)',
-                                         '--label-topic or --labels')
+                                         '--label-topic or --labels', NO_LABEL_TOPIC_HINT)
             wanted = [c for c in reader.connections if c.topic in (image_topic, label_topic)]
             for connection, receive_ns, raw in reader.messages(connections=wanted):
                 if connection.topic == label_topic:
                     label_times.append(int(receive_ns))
                     label_texts.append(str(store.deserialize_cdr(raw, connection.msgtype).data))
                     continue
+                all_stamps.append(int(receive_ns))
                 try:
                     msg = store.deserialize_cdr(raw, connection.msgtype)
+                    stamp = all_stamps[-1] = stamp_ns(msg, receive_ns)
                     frame = decode_image(msg) if connection.msgtype == IMAGE_TYPE else decode_compressed(msg)
-                    stamp = stamp_ns(msg, receive_ns)
                 except UnsupportedEncoding as err:
                     reason = f'unsupported encoding {err.encoding}'
                     skipped[reason] = skipped.get(reason, 0) + 1
@@ -179,6 +256,8 @@ def load_bag(path: str, *, image_topic: str | None = None, label_topic: str | No
     except Exception as err:  # noqa: BLE001 - rosbags/apsw/struct errors all mean "broken bag"
         raise DatasetError(f'{path}: not a readable rosbag2 bag ({one_line(err)})') from None
 
+    if intervals is not None:
+        intervals = csv_labels(path, labels_csv, intervals, all_stamps, image_topic, labels_relative)
     labels = assign_labels(intervals, frame_stamps, frame_receive, label_times, label_texts)
     keep = [i for i, label in enumerate(labels) if label is not None]
     if len(keep) < len(frames):
@@ -186,8 +265,12 @@ def load_bag(path: str, *, image_topic: str | None = None, label_topic: str | No
     if not keep:
         found = f'{len(frames)} decodable frames' if frames else 'no decodable frames'
         details = ', '.join(f'{reason}: {count}' for reason, count in sorted(skipped.items()))
+        where = ''
+        if intervals is None and label_times and frame_receive:
+            where = (f'; the label messages on {label_topic} arrive {span_text(min(label_times), max(label_times))}, '
+                     f'the frames {span_text(min(frame_receive), max(frame_receive))} (bag receive times)')
         raise DatasetError(f'{path}: empty data set: no labelled frames on {image_topic} '
-                           f'({found}; skipped {details or "none"})')
+                           f'({found}; skipped {details or "none"}){where}')
     return Dataset(names=[f'{image_topic}@{frame_stamps[i]}' for i in keep],
                    labels=[labels[i] for i in keep], root=path,
                    stamps=[frame_stamps[i] / 1e9 for i in keep], skipped=skipped,

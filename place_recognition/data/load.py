@@ -15,7 +15,7 @@ def is_bag(path: str) -> bool:
 
 
 def load_dataset(spec: str, *, image_topic: str | None = None, label_topic: str | None = None,
-                 labels_csv: str | None = None) -> Dataset:
+                 labels_csv: str | None = None, labels_relative: bool = False) -> Dataset:
     """Load a data set from a folder per place, a `path label` list file, or a rosbag2 bag.
 
     The bag options only apply to bags; giving them for another kind of data set is an error
@@ -26,9 +26,11 @@ def load_dataset(spec: str, *, image_topic: str | None = None, label_topic: str 
         raise DatasetError(f'{spec}: no such file or folder')
     if is_bag(spec):
         from place_recognition.data.bags import load_bag
-        return load_bag(spec, image_topic=image_topic, label_topic=label_topic, labels_csv=labels_csv)
+        return load_bag(spec, image_topic=image_topic, label_topic=label_topic, labels_csv=labels_csv,
+                        labels_relative=labels_relative)
     given = [flag for flag, value in (('image topic', image_topic), ('label topic', label_topic),
-                                      ('labels CSV', labels_csv)) if value is not None]
+                                      ('labels CSV', labels_csv), ('--labels-relative', labels_relative or None))
+             if value is not None]
     if given:
         raise DatasetError(f'{spec}: {", ".join(given)} only apply to rosbag2 bags')
     if os.path.isdir(spec):
@@ -37,7 +39,7 @@ def load_dataset(spec: str, *, image_topic: str | None = None, label_topic: str 
 
 
 def load_unlabelled(spec: str, *, image_topic: str | None = None, label_topic: str | None = None,
-                    labels_csv: str | None = None, label: str = 'unknown') -> Dataset:
+                    labels_csv: str | None = None, label: str = 'unknown', labels_relative: bool = False) -> Dataset:
     """Frames whose labels do not matter (e.g. places a model must not know): any data set `load_dataset`
     reads, or a plain folder of images (name order), every frame labelled `label`."""
     if os.path.isdir(spec) and not is_bag(spec):
@@ -45,6 +47,7 @@ def load_unlabelled(spec: str, *, image_topic: str | None = None, label_topic: s
         if files:
             return Dataset(names=files, labels=[label] * len(files), root=spec,
                            _paths=[os.path.join(spec, f) for f in files])
-    data = load_dataset(spec, image_topic=image_topic, label_topic=label_topic, labels_csv=labels_csv)
+    data = load_dataset(spec, image_topic=image_topic, label_topic=label_topic, labels_csv=labels_csv,
+                        labels_relative=labels_relative)
     return Dataset(names=data.names, labels=[label] * len(data), root=data.root, stamps=data.stamps,
                    skipped=dict(data.skipped), _paths=data._paths, _frames=data._frames)

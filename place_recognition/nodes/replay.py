@@ -20,7 +20,9 @@ from place_recognition.data.bags import (
     COMPRESSED_TYPE,
     IMAGE_TYPES,
     STRING_TYPE,
+    NO_LABEL_TOPIC_HINT,
     assign_labels,
+    csv_labels,
     open_bag_request,
     pick_topic,
     stamp_ns,
@@ -47,6 +49,7 @@ class BagFrames:
     stamps_ns: list[int]              # header stamps (the receive time when a stamp is 0)
     frame_ids: list[str]
     labels: list[str | None]
+    notes: list[str] = field(default_factory=list)   # what the user should know before the replay (warnings)
 
     def __len__(self) -> int:
         return len(self.raw)
@@ -59,10 +62,14 @@ class BagFrames:
 
 
 def read_bag_frames(path: str, image_topic: str | None = None, label_topic: str | None = None,
-                    labels_csv: str | None = None) -> BagFrames:
-    """One pass over a bag: raw image messages, their stamps and labels (a String topic or a CSV)."""
+                    labels_csv: str | None = None, labels_relative: bool = False) -> BagFrames:
+    """One pass over a bag: raw image messages, their stamps and labels (a String topic or a CSV).
+
+    A CSV whose intervals hold no frame stamp is a DatasetError naming both ranges (before anything is
+    played); a bag without labels is played unrated, with a note saying so.
+    """
     from rosbags.rosbag2 import Reader
-    path, intervals = open_bag_request(path, label_topic, labels_csv)
+    path, intervals = open_bag_request(path, label_topic, labels_csv, labels_relative)
     store = typestore()
     raw, receive, stamps, frame_ids, label_times, label_texts = [], [], [], [], [], []
     try:
@@ -96,11 +103,20 @@ def read_bag_frames(path: str, image_topic: str | None = None, label_topic: str 
         raise DatasetError(f'{path}: not a readable rosbag2 bag ({type(err).__name__}: {err})') from None
     if not raw:
         raise DatasetError(f'{path}: no messages on {image_topic}')
+    notes = []
     if intervals is None and label_topic is None:
         labels: list[str | None] = [None] * len(raw)
+        notes.append(f'{path}: no label topic (std_msgs/msg/String), so the decisions are not rated'
+                     + NO_LABEL_TOPIC_HINT)
     else:
+        if intervals is not None:
+            intervals = csv_labels(path, labels_csv, intervals, stamps, image_topic, labels_relative)
         labels = assign_labels(intervals, stamps, receive, label_times, label_texts)
-    return BagFrames(image_topic, msgtype, raw, receive, stamps, frame_ids, labels)
+        if not any(label is not None for label in labels):
+            why = (f'every frame comes before the first message on {label_topic}' if label_times
+                   else f'no messages on {label_topic}')
+            notes.append(f'{path}: no frame on {image_topic} has a label ({why}), so the decisions are not rated')
+    return BagFrames(image_topic, msgtype, raw, receive, stamps, frame_ids, labels, notes)
 
 
 @dataclass

@@ -677,3 +677,28 @@ def test_user_mistakes_are_one_line_before_any_work(tiny_set, tiny_model, tmp_pa
     err = capsys.readouterr().err
     assert code == 2 and needle in err and err.count('\n') == 1, err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_train_on_a_bag_with_a_csv_counted_from_its_start(tiny_set, tmp_path, capsys):
+    """A wall-clock stamped bag and a CSV counted from its first frame: one error line naming both ranges and
+    --labels-relative; with --labels-relative it trains. Overlapping intervals with different labels: refused."""
+    from place_recognition.data.bags import export_bag
+    from place_recognition.data.load import load_dataset
+    bag = tmp_path / 'robot_bag'
+    export_bag(load_dataset(str(tiny_set)), str(bag), t0=1_712_000_000.0)    # 24 frames at 5 fps: 0..4.6 s
+    labels = tmp_path / 'labels.csv'
+    labels.write_text('0,1.6,room0\n1.6,3.2,room1\n3.2,4.8,room2\n')
+    out = tmp_path / 'model'
+    capsys.readouterr()
+    assert main(['train', str(bag), '--labels', str(labels), '--out', str(out), '--quiet']) == 2
+    err = capsys.readouterr().err
+    assert err.count('\n') == 1 and 'the CSV spans 0.000..4.800 s, the frames are stamped ' \
+        '1712000000.000..1712000004.600 s; if the CSV counts from the bag\'s first frame, pass --labels-relative' in err
+    assert not out.exists()
+    assert main(['train', str(bag), '--labels', str(labels), '--labels-relative', '--out', str(out), '--every', '1',
+                 '--folds', '2', '--cues', 'crfh', '--quiet']) == 0
+    assert 'trained on 24 of 24 frames (3 places)' in capsys.readouterr().out
+    labels.write_text('0,2,room0\n1.6,3.2,room1\n')
+    assert main(['train', str(bag), '--labels', str(labels), '--labels-relative', '--out', str(tmp_path / 'm2'),
+                 '--quiet']) == 2
+    assert f'{labels}:2 [1.6, 3.2) room1 overlaps {labels}:1 [0, 2) room0' in capsys.readouterr().err

@@ -253,8 +253,14 @@ def test_csv_errors(tmp_path: Path, image_set) -> None:
     with pytest.raises(DatasetError, match='labels CSV not found'):
         load_bag(str(bag), labels_csv=str(tmp_path / 'none.csv'))
     bad.write_text('100,200,a\n')
-    with pytest.raises(DatasetError, match="empty data set.*no label: 12"):
+    with pytest.raises(DatasetError, match="no frame on /camera/image_raw falls in a label interval"):
         load_bag(str(bag), labels_csv=str(bad))
+    bad.write_text('0,0.3,a\n0.5,0.7,b\n')                 # frames at 0, 0.2, ..., 2.2 s: 0.4 falls in a gap
+    bag_only_gaps = tmp_path / 'gaps'
+    export_bag(image_set.subset([2]), str(bag_only_gaps), t0=0.4)
+    with pytest.raises(DatasetError, match=r"falls in a label interval: the CSV spans 0.000..0.700 s, the frames are "
+                                           r"stamped 0.400..0.400 s \(bag [^;]*\)$"):    # ranges overlap: no hint
+        load_bag(str(bag_only_gaps), labels_csv=str(bad))
 
 
 def test_topic_selection_errors(tmp_path: Path) -> None:
@@ -285,7 +291,7 @@ def test_topic_selection_errors(tmp_path: Path) -> None:
     assert ds.labels == ['b'] and ds.image(0).shape == (2, 2, 3)
 
     no_labels = write_bag(tmp_path / 'nolabels', 'sqlite3', [('/left', IMAGE, SEC, raw_image(store, 'bgr8', ok, 2))])
-    with pytest.raises(DatasetError, match=r'no label \(String\) topic'):
+    with pytest.raises(DatasetError, match=r'no label \(String\) topic .*; give the labels as a CSV .* with --labels$'):
         load_bag(str(no_labels))
 
 
@@ -333,3 +339,67 @@ def test_bag_folder_without_metadata(tmp_path: Path, image_set) -> None:
 def test_missing_bag() -> None:
     with pytest.raises(DatasetError, match='no such'):
         load_bag('/no/such/bag.mcap')
+
+
+def test_overlapping_csv_intervals_with_different_labels_are_refused(tmp_path: Path, image_set) -> None:
+    bag = tmp_path / 'bag'
+    export_bag(image_set, str(bag))
+    labels = tmp_path / 'labels.csv'
+    labels.write_text('start,end,label\n0,0.5,a\n# comment\n0.5,1.2,b\n1.0,2.0,c\n')
+    with pytest.raises(DatasetError, match=re.escape(f'{labels}:5 [1, 2) c overlaps {labels}:4 [0.5, 1.2) b with '
+                                                     'another label: contradictory labels')):
+        load_bag(str(bag), labels_csv=str(labels))
+    # an interval inside a longer one, listed first: still both lines
+    labels.write_text('0,10,a\n2,3,b\n')
+    with pytest.raises(DatasetError, match=re.escape(f'{labels}:2 [2, 3) b overlaps {labels}:1 [0, 10) a')):
+        load_bag(str(bag), labels_csv=str(labels))
+    # touching intervals, and overlaps that agree, are fine
+    labels.write_text('0,0.5,a\n0.3,1.0,a\n1.0,2.5,b\n')
+    assert load_bag(str(bag), labels_csv=str(labels)).labels == ['a'] * 5 + ['b'] * 7
+
+
+EPOCH = 1_712_000_000 * SEC     # header stamps of a bag recorded on a robot (wall clock)
+
+
+@pytest.fixture
+def epoch_bag(tmp_path: Path) -> Path:
+    """10 frames at 2 fps stamped on the wall clock (receive time 50 ms later), no label topic."""
+    store = typestore()
+    ok = padded(np.zeros((4, 6, 3), dtype=np.uint8), pad=0)
+    return write_bag(tmp_path / 'epoch', 'sqlite3', [
+        ('/cam', IMAGE, EPOCH + i * SEC // 2 + 50_000_000, raw_image(store, 'bgr8', ok, 6, stamp_ns=EPOCH + i * SEC // 2))
+        for i in range(10)])
+
+
+def test_csv_counted_from_the_bag_start_is_explained_and_accepted_with_labels_relative(tmp_path: Path,
+                                                                                     epoch_bag: Path) -> None:
+    labels = tmp_path / 'labels.csv'
+    labels.write_text('0,2,hall\n2,4.5,lab\n')
+    with pytest.raises(DatasetError) as err:
+        load_bag(str(epoch_bag), labels_csv=str(labels))
+    assert str(err.value) == (f'{labels}: no frame on /cam falls in a label interval: the CSV spans 0.000..4.500 s, '
+                              'the frames are stamped 1712000000.000..1712000004.500 s; if the CSV counts from the '
+                              f"bag's first frame, pass --labels-relative (bag {epoch_bag})")
+    ds = load_bag(str(epoch_bag), labels_csv=str(labels), labels_relative=True)
+    assert ds.labels == ['hall'] * 4 + ['lab'] * 5 and ds.skipped == {'no label': 1}
+    assert ds.stamps[0] == EPOCH / 1e9
+    assert load_dataset(str(epoch_bag), labels_csv=str(labels), labels_relative=True).labels == ds.labels
+    # bag stamps given with --labels-relative: said too
+    labels.write_text('1712000000,1712000002,hall\n')
+    with pytest.raises(DatasetError, match=r'after the first frame \(1712000000.000 s\), i.e. 3424000000.000\.\.'
+                                           r'3424000002.000 s, .*then leave out --labels-relative'):
+        load_bag(str(epoch_bag), labels_csv=str(labels), labels_relative=True)
+    with pytest.raises(DatasetError, match='--labels-relative applies to a --labels CSV only'):
+        load_bag(str(epoch_bag), labels_relative=True)
+    with pytest.raises(DatasetError, match='--labels-relative only apply to rosbag2 bags'):
+        load_dataset(str(tmp_path), labels_relative=True)
+
+
+def test_string_labels_after_every_frame_name_both_times(tmp_path: Path) -> None:
+    store = typestore()
+    ok = padded(np.zeros((4, 6, 3), dtype=np.uint8), pad=0)
+    bag = write_bag(tmp_path / 'late', 'mcap', [('/cam', IMAGE, i * SEC, raw_image(store, 'bgr8', ok, 6))
+                                                for i in range(1, 4)] + [('/label', STRING, 9 * SEC, label(store, 'a'))])
+    with pytest.raises(DatasetError, match=r'no label: 3\); the label messages on /label arrive 9.000..9.000 s, '
+                                           r'the frames 1.000..3.000 s \(bag receive times\)$'):
+        load_bag(str(bag))
