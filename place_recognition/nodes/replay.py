@@ -19,8 +19,8 @@ import numpy as np
 from place_recognition.data.bags import (
     COMPRESSED_TYPE,
     IMAGE_TYPES,
-    STRING_TYPE,
     NO_LABEL_TOPIC_HINT,
+    STRING_TYPE,
     assign_labels,
     csv_labels,
     open_bag_request,
