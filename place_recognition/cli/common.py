@@ -66,13 +66,16 @@ def add_dataset_options(q: argparse.ArgumentParser) -> None:
     q.add_argument('--image-topic', help='bag data sets: the image topic (default: the only one)')
     q.add_argument('--label-topic', help='bag data sets: std_msgs/String label topic (default: the only one)')
     q.add_argument('--labels', help='bag data sets: CSV of start_sec,end_sec,label instead of a label topic')
+    q.add_argument('--labels-relative', action='store_true',
+                   help="with --labels: the CSV's times count from the bag's first frame stamp")
 
 
 def load_dataset(args: argparse.Namespace, spec: str):
     """The labelled data set `spec` (folder, list file or bag, with the bag options of `args`)."""
     from place_recognition.data.load import load_dataset as load
     return load(spec, image_topic=getattr(args, 'image_topic', None),
-                label_topic=getattr(args, 'label_topic', None), labels_csv=getattr(args, 'labels', None))
+                label_topic=getattr(args, 'label_topic', None), labels_csv=getattr(args, 'labels', None),
+                labels_relative=getattr(args, 'labels_relative', False))
 
 
 def blocks(text: str) -> list[int]:

@@ -75,7 +75,8 @@ def _load_unknown(args: argparse.Namespace):
     if not is_bag(args.unknown):      # the bag options are the test set's; a folder or list file takes none
         return load_unlabelled(args.unknown)
     return load_unlabelled(args.unknown, image_topic=getattr(args, 'image_topic', None),
-                           label_topic=getattr(args, 'label_topic', None), labels_csv=getattr(args, 'labels', None))
+                           label_topic=getattr(args, 'label_topic', None), labels_csv=getattr(args, 'labels', None),
+                           labels_relative=getattr(args, 'labels_relative', False))
 
 
 def _warn_overlap(result: dict) -> None:

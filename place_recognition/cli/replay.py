@@ -9,6 +9,7 @@ from place_recognition.cli.common import (
     add_output_options,
     check_outputs,
     progress,
+    warn,
     write_json,
 )
 
@@ -41,7 +42,9 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f'replay needs ROS 2 Python (rclpy): {e}') from None
     from place_recognition.evaluation.live_rating import evaluate_live, format_live, live_tau, write_live_report
     frames = read_bag_frames(args.bag, image_topic=args.image_topic, label_topic=args.label_topic,
-                             labels_csv=args.labels)
+                             labels_csv=args.labels, labels_relative=args.labels_relative)
+    for note in frames.notes:
+        warn(note)
     model = None
     if not args.no_offline:
         from place_recognition.nodes.common import StartupError, load_model
