@@ -153,6 +153,14 @@ def context_ok(node) -> bool:
     return context is None or context.ok()
 
 
+def ended_by_shutdown(error: BaseException, context) -> bool:
+    """True when `error`, raised by a spin, is the shutdown and not a fault: a RuntimeError (rclpy's
+    `RCLError` is one) once `context` is no longer ok. rclpy's signal handler shuts the context down
+    from another thread, so a spin that had just checked it may still build a wait set on the dead
+    context: `RCLError: failed to initialize wait set: the given context is not valid`."""
+    return isinstance(error, RuntimeError) and context is not None and not context.ok()
+
+
 class Rolling:
     """The last `size` values of a measurement, for p50/p95 in diagnostics (thread-safe enough: appends)."""
 
@@ -228,10 +236,13 @@ def internal_errors(callback_errors: dict, worker: 'Worker') -> int:
 def run(node_factory: Callable[[], object], args: list[str] | None = None) -> int:
     """Spin one node until Ctrl-C / SIGTERM / shutdown, then clean up; the `main()` of both nodes.
 
-    Exit code 0 on a normal stop, 1 when the node cannot start (the reason is logged in one line).
+    Exit code 0 on a normal stop (a spin that fails because the context was shut down under it is
+    one, see `ended_by_shutdown`), 1 when the node cannot start (the reason is logged in one line).
+    Any other exception of the spin is raised, after the node is cleaned up.
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException
+    from rclpy.utilities import get_default_context
 
     from place_recognition.util.memory import keep_freed_memory
     keep_freed_memory()         # per-frame buffers are reused, not page-faulted in again (see memory.py)
@@ -246,6 +257,9 @@ def run(node_factory: Callable[[], object], args: list[str] | None = None) -> in
         code = 1
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError as e:
+        if not ended_by_shutdown(e, get_default_context() if node is None else node.context):
+            raise
     finally:
         if node is not None:
             close = getattr(node, 'close', None)
@@ -260,7 +274,8 @@ SPIN_THREAD = 'place_recognition.spin'
 
 
 def spin_in_background(executor) -> threading.Thread:
-    """Spin `executor` on a daemon thread until it (or the context) is shut down, without a stray traceback."""
+    """Spin `executor` on a daemon thread until it (or the context) is shut down, without a stray traceback
+    (any other exception of the spin ends the thread with its traceback, see `ended_by_shutdown`)."""
     from rclpy.executors import ExternalShutdownException
 
     def spin() -> None:
@@ -268,6 +283,9 @@ def spin_in_background(executor) -> threading.Thread:
             executor.spin()
         except ExternalShutdownException:
             pass
+        except RuntimeError as e:
+            if not ended_by_shutdown(e, executor.context):
+                raise
     thread = threading.Thread(target=spin, name=SPIN_THREAD, daemon=True)
     thread.start()
     return thread

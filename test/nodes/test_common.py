@@ -5,6 +5,7 @@ import time
 from types import SimpleNamespace
 
 import pytest
+import rclpy
 from conftest import image_msg
 from rclpy.parameter import Parameter
 
@@ -79,6 +80,90 @@ def test_after_shutdown_a_failing_callback_or_worker_step_is_silent_and_not_coun
     alive[0] = False
     worker._thread.join(10)
     assert not worker.running and worker.errors == 0 and logger.lines == []
+
+
+WAIT_SET_ERROR = 'failed to initialize wait set: the given context is not valid'
+
+
+class _SpunNode:
+    """Stands in for a node whose spin fails as rclpy's does when the context dies under it."""
+
+    def __init__(self, context):
+        self.context, self.closed, self.destroyed = context, False, False
+
+    def close(self):
+        self.closed = True
+
+    def destroy_node(self):
+        self.destroyed = True
+
+
+@pytest.fixture
+def own_context():
+    """A real rclpy context of the test's own (not the default one the probe may hold)."""
+    from rclpy.context import Context
+    context = Context()
+    rclpy.init(context=context)
+    yield context
+    context.try_shutdown()
+
+
+def _patched_run(monkeypatch, node, spin):
+    from place_recognition.nodes import common
+    from place_recognition.util import memory
+    shut = []
+    monkeypatch.setattr(memory, 'keep_freed_memory', lambda: True)
+    monkeypatch.setattr(rclpy, 'init', lambda **kw: None)
+    monkeypatch.setattr(rclpy, 'spin', spin)
+    monkeypatch.setattr(rclpy, 'try_shutdown', lambda **kw: shut.append(True))
+    return lambda: common.run(lambda: node, []), shut
+
+
+def test_run_exits_0_when_spin_fails_because_the_context_was_shut_down(monkeypatch, own_context):
+    """SIGINT shuts the context down from the signal handler; a spin about to wait then raises RCLError
+    (wait set on an invalid context): that is the shutdown, exit code 0 and the node cleaned up."""
+    from rclpy._rclpy_pybind11 import RCLError
+    node = _SpunNode(own_context)
+
+    def spin(n):
+        own_context.shutdown()                         # what rclpy's SIGINT handler does meanwhile
+        raise RCLError(WAIT_SET_ERROR)
+    run, shut = _patched_run(monkeypatch, node, spin)
+    assert run() == 0
+    assert node.closed and node.destroyed and shut == [True]
+
+
+def test_run_raises_a_spin_error_while_the_context_is_ok_after_cleaning_up(monkeypatch, own_context):
+    from rclpy._rclpy_pybind11 import RCLError
+    node = _SpunNode(own_context)
+
+    def spin(n):
+        raise RCLError(WAIT_SET_ERROR)
+    run, shut = _patched_run(monkeypatch, node, spin)
+    with pytest.raises(RCLError, match='failed to initialize wait set'):
+        run()
+    assert own_context.ok() and node.closed and node.destroyed and shut == [True]
+
+
+@pytest.mark.parametrize('shut_down', [True, False])
+def test_a_background_spin_ends_quietly_only_when_the_context_was_shut_down(monkeypatch, own_context, shut_down):
+    import threading
+
+    from rclpy._rclpy_pybind11 import RCLError
+    from rclpy.executors import SingleThreadedExecutor
+
+    from place_recognition.nodes.common import spin_in_background
+    executor = SingleThreadedExecutor(context=own_context)
+
+    def spin():
+        if shut_down:
+            own_context.shutdown()
+        raise RCLError(WAIT_SET_ERROR)
+    monkeypatch.setattr(executor, 'spin', spin)
+    raised = []
+    monkeypatch.setattr(threading, 'excepthook', lambda args: raised.append(args.exc_value))
+    spin_in_background(executor).join(10)
+    assert raised == [] if shut_down else [type(e) for e in raised] == [RCLError]
 
 
 def test_worker_counts_the_errors_of_its_steps_and_keeps_running():
