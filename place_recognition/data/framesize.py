@@ -6,9 +6,11 @@ is given the same views at 640 x 360 decides them at another scale, and loses ac
 noticing it (on the multifloor test frames of the `train --every 5` model: 88 % at the training size,
 75 % at twice and 64 % at half of it; the novelty does not flag them). So every frame whose width
 differs from the training frames' by more than `TOLERANCE` is resized to that width, keeping its aspect
-ratio (INTER_AREA when shrinking, INTER_LINEAR when enlarging), and its decision is flagged. A frame
-more than `MAX_ENLARGE` times narrower is not enlarged (flagged so) but taken as it comes. Matching the
-width assumes the new camera sees about the same horizontal field of view.
+ratio (INTER_AREA when shrinking, INTER_LINEAR when enlarging), and its decision carries a note saying
+so (a note, not a flag: the resized frame is decided as well as a training-sized one). A frame more
+than `MAX_ENLARGE` times narrower is not enlarged but taken as it comes, and that decision is flagged
+(it is made at another scale). Matching the width assumes the new camera sees about the same
+horizontal field of view.
 
 The training frames' size is stored by `train` in `model.json` (`training.frame_size`, [width,
 height], the most common size); a model saved before has none and takes frames as they come.
@@ -22,6 +24,7 @@ import numpy as np
 
 TOLERANCE = 0.1      # widths within 10 % of the training width are taken as they are
 MAX_ENLARGE = 2.0    # a frame is enlarged at most twice: detail it never had cannot be made up
+RESIZED = 'resized'  # the first word of conform's note
 
 
 def common_size(shapes: Iterable[Sequence[int]]) -> list[int] | None:
@@ -44,8 +47,9 @@ def check_frame_size(value) -> tuple[int, int] | None:
 
 
 def conform(image: np.ndarray, frame_size: tuple[int, int] | None) -> tuple[np.ndarray, str | None]:
-    """(frame, flag): the frame resized to the training width when it differs by more than TOLERANCE
-    (flag says so), else the frame itself and None."""
+    """(frame, remark): the frame resized to the training width when it differs by more than TOLERANCE,
+    with the note `resized ...`; a frame too narrow to enlarge as it is, with the flag `not resized: ...`
+    (`is_note` tells them apart); else the frame itself and None."""
     if frame_size is None or image is None:
         return image, None
     height, width = image.shape[:2]
@@ -60,6 +64,12 @@ def conform(image: np.ndarray, frame_size: tuple[int, int] | None) -> tuple[np.n
     target_height = max(1, int(round(height * scale)))
     interpolation = cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR
     resized = cv2.resize(image, (target_width, target_height), interpolation=interpolation)
-    flag = (f'resized {width}x{height} to {target_width}x{target_height} '
+    note = (f'{RESIZED} {width}x{height} to {target_width}x{target_height} '
             f'(the model was trained on {frame_size[0]}x{frame_size[1]} frames)')
-    return resized, flag
+    return resized, note
+
+
+def is_note(remark: str) -> bool:
+    """True for the `resized ...` note of `conform` (the decision is as good as at the training size),
+    False for its `not resized: ...` flag (the decision is made at another scale)."""
+    return remark.startswith(RESIZED + ' ')

@@ -97,11 +97,12 @@ def evaluate_live(frames, recording, places: list[str], offline: dict | None, me
     all_docs = [recording.decisions[k].doc for k in decided]
     result['sift_fraction'] = float(np.mean([asked_sift(d) for d in all_docs])) if all_docs else None
     result['sift_used_fraction'] = float(np.mean(['sift' in d.cues for d in all_docs])) if all_docs else None
-    flags: dict[str, int] = {}
-    for d in all_docs:
-        for f in d.flags:
-            flags[f] = flags.get(f, 0) + 1
-    result['flags'] = flags
+    for key in ('flags', 'notes'):
+        counts: dict[str, int] = {}
+        for d in all_docs:
+            for f in getattr(d, key):
+                counts[f] = counts.get(f, 0) + 1
+        result[key] = counts
     sift_docs = [d for d in all_docs if 'sift' in d.cues]
     result['latency_ms'] = _stats(d.latency_ms for d in all_docs)
     result['latency_ms_sift_decisions'] = _stats(d.latency_ms for d in sift_docs)
@@ -151,6 +152,8 @@ def format_live(result: dict) -> str:
              f"{ms(result['end_to_end_ms']['hypothesis'])}, decision {ms(result['end_to_end_ms']['decision'])}"]
     if result.get('flags'):
         lines.append('flags: ' + ', '.join(f'{k} x{v}' for k, v in sorted(result['flags'].items())))
+    if result.get('notes'):
+        lines.append('notes: ' + ', '.join(f'{k} x{v}' for k, v in sorted(result['notes'].items())))
     equal = result.get('live_equals_offline')
     if equal is not None:
         lines.append('live decisions equal the offline cascade: ' + ('yes' if equal else

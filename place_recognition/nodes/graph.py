@@ -197,6 +197,6 @@ def to_classification(doc) -> Classification:
     confidence = doc.confidence if doc.confidence is not None else float('inf')
     out = Classification(doc.label, confidence, doc.confident, list(doc.ranking), list(doc.cues), timing,
                          list(doc.flags), doc.method, tau, uninformative=doc.uninformative, unknown=doc.unknown,
-                         novelty=doc.novelty, reliable=doc.reliable)
+                         novelty=doc.novelty, reliable=doc.reliable, notes=list(doc.notes))
     out.filtered = doc.filtered
     return out

@@ -418,10 +418,7 @@ class PlaceNode(Node):
         try:
             image = decode_frame(msg, isinstance(msg, CompressedImage), self._max_pixels)
             frame.image = image if self._debug_pub is not None else None
-            image, resized = self.cascade.conform(image)     # to the training frames' width (framesize.py)
-            state = self.cascade.begin()
-            if resized:
-                state.flags.append(resized)
+            image, state = self.cascade.prepare(image)       # to the training frames' width (framesize.py)
             with self._lock:
                 tau = self.cascade.tau
             # Every cue up to the first remote one runs here (the first cue always does).

@@ -8,7 +8,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from place_recognition.cues.output import CueOutput, CueTiming
-from place_recognition.data.framesize import conform
+from place_recognition.data.framesize import conform, is_note
 from place_recognition.data.quality import assess
 from place_recognition.reliability.calibration import Calibration
 from place_recognition.reliability.novelty import UNKNOWN, dissimilarity, subset_key
@@ -22,7 +22,8 @@ class Classification:
     `label` is the decided place, or 'unknown' when the frame is uninformative or novel (its best
     known place is then `best_guess`, first in `ranking`). `novelty` and `reliable` are None when
     the model has no calibration (saved before they existed); `filtered` is set by a
-    `temporal.TemporalFilter`.
+    `temporal.TemporalFilter`. `flags` say why a decision is weaker than it looks; `notes` say what was
+    done to the frame without weakening its decision (`resized ...` to the training width).
     """
 
     label: str
@@ -31,7 +32,7 @@ class Classification:
     ranking: list[tuple[str, float]]          # (place, gap behind the best), best first
     cues: list[str]                           # cues used, in order
     timing_ms: dict[str, CueTiming] = field(default_factory=dict)
-    flags: list[str] = field(default_factory=list)   # e.g. 'sift: no interest points'
+    flags: list[str] = field(default_factory=list)   # what weakens the decision, e.g. 'sift: timeout'
     method: str = ''
     tau: float = 0.0
     uninformative: bool = False               # too little image content (see `quality`)
@@ -41,6 +42,7 @@ class Classification:
     quality: dict | None = None               # image statistics and uninformative reasons
     novelty_cues: str | None = None           # the cues the novelty was computed on, e.g. 'crfh+sift'
     filtered: dict | None = None              # {'label', 'posterior'} of the temporal filter
+    notes: list[str] = field(default_factory=list)   # what does not weaken it, e.g. 'resized 640x480 to ...'
 
     @property
     def best_guess(self) -> str:
@@ -57,6 +59,7 @@ class Classification:
             'ranking': [[p, float(g)] for p, g in self.ranking], 'cues': list(self.cues),
             'unsure_between': self.unsure_between() if not self.confident else [self.label],
             'method': self.method, 'tau': float(self.tau), 'flags': list(self.flags),
+            'notes': list(self.notes),
             'timing_ms': {c: {'extract': t.extract_ms, 'classify': t.classify_ms} for c, t in self.timing_ms.items()},
             'best_guess': self.best_guess, 'uninformative': bool(self.uninformative), 'unknown': bool(self.unknown),
             'novelty': None if self.novelty is None or not np.isfinite(self.novelty) else float(self.novelty),
@@ -81,6 +84,7 @@ class CascadeState:
     novelty: float | None = None          # normalised novelty over the informative cues so far
     novelty_cues: str | None = None
     exceeded: bool = False                # novelty > 1
+    notes: list[str] = field(default_factory=list)   # e.g. the frame was resized (`Classification.notes`)
 
     @property
     def cues(self) -> list[str]:
@@ -124,8 +128,17 @@ class Cascade:
         return assess(image, self.calibration.quality).to_dict()
 
     def conform(self, image: np.ndarray | None) -> tuple[np.ndarray | None, str | None]:
-        """(frame, flag): the frame at the training frames' width (`framesize.conform`); flag None if unchanged."""
+        """(frame, remark): the frame at the training frames' width (`framesize.conform`); None if unchanged."""
         return conform(image, getattr(self.model, 'frame_size', None))
+
+    def prepare(self, image: np.ndarray | None) -> tuple[np.ndarray | None, CascadeState]:
+        """(frame, state): the frame conformed to the training width and a new state that carries what
+        `conform` said, as a note (`resized ...`) or a flag (`not resized: ...`)."""
+        image, remark = self.conform(image)
+        state = self.begin()
+        if remark:
+            (state.notes if is_note(remark) else state.flags).append(remark)
+        return image, state
 
     def evaluate(self, cue: str, image: np.ndarray | None = None, feature=None) -> CueOutput:
         """Extract (unless `feature` is given) and classify one cue on one BGR frame.
@@ -190,7 +203,7 @@ class Cascade:
         outputs = state.outputs + [output]
         novelty, novelty_cues, exceeded = self._novelty(outputs)
         return CascadeState(outputs, total, decide(self.method, total), flags, uninformative, quality,
-                            novelty, novelty_cues, exceeded)
+                            novelty, novelty_cues, exceeded, list(state.notes))
 
     def result(self, state: CascadeState, flags: Sequence[str] = (), tau: float | None = None) -> Classification:
         """The classification of the cues evaluated so far (plus extra `flags`, e.g. a timed-out cue).
@@ -215,7 +228,7 @@ class Cascade:
             ranking=[(places[int(j)], float(d.gaps[0, j])) for j in d.order[0]], cues=state.cues,
             timing_ms=timing, flags=list(state.flags) + list(flags), method=self.method, tau=tau,
             uninformative=state.uninformative, unknown=unknown, novelty=state.novelty, reliable=reliable,
-            quality=state.quality, novelty_cues=state.novelty_cues)
+            quality=state.quality, novelty_cues=state.novelty_cues, notes=list(state.notes))
 
     # ------------------------------------------------------------------ whole frame
     def run(self, image: np.ndarray | None, *, features: dict | None = None,
@@ -227,10 +240,7 @@ class Cascade:
         `gate(state)`, asked before each further cue, may return a flag to stop there instead (the
         temporal gate, `gate.TemporalGate.flag`)."""
         features = dict(features or {})
-        state = self.begin()
-        image, resized = self.conform(image)
-        if resized:
-            state.flags.append(resized)
+        image, state = self.prepare(image)
         while self.wants_more(state):
             if gate is not None and state.outputs:
                 flag = gate(state)

@@ -12,8 +12,13 @@ This single ament_python package cannot generate ROS interfaces, so the node pub
   (ObjectHypothesis: higher is better). Here `score = -gap`: 0 for the best place, minus how far each
   other place is behind it in the method's scores. It is a margin, not a probability.
 
-Everything else (confidence, the confident flag, cues used, flags, latency, ...) is documented in the
-README ("Message schema"). Strict JSON: non-finite numbers are written as null.
+Everything else (confidence, the confident flag, cues used, flags, notes, latency, ...) is documented in
+docs/ros2.md ("Message schema"). Strict JSON: non-finite numbers are written as null.
+
+Fields added to a version are optional, so a decoder reads documents written before them and one
+written before them reads the new documents (the new field lands in its `extra`): `notes` (what was
+done to the frame without weakening the decision) is read from a document without it as its flags
+that are notes (`resized ...`, which such documents carried as a flag).
 """
 from __future__ import annotations
 
@@ -21,6 +26,8 @@ import json
 import math
 from dataclasses import dataclass, field
 from typing import Any
+
+from place_recognition.data.framesize import is_note
 
 DECISION_SCHEMA = 'place_recognition/PlaceDecision'
 PLACES_SCHEMA = 'place_recognition/PlaceSet'
@@ -73,7 +80,7 @@ class Stamp:
 # Keys of Classification.to_json() that PlaceDecision maps to its own fields; any other key (added by
 # later features of the core) is carried in `extra` and written back unchanged.
 _MAPPED = {'label', 'confidence', 'confident', 'ranking', 'cues', 'unsure_between', 'method', 'tau', 'flags',
-           'timing_ms'}
+           'notes', 'timing_ms'}
 
 
 @dataclass
@@ -89,7 +96,7 @@ class PlaceDecision:
     ranking: list[tuple[str, float]]      # (place, gap behind the best), best first; the best has gap 0
     cues: list[str]                       # cues used, in order
     unsure_between: list[str] = field(default_factory=list)
-    flags: list[str] = field(default_factory=list)
+    flags: list[str] = field(default_factory=list)   # what weakens the decision (`sift: timeout`, ...)
     method: str = ''
     tau: float | None = None              # null when tau is infinite
     latency_ms: float = 0.0               # from receiving the image to publishing this message
@@ -97,6 +104,7 @@ class PlaceDecision:
     model: str = ''                       # identity (content hash) of the model that decided
     frame: int = 0                        # the node's count of received frames (gaps = dropped frames)
     extra: dict = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)   # what does not weaken it (`resized 640x480 to ...`)
 
     # The fields of "knowing what it does not know" (carried in `extra`; None from a core without them).
     @property
@@ -145,7 +153,7 @@ class PlaceDecision:
                    unsure_between=list(d.get('unsure_between', [d['label']])), flags=list(d.get('flags', [])),
                    method=d.get('method', ''), tau=_finite_or_none(d.get('tau')), latency_ms=float(latency_ms),
                    timing_ms=dict(d.get('timing_ms', {})), model=model, frame=int(frame),
-                   extra={k: v for k, v in d.items() if k not in _MAPPED})
+                   extra={k: v for k, v in d.items() if k not in _MAPPED}, notes=list(d.get('notes', [])))
 
     # ------------------------------------------------------------------ JSON
     def to_dict(self) -> dict:
@@ -156,8 +164,9 @@ class PlaceDecision:
             'label': self.label, 'confidence': _finite_or_none(self.confidence), 'confident': bool(self.confident),
             'results': self.results,
             'unsure_between': list(self.unsure_between), 'cues': list(self.cues), 'flags': list(self.flags),
-            'method': self.method, 'tau': _finite_or_none(self.tau), 'latency_ms': float(self.latency_ms),
-            'timing_ms': self.timing_ms, 'model': self.model, 'frame': int(self.frame),
+            'notes': list(self.notes), 'method': self.method, 'tau': _finite_or_none(self.tau),
+            'latency_ms': float(self.latency_ms), 'timing_ms': self.timing_ms, 'model': self.model,
+            'frame': int(self.frame),
         }
         for k, v in self.extra.items():
             doc.setdefault(k, v)
@@ -174,13 +183,20 @@ class PlaceDecision:
             ranking = [(str(r['class_id']), float(r['gap']) if r.get('gap') is not None else float('inf'))
                        for r in doc['results']]
             known = {'schema', 'version', 'kind', 'header', 'label', 'confidence', 'confident', 'results',
-                     'unsure_between', 'cues', 'flags', 'method', 'tau', 'latency_ms', 'timing_ms', 'model', 'frame'}
+                     'unsure_between', 'cues', 'flags', 'notes', 'method', 'tau', 'latency_ms', 'timing_ms', 'model',
+                     'frame'}
+            flags = [str(f) for f in doc.get('flags', [])]
+            if 'notes' in doc:
+                notes = [str(n) for n in doc['notes']]
+            else:                                   # written before notes: its notes are among the flags
+                notes = [f for f in flags if is_note(f)]
+                flags = [f for f in flags if not is_note(f)]
             return cls(kind=str(doc['kind']), stamp=stamp, frame_id=str(header.get('frame_id', '')),
                        label=str(doc['label']),
                        confidence=None if doc.get('confidence') is None else float(doc['confidence']),
                        confident=bool(doc['confident']), ranking=ranking, cues=[str(c) for c in doc['cues']],
                        unsure_between=[str(p) for p in doc.get('unsure_between', [])],
-                       flags=[str(f) for f in doc.get('flags', [])], method=str(doc.get('method', '')),
+                       flags=flags, notes=notes, method=str(doc.get('method', '')),
                        tau=None if doc.get('tau') is None else float(doc['tau']),
                        latency_ms=float(doc.get('latency_ms', 0.0)), timing_ms=dict(doc.get('timing_ms', {})),
                        model=str(doc.get('model', '')), frame=int(doc.get('frame', 0)),

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from place_recognition.data.framesize import TOLERANCE, check_frame_size, common_size, conform
+from place_recognition.data.framesize import TOLERANCE, check_frame_size, common_size, conform, is_note
 from place_recognition.model.format import MANIFEST, ModelError
 from place_recognition.model.place_model import PlaceModel
 from place_recognition.runtime.cascade import Cascade
@@ -40,12 +40,13 @@ def test_conform_resizes_only_beyond_the_tolerance_and_keeps_the_aspect():
     vga = np.zeros((480, 640, 3), np.uint8)
     resized, flag = conform(vga, (320, 180))
     assert resized.shape == (240, 320, 3)
-    assert flag == 'resized 640x480 to 320x240 (the model was trained on 320x180 frames)'
+    assert flag == 'resized 640x480 to 320x240 (the model was trained on 320x180 frames)' and is_note(flag)
     small, flag = conform(np.zeros((90, 160), np.uint8), (320, 180))
     assert small.shape == (180, 320) and flag.startswith('resized 160x90 to 320x180')
     tiny = np.zeros((60, 100), np.uint8)
     same, flag = conform(tiny, (320, 180))
     assert same is tiny and flag.startswith('not resized: 100x60 is more than 2 times narrower')
+    assert not is_note(flag)
 
 
 def test_training_stores_the_frame_size_and_loading_checks_it(synth_model, tmp_path):
@@ -63,8 +64,8 @@ def test_training_stores_the_frame_size_and_loading_checks_it(synth_model, tmp_p
 
 
 def test_the_cascade_decides_a_larger_frame_as_the_training_sized_one(synth_model, synth_test_frames):
-    """A frame at twice the training size is resized back: the same decision, flagged; a model that
-    does not know its frame size takes the frame as it comes."""
+    """A frame at twice the training size is resized back: the same decision, with a note (not a flag:
+    it does not weaken the decision); a model that does not know its frame size takes the frame as it comes."""
     runner = Cascade(synth_model)
     old = copy.copy(synth_model)
     old.training = {k: v for k, v in synth_model.training.items() if k != 'frame_size'}
@@ -73,9 +74,20 @@ def test_the_cascade_decides_a_larger_frame_as_the_training_sized_one(synth_mode
         big = cv2.resize(frame, None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST)
         a, b = runner.run(frame), runner.run(big)
         assert b.label == a.label and b.confidence == pytest.approx(a.confidence)
-        assert b.flags[0] == 'resized 192x192 to 96x96 (the model was trained on 96x96 frames)'
-        assert not any(f.startswith('resized') for f in a.flags)
-        assert not any(f.startswith('resized') for f in plain.run(big).flags)
+        assert b.notes == ['resized 192x192 to 96x96 (the model was trained on 96x96 frames)']
+        assert b.flags == a.flags and not any(f.startswith('resized') for f in b.flags)
+        assert b.to_json()['notes'] == b.notes and b.to_json()['flags'] == b.flags
+        assert a.notes == [] and plain.run(big).notes == []
+
+
+def test_a_frame_too_narrow_to_enlarge_is_flagged_not_noted(synth_model, synth_test_frames):
+    """A frame more than twice narrower than the training frames is decided at another scale: a flag."""
+    tiny = cv2.resize(synth_test_frames[0][1], (40, 40), interpolation=cv2.INTER_AREA)
+    runner = Cascade(synth_model)
+    r = runner.run(tiny)
+    assert r.notes == [] and r.flags[0].startswith('not resized: 40x40 is more than 2 times narrower')
+    image, state = runner.prepare(tiny)
+    assert image is tiny and state.notes == [] and state.flags == [r.flags[0]]
 
 
 def test_real_frames_at_twice_the_size_come_back_unchanged():

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import os
 import signal
 import threading
 import time
@@ -9,13 +10,13 @@ import time
 import cv2
 import numpy as np
 import pytest
-from conftest import CONNECTED, NodeProcess, diag_values, image_msg  # test/nodes/conftest.py helpers
+from conftest import CONNECTED, NodeProcess, diag_values, image_msg, wait_until  # test/nodes/conftest.py helpers
 
 from place_recognition.evaluation.live_rating import asked_sift, evaluate_live, live_tau
 from place_recognition.nodes.common import SPIN_THREAD
 from place_recognition.nodes.replay import offline_decisions, read_bag_frames, replay
 from place_recognition.runtime.cascade import Cascade
-from place_recognition.wire.decisions import PlaceDecision, PlaceSet
+from place_recognition.wire.decisions import PlaceDecision, PlaceSet, Stamp
 
 pytestmark = pytest.mark.usefixtures('graph')
 
@@ -87,25 +88,79 @@ def test_replay_command_writes_json_and_report_and_refuses_another_model(probe, 
     assert not {t for t in threading.enumerate() if t.name == SPIN_THREAD} - spinning
 
 
-def test_the_docs_navigation_example_decodes_live_decisions(probe, live_bags, monkeypatch):
+def navigation_example() -> str:
+    """The RoomListener snippet of docs/ros2.md, as written."""
     import re
     from pathlib import Path
-
     page = (Path(__file__).resolve().parents[2] / 'docs' / 'ros2.md').read_text()
-    code = next(block for block in re.findall(r'```python\n(.*?)```', page, re.S) if 'RoomListener' in block)
-    lines = [line for line in code.splitlines() if not line.startswith('rclpy.init()')]
-    namespace: dict = {}
-    exec('\n'.join(lines), namespace)                               # the class, as a user would paste it
+    return next(block for block in re.findall(r'```python\n(.*?)```', page, re.S) if 'RoomListener' in block)
+
+
+def twice_as_large_bag(live_frames, path):
+    """The test frames at twice the model's frame size, as a bag (a camera larger than the training one)."""
+    from place_recognition.data.bags import export_bag
+    from place_recognition.data.dataset import Dataset
+    big = Dataset(names=list(live_frames.names), labels=list(live_frames.labels), root='synthetic',
+                  _frames=[cv2.resize(img, None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST)
+                           for img in live_frames.iter_images()])
+    export_bag(big, str(path), fps=5.0, t0=100.0)
+    return path
+
+
+def test_the_docs_navigation_example_decodes_live_decisions_of_a_larger_camera(probe, live_frames, tmp_path,
+                                                                                monkeypatch):
+    """Every decision of a camera larger than the training frames carries the `resized` note; the
+    snippet still prints every reliable decision without a flag."""
+    namespace: dict = {'__name__': 'room_listener'}
+    exec(navigation_example(), namespace)                   # as a user would paste it (main() not run)
     listener = namespace['RoomListener']()
     said = []
     monkeypatch.setattr(listener, 'get_logger', lambda: type('L', (), {'info': lambda self, m: said.append(m)})())
-    frames, rec = run_replay(live_bags[0])
-    for r in rec.decisions.values():
-        listener.on_decision(r.doc.to_msg())
-    reliable = [r.doc for r in rec.decisions.values() if r.doc.reliable and not r.doc.flags]
+    _, rec = run_replay(twice_as_large_bag(live_frames, tmp_path / 'big_bag'))
+    docs = [r.doc for r in rec.decisions.values()]
+    assert docs and all(d.notes and d.notes[0].startswith('resized 192x192 to 96x96') for d in docs)
+    for d in docs:
+        listener.on_decision(d.to_msg())
+    reliable = [d for d in docs if d.reliable and not d.flags]
     assert len(said) == len(reliable) > 0
     assert all(s.startswith('in ') for s in said)
     listener.destroy_node()
+
+
+def test_the_docs_navigation_example_runs_as_a_script_and_stops_cleanly_on_ctrl_c(probe, tmp_path):
+    """The snippet as a script: it logs a reliable decision without flags (notes do not count), not a
+    flagged one, and SIGINT ends it with exit code 0 and no traceback."""
+    import subprocess
+    import sys
+
+    from std_msgs.msg import String
+    script = tmp_path / 'room_listener.py'
+    script.write_text(navigation_example())
+    pub = probe.publisher(String, '/place_node/decision', wait=False)
+    before = pub.get_subscription_count()
+    env = dict(os.environ, PYTHONUNBUFFERED='1', RCUTILS_LOGGING_BUFFERED_STREAM='0')
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, env=env)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
+    reader.start()
+    try:
+        wait_until(lambda: pub.get_subscription_count() > before, 30, "the listener's subscription")
+        note = 'resized 640x480 to 320x240 (the model was trained on 320x240 frames)'
+        base = {'kind': 'decision', 'stamp': Stamp(3, 0), 'frame_id': 'camera', 'label': 'kitchen',
+                'confidence': 0.75, 'confident': True, 'ranking': [('kitchen', 0.0), ('office', 0.75)],
+                'cues': ['crfh'], 'extra': {'reliable': True}}
+        pub.publish(PlaceDecision(**base, flags=['sift: timeout'], notes=[note]).to_msg())
+        pub.publish(PlaceDecision(**{**base, 'label': 'office'}, notes=[note]).to_msg())
+        wait_until(lambda: any('in office' in line for line in lines), 20, 'the listener logging the decision')
+    finally:
+        proc.send_signal(signal.SIGINT)
+        code = proc.wait(15)
+        reader.join(2)
+        probe.node.destroy_publisher(pub)
+    output = ''.join(lines)
+    assert code == 0 and 'Traceback' not in output, output
+    assert 'in kitchen' not in output and 'in office (C=0.75) at 3.00' in output, output
 
 
 def test_tau_changes_at_run_time_and_invalid_values_are_refused(probe, live_bags, tau_split):
@@ -453,23 +508,18 @@ def test_the_temporal_gate_skips_sift_where_the_filter_backs_crfh_and_equals_off
 
 def test_frames_twice_the_training_size_are_resized_by_both_nodes(live_model, live_frames, live_bags, tmp_path):
     """A camera at twice the model's frame size: both nodes resize to the training width (framesize.py),
-    so every decision is the one of the training-sized frame, flagged, and equals the offline cascade."""
-    from place_recognition.data.bags import export_bag
-    from place_recognition.data.dataset import Dataset
+    so every decision is the one of the training-sized frame, noted (not flagged), and equals the offline cascade."""
     model = live_model[0]
-    big = Dataset(names=list(live_frames.names), labels=list(live_frames.labels), root='synthetic',
-                  _frames=[cv2.resize(img, None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST)
-                           for img in live_frames.iter_images()])
-    export_bag(big, str(tmp_path / 'big_bag'), fps=5.0, t0=100.0)
-    frames, rec = run_replay(tmp_path / 'big_bag')
+    frames, rec = run_replay(twice_as_large_bag(live_frames, tmp_path / 'big_bag'))
     _, plain = run_replay(live_bags[0])
     assert set(rec.decisions) == set(frames.stamps_ns) == set(plain.decisions)
-    flag = 'resized 192x192 to 96x96 (the model was trained on 96x96 frames)'
+    note = 'resized 192x192 to 96x96 (the model was trained on 96x96 frames)'
     for key, r in rec.decisions.items():
         doc, ref = r.doc, plain.decisions[key].doc
-        assert doc.flags == [flag] and ref.flags == [], doc.flags
+        assert doc.notes == [note] and ref.notes == [] and doc.flags == ref.flags, (doc.flags, doc.notes)
         assert (doc.label, doc.cues, doc.ranking) == (ref.label, ref.cues, ref.ranking)
     assert any('sift' in r.doc.cues for r in rec.decisions.values())
     offline = offline_decisions(model, frames, 'moaa', {k: live_tau(r.doc) for k, r in rec.decisions.items()})
     result = evaluate_live(frames, rec, model.places, offline)
     assert result['live_equals_offline'] is True, result['offline_mismatch_examples']
+    assert result['notes'] == {note: len(frames.stamps_ns)} and note not in result['flags']

@@ -53,6 +53,32 @@ def test_strict_json_for_infinite_values_and_later_fields_are_kept():
     assert {'unknown', 'uninformative', 'novelty', 'reliable', 'best_guess'} <= set(extra)     # issue 8's fields
 
 
+def test_notes_travel_apart_from_flags():
+    """A resized frame's note is in `notes`, not `flags`: a decision with notes only is not weakened."""
+    note = 'resized 640x480 to 320x240 (the model was trained on 320x240 frames)'
+    c = classification(notes=[note], flags=['sift: timeout'])
+    doc = PlaceDecision.from_classification(c, kind='decision', stamp=Stamp(), frame_id='')
+    raw = json.loads(doc.to_json())
+    assert raw['notes'] == [note] and raw['flags'] == ['sift: timeout'] and 'notes' not in doc.extra
+    back = PlaceDecision.from_json(doc.to_json())
+    assert back == doc and back.notes == [note] and back.flags == ['sift: timeout']
+    clean = PlaceDecision.from_classification(classification(notes=[note]), kind='decision', stamp=Stamp(),
+                                              frame_id='')
+    assert PlaceDecision.from_json(clean.to_json()).flags == []
+
+
+def test_a_document_written_before_notes_still_decodes_with_its_resized_flag_as_a_note():
+    note = 'resized 640x480 to 320x240 (the model was trained on 320x240 frames)'
+    raw = json.loads(PlaceDecision.from_classification(classification(), kind='decision', stamp=Stamp(),
+                                                       frame_id='').to_json())
+    del raw['notes']
+    raw['flags'] = [note, 'sift: timeout']
+    old = PlaceDecision.from_json(json.dumps(raw))
+    assert old.notes == [note] and old.flags == ['sift: timeout']
+    raw['flags'] = []
+    assert PlaceDecision.from_json(json.dumps(raw)).notes == []
+
+
 @pytest.mark.parametrize('text, match', [
     ('not json', 'not JSON'),
     ('[1, 2]', 'expected a place_recognition/PlaceDecision'),
