@@ -1,6 +1,7 @@
 # Parameters of both nodes (ros2 launch place_recognition place_recognition.launch.py, or
-# ros2 run place_recognition place_node --ros-args --params-file this.yaml). See README "Parameters".
-place_node:
+# ros2 run place_recognition place_node --ros-args --params-file this.yaml). See docs/ros2.md "Parameters".
+# /**/place_node: the node called place_node in any namespace (/place_node, /r1/place_node, ...).
+/**/place_node:
   ros__parameters:
     model: ""               # model folder; "" = the bundled share/place_recognition/models/default
     method: ""              # oao, oaa, moaa, moaa-oof; "" = the model's default
@@ -18,7 +19,9 @@ place_node:
     #   /cam:
     #     subscription:
     #       reliability: best_effort
-sift_node:
+    # and for its large frames (640x480 and up) the camera's process needs config/fastdds_large_frames.xml
+    # (FASTRTPS_DEFAULT_PROFILES_FILE; see docs/ros2.md "Image QoS")
+/**/sift_node:
   ros__parameters:
     model: ""               # must be the same model as place_node's (requests name its content hash)
     queue_size: 4           # requests waiting; the oldest is answered "overloaded" beyond it

@@ -27,7 +27,7 @@ class NodeProcess:
     """One node in its own process; its log lines are collected; `stop()` sends SIGINT and returns the exit code."""
 
     def __init__(self, node: str, params: dict | None = None, namespace: str | None = None, executable=None,
-                 remaps: dict | None = None, params_file: str | None = None):
+                 remaps: dict | None = None, params_file: str | None = None, env: dict | None = None):
         cmd = list(executable) if executable else [sys.executable, '-m', f'place_recognition.nodes.{node}']
         cmd += ['--ros-args']
         if params_file:
@@ -39,7 +39,7 @@ class NodeProcess:
         for a, b in (remaps or {}).items():
             cmd += ['-r', f'{a}:={b}']
         self.node, self.namespace = node, namespace
-        env = dict(os.environ, PYTHONUNBUFFERED='1', RCUTILS_LOGGING_BUFFERED_STREAM='0')
+        env = dict(os.environ, PYTHONUNBUFFERED='1', RCUTILS_LOGGING_BUFFERED_STREAM='0', **(env or {}))
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
         self.lines: list[str] = []
         self._interrupted = False

@@ -46,7 +46,8 @@ def test_installed_layout(workspace):
     for exe in ('place_node', 'sift_node', 'place-recognition'):
         assert os.access(lib / exe, os.X_OK), exe
     share = prefix / 'share' / 'place_recognition'
-    for f in ('package.xml', 'launch/place_recognition.launch.py', 'config/place_recognition.yaml'):
+    for f in ('package.xml', 'launch/place_recognition.launch.py', 'config/place_recognition.yaml',
+              'config/fastdds_large_frames.xml'):
         assert (share / f).is_file(), f
     assert (prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / 'place_recognition').is_file()
     if (ROOT / 'models' / 'default' / 'model.json').is_file():
@@ -103,9 +104,12 @@ def test_launch_file_names_the_installed_executables_and_yaml(workspace, monkeyp
         monkeypatch.setitem(sys.modules, name, m)
         return m
     names = {n: type(n, (Recorder,), {}) for n in ('LaunchDescription', 'DeclareLaunchArgument',
-                                                   'LaunchConfiguration', 'Node')}
+                                                   'LaunchConfiguration', 'Node', 'SetEnvironmentVariable',
+                                                   'IfCondition')}
     module('launch', LaunchDescription=names['LaunchDescription'])
-    module('launch.actions', DeclareLaunchArgument=names['DeclareLaunchArgument'])
+    module('launch.actions', DeclareLaunchArgument=names['DeclareLaunchArgument'],
+           SetEnvironmentVariable=names['SetEnvironmentVariable'])
+    module('launch.conditions', IfCondition=names['IfCondition'])
     module('launch.substitutions', LaunchConfiguration=names['LaunchConfiguration'])
     module('launch_ros')
     module('launch_ros.actions', Node=names['Node'])
@@ -122,3 +126,13 @@ def test_launch_file_names_the_installed_executables_and_yaml(workspace, monkeyp
     declared = {args[0]: kw for kind, args, kw in calls if kind == 'DeclareLaunchArgument'}
     assert Path(declared['params_file']['default_value']) == share / 'config' / 'place_recognition.yaml'
     assert (share / 'config' / 'place_recognition.yaml').is_file()
+    # dds_profile:=true (off by default) points both Fast DDS variables at the installed profile
+    assert declared['dds_profile']['default_value'] == 'false'
+    env = {args[0]: (Path(args[1]), kw) for kind, args, kw in calls if kind == 'SetEnvironmentVariable'}
+    assert set(env) == {'FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE'}
+    for path, kw in env.values():
+        assert path == share / 'config' / 'fastdds_large_frames.xml' and path.is_file()
+        assert type(kw['condition']).__name__ == 'IfCondition'
+    conditions = [args for kind, args, _ in calls if kind == 'IfCondition']
+    assert conditions and all(type(a[0]).__name__ == 'LaunchConfiguration' for a in conditions)
+    assert {a[0] for kind, a, _ in calls if kind == 'LaunchConfiguration'} >= {'dds_profile', 'params_file', 'image'}

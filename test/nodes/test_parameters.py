@@ -14,7 +14,7 @@ YAML = Path(__file__).resolve().parents[2] / 'config' / 'place_recognition.yaml'
 
 
 def overrides(node_name: str, model_path: Path) -> list[Parameter]:
-    values = parameter_dict_from_yaml_file(str(YAML), target_nodes=[node_name])
+    values = parameter_dict_from_yaml_file(str(YAML), target_nodes=[f'/**/{node_name}'])
     params = [Parameter.from_parameter_msg(p) for p in values.values()]
     return [p for p in params if p.name != 'model'] + [Parameter('model', value=str(model_path))]
 
@@ -127,6 +127,30 @@ def test_bad_startup_parameters_are_one_fatal_line_and_exit_1_and_yaml_integers_
         for process, _ in failing:
             process.stop()
     assert started.proc.returncode == 0
+
+
+def test_the_bundled_yaml_reaches_nodes_in_a_namespace(live_model, tmp_path):
+    """The shipped YAML's node keys match /r1/place_node and /r1/sift_node too: a copy of it with the
+    test model and another method (and nothing else changed) is what the namespaced nodes start with."""
+    import yaml
+    model = live_model[0]
+    doc = yaml.safe_load(YAML.read_text())
+    for key, values in doc.items():
+        values['ros__parameters']['model'] = str(live_model[1])
+        if key.rsplit('/', 1)[-1] == 'place_node':
+            values['ros__parameters']['method'] = 'oaa'
+    copy = tmp_path / 'place_recognition.yaml'
+    copy.write_text(yaml.safe_dump(doc))
+    nodes = [NodeProcess(name, namespace='/yaml_ns/r1', params_file=str(copy)) for name in ('place_node', 'sift_node')]
+    try:
+        for n in nodes:
+            n.wait_ready()
+        place, sift = nodes
+        assert f'model {model.identity} (' in place.output and ', method oaa, ' in place.output, place.output
+        assert f'model {model.identity}: answering SIFT requests on /yaml_ns/r1/sift_request' in sift.output
+    finally:
+        for n in nodes:
+            assert n.stop() == 0, n.output
 
 
 def test_integers_are_accepted_for_double_parameters_through_the_parameter_service(probe, graph):
