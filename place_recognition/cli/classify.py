@@ -105,5 +105,6 @@ def format_classification(path: str, result) -> str:
         extra += f"\tfiltered {result.filtered['label']} ({result.filtered['posterior']:.3f})"
     ranking = ' '.join(f'{p}:{g:.3g}' for p, g in result.ranking)
     flags = f"\tflags: {'; '.join(result.flags)}" if result.flags else ''
+    notes = f"\tnotes: {'; '.join(result.notes)}" if result.notes else ''
     return (f'{path}\t{result.label}\tconfidence={result.confidence:.4g}\t{sure}{extra}\t'
-            f'cues={"+".join(result.cues)}{flags}\tgaps {ranking}')
+            f'cues={"+".join(result.cues)}{flags}{notes}\tgaps {ranking}')

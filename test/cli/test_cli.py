@@ -702,3 +702,13 @@ def test_train_on_a_bag_with_a_csv_counted_from_its_start(tiny_set, tmp_path, ca
     assert main(['train', str(bag), '--labels', str(labels), '--labels-relative', '--out', str(tmp_path / 'm2'),
                  '--quiet']) == 2
     assert f'{labels}:2 [1.6, 3.2) room1 overlaps {labels}:1 [0, 2) room0' in capsys.readouterr().err
+
+
+def test_classify_text_line_shows_a_resize_as_a_note_not_a_flag(tiny_set, tiny_model, tmp_path, capsys):
+    """A frame of twice the training width is decided after a resize: the text line says so as a note."""
+    image = cv2.imread(str(sorted((tiny_set / 'room0').glob('*.png'))[0]))
+    big = tmp_path / 'big.png'
+    cv2.imwrite(str(big), cv2.resize(image, None, fx=2, fy=2))
+    assert main(['classify', str(tiny_model), str(big)]) == 0
+    line = capsys.readouterr().out.strip()
+    assert '\tnotes: resized ' in line and 'flags: resized' not in line
