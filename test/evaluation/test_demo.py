@@ -69,7 +69,7 @@ def test_the_offline_classifier_runs_the_models_filter_and_gate(synth_model, syn
     from place_recognition.reliability.temporal import TemporalFilter
     from place_recognition.runtime.cascade import Cascade
     runs = [img for p in range(3) for q, img in synth_test_frames if q == p]     # 4 frames of each place in turn
-    classify = SequenceClassifier(synth_model, tau=np.inf)
+    classify = SequenceClassifier(synth_model, tau=1e9)          # every frame unsure (tau inf: the gate is off)
     classify.runner.gate = TemporalGate(0.5)
     results = [classify(img) for img in runs]
     gated = [any(f.startswith('temporal gate') for f in r.flags) for r in results]
@@ -78,7 +78,7 @@ def test_the_offline_classifier_runs_the_models_filter_and_gate(synth_model, syn
     assert all(r.filtered is not None for r in results)
     # the same frames through a filter and gate of their own, frame k at k / 5 s, as place_node would
     filt, gate = TemporalFilter.from_model(synth_model), TemporalGate(0.5)
-    runner = Cascade(synth_model, tau=np.inf)
+    runner = Cascade(synth_model, tau=1e9)
     for k, (img, r) in enumerate(zip(runs, results)):
         again = runner.run(img, gate=lambda state: gate.flag(filt, state, k / 5.0))
         filt.update(again, k / 5.0)
