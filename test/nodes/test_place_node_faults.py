@@ -93,7 +93,7 @@ def test_a_passive_subscriber_on_sift_request_is_not_a_sift_node(make, probe, li
     n.node._on_image(image_msg(next(live_frames.iter_images()), 3))
     wait_until(lambda: n.decisions, 4.0, 'a decision before the SIFT timeout (5 s)')
     assert n.decisions[0].flags == ['sift: no SIFT node'] and n.requests == []
-    assert n.node.counters.sift_unavailable == 1 and n.node.counters.sift_requests == 0
+    assert n.node.engine.stats.sift_unavailable == 1 and n.node.engine.stats.sift_requests == 0
     assert diag_values(n.tick())['SIFT node connected'] == 'no'
 
 
@@ -132,8 +132,8 @@ def test_sift_replies_overloaded_another_model_and_unreadable_are_counted_and_fl
     assert flags[0] == flags[1] == ['sift: overloaded']
     assert flags[2][0].startswith('sift: model mismatch: the reply names model sha256:another')
     assert n.decisions[2].cues == ['crfh'] and not n.decisions[2].confident
-    c = n.node.counters
-    assert (c.sift_overloaded, c.sift_errors, c.sift_unreadable, c.sift_late_replies) == (2, 1, 2, 0)
+    c, s = n.node.counters, n.node.engine.stats
+    assert (s.sift_overloaded, c.sift_errors, c.sift_unreadable, s.sift_late_replies) == (2, 1, 2, 0)
     values = diag_values(n.tick())
     assert values['internal errors'] == '0' and values['SIFT overloaded'] == '2' and values['SIFT errors'] == '1'
     assert n.log.said('warn', 'is overloaded') and n.log.said('warn', 'replies with model sha256:another')
@@ -167,13 +167,13 @@ def test_stamps_going_back_restart_the_filter_counted_and_zero_stamps_follow_the
         n.node._on_image(image_msg(frame, sec))
         wait_until(lambda: len(n.decisions) + n.node.counters.frames_dropped == n.node.counters.frames_in,
                    what='the decision')
-    assert n.node.counters.filter_restarts == 2
+    assert n.node.engine.stats.filter_restarts == 2
     assert n.log.said('warn', 'before the previous frame') and '2 temporal filter restarts' in n.tick().message
     mixed = make('/stamps_mixed', tau=-1e9)
     for i in range(8):                                           # every other frame stamped 0
         mixed.node._on_image(image_msg(frame, 0 if i % 2 else 1_700_000_000 + 100 * i))
         wait_until(lambda: len(mixed.decisions) == i + 1, what='the decision')
-    assert mixed.node.counters.filter_restarts == 0
+    assert mixed.node.engine.stats.filter_restarts == 0
 
 
 def test_error_when_every_frame_of_the_window_was_bad_even_after_good_ones(make, live_frames):
@@ -287,7 +287,7 @@ def test_max_pending_sift_reached_is_flagged_overloaded_counted_and_logged(make,
     frame = next(live_frames.iter_images())
     _ask(n, frame, 1)
     n.node._on_image(image_msg(frame, 2))
-    wait_until(lambda: n.node.counters.sift_overloaded == 1, what='the second frame shed')
+    wait_until(lambda: n.node.engine.stats.sift_overloaded == 1, what='the second frame shed')
     _reply(n, n.requests[0], error=OVERLOADED)
     wait_until(lambda: len(n.decisions) == 2, what='both decisions')
     assert [d.flags for d in n.decisions] == [['sift: overloaded']] * 2 and len(n.requests) == 1
