@@ -8,6 +8,7 @@ over the bag and kept in memory as BGR uint8 arrays (the bags used here are smal
 from __future__ import annotations
 
 import csv
+import math
 import os
 import shutil
 from contextlib import suppress
@@ -210,14 +211,18 @@ def assign_labels(intervals: list[Interval] | None, stamps: list[int], receive: 
     return [label_texts[order[j]] if j >= 0 else None for j in which]
 
 
+EXPORT_T0 = 1.0        # s: the first exported frame's stamp (a stamp of 0 means "not stamped" to ROS nodes)
+
+
 def export_bag(dataset: Dataset, out_path: str, *, storage: str = 'sqlite3',
                image_topic: str = '/camera/image_raw', label_topic: str = '/place_label',
-               compressed: bool = False, fps: float = 5.0, t0: float = 0.0, progress: bool = False) -> int:
+               compressed: bool = False, fps: float = 5.0, t0: float = EXPORT_T0, progress: bool = False) -> int:
     """Write a labelled image set as a rosbag2 bag (so a ROS graph can replay it); returns frames written.
 
     Frame i becomes a bgr8 Image (or a jpeg quality-95 CompressedImage if `compressed`) stamped
-    t0 + i/fps with frame_id 'camera'; a String label message is written at a frame's time
-    whenever the label changes (and for the first frame). Never overwrites `out_path`.
+    t0 + i/fps with frame_id 'camera' (t0 > 0, default 1 s: a node takes a zero stamp for a frame without
+    one); a String label message is written at a frame's time whenever the label changes (and for the
+    first frame). Never overwrites `out_path`.
     `progress` shows progress on stderr (`place_recognition.progress`).
     """
     out_path = os.fspath(out_path)
@@ -232,6 +237,9 @@ def export_bag(dataset: Dataset, out_path: str, *, storage: str = 'sqlite3',
         raise DatasetError(f'{out_path}: {e}') from None
     if image_topic == label_topic:
         raise DatasetError(f'{out_path}: image and label topics must differ, both are {image_topic}')
+    if not (math.isfinite(t0) and t0 > 0):
+        raise DatasetError(f'{out_path}: the first stamp must be a positive number of seconds (0 means not '
+                           f'stamped), got {t0}')
     store = typestore()
     types = store.types
     Header, Time, String = types['std_msgs/msg/Header'], types['builtin_interfaces/msg/Time'], \

@@ -114,11 +114,11 @@ def test_export_message_layout(tmp_path: Path, image_set) -> None:
     labels = [(t, m.data) for topic, t, m in messages if topic == '/place_label']
     images = [(t, m) for topic, t, m in messages if topic == '/camera/image_raw']
     # one label message per change, at the time of the frame where it changes: a a b b c c c c b b a a
-    assert labels == [(0, 'a'), (2 * SEC // 5, 'b'), (4 * SEC // 5, 'c'), (8 * SEC // 5, 'b'),
-                      (10 * SEC // 5, 'a')]
+    assert labels == [(SEC, 'a'), (SEC + 2 * SEC // 5, 'b'), (SEC + 4 * SEC // 5, 'c'), (SEC + 8 * SEC // 5, 'b'),
+                      (SEC + 10 * SEC // 5, 'a')]
     assert len(images) == 12
-    for i, (t, msg) in enumerate(images):
-        assert t == i * SEC // 5 == msg.header.stamp.sec * SEC + msg.header.stamp.nanosec
+    for i, (t, msg) in enumerate(images):           # from 1 s: a stamp of 0 would mean "not stamped" to a node
+        assert t == SEC + i * SEC // 5 == msg.header.stamp.sec * SEC + msg.header.stamp.nanosec
         assert msg.header.frame_id == 'camera' and msg.encoding == 'bgr8' and msg.step == 32 * 3
 
 
@@ -146,6 +146,9 @@ def test_export_rejects_bad_options(tmp_path: Path, image_set) -> None:
         export_bag(image_set, str(tmp_path / 'a'), storage='rosbag1')
     with pytest.raises(DatasetError, match='fps'):
         export_bag(image_set, str(tmp_path / 'b'), fps=0)
+    for t0 in (0.0, -1.0, float('nan')):
+        with pytest.raises(DatasetError, match='first stamp must be a positive'):
+            export_bag(image_set, str(tmp_path / 'c'), t0=t0)
 
 
 def padded(pixels: np.ndarray, pad: int = 3) -> np.ndarray:

@@ -1,0 +1,75 @@
+"""The place node in process (not spun) hands every frame to the streaming cascade; zero stamps and stamp
+gaps as it sees them."""
+from __future__ import annotations
+
+import pytest
+from conftest import diag_values, wait_until
+from rclpy.parameter import Parameter
+
+from place_recognition.nodes.place_node import PlaceNode
+from place_recognition.runtime.streaming import StreamingCascade
+from place_recognition.wire.decisions import PlaceDecision
+
+
+@pytest.fixture
+def node(probe, live_model, monkeypatch):
+    made = []
+
+    def factory(ns, **params):
+        n = PlaceNode(namespace=ns, parameter_overrides=[
+            Parameter('model', value=str(live_model[1])), *[Parameter(k, value=v) for k, v in params.items()]])
+        n.published, n.statuses = [], []
+        monkeypatch.setattr(n._decision_pub, 'publish', lambda m: n.published.append(PlaceDecision.from_msg(m)))
+        monkeypatch.setattr(n._diag_pub, 'publish', lambda m: n.statuses.append(m.status[0]))
+        made.append(n)
+        return n
+    yield factory
+    for n in made:
+        n.close()
+        n.destroy_node()
+
+
+def frame_msg(image, sec: float):
+    from conftest import image_msg
+    msg = image_msg(image, 0)
+    total = round(sec * 1e9)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = total // 1_000_000_000, total % 1_000_000_000
+    return msg
+
+
+def feed(n, image, stamps) -> None:
+    """One frame at a time (each decided before the next: the queue holds 2)."""
+    for i, sec in enumerate(stamps):
+        n._on_image(frame_msg(image, sec))
+        wait_until(lambda i=i: len(n.published) == i + 1, what=f'decision {i}')
+
+
+def test_every_decision_goes_through_the_streaming_cascade(node, live_frames, monkeypatch):
+    n = node('/engine', tau=-1e9)
+    assert isinstance(n.engine, StreamingCascade) and n.engine.cascade is n.cascade
+    submitted = []
+    real = n.engine.submit
+    monkeypatch.setattr(n.engine, 'submit', lambda *a, **k: submitted.append(a[1]) or real(*a, **k))
+    feed(n, next(live_frames.iter_images()), [10.0, 10.2])
+    assert submitted == [10.0, 10.2] and [d.stamp.sec for d in n.published] == [10, 10]
+    assert n.engine.stats.decisions == 2 and n.engine.stats.frames == 2
+
+
+def test_a_first_frame_stamped_zero_does_not_restart_the_filter(node, live_frames):
+    """A bag exported from 0 s (export-bag did so): the node put the unstamped first frame on its receive
+    clock, saw the second (0.2 s) before it and restarted the filter; the offline cascade kept 0."""
+    n = node('/zero_first', tau=-1e9)
+    if n.engine.filter is None:
+        pytest.skip('the model has no temporal calibration')
+    feed(n, next(live_frames.iter_images()), [0.0, 0.2, 0.4])
+    assert n.engine.stats.filter_restarts == 0 and n.engine.filter.last_stamp == pytest.approx(0.4)
+
+
+def test_frames_missing_between_stamps_are_counted_in_diagnostics(node, live_frames):
+    n = node('/gaps', tau=-1e9)
+    stamps = [5.0 + 0.2 * i for i in range(8)] + [5.0 + 0.2 * i for i in range(12, 14)]   # frames 8..11 missing
+    feed(n, next(live_frames.iter_images()), stamps)
+    n._publish_diagnostics()
+    status = n.statuses[-1]
+    assert diag_values(status)['frames missed (stamp gaps)'] == '4' and n.counters.frames_missed == 4
+    assert '4 frames missed (stamp gaps)' in status.message
