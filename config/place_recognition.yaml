@@ -11,6 +11,8 @@ place_node:
                             # 0 = off (default: the model's gate for the method); run-time settable
     queue_size: 2           # frames waiting for CRFH; the oldest is dropped beyond it
     max_pending_sift: 8     # SIFT requests in flight
+    sift_absent_after: 3    # SIFT timeouts in a row after which unsure frames are decided by CRFH (sift: absent)
+    sift_probe_period: 2.0  # s between probes of an absent SIFT node
     debug_image: false      # publish ~/debug_image
     max_image_pixels: 2304000   # frames with more pixels (1920x1200) are refused as too large, before decoding
     # The camera subscription is reliable; for a best-effort camera (topic after remapping, e.g. image:=/cam):

@@ -286,7 +286,7 @@ def test_sift_node_killed_mid_run_gives_flagged_decisions_within_the_timeout(pro
     assert late, 'frames needing SIFT after the kill'
     for r in late:
         assert r.doc.cues == ['crfh'] and not r.doc.confident
-        assert r.doc.flags[0] in ('sift: timeout', 'sift: no SIFT node'), r.doc.flags
+        assert r.doc.flags[0] in ('sift: timeout', 'sift: absent', 'sift: no SIFT node'), r.doc.flags
         assert r.doc.latency_ms < 400 + 300          # sift_timeout 0.4 s plus scheduling slack
 
 
