@@ -515,11 +515,12 @@ def test_classify_fps_needs_temporal(tiny_set, tiny_model, capsys):
 
 
 def test_classify_temporal_gate_skips_sift_on_a_run_of_one_place(tiny_set, tiny_model, capsys):
-    """One room's frames in order, every frame unsure (--tau inf): after the first check the gate decides
-    the frames the filter backs by CRFH alone, checking again at least every 2 s; --gate 0 turns it off."""
+    """One room's frames in order, every frame unsure (--tau 1e9): after the first check the gate decides the
+    frames the filter backs by CRFH alone, checking again at least every 2 s; --gate 0 turns it off, and
+    so does --tau inf (every frame to SIFT)."""
     images = sorted(str(p) for p in (tiny_set / 'room1').iterdir())
     capsys.readouterr()
-    argv = ['classify', str(tiny_model), *images, '--json', '--temporal', '--fps', '5', '--tau', 'inf']
+    argv = ['classify', str(tiny_model), *images, '--json', '--temporal', '--fps', '5', '--tau', '1e9']
     assert main(argv + ['--gate', '0.5']) == 0
     lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
     gated = [any(f.startswith('temporal gate: prior') for f in d['flags']) for d in lines]
@@ -533,6 +534,9 @@ def test_classify_temporal_gate_skips_sift_on_a_run_of_one_place(tiny_set, tiny_
     assert main([a for a in argv if a != '--json'] + ['--gate', '0.5']) == 0      # the text lines say it too
     text = capsys.readouterr().out.splitlines()
     assert [('\tflags: temporal gate: prior >= 0.5' in line) for line in text] == gated
+    inf = argv[:-1] + ['inf', '--gate', '0.5']                 # tau inf: every frame to SIFT, gate or not
+    assert main(inf) == 0
+    assert all(json.loads(line)['cues'] == ['crfh', 'sift'] for line in capsys.readouterr().out.splitlines())
 
 
 def test_experiment_unknown_and_temporal(tiny_set, tmp_path, capsys):
