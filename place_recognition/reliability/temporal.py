@@ -11,9 +11,10 @@ it does not care whether the camera runs at 5 or 30 frames per second:
   T_mean (so a place never left in training is still left eventually). Where it goes is
   J_ij ∝ count(i -> j) + `smoothing` (0.5): every transition never seen in training, into
   `unknown` too, stays possible. `unknown` is left at rate 1 / T_mean, to any place alike.
-  Between two frames dt seconds apart the transition matrix is expm(Q dt) (cached per dt); however
-  long the gap it stays a stochastic matrix, and a huge gap relaxes the belief to the chain's
-  stationary distribution.
+  Between two frames dt seconds apart the transition matrix is expm(Q dt); however long the gap it
+  stays a stochastic matrix, and a huge gap relaxes the belief to the chain's stationary
+  distribution. A camera's stamps jitter, so nearly every dt is new: expm runs once per whole
+  millisecond of dt, and the rest (under 1 ms) is a short Taylor series (`TransitionModel.matrix`).
 * per-frame likelihoods, calibrated on the training set's contiguous hold-out stretches: the gaps of
   the final decision give q_j ∝ exp(-beta_k gap_j) (beta per method and number of cues used, fitted by
   maximum likelihood on the held-out decisions), used as the scaled likelihood M q_j of place j
@@ -24,7 +25,8 @@ it does not care whether the camera runs at 5 or 30 frames per second:
   with time. The belief starts (and restarts after `reset`) at 1/2 on `unknown`.
 
 `TemporalFilter.update(classification, stamp_sec)` costs tens of microseconds per frame (an
-(M+1)-state matrix product, plus a matrix exponential for each new dt; measured in the README);
+(M+1)-state matrix product, plus a few small products for each new dt and a matrix exponential for
+each new millisecond of dt; measured in docs/performance.md);
 `reset()` forgets the past (a new drive, a relocation)."""
 from __future__ import annotations
 
@@ -57,6 +59,18 @@ _MIN_FRAMES_PER_STAGE = 5
 _EXPM_SPAN = 64.0      # largest (fastest rate x dt) handed to expm at once (see TransitionModel.matrix)
 
 
+GRID_NS = 1_000_000    # expm(Q dt) is computed at whole milliseconds of dt (see TransitionModel.matrix)
+
+
+_SERIES_MAX = 0.5      # largest |Q r|_inf (r < 1 ms) summed as a Taylor series; beyond it, expm(Q dt) itself
+
+
+_SERIES_TOL = 1e-17    # the series stops at the first term of |.|_inf below this (the rest is smaller, |Q r| <= 0.5)
+
+
+_CACHE_MAX = 256       # cached matrices of each kind before the cache is emptied
+
+
 # --------------------------------------------------------------------------- transitions
 @dataclass
 class TransitionModel:
@@ -67,6 +81,7 @@ class TransitionModel:
     jump: np.ndarray      # (S, S) where a state is left to: zero diagonal, rows sum to 1
     facts: dict = field(default_factory=dict)
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
+    _grid_cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def generator(self) -> np.ndarray:
         q = self.rates[:, None] * self.jump
@@ -74,9 +89,19 @@ class TransitionModel:
         return q
 
     def matrix(self, dt: float) -> np.ndarray:
-        """P[i, j] = probability of being in j dt seconds after being in i (expm(Q dt), cached per nanosecond of dt).
+        """P[i, j] = probability of being in j dt seconds after being in i: expm(Q dt), cached per nanosecond of dt.
 
         Any dt >= 0 gives a stochastic matrix, an infinite one the stationary distribution in every row.
+        dt = g + r, g the whole milliseconds (GRID_NS) and r < 1 ms the rest, gives
+        P(dt) = P(g) P(r) (the chain's semigroup property: exact, not an approximation). P(g) is
+        expm(Q g), computed once per g and cached (a jittered 15 fps camera gives a few dozen g); P(r)
+        is the Taylor series of expm(Q r), summed until a term's |.|_inf is below 1e-17 (|Q r|_inf <= 0.5,
+        so what is left out is smaller still): a few 5 x 5 products instead of an expm per frame. The
+        result agrees with expm(Q dt) to round-off (1e-15, test_temporal.py checks 1e-14 against
+        scipy). A dt of whole milliseconds (every stamp of a 5 fps list, a replayed bag of whole
+        milliseconds) is expm(Q dt) itself, bit for bit. A model whose fastest rate times 1 ms
+        exceeds 0.5 (a place left 250 times a second) gets expm(Q dt) for every new dt.
+
         expm of a huge Q dt (an hour-long gap, a rate of 1e-20 fps) overflows: its scaling and squaring
         multiplies round-off by 2^(squarings). So a span beyond _EXPM_SPAN is expm of a short step
         squared here instead, the rows renormalised after each squaring, and the squaring stops once
@@ -88,10 +113,54 @@ class TransitionModel:
         key = round(max(dt, 0.0), 9) if np.isfinite(dt) else float('inf')   # stamps are nanoseconds
         m = self._cache.get(key)
         if m is None:
-            m = self._propagator(key)
-            if len(self._cache) > 256:
+            m = self._compose(key)
+            if len(self._cache) >= _CACHE_MAX:
                 self._cache.clear()
             self._cache[key] = m
+        return m
+
+    def _compose(self, dt: float) -> np.ndarray:
+        """P(dt) = P(whole milliseconds) P(the rest) (see `matrix`); dt a whole number of nanoseconds or inf."""
+        if not dt < 2.0 ** 52 / 1e9:          # 52 days and more (inf too): nanoseconds no longer exact in a double
+            return self._propagator(dt)
+        ns = round(dt * 1e9)                  # dt == ns / 1e9 (dt was rounded to 9 decimals)
+        rest_ns = ns % GRID_NS
+        if rest_ns == 0:
+            return self._grid(ns)
+        powers = self._series_powers()
+        if powers is None:
+            return self._propagator(dt)
+        orders, inverse_factorials, flat = powers
+        series = ((rest_ns / 1e9) ** orders * inverse_factorials) @ flat       # sum_k r^k / k! Q^k
+        return _stochastic(self._grid(ns - rest_ns) @ series.reshape(len(self.states), -1))
+
+    def _series_powers(self) -> tuple | None:
+        """(0..K, 1/k!, Q^k flattened (K+1, S*S)) for the Taylor series of expm(Q r), r < 1 ms: K the first with
+        (|Q|_inf 1 ms)^(K+1) / (K+1)! below 1e-17 (what the series leaves out); None when |Q|_inf 1 ms > 0.5."""
+        if 'powers' not in self._grid_cache:
+            q = self.generator()
+            x = float(np.abs(q).sum(axis=1).max()) * GRID_NS / 1e9
+            powers = None
+            if x <= _SERIES_MAX:
+                k, bound = 0, x
+                while bound >= _SERIES_TOL:          # bound = x^(k+1) / (k+1)!
+                    k += 1
+                    bound *= x / (k + 1)
+                orders = np.arange(k + 1)
+                powers = (orders.astype(np.float64), 1.0 / np.cumprod(np.maximum(orders, 1)).astype(np.float64),
+                          np.stack([np.linalg.matrix_power(q, j).ravel() for j in orders]))
+            self._grid_cache['powers'] = powers
+        return self._grid_cache['powers']
+
+    def _grid(self, ns: int) -> np.ndarray:
+        """expm(Q dt) at dt = ns nanoseconds, a whole number of milliseconds, cached."""
+        grid = self._grid_cache
+        m = grid.get(ns)
+        if m is None:
+            m = self._propagator(ns / 1e9)
+            if len(grid) >= _CACHE_MAX:
+                grid.clear()
+            grid[ns] = m
         return m
 
     def _propagator(self, dt: float) -> np.ndarray:

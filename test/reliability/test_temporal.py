@@ -284,3 +284,54 @@ def test_filter_over_a_huge_time_gap_relaxes_to_the_stationary_belief():
     assert np.isfinite(out.posterior) and 0 < out.posterior <= 1 and out.label == 'office'
     with pytest.raises(ValueError, match='finite'):
         f.update(_frame('office'), float('nan'))
+
+
+def _jittered_stamps(n: int, fps: float = 15.0, sd: float = 0.003, seed: int = 0) -> np.ndarray:
+    """A camera's stamps: frame i at i / fps plus normal jitter (sd seconds), in order."""
+    rng = np.random.default_rng(seed)
+    return np.sort(np.arange(n) / fps + rng.normal(0.0, sd, n)) + 1.0
+
+
+def test_jittered_stamps_do_not_compute_a_matrix_exponential_per_frame(monkeypatch):
+    """With a camera's jittered stamps every dt is new: the transition was expm(Q dt) per frame (and
+    OpenBLAS's threads spun between the calls). Now expm runs once per whole millisecond of dt."""
+    from place_recognition.reliability import temporal
+    calls = []
+
+    def counting_expm(a):
+        calls.append(a)
+        return temporal_expm(a)
+    temporal_expm = temporal.expm
+    monkeypatch.setattr(temporal, 'expm', counting_expm)
+    f = _filter()
+    stamps = _jittered_stamps(1000)
+    for i, stamp in enumerate(stamps):
+        f.update(_frame(PLACES[(i // 300) % 3]), stamp)
+    whole_ms = {int(round(d, 9) * 1e3) for d in np.diff(stamps)}
+    assert len({round(d, 9) for d in np.diff(stamps)}) > 900          # nearly every dt is new
+    assert len(calls) <= len(whole_ms) + 1 < 60
+
+
+@pytest.mark.parametrize('speed', [1.0, 100.0, 240.0, 300.0])
+def test_transitions_agree_with_expm_for_any_dt(speed):
+    """P(dt) = expm(Q g) x series(Q r) (g whole milliseconds, r the rest) is expm(Q dt) within 1e-14, for
+    the rates of a drive (speed 1) and for places left up to 300 times faster (beyond 250/s: expm itself)."""
+    from scipy.linalg import expm
+    t = fit_transitions(['hall'] * 3 + ['kitchen'] * 6 + ['office'] * 4, np.arange(13.0) / 5, PLACES)
+    t = TransitionModel(t.states, t.rates * speed, t.jump)
+    rng = np.random.default_rng(1)
+    dts = np.r_[rng.uniform(0.0, 3.0 / speed, 300), rng.uniform(0.0, 0.002, 100), np.diff(_jittered_stamps(100))]
+    for dt in dts:
+        m = t.matrix(dt)
+        np.testing.assert_allclose(m, expm(t.generator() * round(dt, 9)), rtol=0, atol=1e-14)
+        np.testing.assert_allclose(m.sum(axis=1), 1.0, rtol=0, atol=1e-15)
+        assert np.all(m >= 0)
+
+
+def test_a_dt_of_whole_milliseconds_is_expm_bit_for_bit():
+    """Frames of a list at 5 fps (and whole-millisecond gaps) get exactly the matrix expm gives: the
+    recorded results of --temporal stay equal to the last bit."""
+    t = fit_transitions(['hall'] * 3 + ['kitchen'] * 6 + ['office'] * 4, np.arange(13.0) / 5, PLACES)
+    times = np.arange(40) / 5.0
+    for dt in np.r_[np.diff(times), 0.0, 0.001, 7.25, 3600.0]:
+        assert np.array_equal(t.matrix(dt), TransitionModel(t.states, t.rates, t.jump)._propagator(round(dt, 9)))
