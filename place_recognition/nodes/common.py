@@ -233,8 +233,10 @@ def run(node_factory: Callable[[], object], args: list[str] | None = None) -> in
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
+    from place_recognition.util.blas import single_blas_thread
     from place_recognition.util.memory import keep_freed_memory
     keep_freed_memory()         # per-frame buffers are reused, not page-faulted in again (see memory.py)
+    single_blas_thread()        # small matrices: more BLAS threads only spin between calls (see blas.py)
     rclpy.init(args=sys.argv if args is None else args)
     node = None
     code = 0
