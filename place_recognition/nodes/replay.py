@@ -255,7 +255,8 @@ def offline_decisions(model, frames: BagFrames, method: str, taus: dict[int, flo
     """stamp_ns -> the in-process cascade's Classification at the tau the live node used (or FrameError text).
 
     With `temporal_gate` (the node's, from `~/places`) the frames decided live go through the model's
-    temporal filter in stamp order, gated as the node gates them.
+    temporal filter in stamp order, gated as the node gates them. One BLAS thread, as in the nodes:
+    SIFT's float32 products round differently with another thread count (`util/blas.py`).
     """
     from place_recognition.reliability.temporal import TemporalFilter
     from place_recognition.runtime.cascade import Cascade
@@ -263,16 +264,18 @@ def offline_decisions(model, frames: BagFrames, method: str, taus: dict[int, flo
     runner = Cascade(model, method=method)
     filt = TemporalFilter.from_model(model, method) if temporal_gate is not None and model.calibration.temporal \
         else None
+    from place_recognition.util.blas import one_blas_thread
     sequence = GatedCascade(runner, filt, temporal_gate)
     out = {}
-    for i, key in enumerate(frames.stamps_ns):
-        if key not in taus:
-            continue
-        try:
-            image = frames.decode(i)
-        except FrameError as e:
-            out[key] = str(e)
-            continue
-        runner.tau = taus[key]
-        out[key] = sequence.run(image, key * 1e-9)
+    with one_blas_thread():
+        for i, key in enumerate(frames.stamps_ns):
+            if key not in taus:
+                continue
+            try:
+                image = frames.decode(i)
+            except FrameError as e:
+                out[key] = str(e)
+                continue
+            runner.tau = taus[key]
+            out[key] = sequence.run(image, key * 1e-9)
     return out

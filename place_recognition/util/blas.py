@@ -9,7 +9,11 @@ nodes starved their SIFT node. One thread costs nothing measurable on these size
 
 NumPy and SciPy each ship their own OpenBLAS, and SciPy's is loaded only when `scipy.linalg` is
 first imported; a limit set through threadpoolctl applies to the libraries loaded at that moment,
-so both are imported here first."""
+so both are imported here first.
+
+The thread count is not only a matter of speed: OpenBLAS splits a float32 product (SIFT matching)
+differently over another number of threads, and the scores differ in their 7th digit. So whatever
+must decide exactly as the nodes do (the replay's offline cascade) runs under `one_blas_thread()`."""
 from __future__ import annotations
 
 
@@ -27,3 +31,11 @@ def single_blas_thread() -> dict[str, int]:
     from threadpoolctl import threadpool_limits
     threadpool_limits(limits=1, user_api='blas')
     return blas_threads()
+
+
+def one_blas_thread():
+    """A context manager: one thread for every BLAS library (NumPy's and SciPy's) inside it, as in the nodes."""
+    import numpy  # noqa: F401 - loads NumPy's OpenBLAS
+    import scipy.linalg  # noqa: F401 - loads SciPy's own OpenBLAS
+    from threadpoolctl import threadpool_limits
+    return threadpool_limits(limits=1, user_api='blas')

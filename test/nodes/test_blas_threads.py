@@ -34,3 +34,25 @@ def test_a_started_node_runs_with_one_blas_thread():
     if not before or max(before.values()) < 2:
         pytest.skip(f'this NumPy has no multi-threaded BLAS to limit: {before}')
     assert set(inside) == set(before) and set(inside.values()) == {1}
+
+
+def test_the_replays_offline_cascade_computes_with_one_blas_thread_as_the_nodes_do(live_model, live_bags,
+                                                                                     monkeypatch):
+    """SIFT's float32 products round differently over another number of BLAS threads (scores differ in
+    the 7th digit), so the offline replica of the nodes' decisions must use one thread as they do."""
+    from place_recognition.nodes.replay import offline_decisions, read_bag_frames
+    from place_recognition.runtime.cascade import Cascade
+    from place_recognition.util.blas import blas_threads
+    if max(blas_threads().values(), default=1) < 2:
+        pytest.skip('this process has one BLAS thread anyway')
+    seen = []
+    run = Cascade.run
+
+    def recording_run(self, *args, **kwargs):
+        seen.append(set(blas_threads().values()))
+        return run(self, *args, **kwargs)
+    monkeypatch.setattr(Cascade, 'run', recording_run)
+    frames = read_bag_frames(str(live_bags[0]))
+    out = offline_decisions(live_model[0], frames, 'moaa', {k: 0.5 for k in frames.stamps_ns[:3]})
+    assert len(out) == 3 and seen == [{1}] * 3
+    assert max(blas_threads().values()) >= 2           # only inside: the process keeps its threads
