@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 SHARED ?= ../shared
 
-.PHONY: venv test demo model bench bench-nodes clean
+.PHONY: venv test demo model bench bench-nodes bench-two-robots clean
 
 venv: $(STAMP)
 
@@ -36,6 +36,9 @@ model: venv
 
 bench-nodes: venv
 	SHARED=$(SHARED) scripts/bench_nodes.sh out/bench_nodes
+
+bench-two-robots: venv
+	SHARED=$(SHARED) scripts/bench_two_robots.sh out/bench_two_robots
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info

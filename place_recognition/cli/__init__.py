@@ -482,7 +482,7 @@ def cmd_export_bag(args) -> int:
     dataset = _load_dataset(args, args.dataset)
     n = export_bag(dataset, args.out, storage=args.storage, image_topic=args.image_topic_out,
                    label_topic=args.label_topic_out, compressed=args.compressed, fps=args.fps,
-                   progress=_progress(args))
+                   jitter=args.jitter_ms / 1e3, progress=_progress(args))
     print(f'wrote {n} frames to {args.out} ({args.storage})')
     return 0
 
@@ -819,6 +819,8 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument('--label-topic-out', default='/place_label', help='std_msgs/String label topic to write')
     x.add_argument('--compressed', action='store_true', help='sensor_msgs/CompressedImage (JPEG) instead of raw bgr8')
     x.add_argument('--fps', type=float, default=5.0, help='frame rate of the stamps (default 5)')
+    x.add_argument('--jitter-ms', type=float, default=0.0,
+                   help="a camera's stamp jitter: normal with this standard deviation in ms (default 0: exact stamps)")
     x.add_argument('--quiet', action='store_true', help='no progress')
     dataset_options(x)
     x.set_defaults(func=cmd_export_bag)

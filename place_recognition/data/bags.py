@@ -8,6 +8,7 @@ over the bag and kept in memory as BGR uint8 arrays (the bags used here are smal
 from __future__ import annotations
 
 import csv
+import math
 import os
 import shutil
 from contextlib import suppress
@@ -212,12 +213,16 @@ def assign_labels(intervals: list[Interval] | None, stamps: list[int], receive: 
 
 def export_bag(dataset: Dataset, out_path: str, *, storage: str = 'sqlite3',
                image_topic: str = '/camera/image_raw', label_topic: str = '/place_label',
-               compressed: bool = False, fps: float = 5.0, t0: float = 0.0, progress: bool = False) -> int:
+               compressed: bool = False, fps: float = 5.0, t0: float = 0.0, jitter: float = 0.0,
+               progress: bool = False) -> int:
     """Write a labelled image set as a rosbag2 bag (so a ROS graph can replay it); returns frames written.
 
     Frame i becomes a bgr8 Image (or a jpeg quality-95 CompressedImage if `compressed`) stamped
     t0 + i/fps with frame_id 'camera'; a String label message is written at a frame's time
     whenever the label changes (and for the first frame). Never overwrites `out_path`.
+    `jitter` (seconds, >= 0) adds a camera's jitter to every stamp (and bag time): normal with that
+    standard deviation, clipped to 0.4 frame periods so the frames stay in order, from a fixed seed
+    (the same bag every time); 0 gives the exact stamps.
     `progress` shows progress on stderr (`place_recognition.progress`).
     """
     out_path = os.fspath(out_path)
@@ -232,6 +237,8 @@ def export_bag(dataset: Dataset, out_path: str, *, storage: str = 'sqlite3',
         raise DatasetError(f'{out_path}: {e}') from None
     if image_topic == label_topic:
         raise DatasetError(f'{out_path}: image and label topics must differ, both are {image_topic}')
+    if not (jitter >= 0 and math.isfinite(jitter)):
+        raise DatasetError(f'{out_path}: the stamp jitter must be a finite number of seconds >= 0, got {jitter}')
     store = typestore()
     types = store.types
     Header, Time, String = types['std_msgs/msg/Header'], types['builtin_interfaces/msg/Time'], \
@@ -239,6 +246,8 @@ def export_bag(dataset: Dataset, out_path: str, *, storage: str = 'sqlite3',
     image_type = COMPRESSED_TYPE if compressed else IMAGE_TYPE
     start_ns = round(t0 * 1e9)
     period_ns = 1e9 / fps
+    shift_ns = np.clip(np.random.default_rng(0).normal(0.0, jitter * 1e9, len(dataset)),
+                       -0.4 * period_ns, 0.4 * period_ns) if jitter > 0 else np.zeros(len(dataset))
 
     writer = Writer(out_path, version=BAG_VERSION, storage_plugin=plugins[storage])
     try:
@@ -253,7 +262,7 @@ def export_bag(dataset: Dataset, out_path: str, *, storage: str = 'sqlite3',
         frames = show_progress(dataset.iter_images(), total=len(dataset), desc='writing bag', unit='frame',
                                enabled=progress)
         for i, frame in enumerate(frames):
-            time_ns = start_ns + round(i * period_ns)
+            time_ns = max(start_ns + round(i * period_ns + shift_ns[i]), min(start_ns, 0))   # jitter: never before 0
             label = dataset.labels[i]
             if label != previous_label:
                 writer.write(label_conn, time_ns, store.serialize_cdr(String(data=label), STRING_TYPE))

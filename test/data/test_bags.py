@@ -333,3 +333,24 @@ def test_bag_folder_without_metadata(tmp_path: Path, image_set) -> None:
 def test_missing_bag() -> None:
     with pytest.raises(DatasetError, match='no such'):
         load_bag('/no/such/bag.mcap')
+
+
+def test_export_jitter_moves_every_stamp_like_a_camera(tmp_path: Path, image_set) -> None:
+    """`jitter` stamps the frames as a real camera does: around i / fps, never two alike, in order."""
+    bag = tmp_path / 'out'
+    export_bag(image_set, str(bag), storage='mcap', fps=15.0, t0=10.0, jitter=0.003)
+    store = typestore()
+    with Reader(bag) as reader:
+        images = [(t, store.deserialize_cdr(raw, c.msgtype)) for c, t, raw in reader.messages()
+                  if c.topic == '/camera/image_raw']
+    stamps = np.array([m.header.stamp.sec * SEC + m.header.stamp.nanosec for _, m in images])
+    assert [t for t, _ in images] == stamps.tolist()                     # bag time = stamp, as recorded
+    nominal = 10 * SEC + np.round(np.arange(len(image_set)) * SEC / 15)
+    shift = stamps - nominal
+    assert np.all(np.diff(stamps) > 0) and len(set(np.diff(stamps))) == len(stamps) - 1
+    assert np.all(np.abs(shift) <= 0.4 * SEC / 15) and 0.0005 * SEC < np.std(shift) < 0.01 * SEC
+    again = tmp_path / 'again'
+    export_bag(image_set, str(again), storage='mcap', fps=15.0, t0=10.0, jitter=0.003)
+    assert load_bag(str(again)).stamps == load_bag(str(bag)).stamps      # a fixed seed: the same bag
+    with pytest.raises(DatasetError, match='jitter'):
+        export_bag(image_set, str(tmp_path / 'bad'), jitter=-0.001)
