@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 SHARED ?= ../shared
 
-.PHONY: venv test demo model bench bench-nodes open-set-table clean
+.PHONY: venv test demo model bench bench-nodes bench-two-robots open-set-table clean
 
 venv: $(STAMP)
 
@@ -42,6 +42,9 @@ open-set-table: venv
 
 bench-nodes: venv
 	SHARED=$(SHARED) scripts/bench_nodes.sh out/bench_nodes
+
+bench-two-robots: venv
+	SHARED=$(SHARED) scripts/bench_two_robots.sh out/bench_two_robots
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info
