@@ -357,7 +357,7 @@ def test_overlapping_csv_intervals_with_different_labels_are_refused(tmp_path: P
     with pytest.raises(DatasetError, match=re.escape(f'{labels}:2 [2, 3) b overlaps {labels}:1 [0, 10) a')):
         load_bag(str(bag), labels_csv=str(labels))
     # touching intervals, and overlaps that agree, are fine
-    labels.write_text('0,0.5,a\n0.3,1.0,a\n1.0,2.5,b\n')
+    labels.write_text('1,1.5,a\n1.3,2.0,a\n2.0,3.5,b\n')          # export-bag stamps from 1 s
     assert load_bag(str(bag), labels_csv=str(labels)).labels == ['a'] * 5 + ['b'] * 7
 
 

@@ -46,13 +46,13 @@ def test_the_replays_offline_cascade_computes_with_one_blas_thread_as_the_nodes_
     if max(blas_threads().values(), default=1) < 2:
         pytest.skip('this process has one BLAS thread anyway')
     seen = []
-    run = Cascade.run
+    evaluate = Cascade.evaluate
 
-    def recording_run(self, *args, **kwargs):
+    def recording_evaluate(self, *args, **kwargs):       # every cue of every frame
         seen.append(set(blas_threads().values()))
-        return run(self, *args, **kwargs)
-    monkeypatch.setattr(Cascade, 'run', recording_run)
+        return evaluate(self, *args, **kwargs)
+    monkeypatch.setattr(Cascade, 'evaluate', recording_evaluate)
     frames = read_bag_frames(str(live_bags[0]))
     out = offline_decisions(live_model[0], frames, 'moaa', {k: 0.5 for k in frames.stamps_ns[:3]})
-    assert len(out) == 3 and seen == [{1}] * 3
+    assert len(out) == 3 and len(seen) >= 3 and all(s == {1} for s in seen)
     assert max(blas_threads().values()) >= 2           # only inside: the process keeps its threads
