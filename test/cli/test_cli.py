@@ -272,7 +272,7 @@ def test_summary_says_what_was_rated(tiny_set, tiny_model, tiny_bags, tmp_path, 
                      'lab 2); model places without test frames: room1, room2; 8 of the rated frames are training '
                      'frames')
     labels = tmp_path / 'labels.csv'
-    labels.write_text('0,1,room0\n')                 # frames at 0, 0.2, ..., 4.6 s: only the first 5 labelled
+    labels.write_text('1,2,room0\n')                 # frames at 1, 1.2, ..., 5.6 s: only the first 5 labelled
     assert main(['evaluate', str(tiny_model), str(tiny_bags['mcap']), '--labels', str(labels), '--no-peers',
                  '--quiet']) == 0
     first = capsys.readouterr().out.splitlines()[0]

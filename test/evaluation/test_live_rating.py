@@ -11,7 +11,7 @@ PLACES = ['kitchen', 'office']
 
 def decision(label: str, frame: int, sift: bool = False):
     return SimpleNamespace(label=label, confident=label != 'unknown', confidence=0.5, cues=['crfh'] + ['sift'] * sift,
-                           flags=[], latency_ms=3.0, frame=frame, tau=0.1)
+                           flags=[], notes=[], latency_ms=3.0, frame=frame, tau=0.1)
 
 
 @dataclass
