@@ -8,6 +8,12 @@ requests the engine asks for and publishes the decisions it releases, in frame o
 `~/decision` (with `~/place`, the filtered room); SIFT replies and timeouts go back to the engine.
 Diagnostics count what the node and the engine saw.
 
+The `model` parameter (and `~/reload`) swaps the model without a restart: the new one loads in a thread
+(`model_swap.ModelLoader`) while the old one goes on deciding; between two frames the worker switches to a
+new streaming cascade of the new model. Frames the old one holds (waiting for SIFT) are decided by it, and
+its decisions still go first: the new cascade's wait until the old one is done. Every hypothesis,
+decision and SIFT request names the model it belongs to. A load that fails leaves the old model running.
+
 The image subscription is reliable by default (large frames from a reliable camera arrive; a
 best-effort one is not matched, and the node says so); `qos_overrides.<image topic>.subscription.
 reliability|history|depth` change it, as for any ROS 2 node that declares its QoS overrides.
@@ -48,16 +54,37 @@ from place_recognition.nodes.common import (
     load_model,
     run,
 )
-from place_recognition.nodes.image_input import no_frames_reason, qos_parameter, qos_text, subscribe_images
+from place_recognition.nodes.image_input import (
+    no_frames_reason,
+    qos_parameter,
+    qos_text,
+    subscribe_images,
+)
+from place_recognition.nodes.model_swap import (
+    ModelLoader,
+    model_path_problem,
+    resolve_model_path,
+    set_back,
+)
 from place_recognition.nodes.place_parameters import runtime_specs, startup_specs
-from place_recognition.nodes.place_status import WARN_WINDOW, Counters, count_values, window_problems
+from place_recognition.nodes.place_status import (
+    WARN_WINDOW,
+    Counters,
+    count_values,
+    window_problems,
+)
 from place_recognition.runtime.cascade import Cascade
 from place_recognition.runtime.stamps import StampClock, StampGaps
 from place_recognition.runtime.streaming import StreamingCascade
 from place_recognition.runtime.streaming import Update as StreamUpdate
 from place_recognition.svm.multiclass import METHODS
 from place_recognition.wire.decisions import PlaceDecision, PlaceSet, Stamp
-from place_recognition.wire.sift import OVERLOADED, ProtocolError, SiftReply, SiftRequest
+from place_recognition.wire.sift import (
+    OVERLOADED,
+    ProtocolError,
+    SiftReply,
+    SiftRequest,
+)
 
 REMOTE_CUE = 'sift'
 SIFT_WATCH_PERIOD = 0.2   # s between checks whether a SIFT node is reachable (logged when that changes)
@@ -77,6 +104,28 @@ class Frame:
     received: float                   # time.monotonic() when the callback queued it
     stamp: float = 0.0                # seconds for the temporal filter (runtime.stamps.StampClock)
     image: Any = None                 # decoded BGR frame (kept for the debug image)
+    model: str = ''                   # identity of the model that took it (set when it enters a cascade)
+
+
+@dataclass
+class Active:
+    """One model as the node runs it: the model, its cascade and the streaming cascade of its frames."""
+
+    model: Any
+    path: str
+    cascade: Cascade
+    engine: StreamingCascade | None = None
+
+
+@dataclass
+class Swap:
+    """What the node knows of model swaps (diagnostics)."""
+
+    done: int = 0
+    failed: int = 0
+    error: str = 'none'                  # why the last swap failed
+    load_s: float = math.nan             # how long the last successful load took
+    first_frame: int | None = None       # the first frame the current model took
 
 
 class PlaceNode(Node):
@@ -88,7 +137,9 @@ class PlaceNode(Node):
         given = {spec.name: declare(self, spec) for spec in startup_specs()}
         self._queue_size, self._max_pixels = given['queue_size'], given['max_image_pixels']
         method = given['method']
+        self._method = method
         self.model = load_model(given['model'])
+        self._model_path = given['model']          # the value of `model` that the running model came from
         method = method or self.model.default_method
         if method not in METHODS:
             raise StartupError(f"parameter 'method' = {method!r}: expected one of {', '.join(METHODS)} or empty")
@@ -106,12 +157,18 @@ class PlaceNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._needs_remote = REMOTE_CUE in self.model.cue_names
-        self.engine = StreamingCascade(
-            self.cascade, self._temporal_filter(method), gate, remote=(REMOTE_CUE,) if self._needs_remote else (),
-            timeout=self.sift_timeout, max_pending=given['max_pending_sift'],
-            absent_after=given['sift_absent_after'], probe_period=given['sift_probe_period'],
-            reachable=lambda: self._sift_reachable())
-        self._filter, self._gate = self.engine.filter, self.engine.gate
+        self._stream_options = {'max_pending': given['max_pending_sift'], 'absent_after': given['sift_absent_after'],
+                                'probe_period': given['sift_probe_period']}
+        self._active = Active(self.model, resolve_model_path(self._model_path), self.cascade)
+        self._attach(self._active, self._temporal_filter(self.model, method), gate, first_id=1)
+        self._retiring: list[Active] = []          # models swapped out, deciding the frames they hold
+        self._backlog: list = []                   # the current cascade's decisions waiting for the retiring ones
+        self._retired_counts: dict[str, int] = {}  # stream counts of the cascades dropped after a swap
+        self._next_request_id = 1
+        self._ready: tuple | None = None           # a loaded model for the worker to switch to
+        self._loader = ModelLoader('place_node.model')
+        self.swap = Swap()
+        self._first_of_model = False
         self._lock = threading.Condition()
         self._queue: deque[Frame] = deque()
         self._seq = itertools.count()
@@ -130,6 +187,8 @@ class PlaceNode(Node):
         self._decision_pub = self.create_publisher(String, '~/decision', RELIABLE_QOS)
         self._place_pub = self.create_publisher(String, '~/place', LATCHED_QOS)
         self._places_pub = self.create_publisher(String, '~/places', LATCHED_QOS)
+        from std_srvs.srv import Trigger
+        self._reload_srv = self.create_service(Trigger, '~/reload', self._on_reload)
         self._diag_pub = diagnostics_publisher(self)
         self._debug_pub = self.create_publisher(Image, '~/debug_image', QoSProfile(depth=2)) if given['debug_image'] else None
         if self._needs_remote:
@@ -150,10 +209,124 @@ class PlaceNode(Node):
             f'{"off" if gate is None else f"{gate:g}"}, listening on {self._image_sub.topic_name} '
             f'({qos_text(self._image_qos)})')
 
+    # ------------------------------------------------------------------ model swaps
+    def _attach(self, active: Active, filt, gate: float | None, first_id: int) -> None:
+        """Give `active` its streaming cascade and make it the node's model (lock held after startup)."""
+        active.engine = StreamingCascade(
+            active.cascade, filt, gate, remote=(REMOTE_CUE,) if self._needs_remote else (),
+            timeout=self.sift_timeout, reachable=lambda: self._sift_reachable(), first_id=first_id,
+            **self._stream_options)
+        self._active = active
+        self.model, self.cascade, self.engine = active.model, active.cascade, active.engine
+        self._filter, self._gate = self.engine.filter, self.engine.gate
+
+    def _swap_problem(self, path) -> str | None:
+        """Why a load of `path` cannot start now (None: it started)."""
+        problem = model_path_problem(path)
+        if problem is not None:
+            return f'model {problem}'
+        if not self._loader.start(resolve_model_path(path), self._build, lambda *a: self._loaded(path, *a)):
+            return f'model: a model is loading already ({self._loader.loading}); set it again once that one is in'
+        return None
+
+    def _refused(self, reason: str) -> None:
+        with self._lock:
+            self.swap.failed += 1
+            self.swap.error = reason
+        self.get_logger().warn(f'model swap refused: {reason}; still deciding with model {self.model.identity}',
+                               throttle_duration_sec=5.0)
+
+    def _build(self, model) -> tuple:
+        """The new model's cascade and temporal filter (loader thread; raises what makes the model unusable)."""
+        method = self._method or model.default_method
+        if method not in METHODS:
+            raise ValueError(f"method {method!r} (the model's default): expected one of {', '.join(METHODS)}")
+        if REMOTE_CUE in model.cue_names and not self._needs_remote:
+            raise ValueError(f'model {model.identity} has the {REMOTE_CUE} cue and the node was started with a model '
+                             f'without it (no SIFT topics): restart the node to use it')
+        cascade = Cascade(model, method)
+        with self._lock:
+            cascade.tau = self.cascade.tau                    # tau and the gate are the node's parameters
+        return model, cascade, self._temporal_filter(model, method, quiet=True)
+
+    def _loaded(self, value: str, built, reason: str | None, seconds: float) -> None:
+        """The loader's result: hand it to the worker, or say why the old model stays."""
+        if built is None:
+            with self._lock:
+                self.swap.failed += 1
+                self.swap.error = f'{resolve_model_path(value)}: {reason}'
+                running = self._model_path
+            self.get_logger().warn(f'model swap failed after {seconds:.2f} s: {reason}; still deciding with model '
+                                   f'{self.model.identity} ({self._active.path})', throttle_duration_sec=5.0)
+            set_back(self, value, running)           # the parameter says which model runs
+            return
+        with self._lock:
+            self._ready = (value, built, seconds)
+            self._lock.notify()
+
+    def _switch_due(self) -> bool:
+        """A loaded model waits and no earlier swap still holds frames (one old model at a time)."""
+        return self._ready is not None and not self._retiring
+
+    def _switch(self) -> None:
+        """Between two frames (worker, lock held): the loaded model takes the next frame."""
+        value, (model, cascade, filt), seconds = self._ready
+        self._ready = None
+        old = self._active
+        if old.engine.undecided:
+            self._retiring.append(old)
+        else:
+            self._retire(old)
+        gate = self._gate.threshold
+        self._attach(Active(model, resolve_model_path(value), cascade), filt, gate, self._next_request_id)
+        self._model_path = value
+        self.swap.done += 1
+        self.swap.load_s = seconds
+        self.swap.first_frame = None
+        self._first_of_model = True
+        self._publish_places()
+        self.get_logger().info(
+            f'model {model.identity} ({self._active.path}, {len(model.places)} places: {", ".join(model.places)}) '
+            f'loaded in {seconds:.2f} s, in place of {old.model.identity}: it decides from the next frame on'
+            f'{f"; the old one decides the {old.engine.undecided} frames it holds" if old.engine.undecided else ""}')
+
+    def _retire(self, active: Active) -> None:
+        for k, v in vars(active.engine.stats).items():
+            self._retired_counts[k] = self._retired_counts.get(k, 0) + v
+
+    def _engines(self) -> list[Active]:
+        return [*self._retiring, self._active]
+
+    def _stream_counts(self) -> dict:
+        counts = dict(self._retired_counts)
+        for active in self._engines():
+            for k, v in vars(active.engine.stats).items():
+                counts[k] = counts.get(k, 0) + v
+        return counts
+
+    def _on_reload(self, request, response):
+        """`~/reload`: load the folder of the running model again (e.g. retrained in place)."""
+        problem = self._swap_problem(self._model_path)
+        if problem is not None:
+            self._refused(problem)
+        response.success = problem is None
+        response.message = problem or f'loading {resolve_model_path(self._model_path)}'
+        return response
+
     # ------------------------------------------------------------------ parameters
     def _on_set_parameters(self, params) -> SetParametersResult:
         updates = {}
         for p in params:
+            if p.name == 'model':
+                if p.value == self._model_path:
+                    continue                            # the running model (~/reload loads it again)
+                problem = self._swap_problem(p.value)
+                if problem is not None:
+                    self._refused(problem)
+                    return SetParametersResult(successful=False, reason=problem)
+                self.get_logger().info(f'loading model {resolve_model_path(p.value)}; model '
+                                       f'{self.model.identity} decides until it is in')
+                continue
             spec = self._runtime.get(p.name)
             if spec is None:
                 continue
@@ -242,6 +415,9 @@ class PlaceNode(Node):
             return
         if reply.client != self.get_fully_qualified_name():
             return                                   # another place node's request
+        with self._lock:
+            owner = next((a for a in self._engines() if a.engine.holds(reply.request_id)), self._active)
+        model = owner.model
         output, failure, overloaded, error = None, None, False, None
         if reply.error is not None and reply.error.split(':', 1)[0].strip() == OVERLOADED:
             failure, overloaded = f'sift: {OVERLOADED}', True     # the SIFT node's queue was full: shed at once
@@ -250,32 +426,36 @@ class PlaceNode(Node):
         elif reply.error is not None:
             failure = error = f'sift: {reply.error}'
             self.get_logger().warn(f'SIFT node {reply.node}: {reply.error}', throttle_duration_sec=5.0)
-        elif reply.model != self.model.identity:
+        elif reply.model != model.identity:
             failure = error = (f'sift: model mismatch: the reply names model {reply.model}, this node holds '
-                               f'{self.model.identity}')
-            self.get_logger().warn(f'SIFT node {reply.node} replies with model {reply.model}; this node holds '
-                                   f'{self.model.identity}: its scores are not used', throttle_duration_sec=5.0)
+                               f'{model.identity}')
+            self.get_logger().warn(f'SIFT node {reply.node} replies with model {reply.model}; the frame was taken by '
+                                   f'model {model.identity}: its scores are not used', throttle_duration_sec=5.0)
         else:
             try:
-                output = CueOutput.from_dict(reply.output, len(self.model.places))
+                output = CueOutput.from_dict(reply.output, len(model.places))
             except ValueError as e:
                 failure = error = f'sift: bad reply ({e})'
         with self._lock:
-            update = self.engine.answer(reply.request_id, output, failure=failure, overloaded=overloaded)
+            update = owner.engine.answer(reply.request_id, output, failure=failure, overloaded=overloaded)
             if not update.late:
                 self.counters.sift_errors += int(error is not None or update.bad_reply is not None)
-            self._handle(update)
+            self._handle(update, owner)
 
     # ------------------------------------------------------------------ worker thread
     def _work(self, stop: threading.Event) -> None:
         with self._lock:
-            while not self._queue and not stop.is_set():
-                deadline = self.engine.next_deadline()
+            while not self._queue and not stop.is_set() and not self._switch_due():
+                deadline = min((d for a in self._engines() if (d := a.engine.next_deadline()) is not None),
+                               default=None)
                 now = time.monotonic()
                 if deadline is not None and deadline <= now:
                     break
                 self._lock.wait(timeout=None if deadline is None else deadline - now)
-            self._handle(self.engine.expire(time.monotonic()))
+            if self._switch_due():
+                self._switch()
+            for active in self._engines():
+                self._handle(active.engine.expire(time.monotonic()), active)
             frame = self._queue.popleft() if self._queue else None
         if frame is not None and not stop.is_set():
             self._process(frame)
@@ -295,12 +475,15 @@ class PlaceNode(Node):
             return
         self._hardware_id = msg.header.frame_id or self._hardware_id
         with self._lock:
+            frame.model = self.model.identity      # the worker switches models between frames only
+            if self._first_of_model:
+                self.swap.first_frame, self._first_of_model = frame.seq, False
             update = self.engine.submit(prepared, frame.stamp, payload=frame, tau=self.cascade.tau)
             hypothesis = update.hypothesis
             self._publish(self._hypothesis_pub, hypothesis, 'hypothesis', frame)
             self.counters.hypotheses += 1
             self.counters.uninformative += int(hypothesis.uninformative)
-            self._handle(update)
+            self._handle(update, self._active)
         if hypothesis.uninformative:
             self.get_logger().warn(f'frame {frame.seq} is uninformative ({", ".join(hypothesis.quality["reasons"])}):'
                                    ' decided unknown', throttle_duration_sec=5.0)
@@ -312,16 +495,17 @@ class PlaceNode(Node):
             self.counters.bad_by_kind[kind] = self.counters.bad_by_kind.get(kind, 0) + 1
 
     # ------------------------------------------------------------------ what the cascade says (lock held)
-    def _handle(self, update: StreamUpdate) -> None:
+    def _handle(self, update: StreamUpdate, active: Active) -> None:
         """Send the update's requests and publish its decisions (in frame order), with their log lines."""
         for request in update.requests:
             frame = request.payload
             doc = SiftRequest.from_image_msg(frame.msg, request_id=request.request_id,
-                                             client=self.get_fully_qualified_name(), model=self.model.identity)
+                                             client=self.get_fully_qualified_name(), model=active.model.identity)
             self._request_pub.publish(String(data=doc.to_json()))
+            self._next_request_id = max(self._next_request_id, request.request_id + 1)
         if update.requests:
             self._lock.notify()                      # the worker's wait must see the new deadline
-        stats = self.engine.stats
+        stats = active.engine.stats
         if update.timed_out:
             self.get_logger().warn(f'no SIFT reply within {self.sift_timeout:g} s (request '
                                    f'{update.timed_out[-1].request_id}): decided by CRFH, flagged sift: timeout '
@@ -332,8 +516,19 @@ class PlaceNode(Node):
                                    f'probed every {self.engine.probe_period:g} s')
         if update.back:
             self.get_logger().info('the SIFT node answers again: unsure frames are sent to it again')
+        if active is self._active and self._retiring:
+            self._backlog += update.decisions       # after the frames the old model still holds
+            return
         for decision in update.decisions:
             self._release(decision)
+        if active is not self._active:
+            for old in [a for a in self._retiring if not a.engine.undecided]:
+                self._retiring.remove(old)
+                self._retire(old)
+            if not self._retiring:
+                backlog, self._backlog = self._backlog, []
+                for decision in backlog:
+                    self._release(decision)
 
     def _release(self, decision) -> None:
         frame, result = decision.payload, decision.result
@@ -358,20 +553,21 @@ class PlaceNode(Node):
             self._publish_debug(frame, result)
         frame.image = None
 
-    def _temporal_filter(self, method: str):
+    def _temporal_filter(self, model, method: str, quiet: bool = False):
         """The model's temporal filter (None for a model without temporal calibration)."""
-        if not getattr(self.model.calibration, 'temporal', None):
-            self.get_logger().info('model has no temporal calibration: ~/place follows the per-frame decisions')
+        if not getattr(model.calibration, 'temporal', None):
+            if not quiet:
+                self.get_logger().info('model has no temporal calibration: ~/place follows the per-frame decisions')
             return None
         from place_recognition.reliability.temporal import TemporalFilter
-        return TemporalFilter.from_model(self.model, method)
+        return TemporalFilter.from_model(model, method)
 
     def _publish(self, publisher, result, kind: str, frame: Frame) -> float:
         header = frame.msg.header
         latency = 1000.0 * (time.monotonic() - frame.received)
         doc = PlaceDecision.from_classification(
             result, kind=kind, stamp=Stamp(int(header.stamp.sec), int(header.stamp.nanosec)),
-            frame_id=header.frame_id, frame=frame.seq, latency_ms=latency, model=self.model.identity)
+            frame_id=header.frame_id, frame=frame.seq, latency_ms=latency, model=frame.model)
         publisher.publish(doc.to_msg())
         if kind == 'hypothesis':
             self._latency_hypothesis.add(latency)
@@ -430,16 +626,23 @@ class PlaceNode(Node):
         with self._lock:
             self.counters.internal_errors = internal_errors(self.callback_errors, self._worker)
             snapshot = {k: (dict(v) if isinstance(v, dict) else v)
-                        for k, v in {**vars(self.counters), **vars(self.engine.stats)}.items()}
+                        for k, v in {**vars(self.counters), **self._stream_counts()}.items()}
+            snapshot['model_swaps_failed'] = self.swap.failed
+            swap = Swap(**vars(self.swap))
+            path, loading = self._active.path, self._loader.loading
             window_full = len(self._history) == WARN_WINDOW
             last = self._history[0] if self._history else {}
             self._history.append(snapshot)
-            queued, pending, absent = len(self._queue), self.engine.pending, self.engine.absent
+            queued, absent = len(self._queue), self.engine.absent
+            pending = sum(a.engine.pending for a in self._engines())
+            retiring = sum(a.engine.undecided for a in self._retiring)
             tau, timeout = self.cascade.tau, self.sift_timeout
             gate = self._gate.threshold if self._filter is not None else None     # no filter: nothing to gate on
             age = time.monotonic() - self._last_frame if self._last_frame is not None else math.nan
 
         problems, all_bad = window_problems(snapshot, last)
+        if snapshot['model_swaps_failed'] > last.get('model_swaps_failed', 0):
+            problems.append(f'model swap failed ({swap.error}): still deciding with model {self.model.identity}')
         no_frames = self._watch_frames(window_full, snapshot['frames_in'] - last.get('frames_in', 0))
         if no_frames:
             problems.insert(0, no_frames)
@@ -460,6 +663,11 @@ class PlaceNode(Node):
              if self._needs_remote else 'not needed'),
             ('tau', tau), ('sift_timeout s', timeout), ('temporal_gate', gate if gate is not None else 'off'),
             ('max_image_pixels', self._max_pixels), ('method', self.cascade.method), ('model', self.model.identity),
+            ('model path', path), ('model loading', loading or 'no'), ('model swaps', swap.done),
+            ('model swaps failed', swap.failed), ('model swap error', swap.error),
+            ('model load s', swap.load_s),
+            ('first frame of the model', swap.first_frame if swap.first_frame is not None else 'startup'),
+            ('frames decided by the previous model', retiring),
         ]
         message = '; '.join(problems) if problems else 'ok'
         self._diag_pub.publish(diagnostic_array(self, 'place recognition', self._hardware_id, level, message, values))

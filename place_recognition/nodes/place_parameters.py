@@ -1,4 +1,4 @@
-"""`place_node`'s parameters: the ones read at startup and the three settable at run time (with descriptors)."""
+"""`place_node`'s parameters: the ones read at startup (`model` settable at run time too) and the three settable at run time (with descriptors)."""
 from __future__ import annotations
 
 from place_recognition.nodes.common import ParameterSpec, max_image_pixels_spec
@@ -6,10 +6,12 @@ from place_recognition.svm.multiclass import METHODS
 
 
 def startup_specs() -> list[ParameterSpec]:
-    """The read-only parameters, in the order they are declared."""
+    """The parameters read at startup (all read-only but `model`), in the order they are declared."""
     return [
         ParameterSpec('model', '', 'model folder (model.json + npz); empty: the bundled '
-                                   'share/place_recognition/models/default'),
+                                   'share/place_recognition/models/default; settable at run time: the new model '
+                                   'loads beside the old one, which decides until it is in (~/reload loads the '
+                                   'folder again)', read_only=False),
         ParameterSpec('method', '', f"multi-class method, one of {', '.join(METHODS)}; empty: the model's default"),
         ParameterSpec('compressed', False, 'subscribe to sensor_msgs/CompressedImage on image/compressed instead of '
                                            'Image on image'),

@@ -6,14 +6,22 @@ answers on `sift_reply` with the SIFT cue's discriminant values (or an error: an
 frame, overloaded). Idle when nothing is asked; one worker thread, a bounded queue (the oldest
 request is refused with `overloaded` when it overflows). A frame above `max_image_pixels` is
 answered `bad frame: too large: ...` before it is decoded.
+
+The `model` parameter (and `~/reload`) swaps the model without a restart: the new one loads in a thread
+while the old one answers; once it is in, the node holds both (the new one and the one before it) and
+answers each request with the model it names, so frames a place node took before its own swap get
+their scores; a request naming neither is answered `model mismatch`.
 """
 from __future__ import annotations
 
 import threading
 import time
-from collections import deque
+from collections import OrderedDict, deque
+from dataclasses import dataclass
+from typing import Any
 
 import cv2
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
@@ -38,13 +46,35 @@ from place_recognition.nodes.common import (
     max_image_pixels_spec,
     run,
 )
+from place_recognition.nodes.model_swap import (
+    ModelLoader,
+    model_path_problem,
+    resolve_model_path,
+    set_back,
+)
 from place_recognition.util.errors import one_line
-from place_recognition.wire.sift import COMPRESSED, OVERLOADED, ProtocolError, SiftReply, SiftRequest
+from place_recognition.wire.sift import (
+    COMPRESSED,
+    OVERLOADED,
+    ProtocolError,
+    SiftReply,
+    SiftRequest,
+)
 
 CUE = 'sift'
 REPLY_MATCH_WAIT = 1.0      # seconds the first reply waits for the requester's reply reader to be discovered
 RELIABLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE)
+HELD = 2                    # models held at once after a swap: the new one and the one before it
+
+
+@dataclass
+class Held:
+    """A model the node answers with."""
+
+    model: Any
+    cue: Any
+    path: str
 
 
 class SiftNode(Node):
@@ -55,7 +85,9 @@ class SiftNode(Node):
         self.callback_errors: dict[str, int] = {}     # counted by `guarded`
         model = declare(self, ParameterSpec(
             'model', '', 'model folder; empty: the bundled share/place_recognition/models/default. Must be the '
-                         'model the place nodes hold (requests name its content hash)'))
+                         'model the place nodes hold (requests name its content hash); settable at run time: the '
+                         'new model loads beside the old one, and both answer the requests naming them until the '
+                         'next swap (~/reload loads the folder again)', read_only=False))
         self._queue_size = declare(self, ParameterSpec(
             'queue_size', 4, 'requests waiting; when full the oldest is answered "overloaded"', low=1, high=1000))
         self._max_pixels = declare(self, max_image_pixels_spec())
@@ -63,10 +95,15 @@ class SiftNode(Node):
         if CUE not in self.model.cue_names:
             raise StartupError(f'model {self.model.identity} has no {CUE} cue (cues: {", ".join(self.model.cue_names)})')
         self._cue = self.model.cue(CUE)
+        self._model_path = model
+        self._models: OrderedDict[str, Held] = OrderedDict(
+            {self.model.identity: Held(self.model, self._cue, resolve_model_path(model))})
+        self._loader = ModelLoader('sift_node.model')
+        self.swaps = {'done': 0, 'failed': 0, 'error': 'none', 'load_s': float('nan')}
         self._lock = threading.Condition()
         self._queue: deque[SiftRequest] = deque()
         self.counts = {'requests': 0, 'replies': 0, 'dropped': 0, 'model mismatches': 0, 'bad frames': 0,
-                       'bad requests': 0, 'internal errors': 0}
+                       'bad requests': 0, 'internal errors': 0, 'model swaps failed': 0}
         self._history: deque[dict] = deque(maxlen=5)     # counts at the last diagnostics ticks (WARN window)
         self._extract_ms, self._total_ms = Rolling(), Rolling()
         self._reply_pub = self.create_publisher(String, 'sift_reply', RELIABLE_QOS)
@@ -74,9 +111,75 @@ class SiftNode(Node):
         self._request_sub = self.create_subscription(String, 'sift_request', self._on_request, RELIABLE_QOS)
         self._diag_pub = diagnostics_publisher(self)
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        from std_srvs.srv import Trigger
+        self._reload_srv = self.create_service(Trigger, '~/reload', self._on_reload)
         self._worker = Worker('sift_node.sift', self._work, self.get_logger(), alive=lambda: context_ok(self)).start()
         self.get_logger().info(f'model {self.model.identity}: answering SIFT requests on {self._request_sub.topic_name}')
 
+    # ------------------------------------------------------------------ model swaps
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        for p in params:
+            if p.name != 'model' or p.value == self._model_path:
+                continue                                # the running model (~/reload loads it again)
+            problem = self._start_load(p.value)
+            if problem is not None:
+                return SetParametersResult(successful=False, reason=problem)
+            self.get_logger().info(f'loading model {resolve_model_path(p.value)}; model {self.model.identity} '
+                                   'answers until it is in')
+        return SetParametersResult(successful=True)
+
+    def _on_reload(self, request, response):
+        """`~/reload`: load the folder of the running model again."""
+        problem = self._start_load(self._model_path)
+        response.success = problem is None
+        response.message = problem or f'loading {resolve_model_path(self._model_path)}'
+        return response
+
+    def _start_load(self, value) -> str | None:
+        problem = model_path_problem(value)
+        if problem is not None:
+            problem = f'model {problem}'
+        elif not self._loader.start(resolve_model_path(value), self._build, lambda *a: self._loaded(value, *a)):
+            problem = f'model: a model is loading already ({self._loader.loading}); set it again once that one is in'
+        if problem is not None:
+            self._failed(problem)
+        return problem
+
+    def _failed(self, reason: str) -> None:
+        with self._lock:
+            self.counts['model swaps failed'] += 1
+            self.swaps['failed'] += 1
+            self.swaps['error'] = reason
+        self.get_logger().warn(f'model swap failed: {reason}; still answering with model {self.model.identity}',
+                               throttle_duration_sec=5.0)
+
+    @staticmethod
+    def _build(model) -> tuple:
+        if CUE not in model.cue_names:
+            raise ValueError(f'model {model.identity} has no {CUE} cue (cues: {", ".join(model.cue_names)})')
+        return model, model.cue(CUE)
+
+    def _loaded(self, value: str, built, reason: str | None, seconds: float) -> None:
+        if built is None:
+            self._failed(f'{resolve_model_path(value)}: {reason}')
+            set_back(self, value, self._model_path)  # the parameter says which model runs
+            return
+        model, cue = built
+        with self._lock:
+            old = self.model
+            self._models.pop(model.identity, None)
+            self._models[model.identity] = Held(model, cue, resolve_model_path(value))
+            while len(self._models) > HELD:
+                self._models.popitem(last=False)
+            self.model, self._cue, self._model_path = model, cue, value
+            self.swaps['done'] += 1
+            self.swaps['load_s'] = seconds
+            held = list(self._models)
+        self.get_logger().info(f'model {model.identity} ({resolve_model_path(value)}) loaded in {seconds:.2f} s in '
+                               f'place of {old.identity}: answering requests for {" and ".join(held)}')
+
+    # ------------------------------------------------------------------ requests
     @guarded
     def _on_request(self, msg) -> None:
         try:
@@ -116,36 +219,39 @@ class SiftNode(Node):
 
     def _answer(self, request: SiftRequest) -> None:
         t0 = time.perf_counter()
-        if request.model != self.model.identity:
-            with self._lock:
+        with self._lock:
+            held = self._models.get(request.model)
+            holds = ' and '.join(self._models)
+            if held is None:
                 self.counts['model mismatches'] += 1
+        if held is None:
             self.get_logger().warn(f'{request.client} asks with model {request.model}; this node holds '
-                                   f'{self.model.identity}', throttle_duration_sec=5.0)
-            self._reply(request, error=f'model mismatch: the SIFT node holds {self.model.identity}, '
+                                   f'{holds}', throttle_duration_sec=5.0)
+            self._reply(request, error=f'model mismatch: the SIFT node holds {holds}, '
                                        f'the request names {request.model}')
             return
         try:
             image = decode_frame(request.image_message(), request.image_type == COMPRESSED, self._max_pixels)
             t1 = time.perf_counter()
-            image, _ = conform(image, self.model.frame_size)   # as the place node saw it (framesize.py)
+            image, _ = conform(image, held.model.frame_size)   # as the place node saw it (framesize.py)
             try:
-                feature = self._cue.cue.extract(image)
+                feature = held.cue.cue.extract(image)
             except cv2.error as e:             # e.g. a 2x2 or 1x5000 frame: no scale space to detect in
                 raise FrameError('unusable image', f'{image.shape[1]}x{image.shape[0]}: Harris-Laplace SIFT failed '
                                                    f'(OpenCV: {one_line(e, whole=True)})') from None
             t2 = time.perf_counter()
-            output = self._cue.evaluate(feature, extract_ms=1000 * (t2 - t1))
+            output = held.cue.evaluate(feature, extract_ms=1000 * (t2 - t1))
         except (FrameError, ValueError) as e:
             with self._lock:
                 self.counts['bad frames'] += 1
             self.get_logger().warn(f'SIFT request {request.request_id} of {request.client}: bad frame: {e}',
                                    throttle_duration_sec=5.0)
-            self._reply(request, error=f'bad frame: {e}')
+            self._reply(request, error=f'bad frame: {e}', model=held.model.identity)
             return
         total = 1000 * (time.perf_counter() - t0)
         self._extract_ms.add(output.extract_ms)
         self._total_ms.add(total)
-        self._reply(request, output=output.to_dict(),
+        self._reply(request, output=output.to_dict(), model=held.model.identity,
                     timing_ms={'decode': 1000 * (t1 - t0), 'extract': output.extract_ms,
                                'classify': output.classify_ms, 'total': total})
 
@@ -170,8 +276,9 @@ class SiftNode(Node):
             time.sleep(0.005)
 
     def _reply(self, request: SiftRequest, output: dict | None = None, error: str | None = None,
-               timing_ms: dict | None = None) -> None:
-        reply = SiftReply(request.request_id, request.client, self.model.identity, output, error,
+               timing_ms: dict | None = None, model: str | None = None) -> None:
+        """Answer `request`, naming the model that answered (`model`; the current one for refusals)."""
+        reply = SiftReply(request.request_id, request.client, model or self.model.identity, output, error,
                           self.get_fully_qualified_name(), timing_ms or {})
         self._await_reply_reader()
         self._reply_pub.publish(String(data=reply.to_json()))
@@ -186,15 +293,21 @@ class SiftNode(Node):
             last = self._history[0] if self._history else {k: 0 for k in counts}
             self._history.append(counts)
             queued = len(self._queue)
+            swaps, held = dict(self.swaps), list(self._models.values())
         problems = [f'{counts[k] - last[k]} {k}' for k in ('dropped', 'model mismatches', 'bad frames', 'bad requests',
                                                           'internal errors')
                     if counts[k] != last[k]]
+        if counts['model swaps failed'] != last.get('model swaps failed', 0):
+            problems.append(f'model swap failed ({swaps["error"]}): still answering with model {held[-1].model.identity}')
         values = [*counts.items(), ('queued requests', queued), ('max_image_pixels', self._max_pixels),
                   ('SIFT extraction p50 ms', self._extract_ms.percentile(50)),
                   ('SIFT extraction p95 ms', self._extract_ms.percentile(95)),
-                  ('request p95 ms', self._total_ms.percentile(95)), ('model', self.model.identity)]
+                  ('request p95 ms', self._total_ms.percentile(95)), ('model', held[-1].model.identity),
+                  ('model path', held[-1].path), ('models held', ' '.join(h.model.identity for h in held)),
+                  ('model loading', self._loader.loading or 'no'), ('model swaps', swaps['done']),
+                  ('model swap error', swaps['error']), ('model load s', swaps['load_s'])]
         message = '; '.join(problems) if problems else ('idle' if counts['requests'] == last['requests'] else 'ok')
-        self._diag_pub.publish(diagnostic_array(self, 'SIFT cue', self.model.identity, WARN if problems else OK,
+        self._diag_pub.publish(diagnostic_array(self, 'SIFT cue', held[-1].model.identity, WARN if problems else OK,
                                                 message, values))
 
     def close(self) -> None:

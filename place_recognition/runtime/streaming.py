@@ -154,7 +154,7 @@ class StreamingCascade:
                  remote: Collection[str] = ('sift',), timeout: float = DEFAULT_TIMEOUT,
                  max_pending: int = DEFAULT_MAX_PENDING, absent_after: int = DEFAULT_ABSENT_AFTER,
                  probe_period: float = DEFAULT_PROBE_PERIOD, reachable: Callable[[], bool] = lambda: True,
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic, first_id: int = 1):
         self.cascade, self.filter, self.gate = cascade, filt, TemporalGate(threshold)
         self.remote = frozenset(remote)
         self.timeout, self.max_pending = float(timeout), int(max_pending)
@@ -164,7 +164,7 @@ class StreamingCascade:
         self._slots: dict[int, _Slot] = {}
         self._pending: dict[int, tuple[Request, _Slot | None]] = {}
         self._seq = itertools.count()
-        self._ids = itertools.count(1)
+        self._ids = itertools.count(int(first_id))   # request ids (a node swapping models keeps them apart)
         self._next_release = 0
         self._timeouts_in_row = 0
         self.absent = False
@@ -254,6 +254,10 @@ class StreamingCascade:
     def next_deadline(self) -> float | None:
         """When the earliest pending request is overdue (None when none is pending)."""
         return min((req.deadline for req, _ in self._pending.values()), default=None)
+
+    def holds(self, request_id: int) -> bool:
+        """Whether `request_id` is a request of this stream still waiting for its answer."""
+        return int(request_id) in self._pending
 
     @property
     def pending(self) -> int:

@@ -30,7 +30,7 @@ def test_yaml_names_declared_parameters_with_descriptions(probe, live_model, cls
             assert node.get_parameter(p.name).value == p.value
         for descriptor in node.describe_parameters([n for n in node._parameters if n != 'use_sim_time']):
             assert descriptor.description, descriptor.name
-        assert node.describe_parameter('model').read_only
+        assert not node.describe_parameter('model').read_only          # settable at run time (model swap)
         if cls is PlaceNode:
             assert not node.describe_parameter('tau').read_only and not node.describe_parameter('sift_timeout').read_only
             assert node.describe_parameter('queue_size').integer_range[0].from_value == 1
@@ -51,7 +51,8 @@ def test_out_of_range_values_are_refused_by_the_declared_ranges(probe, live_mode
         assert not result.successful and 'tau must be a number' in result.reason
         assert node.set_parameters([Parameter('tau', value=float('inf'))])[0].successful
         assert node.cascade.tau == float('inf')
-        assert not node.set_parameters([Parameter('model', value='/elsewhere')])[0].successful    # read-only
+        result = node.set_parameters([Parameter('model', value='/elsewhere')])[0]                 # no such folder
+        assert not result.successful and "model = '/elsewhere': no such folder" in result.reason
         for bad in (1.5, -0.1, float('nan')):
             assert not node.set_parameters([Parameter('temporal_gate', value=bad)])[0].successful
         assert node.set_parameters([Parameter('temporal_gate', value=0.0)])[0].successful
