@@ -227,6 +227,7 @@ def test_a_live_pair_swaps_models_mid_stream_without_losing_a_frame(probe, live_
         assert probe.set_parameter('/swap/sift_node', 'model', str(second_model[1])).successful
         sift.wait_for('loaded in')
         swapped = time.monotonic()
+        time.sleep(1.0)                       # model A's frames meanwhile: the SIFT node answers them with A
         assert probe.set_parameter('/swap/place_node', 'model', str(second_model[1])).successful
         place.wait_for('loaded in')
         switched = time.monotonic()
@@ -243,7 +244,9 @@ def test_a_live_pair_swaps_models_mid_stream_without_losing_a_frame(probe, live_
         assert set(models[:k]) == {a.identity} and set(models[k:]) == {b.identity}, models
         assert len(sent) - k >= 20, (k, len(sent))
         assert not any(f.startswith('sift: model mismatch') for d in docs for f in d.flags)
-        assert any('sift' in d.cues for d in docs[k:]) and any('sift' in d.cues for d in docs[:k])
+        received = {total: t for t, total in sent}
+        assert any('sift' in d.cues for d in docs[k:])
+        assert any('sift' in d.cues and received[d.stamp.nanoseconds] > swapped for d in docs[:k])
         # model B's decisions are B's offline cascade from the swap on (its filter starts with the swap)
         cascade = Cascade(b, 'moaa', tau_split)
         filt = TemporalFilter.from_model(b, 'moaa') if b.calibration.temporal else None
@@ -261,10 +264,10 @@ def test_a_live_pair_swaps_models_mid_stream_without_losing_a_frame(probe, live_
 
         # the figures for docs/ros2.md ("Swapping the model")
         load_s = float(values['model load s'])
-        received = {total: t for t, total in sent}
         around = [d.latency_ms for d in docs if abs(received[d.stamp.nanoseconds] - switched) < 1.0]
         before = [d.latency_ms for d in docs if received[d.stamp.nanoseconds] < swapped - 0.5]
-        print(f'\nswap: {len(sent)} frames, first of model B: {k}; place node load {load_s:.2f} s; decision '
+        print(f'\nswap: {len(sent)} frames, first of model B: {k}; place node load {load_s:.2f} s, SIFT node '
+              f'load {float(sift_values["model load s"]):.2f} s; decision '
               f'latency p50/p95 ms before {np.percentile(before, 50):.1f}/{np.percentile(before, 95):.1f}, '
               f'within 1 s of the switch {np.percentile(around, 50):.1f}/{np.percentile(around, 95):.1f}, '
               f'max {max(around):.1f}')
