@@ -251,6 +251,8 @@ class PlaceNode(Node):
 
     def _loaded(self, value: str, built, reason: str | None, seconds: float) -> None:
         """The loader's result: hand it to the worker, or say why the old model stays."""
+        if not context_ok(self):
+            return                                   # shut down while it loaded
         if built is None:
             with self._lock:
                 self.swap.failed += 1

@@ -161,6 +161,8 @@ class SiftNode(Node):
         return model, model.cue(CUE)
 
     def _loaded(self, value: str, built, reason: str | None, seconds: float) -> None:
+        if not context_ok(self):
+            return                                   # shut down while it loaded
         if built is None:
             self._failed(f'{resolve_model_path(value)}: {reason}')
             set_back(self, value, self._model_path)  # the parameter says which model runs
