@@ -126,7 +126,7 @@ def _one_line(e: BaseException) -> str:
 # values (an integer or boolean array cast to float64 would hide a wrong file; float keys would be truncated).
 _ARRAY_KINDS = {'coef': 'f', 'intercept': 'f', 'dhat': 'f', 'dhat_oof': 'f', 'pairs': 'iu', 'support_index': 'iu',
                 'support_labels': 'iu', 'support_keys': 'iu', 'support_offsets': 'iu', 'support_values': 'f',
-                'support_descriptors': 'f'}
+                'support_descriptors': 'f', 'support_weight': 'f'}
 
 
 def _array_problem(arrays: dict) -> str | None:

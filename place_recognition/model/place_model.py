@@ -7,7 +7,11 @@ A model is a folder `models/<name>/`:
   novelty, reliable and temporal filtering reported as not calibrated): image-quality thresholds,
   novelty, reliable thresholds and the temporal filter's models (`place_recognition.calibration`);
 * `<cue>.npz`, one per cue: the support vectors' features and places, dual coefficients, intercepts, the
-  class pairs of the OaO machines, Dhat (in-sample) and Dhat (out-of-fold).
+  class pairs of the OaO machines, Dhat (in-sample) and Dhat (out-of-fold); optionally `support_weight`,
+  how many training frames each support vector stands for (written by `training.incremental`);
+* `history` in the manifest (optional; a model without it was trained once): one entry per run that made
+  the model (the first training, then each `update`), with its frames and the support vectors per cue
+  before and after reduction.
 Arrays are loaded with `allow_pickle=False` and the manifest is plain JSON, so loading a model never
 executes code. Loading checks the version, the type and range of every manifest field it uses, every
 array's dtype, shape and invariants (finite values, ascending keys and indices, normalised histograms,
@@ -59,6 +63,7 @@ class CueModel:
     svm: CueSVM
     support_bank: object            # HistogramBank or DescriptorBank of the support vectors
     dhat_oof: np.ndarray
+    support_weight: np.ndarray | None = None   # training frames each support vector stands for (None: not stored)
 
     def __post_init__(self) -> None:
         self.cue = make_cue(self.name, self.config)
@@ -116,6 +121,7 @@ class PlaceModel:
     training: dict = field(default_factory=dict)
     calibration: Calibration = field(default_factory=Calibration)   # quality, novelty, reliable, temporal
     identity: str = ''      # content hash of the model folder (set by load and save; '' for an unsaved model)
+    history: list = field(default_factory=list)   # runs that made the model (`training.incremental`); [] = one training
 
     @property
     def cue_names(self) -> list[str]:
@@ -166,11 +172,15 @@ class PlaceModel:
                 'cues': [], 'training': self.training,
                 'calibration': self.calibration.to_dict(),
             }
+            if self.history:
+                manifest['history'] = self.history
             for c in self.cues:
                 arrays = c.support_bank.to_arrays('support_')
                 arrays.update(coef=c.svm.coef_, intercept=c.svm.intercept_, pairs=c.svm.pairs_,
                               support_index=c.svm.support_, support_labels=c.svm.support_labels_,
                               dhat=c.svm.dhat_, dhat_oof=c.dhat_oof)
+                if c.support_weight is not None:
+                    arrays['support_weight'] = np.asarray(c.support_weight, np.float64)
                 np.savez_compressed(tmp / f'{c.name}.npz', **arrays)
                 manifest['cues'].append({
                     'name': c.name, 'kernel': c.cue.kernel_name, 'config': c.config, 'places': list(self.places),
@@ -248,12 +258,15 @@ class PlaceModel:
             calibration = Calibration.from_dict(manifest.get('calibration'), places, names)
         except (ValueError, TypeError, AttributeError, KeyError, OverflowError) as e:   # wrong types too
             raise ModelError(f'{path}: malformed calibration ({_one_line(e)})') from None
+        history = check.array(manifest.get('history', []), 'history')
+        for i, entry in enumerate(history):
+            check.mapping(entry, f'history[{i}]')
         unusable = {str(k): str(v) for k, v in training.get('methods_unusable', {}).items()}
         if default_method in unusable:
             raise ModelError(f'{path}: the default method {default_method} is marked not usable '
                              f'({unusable[default_method]})')
         return cls(places, cues, weights, tau, default_method, training, calibration,
-                   identity=content_identity(folder))
+                   identity=content_identity(folder), history=history)
 
     @staticmethod
     def _cue_entry(check: '_Checker', i: int, entry, places: list[str]) -> dict:
@@ -321,6 +334,10 @@ class PlaceModel:
         if problem is None and (support_labels.shape != support.shape or np.any(support_labels < 0)
                                 or np.any(support_labels >= m)):
             problem = f'support_labels must hold one place index in 0..{m - 1} per support vector'
+        weight = arrays.get('support_weight')
+        if problem is None and weight is not None and (weight.shape != support.shape or not np.all(np.isfinite(weight))
+                                                       or np.any(weight <= 0)):
+            problem = 'support_weight must hold one finite weight > 0 per support vector'
         if problem is None and entry['n_support'] is not None and entry['n_support'] != len(bank):
             problem = f"{len(bank)} support vectors, but the manifest says {entry['n_support']}"
         if problem:
@@ -329,4 +346,5 @@ class PlaceModel:
         svm.n_classes_, svm.pairs_, svm.support_ = m, pairs, support
         svm.coef_, svm.intercept_, svm.dhat_ = coef, intercept, dhat
         svm.support_labels_ = support_labels
-        return CueModel(name, config, svm, bank, dhat_oof)
+        return CueModel(name, config, svm, bank, dhat_oof,
+                        None if weight is None else np.asarray(weight, np.float64))

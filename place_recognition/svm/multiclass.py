@@ -44,13 +44,16 @@ def class_pairs(n_classes: int) -> np.ndarray:
     return np.array(list(combinations(range(n_classes), 2)), np.int64).reshape(-1, 2)
 
 
-def _fit_binary(kernel: np.ndarray, y: np.ndarray, C: float) -> tuple[np.ndarray, np.ndarray, float]:
-    """Binary SVM on a precomputed kernel; returns (support indices, dual coefs alpha_i y_i, intercept)."""
+def _fit_binary(kernel: np.ndarray, y: np.ndarray, C: float,
+                sample_weight: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, float]:
+    """Binary SVM on a precomputed kernel; returns (support indices, dual coefs alpha_i y_i, intercept).
+
+    sample_weight scales C per sample (libsvm's per-sample C: 0 <= alpha_i <= C w_i)."""
     if len(np.unique(y)) < 2:
         raise ValueError('a binary machine needs samples of both classes')
     svc = SVC(kernel='precomputed', C=C)
     with sklearn.config_context(assume_finite=True):    # kernels are finite by construction; skip the scan
-        svc.fit(kernel, y)
+        svc.fit(kernel, y, sample_weight=sample_weight)
     # For labels {-1, +1} sklearn orders classes_ = [-1, 1] and decision_function > 0 means +1.
     return svc.support_.astype(np.int64), svc.dual_coef_[0].astype(np.float64), float(svc.intercept_[0])
 
@@ -62,9 +65,18 @@ class CueSVM:
         self.C = C
         self.gamma = gamma
 
-    def fit(self, kernel: np.ndarray, y: np.ndarray, n_classes: int | None = None) -> 'CueSVM':
-        """Train on the (n, n) training kernel and integer labels 0..M-1."""
+    def fit(self, kernel: np.ndarray, y: np.ndarray, n_classes: int | None = None,
+            sample_weight: np.ndarray | None = None) -> 'CueSVM':
+        """Train on the (n, n) training kernel and integer labels 0..M-1.
+
+        `sample_weight` (n,), positive: how many frames each sample stands for (incremental training keeps
+        old support vectors for the frames they replaced). It scales C per sample and weights the means
+        Dhat; None is weight 1 for every sample (and the same machines as without it)."""
         y = np.asarray(y, np.int64)
+        if sample_weight is not None:
+            sample_weight = np.asarray(sample_weight, np.float64)
+            if sample_weight.shape != y.shape or not np.all(np.isfinite(sample_weight)) or np.any(sample_weight <= 0):
+                raise ValueError('sample_weight must hold one finite weight > 0 per training sample')
         n_classes = int(n_classes if n_classes is not None else y.max() + 1)
         if n_classes < 2:
             raise ValueError('place recognition needs at least two places')
@@ -82,7 +94,7 @@ class CueSVM:
         kernel = np.ascontiguousarray(kernel, np.float64)
         for idx, labels in machines:
             sub = kernel if len(idx) == len(y) else kernel[np.ix_(idx, idx)]   # OaA machines: no copy
-            sv, coef, b = _fit_binary(sub, labels, self.C)
+            sv, coef, b = _fit_binary(sub, labels, self.C, None if sample_weight is None else sample_weight[idx])
             fitted.append((idx[sv], coef, b))
         support = np.unique(np.concatenate([s for s, _, _ in fitted]))
         coef = np.zeros((len(support), len(fitted)))
@@ -95,7 +107,7 @@ class CueSVM:
         self.coef_ = coef                                   # (n_sv, M + P): OaA machines then OaO machines
         self.intercept_ = np.array([b for _, _, b in fitted])
         f_oaa, _ = self.decision_function(kernel[:, support])
-        self.dhat_ = class_means(f_oaa, y, n_classes)
+        self.dhat_ = class_means(f_oaa, y, n_classes, sample_weight)
         return self
 
     def decision_function(self, kernel_sv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -104,9 +116,12 @@ class CueSVM:
         return f[:, :self.n_classes_], f[:, self.n_classes_:]
 
 
-def class_means(f_oaa: np.ndarray, y: np.ndarray, n_classes: int) -> np.ndarray:
-    """Dhat_j = mean of f_j over the samples of class j."""
-    return np.array([f_oaa[y == j, j].mean() for j in range(n_classes)])
+def class_means(f_oaa: np.ndarray, y: np.ndarray, n_classes: int,
+                sample_weight: np.ndarray | None = None) -> np.ndarray:
+    """Dhat_j = mean of f_j over the samples of class j (weighted by sample_weight when given)."""
+    if sample_weight is None:
+        return np.array([f_oaa[y == j, j].mean() for j in range(n_classes)])
+    return np.array([np.average(f_oaa[y == j, j], weights=sample_weight[y == j]) for j in range(n_classes)])
 
 
 # --------------------------------------------------------------------------- scores and decisions

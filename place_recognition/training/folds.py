@@ -62,8 +62,10 @@ def _parallel_map(fn, items: Sequence, workers: int) -> list:
 
 
 def _fold_decisions(kernel: np.ndarray, y: np.ndarray, n_classes: int, C: float, gamma: float,
-                    train: np.ndarray, test: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    svm = CueSVM(C=C, gamma=gamma).fit(kernel[np.ix_(train, train)], y[train], n_classes)
+                    train: np.ndarray, test: np.ndarray, sample_weight: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    svm = CueSVM(C=C, gamma=gamma).fit(kernel[np.ix_(train, train)], y[train], n_classes,
+                                       None if sample_weight is None else sample_weight[train])
     rows = kernel[np.ix_(test, train[svm.support_])]
     a, b = svm.decision_function(rows)
     similarity = rows.max(axis=1) if rows.shape[1] else np.zeros(len(test))   # for the novelty calibration
@@ -81,9 +83,11 @@ def _assemble(results, splits, n: int, m: int) -> OutOfFold:
 
 
 def out_of_fold(kernel: np.ndarray, y: np.ndarray, n_classes: int, C: float, gamma: float,
-                splits, workers: int = 1) -> OutOfFold:
-    """Decision values of every frame from the model of the fold that held it out (folds on `workers` threads)."""
-    results = _parallel_map(lambda s: _fold_decisions(kernel, y, n_classes, C, gamma, *s), splits, workers)
+                splits, workers: int = 1, sample_weight: np.ndarray | None = None) -> OutOfFold:
+    """Decision values of every frame from the model of the fold that held it out (folds on `workers` threads;
+    `sample_weight` as `CueSVM.fit`)."""
+    results = _parallel_map(lambda s: _fold_decisions(kernel, y, n_classes, C, gamma, *s, sample_weight), splits,
+                            workers)
     return _assemble(results, splits, len(y), n_classes)
 
 
@@ -99,15 +103,18 @@ class CrossValidation:
 
 
 def cross_validate(stats, y: np.ndarray, n_classes: int, splits, C_grid: Sequence[float] = C_GRID,
-                   progress: bool = False, label: str = '', workers: int = 1) -> CrossValidation:
+                   progress: bool = False, label: str = '', workers: int = 1,
+                   sample_weight: np.ndarray | None = None) -> CrossValidation:
     """Grid search over C x gamma by out-of-fold OaA place-averaged rate (ties: smaller C, earlier gamma).
 
     Each gamma's kernel is computed once and serves every C; the (C, fold) fits of one gamma run on
-    `workers` threads. Results do not depend on `workers`.
+    `workers` threads. Results do not depend on `workers`. The rate is taken over the frames the splits
+    hold out (every frame, for folds that cover them all); `sample_weight` as `CueSVM.fit`.
     """
     table = []
     best = None
     splits = list(splits)
+    held = np.unique(np.concatenate([test for _, test in splits]))
     grid = show_progress(range(len(stats.gamma_grid()) * len(C_grid)), desc=f'cross-validating {label}',
                          unit='grid point', enabled=progress, leave=False)
     ticks = iter(grid)
@@ -115,11 +122,11 @@ def cross_validate(stats, y: np.ndarray, n_classes: int, splits, C_grid: Sequenc
         for g in stats.gamma_grid():
             kernel = stats.kernel(g)
             tasks = [(C, train, test) for C in C_grid for train, test in splits]
-            results = _parallel_map(lambda t: _fold_decisions(kernel, y, n_classes, t[0], g, t[1], t[2]),
-                                    tasks, workers)
+            results = _parallel_map(lambda t: _fold_decisions(kernel, y, n_classes, t[0], g, t[1], t[2],
+                                                              sample_weight), tasks, workers)
             for i, C in enumerate(C_grid):
                 oof = _assemble(results[i * len(splits):(i + 1) * len(splits)], splits, len(y), n_classes)
-                rate = avg_class_rate(y, decide('oaa', oof.f_oaa).best, n_classes)
+                rate = avg_class_rate(y[held], decide('oaa', oof.f_oaa[held]).best, n_classes)
                 table.append({'C': C, 'gamma': g, 'oof_avg_class_rate': rate})
                 key = (rate, -C)
                 if best is None or key > best[0]:
