@@ -161,7 +161,6 @@ def budget_reduce(svm: CueSVM, kernel: np.ndarray, y: np.ndarray, svm_weight: np
     # every training sample's frames go to the nearest kept sample of its place
     owner = _nearest_kept(kernel[:, kept], y, y[kept])
     owner[kept] = np.arange(len(kept))
-    kept_weight = np.bincount(owner, weights=stands_for, minlength=len(kept))
     fit_weight = np.bincount(owner, weights=svm_weight, minlength=len(kept))
     sub = CueSVM(C=svm.C, gamma=svm.gamma).fit(kernel[np.ix_(kept, kept)], y[kept], m, fit_weight)
     out = CueSVM(C=svm.C, gamma=svm.gamma)

@@ -1,0 +1,99 @@
+"""`place-recognition update MODEL DATASET --out NEW_MODEL [--budget N | --reduce exact|approximate]`.
+
+Adds a run to a model without the frames of the runs it was trained on (`training.incremental`) and
+writes the result as a new model folder. MODEL is never written; --out is refused when it is MODEL, and
+an existing --out is replaced only with --overwrite and only when it is a model folder (`check_model_out`).
+Mistakes are ValueErrors, which the CLI prints as one `place-recognition: error: ...` line.
+"""
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+
+def add_parser(subparsers):
+    """Register the `update` command on an argparse subparsers object; returns its parser."""
+    u = subparsers.add_parser('update', help='add a run to a model without the old frames (incremental learning)')
+    u.add_argument('model', help='model folder to update (not changed)')
+    u.add_argument('dataset', help='the new run: folder per place, places.lst-style list file, or rosbag2 bag')
+    u.add_argument('--out', required=True, help='model folder to create for the updated model')
+    u.add_argument('--overwrite', action='store_true', help='replace an existing model folder at --out')
+    u.add_argument('--budget', help='keep at most N support vectors per cue (approximate reduction)')
+    u.add_argument('--reduce', choices=('exact', 'approximate'),
+                   help='exact: drop support vectors the others express (no decision changes); '
+                        'approximate: needs --budget')
+    u.add_argument('--every', default='5', help='train on every N-th frame of each place of the run (default 5)')
+    u.add_argument('--folds', default='5', help='cross-validation folds (default 5)')
+    u.add_argument('--seed', default='0', help='seed of the shuffled folds (default 0)')
+    u.add_argument('--sv-weight', choices=('count', 'one'), default='count',
+                   help='old support vectors weigh the frames they stand for (count, default) or one frame each')
+    u.add_argument('--workers', help='cores for feature extraction and SVM fits (default: all)')
+    u.add_argument('--image-topic', help='bag data sets: the image topic (default: the only one)')
+    u.add_argument('--label-topic', help='bag data sets: std_msgs/String label topic (default: the only one)')
+    u.add_argument('--labels', help='bag data sets: CSV of start_sec,end_sec,label instead of a label topic')
+    u.add_argument('--quiet', action='store_true', help='no progress bars')
+    u.set_defaults(func=run)
+    return u
+
+
+def _whole(text, option: str, low: int) -> int:
+    try:
+        value = int(text)
+    except (TypeError, ValueError):
+        raise ValueError(f'{option} must be a whole number, got {text!r}') from None
+    if value < low:
+        raise ValueError(f'{option} must be >= {low}, got {value}')
+    return value
+
+
+def _check_out(model: Path, out: Path, overwrite: bool) -> None:
+    from place_recognition.model.format import check_model_out
+    if out.resolve() == model.resolve():
+        raise ValueError(f'--out {out}: is the model being updated; choose a new folder (nothing was written)')
+    try:
+        check_model_out(out, overwrite)
+    except ValueError as e:
+        raise ValueError(f'--out {e}') from None
+    ancestor = out
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir() or not os.access(ancestor, os.W_OK | os.X_OK):
+        raise ValueError(f'--out {out}: {ancestor} is not a writable folder (nothing was written)')
+
+
+def run(args) -> int:
+    """The `update` command (0 on success; mistakes raise ValueError)."""
+    from place_recognition.data.load import load_dataset
+    from place_recognition.model.place_model import PlaceModel
+    from place_recognition.training.incremental import UpdateOptions, update_model
+    model_dir, out = Path(args.model), Path(args.out)
+    budget = None if args.budget is None else _whole(args.budget, '--budget', 2)
+    if budget is not None and args.reduce == 'exact':
+        raise ValueError('--budget is an approximate reduction; give --budget N or --reduce exact, not both')
+    if args.reduce == 'approximate' and budget is None:
+        raise ValueError('--reduce approximate needs --budget N (support vectors per cue)')
+    options = UpdateOptions(every=_whole(args.every, '--every', 1), folds=_whole(args.folds, '--folds', 2),
+                            seed=_whole(args.seed, '--seed', 0), reduce=args.reduce, budget=budget,
+                            sv_weight=args.sv_weight, progress=not args.quiet,
+                            workers=None if args.workers is None else _whole(args.workers, '--workers', 1))
+    _check_out(model_dir, out, args.overwrite)
+    model = PlaceModel.load(model_dir)
+    dataset = load_dataset(args.dataset, image_topic=args.image_topic, label_topic=args.label_topic,
+                           labels_csv=args.labels)
+    updated = update_model(model, dataset, options)
+    updated.save(out, overwrite=args.overwrite)
+    entry = updated.history[-1]
+    cv = updated.training['cross_validation']
+    cues = ', '.join(f"{c}: C={v['C']:g} gamma={v['gamma']:.3g}, {v['kept_support_vectors']} kept + "
+                     f"{v['new_frames']} new -> {v['n_support_before_reduction']} SV"
+                     + (f" -> {v['n_support']} after reduction" if v['n_support'] != v['n_support_before_reduction']
+                        else '') for c, v in cv.items())
+    new = f"; new places: {', '.join(entry['new_places'])}" if entry['new_places'] else ''
+    print(f"updated {model_dir} with {entry['train_frames']} of {entry['frames']} frames of {args.dataset}{new}")
+    print(f'{cues}')
+    print(f"{len(updated.history)} runs in the model; default method {updated.default_method}, "
+          f"tau {updated.tau[updated.default_method]:.4g}; saved {out} in {entry['seconds']:.1f} s")
+    for method, reason in updated.methods_unusable.items():
+        print(f'place-recognition: warning: method {method} is not usable with this model: {reason}', file=sys.stderr)
+    return 0
