@@ -50,7 +50,7 @@ def feature_keys(bank) -> list[bytes]:
         for part in (item if isinstance(item, tuple) else (item,)):
             part = np.ascontiguousarray(part)
             h.update(repr((part.shape, part.dtype.str)).encode())
-            h.update(memoryview(part).cast('B'))
+            h.update(part.tobytes())          # (an empty SIFT set has shape (0, 128))
         out.append(h.digest())
     return out
 
@@ -67,18 +67,18 @@ def _subset_svm(svm: CueSVM, keep: np.ndarray, coef: np.ndarray) -> CueSVM:
 
 
 def exact_reduce(svm: CueSVM, keys: list[bytes], stands_for: np.ndarray) -> Reduction:
-    """Merge support vectors with equal features (equal `keys`, one per support vector).
+    """Merge support vectors of one place with equal features (equal `keys`, one per support vector).
 
     Decision values change only by the round-off of adding coefficients."""
     n = len(svm.support_)
     if len(keys) != n or len(stands_for) != n:
         raise ValueError(f'exact_reduce: {len(keys)} keys and {len(stands_for)} weights for {n} support vectors')
-    first: dict[bytes, int] = {}
+    first: dict[tuple, int] = {}
     target = np.arange(n)
     for i, k in enumerate(keys):
-        target[i] = first.setdefault(k, i)
-    if np.any(svm.support_labels_ != svm.support_labels_[target]):
-        raise ValueError('exact_reduce: equal features with different places (the training set contradicts itself)')
+        # merged within a place: equal features of two places (e.g. two frames without SIFT points) have
+        # equal kernel functions too, but a support vector stands for frames of one place
+        target[i] = first.setdefault((k, int(svm.support_labels_[i])), i)
     coef = np.zeros_like(svm.coef_)
     np.add.at(coef, target, svm.coef_)
     weight = np.zeros(n)

@@ -123,6 +123,17 @@ def test_exact_reduce_on_a_machine_with_repeated_samples(synth_dataset):
     for u, v in zip(a, b):
         assert np.max(np.abs(u - v)) <= 1e-9
     assert red.stands_for.sum() == len(svm.support_)
+    # equal features of two places (two frames without SIFT points) are kept apart, exactly
+    other = exact_reduce(svm, [b'same'] * len(svm.support_), np.ones(len(svm.support_)))
+    assert sorted(other.svm.support_labels_.tolist()) == [0, 1, 2]
+
+
+def test_feature_keys_tell_equal_features_including_empty_ones():
+    from place_recognition.cues.match import DescriptorBank
+    a = np.eye(3, 128, dtype=np.float32)
+    bank = DescriptorBank.from_sets([a, np.zeros((0, 128), np.float32), a.copy(), a[:2], np.zeros((0, 128))])
+    keys = feature_keys(bank)
+    assert keys[0] == keys[2] and keys[1] == keys[4] and len(set(keys)) == 3
 
 
 def test_budget_keeps_at_most_n_per_cue_and_most_decisions(two_place_model, synth_dataset, synth_test_frames):
