@@ -28,6 +28,8 @@ def add_parser(subparsers):
     u.add_argument('--seed', default='0', help='seed of the shuffled folds (default 0)')
     u.add_argument('--sv-weight', choices=('count', 'one'), default='count',
                    help='old support vectors weigh the frames they stand for (count, default) or one frame each')
+    u.add_argument('--grid', choices=('near', 'full'), default='near',
+                   help="C x gamma searched: the model's grid point and its neighbours (near, default) or all of it")
     u.add_argument('--workers', help='cores for feature extraction and SVM fits (default: all)')
     u.add_argument('--image-topic', help='bag data sets: the image topic (default: the only one)')
     u.add_argument('--label-topic', help='bag data sets: std_msgs/String label topic (default: the only one)')
@@ -75,7 +77,7 @@ def run(args) -> int:
         raise ValueError('--reduce approximate needs --budget N (support vectors per cue)')
     options = UpdateOptions(every=_whole(args.every, '--every', 1), folds=_whole(args.folds, '--folds', 2),
                             seed=_whole(args.seed, '--seed', 0), reduce=args.reduce, budget=budget,
-                            sv_weight=args.sv_weight, progress=not args.quiet,
+                            sv_weight=args.sv_weight, grid=args.grid, progress=not args.quiet,
                             workers=None if args.workers is None else _whole(args.workers, '--workers', 1))
     _check_out(model_dir, out, args.overwrite)
     model = PlaceModel.load(model_dir)

@@ -17,7 +17,10 @@ the new model's `support_weight` again says how many frames each one stands for.
 
 Choices, as `train.train_model` makes them, on the new run's frames plus the kept support vectors:
 1. C and gamma per cue by cross-validation: shuffled folds dealt per place over both (the kept support
-   vectors are held out in turn as well, so a choice that forgets the old runs is penalised).
+   vectors are held out in turn as well, so a choice that forgets the old runs is penalised). By default
+   (`grid='near'`) over the grid points next to the model's C and gamma (3 x 3 instead of 5 x 6 or 5 x 5):
+   the cross-validation fits are most of an update's time, and each update can still move the choice
+   by a grid step; `grid='full'` searches the whole grid as `train` does.
 2. Dhat_oof, the G-DAS weights, tau and the calibration (novelty, `reliable`, the temporal filter's
    temperatures and gate) on held-out decisions of both: contiguous stretches of the new run, and the kept
    support vectors in their training order, each held out by machines trained on the rest.
@@ -67,6 +70,30 @@ from place_recognition.util.checks import check_fps
 
 REDUCTIONS = ('exact', 'approximate')
 SV_WEIGHTS = ('count', 'one')
+GRIDS = ('near', 'full')
+
+
+class _NearGrid:
+    """Kernel inputs whose gamma grid is the grid point nearest the model's gamma and its two neighbours."""
+
+    def __init__(self, stats, gamma: float):
+        self.stats = stats
+        grid = list(stats.gamma_grid())
+        i = int(np.argmin([abs(np.log(g / gamma)) for g in grid]))
+        self.grid = grid[max(0, i - 1):i + 2]
+
+    def gamma_grid(self) -> list[float]:
+        return self.grid
+
+    def kernel(self, gamma: float) -> np.ndarray:
+        return self.stats.kernel(gamma)
+
+
+def near_C(C_grid: Sequence[float], C: float) -> list[float]:
+    """The grid C nearest the model's C and its two neighbours."""
+    grid = sorted(float(c) for c in C_grid)
+    i = int(np.argmin([abs(np.log(c / C)) for c in grid]))
+    return grid[max(0, i - 1):i + 2]
 
 
 @dataclass
@@ -80,6 +107,7 @@ class UpdateOptions:
     reduce: str | None = None        # None, 'exact' or 'approximate' ('approximate' needs a budget)
     budget: int | None = None        # at most this many support vectors per cue (implies 'approximate')
     sv_weight: str = 'count'         # old support vectors weighted by the frames they stand for, or 'one'
+    grid: str = 'near'               # C x gamma searched: the model's grid point and its neighbours, or 'full'
     unknown_rate: float | None = None
     target_precision: float | None = None
     fps: float | None = None
@@ -106,6 +134,8 @@ class UpdateOptions:
             self.reduce = 'approximate'
         elif self.reduce == 'approximate':
             raise ValueError('approximate reduction needs a budget (support vectors per cue)')
+        if self.grid not in GRIDS:
+            raise ValueError(f"grid must be one of {', '.join(GRIDS)}, got {self.grid!r}")
         if self.sv_weight not in SV_WEIGHTS:
             raise ValueError(f"sv_weight must be one of {', '.join(SV_WEIGHTS)}, got {self.sv_weight!r}")
         if self.unknown_rate is not None and not 0 < self.unknown_rate < 0.5:
@@ -264,7 +294,10 @@ def update_model(model: PlaceModel, dataset, options: UpdateOptions | None = Non
         splits = update_folds(y, is_old, opt.folds, opt.seed)
         holdout = update_folds(y, is_old, opt.folds, opt.seed, contiguous=True)
         stats = cue.pairwise(bank, workers=workers)
-        cv = cross_validate(stats, y, m, splits, opt.C_grid, opt.progress, cue.name, workers, svm_weight)
+        C_grid = opt.C_grid
+        if opt.grid == 'near':
+            stats, C_grid = _NearGrid(stats, old.svm.gamma), near_C(opt.C_grid, old.svm.C)
+        cv = cross_validate(stats, y, m, splits, C_grid, opt.progress, cue.name, workers, svm_weight)
         C, gamma, kernel = cv.C, cv.gamma, cv.kernel
         full = CueSVM(C=C, gamma=gamma).fit(kernel, y, m, svm_weight)
         red = _reduce(opt, full, kernel, y, svm_weight, stands_for, keys, opt.budget)

@@ -205,10 +205,21 @@ def test_update_folds_train_on_every_place_and_hold_out_every_sample():
     (dict(budget=1), 'budget must be'),
     (dict(sv_weight='half'), 'sv_weight'),
     (dict(folds=1), 'folds'),
+    (dict(grid='wide'), 'grid must be'),
 ])
 def test_update_options_refuse_bad_values(kwargs, message):
     with pytest.raises(ValueError, match=message):
         UpdateOptions(**kwargs)
+
+
+def test_the_near_grid_is_the_models_point_and_its_neighbours(two_place_model, updated):
+    from place_recognition.training.incremental import near_C
+    assert near_C((0.1, 1.0, 10.0, 100.0, 1000.0), 10.0) == [1.0, 10.0, 100.0]
+    assert near_C((0.1, 1.0, 10.0, 100.0, 1000.0), 0.1) == [0.1, 1.0]
+    for old in two_place_model.cues:
+        grid = updated.training['cross_validation'][old.name]['grid']
+        assert {row['C'] for row in grid} == set(near_C((0.1, 1.0, 10.0, 100.0, 1000.0), old.svm.C))
+        assert len({row['gamma'] for row in grid}) <= 3
 
 
 def test_a_new_place_with_one_frame_is_refused(two_place_model, synth_dataset):
