@@ -119,7 +119,11 @@ def main() -> int:
     p.add_argument('--budget', type=int, default=150, help='support vectors per cue of the budget chain (default 150)')
     p.add_argument('--new-place', default='kitchen', help='room left out of the first run (default kitchen)')
     p.add_argument('--skip-new-place', action='store_true', help='skip the new-place experiment')
+    p.add_argument('--report-only', action='store_true', help='only write the tables and plots from OUT/results.json')
     args = p.parse_args()
+    if args.report_only:
+        report(json.loads((Path(args.out) / 'results.json').read_text()), Path(args.out), Path(args.plots))
+        return 0
 
     from place_recognition.cues.cue import make_cue
     from place_recognition.data.dataset import every_nth
@@ -252,10 +256,10 @@ def report(results: dict, out: Path, plots: Path) -> None:
     fig.savefig(plots / 'rate.png', dpi=110)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(4.5, 3))
-    for k, style in (('batch', '-o'), ('incremental', '-s'), ('budget', '-^')):
-        for c, ls in (('crfh', ''), ('sift', '--')):
-            ax.plot(steps, [st['models'][k]['support_vectors'][c] for st in results['steps']], style + ls,
-                    label=f'{k} {c}', ms=4)
+    for k, marker, colour in (('batch', 'o', 'k'), ('incremental', 's', 'b'), ('budget', '^', 'r')):
+        for c, ls in (('crfh', '-'), ('sift', '--')):
+            ax.plot(steps, [st['models'][k]['support_vectors'][c] for st in results['steps']], color=colour,
+                    marker=marker, linestyle=ls, label=f'{k} {c}', ms=4)
     ax.set_xlabel('step')
     ax.set_ylabel('support vectors')
     ax.set_xticks(steps)
