@@ -1,6 +1,6 @@
 """`place-recognition`: the command-line shell over the core library.
 
-One module per command (`crfh`, `train`, `classify`, `experiment` with `evaluate`, `bench`, `export_bag`,
+One module per command (`crfh`, `train`, `update`, `classify`, `experiment` with `evaluate`, `bench`, `export_bag`,
 `replay`, `record`, `simulate`, `demo`), each with its `add_parser(subparsers)`, its `run(args)` and its formatters;
 `common` holds the error policy and what they share. User mistakes (missing files, unreadable images, bad
 descriptors or models) end with one `place-recognition: error: ...` line on stderr and a non-zero exit,
@@ -13,7 +13,7 @@ import os
 import sys
 
 from place_recognition.cli import (bench, classify, crfh, demo, experiment, export_bag, record, replay, simulate,
-                                   train)
+                                   train, update)
 from place_recognition.cli.common import PROG, Parser, UsageError, join_negative_values, quiet_stdout
 from place_recognition.util.errors import one_line
 
@@ -22,7 +22,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The parser of every command, in the order `--help` lists them."""
     p = Parser(prog=PROG, description='Visual place recognition with confidence (CRFH + SIFT, G-DAS).')
     sub = p.add_subparsers(dest='command', required=True, metavar='COMMAND')
-    for add_parser in (crfh.add_parser, train.add_parser, classify.add_parser, experiment.add_parser,
+    for add_parser in (crfh.add_parser, train.add_parser, update.add_parser, classify.add_parser, experiment.add_parser,
                        experiment.add_evaluate_parser, bench.add_parser, export_bag.add_parser, replay.add_parser,
                        record.add_parser, simulate.add_parser, demo.add_parser):
         add_parser(sub)
