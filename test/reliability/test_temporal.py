@@ -284,3 +284,31 @@ def test_filter_over_a_huge_time_gap_relaxes_to_the_stationary_belief():
     assert np.isfinite(out.posterior) and 0 < out.posterior <= 1 and out.label == 'office'
     with pytest.raises(ValueError, match='finite'):
         f.update(_frame('office'), float('nan'))
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+@pytest.mark.parametrize('error_rate', [0.03, 0.05, 0.08, 0.15])
+def test_filter_is_never_below_per_frame_on_long_stretches_with_scattered_errors(seed, error_rate):
+    # one place per long stretch (60 frames = 12 s at 5 fps), places in the training drive's order and
+    # back; isolated wrong frames (never two in a row, never on a change), as confident as the right ones.
+    # A causal filter cannot tell the first frame of a real change from an isolated error, so it pays a
+    # lag of a few frames per change: it is never below per-frame once isolated errors outnumber that
+    # lag (from about 5 % here); below that, every frame it gets wrong is one of the lag frames.
+    rng = np.random.default_rng(seed)
+    order = ['hall', 'kitchen', 'office', 'kitchen', 'hall', 'kitchen', 'office']
+    truth = [p for p in order for _ in range(60)]
+    raw = list(truth)
+    changes = {i for i in range(1, len(truth)) if truth[i] != truth[i - 1]}
+    for i in range(len(truth)):
+        near_change = any(abs(i - c) <= 1 for c in changes)
+        if not near_change and raw[i - 1] == truth[i - 1] and rng.random() < error_rate:
+            raw[i] = str(rng.choice([p for p in PLACES if p != truth[i]]))
+    assert raw != truth
+    f = _filter()
+    filtered = [f.update(_frame(p, gap=float(rng.uniform(0.5, 1.5))), i / 5.0).label for i, p in enumerate(raw)]
+    per_frame = np.mean([a == b for a, b in zip(raw, truth)])
+    rate = np.mean([a == b for a, b in zip(filtered, truth)])
+    wrong = [i for i, (a, b) in enumerate(zip(filtered, truth)) if a != b]
+    assert all(any(0 <= i - c <= 4 for c in changes) for i in wrong)    # every isolated error corrected
+    if error_rate >= 0.05:
+        assert rate >= per_frame
