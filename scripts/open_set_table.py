@@ -13,7 +13,9 @@ own training frames (their calibration); nothing here looks at a test label befo
     python scripts/open_set_table.py [--shared ../shared] [--out build/open-set] [--no-docs]
 
 Writes OUT/table.json (every figure, and each set's full evaluation in OUT/<set>.json) and replaces
-the table between the markers in docs/open-set.md. Takes about half an hour on a 2-core machine
+the table between the markers in docs/open-set.md. The decision values of every scored set are kept in
+OUT/scored/ under the SHA-256 of the model's arrays (the SVMs; not the calibration), so a rerun after a
+change of calibration only re-rates (`--rescore` scores again). Takes about half an hour on a 2-core machine
 (rendering about 3400 frames and scoring about 5400 with both cues).
 """
 from __future__ import annotations
@@ -46,6 +48,33 @@ START = time.perf_counter()
 
 def say(text: str) -> None:
     print(f'[{time.perf_counter() - START:7.0f} s] {text}', flush=True)
+
+
+RESCORE = False
+
+
+def model_key(model_dir: Path) -> str:
+    """SHA-256 (16 hex digits) of a saved model's arrays: what the decision values depend on."""
+    import hashlib
+    h = hashlib.sha256()
+    for f in sorted(Path(model_dir).glob('*.npz')):
+        h.update(f.name.encode() + f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def cached(out: Path, model_dir: Path, name: str, score):
+    """The ScoredSet `name` of this model from OUT/scored/, else score() (and keep it there)."""
+    import pickle
+    path = out / 'scored' / f'{model_key(model_dir)}-{name}.pkl'
+    if path.is_file() and not RESCORE:
+        say(f'{name}: decision values of {path.name} reused')
+        with open(path, 'rb') as f:
+            return pickle.load(f)
+    scored = score()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, 'wb') as f:
+        pickle.dump(scored, f)
+    return scored
 
 
 def render(out: Path) -> dict:
@@ -90,16 +119,19 @@ def simulated_rows(paths: dict, multifloor: Path | None, out: Path) -> list[dict
     from place_recognition.evaluation.experiment import score_unknown
     from place_recognition.evaluation.scoring import score_dataset
     from place_recognition.model.place_model import PlaceModel
-    model = PlaceModel.load(ROOT / 'models' / 'default')
+    model_dir = ROOT / 'models' / 'default'
+    model = PlaceModel.load(model_dir)
     say('bundled model models/default loaded')
     other = None
     if multifloor is not None:
         say(f'scoring the other building for the bundled model: {multifloor}')
-        other = score_unknown(model, load_unlabelled(str(multifloor)), progress=True)
+        other = cached(out, model_dir, 'multifloor-unknown',
+                       lambda: score_unknown(model, load_unlabelled(str(multifloor)), progress=True))
     rows = []
     for name, *_, what in SIM_SETS:
         say(f'scoring {name} with the bundled model')
-        scored = score_dataset(model, load_dataset(str(paths[name])), progress=True)
+        scored = cached(out, model_dir, name,
+                        lambda path=paths[name]: score_dataset(model, load_dataset(str(path)), progress=True))
         entered = name.startswith('sim-extended')
         unknown = None if entered else other
         kind = 'rooms it enters beyond the five places' if entered else \
@@ -122,8 +154,10 @@ def multifloor_row(multifloor: Path, same_light: Path, out: Path) -> dict:
     model = train_model(train_set, options, sequence=train_set)
     model.save(out / 'multifloor-model', overwrite=True)
     say('scoring the multifloor test blocks 1,3,5,7,9 and the simulated office with the multifloor model')
-    scored = score_dataset(model, test_set, progress=True)
-    unknown = score_unknown(model, load_unlabelled(str(same_light)), progress=True)
+    model_dir = out / 'multifloor-model'
+    scored = cached(out, model_dir, 'multifloor-test', lambda: score_dataset(model, test_set, progress=True))
+    unknown = cached(out, model_dir, 'sim-same-light-unknown',
+                     lambda: score_unknown(model, load_unlabelled(str(same_light)), progress=True))
     kind = 'another building (the simulated same-light set, 500 frames)'
     result = evaluate(model, scored, unknown, {'test': f'{multifloor} blocks 1,3,5,7,9', 'unknown': kind},
                       out, 'multifloor-heldout')
@@ -171,7 +205,10 @@ def main(argv=None) -> int:
     p.add_argument('--shared', default=str(ROOT.parent / 'shared'), help='the shared folder (default ../shared)')
     p.add_argument('--out', default=str(ROOT / 'build' / 'open-set'), help='rendered sets and results')
     p.add_argument('--no-docs', action='store_true', help='do not rewrite the table in docs/open-set.md')
+    p.add_argument('--rescore', action='store_true', help='score every set again (ignore OUT/scored/)')
     args = p.parse_args(argv)
+    global RESCORE
+    RESCORE = args.rescore
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     multifloor = Path(args.shared) / 'data' / 'multifloor' / 'places.lst'

@@ -38,7 +38,29 @@ from place_recognition.svm.multiclass import METHODS, decide
 UNKNOWN = 'unknown'
 DEFAULT_UNKNOWN_RATE = 0.01
 DEFAULT_TARGET_PRECISION = 0.99
+DEFAULT_COMBINE = 'min'
+DEFAULT_SEND_RATE = None           # None: the unknown rate; else the rate at which the first cues send a frame on
+COMBINE_RULES = ('min', 'mean', 'max', 'last')
+DEFAULT_BOUND_CONFIDENCE = 0.0     # 0: the point precision; e.g. 0.8: the one-sided 80 % Clopper-Pearson lower limit
 _MIN_SPREAD = 1e-9
+
+
+def combine_z(z: np.ndarray, rule: str) -> np.ndarray:
+    """(n, k) standardised dissimilarities of the informative cues of one subset -> (n,) combined score.
+
+    'min': far in every cue; 'mean': far on average (far in both cues, or very far in one); 'max': far
+    in any cue; 'last': the last cue of the subset in cascade order alone (the costliest, e.g. SIFT).
+    """
+    z = np.asarray(z, np.float64)
+    if rule == 'min':
+        return np.min(z, axis=1)
+    if rule == 'mean':
+        return np.mean(z, axis=1)
+    if rule == 'max':
+        return np.max(z, axis=1)
+    if rule == 'last':
+        return z[:, -1]
+    raise ValueError(f'unknown novelty combination {rule!r} (one of {", ".join(COMBINE_RULES)})')
 
 
 def dissimilarity(similarity) -> np.ndarray:
@@ -81,6 +103,8 @@ class NoveltyCalibration:
     holdout_exceed: dict[str, float]  # subset key -> fraction of held-out frames above the threshold
     rate: float
     n_holdout: int
+    combine: str = DEFAULT_COMBINE    # how the informative cues' z are combined (`combine_z`)
+    send_rate: float | None = None    # held-out rate of the cascade's first cues' thresholds (None: rate)
 
     def standardise(self, dissim: np.ndarray) -> np.ndarray:
         """(n, P) dissimilarities -> z, nan where a cue's feature was empty (d = inf) or not computed (nan)."""
@@ -106,7 +130,7 @@ class NoveltyCalibration:
                 continue
             rows = codes == code
             key = subset_key([self.cues[c] for c in range(p) if code >> c & 1])
-            s = np.nanmin(z[rows], axis=1)
+            s = combine_z(z[rows][:, [c for c in range(p) if code >> c & 1]], self.combine)
             centre, thr = self.center[key], self.threshold[key]
             novelty[rows] = (s - centre) / max(thr - centre, _MIN_SPREAD)
         return novelty, np.nan_to_num(novelty, nan=-np.inf) > 1.0
@@ -116,7 +140,8 @@ class NoveltyCalibration:
                 'scale': [float(v) for v in self.scale], 'center': {k: float(v) for k, v in self.center.items()},
                 'threshold': {k: float(v) for k, v in self.threshold.items()},
                 'holdout_exceed': {k: float(v) for k, v in self.holdout_exceed.items()},
-                'rate': float(self.rate), 'n_holdout': int(self.n_holdout)}
+                'rate': float(self.rate), 'n_holdout': int(self.n_holdout), 'combine': self.combine,
+                'send_rate': float(self.rate if self.send_rate is None else self.send_rate)}
 
     @classmethod
     def from_dict(cls, d: dict, cues: Sequence[str]) -> 'NoveltyCalibration':
@@ -126,7 +151,8 @@ class NoveltyCalibration:
                       {str(k): float(v) for k, v in d['center'].items()},
                       {str(k): float(v) for k, v in d['threshold'].items()},
                       {str(k): float(v) for k, v in d.get('holdout_exceed', {}).items()},
-                      float(d['rate']), int(d.get('n_holdout', 0)))
+                      float(d['rate']), int(d.get('n_holdout', 0)), str(d.get('combine', 'min')),
+                      float(d.get('send_rate', d['rate'])))
         except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as e:
             raise ValueError(f'malformed novelty calibration ({type(e).__name__}: {e})') from None
         if out.cues != list(cues):
@@ -141,6 +167,10 @@ class NoveltyCalibration:
                     raise ValueError(f'novelty calibration has no finite centre and threshold for cues {key!r}')
             if out.threshold[key] < out.center[key]:      # the threshold is a quantile above the centre
                 raise ValueError(f'novelty threshold for cues {key!r} is below its centre')
+        if out.combine not in COMBINE_RULES:
+            raise ValueError(f'novelty combination must be one of {", ".join(COMBINE_RULES)}, got {out.combine!r}')
+        if not out.rate <= out.send_rate < 1:
+            raise ValueError(f'novelty send rate must be in [rate, 1), got {out.send_rate}')
         if not 0 < out.rate < 1:
             raise ValueError(f'novelty rate must be in (0, 1), got {out.rate}')
         return out
@@ -151,11 +181,22 @@ def _subset_keys(cues: Sequence[str]) -> list[str]:
             for combo in combinations(range(len(cues)), r)]
 
 
-def calibrate_novelty(cues: Sequence[str], holdout_dissim: np.ndarray, rate: float = DEFAULT_UNKNOWN_RATE
+def calibrate_novelty(cues: Sequence[str], holdout_dissim: np.ndarray, rate: float = DEFAULT_UNKNOWN_RATE,
+                      combine: str = DEFAULT_COMBINE, send_rate: float | None = DEFAULT_SEND_RATE
                       ) -> NoveltyCalibration:
-    """Novelty calibration from the (n, P) held-out dissimilarities of known-place training frames."""
+    """Novelty calibration from the (n, P) held-out dissimilarities of known-place training frames.
+
+    The threshold of a set of cues the cascade can still add to (its first cues: 'crfh' of crfh, sift)
+    is the (1 - send_rate) quantile: above it a frame is sent on to the next cue, whose combined score
+    decides; of every other set (the final ones) the (1 - rate) quantile.
+    """
+    if combine not in COMBINE_RULES:
+        raise ValueError(f'novelty combination must be one of {", ".join(COMBINE_RULES)}, got {combine!r}')
     if not 0 < rate < 0.5:
         raise ValueError(f'the unknown rate must be in (0, 0.5), got {rate}')
+    send = float(rate if send_rate is None else send_rate)
+    if not rate <= send < 1:
+        raise ValueError(f'the send rate must be in [rate, 1), got {send_rate}')
     d = np.asarray(holdout_dissim, np.float64)
     median, scale = [], []
     for c in range(d.shape[1]):
@@ -168,16 +209,16 @@ def calibrate_novelty(cues: Sequence[str], holdout_dissim: np.ndarray, rate: flo
             spread = max(float(np.std(v)), 1e-6 * max(abs(q50), 1.0))
         median.append(float(q50))
         scale.append(float(spread))
-    cal = NoveltyCalibration(list(cues), median, scale, {}, {}, {}, float(rate), int(len(d)))
+    cal = NoveltyCalibration(list(cues), median, scale, {}, {}, {}, float(rate), int(len(d)), combine, send)
     z = cal.standardise(d)
     for r in range(1, len(cues) + 1):
         for combo in combinations(range(len(cues)), r):
             key = subset_key([cues[i] for i in combo])
             sub = z[:, list(combo)]
-            s = np.min(sub[~np.isnan(sub).any(axis=1)], axis=1)
-            if s.size == 0:
-                s = np.zeros(1)
-            thr = float(np.quantile(s, 1.0 - rate, method='higher'))
+            full = sub[~np.isnan(sub).any(axis=1)]
+            s = combine_z(full, combine) if len(full) else np.zeros(1)
+            first = combo == tuple(range(r)) and r < len(cues)
+            thr = float(np.quantile(s, 1.0 - (send if first else rate), method='higher'))
             cal.center[key] = float(np.median(s))
             cal.threshold[key] = thr
             cal.holdout_exceed[key] = float(np.mean(s > thr))
@@ -185,8 +226,23 @@ def calibrate_novelty(cues: Sequence[str], holdout_dissim: np.ndarray, rate: flo
 
 
 # --------------------------------------------------------------------------- reliable
-def choose_reliable_threshold(confidence: np.ndarray, correct: np.ndarray, target: float) -> tuple[float, dict]:
-    """The smallest t whose decisions with confidence >= t are right at least `target` of the time.
+def precision_lower_bound(right: np.ndarray, count: np.ndarray, confidence: float) -> np.ndarray:
+    """One-sided Clopper-Pearson lower limit of a precision of `right` of `count` at `confidence`
+    (the point precision right / count when confidence is 0)."""
+    right = np.asarray(right, np.float64)
+    count = np.asarray(count, np.float64)
+    if confidence <= 0:
+        return right / np.maximum(count, 1)
+    from scipy.stats import beta
+    lower = beta.ppf(1.0 - confidence, right, count - right + 1)
+    return np.where(right > 0, np.nan_to_num(lower, nan=0.0), 0.0)
+
+
+def choose_reliable_threshold(confidence: np.ndarray, correct: np.ndarray, target: float,
+                              bound_confidence: float = 0.0) -> tuple[float, dict]:
+    """The smallest t whose decisions with confidence >= t are right at least `target` of the time
+    (with bound_confidence > 0: whose one-sided Clopper-Pearson lower limit of that precision at
+    that confidence is at least `target`, so that a few lucky held-out frames do not set it).
 
     Returns (t, {n, precision, coverage} of the held-out decisions at t); t = inf (never reliable)
     when no threshold reaches the target or there are no decisions.
@@ -199,8 +255,9 @@ def choose_reliable_threshold(confidence: np.ndarray, correct: np.ndarray, targe
     c, o = conf[order], ok[order]
     last_of_group = np.r_[c[1:] != c[:-1], True]        # sets {conf >= t} end where the value changes
     count = np.arange(1, len(c) + 1)[last_of_group]
-    precision = np.cumsum(o)[last_of_group] / count
-    good = np.flatnonzero(precision >= target - 1e-12)
+    hits = np.cumsum(o)[last_of_group]
+    precision = hits / count
+    good = np.flatnonzero(precision_lower_bound(hits, count, bound_confidence) >= target - 1e-12)
     if good.size == 0:
         return float('inf'), {'n': int(len(c)), 'precision': float('nan'), 'coverage': 0.0}
     i = int(good[-1])
@@ -317,8 +374,10 @@ def open_cascade(method: str, per_cue_scores: Sequence[np.ndarray], weights: Seq
 
 def calibrate_reliable(per_cue_holdout: dict[str, list[np.ndarray]], weights: dict, taus: dict, y: np.ndarray,
                        dissim: np.ndarray | None, novelty: NoveltyCalibration | None,
-                       target: float = DEFAULT_TARGET_PRECISION) -> ReliableCalibration:
-    """Reliable thresholds per method and number of cues, from the open-set cascade on the held-out frames."""
+                       target: float = DEFAULT_TARGET_PRECISION,
+                       bound_confidence: float = DEFAULT_BOUND_CONFIDENCE) -> ReliableCalibration:
+    """Reliable thresholds per method and number of cues, from the open-set cascade on the held-out frames
+    (`choose_reliable_threshold` with the point precision, or its lower limit at `bound_confidence`)."""
     if not 0 < target < 1:
         raise ValueError(f'the target precision must be in (0, 1), got {target}')
     thresholds, facts = {}, {}
@@ -329,11 +388,12 @@ def calibrate_reliable(per_cue_holdout: dict[str, list[np.ndarray]], weights: di
         thresholds[method], stages = [], []
         for k in range(1, len(per_cue) + 1):
             sel = (r.used == k) & ~r.unknown
-            t, f = choose_reliable_threshold(r.confidence[sel], right[sel], target)
+            t, f = choose_reliable_threshold(r.confidence[sel], right[sel], target, bound_confidence)
             thresholds[method].append(t)
             stages.append(f)
         rel = ReliableCalibration(target, {method: thresholds[method]}, {}).reliable(method, r.confidence, r.used) \
             & ~r.unknown
         facts[method] = {'holdout_precision': float(np.mean(right[rel])) if rel.any() else float('nan'),
-                         'holdout_coverage': float(np.mean(rel)), 'stages': stages}
+                         'holdout_coverage': float(np.mean(rel)), 'stages': stages,
+                         'bound_confidence': float(bound_confidence)}
     return ReliableCalibration(target, thresholds, facts)

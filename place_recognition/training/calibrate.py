@@ -9,6 +9,9 @@ from place_recognition.data.quality import DEFAULT_THRESHOLDS
 from place_recognition.reliability.calibration import Calibration
 from place_recognition.reliability.gate import choose_gate
 from place_recognition.reliability.novelty import (
+    DEFAULT_BOUND_CONFIDENCE,
+    DEFAULT_COMBINE,
+    DEFAULT_SEND_RATE,
     DEFAULT_TARGET_PRECISION,
     DEFAULT_UNKNOWN_RATE,
     calibrate_novelty,
@@ -32,7 +35,9 @@ def calibrate_model(places: Sequence[str], cue_names: Sequence[str], y: np.ndarr
                     weights: dict, taus: dict, sequence_labels: Sequence[str], sequence_times: np.ndarray,
                     holdout_times: np.ndarray, unknown_rate: float = DEFAULT_UNKNOWN_RATE,
                     target_precision: float = DEFAULT_TARGET_PRECISION, fps: float = DEFAULT_FPS,
-                    smoothing: float = DEFAULT_SMOOTHING) -> tuple[Calibration, dict]:
+                    smoothing: float = DEFAULT_SMOOTHING, combine: str = DEFAULT_COMBINE,
+                    bound_confidence: float = DEFAULT_BOUND_CONFIDENCE,
+                    send_rate: float | None = DEFAULT_SEND_RATE) -> tuple[Calibration, dict]:
     """The calibration of a model and the facts about it (stored under `training.calibration`).
 
     holdout_scores: method -> per-cue held-out scores (n, M) or (n, M, M); holdout_similarity: (n, P)
@@ -42,8 +47,9 @@ def calibrate_model(places: Sequence[str], cue_names: Sequence[str], y: np.ndarr
     """
     y = np.asarray(y, np.int64)
     dissim = dissimilarity(holdout_similarity)
-    novelty = calibrate_novelty(list(cue_names), dissim, unknown_rate)
-    reliable = calibrate_reliable(holdout_scores, weights, taus, y, dissim, novelty, target_precision)
+    novelty = calibrate_novelty(list(cue_names), dissim, unknown_rate, combine, send_rate)
+    reliable = calibrate_reliable(holdout_scores, weights, taus, y, dissim, novelty, target_precision,
+                                  bound_confidence)
     holdout_gaps, plain = {}, {}
     for method in METHODS:
         plain[method] = r = open_cascade(method, holdout_scores[method], weights[method], taus[method], dissim,
@@ -65,7 +71,8 @@ def calibrate_model(places: Sequence[str], cue_names: Sequence[str], y: np.ndarr
     facts = {
         'on': 'contiguous hold-out stretches of the training frames',
         'unknown_rate': float(unknown_rate), 'novelty_holdout_exceed': dict(novelty.holdout_exceed),
-        'target_precision': float(target_precision),
+        'novelty_combine': novelty.combine, 'novelty_send_rate': novelty.send_rate,
+        'target_precision': float(target_precision), 'reliable_bound_confidence': float(bound_confidence),
         'reliable_holdout': {m: {k: v for k, v in f.items()} for m, f in reliable.holdout.items()},
         'temporal': {'beta': evidence.beta, **transitions.facts},
         'gate': gate_facts,

@@ -15,6 +15,7 @@ from place_recognition.reliability.novelty import (
     choose_reliable_threshold,
     dissimilarity,
     open_cascade,
+    precision_lower_bound,
 )
 from place_recognition.runtime.cascade import Cascade
 from place_recognition.svm.multiclass import METHODS, decide
@@ -45,15 +46,46 @@ def test_calibrate_novelty_by_hand():
     assert exceeded.tolist() == [False, False, True]
 
 
-def test_novel_only_when_every_computed_cue_is_far():
+def test_min_rule_novel_only_when_every_computed_cue_is_far():
     d = np.stack([np.arange(100.0), np.arange(100.0)], axis=1)
-    cal = calibrate_novelty(['crfh', 'sift'], d, rate=0.02)
+    cal = calibrate_novelty(['crfh', 'sift'], d, rate=0.02, combine='min')
     far, near = 500.0, 10.0
     _, exceeded = cal.score(np.array([[far, far], [far, near], [near, far], [far, np.nan], [far, np.inf]]))
     # both far: novel; one near: known; a cue not computed (nan) or empty (inf) is left out of the set
     assert exceeded.tolist() == [True, False, False, True, True]
     nov, exceeded = cal.score(np.array([[np.inf, np.inf]]))
     assert np.isnan(nov[0]) and not exceeded[0]             # nothing informative: no novelty evidence
+
+
+def test_last_rule_far_in_the_last_cue_is_novel_and_the_first_cue_only_sends_on():
+    # with 'last', a frame with both cues is judged by the last (SIFT) alone: far in SIFT, or far in
+    # both, is novel; far in CRFH only is not. CRFH's own threshold is its send level (send_rate).
+    d = np.stack([np.arange(100.0), np.arange(100.0)], axis=1)
+    cal = calibrate_novelty(['crfh', 'sift'], d, rate=0.02, combine='last', send_rate=0.25)
+    far, near = 500.0, 10.0
+    _, exceeded = cal.score(np.array([[far, far], [far, near], [near, far], [near, np.nan]]))
+    assert exceeded.tolist() == [True, False, True, False]
+    z = (np.arange(100.0) - 49.5) / 49.5
+    assert cal.threshold['crfh'] == pytest.approx(z[75])            # 25 % of held-out frames go on to SIFT
+    assert cal.threshold['sift'] == cal.threshold['crfh+sift'] == pytest.approx(z[98])
+    assert cal.holdout_exceed['crfh'] == pytest.approx(0.24)
+    # a frame CRFH finds mildly novel (between its 75th and 98th held-out percentile) is sent on
+    _, exceeded = cal.score(np.array([[80.0, np.nan]]))
+    assert exceeded[0]
+    again = NoveltyCalibration.from_dict(json.loads(json.dumps(cal.to_dict())), ['crfh', 'sift'])
+    assert again == cal
+    with pytest.raises(ValueError, match='send rate'):
+        calibrate_novelty(['crfh', 'sift'], d, rate=0.02, send_rate=0.01)
+    with pytest.raises(ValueError, match='combination'):
+        calibrate_novelty(['crfh', 'sift'], d, rate=0.02, combine='median')
+
+
+def test_a_document_without_combine_is_the_min_rule():
+    cal = calibrate_novelty(['crfh', 'sift'], np.random.default_rng(1).random((40, 2)), 0.02, combine='min')
+    old = cal.to_dict()
+    del old['combine'], old['send_rate']
+    again = NoveltyCalibration.from_dict(old, ['crfh', 'sift'])
+    assert again.combine == 'min' and again.send_rate == cal.rate
 
 
 def test_calibrate_novelty_rejects_bad_rates_and_data():
@@ -91,6 +123,24 @@ def test_choose_reliable_threshold_by_hand():
     # the most confident decision wrong, target unreachable: never reliable
     assert choose_reliable_threshold(conf, ~right, 0.99)[0] == np.inf
     assert choose_reliable_threshold(np.zeros(0), np.zeros(0, bool), 0.99)[0] == np.inf
+
+
+def test_reliable_threshold_with_a_clopper_pearson_bound():
+    # 100 decisions by decreasing confidence, the 11th wrong: the point precision of the top 10 is 1
+    conf = np.linspace(1.0, 0.01, 100)
+    right = np.ones(100, bool)
+    right[10] = False
+    t, facts = choose_reliable_threshold(conf, right, 0.9)
+    assert facts['coverage'] == 1.0                       # 99 / 100 >= 0.9 point precision
+    # lower limit at 80 %: all 100 (99 right) give 0.9 only if beta.ppf(0.2, 99, 2) >= 0.9
+    from scipy.stats import beta
+    _, facts = choose_reliable_threshold(conf, right, 0.97, bound_confidence=0.8)
+    k = round(facts['coverage'] * 100)
+    assert beta.ppf(0.2, k - 1 if k > 10 else k, 2 if k > 10 else 1) >= 0.97
+    # 10 right out of 10 cannot promise 99 % at 80 % confidence (0.2 ** (1 / 10) = 0.85)
+    assert choose_reliable_threshold(conf[:10], right[:10], 0.99, bound_confidence=0.8)[0] == np.inf
+    assert choose_reliable_threshold(conf[:10], right[:10], 0.99)[0] == conf[9]
+    np.testing.assert_allclose(precision_lower_bound(np.array([10]), np.array([10]), 0.8), 0.2 ** 0.1)
 
 
 def test_choose_reliable_threshold_ties_are_one_set():
