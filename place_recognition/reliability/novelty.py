@@ -5,12 +5,15 @@ cross-validation nearly every training frame is one. A frame of a place the mode
 is far from all of them, so each cue gives the kernel-induced dissimilarity to its nearest support
 vector, d_c = -log max_sv K_c(x, sv) (0 for a copy of a support vector; gamma * chi2 distance for
 CRFH). Each d_c is standardised with the median and interquartile range of the held-out training
-frames, z_c = (d_c - median_c) / IQR_c, and the cues that were computed are combined by their
-minimum, s = min_c z_c: a frame is novel only when every cue computed finds it far from what the
-model holds (one cue alone is easily fooled: CRFH by a new stretch of a known corridor, SIFT by a
-frame with few points). For each set of cues S, the threshold t_S is the (1 - rate) quantile of s
-over the held-out frames (the training set's contiguous hold-out stretches, as for tau), so about
-`rate` of known-place frames exceed it. The score reported is normalised,
+frames, z_c = (d_c - median_c) / IQR_c, and the cues that were computed are combined (`combine_z`;
+by default their minimum, s = min_c z_c: a frame is novel only when every cue computed finds it far
+from what the model holds; 'mean', 'max' and 'last' are the alternatives). For each final set of
+cues S, the threshold t_S is the (1 - rate) quantile of s over the held-out frames (the training
+set's contiguous hold-out stretches, as for tau), so about `rate` of known-place frames exceed it.
+The cascade's first cues (CRFH of crfh, sift) get the (1 - send_rate) quantile instead (default
+send rate 0.5): a frame CRFH finds even mildly novel is sent on to SIFT and judged with both cues,
+since CRFH alone is fooled by look-alikes; its own threshold then decides only frames whose SIFT
+feature is empty. The score reported is normalised,
 novelty = (s - c_S) / (t_S - c_S) with c_S the held-out median of s: 0 is a typical known-place frame,
 above 1 the frame is decided `unknown`. A feature that is empty (no SIFT points) says nothing about
 novelty and is left out of S.
@@ -19,7 +22,8 @@ Reliable. Separate from tau (which decides when to spend the next cue), a final 
 `reliable` when its accumulated confidence is at least a threshold chosen on the held-out frames
 for a target precision: per method and per number of cues the decision used (the accumulated
 scores of one and of two cues live on different scales), the smallest threshold whose held-out
-decisions at or above it are right at least `target` of the time. A frame decided unknown or
+decisions at or above it are right at least `target` of the time (or, with bound_confidence > 0,
+whose one-sided Clopper-Pearson lower limit of that precision is). A frame decided unknown or
 uninformative is never reliable.
 
 `open_cascade` runs the cascade with both on arrays of per-frame values (training calibrates on it,
@@ -39,7 +43,7 @@ UNKNOWN = 'unknown'
 DEFAULT_UNKNOWN_RATE = 0.01
 DEFAULT_TARGET_PRECISION = 0.99
 DEFAULT_COMBINE = 'min'
-DEFAULT_SEND_RATE = None           # None: the unknown rate; else the rate at which the first cues send a frame on
+DEFAULT_SEND_RATE = 0.5            # the held-out rate at which the cascade's first cues send a frame on for novelty
 COMBINE_RULES = ('min', 'mean', 'max', 'last')
 DEFAULT_BOUND_CONFIDENCE = 0.0     # 0: the point precision; e.g. 0.8: the one-sided 80 % Clopper-Pearson lower limit
 _MIN_SPREAD = 1e-9
