@@ -10,10 +10,10 @@ by default their minimum, s = min_c z_c: a frame is novel only when every cue co
 from what the model holds; 'mean', 'max' and 'last' are the alternatives). For each final set of
 cues S, the threshold t_S is the (1 - rate) quantile of s over the held-out frames (the training
 set's contiguous hold-out stretches, as for tau), so about `rate` of known-place frames exceed it.
-The cascade's first cues (CRFH of crfh, sift) get the (1 - send_rate) quantile instead (default
-send rate 0.5): a frame CRFH finds even mildly novel is sent on to SIFT and judged with both cues,
-since CRFH alone is fooled by look-alikes; its own threshold then decides only frames whose SIFT
-feature is empty. The score reported is normalised,
+The cascade's first cues (CRFH of crfh, sift) may get the (1 - send_rate) quantile instead
+(default: send rate = rate): with e.g. 0.5 a frame CRFH finds even mildly novel is sent on to SIFT
+and judged with both cues, since CRFH alone is fooled by look-alikes; its own threshold then decides
+only frames whose SIFT feature is empty. The score reported is normalised,
 novelty = (s - c_S) / (t_S - c_S) with c_S the held-out median of s: 0 is a typical known-place frame,
 above 1 the frame is decided `unknown`. A feature that is empty (no SIFT points) says nothing about
 novelty and is left out of S.
@@ -43,7 +43,7 @@ UNKNOWN = 'unknown'
 DEFAULT_UNKNOWN_RATE = 0.01
 DEFAULT_TARGET_PRECISION = 0.99
 DEFAULT_COMBINE = 'min'
-DEFAULT_SEND_RATE = 0.5            # the held-out rate at which the cascade's first cues send a frame on for novelty
+DEFAULT_SEND_RATE = None           # None: the unknown rate; e.g. 0.5: CRFH sends a frame on above its held-out median
 COMBINE_RULES = ('min', 'mean', 'max', 'last')
 DEFAULT_BOUND_CONFIDENCE = 0.0     # 0: the point precision; e.g. 0.8: the one-sided 80 % Clopper-Pearson lower limit
 _MIN_SPREAD = 1e-9

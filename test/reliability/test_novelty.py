@@ -32,8 +32,8 @@ def test_dissimilarity_is_minus_log_similarity():
 def test_calibrate_novelty_by_hand():
     # cue a: held-out d = 0..99 (median 49.5, IQR 49.5); cue b: d = 2 * (0..99) (median 99, IQR 99).
     d = np.stack([np.arange(100.0), 2 * np.arange(100.0)], axis=1)
-    assert calibrate_novelty(['a', 'b'], d, rate=0.05).threshold['a'] == pytest.approx(1 / 99)  # send rate 0.5
-    cal = calibrate_novelty(['a', 'b'], d, rate=0.05, send_rate=0.05)
+    assert calibrate_novelty(['a', 'b'], d, rate=0.05, send_rate=0.5).threshold['a'] == pytest.approx(1 / 99)
+    cal = calibrate_novelty(['a', 'b'], d, rate=0.05)
     assert cal.median == [49.5, 99.0] and cal.scale == pytest.approx([49.5, 99.0])
     # z is the same for both cues, so min(z_a, z_b) = z; (1 - 0.05) quantile, 'higher': the 95th of 100 values.
     z = (np.arange(100.0) - 49.5) / 49.5
