@@ -84,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
             failures += 1
             continue
         if args.json:
-            print(jsonio.dumps({'image': path, **result.to_json()}), flush=True)
+            print(jsonio.dumps({'image': path, **result.to_dict()}), flush=True)
         else:
             print(format_classification(path, result), flush=True)
     return 1 if failures else 0

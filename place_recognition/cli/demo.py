@@ -79,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
     summary = classify_run(dataset, model, None if args.offline else _node_starter(model, model_dir, out / 'nodes'),
                            method=args.method, every=args.every, progress=progress(args), nodes_log=str(out / 'nodes'))
     print(summary.format(), flush=True)
-    (out / 'summary.json').write_text(jsonio.dumps(summary.to_json(), indent=1) + '\n')
+    (out / 'summary.json').write_text(jsonio.dumps(summary.to_dict(), indent=1) + '\n')
     if not args.no_report:
         print('evaluating every cue on every frame for the report (Figs. 4, 5, 7 of the paper)...', flush=True)
         path = report_demo(model, dataset, out, peers=args.peers, progress=progress(args),

@@ -95,7 +95,7 @@ class DemoSummary:
         ]
         return '\n'.join(lines)
 
-    def to_json(self) -> dict:
+    def to_dict(self) -> dict:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
 
 

@@ -361,7 +361,7 @@ class FilteredPlace:
     posterior: float
     probabilities: dict[str, float]
 
-    def to_json(self) -> dict:
+    def to_dict(self) -> dict:
         return {'label': self.label, 'posterior': float(self.posterior)}
 
 
@@ -421,7 +421,7 @@ class TemporalFilter:
         j, posterior = self.update_values(gaps, max(len(classification.cues), 1), classification.uninformative,
                                           exceeded, classification.novelty_cues, stamp_sec)
         out = FilteredPlace(self.states[j], posterior, {s: float(v) for s, v in zip(self.states, self.belief)})
-        classification.filtered = out.to_json()
+        classification.filtered = out.to_dict()
         return out
 
     def update_values(self, gaps: np.ndarray, n_cues: int, uninformative: bool, exceeded: bool | None,

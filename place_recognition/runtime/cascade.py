@@ -53,7 +53,7 @@ class Classification:
         """Hypotheses whose gap behind the best is below tau (the best itself included)."""
         return [self.best_guess] + [p for p, g in self.ranking[1:] if g < self.tau]
 
-    def to_json(self) -> dict:
+    def to_dict(self) -> dict:
         out = {
             'label': self.label, 'confidence': float(self.confidence), 'confident': bool(self.confident),
             'ranking': [[p, float(g)] for p, g in self.ranking], 'cues': list(self.cues),

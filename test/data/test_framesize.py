@@ -76,7 +76,7 @@ def test_the_cascade_decides_a_larger_frame_as_the_training_sized_one(synth_mode
         assert b.label == a.label and b.confidence == pytest.approx(a.confidence)
         assert b.notes == ['resized 192x192 to 96x96 (the model was trained on 96x96 frames)']
         assert b.flags == a.flags and not any(f.startswith('resized') for f in b.flags)
-        assert b.to_json()['notes'] == b.notes and b.to_json()['flags'] == b.flags
+        assert b.to_dict()['notes'] == b.notes and b.to_dict()['flags'] == b.flags
         assert a.notes == [] and plain.run(big).notes == []
 
 

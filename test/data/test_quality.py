@@ -105,8 +105,8 @@ def test_uninformative_frame_is_unknown_never_confident_and_asks_no_second_cue(s
         assert r.reliable is False and r.cues == ['crfh']
         assert r.best_guess in synth_model.places and r.best_guess == r.ranking[0][0]
         assert any(f.startswith('uninformative:') for f in r.flags)
-        assert runner.run(image).to_json() | {'timing_ms': None} == r.to_json() | {'timing_ms': None}
-        j = r.to_json()
+        assert runner.run(image).to_dict() | {'timing_ms': None} == r.to_dict() | {'timing_ms': None}
+        j = r.to_dict()
         assert j['uninformative'] is True and j['unknown'] is True and j['confident'] is False
         assert j['quality']['reasons'] == out.quality['reasons']
 

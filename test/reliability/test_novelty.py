@@ -269,9 +269,9 @@ def test_open_cascade_equals_the_step_wise_cascade(two_place_model, synth_image,
         assert c.best_guess == model.places[r.best[i]]
         assert c.novelty == pytest.approx(r.novelty[i], rel=1e-9, abs=1e-12)
         assert c.novelty_cues == r.novelty_cues[i]
-        run = runner.run(image).to_json()
+        run = runner.run(image).to_dict()
         assert {k: v for k, v in run.items() if k != 'timing_ms'} == \
-            {k: v for k, v in c.to_json().items() if k != 'timing_ms'}
+            {k: v for k, v in c.to_dict().items() if k != 'timing_ms'}
     assert r.unknown.any() and (~r.unknown).any()
 
 

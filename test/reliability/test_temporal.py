@@ -152,7 +152,7 @@ def test_filter_records_its_answer_in_the_classification_json():
     c = _frame('hall')
     out = f.update(c, 0.0)
     assert c.filtered == {'label': out.label, 'posterior': out.posterior}
-    assert c.to_json()['filtered'] == c.filtered
+    assert c.to_dict()['filtered'] == c.filtered
     assert set(out.probabilities) == set(PLACES + [UNKNOWN])
     assert sum(out.probabilities.values()) == pytest.approx(1.0)
 

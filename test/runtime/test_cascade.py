@@ -310,7 +310,7 @@ def test_cascade_flat_image_flags_empty_sift(synth_model):
     assert any(f.startswith('sift:') for f in r.flags)
     assert r.best_guess in synth_model.places
     assert np.isfinite(r.confidence)
-    out = r.to_json()
+    out = r.to_dict()
     json.dumps(out)
     assert out['cues'] == ['crfh', 'sift'] and out['flags'] == r.flags
     assert out['unsure_between'] == r.unsure_between()    # not confident at tau = inf
@@ -320,13 +320,13 @@ def test_classification_unsure_between_and_json():
     c = Classification(label='a', confidence=0.2, confident=False,
                        ranking=[('a', 0.0), ('b', 0.2), ('c', 0.9)], cues=['crfh'], method='oaa', tau=0.5)
     assert c.unsure_between() == ['a', 'b']
-    j = c.to_json()
+    j = c.to_dict()
     assert j['unsure_between'] == ['a', 'b'] and j['ranking'] == [['a', 0.0], ['b', 0.2], ['c', 0.9]]
     json.dumps(j)
     c2 = Classification(label='a', confidence=0.7, confident=True,
                         ranking=[('a', 0.0), ('b', 0.7)], cues=['crfh'], method='oaa', tau=0.5)
-    assert c2.to_json()['unsure_between'] == ['a']
-    assert c2.to_json()['confident'] is True
+    assert c2.to_dict()['unsure_between'] == ['a']
+    assert c2.to_dict()['confident'] is True
 
 
 def test_unsure_between_always_includes_best_like_unsure_sets():

@@ -49,7 +49,7 @@ def test_calibration_is_saved_as_strict_json_and_loaded_back(synth_model, saved)
 def test_loaded_model_decides_as_the_trained_one(synth_model, saved, synth_test_frames):
     loaded = PlaceModel.load(saved)
     for _, image in synth_test_frames[:4]:
-        a, b = Cascade(synth_model).run(image).to_json(), Cascade(loaded).run(image).to_json()
+        a, b = Cascade(synth_model).run(image).to_dict(), Cascade(loaded).run(image).to_dict()
         a.pop('timing_ms'), b.pop('timing_ms')
         assert a == b
 
@@ -59,7 +59,7 @@ def test_a_model_saved_before_calibration_loads_and_says_not_calibrated(legacy, 
     assert model.calibration.novelty is None and model.calibration.reliable is None
     assert not model.calibration.temporal
     r = Cascade(model).run(synth_test_frames[0][1])
-    j = r.to_json()
+    j = r.to_dict()
     assert j['novelty'] is None and j['reliable'] is None and j['unknown'] is False
     # the image-quality check needs no calibration
     black = Cascade(model).run(np.zeros((96, 96, 3), np.uint8))
