@@ -146,9 +146,10 @@ def make_cue(name: str, config: dict | None = None) -> Cue:
     return cues[name](**(config or {}))
 
 
-def parse_cues(text: str) -> list[str]:
-    """'crfh,sift' -> ['crfh', 'sift'], validated, order kept (the cascade's order), no repeats."""
-    names = [t.strip() for t in text.split(',') if t.strip()]
+def parse_cues(text: str | Sequence[str]) -> list[str]:
+    """'crfh,sift' (or a sequence of names) -> ['crfh', 'sift'], validated, order kept (the cascade's order),
+    no repeats."""
+    names = [t.strip() for t in text.split(',') if t.strip()] if isinstance(text, str) else list(text)
     if not names:
         raise ValueError('no cues given (expected e.g. crfh,sift)')
     for n in names:

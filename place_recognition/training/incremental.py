@@ -66,6 +66,7 @@ from place_recognition.training.folds import (
     moaa_oof_problem,
 )
 from place_recognition.training.reduction import Reduction, budget_reduce, exact_reduce, feature_keys
+from place_recognition.training.train import frame_digests
 from place_recognition.util.checks import check_fps
 
 REDUCTIONS = ('exact', 'approximate')
@@ -236,7 +237,7 @@ def update_model(model: PlaceModel, dataset, options: UpdateOptions | None = Non
     `features` (cue name -> list aligned with `dataset`, already subsampled) skips extraction; `sequence` is
     the run in drive order for the temporal transitions (default: `dataset`).
     """
-    from place_recognition.data.dataset import check_consistent_labels, every_nth, image_digest
+    from place_recognition.data.dataset import every_nth
     from place_recognition.training.calibrate import calibrate_model
     t_start = time.perf_counter()
     opt = options or UpdateOptions()
@@ -262,11 +263,7 @@ def update_model(model: PlaceModel, dataset, options: UpdateOptions | None = Non
         if int(np.sum(y_new == places.index(p))) < 2:
             raise ValueError(f"new place '{p}' has {int(np.sum(y_new == places.index(p)))} frame(s) in the run; "
                              'a new place needs at least two')
-    digests, shapes = [], []
-    for image in train.iter_images():
-        digests.append(image_digest(image))
-        shapes.append(image.shape)
-    check_consistent_labels(train, digests)
+    digests, shapes = frame_digests(train)
     size = common_size(shapes)
     old_size = model.frame_size
     if size and old_size and abs(size[0] - old_size[0]) > TOLERANCE * old_size[0]:

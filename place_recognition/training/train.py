@@ -29,6 +29,7 @@ import numpy as np
 import sklearn
 
 from place_recognition.cues.cue import CUE_NAMES, make_cue, parse_cues
+from place_recognition.data.dataset import check_consistent_labels, image_digest
 from place_recognition.data.framesize import common_size
 from place_recognition.model.place_model import CueModel, PlaceModel
 from place_recognition.reliability.novelty import DEFAULT_TARGET_PRECISION, DEFAULT_UNKNOWN_RATE, UNKNOWN
@@ -68,17 +69,18 @@ def _number(value) -> bool:
 
 def _cue_names(cues) -> tuple[str, ...]:
     """Cue names in cascade order from 'crfh,sift' or a sequence of names, with `parse_cues`' messages."""
-    if isinstance(cues, str):
-        return tuple(parse_cues(cues))
-    names = tuple(cues)
-    if not names:
-        raise ValueError('no cues given (expected e.g. crfh,sift)')
-    for n in names:
-        if n not in CUE_NAMES:
-            raise ValueError(f"unknown cue {n!r} (expected one of {', '.join(CUE_NAMES)})")
-    if len(set(names)) != len(names):
-        raise ValueError(f'cue listed twice in {names!r}')
-    return names
+    return tuple(parse_cues(cues if isinstance(cues, str) else tuple(cues)))
+
+
+def frame_digests(train) -> tuple[list[str], list[tuple]]:
+    """(digest, shape) of every training frame, read once; two frames with the same pixels and different
+    labels are refused (`check_consistent_labels`) before any work."""
+    digests, shapes = [], []
+    for image in train.iter_images():
+        digests.append(image_digest(image))
+        shapes.append(image.shape)
+    check_consistent_labels(train, digests)
+    return digests, shapes
 
 
 @dataclass
@@ -152,7 +154,7 @@ def train_model(dataset, options: TrainingOptions | None = None, *, features: di
     stamps) the temporal filter learns its transitions from: by default `dataset` itself (when it was
     passed subsampled, each frame stands for `every` frames of the drive).
     """
-    from place_recognition.data.dataset import check_consistent_labels, every_nth, image_digest
+    from place_recognition.data.dataset import every_nth
     from place_recognition.training.calibrate import calibrate_model
     opt = options or TrainingOptions()
     cues = [make_cue(n, opt.cue_configs.get(n)) for n in opt.cues]     # a bad option is refused before any work
@@ -175,11 +177,7 @@ def train_model(dataset, options: TrainingOptions | None = None, *, features: di
                          'two for cross-validation')
     # which frames the model is trained on (stored, so an evaluation can flag test frames that are training
     # frames); two frames with the same pixels and different labels are refused before any work
-    digests, shapes = [], []
-    for image in train.iter_images():
-        digests.append(image_digest(image))
-        shapes.append(image.shape)
-    check_consistent_labels(train, digests)
+    digests, shapes = frame_digests(train)
     workers = available_cores() if opt.workers is None else max(1, int(opt.workers))
     feats = features if features is not None else extract_features(train, cues, opt.progress, workers)
     splits = folds_for(y, opt.folds, opt.seed)
