@@ -17,7 +17,7 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	touch $@
 
 test: venv
-	$(BIN)/python -m pytest -q -p no:cacheprovider test
+	$(BIN)/python -m pytest -q -p no:cacheprovider --durations=15 test
 
 # The demo needs nothing but this checkout: it simulates a sunny test run (seed 7) and classifies it live
 # with the bundled model, then writes the report to demo-out/ (replacing the previous demo's folder).

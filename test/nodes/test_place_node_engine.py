@@ -3,7 +3,7 @@ gaps as it sees them."""
 from __future__ import annotations
 
 import pytest
-from conftest import diag_values, wait_until
+from conftest import diag_values, image_msg, wait_until
 from rclpy.parameter import Parameter
 
 from place_recognition.nodes.place_node import PlaceNode
@@ -30,7 +30,6 @@ def node(probe, live_model, monkeypatch):
 
 
 def frame_msg(image, sec: float):
-    from conftest import image_msg
     msg = image_msg(image, 0)
     total = round(sec * 1e9)
     msg.header.stamp.sec, msg.header.stamp.nanosec = total // 1_000_000_000, total % 1_000_000_000
