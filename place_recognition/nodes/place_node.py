@@ -21,7 +21,6 @@ reliability|history|depth` change it, as for any ROS 2 node that declares its Qo
 from __future__ import annotations
 
 import itertools
-import math
 import threading
 import time
 from collections import deque
@@ -38,44 +37,35 @@ from place_recognition.cues.output import CueOutput
 from place_recognition.data.frames import decode_frame
 from place_recognition.data.images import FrameError
 from place_recognition.nodes.common import (
-    ERROR,
-    OK,
-    WARN,
     Rolling,
     StartupError,
     Worker,
     context_ok,
     declare,
-    diagnostic_array,
     diagnostics_publisher,
     guarded,
     integers_as_doubles,
-    internal_errors,
     load_model,
     run,
 )
 from place_recognition.nodes.image_input import (
-    no_frames_reason,
     qos_parameter,
     qos_text,
     subscribe_images,
 )
 from place_recognition.nodes.model_swap import (
     ModelLoader,
-    model_path_problem,
     resolve_model_path,
-    set_back,
 )
+from place_recognition.nodes.place_diagnostics import PlaceDiagnostics
 from place_recognition.nodes.place_parameters import runtime_specs, startup_specs
 from place_recognition.nodes.place_status import (
     WARN_WINDOW,
     Counters,
-    count_values,
-    window_problems,
 )
+from place_recognition.nodes.place_swap import REMOTE_CUE, Active, PlaceModelSwap, Swap
 from place_recognition.runtime.cascade import Cascade
 from place_recognition.runtime.stamps import StampClock, StampGaps
-from place_recognition.runtime.streaming import StreamingCascade
 from place_recognition.runtime.streaming import Update as StreamUpdate
 from place_recognition.svm.multiclass import METHODS
 from place_recognition.wire.decisions import PlaceDecision, PlaceSet, Stamp
@@ -86,7 +76,6 @@ from place_recognition.wire.sift import (
     SiftRequest,
 )
 
-REMOTE_CUE = 'sift'
 SIFT_WATCH_PERIOD = 0.2   # s between checks whether a SIFT node is reachable (logged when that changes)
 
 RELIABLE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE,
@@ -107,28 +96,7 @@ class Frame:
     model: str = ''                   # identity of the model that took it (set when it enters a cascade)
 
 
-@dataclass
-class Active:
-    """One model as the node runs it: the model, its cascade and the streaming cascade of its frames."""
-
-    model: Any
-    path: str
-    cascade: Cascade
-    engine: StreamingCascade | None = None
-
-
-@dataclass
-class Swap:
-    """What the node knows of model swaps (diagnostics)."""
-
-    done: int = 0
-    failed: int = 0
-    error: str = 'none'                  # why the last swap failed
-    load_s: float = math.nan             # how long the last successful load took
-    first_frame: int | None = None       # the first frame the current model took
-
-
-class PlaceNode(Node):
+class PlaceNode(PlaceModelSwap, PlaceDiagnostics, Node):
     """Camera subscriber: publishes hypotheses, decisions, the current place and diagnostics."""
 
     def __init__(self, **kwargs):
@@ -209,111 +177,6 @@ class PlaceNode(Node):
             f'{"off" if gate is None else f"{gate:g}"}, listening on {self._image_sub.topic_name} '
             f'({qos_text(self._image_qos)})')
 
-    # ------------------------------------------------------------------ model swaps
-    def _attach(self, active: Active, filt, gate: float | None, first_id: int) -> None:
-        """Give `active` its streaming cascade and make it the node's model (lock held after startup)."""
-        active.engine = StreamingCascade(
-            active.cascade, filt, gate, remote=(REMOTE_CUE,) if self._needs_remote else (),
-            timeout=self.sift_timeout, reachable=lambda: self._sift_reachable(), first_id=first_id,
-            **self._stream_options)
-        self._active = active
-        self.model, self.cascade, self.engine = active.model, active.cascade, active.engine
-        self._filter, self._gate = self.engine.filter, self.engine.gate
-
-    def _swap_problem(self, path) -> str | None:
-        """Why a load of `path` cannot start now (None: it started)."""
-        problem = model_path_problem(path)
-        if problem is not None:
-            return f'model {problem}'
-        if not self._loader.start(resolve_model_path(path), self._build, lambda *a: self._loaded(path, *a)):
-            return f'model: a model is loading already ({self._loader.loading}); set it again once that one is in'
-        return None
-
-    def _refused(self, reason: str) -> None:
-        with self._lock:
-            self.swap.failed += 1
-            self.swap.error = reason
-        self.get_logger().warn(f'model swap refused: {reason}; still deciding with model {self.model.identity}',
-                               throttle_duration_sec=5.0)
-
-    def _build(self, model) -> tuple:
-        """The new model's cascade and temporal filter (loader thread; raises what makes the model unusable)."""
-        method = self._method or model.default_method
-        if method not in METHODS:
-            raise ValueError(f"method {method!r} (the model's default): expected one of {', '.join(METHODS)}")
-        if REMOTE_CUE in model.cue_names and not self._needs_remote:
-            raise ValueError(f'model {model.identity} has the {REMOTE_CUE} cue and the node was started with a model '
-                             f'without it (no SIFT topics): restart the node to use it')
-        cascade = Cascade(model, method)
-        with self._lock:
-            cascade.tau = self.cascade.tau                    # tau and the gate are the node's parameters
-        return model, cascade, self._temporal_filter(model, method, quiet=True)
-
-    def _loaded(self, value: str, built, reason: str | None, seconds: float) -> None:
-        """The loader's result: hand it to the worker, or say why the old model stays."""
-        if not context_ok(self):
-            return                                   # shut down while it loaded
-        if built is None:
-            with self._lock:
-                self.swap.failed += 1
-                self.swap.error = f'{resolve_model_path(value)}: {reason}'
-                running = self._model_path
-            self.get_logger().warn(f'model swap failed after {seconds:.2f} s: {reason}; still deciding with model '
-                                   f'{self.model.identity} ({self._active.path})', throttle_duration_sec=5.0)
-            set_back(self, value, running)           # the parameter says which model runs
-            return
-        with self._lock:
-            self._ready = (value, built, seconds)
-            self._lock.notify()
-
-    def _switch_due(self) -> bool:
-        """A loaded model waits and no earlier swap still holds frames (one old model at a time)."""
-        return self._ready is not None and not self._retiring
-
-    def _switch(self) -> None:
-        """Between two frames (worker, lock held): the loaded model takes the next frame."""
-        value, (model, cascade, filt), seconds = self._ready
-        self._ready = None
-        old = self._active
-        if old.engine.undecided:
-            self._retiring.append(old)
-        else:
-            self._retire(old)
-        gate = self._gate.threshold
-        self._attach(Active(model, resolve_model_path(value), cascade), filt, gate, self._next_request_id)
-        self._model_path = value
-        self.swap.done += 1
-        self.swap.load_s = seconds
-        self.swap.first_frame = None
-        self._first_of_model = True
-        self._publish_places()
-        self.get_logger().info(
-            f'model {model.identity} ({self._active.path}, {len(model.places)} places: {", ".join(model.places)}) '
-            f'loaded in {seconds:.2f} s, in place of {old.model.identity}: it decides from the next frame on'
-            f'{f"; the old one decides the {old.engine.undecided} frames it holds" if old.engine.undecided else ""}')
-
-    def _retire(self, active: Active) -> None:
-        for k, v in vars(active.engine.stats).items():
-            self._retired_counts[k] = self._retired_counts.get(k, 0) + v
-
-    def _engines(self) -> list[Active]:
-        return [*self._retiring, self._active]
-
-    def _stream_counts(self) -> dict:
-        counts = dict(self._retired_counts)
-        for active in self._engines():
-            for k, v in vars(active.engine.stats).items():
-                counts[k] = counts.get(k, 0) + v
-        return counts
-
-    def _on_reload(self, request, response):
-        """`~/reload`: load the folder of the running model again (e.g. retrained in place)."""
-        problem = self._swap_problem(self._model_path)
-        if problem is not None:
-            self._refused(problem)
-        response.success = problem is None
-        response.message = problem or f'loading {resolve_model_path(self._model_path)}'
-        return response
 
     # ------------------------------------------------------------------ parameters
     def _on_set_parameters(self, params) -> SetParametersResult:
@@ -589,90 +452,6 @@ class PlaceNode(Node):
         passive subscriber on sift_request, such as a bag recorder, is not a SIFT node)."""
         return self._request_pub.get_subscription_count() > 0 and self._reply_sub.get_publisher_count() > 0
 
-    @guarded
-    def _watch_sift_node(self) -> None:
-        """Log (and say on ~/places) when a SIFT node becomes reachable (`_sift_reachable`, the test every
-        unsure frame uses too) and when it goes away: until then unsure frames are decided on CRFH alone,
-        flagged."""
-        connected, matched = self._sift_reachable(), self._request_pub.get_subscription_count()
-        with self._lock:
-            if self.engine.absent and connected and (matched > self._sift_matched or not self._sift_connected):
-                self.engine.peer_back()          # a SIFT node (re)appeared: ask it again without waiting for a probe
-                self.get_logger().info(f'a SIFT node appeared on {self._request_pub.topic_name}: unsure frames '
-                                       'are sent to it again')
-            self._sift_matched = matched
-        if connected == self._sift_connected:
-            return
-        self._sift_connected = connected
-        self._publish_places()                 # ~/places says it too (latched: replay waits on it)
-        if connected:
-            self.get_logger().info(f'SIFT node connected on {self._request_pub.topic_name}')
-        else:
-            self.get_logger().warn(f'SIFT node gone from {self._request_pub.topic_name}: unsure frames are '
-                                   'decided on CRFH alone (flagged) until it is back')
-
-    def _watch_frames(self, window_full: bool, frames_in_window: int) -> str | None:
-        """The "no frames" problem of this tick (None while frames come), logged when it starts or changes."""
-        problem = (no_frames_reason(self, self._image_sub, self._image_qos, WARN_WINDOW)
-                   if window_full and frames_in_window == 0 else None)
-        if problem != self._image_problem:
-            if problem is not None:
-                self.get_logger().warn(problem, throttle_duration_sec=30.0)
-            elif self._image_problem is not None:
-                self.get_logger().info(f'frames arrive on {self._image_sub.topic_name}')
-            self._image_problem = problem
-        return problem
-
-    @guarded
-    def _publish_diagnostics(self) -> None:
-        with self._lock:
-            self.counters.internal_errors = internal_errors(self.callback_errors, self._worker)
-            snapshot = {k: (dict(v) if isinstance(v, dict) else v)
-                        for k, v in {**vars(self.counters), **self._stream_counts()}.items()}
-            snapshot['model_swaps_failed'] = self.swap.failed
-            swap = Swap(**vars(self.swap))
-            path, loading = self._active.path, self._loader.loading
-            window_full = len(self._history) == WARN_WINDOW
-            last = self._history[0] if self._history else {}
-            self._history.append(snapshot)
-            queued, absent = len(self._queue), self.engine.absent
-            pending = sum(a.engine.pending for a in self._engines())
-            retiring = sum(a.engine.undecided for a in self._retiring)
-            tau, timeout = self.cascade.tau, self.sift_timeout
-            gate = self._gate.threshold if self._filter is not None else None     # no filter: nothing to gate on
-            age = time.monotonic() - self._last_frame if self._last_frame is not None else math.nan
-
-        problems, all_bad = window_problems(snapshot, last)
-        if snapshot['model_swaps_failed'] > last.get('model_swaps_failed', 0):
-            problems.append(f'model swap failed ({swap.error}): still deciding with model {self.model.identity}')
-        no_frames = self._watch_frames(window_full, snapshot['frames_in'] - last.get('frames_in', 0))
-        if no_frames:
-            problems.insert(0, no_frames)
-        level = ERROR if all_bad else WARN if problems else OK
-        values = [
-            *count_values(snapshot),
-            ('hypothesis latency p50 ms', self._latency_hypothesis.percentile(50)),
-            ('hypothesis latency p95 ms', self._latency_hypothesis.percentile(95)),
-            ('decision latency p50 ms', self._latency_decision.percentile(50)),
-            ('decision latency p95 ms', self._latency_decision.percentile(95)),
-            ('SIFT decision latency p95 ms', self._latency_sift_decision.percentile(95)),
-            ('queued frames', queued), ('pending SIFT requests', pending),
-            ('seconds since the last frame', age), ('image topic', self._image_sub.topic_name),
-            ('image QoS', qos_text(self._image_qos)),
-            ('image publishers matched', self._image_sub.get_publisher_count()),
-            ('image publishers incompatible', snapshot['qos_incompatible']),
-            ('SIFT node connected', ('absent (timeouts)' if absent else 'yes' if self._sift_connected else 'no')
-             if self._needs_remote else 'not needed'),
-            ('tau', tau), ('sift_timeout s', timeout), ('temporal_gate', gate if gate is not None else 'off'),
-            ('max_image_pixels', self._max_pixels), ('method', self.cascade.method), ('model', self.model.identity),
-            ('model path', path), ('model loading', loading or 'no'), ('model swaps', swap.done),
-            ('model swaps failed', swap.failed), ('model swap error', swap.error),
-            ('model load s', swap.load_s),
-            ('first frame of the model', swap.first_frame if swap.first_frame is not None else 'startup'),
-            ('frames decided by the previous model', retiring),
-        ]
-        message = '; '.join(problems) if problems else 'ok'
-        self._diag_pub.publish(diagnostic_array(self, 'place recognition', self._hardware_id, level, message, values))
 
     def close(self) -> None:
         """Stop the worker thread (called once before the node is destroyed)."""

@@ -68,7 +68,7 @@ class Stamp:
         return self.sec * 1_000_000_000 + self.nanosec
 
 
-# Keys of Classification.to_json() that PlaceDecision maps to its own fields; any other key (added by
+# Keys of Classification.to_dict() that PlaceDecision maps to its own fields; any other key (added by
 # later features of the core) is carried in `extra` and written back unchanged.
 _MAPPED = {'label', 'confidence', 'confident', 'ranking', 'cues', 'unsure_between', 'method', 'tau', 'flags',
            'notes', 'timing_ms'}
@@ -137,7 +137,7 @@ class PlaceDecision:
         """From an `integration.Classification` and the source image's header."""
         if kind not in KINDS:
             raise ValueError(f'kind must be one of {KINDS}, got {kind!r}')
-        d = result.to_json()
+        d = result.to_dict()
         return cls(kind=kind, stamp=stamp, frame_id=frame_id, label=d['label'],
                    confidence=_finite_or_none(d['confidence']), confident=bool(d['confident']),
                    ranking=[(p, float(g)) for p, g in d['ranking']], cues=list(d['cues']),

@@ -40,13 +40,13 @@ def test_decision_round_trips_through_a_string_message():
 
 def test_strict_json_for_infinite_values_and_later_fields_are_kept():
     c = classification(confidence=math.inf, tau=-math.inf, confident=True)
-    c_json = c.to_json()
+    c_json = c.to_dict()
     doc = PlaceDecision.from_classification(c, kind='hypothesis', stamp=Stamp(), frame_id='')
     text = doc.to_json()
     json.loads(text, parse_constant=lambda name: pytest.fail(f'non-strict JSON constant {name}'))
     assert doc.confidence is None and doc.tau is None
-    # a field a later core version adds to Classification.to_json() reaches subscribers unchanged
-    extended = PlaceDecision.from_classification(type('C', (), {'to_json': lambda self: {**c_json, 'later': [1, 2]}})(),
+    # a field a later core version adds to Classification.to_dict() reaches subscribers unchanged
+    extended = PlaceDecision.from_classification(type('C', (), {'to_dict': lambda self: {**c_json, 'later': [1, 2]}})(),
                                                  kind='decision', stamp=Stamp(), frame_id='')
     extra = PlaceDecision.from_json(extended.to_json()).extra
     assert extra['later'] == [1, 2]
