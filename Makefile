@@ -4,6 +4,8 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 SHARED ?= ../shared
+# Two pytest-xdist workers: the tests that start ROS nodes run in one (one after another), the rest in both.
+TEST_WORKERS ?= 2
 
 .PHONY: venv test demo model bench bench-nodes bench-two-robots open-set-table clean
 
@@ -17,7 +19,7 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	touch $@
 
 test: venv
-	$(BIN)/python -m pytest -q -p no:cacheprovider --durations=15 test
+	$(BIN)/python -m pytest -q -p no:cacheprovider -n $(TEST_WORKERS) --dist loadgroup --durations=15 test
 
 # The demo needs nothing but this checkout: it simulates a sunny test run (seed 7) and classifies it live
 # with the bundled model, then writes the report to demo-out/ (replacing the previous demo's folder).

@@ -69,11 +69,15 @@ def synth_model(synth_dataset):
 
 # --------------------------------------------------------------------------- ROS 2 isolation
 # Tests that start nodes keep DDS on this machine and use a random domain per test run, so parallel
-# runs (and other ROS graphs here) never hear each other. Set before any rclpy context exists.
+# runs (and other ROS graphs here) never hear each other. Set before any rclpy context exists. Under
+# pytest-xdist (`make test` runs two workers) the run draws one base domain, which the workers inherit,
+# and each worker takes the next one: workers never share a domain either.
 import os as _os  # noqa: E402
 import random as _random  # noqa: E402
 
-_os.environ['ROS_DOMAIN_ID'] = str(_random.SystemRandom().randint(1, 100))
+_os.environ.setdefault('PLACE_RECOGNITION_TEST_DOMAIN', str(_random.SystemRandom().randint(1, 100)))
+_worker = int(_os.environ.get('PYTEST_XDIST_WORKER', 'gw0')[2:] or 0)
+_os.environ['ROS_DOMAIN_ID'] = str((int(_os.environ['PLACE_RECOGNITION_TEST_DOMAIN']) + _worker - 1) % 100 + 1)
 _os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 _os.environ.pop('ROS_LOCALHOST_ONLY', None)
 
@@ -113,3 +117,24 @@ def within():
             raise outcome['error']
         return outcome.get('value')
     return call
+
+
+# --------------------------------------------------------------------------- parallel runs
+SHARE_A_WORKER = ('test_golden.py',)     # files whose every test needs one costly module fixture
+
+
+def pytest_collection_modifyitems(config, items):
+    """How `make test` (pytest-xdist, `--dist loadgroup`) shares the tests between its workers. The tests
+    that start ROS nodes run one after another in one worker, and first (they are the longest share,
+    mostly waiting): each starts processes that need the CPU on time, and two such tests at once would
+    starve each other. The others go one by one to whichever worker is free, except the files of
+    SHARE_A_WORKER, which go whole to one worker so that their costly fixture is built once."""
+    def group(item) -> str | None:
+        parts = item.path.relative_to(config.rootpath).parts
+        if 'nodes' in parts[:2]:
+            return 'ros'
+        return '/'.join(parts) if parts[-1] in SHARE_A_WORKER else None
+    for item in items:
+        if (name := group(item)) is not None:
+            item.add_marker(pytest.mark.xdist_group(name))
+    items.sort(key=lambda item: group(item) != 'ros')          # stable: the order within each part is kept

@@ -16,6 +16,7 @@ from conftest import CONNECTED, NodeProcess, diag_values, image_msg, wait_until
 from rclpy.parameter import Parameter
 
 from place_recognition.evaluation.live_rating import compare, live_tau
+from place_recognition.util.blas import one_blas_thread
 from place_recognition.nodes.common import WARN
 from place_recognition.nodes.model_swap import ModelLoader, model_path_problem
 from place_recognition.wire.decisions import PlaceDecision, PlaceSet
@@ -197,7 +198,10 @@ def test_a_live_pair_swaps_models_mid_stream_without_losing_a_frame(probe, live_
     common = {'method': 'moaa'}
     place = NodeProcess('place_node', {**common, 'model': str(live_model[1]), 'tau': f'{tau_split:.12f}',
                                        'temporal_gate': 0.0, 'sift_timeout': 5.0, 'queue_size': 100,
-                                       'max_pending_sift': 100}, '/swap')
+                                       'max_pending_sift': 100,
+                                       # a loaded machine may stall the executor for a moment: the reader
+                                       # keeps the frames meanwhile (a swap that lost one would show below)
+                                       'qos_overrides./swap/image.subscription.depth': 60}, '/swap')
     sift = NodeProcess('sift_node', {'model': str(live_model[1]), 'queue_size': 100}, '/swap')
     images = list(live_frames.iter_images())
     seen = probe.record(String, '/swap/place_node/decision', QoSProfile(depth=1000,
@@ -234,7 +238,13 @@ def test_a_live_pair_swaps_models_mid_stream_without_losing_a_frame(probe, live_
         time.sleep(3.0)
         stop.set()
         thread.join(5)
-        wait_until(lambda: len(seen) >= len(sent), 60.0, 'a decision for every frame')
+        try:
+            wait_until(lambda: len(seen) >= len(sent), 30.0, 'a decision for every frame')
+        except AssertionError as e:
+            got = sorted(PlaceDecision.from_msg(m).frame for _, m in seen)
+            missing = sorted(set(range(len(sent))) - set(got))
+            raise AssertionError(f'{e}: {len(sent)} sent, {len(seen)} decided, missing frames {missing[:20]}; '
+                                 f'place node:\n' + '\n'.join(place.lines[-25:])) from None
         time.sleep(0.5)
         docs = [PlaceDecision.from_msg(m) for _, m in seen]
         assert sorted(d.frame for d in docs) == list(range(len(sent)))           # none dropped, none twice
@@ -251,9 +261,10 @@ def test_a_live_pair_swaps_models_mid_stream_without_losing_a_frame(probe, live_
         cascade = Cascade(b, 'moaa', tau_split)
         filt = TemporalFilter.from_model(b, 'moaa') if b.calibration.temporal else None
         offline = StreamingCascade(cascade, filt, None)
-        mismatches = [(d.frame, why) for d in docs[k:]
-                      if (why := compare(d, offline.run(images[d.frame % len(images)], d.stamp.seconds,
-                                                        tau=live_tau(d))))]
+        with one_blas_thread():               # as the nodes compute (SIFT's float32 products round by thread count)
+            mismatches = [(d.frame, why) for d in docs[k:]
+                          if (why := compare(d, offline.run(images[d.frame % len(images)], d.stamp.seconds,
+                                                            tau=live_tau(d))))]
         assert not mismatches, mismatches
         assert PlaceSet.from_msg(places[-1][1]).model == b.identity
         values = diag_values(probe.diagnostic('swap/place_node: place recognition', newer_than=time.monotonic()))
