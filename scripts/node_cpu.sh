@@ -3,6 +3,8 @@
 #   wait_for_line LOG TEXT          wait (up to 120 s) until a node's log shows TEXT (the node is up)
 #   cpu_start NAME:PID ...          idle CPU over 5 s, then the counters at the start of the replay
 #   cpu_report JSON FRAMES NAME:PID ...   CPU per frame since cpu_start: printed and written to JSON
+#   bench_setup NAME OUT            the benchmarks' model and bag in OUT (built once, kept), BAG set, DDS kept
+#                                   on this machine in a domain the tests never take
 CLK_TCK=$(getconf CLK_TCK)
 
 wait_for_line() {
@@ -59,4 +61,16 @@ cpu_report() {
     done
     echo '}}' >> "$json"
     echo "wrote $json"
+}
+
+bench_setup() {   # NAME OUT: the model of docs/results.md, "The multifloor frames" (blocks 0,2,4,6,8 of every floor,
+                  # every 5th frame) and the 1000 frames as a 15 fps bag with JITTER_MS of stamp jitter
+    local name=$1 out=$2 list=${SHARED:-../shared}/data/multifloor/places.lst
+    [ -f "$list" ] || { echo "$name: $list not found (the benchmark replays the shared multifloor frames)" >&2; exit 2; }
+    mkdir -p "$out"
+    [ -d "$out/model" ] || $BIN/place-recognition experiment --train "$list" --test "$list" --train-blocks 0,2,4,6,8 \
+        --test-blocks 1,3,5,7,9 --no-peers --save-model "$out/model" --quiet > "$out/train.log"
+    BAG=$out/bag15-jitter${JITTER_MS}ms
+    [ -d "$BAG" ] || $BIN/place-recognition export-bag "$list" "$BAG" --fps 15 --jitter-ms "$JITTER_MS" --quiet > /dev/null
+    export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=$(( (RANDOM % 130) + 101 ))   # 101..230: tests take 1..100
 }

@@ -11,6 +11,7 @@ import csv
 import math
 import os
 import shutil
+from collections.abc import Callable
 from contextlib import suppress
 from dataclasses import dataclass
 from functools import lru_cache
@@ -198,6 +199,50 @@ def csv_labels(path: str, labels_csv: str, intervals: list[Interval], stamps: li
     return placed
 
 
+@dataclass
+class BagWalk:
+    """What one pass over a bag found besides the image messages: the topics it read and the labels."""
+
+    path: str
+    image_topic: str
+    image_type: str              # its message type (IMAGE_TYPE or COMPRESSED_TYPE)
+    label_topic: str | None
+    label_times: list[int]       # receive times of the label messages, ns
+    label_texts: list[str]
+
+
+def walk_bag(path: str, image_topic: str | None, label_topic: str | None, *, csv_labelled: bool,
+             labels_optional: bool, on_image: Callable[[Any, int, bytes], None]) -> BagWalk:
+    """One pass over a bag in receive order: `on_image(connection, receive_ns, raw)` for each message of
+    the image topic, the label topic's Strings collected (none when `csv_labelled`). The image topic and
+    the label topic are picked as `pick_topic` says; with `labels_optional` a bag without a String topic
+    has no label topic instead of an error. A bag that cannot be read is a DatasetError naming it."""
+    store = typestore()
+    label_times: list[int] = []
+    label_texts: list[str] = []
+    try:
+        with Reader(path) as reader:
+            topics = {name: info.msgtype or '?' for name, info in reader.topics.items()}
+            image_topic = pick_topic(path, topics, image_topic, IMAGE_TYPES, 'image', '--image-topic')
+            if csv_labelled:
+                label_topic = None
+            elif label_topic or not labels_optional or any(t == STRING_TYPE for t in topics.values()):
+                label_topic = pick_topic(path, topics, label_topic, (STRING_TYPE,), 'label (String)',
+                                         '--label-topic or --labels', '' if labels_optional else NO_LABEL_TOPIC_HINT)
+            wanted = [c for c in reader.connections if c.topic in (image_topic, label_topic)]
+            for connection, receive_ns, raw in reader.messages(connections=wanted):
+                if connection.topic == label_topic:
+                    label_times.append(int(receive_ns))
+                    label_texts.append(str(store.deserialize_cdr(raw, connection.msgtype).data))
+                else:
+                    on_image(connection, int(receive_ns), raw)
+    except DatasetError:
+        raise
+    except Exception as err:  # noqa: BLE001 - rosbags/apsw/struct errors all mean "broken bag"
+        raise DatasetError(f'{path}: not a readable rosbag2 bag ({one_line(err, with_type=True)})') from None
+    return BagWalk(path, image_topic, topics[image_topic], label_topic, label_times, label_texts)
+
+
 def load_bag(path: str, *, image_topic: str | None = None, label_topic: str | None = None,
              labels_csv: str | None = None, labels_relative: bool = False) -> Dataset:
     """A labelled image set from a rosbag2 bag (folder with metadata.yaml, or .mcap / .db3 file).
@@ -216,41 +261,29 @@ def load_bag(path: str, *, image_topic: str | None = None, label_topic: str | No
     frame_stamps: list[int] = []     # header stamp (or receive time), ns
     frame_receive: list[int] = []    # bag receive time, ns
     all_stamps: list[int] = []       # every image message's stamp (the receive time of one that does not parse)
-    label_times: list[int] = []
-    label_texts: list[str] = []
     store = typestore()
-    try:
-        with Reader(path) as reader:
-            topics = {name: info.msgtype or '?' for name, info in reader.topics.items()}
-            image_topic = pick_topic(path, topics, image_topic, IMAGE_TYPES, 'image', '--image-topic')
-            if intervals is None:
-                label_topic = pick_topic(path, topics, label_topic, (STRING_TYPE,), 'label (String)',
-                                         '--label-topic or --labels', NO_LABEL_TOPIC_HINT)
-            wanted = [c for c in reader.connections if c.topic in (image_topic, label_topic)]
-            for connection, receive_ns, raw in reader.messages(connections=wanted):
-                if connection.topic == label_topic:
-                    label_times.append(int(receive_ns))
-                    label_texts.append(str(store.deserialize_cdr(raw, connection.msgtype).data))
-                    continue
-                all_stamps.append(int(receive_ns))
-                try:
-                    msg = store.deserialize_cdr(raw, connection.msgtype)
-                    stamp = all_stamps[-1] = stamp_ns(msg, receive_ns)
-                    frame = decode_image(msg) if connection.msgtype == IMAGE_TYPE else decode_compressed(msg)
-                except UnsupportedEncoding as err:
-                    reason = f'unsupported encoding {err.encoding}'
-                    skipped[reason] = skipped.get(reason, 0) + 1
-                    continue
-                except Exception:  # noqa: BLE001 - any broken frame is a counted skip, not a crash
-                    skipped[UNDECODABLE] = skipped.get(UNDECODABLE, 0) + 1
-                    continue
-                frames.append(frame)
-                frame_stamps.append(stamp)
-                frame_receive.append(int(receive_ns))
-    except DatasetError:
-        raise
-    except Exception as err:  # noqa: BLE001 - rosbags/apsw/struct errors all mean "broken bag"
-        raise DatasetError(f'{path}: not a readable rosbag2 bag ({one_line(err, with_type=True)})') from None
+
+    def on_image(connection, receive_ns: int, raw: bytes) -> None:
+        all_stamps.append(receive_ns)
+        try:
+            msg = store.deserialize_cdr(raw, connection.msgtype)
+            stamp = all_stamps[-1] = stamp_ns(msg, receive_ns)
+            frame = decode_image(msg) if connection.msgtype == IMAGE_TYPE else decode_compressed(msg)
+        except UnsupportedEncoding as err:
+            reason = f'unsupported encoding {err.encoding}'
+            skipped[reason] = skipped.get(reason, 0) + 1
+            return
+        except Exception:  # noqa: BLE001 - any broken frame is a counted skip, not a crash
+            skipped[UNDECODABLE] = skipped.get(UNDECODABLE, 0) + 1
+            return
+        frames.append(frame)
+        frame_stamps.append(stamp)
+        frame_receive.append(receive_ns)
+
+    walk = walk_bag(path, image_topic, label_topic, csv_labelled=intervals is not None, labels_optional=False,
+                    on_image=on_image)
+    image_topic, label_topic = walk.image_topic, walk.label_topic
+    label_times, label_texts = walk.label_times, walk.label_texts
 
     if intervals is not None:
         intervals = csv_labels(path, labels_csv, intervals, all_stamps, image_topic, labels_relative)

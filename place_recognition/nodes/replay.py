@@ -18,15 +18,13 @@ import numpy as np
 
 from place_recognition.data.bags import (
     COMPRESSED_TYPE,
-    IMAGE_TYPES,
     NO_LABEL_TOPIC_HINT,
-    STRING_TYPE,
     assign_labels,
     csv_labels,
     open_bag_request,
-    pick_topic,
     stamp_ns,
     typestore,
+    walk_bag,
 )
 from place_recognition.data.dataset import DatasetError
 from place_recognition.data.images import FrameError, decode_compressed, decode_image
@@ -68,39 +66,27 @@ def read_bag_frames(path: str, image_topic: str | None = None, label_topic: str 
     A CSV whose intervals hold no frame stamp is a DatasetError naming both ranges (before anything is
     played); a bag without labels is played unrated, with a note saying so.
     """
-    from rosbags.rosbag2 import Reader
     path, intervals = open_bag_request(path, label_topic, labels_csv, labels_relative)
     store = typestore()
-    raw, receive, stamps, frame_ids, label_times, label_texts = [], [], [], [], [], []
-    try:
-        with Reader(path) as reader:
-            topics = {name: info.msgtype or '?' for name, info in reader.topics.items()}
-            image_topic = pick_topic(path, topics, image_topic, IMAGE_TYPES, 'image', '--image-topic')
-            if intervals is None:
-                strings = [t for t, ty in topics.items() if ty == STRING_TYPE]
-                label_topic = (pick_topic(path, topics, label_topic, (STRING_TYPE,), 'label (String)',
-                                          '--label-topic or --labels') if (label_topic or strings) else None)
-            msgtype = topics[image_topic]
-            wanted = [c for c in reader.connections if c.topic in (image_topic, label_topic)]
-            for connection, receive_ns, data in reader.messages(connections=wanted):
-                if connection.topic == label_topic:
-                    label_times.append(int(receive_ns))
-                    label_texts.append(str(store.deserialize_cdr(data, connection.msgtype).data))
-                    continue
-                data = bytes(data)
-                try:
-                    msg = store.deserialize_cdr(data, msgtype)
-                    stamp, frame_id = stamp_ns(msg, receive_ns), str(msg.header.frame_id)
-                except Exception:  # noqa: BLE001 - a frame the node will count as bad; replay it anyway
-                    stamp, frame_id = int(receive_ns), ''
-                raw.append(data)
-                receive.append(int(receive_ns))
-                stamps.append(stamp)
-                frame_ids.append(frame_id)
-    except DatasetError:
-        raise
-    except Exception as err:  # noqa: BLE001 - rosbags / sqlite / mcap errors: a broken bag
-        raise DatasetError(f'{path}: not a readable rosbag2 bag ({type(err).__name__}: {err})') from None
+    raw, receive, stamps, frame_ids = [], [], [], []
+
+    def on_image(connection, receive_ns: int, data) -> None:
+        data = bytes(data)
+        try:
+            msg = store.deserialize_cdr(data, connection.msgtype)
+            stamp, frame_id = stamp_ns(msg, receive_ns), str(msg.header.frame_id)
+        except Exception:  # noqa: BLE001 - a frame the node will count as bad; replay it anyway
+            stamp, frame_id = receive_ns, ''
+        raw.append(data)
+        receive.append(receive_ns)
+        stamps.append(stamp)
+        frame_ids.append(frame_id)
+
+    walk = walk_bag(path, image_topic, label_topic, csv_labelled=intervals is not None, labels_optional=True,
+                    on_image=on_image)
+    image_topic, label_topic = walk.image_topic, walk.label_topic
+    label_times, label_texts = walk.label_times, walk.label_texts
+    msgtype = walk.image_type
     if not raw:
         raise DatasetError(f'{path}: no messages on {image_topic}')
     notes = []
@@ -254,7 +240,7 @@ def replay(frames: BagFrames, *, rate: float = 1.0, image_topic: str = 'image',
             publisher.publish(data)
             if rate == 0:
                 with decided:
-                    decided.wait_for(lambda: key in rec.decisions, timeout=frame_timeout)
+                    decided.wait_for(lambda key=key: key in rec.decisions, timeout=frame_timeout)
         with decided:
             decided.wait_for(lambda: len(rec.decisions) >= len(frames), timeout=settle + frame_timeout)
         time.sleep(min(settle, 1.2))     # one more diagnostics period with the final counters
