@@ -1,11 +1,15 @@
 #!/usr/bin/env python3
 """Cost as the training data grows: batch `train` against `update`, with and without a budget.
 
-Runs of the simulated office of 1000 frames each (cloudy, sunny, night, ... seeds 301...) are learned
-one after another, every frame trained on (`--every 1`). At step k (k x 1000 training frames):
+Runs of the simulated office of 1000 frames each (cloudy, sunny, night, ... seeds 301..., skipping 310,
+the test run's) are learned one after another, every frame trained on (`--every 1`). At step k
+(k x 1000 training frames):
 * batch: `place-recognition train` on runs 1..k;
 * update: the previous step's update model `place-recognition update`d with run k (step 1: batch);
 * budget: the same chain with `--budget B` support vectors per cue.
+Batch and the unbudgeted update chain run up to `--full-up-to` frames, and batch only while the memory
+fit of the earlier batch steps stays below 90 % of this machine's memory; past that only the budget chain
+goes on (to 10k frames with `--runs 10`), the point being that it still fits and classifies as fast.
 Each command runs as its own process: wall time, CPU time (user + system) and peak resident memory
 (os.wait4) of the whole command, feature extraction included. Each model is then timed classifying
 the frames of a test run (`place-recognition bench --no-peers`): the per-frame classification time of
@@ -108,6 +112,28 @@ def fit(ns: np.ndarray, batch: list[dict]) -> dict:
             'extrapolated': at}
 
 
+def memory_gb() -> float:
+    """This machine's memory (GB), from /proc/meminfo."""
+    for line in Path('/proc/meminfo').read_text().splitlines():
+        if line.startswith('MemTotal:'):
+            return int(line.split()[1]) * 1024 / GB
+    return float('inf')
+
+
+def fits(steps: list[dict], frames: int) -> bool:
+    """Whether batch training on `frames` frames is expected to fit 90 % of this machine's memory,
+    by the fit through the earlier batch steps (always, with fewer than three)."""
+    with_batch = [s for s in steps if 'batch' in s]
+    if len(with_batch) < 3:
+        return True
+    a, b, c = fit(np.array([s['frames'] for s in with_batch], np.float64), [s['batch'] for s in with_batch])['rss_gb']
+    expected = a + b * frames + c * frames * frames
+    if expected < 0.9 * memory_gb():
+        return True
+    log(f'batch on {frames} frames is not run: the memory fit expects {expected:.1f} GB of {memory_gb():.1f}')
+    return False
+
+
 def table(results: dict) -> str:
     rows = ['| training frames | model | wall (s) | CPU (s) | peak memory (GB) | SV crfh | SV sift | size (MB) '
             '| classify crfh (ms) | classify sift (ms) |', '|' + '---|' * 10]
@@ -143,6 +169,13 @@ def plot(results: dict, folder: Path) -> None:
         axes[0].plot(n, [p[1]['wall_s'] for p in pts], style, label=kind)
         axes[1].plot(n, [p[1]['peak_rss_gb'] for p in pts], style, label=kind)
         axes[2].plot(n, [sum(p[1]['classify_ms'].values()) for p in pts], style, label=kind)
+    last = max(s['frames'] for s in results['steps'])
+    batch_last = max(s['frames'] for s in results['steps'] if 'batch' in s)
+    if last > batch_last:               # where batch was not run: its memory fit, and the machine's memory
+        a, b, c = results['fit']['rss_gb']
+        n = np.linspace(batch_last, last, 50)
+        axes[1].plot(n, a + b * n + c * n * n, color='C0', alpha=0.5, lw=1, label='batch (fit, not run)')
+        axes[1].axhline(memory_gb(), color='k', lw=0.8, ls='--', label=f'this machine ({memory_gb():.0f} GB)')
     for ax, title in zip(axes, ('wall time of the command (s)', 'peak memory (GB)',
                                 'classification, both cues (ms per frame)')):
         ax.set_xlabel('training frames')
@@ -163,12 +196,22 @@ def main() -> int:
     ap.add_argument('--test-frames', type=int, default=100)
     ap.add_argument('--workers', type=int, default=2)
     ap.add_argument('--plots', default=None, help='folder for cost.png')
+    ap.add_argument('--full-up-to', type=int, default=5000,
+                    help='training frames up to which batch and the unbudgeted update chain run too')
+    ap.add_argument('--report-only', action='store_true', help='only write the table and plot from OUT/results.json')
     args = ap.parse_args()
     out = Path(args.out)
+    if args.report_only:
+        results = json.loads((out / 'results.json').read_text())
+        (out / 'table.md').write_text(table(results))
+        if args.plots:
+            plot(results, Path(args.plots))
+        print(table(results))
+        return 0
     out.mkdir(parents=True, exist_ok=True)
     runs = [out / f'r{k + 1}' for k in range(args.runs)]
     for k, run in enumerate(runs):
-        render(run, LIGHTS[k % len(LIGHTS)], 301 + k, args.frames)
+        render(run, LIGHTS[k % len(LIGHTS)], 301 + k + (k >= 9), args.frames)     # 310 is the test run's seed
     test = out / 'test'
     render(test, 'cloudy', 310, args.test_frames)
     common = ['--every', '1', '--workers', str(args.workers), '--quiet']
@@ -187,12 +230,16 @@ def main() -> int:
         step = {'frames': k * args.frames}
         data = joined_list(runs[:k], out / f'train{k}.lst')
         batch = out / f'batch{k}'
-        log(f'step {k}: batch train on {k * args.frames} frames')
-        step['batch'] = measured(cli('train', str(data), '--out', str(batch), '--overwrite', *common),
-                                 out / f'batch{k}.log')
-        models = {'batch': batch}
+        full = k * args.frames <= args.full_up_to
+        models = {}
+        if full and fits(results['steps'], k * args.frames):
+            log(f'step {k}: batch train on {k * args.frames} frames')
+            step['batch'] = measured(cli('train', str(data), '--out', str(batch), '--overwrite', *common),
+                                     out / f'batch{k}.log')
+            models['batch'] = batch
         if k > 1:
-            for kind, extra in (('update', []), ('budget', ['--budget', str(args.budget)])):
+            chains = (('update', []), ('budget', ['--budget', str(args.budget)]))
+            for kind, extra in chains if full else chains[1:]:
                 log(f'step {k}: {kind} of {previous[kind]} with {runs[k - 1]}')
                 model = out / f'{kind}{k}'
                 step[kind] = measured(cli('update', str(previous[kind]), str(runs[k - 1] / 'places.lst'), '--out',
@@ -203,7 +250,7 @@ def main() -> int:
             step[kind].update(classify_time(model, test, out / f'bench_{kind}{k}.json', args.test_frames))
             log(f"step {k} {kind}: {step[kind]['wall_s']:.0f} s, {step[kind]['peak_rss_gb']:.2f} GB, "
                 f"SV {step[kind]['support_vectors']}, classify {step[kind]['classify_ms']}")
-        previous = {'update': models.get('update', batch), 'budget': models.get('budget', batch)}
+        previous = {kind: models.get(kind, models.get('batch')) for kind in ('update', 'budget')}
         results['steps'].append(step)
         (out / 'results.json').write_text(json.dumps(results, indent=1))
     # classification times of every model measured again side by side (round robin, the lower of two
@@ -218,8 +265,8 @@ def main() -> int:
                     step[kind]['classify_ms'] = {c: min(v, step[kind].get('classify_again_ms', {}).get(c, v))
                                                  for c, v in again['classify_ms'].items()}
                     step[kind]['classify_again_ms'] = step[kind]['classify_ms']
-    ns = np.array([s['frames'] for s in results['steps']], np.float64)
-    results['fit'] = fit(ns, [s['batch'] for s in results['steps']])
+    with_batch = [s for s in results['steps'] if 'batch' in s]
+    results['fit'] = fit(np.array([s['frames'] for s in with_batch], np.float64), [s['batch'] for s in with_batch])
     (out / 'results.json').write_text(json.dumps(results, indent=1))
     (out / 'table.md').write_text(table(results))
     if args.plots:
