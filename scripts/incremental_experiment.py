@@ -64,8 +64,11 @@ def extract(dataset, cues):
     return feats, time.perf_counter() - t0
 
 
-def rates(model, test, feats, places_of_interest=None):
-    """Place-averaged rate of G-DAS and of each cue (model's default method) on a test set's features."""
+def rates(model, test, feats, places_of_interest=None, calibration=None):
+    """Place-averaged rate of G-DAS and of each cue (model's default method) on a test set's features.
+
+    With `calibration` (another model of the same places and cues), that model's Dhat and G-DAS weights
+    are used with this model's machines: what this model's rates would be with the other's calibration."""
     from place_recognition.runtime.gdas import accumulate
     from place_recognition.svm.multiclass import decide, scores
     from place_recognition.svm.rates import avg_class_rate
@@ -73,14 +76,18 @@ def rates(model, test, feats, places_of_interest=None):
     index = {p: i for i, p in enumerate(model.places)}
     y = np.array([index.get(lab, -1) for lab in test.labels])
     known = y >= 0
+    calibrated = calibration or model
     per_cue = []
-    for c in model.cues:
+    for c, cal in zip(model.cues, calibrated.cues):
         f_oaa, f_oao = c.decision(feats[c.name])
-        per_cue.append(scores(method, f_oaa, f_oao, c.dhat_for(method))[known])
+        per_cue.append(scores(method, f_oaa, f_oao, cal.dhat_for(method))[known])
     y = y[known]
     m = len(model.places)
     out = {c.name: 100 * avg_class_rate(y, decide(method, v).best, m) for c, v in zip(model.cues, per_cue)}
-    best = decide(method, accumulate(per_cue, model.weights[method])).best
+    # each cue's mean gap between its best and second score: its say in the G-DAS sum
+    out['gap'] = {c.name: float(np.mean(np.diff(np.sort(v, axis=1)[:, -2:], axis=1)))
+                  for c, v in zip(model.cues, per_cue)}
+    best = decide(method, accumulate(per_cue, calibrated.weights[method])).best
     out['gdas'] = 100 * avg_class_rate(y, best, m)
     out['per_place_gdas'] = {p: 100 * float(np.mean(best[y == j] == j)) for j, p in enumerate(model.places)
                              if np.any(y == j)}
@@ -93,6 +100,13 @@ def timed(fn, *args, **kwargs):
     t0, c0 = time.perf_counter(), time.process_time()
     out = fn(*args, **kwargs)
     return out, (time.perf_counter() - t0, time.process_time() - c0)
+
+
+def choice(model) -> dict:
+    """What training chose: C and gamma per cue and the G-DAS weights of the default method."""
+    return {'C': {c.name: float(c.svm.C) for c in model.cues},
+            'gamma': {c.name: float(c.svm.gamma) for c in model.cues},
+            'weights': [float(w) for w in model.weights[model.default_method]]}
 
 
 def size_of(model, folder: Path) -> int:
@@ -175,7 +189,11 @@ def main() -> int:
             step['models'][kind] = {
                 'seconds': seconds[0], 'cpu_seconds': seconds[1], 'support_vectors': {c.name: len(c.svm.support_) for c in model.cues},
                 'bytes': size_of(model, out / 'models' / f'{kind}-step{s}'),
-                'rates': {t: rates(model, test_sets[t], test_feats[t]) for t in tests}}
+                'rates': {t: rates(model, test_sets[t], test_feats[t]) for t in tests},
+                'choice': choice(model)}
+        # why incremental and batch differ: the incremental machines with batch's Dhat and G-DAS weights
+        step['incremental_with_batch_calibration'] = {t: rates(inc, test_sets[t], test_feats[t], calibration=batch)
+                                                      for t in tests}
         step['exact_removed'] = exact_removed(inc)
         results['steps'].append(step)
         for kind, r in step['models'].items():
@@ -218,6 +236,27 @@ def report(results: dict, out: Path, plots: Path) -> None:
             cells = [f"{st['models'][k]['rates'][t]['gdas']:.1f}" for k in ('batch', 'incremental', 'budget')]
             unseen = '' if t in st['runs'] else ' (unseen)'
             lines.append(f"| {st['step']} | {t}{unseen} | " + ' | '.join(cells) + ' |')
+    lines += ['', 'Why incremental and batch differ: CRFH and SIFT alone, and G-DAS of the incremental machines with '
+              "batch's Dhat and weights (inc+bcal)", '',
+              '| step | test | CRFH batch | CRFH inc | SIFT batch | SIFT inc | G-DAS batch | G-DAS inc '
+              '| G-DAS inc+bcal |',
+              '|---|---|---|---|---|---|---|---|---|']
+    for st in results['steps']:
+        if 'incremental_with_batch_calibration' not in st or st['step'] == 1:
+            continue
+        for t in st['tests']:
+            b, i = st['models']['batch']['rates'][t], st['models']['incremental']['rates'][t]
+            x = st['incremental_with_batch_calibration'][t]
+            lines.append(f"| {st['step']} | {t} | {b['crfh']:.1f} | {i['crfh']:.1f} | {b['sift']:.1f} "
+                         f"| {i['sift']:.1f} | {b['gdas']:.1f} | {i['gdas']:.1f} | {x['gdas']:.1f} |")
+    lines += ['', '| step | model | C crfh | gamma crfh | C sift | gamma sift | G-DAS weights |',
+              '|---|---|---|---|---|---|---|']
+    for st in results['steps']:
+        for k in ('batch', 'incremental', 'budget'):
+            ch = st['models'][k].get('choice')
+            if ch:
+                lines.append(f"| {st['step']} | {k} | {ch['C']['crfh']:g} | {ch['gamma']['crfh']:.3g} "
+                             f"| {ch['C']['sift']:g} | {ch['gamma']['sift']:.3g} | {', '.join(f'{w:.2f}' for w in ch['weights'])} |")
     lines += ['', '| step | model | SV crfh | SV sift | size (kB) | time (s) | CPU (s) |', '|---|---|---|---|---|---|---|']
     for st in results['steps']:
         for k in ('batch', 'incremental', 'budget'):
