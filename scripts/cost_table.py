@@ -15,10 +15,10 @@ Each command runs as its own process: wall time, CPU time (user + system) and pe
 the frames of a test run (`place-recognition bench --no-peers`): the per-frame classification time of
 each cue grows with its support vectors, which a budget holds fixed.
 
-From the batch points the script fits peak memory = a + b N^2 (the kernel matrices) and time = c N^p,
-and says where the fit crosses a 24 GB machine; those lines are extrapolations, marked as such.
+From the batch points the script fits peak memory = a + b N + c N^2 (features and kernel matrices) and
+time = d N^p, and says where the fit crosses a 24 GB machine; those lines are extrapolations, marked as such.
 
-    python scripts/cost_table.py --out build/cost --runs 3 --budget 1000 --plots docs/incremental
+    python scripts/cost_table.py --out build/cost --runs 10 --budget 1000 --plots docs/incremental
 """
 from __future__ import annotations
 
@@ -100,16 +100,30 @@ def fit(ns: np.ndarray, batch: list[dict]) -> dict:
     wall = np.array([b['wall_s'] for b in batch])
     design = np.stack([np.ones_like(ns), ns, ns ** 2], 1) if len(ns) >= 3 else np.stack([np.ones_like(ns), ns ** 2], 1)
     coef = np.linalg.lstsq(design, rss, rcond=None)[0]
-    a, b, c = (coef[0], coef[1], coef[2]) if len(coef) == 3 else (coef[0], 0.0, coef[1])
-    memory = lambda n: a + b * n + c * n * n        # noqa: E731
+    rss_gb = [float(x) for x in coef] if len(coef) == 3 else [float(coef[0]), 0.0, float(coef[1])]
+    memory = lambda n: fitted_memory(rss_gb, n)     # noqa: E731
     p, logd = np.polyfit(np.log(ns), np.log(wall), 1)
     grid = np.arange(ns[-1], 200_001, 100.0)
     over = grid[memory(grid) >= 24]
     n24 = float(over[0]) if len(over) else float('inf')
     at = {int(n): {'peak_rss_gb': float(memory(n)), 'wall_h': float(np.exp(logd) * n ** p / 3600)}
           for n in (5000, 10000, 20000) if n > ns[-1]}
-    return {'rss_gb': [float(a), float(b), float(c)], 'time_exponent': float(p), 'frames_at_24_gb': n24,
+    return {'rss_gb': rss_gb, 'time_exponent': float(p), 'frames_at_24_gb': n24,
             'extrapolated': at}
+
+
+def fitted_memory(rss_gb: list[float], frames):
+    """Peak memory (GB) the fit's coefficients [a, b, c] give for `frames` (a number or an array)."""
+    a, b, c = rss_gb
+    return a + b * frames + c * frames * frames
+
+
+def batch_fit(steps: list[dict]) -> dict | None:
+    """`fit` through the steps that have a batch measurement (None without any)."""
+    with_batch = [s for s in steps if 'batch' in s]
+    if not with_batch:
+        return None
+    return fit(np.array([s['frames'] for s in with_batch], np.float64), [s['batch'] for s in with_batch])
 
 
 def memory_gb() -> float:
@@ -123,11 +137,9 @@ def memory_gb() -> float:
 def fits(steps: list[dict], frames: int) -> bool:
     """Whether batch training on `frames` frames is expected to fit 90 % of this machine's memory,
     by the fit through the earlier batch steps (always, with fewer than three)."""
-    with_batch = [s for s in steps if 'batch' in s]
-    if len(with_batch) < 3:
+    if sum('batch' in s for s in steps) < 3:
         return True
-    a, b, c = fit(np.array([s['frames'] for s in with_batch], np.float64), [s['batch'] for s in with_batch])['rss_gb']
-    expected = a + b * frames + c * frames * frames
+    expected = fitted_memory(batch_fit(steps)['rss_gb'], frames)
     if expected < 0.9 * memory_gb():
         return True
     log(f'batch on {frames} frames is not run: the memory fit expects {expected:.1f} GB of {memory_gb():.1f}')
@@ -172,9 +184,9 @@ def plot(results: dict, folder: Path) -> None:
     last = max(s['frames'] for s in results['steps'])
     batch_last = max(s['frames'] for s in results['steps'] if 'batch' in s)
     if last > batch_last:               # where batch was not run: its memory fit, and the machine's memory
-        a, b, c = results['fit']['rss_gb']
         n = np.linspace(batch_last, last, 50)
-        axes[1].plot(n, a + b * n + c * n * n, color='C0', alpha=0.5, lw=1, label='batch (fit, not run)')
+        axes[1].plot(n, fitted_memory(results['fit']['rss_gb'], n), color='C0', alpha=0.5, lw=1,
+                     label='batch (fit, not run)')
         axes[1].axhline(memory_gb(), color='k', lw=0.8, ls='--', label=f'this machine ({memory_gb():.0f} GB)')
     for ax, title in zip(axes, ('wall time of the command (s)', 'peak memory (GB)',
                                 'classification, both cues (ms per frame)')):
@@ -265,8 +277,7 @@ def main() -> int:
                     step[kind]['classify_ms'] = {c: min(v, step[kind].get('classify_again_ms', {}).get(c, v))
                                                  for c, v in again['classify_ms'].items()}
                     step[kind]['classify_again_ms'] = step[kind]['classify_ms']
-    with_batch = [s for s in results['steps'] if 'batch' in s]
-    results['fit'] = fit(np.array([s['frames'] for s in with_batch], np.float64), [s['batch'] for s in with_batch])
+    results['fit'] = batch_fit(results['steps'])
     (out / 'results.json').write_text(json.dumps(results, indent=1))
     (out / 'table.md').write_text(table(results))
     if args.plots:

@@ -138,3 +138,20 @@ def pytest_collection_modifyitems(config, items):
         if (name := group(item)) is not None:
             item.add_marker(pytest.mark.xdist_group(name))
     items.sort(key=lambda item: group(item) != 'ros')          # stable: the order within each part is kept
+
+
+# --------------------------------------------------------------------------- the measurement scripts
+@pytest.fixture(scope='session')
+def project_script():
+    """project_script(name): scripts/NAME.py loaded as a module (the scripts are not a package), so
+    their table and fit functions can be tested without running their measurements."""
+    import importlib.util
+    from pathlib import Path
+    scripts = Path(__file__).resolve().parents[1] / 'scripts'
+
+    def load(name: str):
+        spec = importlib.util.spec_from_file_location(name, scripts / f'{name}.py')
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+    return load

@@ -1,5 +1,4 @@
 """scripts/open_set_table.py: the figures it reads off an evaluation, and the table it writes into the docs."""
-import importlib.util
 from pathlib import Path
 
 import pytest
@@ -8,11 +7,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope='module')
-def script():
-    spec = importlib.util.spec_from_file_location('open_set_table', ROOT / 'scripts' / 'open_set_table.py')
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def script(project_script):
+    return project_script('open_set_table')
 
 
 def _result(**open_set):

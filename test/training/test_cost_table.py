@@ -1,20 +1,13 @@
 """scripts/cost_table.py: the memory and time fit through the batch steps, the rule that decides whether
 batch training is still run at a step, and the table it writes into the docs."""
-import importlib.util
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-
 
 @pytest.fixture(scope='module')
-def script():
-    spec = importlib.util.spec_from_file_location('cost_table', ROOT / 'scripts' / 'cost_table.py')
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def script(project_script):
+    return project_script('cost_table')
 
 
 def _step(frames: int, rss: float, wall: float) -> dict:
