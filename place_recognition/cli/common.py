@@ -7,6 +7,7 @@ ValueError / OSError) and `cli.main` prints its first line.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 from pathlib import Path
@@ -16,8 +17,8 @@ from place_recognition.util import jsonio
 PROG = 'place-recognition'
 
 
-class UsageError(Exception):
-    """A mistake in what the user asked for (exit code 2)."""
+class UsageError(ValueError):
+    """A mistake in what the user asked for (exit code 2): a bad value, as the library's ValueErrors are."""
 
 
 class Parser(argparse.ArgumentParser):
@@ -25,6 +26,17 @@ class Parser(argparse.ArgumentParser):
 
     def error(self, message: str):
         self.exit(2, f'{self.prog}: error: {message} (see {self.prog} --help)\n')
+
+
+@contextlib.contextmanager
+def named_options(option_of_field: dict[str, str]):
+    """Around the library call that takes a command's options: an `InvalidOption` it raises (the library
+    checks every value where it enters) becomes a UsageError naming the command's option, e.g. `--tau`."""
+    from place_recognition.util.checks import InvalidOption
+    try:
+        yield
+    except InvalidOption as e:
+        raise UsageError(f'{option_of_field.get(e.name, e.name)} {e.problem}') from None
 
 
 def progress(args: argparse.Namespace) -> bool:

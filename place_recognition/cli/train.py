@@ -4,10 +4,10 @@ from __future__ import annotations
 import argparse
 
 from place_recognition.cli.common import (
-    UsageError,
     add_dataset_options,
     check_out,
     load_dataset,
+    named_options,
     progress,
     warn,
 )
@@ -41,19 +41,17 @@ def add_training_options(q: argparse.ArgumentParser) -> None:
 def training_options(args: argparse.Namespace):
     """`TrainingOptions` of the command line; the object checks every value, and a bad one becomes a
     UsageError naming the option."""
-    from place_recognition.training.train import InvalidOption, TrainingOptions
+    from place_recognition.training.train import TrainingOptions
     configs = {}
     if args.descriptor:
         configs['crfh'] = {'descriptor': args.descriptor}
     if args.max_points is not None:
         configs['sift'] = {'max_points': args.max_points}
-    try:
+    with named_options(OPTION_OF_FIELD):
         return TrainingOptions(cues=args.cues, cue_configs=configs, every=args.every, folds=args.folds,
                                seed=args.seed, default_method=args.method, progress=progress(args),
                                unknown_rate=args.unknown_rate, target_precision=args.precision, fps=args.fps,
                                workers=args.workers)
-    except InvalidOption as e:
-        raise UsageError(f'{OPTION_OF_FIELD.get(e.name, e.name)} {e.problem}') from None
 
 
 def add_parser(subparsers) -> None:

@@ -3,14 +3,15 @@
 Adds a run to a model without the frames of the runs it was trained on (`training.incremental`) and
 writes the result as a new model folder. MODEL is never written; --out is refused when it is MODEL, and
 an existing --out is replaced only with --overwrite and only when it is a model folder (`check_model_out`).
-Mistakes are ValueErrors, which the CLI prints as one `place-recognition: error: ...` line.
+Mistakes are ValueErrors (`UpdateOptions` checks every option; a `UsageError` names the one typed), which the
+CLI prints as one `place-recognition: error: ...` line.
 """
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
-from place_recognition.cli.common import add_dataset_options, check_out, load_dataset, warn
+from place_recognition.cli.common import add_dataset_options, check_out, load_dataset, named_options, number, warn
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -38,14 +39,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     return u
 
 
-def _whole(text, option: str, low: int) -> int:
-    try:
-        value = int(text)
-    except (TypeError, ValueError):
-        raise ValueError(f'{option} must be a whole number, got {text!r}') from None
-    if value < low:
-        raise ValueError(f'{option} must be >= {low}, got {value}')
-    return value
+# the CLI option of each UpdateOptions field, so the object's one-line message names what the user typed
+OPTION_OF_FIELD = {'every': '--every', 'folds': '--folds', 'seed': '--seed', 'workers': '--workers',
+                   'budget': '--budget', 'reduce': '--reduce', 'sv_weight': '--sv-weight', 'grid': '--grid'}
 
 
 def _check_out(model: Path, out: Path, overwrite: bool) -> None:
@@ -60,15 +56,11 @@ def run(args: argparse.Namespace) -> int:
     from place_recognition.model.place_model import PlaceModel
     from place_recognition.training.incremental import UpdateOptions, update_model
     model_dir, out = Path(args.model), Path(args.out)
-    budget = None if args.budget is None else _whole(args.budget, '--budget', 2)
-    if budget is not None and args.reduce == 'exact':
-        raise ValueError('--budget is an approximate reduction; give --budget N or --reduce exact, not both')
-    if args.reduce == 'approximate' and budget is None:
-        raise ValueError('--reduce approximate needs --budget N (support vectors per cue)')
-    options = UpdateOptions(every=_whole(args.every, '--every', 1), folds=_whole(args.folds, '--folds', 2),
-                            seed=_whole(args.seed, '--seed', 0), reduce=args.reduce, budget=budget,
-                            sv_weight=args.sv_weight, grid=args.grid, progress=not args.quiet,
-                            workers=None if args.workers is None else _whole(args.workers, '--workers', 1))
+    whole = {field: None if getattr(args, field) is None else number(getattr(args, field), int, OPTION_OF_FIELD[field])
+             for field in ('every', 'folds', 'seed', 'workers', 'budget')}          # given as text
+    with named_options(OPTION_OF_FIELD):          # UpdateOptions checks every value; its error names the option
+        options = UpdateOptions(**whole, reduce=args.reduce, sv_weight=args.sv_weight, grid=args.grid,
+                                progress=not args.quiet)
     _check_out(model_dir, out, args.overwrite)
     model = PlaceModel.load(model_dir)
     dataset = load_dataset(args, args.dataset)

@@ -67,7 +67,7 @@ from place_recognition.training.folds import (
 )
 from place_recognition.training.reduction import Reduction, budget_reduce, exact_reduce, feature_keys
 from place_recognition.training.train import frame_digests
-from place_recognition.util.checks import check_fps
+from place_recognition.util.checks import InvalidOption, check_fps, is_whole
 
 REDUCTIONS = ('exact', 'approximate')
 SV_WEIGHTS = ('count', 'one')
@@ -116,35 +116,41 @@ class UpdateOptions:
     workers: int | None = 1
 
     def __post_init__(self) -> None:
-        """Refuse bad options before any work (one ValueError line each)."""
-        for name in ('every', 'folds', 'seed'):
+        """Refuse bad options before any work: an `InvalidOption` naming the field (one line each)."""
+        for name, low in (('every', 1), ('folds', 2)):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-                raise ValueError(f'{name} must be a whole number, got {value!r}')
-        if self.every < 1:
-            raise ValueError(f'every must be >= 1, got {self.every}')
-        if self.folds < 2:
-            raise ValueError(f'folds must be >= 2, got {self.folds}')
+            if not is_whole(value):
+                raise InvalidOption(name, f'must be a whole number, got {value!r}')
+            if value < low:
+                raise InvalidOption(name, f'must be >= {low}, got {value}')
+        if not is_whole(self.seed) or not 0 <= self.seed < 2 ** 32:
+            raise InvalidOption('seed', f'must be a whole number from 0 to 2**32 - 1, got {self.seed!r}')
+        if self.workers is not None and (not is_whole(self.workers) or self.workers < 1):
+            raise InvalidOption('workers', f'must be a whole number >= 1, got {self.workers!r}')
         if self.reduce is not None and self.reduce not in REDUCTIONS:
-            raise ValueError(f"reduce must be one of {', '.join(REDUCTIONS)}, got {self.reduce!r}")
+            raise InvalidOption('reduce', f"must be one of {', '.join(REDUCTIONS)}, got {self.reduce!r}")
         if self.budget is not None:
-            if isinstance(self.budget, bool) or not isinstance(self.budget, (int, np.integer)) or self.budget < 2:
-                raise ValueError(f'budget must be a whole number of support vectors >= 2, got {self.budget!r}')
+            if not is_whole(self.budget) or self.budget < 2:
+                raise InvalidOption('budget', f'must be a whole number of support vectors >= 2, got {self.budget!r}')
             if self.reduce == 'exact':
-                raise ValueError('a budget is an approximate reduction; give either a budget or exact reduction')
+                raise InvalidOption('budget', 'is an approximate reduction: give either a budget or exact '
+                                              'reduction, not both')
             self.reduce = 'approximate'
         elif self.reduce == 'approximate':
-            raise ValueError('approximate reduction needs a budget (support vectors per cue)')
+            raise InvalidOption('reduce', 'approximate needs a budget (support vectors per cue)')
         if self.grid not in GRIDS:
-            raise ValueError(f"grid must be one of {', '.join(GRIDS)}, got {self.grid!r}")
+            raise InvalidOption('grid', f"must be one of {', '.join(GRIDS)}, got {self.grid!r}")
         if self.sv_weight not in SV_WEIGHTS:
-            raise ValueError(f"sv_weight must be one of {', '.join(SV_WEIGHTS)}, got {self.sv_weight!r}")
+            raise InvalidOption('sv_weight', f"must be one of {', '.join(SV_WEIGHTS)}, got {self.sv_weight!r}")
         if self.unknown_rate is not None and not 0 < self.unknown_rate < 0.5:
-            raise ValueError(f'unknown_rate must be in (0, 0.5), got {self.unknown_rate}')
+            raise InvalidOption('unknown_rate', f'must be in (0, 0.5), got {self.unknown_rate}')
         if self.target_precision is not None and not 0 < self.target_precision < 1:
-            raise ValueError(f'target_precision must be in (0, 1), got {self.target_precision}')
+            raise InvalidOption('target_precision', f'must be in (0, 1), got {self.target_precision}')
         if self.fps is not None:
-            self.fps = check_fps(self.fps, 'the training frame rate (fps)')
+            try:
+                self.fps = check_fps(self.fps, 'fps')
+            except ValueError as e:
+                raise InvalidOption('fps', str(e).removeprefix('fps ')) from None
 
 
 def support_weights(cue: CueModel, training: dict, places: Sequence[str]) -> np.ndarray:

@@ -15,7 +15,7 @@ Everything that is chosen is chosen on the training set only, with shuffled, str
    rate is within 0.5 points of hold-out G-DAS and the tau that sends 80 % of the first cue's hold-out
    errors to the next cue (see `choose_tau`). A one-cue model has no cascade: its tau is the 90th
    percentile of the hold-out confidence of the frames it got wrong (90 % of its errors flagged unsure).
-5. Calibration (`calibration.calibrate_model`), on the contiguous hold-out stretches as well: the
+5. Calibration (`calibrate.calibrate_model`), on the contiguous hold-out stretches as well: the
    novelty thresholds (`unknown_rate` of held-out frames above them), the `reliable` thresholds for
    `target_precision`, the temporal filter's likelihood temperatures, and its transitions from the
    training sequence in order."""
@@ -47,24 +47,7 @@ from place_recognition.training.folds import (
     moaa_oof_problem,
     out_of_fold,
 )
-from place_recognition.util.checks import check_fps
-
-
-class InvalidOption(ValueError):
-    """A `TrainingOptions` field with a value training cannot use: `name` is the field, `problem` the rest
-    of the one-line message (`f'{name} {problem}'`), so a front end can name its own option instead."""
-
-    def __init__(self, name: str, problem: str):
-        super().__init__(f'{name} {problem}')
-        self.name, self.problem = name, problem
-
-
-def _whole(value) -> bool:
-    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
-
-
-def _number(value) -> bool:
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+from place_recognition.util.checks import InvalidOption, check_fps, is_number, is_whole
 
 
 def _cue_names(cues) -> tuple[str, ...]:
@@ -105,21 +88,21 @@ class TrainingOptions:
 
     def __post_init__(self) -> None:
         """Refuse every value training cannot use, in the order the CLI has always reported them."""
-        if not _whole(self.every) or self.every < 1:
+        if not is_whole(self.every) or self.every < 1:
             raise InvalidOption('every', f'must be >= 1, got {self.every}')
-        if not _whole(self.folds) or self.folds < 2:
+        if not is_whole(self.folds) or self.folds < 2:
             raise InvalidOption('folds', f'must be >= 2, got {self.folds}')
-        if not _number(self.unknown_rate) or not 0 < self.unknown_rate < 0.5:
+        if not is_number(self.unknown_rate) or not 0 < self.unknown_rate < 0.5:
             raise InvalidOption('unknown_rate', f'must be in (0, 0.5), got {self.unknown_rate}')
-        if not _number(self.target_precision) or not 0 < self.target_precision < 1:
+        if not is_number(self.target_precision) or not 0 < self.target_precision < 1:
             raise InvalidOption('target_precision', f'must be in (0, 1), got {self.target_precision}')
         try:
             self.fps = check_fps(self.fps, 'fps')       # a rate the temporal filter can use
         except ValueError as e:
             raise InvalidOption('fps', str(e).removeprefix('fps ')) from None
-        if not _whole(self.seed) or not 0 <= self.seed < 2 ** 32:
+        if not is_whole(self.seed) or not 0 <= self.seed < 2 ** 32:
             raise InvalidOption('seed', f'must be a whole number from 0 to 2**32 - 1, got {self.seed}')
-        if self.workers is not None and (not _whole(self.workers) or self.workers < 1):
+        if self.workers is not None and (not is_whole(self.workers) or self.workers < 1):
             raise InvalidOption('workers', f'must be >= 1, got {self.workers}')
         self.cues = _cue_names(self.cues)
         if self.default_method not in METHODS:
@@ -137,7 +120,7 @@ class TrainingOptions:
             grid = tuple(self.C_grid) if not isinstance(self.C_grid, str) else ()
         except TypeError:
             grid = ()
-        if not grid or not all(_number(c) and 0 < c < np.inf for c in grid):
+        if not grid or not all(is_number(c) and 0 < c < np.inf for c in grid):
             raise InvalidOption('C_grid', 'must be a non-empty sequence of positive finite numbers, '
                                 f'got {self.C_grid!r}')
         self.C_grid = tuple(float(c) for c in grid)

@@ -1,5 +1,27 @@
-"""Checks of numbers a user gives, shared by the CLI, the nodes and the bag tools."""
+"""Checks of values a user gives, shared by the library's option objects, the CLI, the nodes and the bag tools."""
 from __future__ import annotations
+
+
+class InvalidOption(ValueError):
+    """An option of a library object with a value it cannot use: `name` is the option, `problem` the rest of
+    the one-line message (`f'{name} {problem}'`), so a front end can name its own option instead (the CLI's
+    `--every` for `every`)."""
+
+    def __init__(self, name: str, problem: str):
+        super().__init__(f'{name} {problem}')
+        self.name, self.problem = name, problem
+
+
+def is_whole(value) -> bool:
+    """An integer (numpy's too), not a bool."""
+    import numpy as np
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+
+
+def is_number(value) -> bool:
+    """A real number (numpy's too), not a bool."""
+    import numpy as np
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
 
 # Frame rates a sequence without stamps may be given (`check_fps`). Times are kept to the nanosecond
 # (ROS stamps; the transition matrices are cached per nanosecond of dt), so frames 1e-4 s apart are

@@ -56,7 +56,7 @@ def test_update_refuses_to_overwrite(crfh_model, synth_dataset, tmp_path):
 @pytest.mark.parametrize('extra, message', [
     (['--budget', 'ten'], '--budget must be a whole number'),
     (['--budget', '5', '--reduce', 'exact'], 'not both'),
-    (['--reduce', 'approximate'], 'needs --budget'),
+    (['--reduce', 'approximate'], '--reduce approximate needs a budget'),
     (['--every', '0'], '--every must be >= 1'),
 ])
 def test_update_refuses_bad_options_before_any_work(crfh_model, synth_dataset, tmp_path, extra, message):
