@@ -5,9 +5,12 @@ import argparse
 import sys
 from pathlib import Path
 
-from place_recognition.cli.common import PROG, UsageError, read_image
+from place_recognition.cli.common import PROG, UsageError, named_options, read_image
 from place_recognition.util import jsonio
 from place_recognition.util.errors import one_line
+
+
+OPTION_OF_FIELD = {'method': '--method', 'tau': '--tau', 'gate': '--gate'}
 
 
 def add_parser(subparsers) -> None:
@@ -39,32 +42,21 @@ def image_paths(arguments: list[str]) -> list[str]:
     return paths
 
 
-def _gate(value: float) -> float | None:
-    """--gate as the gate's threshold (0: off), checked by the gate itself."""
-    from place_recognition.reliability.gate import check_gate
-    try:
-        return check_gate(value or None)
-    except ValueError:
-        raise UsageError(f'--gate must be in (0, 1], or 0 for off, got {value}') from None
-
-
 def run(args: argparse.Namespace) -> int:
     from place_recognition.model.place_model import PlaceModel
     from place_recognition.runtime.cascade import Cascade
+    from place_recognition.runtime.streaming import MODEL_GATE, StreamingCascade, StreamOptions
+    from place_recognition.util.checks import check_fps
     model = PlaceModel.load(args.model)
-    method = args.method or model.default_method
-    if args.tau is not None and args.tau != args.tau:
-        raise UsageError('--tau must be a number, got nan')
-    runner = Cascade(model, method=method, tau=args.tau)
-    sequence = None
+    runner = sequence = None
+    with named_options(OPTION_OF_FIELD):          # the library checks each value; its error names the option
+        if args.temporal:
+            gate = MODEL_GATE if args.gate is None else (args.gate or None)      # 0: off
+            sequence = StreamingCascade.from_model(model, StreamOptions(args.method, args.tau, gate, temporal=True))
+        else:
+            runner = Cascade(model, method=args.method, tau=args.tau)
     if args.temporal:
-        from place_recognition.reliability.temporal import TemporalFilter
-        from place_recognition.runtime.gated import GatedCascade
-        from place_recognition.util.checks import check_fps
-        temporal = TemporalFilter.from_model(model, method)
         fps = model.calibration.fps if args.fps is None else check_fps(args.fps, '--fps')
-        threshold = model.calibration.gate.get(method) if args.gate is None else _gate(args.gate)
-        sequence = GatedCascade(runner, temporal, threshold)
     elif args.fps is not None or args.gate is not None:
         raise UsageError(f'{"--fps" if args.fps is not None else "--gate"} only applies with --temporal')
     failures = 0

@@ -20,7 +20,7 @@ from place_recognition.data.framesize import conform
 from place_recognition.data.quality import assess
 from place_recognition.reliability.temporal import TemporalFilter
 from place_recognition.runtime.cascade import Cascade
-from place_recognition.runtime.gated import GatedCascade
+from place_recognition.runtime.streaming import StreamingCascade, StreamOptions
 from place_recognition.util.memory import keep_freed_memory
 from place_recognition.util.progress import progress as show_progress
 
@@ -42,13 +42,13 @@ def run_bench(model, dataset, method: str | None = None, max_frames: int | None 
     cascade_ms, cascade_cues = np.zeros(n), np.zeros(n, np.int64)
     bow_ms = np.zeros(n)
     quality_ms, filter_us = np.zeros(n), np.zeros(n)
-    cal = getattr(model, 'calibration', None)
-    frame_size = getattr(model, 'frame_size', None)
-    temporal = TemporalFilter.from_model(model, method) if cal is not None and cal.temporal else None
-    threshold = cal.gate.get(method) if temporal is not None else None
-    # the cascade with the model's temporal gate: its own cascade, filter and gate, timed together
-    gated = GatedCascade(Cascade(model, method=method), TemporalFilter.from_model(model, method), threshold) \
-        if threshold is not None and len(model.cues) > 1 else None
+    cal, frame_size = model.calibration, model.frame_size
+    # the filter's update timed alone, on the plain cascade's decisions
+    temporal = TemporalFilter.from_model(model, method) if cal.temporal else None
+    # the stream with the model's temporal gate: its own cascade, filter and gate, timed together
+    stream = StreamingCascade.from_model(model, StreamOptions(method=method))
+    threshold = stream.gate_threshold
+    gated = stream if threshold is not None and len(model.cues) > 1 else None
     gated_ms, gated_cues = np.zeros(n), np.zeros(n, np.int64)
     bow = None
     if peers and 'sift' in model.cue_names:
@@ -65,7 +65,7 @@ def run_bench(model, dataset, method: str | None = None, max_frames: int | None 
                     features = {}
                     t0 = time.perf_counter()
                     image, _ = conform(image, frame_size)      # part of the per-frame cost when sizes differ
-                    assess(image, cal.quality if cal is not None else None)
+                    assess(image, cal.quality)
                     quality_ms[i] = 1e3 * (time.perf_counter() - t0)
                     for c in model.cues:
                         t0 = time.perf_counter()

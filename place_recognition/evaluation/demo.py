@@ -1,7 +1,7 @@
 """The demo loop: classify a run frame by frame, show a live line every few frames, then summarise.
 
 `run_demo(dataset, classify, places)` is independent of where the classification happens: `classify`
-is any callable that takes a BGR frame and returns an `integration.Classification` (label, confidence,
+is any callable that takes a BGR frame and returns a `runtime.cascade.Classification` (label, confidence,
 cues used, per-cue timings). `cascade_classifier(model)` is the in-process one (the confidence cascade,
 SIFT only when CRFH is unsure, with the model's temporal filter and gate as the place node runs them,
 frames 1 / fps apart); a ROS front end can pass a callable that publishes the frame to the
@@ -26,9 +26,8 @@ from tqdm import tqdm
 
 from place_recognition.evaluation.metrics import compute_saving, confusion_matrix, overall_accuracy
 from place_recognition.reliability.gate import FLAG_PREFIX
-from place_recognition.reliability.temporal import TemporalFilter
-from place_recognition.runtime.cascade import Cascade, Classification
-from place_recognition.runtime.gated import GatedCascade
+from place_recognition.runtime.cascade import Classification
+from place_recognition.runtime.streaming import StreamingCascade, StreamOptions
 from place_recognition.svm.rates import avg_class_rate
 from place_recognition.util.checks import check_fps
 from place_recognition.util.progress import progress as show_progress
@@ -41,11 +40,8 @@ class SequenceClassifier:
     temporal filter and gate when it is calibrated for them (frame k at k / fps seconds), as `place_node`."""
 
     def __init__(self, model, method: str | None = None, tau: float | None = None, fps: float | None = None):
-        cascade = Cascade(model, method=method, tau=tau)
-        cal = cascade.calibration                       # an empty one for a model saved before calibration
-        filt = TemporalFilter.from_model(model, cascade.method) if cal.temporal else None
-        self.runner = GatedCascade(cascade, filt, cal.gate.get(cascade.method) if filt is not None else None)
-        self.fps = check_fps(fps or cal.fps)
+        self.runner = StreamingCascade.from_model(model, StreamOptions(method, tau))
+        self.fps = check_fps(fps or model.calibration.fps)
         self._count = 0
 
     def __call__(self, image: np.ndarray) -> Classification:

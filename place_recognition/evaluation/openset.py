@@ -1,7 +1,7 @@
 """Evaluation of what the model knows it does not know: open set, `reliable`, temporal filtering.
 
 All three are read off a `ScoredSet` (every cue on every frame), by running the open-set cascade
-(`openset.open_cascade`) of a method at its tau on those values, exactly as `integration.Cascade`
+(`runtime.gdas.open_cascade`) of a method at its tau on those values, exactly as `runtime.cascade.Cascade`
 decides frame by frame:
 
 * `open_set_metrics`: AUROC of the novelty for known test frames against frames of places the
@@ -24,16 +24,11 @@ from __future__ import annotations
 import numpy as np
 
 from place_recognition.evaluation.metrics import auroc, compute_saving
-from place_recognition.reliability.calibration import Calibration
 from place_recognition.reliability.gate import GATE_GRID, decided_rate, harm_and_help, run_gated
-from place_recognition.reliability.novelty import UNKNOWN, OpenDecisions, open_cascade
+from place_recognition.reliability.novelty import UNKNOWN, OpenDecisions
 from place_recognition.reliability.temporal import TemporalFilter, sequence_times
+from place_recognition.runtime.gdas import open_cascade
 from place_recognition.svm.rates import avg_class_rate
-
-
-def calibration_of(model) -> Calibration:
-    """The model's calibration, or an empty one (a model saved before calibration existed)."""
-    return getattr(model, 'calibration', None) or Calibration()
 
 
 def open_decisions(model, scored, method: str | None = None, mask: np.ndarray | None = None,
@@ -41,7 +36,7 @@ def open_decisions(model, scored, method: str | None = None, mask: np.ndarray | 
     """The open-set cascade of `method` (default: the model's) at the model's tau on the scored frames,
     with its first `n_cues` cues only when given (1: what a frame the temporal gate stops is decided by)."""
     method = method or model.default_method
-    cal = calibration_of(model)
+    cal = model.calibration
     sel = slice(None) if mask is None else np.asarray(mask, bool)
     cues = slice(None) if n_cues is None else slice(0, n_cues)
     per_cue = [v[sel] for v in scored.per_cue(method)][cues]
@@ -79,7 +74,7 @@ def _rank_novelty(d: OpenDecisions) -> np.ndarray:
 def open_set_metrics(model, scored, unknown_scored=None, method: str | None = None) -> dict:
     """{auroc, unknown_recall, known_false_unknown, ...} (see the module docstring); None where undefined."""
     method = method or model.default_method
-    cal = calibration_of(model)
+    cal = model.calibration
     known = scored.known
     dk = open_decisions(model, scored, method, known)
     out = {'method': method, 'calibrated': cal.novelty is not None,
@@ -136,7 +131,7 @@ def _key(model, subset: np.ndarray) -> str:
 def reliable_metrics(model, scored, method: str | None = None) -> dict:
     """{precision, coverage, target_precision, by_method, ...} of `reliable` on the known frames."""
     method = method or model.default_method
-    cal = calibration_of(model)
+    cal = model.calibration
     known = scored.known
     out = {'method': method, 'calibrated': cal.reliable is not None,
            'target_precision': None if cal.reliable is None else cal.reliable.target,
@@ -174,7 +169,7 @@ def gate_metrics(model, d: OpenDecisions, first: OpenDecisions, y: np.ndarray, t
     """The gated cascade at the model's gate of `method` against the cascade without it, and a sweep of
     gates (the sweep is for reading only: the model's gate was chosen on held-out frames)."""
     m = len(model.places)
-    threshold = calibration_of(model).gate.get(method)
+    threshold = model.calibration.gate.get(method)
 
     def row(g: float | None) -> dict:
         run = run_gated(TemporalFilter.from_model(model, method), d, first, times, g)
@@ -212,7 +207,7 @@ def change_delays(true: np.ndarray, decided: np.ndarray) -> list[int]:
 def _times(model, scored, mask=None) -> np.ndarray:
     stamps = scored.stamps
     n = len(scored.y)
-    t = sequence_times(n, stamps, calibration_of(model).fps)
+    t = sequence_times(n, stamps, model.calibration.fps)
     return t if mask is None else t[np.asarray(mask, bool)]
 
 
@@ -256,7 +251,7 @@ def temporal_metrics(model, scored, unknown_scored=None, method: str | None = No
         du = open_decisions(model, unknown_scored, method)
         both = _concat(d, du)
         t_known = _times(model, scored, known)
-        period = float(np.median(np.diff(t_known))) if len(t_known) > 1 else 1.0 / calibration_of(model).fps
+        period = float(np.median(np.diff(t_known))) if len(t_known) > 1 else 1.0 / model.calibration.fps
         t_unknown = t_known[-1] + period * (1 + np.arange(len(du.best))) if len(t_known) else \
             period * np.arange(len(du.best))
         s2, _, _ = run_filter(model, both, np.r_[t_known, t_unknown], method)

@@ -74,8 +74,8 @@ def score_dataset(model, dataset, progress: bool = False, keep_features: bool = 
     digests = []
     sim = {c.name: np.zeros(n) for c in model.cues}
     uninformative = np.zeros(n, bool)
-    thresholds = getattr(getattr(model, 'calibration', None), 'quality', None)
-    frame_size = getattr(model, 'frame_size', None)
+    thresholds = model.calibration.quality
+    frame_size = model.frame_size
     for i, image in enumerate(show_progress(dataset.iter_images(), total=n, desc='scoring frames', unit='frame',
                                             enabled=progress)):
         with naming_frame(dataset, i):          # an error about one frame names its file

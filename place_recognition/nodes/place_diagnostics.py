@@ -1,113 +1,125 @@
-"""The place node's `/diagnostics` and its watchers: whether the SIFT node is reached and frames arrive."""
+"""The place node's `/diagnostics` status and its watchers: whether the SIFT node is reached and frames arrive.
+
+`PlaceDiagnostics` owns what only diagnostics need (the counts of the last ticks, the latencies, the
+camera's frame id, the "no frames" problem last logged) and turns what the node holds at a tick
+(`NodeState`, read under the node's lock) into one status; `SiftWatch` remembers what the last look at the
+SIFT node's topics found.
+"""
 from __future__ import annotations
 
-import math
-import time
+from collections import deque
+from dataclasses import dataclass
 
-from place_recognition.nodes.common import (
-    ERROR,
-    OK,
-    WARN,
-    diagnostic_array,
-    guarded,
-    internal_errors,
-)
-from place_recognition.nodes.image_input import (
-    no_frames_reason,
-    qos_text,
-)
-from place_recognition.nodes.place_status import (
-    WARN_WINDOW,
-    count_values,
-    window_problems,
-)
+from place_recognition.nodes.common import ERROR, OK, WARN, Rolling, diagnostic_array
+from place_recognition.nodes.image_input import no_frames_reason, qos_text
+from place_recognition.nodes.place_status import WARN_WINDOW, count_values, window_problems
 from place_recognition.nodes.place_swap import Swap
 
 
+@dataclass
+class NodeState:
+    """What the place node holds at one diagnostics tick."""
+
+    counts: dict                 # the node's `Counters`, the stream counts and `model_swaps_failed`
+    swap: Swap
+    model: str                   # identity of the running model
+    path: str                    # its folder
+    loading: str | None          # the folder being loaded
+    method: str
+    tau: float
+    sift_timeout: float
+    gate: float | None           # the temporal gate in effect (None: off)
+    queued: int                  # frames waiting for the worker
+    pending: int                 # SIFT requests in flight
+    retiring: int                # frames the previous model still holds
+    absent: bool                 # the SIFT node counts as absent (timeouts)
+    sift_connected: bool
+    age: float                   # seconds since the last frame (nan before the first)
+
+
+class SiftWatch:
+    """What the last look at the SIFT topics found: a SIFT node reachable, and the request subscriptions matched."""
+
+    def __init__(self):
+        self.connected = False
+        self.matched = 0
+
+    def look(self, connected: bool, matched: int, absent: bool) -> tuple[bool, bool]:
+        """(back, changed): a SIFT node (re)appeared while the stream counts it absent (ask it again without
+        waiting for a probe), and whether `connected` changed since the last look."""
+        back = absent and connected and (matched > self.matched or not self.connected)
+        changed = connected != self.connected
+        self.connected, self.matched = connected, matched
+        return back, changed
+
+
 class PlaceDiagnostics:
-    """Diagnostics and watchers of `PlaceNode` (a mixin: it works on the node's own attributes)."""
+    """The place node's diagnostics status, one per tick (`status`), and the latencies it reports."""
 
-    @guarded
-    def _watch_sift_node(self) -> None:
-        """Log (and say on ~/places) when a SIFT node becomes reachable (`_sift_reachable`, the test every
-        unsure frame uses too) and when it goes away: until then unsure frames are decided on CRFH alone,
-        flagged."""
-        connected, matched = self._sift_reachable(), self._request_pub.get_subscription_count()
-        with self._lock:
-            if self.engine.absent and connected and (matched > self._sift_matched or not self._sift_connected):
-                self.engine.peer_back()          # a SIFT node (re)appeared: ask it again without waiting for a probe
-                self.get_logger().info(f'a SIFT node appeared on {self._request_pub.topic_name}: unsure frames '
-                                       'are sent to it again')
-            self._sift_matched = matched
-        if connected == self._sift_connected:
-            return
-        self._sift_connected = connected
-        self._publish_places()                 # ~/places says it too (latched: replay waits on it)
-        if connected:
-            self.get_logger().info(f'SIFT node connected on {self._request_pub.topic_name}')
-        else:
-            self.get_logger().warn(f'SIFT node gone from {self._request_pub.topic_name}: unsure frames are '
-                                   'decided on CRFH alone (flagged) until it is back')
+    def __init__(self, node, image_sub, image_qos, needs_remote: bool, max_pixels: int):
+        self._node = node                        # for its logger, name, clock and graph
+        self._image_sub, self._image_qos = image_sub, image_qos
+        self._needs_remote, self._max_pixels = needs_remote, max_pixels
+        self.hardware_id = 'camera'              # the frame id of the last frame classified
+        self.latency_hypothesis, self.latency_decision = Rolling(), Rolling()
+        self.latency_sift_decision = Rolling()
+        self._history: deque[dict] = deque(maxlen=WARN_WINDOW)   # counts at the last ticks
+        self._image_problem: str | None = None   # the "no frames" reason last logged
 
-    def _watch_frames(self, window_full: bool, frames_in_window: int) -> str | None:
-        """The "no frames" problem of this tick (None while frames come), logged when it starts or changes."""
-        problem = (no_frames_reason(self, self._image_sub, self._image_qos, WARN_WINDOW)
-                   if window_full and frames_in_window == 0 else None)
-        if problem != self._image_problem:
-            if problem is not None:
-                self.get_logger().warn(problem, throttle_duration_sec=30.0)
-            elif self._image_problem is not None:
-                self.get_logger().info(f'frames arrive on {self._image_sub.topic_name}')
-            self._image_problem = problem
-        return problem
+    def decided(self, latency_ms: float, cues: int) -> None:
+        self.latency_decision.add(latency_ms)
+        if cues > 1:
+            self.latency_sift_decision.add(latency_ms)
 
-    @guarded
-    def _publish_diagnostics(self) -> None:
-        with self._lock:
-            self.counters.internal_errors = internal_errors(self.callback_errors, self._worker)
-            snapshot = {k: (dict(v) if isinstance(v, dict) else v)
-                        for k, v in {**vars(self.counters), **self._stream_counts()}.items()}
-            snapshot['model_swaps_failed'] = self.swap.failed
-            swap = Swap(**vars(self.swap))
-            path, loading = self._active.path, self._loader.loading
-            window_full = len(self._history) == WARN_WINDOW
-            last = self._history[0] if self._history else {}
-            self._history.append(snapshot)
-            queued, absent = len(self._queue), self.engine.absent
-            pending = sum(a.engine.pending for a in self._engines())
-            retiring = sum(a.engine.undecided for a in self._retiring)
-            tau, timeout = self.cascade.tau, self.sift_timeout
-            gate = self._gate.threshold if self._filter is not None else None     # no filter: nothing to gate on
-            age = time.monotonic() - self._last_frame if self._last_frame is not None else math.nan
-
-        problems, all_bad = window_problems(snapshot, last)
-        if snapshot['model_swaps_failed'] > last.get('model_swaps_failed', 0):
-            problems.append(f'model swap failed ({swap.error}): still deciding with model {self.model.identity}')
-        no_frames = self._watch_frames(window_full, snapshot['frames_in'] - last.get('frames_in', 0))
+    def status(self, state: NodeState):
+        """The DiagnosticArray of this tick: WARN for a problem within the window, ERROR when every frame of
+        it was bad."""
+        counts = state.counts
+        window_full = len(self._history) == WARN_WINDOW
+        last = self._history[0] if self._history else {}
+        self._history.append(counts)
+        problems, all_bad = window_problems(counts, last)
+        if counts['model_swaps_failed'] > last.get('model_swaps_failed', 0):
+            problems.append(f'model swap failed ({state.swap.error}): still deciding with model {state.model}')
+        no_frames = self._watch_frames(window_full, counts['frames_in'] - last.get('frames_in', 0))
         if no_frames:
             problems.insert(0, no_frames)
         level = ERROR if all_bad else WARN if problems else OK
+        swap = state.swap
         values = [
-            *count_values(snapshot),
-            ('hypothesis latency p50 ms', self._latency_hypothesis.percentile(50)),
-            ('hypothesis latency p95 ms', self._latency_hypothesis.percentile(95)),
-            ('decision latency p50 ms', self._latency_decision.percentile(50)),
-            ('decision latency p95 ms', self._latency_decision.percentile(95)),
-            ('SIFT decision latency p95 ms', self._latency_sift_decision.percentile(95)),
-            ('queued frames', queued), ('pending SIFT requests', pending),
-            ('seconds since the last frame', age), ('image topic', self._image_sub.topic_name),
+            *count_values(counts),
+            ('hypothesis latency p50 ms', self.latency_hypothesis.percentile(50)),
+            ('hypothesis latency p95 ms', self.latency_hypothesis.percentile(95)),
+            ('decision latency p50 ms', self.latency_decision.percentile(50)),
+            ('decision latency p95 ms', self.latency_decision.percentile(95)),
+            ('SIFT decision latency p95 ms', self.latency_sift_decision.percentile(95)),
+            ('queued frames', state.queued), ('pending SIFT requests', state.pending),
+            ('seconds since the last frame', state.age), ('image topic', self._image_sub.topic_name),
             ('image QoS', qos_text(self._image_qos)),
             ('image publishers matched', self._image_sub.get_publisher_count()),
-            ('image publishers incompatible', snapshot['qos_incompatible']),
-            ('SIFT node connected', ('absent (timeouts)' if absent else 'yes' if self._sift_connected else 'no')
+            ('image publishers incompatible', counts['qos_incompatible']),
+            ('SIFT node connected', ('absent (timeouts)' if state.absent else 'yes' if state.sift_connected else 'no')
              if self._needs_remote else 'not needed'),
-            ('tau', tau), ('sift_timeout s', timeout), ('temporal_gate', gate if gate is not None else 'off'),
-            ('max_image_pixels', self._max_pixels), ('method', self.cascade.method), ('model', self.model.identity),
-            ('model path', path), ('model loading', loading or 'no'), ('model swaps', swap.done),
+            ('tau', state.tau), ('sift_timeout s', state.sift_timeout),
+            ('temporal_gate', state.gate if state.gate is not None else 'off'),
+            ('max_image_pixels', self._max_pixels), ('method', state.method), ('model', state.model),
+            ('model path', state.path), ('model loading', state.loading or 'no'), ('model swaps', swap.done),
             ('model swaps failed', swap.failed), ('model swap error', swap.error),
             ('model load s', swap.load_s),
             ('first frame of the model', swap.first_frame if swap.first_frame is not None else 'startup'),
-            ('frames decided by the previous model', retiring),
+            ('frames decided by the previous model', state.retiring),
         ]
         message = '; '.join(problems) if problems else 'ok'
-        self._diag_pub.publish(diagnostic_array(self, 'place recognition', self._hardware_id, level, message, values))
+        return diagnostic_array(self._node, 'place recognition', self.hardware_id, level, message, values)
+
+    def _watch_frames(self, window_full: bool, frames_in_window: int) -> str | None:
+        """The "no frames" problem of this tick (None while frames come), logged when it starts or changes."""
+        problem = (no_frames_reason(self._node, self._image_sub, self._image_qos, WARN_WINDOW)
+                   if window_full and frames_in_window == 0 else None)
+        if problem != self._image_problem:
+            if problem is not None:
+                self._node.get_logger().warn(problem, throttle_duration_sec=30.0)
+            elif self._image_problem is not None:
+                self._node.get_logger().info(f'frames arrive on {self._image_sub.topic_name}')
+            self._image_problem = problem
+        return problem

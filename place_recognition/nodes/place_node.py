@@ -1,18 +1,20 @@
 """`place_node`: the camera subscriber. CRFH on every frame, SIFT from `sift_node` only when unsure, G-DAS.
 
-A thin ROS shell over `runtime.streaming.StreamingCascade` (the engine `classify`, `bench`, `replay`'s
-offline comparison and the demo run synchronously): the image callback stamps and queues the frame
-(bounded; the oldest is dropped and counted under overload); one worker thread decodes it, runs the
-first cue and hands it to the engine, publishes the hypothesis on `~/hypothesis`, sends the SIFT
-requests the engine asks for and publishes the decisions it releases, in frame order, on
-`~/decision` (with `~/place`, the filtered room); SIFT replies and timeouts go back to the engine.
-Diagnostics count what the node and the engine saw.
+A thin ROS shell over the model's configured stream (`runtime.streaming.StreamingCascade.from_model`, the
+engine `classify --temporal`, `bench`, `replay`'s offline comparison and the demo run synchronously): the
+image callback stamps and queues the frame (bounded; the oldest is dropped and counted under overload);
+one worker thread decodes it, runs the first cue and hands it to the stream, publishes the hypothesis on
+`~/hypothesis`, sends the SIFT requests the stream asks for and publishes the decisions it releases, in
+frame order, on `~/decision` (with `~/place`, the filtered room); SIFT replies and timeouts go back to the
+stream. The stream owns tau, the temporal gate and the SIFT timeout; the node's parameters set them.
+Diagnostics (`place_diagnostics.py`) count what the node and the stream saw.
 
-The `model` parameter (and `~/reload`) swaps the model without a restart: the new one loads in a thread
-(`model_swap.ModelLoader`) while the old one goes on deciding; between two frames the worker switches to a
-new streaming cascade of the new model. Frames the old one holds (waiting for SIFT) are decided by it, and
-its decisions still go first: the new cascade's wait until the old one is done. Every hypothesis,
-decision and SIFT request names the model it belongs to. A load that fails leaves the old model running.
+The `model` parameter (and `~/reload`) swaps the model without a restart (`place_swap.ModelSlots`): the new
+one loads in a thread (`model_swap.ModelLoader`) while the old one goes on deciding; between two frames the
+worker switches to a stream of the new model, at the running stream's tau and gate. Frames the old one
+holds (waiting for SIFT) are decided by it, and its decisions still go first: the new stream's wait until
+the old one is done. Every hypothesis, decision and SIFT request names the model it belongs to. A load
+that fails leaves the old model running.
 
 The image subscription is reliable by default (large frames from a reliable camera arrive; a
 best-effort one is not matched, and the node says so); `qos_overrides.<image topic>.subscription.
@@ -21,6 +23,7 @@ reliability|history|depth` change it, as for any ROS 2 node that declares its Qo
 from __future__ import annotations
 
 import itertools
+import math
 import threading
 import time
 from collections import deque
@@ -32,12 +35,12 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import String
+from std_srvs.srv import Trigger
 
 from place_recognition.cues.output import CueOutput
 from place_recognition.data.frames import decode_frame
 from place_recognition.data.images import FrameError
 from place_recognition.nodes.common import (
-    Rolling,
     StartupError,
     Worker,
     context_ok,
@@ -45,36 +48,22 @@ from place_recognition.nodes.common import (
     diagnostics_publisher,
     guarded,
     integers_as_doubles,
+    internal_errors,
     load_model,
     run,
 )
-from place_recognition.nodes.image_input import (
-    qos_parameter,
-    qos_text,
-    subscribe_images,
-)
-from place_recognition.nodes.model_swap import (
-    ModelLoader,
-    resolve_model_path,
-)
-from place_recognition.nodes.place_diagnostics import PlaceDiagnostics
+from place_recognition.nodes.image_input import qos_parameter, qos_text, subscribe_images
+from place_recognition.nodes.model_swap import model_path_problem, resolve_model_path, set_back
+from place_recognition.nodes.place_diagnostics import NodeState, PlaceDiagnostics, SiftWatch
 from place_recognition.nodes.place_parameters import runtime_specs, startup_specs
-from place_recognition.nodes.place_status import (
-    WARN_WINDOW,
-    Counters,
-)
-from place_recognition.nodes.place_swap import REMOTE_CUE, Active, PlaceModelSwap, Swap
-from place_recognition.runtime.cascade import Cascade
+from place_recognition.nodes.place_status import WARN_WINDOW, Counters  # noqa: F401 (the window, for the tests)
+from place_recognition.nodes.place_swap import REMOTE_CUE, ModelSlot, ModelSlots, Swap, usable
 from place_recognition.runtime.stamps import StampClock, StampGaps
+from place_recognition.runtime.streaming import StreamingCascade, StreamOptions
 from place_recognition.runtime.streaming import Update as StreamUpdate
 from place_recognition.svm.multiclass import METHODS
 from place_recognition.wire.decisions import PlaceDecision, PlaceSet, Stamp
-from place_recognition.wire.sift import (
-    OVERLOADED,
-    ProtocolError,
-    SiftReply,
-    SiftRequest,
-)
+from place_recognition.wire.sift import OVERLOADED, ProtocolError, SiftReply, SiftRequest
 
 SIFT_WATCH_PERIOD = 0.2   # s between checks whether a SIFT node is reachable (logged when that changes)
 
@@ -96,66 +85,59 @@ class Frame:
     model: str = ''                   # identity of the model that took it (set when it enters a cascade)
 
 
-class PlaceNode(PlaceModelSwap, PlaceDiagnostics, Node):
-    """Camera subscriber: publishes hypotheses, decisions, the current place and diagnostics."""
+class PlaceNode(Node):
+    """Camera subscriber: publishes hypotheses, decisions, the current place and diagnostics.
+
+    It composes what it runs: `slots` (the models and their streams, `place_swap.ModelSlots`), `diagnostics`
+    (`place_diagnostics.PlaceDiagnostics`) and `sift_watch`; its own state is the frame queue and what it
+    counts (`counters`). Everything is read and changed under `_lock` (the executor's callbacks and the
+    worker thread)."""
 
     def __init__(self, **kwargs):
         super().__init__('place_node', **kwargs)
         self.callback_errors: dict[str, int] = {}     # counted by `guarded`
         given = {spec.name: declare(self, spec) for spec in startup_specs()}
         self._queue_size, self._max_pixels = given['queue_size'], given['max_image_pixels']
-        method = given['method']
-        self._method = method
-        self.model = load_model(given['model'])
+
+        # the model and its stream: tau and the temporal gate default to the model's, then the parameters own them
+        model = load_model(given['model'])
         self._model_path = given['model']          # the value of `model` that the running model came from
-        method = method or self.model.default_method
+        method = given['method'] or model.default_method
         if method not in METHODS:
             raise StartupError(f"parameter 'method' = {method!r}: expected one of {', '.join(METHODS)} or empty")
+        self._needs_remote = REMOTE_CUE in model.cue_names
+        self._engine = {'remote': (REMOTE_CUE,) if self._needs_remote else (),
+                        'reachable': lambda: self._sift_reachable(), 'max_pending': given['max_pending_sift'],
+                        'absent_after': given['sift_absent_after'], 'probe_period': given['sift_probe_period']}
         try:
-            self.cascade = Cascade(self.model, method)
+            self.slots = ModelSlots(model, resolve_model_path(self._model_path), given['method'], self._open_stream)
         except ValueError as e:                  # ModelError: a method the model marks not usable
             raise StartupError(f"parameter 'method' = {method!r}: {e}") from None
-        cal = getattr(self.model, 'calibration', None)
-        model_gate = cal.gate.get(method) if cal is not None and cal.temporal else None
-        self._runtime = runtime_specs(self.cascade.tau, model_gate)
-        self.cascade.tau = declare(self, self._runtime['tau'])
-        self.sift_timeout = declare(self, self._runtime['sift_timeout'])
-        gate = declare(self, self._runtime['temporal_gate']) or None
+        stream = self.stream
+        self._runtime = runtime_specs(stream.tau, stream.gate_threshold)
+        stream.tau = declare(self, self._runtime['tau'])
+        stream.timeout = declare(self, self._runtime['sift_timeout'])
+        stream.gate.threshold = declare(self, self._runtime['temporal_gate']) or None
         self.add_pre_set_parameters_callback(integers_as_doubles(self._runtime.values()))
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        if stream.filter is None:
+            self.get_logger().info('model has no temporal calibration: ~/place follows the per-frame decisions')
 
-        self._needs_remote = REMOTE_CUE in self.model.cue_names
-        self._stream_options = {'max_pending': given['max_pending_sift'], 'absent_after': given['sift_absent_after'],
-                                'probe_period': given['sift_probe_period']}
-        self._active = Active(self.model, resolve_model_path(self._model_path), self.cascade)
-        self._attach(self._active, self._temporal_filter(self.model, method), gate, first_id=1)
-        self._retiring: list[Active] = []          # models swapped out, deciding the frames they hold
-        self._backlog: list = []                   # the current cascade's decisions waiting for the retiring ones
-        self._retired_counts: dict[str, int] = {}  # stream counts of the cascades dropped after a swap
-        self._next_request_id = 1
-        self._ready: tuple | None = None           # a loaded model for the worker to switch to
-        self._loader = ModelLoader('place_node.model')
-        self.swap = Swap()
-        self._first_of_model = False
+        # frames in, what the node counts
         self._lock = threading.Condition()
         self._queue: deque[Frame] = deque()
         self._seq = itertools.count()
         self._stamps, self._gaps = StampClock(), StampGaps()
         self.counters = Counters()
-        self._history: deque[dict] = deque(maxlen=WARN_WINDOW)   # counts at the last diagnostics ticks
-        self._latency_hypothesis, self._latency_decision = Rolling(), Rolling()
-        self._latency_sift_decision = Rolling()
-        self._hardware_id = 'camera'
-        self._current_place: str | None = None
         self._last_frame: float | None = None          # time.monotonic() of the last frame received
-        self._image_problem: str | None = None         # the "no frames" reason last logged
-        self._sift_matched = 0                         # SIFT request subscriptions matched at the last watch
+        self._current_place: str | None = None         # the last place published on ~/place
+        self.sift_watch = SiftWatch()
 
+        # topics, service, timers, the worker
         self._hypothesis_pub = self.create_publisher(String, '~/hypothesis', RELIABLE_QOS)
         self._decision_pub = self.create_publisher(String, '~/decision', RELIABLE_QOS)
         self._place_pub = self.create_publisher(String, '~/place', LATCHED_QOS)
         self._places_pub = self.create_publisher(String, '~/places', LATCHED_QOS)
-        from std_srvs.srv import Trigger
         self._reload_srv = self.create_service(Trigger, '~/reload', self._on_reload)
         self._diag_pub = diagnostics_publisher(self)
         self._debug_pub = self.create_publisher(Image, '~/debug_image', QoSProfile(depth=2)) if given['debug_image'] else None
@@ -164,19 +146,55 @@ class PlaceNode(PlaceModelSwap, PlaceDiagnostics, Node):
             self._reply_sub = self.create_subscription(String, 'sift_reply', self._on_reply, RELIABLE_QOS)
         self._image_sub, self._image_qos = subscribe_images(self, given['compressed'], self._on_image,
                                                             self._on_incompatible_qos, self._on_frames_lost)
-        self._sift_connected = False
+        self.diagnostics = PlaceDiagnostics(self, self._image_sub, self._image_qos, self._needs_remote,
+                                            self._max_pixels)
         self._publish_places()
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
         if self._needs_remote:
             self._sift_watch = self.create_timer(SIFT_WATCH_PERIOD, self._watch_sift_node)
         self._worker = Worker('place_node.crfh', self._work, self.get_logger(), alive=lambda: context_ok(self)).start()
-        gate = self._gate.threshold if self._filter is not None else None
+        gate = stream.gate_threshold
         self.get_logger().info(
-            f'model {self.model.identity} ({len(self.model.places)} places: {", ".join(self.model.places)}; cues '
-            f'{"+".join(self.model.cue_names)}), method {method}, tau {self.cascade.tau:.4g}, temporal gate '
+            f'model {model.identity} ({len(model.places)} places: {", ".join(model.places)}; cues '
+            f'{"+".join(model.cue_names)}), method {method}, tau {stream.tau:.4g}, temporal gate '
             f'{"off" if gate is None else f"{gate:g}"}, listening on {self._image_sub.topic_name} '
             f'({qos_text(self._image_qos)})')
 
+    def _open_stream(self, model, options: StreamOptions, **engine) -> StreamingCascade:
+        """A model's stream with the node's engine options (`ModelSlots` builds every model's with it)."""
+        return StreamingCascade.from_model(model, options, **self._engine, **engine)
+
+    # ------------------------------------------------------------------ the running model (views of `slots`)
+    @property
+    def model(self):
+        return self.slots.current.model
+
+    @property
+    def stream(self) -> StreamingCascade:
+        """The running model's stream: its cascade, tau, temporal filter and gate, and its counts."""
+        return self.slots.current.stream
+
+    engine = stream                         # the name the node's tests read the running stream by
+
+    @property
+    def cascade(self):
+        return self.stream.cascade
+
+    @property
+    def swap(self) -> Swap:
+        return self.slots.swap
+
+    @property
+    def sift_timeout(self) -> float:
+        return self.stream.timeout
+
+    @property
+    def _gate(self):
+        return self.stream.gate
+
+    @property
+    def _filter(self):
+        return self.stream.filter
 
     # ------------------------------------------------------------------ parameters
     def _on_set_parameters(self, params) -> SetParametersResult:
@@ -185,7 +203,7 @@ class PlaceNode(PlaceModelSwap, PlaceDiagnostics, Node):
             if p.name == 'model':
                 if p.value == self._model_path:
                     continue                            # the running model (~/reload loads it again)
-                problem = self._swap_problem(p.value)
+                problem = self._start_load(p.value)
                 if problem is not None:
                     self._refused(problem)
                     return SetParametersResult(successful=False, reason=problem)
@@ -200,12 +218,13 @@ class PlaceNode(PlaceModelSwap, PlaceDiagnostics, Node):
             except ValueError as e:
                 return SetParametersResult(successful=False, reason=f'{p.name} {e}')
         with self._lock:
+            stream = self.stream
             if 'tau' in updates:
-                self.cascade.tau = updates['tau']
+                stream.tau = updates['tau']
             if 'sift_timeout' in updates:
-                self.sift_timeout = self.engine.timeout = updates['sift_timeout']
+                stream.timeout = updates['sift_timeout']
             if 'temporal_gate' in updates:
-                self._gate.threshold = updates['temporal_gate'] or None
+                stream.gate.threshold = updates['temporal_gate'] or None
         if 'tau' in updates:
             self.get_logger().info(f'tau set to {updates["tau"]:.4g}')
         if 'temporal_gate' in updates:
@@ -216,10 +235,66 @@ class PlaceNode(PlaceModelSwap, PlaceDiagnostics, Node):
         return SetParametersResult(successful=True)
 
     def _publish_places(self) -> None:
-        doc = PlaceSet(list(self.model.places), self.model.identity, self.cascade.method, self.cascade.tau,
-                       self.model.cue_names, self._sift_connected if self._needs_remote else None,
-                       self._gate.threshold if self._filter is not None else None)
+        stream, model = self.stream, self.model
+        doc = PlaceSet(list(model.places), model.identity, stream.method, stream.tau, model.cue_names,
+                       self.sift_watch.connected if self._needs_remote else None, stream.gate_threshold)
         self._places_pub.publish(doc.to_msg())
+
+    # ------------------------------------------------------------------ model swaps
+    def _on_reload(self, request, response):
+        """`~/reload`: load the folder of the running model again (e.g. retrained in place)."""
+        problem = self._start_load(self._model_path)
+        if problem is not None:
+            self._refused(problem)
+        response.success = problem is None
+        response.message = problem or f'loading {resolve_model_path(self._model_path)}'
+        return response
+
+    def _start_load(self, value) -> str | None:
+        """Why a load of the `model` value cannot start now (None: it started in the loader's thread)."""
+        problem = model_path_problem(value)
+        if problem is not None:
+            return f'model {problem}'
+        path = resolve_model_path(value)
+        build = lambda model: usable(model, self.slots.method, self._needs_remote)   # noqa: E731
+        if not self.slots.loader.start(path, build, lambda *a: self._loaded(value, path, *a)):
+            return (f'model: a model is loading already ({self.slots.loader.loading}); set it again once that '
+                    'one is in')
+        return None
+
+    def _refused(self, reason: str) -> None:
+        with self._lock:
+            self.slots.failed(reason)
+        self.get_logger().warn(f'model swap refused: {reason}; still deciding with model {self.model.identity}',
+                               throttle_duration_sec=5.0)
+
+    def _loaded(self, value: str, path: str, model, reason: str | None, seconds: float) -> None:
+        """The loader's result (its thread): hand the model to the worker, or say why the old model stays."""
+        if not context_ok(self):
+            return                                   # shut down while it loaded
+        if model is None:
+            with self._lock:
+                self.slots.failed(f'{path}: {reason}')
+                running, running_path = self._model_path, self.slots.current.path
+            self.get_logger().warn(f'model swap failed after {seconds:.2f} s: {reason}; still deciding with model '
+                                   f'{self.model.identity} ({running_path})', throttle_duration_sec=5.0)
+            set_back(self, value, running)           # the parameter says which model runs
+            return
+        with self._lock:
+            self.slots.offer(value, path, model, seconds)
+            self._lock.notify()
+
+    def _switch(self) -> None:
+        """Between two frames (worker, lock held): the loaded model takes the next frame."""
+        value, old = self.slots.switch()
+        self._model_path = value
+        self._publish_places()
+        current, seconds = self.slots.current, self.swap.load_s
+        model, held = current.model, old.stream.undecided
+        self.get_logger().info(
+            f'model {model.identity} ({current.path}, {len(model.places)} places: {", ".join(model.places)}) '
+            f'loaded in {seconds:.2f} s, in place of {old.model.identity}: it decides from the next frame on'
+            f'{f"; the old one decides the {held} frames it holds" if held else ""}')
 
     # ------------------------------------------------------------------ callbacks (executor thread)
     @guarded
@@ -270,7 +345,7 @@ class PlaceNode(PlaceModelSwap, PlaceDiagnostics, Node):
 
     @guarded
     def _on_reply(self, msg) -> None:
-        """A SIFT reply: its scores, or why there are none, go to the streaming cascade."""
+        """A SIFT reply: its scores, or why there are none, go to the stream that asked for them."""
         try:
             reply = SiftReply.from_json(msg.data)
         except ProtocolError as e:
@@ -281,7 +356,7 @@ class PlaceNode(PlaceModelSwap, PlaceDiagnostics, Node):
         if reply.client != self.get_fully_qualified_name():
             return                                   # another place node's request
         with self._lock:
-            owner = next((a for a in self._engines() if a.engine.holds(reply.request_id)), self._active)
+            owner = self.slots.owner(reply.request_id)
         model = owner.model
         output, failure, overloaded, error = None, None, False, None
         if reply.error is not None and reply.error.split(':', 1)[0].strip() == OVERLOADED:
@@ -302,7 +377,7 @@ class PlaceNode(PlaceModelSwap, PlaceDiagnostics, Node):
             except ValueError as e:
                 failure = error = f'sift: bad reply ({e})'
         with self._lock:
-            update = owner.engine.answer(reply.request_id, output, failure=failure, overloaded=overloaded)
+            update = owner.stream.answer(reply.request_id, output, failure=failure, overloaded=overloaded)
             if not update.late:
                 self.counters.sift_errors += int(error is not None or update.bad_reply is not None)
             self._handle(update, owner)
@@ -310,45 +385,45 @@ class PlaceNode(PlaceModelSwap, PlaceDiagnostics, Node):
     # ------------------------------------------------------------------ worker thread
     def _work(self, stop: threading.Event) -> None:
         with self._lock:
-            while not self._queue and not stop.is_set() and not self._switch_due():
-                deadline = min((d for a in self._engines() if (d := a.engine.next_deadline()) is not None),
+            while not self._queue and not stop.is_set() and not self.slots.switch_due:
+                deadline = min((d for s in self.slots.all() if (d := s.stream.next_deadline()) is not None),
                                default=None)
                 now = time.monotonic()
                 if deadline is not None and deadline <= now:
                     break
                 self._lock.wait(timeout=None if deadline is None else deadline - now)
-            if self._switch_due():
+            if self.slots.switch_due:
                 self._switch()
-            for active in self._engines():
-                self._handle(active.engine.expire(time.monotonic()), active)
+            for slot in self.slots.all():
+                self._handle(slot.stream.expire(time.monotonic()), slot)
             frame = self._queue.popleft() if self._queue else None
         if frame is not None and not stop.is_set():
             self._process(frame)
 
     def _process(self, frame: Frame) -> None:
-        """Decode and run the first cue (outside the lock), then hand the frame to the streaming cascade."""
+        """Decode and run the first cue (outside the lock), then hand the frame to the running stream."""
         msg = frame.msg
+        stream = self.stream              # the worker switches models between frames only
         try:
             image = decode_frame(msg, isinstance(msg, CompressedImage), self._max_pixels)
             frame.image = image if self._debug_pub is not None else None
-            prepared = self.engine.prepare(image)
+            prepared = stream.prepare(image)
         except FrameError as e:
             self._bad_frame(frame, e.kind, str(e))
             return
         except ValueError as e:                        # e.g. smaller than the CRFH skip border allows
             self._bad_frame(frame, 'unusable image', str(e))
             return
-        self._hardware_id = msg.header.frame_id or self._hardware_id
+        self.diagnostics.hardware_id = msg.header.frame_id or self.diagnostics.hardware_id
         with self._lock:
-            frame.model = self.model.identity      # the worker switches models between frames only
-            if self._first_of_model:
-                self.swap.first_frame, self._first_of_model = frame.seq, False
-            update = self.engine.submit(prepared, frame.stamp, payload=frame, tau=self.cascade.tau)
+            frame.model = self.model.identity
+            self.slots.took_frame(frame.seq)
+            update = stream.submit(prepared, frame.stamp, payload=frame)
             hypothesis = update.hypothesis
             self._publish(self._hypothesis_pub, hypothesis, 'hypothesis', frame)
             self.counters.hypotheses += 1
             self.counters.uninformative += int(hypothesis.uninformative)
-            self._handle(update, self._active)
+            self._handle(update, self.slots.current)
         if hypothesis.uninformative:
             self.get_logger().warn(f'frame {frame.seq} is uninformative ({", ".join(hypothesis.quality["reasons"])}):'
                                    ' decided unknown', throttle_duration_sec=5.0)
@@ -359,41 +434,28 @@ class PlaceNode(PlaceModelSwap, PlaceDiagnostics, Node):
             self.counters.frames_bad += 1
             self.counters.bad_by_kind[kind] = self.counters.bad_by_kind.get(kind, 0) + 1
 
-    # ------------------------------------------------------------------ what the cascade says (lock held)
-    def _handle(self, update: StreamUpdate, active: Active) -> None:
+    # ------------------------------------------------------------------ what a stream says (lock held)
+    def _handle(self, update: StreamUpdate, slot: ModelSlot) -> None:
         """Send the update's requests and publish its decisions (in frame order), with their log lines."""
         for request in update.requests:
-            frame = request.payload
-            doc = SiftRequest.from_image_msg(frame.msg, request_id=request.request_id,
-                                             client=self.get_fully_qualified_name(), model=active.model.identity)
+            doc = SiftRequest.from_image_msg(request.payload.msg, request_id=request.request_id,
+                                             client=self.get_fully_qualified_name(), model=slot.model.identity)
             self._request_pub.publish(String(data=doc.to_json()))
-            self._next_request_id = max(self._next_request_id, request.request_id + 1)
         if update.requests:
             self._lock.notify()                      # the worker's wait must see the new deadline
-        stats = active.engine.stats
+        stream = slot.stream
         if update.timed_out:
-            self.get_logger().warn(f'no SIFT reply within {self.sift_timeout:g} s (request '
+            self.get_logger().warn(f'no SIFT reply within {stream.timeout:g} s (request '
                                    f'{update.timed_out[-1].request_id}): decided by CRFH, flagged sift: timeout '
-                                   f'({stats.sift_timeouts} timeouts so far)', throttle_duration_sec=5.0)
+                                   f'({stream.stats.sift_timeouts} timeouts so far)', throttle_duration_sec=5.0)
         if update.absent:
-            self.get_logger().warn(f'{self.engine.absent_after} SIFT timeouts in a row: the SIFT node counts as '
+            self.get_logger().warn(f'{stream.absent_after} SIFT timeouts in a row: the SIFT node counts as '
                                    f'absent; unsure frames are decided by CRFH at once (flagged sift: absent), '
-                                   f'probed every {self.engine.probe_period:g} s')
+                                   f'probed every {stream.probe_period:g} s')
         if update.back:
             self.get_logger().info('the SIFT node answers again: unsure frames are sent to it again')
-        if active is self._active and self._retiring:
-            self._backlog += update.decisions       # after the frames the old model still holds
-            return
-        for decision in update.decisions:
+        for decision in self.slots.in_order(update.decisions, slot):
             self._release(decision)
-        if active is not self._active:
-            for old in [a for a in self._retiring if not a.engine.undecided]:
-                self._retiring.remove(old)
-                self._retire(old)
-            if not self._retiring:
-                backlog, self._backlog = self._backlog, []
-                for decision in backlog:
-                    self._release(decision)
 
     def _release(self, decision) -> None:
         frame, result = decision.payload, decision.result
@@ -401,15 +463,13 @@ class PlaceNode(PlaceModelSwap, PlaceDiagnostics, Node):
             self.get_logger().warn(
                 f'frame {frame.seq} is stamped {frame.stamp:.3f} s, before the previous frame '
                 f'({decision.restarted_after:.3f} s): the temporal filter starts over '
-                f'({self.engine.stats.filter_restarts} restarts so far)', throttle_duration_sec=5.0)
+                f'({self.stream.stats.filter_restarts} restarts so far)', throttle_duration_sec=5.0)
         if decision.refused == f'sift: {OVERLOADED}':
-            self.get_logger().warn(f'{self.engine.max_pending} SIFT requests in flight (max_pending_sift): frame '
+            self.get_logger().warn(f'{self.stream.max_pending} SIFT requests in flight (max_pending_sift): frame '
                                    f'{frame.seq} decided by CRFH, flagged sift: {OVERLOADED}',
                                    throttle_duration_sec=5.0)
         latency = self._publish(self._decision_pub, result, 'decision', frame)
-        self._latency_decision.add(latency)
-        if len(result.cues) > 1:
-            self._latency_sift_decision.add(latency)
+        self.diagnostics.decided(latency, len(result.cues))
         place = decision.place if decision.place is not None else result.label
         if place != self._current_place:
             self._current_place = place
@@ -417,15 +477,6 @@ class PlaceNode(PlaceModelSwap, PlaceDiagnostics, Node):
         if self._debug_pub is not None and frame.image is not None:
             self._publish_debug(frame, result)
         frame.image = None
-
-    def _temporal_filter(self, model, method: str, quiet: bool = False):
-        """The model's temporal filter (None for a model without temporal calibration)."""
-        if not getattr(model.calibration, 'temporal', None):
-            if not quiet:
-                self.get_logger().info('model has no temporal calibration: ~/place follows the per-frame decisions')
-            return None
-        from place_recognition.reliability.temporal import TemporalFilter
-        return TemporalFilter.from_model(model, method)
 
     def _publish(self, publisher, result, kind: str, frame: Frame) -> float:
         header = frame.msg.header
@@ -435,7 +486,7 @@ class PlaceNode(PlaceModelSwap, PlaceDiagnostics, Node):
             frame_id=header.frame_id, frame=frame.seq, latency_ms=latency, model=frame.model)
         publisher.publish(doc.to_msg())
         if kind == 'hypothesis':
-            self._latency_hypothesis.add(latency)
+            self.diagnostics.latency_hypothesis.add(latency)
         return latency
 
     def _publish_debug(self, frame: Frame, result) -> None:
@@ -446,12 +497,51 @@ class PlaceNode(PlaceModelSwap, PlaceDiagnostics, Node):
                     is_bigendian=0, step=picture.shape[1] * 3, data=picture.tobytes())
         self._debug_pub.publish(msg)
 
-    # ------------------------------------------------------------------ diagnostics (executor thread, 1 Hz)
+    # ------------------------------------------------------------------ watchers and diagnostics (executor thread)
     def _sift_reachable(self) -> bool:
         """A SIFT node is there: its request subscription and its reply publisher are both matched (a
         passive subscriber on sift_request, such as a bag recorder, is not a SIFT node)."""
         return self._request_pub.get_subscription_count() > 0 and self._reply_sub.get_publisher_count() > 0
 
+    @guarded
+    def _watch_sift_node(self) -> None:
+        """Log (and say on ~/places) when a SIFT node becomes reachable (`_sift_reachable`, the test every
+        unsure frame uses too) and when it goes away: until then unsure frames are decided on CRFH alone,
+        flagged."""
+        connected, matched = self._sift_reachable(), self._request_pub.get_subscription_count()
+        with self._lock:
+            stream = self.stream
+            back, changed = self.sift_watch.look(connected, matched, stream.absent)
+            if back:
+                stream.peer_back()          # a SIFT node (re)appeared: ask it again without waiting for a probe
+                self.get_logger().info(f'a SIFT node appeared on {self._request_pub.topic_name}: unsure frames '
+                                       'are sent to it again')
+        if not changed:
+            return
+        self._publish_places()                 # ~/places says it too (latched: replay waits on it)
+        if connected:
+            self.get_logger().info(f'SIFT node connected on {self._request_pub.topic_name}')
+        else:
+            self.get_logger().warn(f'SIFT node gone from {self._request_pub.topic_name}: unsure frames are '
+                                   'decided on CRFH alone (flagged) until it is back')
+
+    @guarded
+    def _publish_diagnostics(self) -> None:
+        with self._lock:
+            self.counters.internal_errors = internal_errors(self.callback_errors, self._worker)
+            counts = {k: (dict(v) if isinstance(v, dict) else v)
+                      for k, v in {**vars(self.counters), **self.slots.counts()}.items()}
+            counts['model_swaps_failed'] = self.swap.failed
+            stream, slots = self.stream, self.slots
+            state = NodeState(
+                counts=counts, swap=Swap(**vars(self.swap)), model=self.model.identity, path=slots.current.path,
+                loading=slots.loader.loading, method=stream.method, tau=stream.tau, sift_timeout=stream.timeout,
+                gate=stream.gate_threshold, queued=len(self._queue),
+                pending=sum(s.stream.pending for s in slots.all()),
+                retiring=sum(s.stream.undecided for s in slots.retiring), absent=stream.absent,
+                sift_connected=self.sift_watch.connected,
+                age=time.monotonic() - self._last_frame if self._last_frame is not None else math.nan)
+        self._diag_pub.publish(self.diagnostics.status(state))
 
     def close(self) -> None:
         """Stop the worker thread (called once before the node is destroyed)."""

@@ -3,7 +3,7 @@
 The frames are published byte for byte as recorded (the serialized messages from the bag, as
 `ros2 bag play` does) at the bag's own timing times `rate` (`rate=0`: the next frame as soon as the
 previous one is decided). The place node's decisions (and hypotheses) are recorded and matched to
-the frames by header stamp; `evaluation.live` then rates them, checks every live decision against
+the frames by header stamp; `evaluation.live_rating` then rates them, checks every live decision against
 the offline cascade on the same frame (same model, method and tau), and reports latency and drops.
 """
 from __future__ import annotations
@@ -260,14 +260,10 @@ def offline_decisions(model, frames: BagFrames, method: str, taus: dict[int, flo
     temporal filter in stamp order, gated as the node gates them. One BLAS thread, as in the nodes:
     SIFT's float32 products round differently with another thread count (`util/blas.py`).
     """
-    from place_recognition.reliability.temporal import TemporalFilter
-    from place_recognition.runtime.cascade import Cascade
-    from place_recognition.runtime.gated import GatedCascade
-    runner = Cascade(model, method=method)
-    filt = TemporalFilter.from_model(model, method) if temporal_gate is not None and model.calibration.temporal \
-        else None
+    from place_recognition.runtime.streaming import StreamingCascade, StreamOptions
     from place_recognition.util.blas import one_blas_thread
-    sequence = GatedCascade(runner, filt, temporal_gate)
+    sequence = StreamingCascade.from_model(model, StreamOptions(method, gate=temporal_gate,
+                                                                temporal=None if temporal_gate is not None else False))
     out = {}
     with one_blas_thread():
         for i, key in enumerate(frames.stamps_ns):
@@ -278,6 +274,5 @@ def offline_decisions(model, frames: BagFrames, method: str, taus: dict[int, flo
             except FrameError as e:
                 out[key] = str(e)
                 continue
-            runner.tau = taus[key]
-            out[key] = sequence.run(image, key * 1e-9)
+            out[key] = sequence.run(image, key * 1e-9, tau=taus[key])
     return out

@@ -26,8 +26,9 @@ decisions at or above it are right at least `target` of the time (or, with bound
 whose one-sided Clopper-Pearson lower limit of that precision is). A frame decided unknown or
 uninformative is never reliable.
 
-`open_cascade` runs the cascade with both on arrays of per-frame values (training calibrates on it,
-the evaluation scores with it); `integration.Cascade` does the same frame by frame.
+`runtime.gdas.open_cascade` runs the cascade with both on arrays of per-frame values (training calibrates on
+it, the evaluation scores with it; `OpenDecisions` is what it returns); `runtime.cascade.Cascade` does the same
+frame by frame.
 """
 from __future__ import annotations
 
@@ -37,7 +38,7 @@ from typing import Sequence
 
 import numpy as np
 
-from place_recognition.svm.multiclass import METHODS, decide
+from place_recognition.svm.multiclass import METHODS
 
 UNKNOWN = 'unknown'
 DEFAULT_UNKNOWN_RATE = 0.01
@@ -321,76 +322,20 @@ class OpenDecisions:
     order: np.ndarray           # (n, M) place indices, best first, then by increasing gap (as `Decisions`)
 
 
-def open_cascade(method: str, per_cue_scores: Sequence[np.ndarray], weights: Sequence[float], tau: float,
-                 dissim: np.ndarray | None = None, novelty: NoveltyCalibration | None = None,
-                 uninformative: np.ndarray | None = None, reliable: ReliableCalibration | None = None
-                 ) -> OpenDecisions:
-    """The cascade with the open-set rules, on precomputed per-cue scores (equal to `Cascade` frame by frame).
-
-    A frame moves on to cue k+1 when it is informative and either its accumulated confidence is
-    below tau or its novelty over the cues so far exceeds 1. It is decided unknown when it is
-    uninformative or its final novelty exceeds 1; reliable when it is not unknown and its
-    confidence reaches the threshold of its method and number of cues.
-    """
-    p = len(per_cue_scores)
-    n = np.asarray(per_cue_scores[0]).shape[0]
-    bad = np.zeros(n, bool) if uninformative is None else np.asarray(uninformative, bool)
-    d = None if dissim is None else np.asarray(dissim, np.float64)
-    total = weights[0] * np.asarray(per_cue_scores[0], np.float64)
-    used = np.ones(n, np.int64)
-    result = decide(method, total)
-    nov = np.full(n, np.nan)
-    exceed = np.zeros(n, bool)
-    triggered = np.zeros(n, bool)
-    if novelty is not None and d is not None:
-        nov, exceed = novelty.score(d[:, :1])
-    for k in range(1, p):
-        active = used == k
-        unsure = result.confidence < tau
-        need = active & ~bad & (unsure | exceed)
-        triggered |= need & ~unsure
-        if not need.any():
-            break
-        total = total.copy()
-        total[need] += weights[k] * np.asarray(per_cue_scores[k], np.float64)[need]
-        used[need] += 1
-        result = decide(method, total)
-        if novelty is not None and d is not None:
-            computed = np.arange(p)[None, :] < used[:, None]
-            nov_k, exceed_k = novelty.score(np.where(computed, d, np.nan)[need])
-            nov[need], exceed[need] = nov_k, exceed_k
-    unknown = bad | exceed
-    subsets: list[str | None] = [None] * n
-    if d is not None:
-        informative = np.isfinite(d) & (np.arange(p)[None, :] < used[:, None])
-        codes = informative @ (1 << np.arange(p))
-        cue_names = novelty.cues if novelty is not None else [str(c) for c in range(p)]
-        lookup = {int(c): subset_key([cue_names[j] for j in range(p) if int(c) >> j & 1]) or None
-                  for c in np.unique(codes)}
-        subsets = [lookup[int(c)] for c in codes]
-    if reliable is not None:
-        rel = reliable.reliable(method, result.confidence, used) & ~unknown
-    else:
-        rel = np.zeros(n, bool)
-    return OpenDecisions(result.best, result.confidence, result.gaps, used, nov, unknown, bad, rel, triggered,
-                         subsets, result.order)
-
-
-def calibrate_reliable(per_cue_holdout: dict[str, list[np.ndarray]], weights: dict, taus: dict, y: np.ndarray,
-                       dissim: np.ndarray | None, novelty: NoveltyCalibration | None,
+def calibrate_reliable(decisions: dict[str, OpenDecisions], y: np.ndarray, n_cues: int,
                        target: float = DEFAULT_TARGET_PRECISION,
                        bound_confidence: float = DEFAULT_BOUND_CONFIDENCE) -> ReliableCalibration:
-    """Reliable thresholds per method and number of cues, from the open-set cascade on the held-out frames
-    (`choose_reliable_threshold` with the point precision, or its lower limit at `bound_confidence`)."""
+    """Reliable thresholds per method and number of cues (`choose_reliable_threshold` with the point
+    precision, or its lower limit at `bound_confidence`), from each method's open-set cascade on the
+    held-out frames (`runtime.gdas.open_cascade` of the novelty calibration, without reliable thresholds)."""
     if not 0 < target < 1:
         raise ValueError(f'the target precision must be in (0, 1), got {target}')
     thresholds, facts = {}, {}
     for method in METHODS:
-        per_cue = per_cue_holdout[method]
-        r = open_cascade(method, per_cue, weights[method], taus[method], dissim, novelty)
+        r = decisions[method]
         right = (r.best == y) & ~r.unknown
         thresholds[method], stages = [], []
-        for k in range(1, len(per_cue) + 1):
+        for k in range(1, n_cues + 1):
             sel = (r.used == k) & ~r.unknown
             t, f = choose_reliable_threshold(r.confidence[sel], right[sel], target, bound_confidence)
             thresholds[method].append(t)

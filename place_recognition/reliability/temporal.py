@@ -380,8 +380,8 @@ class TemporalFilter:
     @classmethod
     def from_model(cls, model, method: str | None = None) -> 'TemporalFilter':
         """The filter of a trained model (ValueError when the model has no temporal calibration)."""
-        cal = getattr(model, 'calibration', None)
-        if cal is None or not cal.temporal:
+        cal = model.calibration
+        if not cal.temporal:
             raise ValueError('this model has no temporal calibration (it was saved before temporal filtering '
                              'existed): retrain it to filter over time')
         return cls(cal.transitions, cal.evidence, method or model.default_method)
@@ -408,7 +408,7 @@ class TemporalFilter:
         return self.belief @ self.transitions.matrix(stamp - self.last_stamp)
 
     def update(self, classification, stamp_sec: float) -> FilteredPlace:
-        """Fold in one frame's `integration.Classification` taken at `stamp_sec` seconds.
+        """Fold in one frame's `runtime.cascade.Classification` taken at `stamp_sec` seconds.
 
         Returns the filtered place and its posterior, and records them in `classification.filtered`.
         A stamp earlier than the previous one (a replayed bag) restarts the filter.

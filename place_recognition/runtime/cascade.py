@@ -10,9 +10,26 @@ import numpy as np
 from place_recognition.cues.output import CueOutput, CueTiming
 from place_recognition.data.framesize import conform, is_note
 from place_recognition.data.quality import assess
-from place_recognition.reliability.calibration import Calibration
 from place_recognition.reliability.novelty import UNKNOWN, dissimilarity, subset_key
 from place_recognition.svm.multiclass import Decisions, decide, scores
+from place_recognition.util.checks import InvalidOption
+
+
+def check_tau(tau) -> float:
+    """tau as a float: any number, +inf (every informative frame gets every cue) and -inf (only novel frames
+    get the next cue) included; an `InvalidOption` for NaN or a value that is no number."""
+    try:
+        value = float(tau)
+    except (TypeError, ValueError):
+        raise InvalidOption('tau', f'must be a number, got {tau!r}') from None
+    if np.isnan(value):
+        raise InvalidOption('tau', 'must be a number, got nan')
+    return value
+
+
+def resolve_tau(model, method: str, tau: float | None = None) -> float:
+    """The tau a cascade of `method` runs at: `tau`, or the model's for the method when it is None (checked)."""
+    return check_tau(model.tau[method] if tau is None else tau)
 
 
 @dataclass
@@ -96,30 +113,38 @@ class CascadeState:
 
 
 class Cascade:
-    """Frame-by-frame confidence cascade over a trained `PlaceModel`.
+    """Frame-by-frame confidence cascade of one method over a trained `PlaceModel`.
 
-    `run(image)` extracts the first cue, decides, and only while the confidence is below tau (or the
+    `run(image)` extracts the first cue, decides, and only while the confidence is below `tau` (or the
     frame looks novel) extracts and adds the next cue. The same steps are available one by one for
-    callers that get a cue's output from elsewhere (the ROS nodes): `evaluate` one cue, `advance`
-    the state with its output, ask `wants_more` / `next_cue`, and read the `result`. `tau` may be
-    changed between frames. `open_set=False` turns the novelty rules off (the paper's cascade, plus
-    the image-quality check unless `check_quality=False`).
+    callers that get a cue's output from elsewhere (the streaming cascade, `runtime.streaming`):
+    `evaluate` one cue, `advance` the state with its output, ask `wants_more` / `next_cue`, and read the
+    `result`; the steps take the tau the frame runs at (a stream changes `tau` between frames, and a frame
+    keeps the one it was submitted with). `tau` is the model's for the method by default (`resolve_tau`).
+    `open_set=False` turns the novelty rules off (the paper's cascade, plus the image-quality check unless
+    `check_quality=False`).
     """
 
     def __init__(self, model, method: str | None = None, tau: float | None = None, *,
                  open_set: bool = True, check_quality: bool = True):
         self.model = model
-        self.method = method or model.default_method
-        if hasattr(model, 'check_usable'):
-            model.check_usable(self.method)     # e.g. moaa-oof on a model trained on too few frames
-        self.tau = float(model.tau[self.method] if tau is None else tau)
-        if np.isnan(self.tau):
-            raise ValueError('tau must be a number, got nan')
+        self.method = model.check_usable(method or model.default_method)   # e.g. moaa-oof on too few frames
+        self._tau = resolve_tau(model, self.method, tau)
         self.weights = model.weights[self.method]
-        self.calibration = getattr(model, 'calibration', None) or Calibration()
+        self.calibration = model.calibration
         self.novelty = self.calibration.novelty if open_set else None
         self.reliable = self.calibration.reliable
         self.check_quality = check_quality
+
+    @property
+    def tau(self) -> float:
+        """The threshold `run` decides a whole frame with, and the one a stream over this cascade submits its
+        frames at (`StreamingCascade.tau` sets it); checked when set (`check_tau`)."""
+        return self._tau
+
+    @tau.setter
+    def tau(self, value: float) -> None:
+        self._tau = check_tau(value)
 
     # ------------------------------------------------------------------ steps
     def _quality(self, image) -> dict | None:
@@ -129,7 +154,7 @@ class Cascade:
 
     def conform(self, image: np.ndarray | None) -> tuple[np.ndarray | None, str | None]:
         """(frame, remark): the frame at the training frames' width (`framesize.conform`); None if unchanged."""
-        return conform(image, getattr(self.model, 'frame_size', None))
+        return conform(image, self.model.frame_size)
 
     def prepare(self, image: np.ndarray | None) -> tuple[np.ndarray | None, CascadeState]:
         """(frame, state): the frame conformed to the training width and a new state that carries what
@@ -164,14 +189,14 @@ class Cascade:
         k = len(state.outputs)
         return self.model.cues[k].name if k < len(self.model.cues) else None
 
-    def wants_more(self, state: CascadeState, tau: float | None = None) -> bool:
+    def wants_more(self, state: CascadeState, tau: float) -> bool:
         """True when no cue was evaluated yet, or a cue is left for an informative frame whose
-        confidence is below tau (default: the cascade's current one) or whose novelty exceeds the threshold."""
+        confidence is below `tau` or whose novelty exceeds the threshold."""
         if not state.outputs:
             return True
         if state.uninformative or self.next_cue(state) is None:
             return False
-        return state.confidence < (self.tau if tau is None else float(tau)) or state.exceeded
+        return state.confidence < tau or state.exceeded
 
     def _novelty(self, outputs: Sequence[CueOutput]) -> tuple[float | None, str | None, bool]:
         if self.novelty is None:
@@ -205,15 +230,11 @@ class Cascade:
         return CascadeState(outputs, total, decide(self.method, total), flags, uninformative, quality,
                             novelty, novelty_cues, exceeded, list(state.notes))
 
-    def result(self, state: CascadeState, flags: Sequence[str] = (), tau: float | None = None) -> Classification:
-        """The classification of the cues evaluated so far (plus extra `flags`, e.g. a timed-out cue).
-
-        `tau` (default: the cascade's current one) is the threshold the frame was run with, for callers
-        whose tau may have changed while the frame waited for a cue.
-        """
+    def result(self, state: CascadeState, tau: float, flags: Sequence[str] = ()) -> Classification:
+        """The classification of the cues evaluated so far at the threshold `tau` the frame was run with
+        (plus extra `flags`, e.g. a timed-out cue)."""
         if state.decisions is None:
             raise ValueError('no cue was evaluated yet')
-        tau = self.tau if tau is None else float(tau)
         d = state.decisions
         places = self.model.places
         conf = float(d.confidence[0])
@@ -235,31 +256,27 @@ class Cascade:
             stop_after: int | None = None,
             feature_source: Callable[[str], object] | None = None,
             gate: Callable[[CascadeState], str | None] | None = None) -> Classification:
-        """Classify one BGR frame (or supplied features) with the cascade.
+        """Classify one BGR frame at `tau` with the steps above: each cue is `evaluate`d on the frame, or on
+        its feature when `features` holds it or `feature_source(cue)` gives it.
 
         `gate(state)`, asked before each further cue, may return a flag to stop there instead (the
         temporal gate, `gate.TemporalGate.flag`)."""
         features = dict(features or {})
         image, state = self.prepare(image)
-        while self.wants_more(state):
+        while self.wants_more(state, self.tau):
             if gate is not None and state.outputs:
                 flag = gate(state)
                 if flag:
                     state.flags.append(flag)
                     break
             name = self.next_cue(state)
-            t0 = time.perf_counter()
-            quality = self._quality(image) if not state.outputs else None
             if name in features:
                 feature = features[name]
             elif feature_source is not None:
                 feature = feature_source(name)
             else:
-                feature = self.model.cue(name).cue.extract(image)
-            extract_ms = 1000 * (time.perf_counter() - t0)
-            out = self.model.cue(name).evaluate(feature, extract_ms=extract_ms)
-            out.quality = quality
-            state = self.advance(state, out)
+                feature = None
+            state = self.advance(state, self.evaluate(name, image, feature))
             if stop_after is not None and len(state.outputs) >= stop_after:
                 break
-        return self.result(state)
+        return self.result(state, self.tau)

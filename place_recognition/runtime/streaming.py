@@ -34,21 +34,52 @@ from __future__ import annotations
 import itertools
 import math
 import time
-from collections.abc import Callable, Collection
+from collections.abc import Callable, Collection, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from place_recognition.cues.output import CueOutput
-from place_recognition.reliability.gate import TemporalGate
+from place_recognition.reliability.gate import TemporalGate, check_gate
 from place_recognition.reliability.temporal import TemporalFilter
-from place_recognition.runtime.cascade import Cascade, CascadeState, Classification
+from place_recognition.runtime.cascade import Cascade, CascadeState, Classification, check_tau
+from place_recognition.util.checks import InvalidOption
 
 DEFAULT_TIMEOUT = 0.5          # s to wait for a reply
 DEFAULT_MAX_PENDING = 8
 DEFAULT_ABSENT_AFTER = 3       # timeouts in a row after which the peer is absent
 DEFAULT_PROBE_PERIOD = 2.0     # s between probes of an absent peer
+MODEL_GATE = 'model'           # `StreamOptions.gate`: the model's temporal gate for the method
+
+
+@dataclass(frozen=True)
+class StreamOptions:
+    """How `StreamingCascade.from_model` configures the stream of a model, each field checked when the options
+    are made (an `InvalidOption` naming it, before any work).
+
+    `method` None is the model's default method (the cascade checks that the model can use it,
+    `PlaceModel.check_usable`); `tau` None the model's tau for the method; `gate` the
+    temporal gate's threshold in (0, 1], None for off, or `MODEL_GATE` for the model's gate of the method;
+    `temporal` None takes the model's temporal filter when it is calibrated for one, True requires it
+    (ValueError for a model without temporal calibration) and False runs without one (the gate is then off).
+    """
+
+    method: str | None = None
+    tau: float | None = None
+    gate: float | str | None = MODEL_GATE
+    temporal: bool | None = None
+
+    def __post_init__(self) -> None:
+        if self.tau is not None:
+            object.__setattr__(self, 'tau', check_tau(self.tau))
+        if self.gate != MODEL_GATE:
+            try:
+                object.__setattr__(self, 'gate', check_gate(self.gate))
+            except ValueError:
+                raise InvalidOption('gate', f'must be in (0, 1] (or off), got {self.gate!r}') from None
+        if self.temporal not in (None, True, False):
+            raise InvalidOption('temporal', f'must be None, True or False, got {self.temporal!r}')
 
 
 @dataclass
@@ -146,15 +177,18 @@ class _Slot:
 
 
 class StreamingCascade:
-    """See the module docstring. `cascade` is a `runtime.cascade.Cascade` (its tau may change between
-    frames); `filt` None (a model without temporal calibration) or `threshold` None turn the gate off;
-    cues in `remote` are asked by `Request`, the others evaluated inline."""
+    """See the module docstring; `from_model` builds the configured stream of a model.
+
+    `cascade` is a `runtime.cascade.Cascade`: `tau` is its tau, the one frames are submitted at, changeable
+    between frames (a frame keeps the tau it was submitted with). `filt` None (a model
+    without temporal calibration) or `threshold` None turn the gate off; cues in `remote` are asked by
+    `Request`, the others evaluated inline (`evaluate`)."""
 
     def __init__(self, cascade: Cascade, filt: TemporalFilter | None = None, threshold: float | None = None, *,
                  remote: Collection[str] = ('sift',), timeout: float = DEFAULT_TIMEOUT,
                  max_pending: int = DEFAULT_MAX_PENDING, absent_after: int = DEFAULT_ABSENT_AFTER,
                  probe_period: float = DEFAULT_PROBE_PERIOD, reachable: Callable[[], bool] = lambda: True,
-                 clock: Callable[[], float] = time.monotonic, first_id: int = 1):
+                 clock: Callable[[], float] = time.monotonic, first_id: int = 1, ids: Iterator[int] | None = None):
         self.cascade, self.filter, self.gate = cascade, filt, TemporalGate(threshold)
         self.remote = frozenset(remote)
         self.timeout, self.max_pending = float(timeout), int(max_pending)
@@ -164,34 +198,78 @@ class StreamingCascade:
         self._slots: dict[int, _Slot] = {}
         self._pending: dict[int, tuple[Request, _Slot | None]] = {}
         self._seq = itertools.count()
-        self._ids = itertools.count(int(first_id))   # request ids (a node swapping models keeps them apart)
+        # request ids, from `first_id` on or from `ids` (a counter the streams of one node share: apart)
+        self._ids = itertools.count(int(first_id)) if ids is None else ids
         self._next_release = 0
         self._timeouts_in_row = 0
         self.absent = False
         self._last_probe = -math.inf
+
+    @classmethod
+    def from_model(cls, model, options: StreamOptions | None = None, **engine) -> StreamingCascade:
+        """The configured stream of `model`: its cascade of `options.method` at `options.tau`, with the
+        model's temporal filter and the gate `options` ask for (`StreamOptions`). `engine` are the
+        keyword arguments of the constructor (remote cues, timeout, ...): what every path that runs a
+        stream of frames (the place node, `classify --temporal`, `bench`, replay's comparison, the demo)
+        builds it with."""
+        options = options or StreamOptions()
+        cascade = Cascade(model, options.method, options.tau)
+        use_filter = model.calibration.temporal if options.temporal is None else options.temporal
+        filt = TemporalFilter.from_model(model, cascade.method) if use_filter else None
+        gate = options.gate
+        if gate == MODEL_GATE:
+            gate = model.calibration.gate.get(cascade.method) if filt is not None else None
+        return cls(cascade, filt, gate, **engine)
+
+    # ------------------------------------------------------------------ configuration
+    @property
+    def tau(self) -> float:
+        """The confidence threshold of the frames submitted from now on (`Cascade.tau`, checked when set)."""
+        return self.cascade.tau
+
+    @tau.setter
+    def tau(self, value: float) -> None:
+        self.cascade.tau = value
+
+    @property
+    def model(self):
+        return self.cascade.model
+
+    @property
+    def method(self) -> str:
+        return self.cascade.method
+
+    @property
+    def gate_threshold(self) -> float | None:
+        """The gate's threshold in effect: None (off) also when there is no temporal filter to gate on."""
+        return self.gate.threshold if self.filter is not None else None
+
+    def evaluate(self, cue: str, image: np.ndarray | None) -> CueOutput:
+        """One cue of a frame computed in this process (`Cascade.evaluate`): the first cue, the cues not in
+        `remote`, and every request `run` answers inline."""
+        return self.cascade.evaluate(cue, image)
 
     # ------------------------------------------------------------------ the frame's first cue
     def prepare(self, image: np.ndarray | None) -> Prepared:
         """The first cue of one BGR frame (at the training width, noted when resized). Raises what the
         cue raises (ValueError for an unusable image); touches no stream state."""
         image, state = self.cascade.prepare(image)       # a resize is a note, `not resized` a flag
-        state = self.cascade.advance(state, self.cascade.evaluate(self.cascade.next_cue(state), image))
+        state = self.cascade.advance(state, self.evaluate(self.cascade.next_cue(state), image))
         return Prepared(state, image)
 
     # ------------------------------------------------------------------ entering frames and answers
     def submit(self, frame: Prepared | np.ndarray | None, stamp: float, *, payload: Any = None,
-               tau: float | None = None, now: float | None = None) -> Update:
+               now: float | None = None) -> Update:
         """Enter the next frame of the stream, taken at `stamp` seconds (`frame`: a `prepare`d frame or the
-        image itself); the update holds its hypothesis."""
+        image itself), at the stream's `tau`; the update holds its hypothesis."""
         prepared = frame if isinstance(frame, Prepared) else self.prepare(frame)
         stamp = float(stamp)
         if not math.isfinite(stamp):
             raise ValueError(f'a frame stamp must be a finite number of seconds, got {stamp!r}')
-        tau = float(self.cascade.tau if tau is None else tau)
-        slot = _Slot(next(self._seq), stamp, tau, prepared.state, prepared.image, payload)
+        slot = _Slot(next(self._seq), stamp, self.tau, prepared.state, prepared.image, payload)
         self._slots[slot.seq] = slot
         self.stats.frames += 1
-        update = Update(hypothesis=self.cascade.result(slot.state, tau=tau))
+        update = Update(hypothesis=self.cascade.result(slot.state, slot.tau))
         update.requests += self._drive(slot, self._now(now))
         return update.extend(self._release(self._now(now)))
 
@@ -272,13 +350,16 @@ class StreamingCascade:
     # ------------------------------------------------------------------ offline: the cue answered inline
     def run(self, image: np.ndarray | None, stamp_sec: float, tau: float | None = None) -> Classification:
         """The decision of one frame taken at `stamp_sec`, every request answered at once by evaluating
-        its cue here: what `classify --temporal`, `bench`, `replay`'s offline comparison and the demo run."""
-        update = self.submit(image, stamp_sec, tau=tau)
+        its cue here: what `classify --temporal`, `bench`, `replay`'s offline comparison and the demo run.
+        `tau` given sets the stream's tau first (the comparison replays a live node's tau changes)."""
+        if tau is not None:
+            self.tau = tau
+        update = self.submit(image, stamp_sec)
         decisions = list(update.decisions)
         requests = list(update.requests)
         while requests:
             request = requests.pop(0)
-            step = self.answer(request.request_id, self.cascade.evaluate(request.cue, request.image))
+            step = self.answer(request.request_id, self.evaluate(request.cue, request.image))
             requests += step.requests
             decisions += step.decisions
         if len(decisions) != 1:
@@ -329,7 +410,7 @@ class StreamingCascade:
                     slot.gate_asked = slot.check_at_release = True
             cue = cascade.next_cue(slot.state)
             if cue not in self.remote:
-                slot.state = cascade.advance(slot.state, cascade.evaluate(cue, slot.image))
+                slot.state = cascade.advance(slot.state, self.evaluate(cue, slot.image))
                 continue
             refused = self._refusal(cue)
             if refused is None:
@@ -365,7 +446,7 @@ class StreamingCascade:
         return request
 
     def _decide(self, slot: _Slot) -> None:
-        slot.result = self.cascade.result(slot.state, flags=slot.flags, tau=slot.tau)
+        slot.result = self.cascade.result(slot.state, slot.tau, slot.flags)
 
     def _release(self, now: float) -> Update:
         """Release every decided frame at the head of the stream, in frame order; a held frame that reaches

@@ -18,7 +18,6 @@ from place_recognition.reliability.novelty import (
     calibrate_reliable,
     dissimilarity,
     finite_or_none,
-    open_cascade,
 )
 from place_recognition.reliability.temporal import (
     DEFAULT_FPS,
@@ -27,6 +26,7 @@ from place_recognition.reliability.temporal import (
     calibrate_evidence,
     fit_transitions,
 )
+from place_recognition.runtime.gdas import open_cascade
 from place_recognition.svm.multiclass import METHODS
 
 
@@ -48,13 +48,12 @@ def calibrate_model(places: Sequence[str], cue_names: Sequence[str], y: np.ndarr
     y = np.asarray(y, np.int64)
     dissim = dissimilarity(holdout_similarity)
     novelty = calibrate_novelty(list(cue_names), dissim, unknown_rate, combine, send_rate)
-    reliable = calibrate_reliable(holdout_scores, weights, taus, y, dissim, novelty, target_precision,
-                                  bound_confidence)
     holdout_gaps, plain = {}, {}
     for method in METHODS:
         plain[method] = r = open_cascade(method, holdout_scores[method], weights[method], taus[method], dissim,
                                          novelty)
         holdout_gaps[method] = (r.gaps, r.used)
+    reliable = calibrate_reliable(plain, y, len(cue_names), target_precision, bound_confidence)
     evidence = calibrate_evidence(holdout_gaps, y, len(cue_names), novelty.holdout_exceed, len(y))
     transitions = fit_transitions(sequence_labels, sequence_times, places, smoothing)
     gates, gate_facts = {}, {}

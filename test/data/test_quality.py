@@ -99,8 +99,8 @@ def test_uninformative_frame_is_unknown_never_confident_and_asks_no_second_cue(s
         wire = CueOutput.from_dict(json.loads(json.dumps(out.to_dict())), m)   # as the nodes send it
         assert wire.quality == out.quality
         state = runner.advance(state, wire)
-        assert not runner.wants_more(state)       # no SIFT request
-        r = runner.result(state)
+        assert not runner.wants_more(state, tau)  # no SIFT request
+        r = runner.result(state, tau)
         assert r.uninformative and r.unknown and r.label == 'unknown' and not r.confident
         assert r.reliable is False and r.cues == ['crfh']
         assert r.best_guess in synth_model.places and r.best_guess == r.ranking[0][0]

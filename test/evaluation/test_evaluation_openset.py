@@ -14,6 +14,7 @@ from place_recognition.evaluation.openset import (
     temporal_metrics,
 )
 from place_recognition.evaluation.scoring import score_dataset
+from place_recognition.reliability.calibration import Calibration
 from place_recognition.reliability.gate import GATE_GRID
 
 
@@ -28,7 +29,7 @@ def test_switches_and_change_delays_by_hand():
 
 def test_uncalibrated_model_reports_not_calibrated(synth_model):
     model = SimpleNamespace(places=synth_model.places, cue_names=synth_model.cue_names, default_method='moaa',
-                            weights=synth_model.weights, tau=synth_model.tau)
+                            weights=synth_model.weights, tau=synth_model.tau, calibration=Calibration())
     scored = SimpleNamespace(known=np.ones(3, bool), y=np.zeros(3, np.int64), similarity={}, uninformative=None,
                              per_cue=lambda method: [np.zeros((3, 3)), np.zeros((3, 3))])
     o = open_set_metrics(model, scored)

@@ -9,6 +9,7 @@ import pytest
 from place_recognition.evaluation import metrics as mt
 from place_recognition.evaluation import results
 from place_recognition.evaluation.scoring import ScoredSet, method_summary
+from place_recognition.reliability.calibration import Calibration
 from place_recognition.runtime.gdas import accumulate, cascade
 from place_recognition.svm.multiclass import METHODS, Decisions, decide
 from place_recognition.svm.rates import avg_class_rate
@@ -271,7 +272,7 @@ def synthetic_scored(rng, n=80, places=('a', 'b', 'c'), cues=('crfh', 'sift'), n
     scored = ScoredSet(list(places), list(cues), y, labels, f_oaa, f_oao, dhat, ext, cls, empty)
     model = SimpleNamespace(places=list(places), cue_names=list(cues), default_method='moaa',
                             weights={mth: [1.0, 0.8][:len(cues)] for mth in METHODS},
-                            tau={mth: 0.3 for mth in METHODS})
+                            tau={mth: 0.3 for mth in METHODS}, calibration=Calibration())
     return model, scored
 
 
@@ -348,7 +349,7 @@ def test_nothing_to_rate_is_a_clear_error():
     scored = ScoredSet(places, cues, np.full(n, -1), ['x'] * n, f, {'crfh': np.zeros((n, 1))},
                        {'crfh': {'moaa': np.zeros(2), 'moaa-oof': np.zeros(2)}})
     model = SimpleNamespace(places=places, cue_names=cues, default_method='moaa',
-                            weights={m: [1.0] for m in METHODS}, tau={m: 0.1 for m in METHODS})
+                            weights={m: [1.0] for m in METHODS}, tau={m: 0.1 for m in METHODS}, calibration=Calibration())
     with pytest.raises(ValueError, match=r'none of the 3 test frames is of a place the model knows: nothing to rate '
                                          r'\(test labels x; model places a, b\)'):
         evaluate_scored(model, scored)

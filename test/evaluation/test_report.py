@@ -10,6 +10,7 @@ from place_recognition.evaluation.figures import FIGURES
 from place_recognition.evaluation.report import write_report
 from place_recognition.evaluation.results import evaluate_scored
 from place_recognition.evaluation.scoring import ScoredSet
+from place_recognition.reliability.calibration import Calibration
 from place_recognition.svm.multiclass import METHODS
 
 PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
@@ -35,7 +36,7 @@ def _scored(seed=0, n=90, places=('corridor', 'kitchen', 'office'), cues=('crfh'
     scored = ScoredSet(list(places), list(cues), y, labels, f_oaa, f_oao, dhat, ext, cls, empty)
     model = SimpleNamespace(places=list(places), cue_names=list(cues), default_method='moaa-oof',
                             weights={mth: [1.0, 1.2][:len(cues)] for mth in METHODS},
-                            tau={mth: 0.25 for mth in METHODS})
+                            tau={mth: 0.25 for mth in METHODS}, calibration=Calibration())
     return evaluate_scored(model, scored, peers={'nearest neighbour': {'avg_class_rate': 0.61, 'accuracy': 0.63,
                                                                        'aurc': 0.2, 'auroc': 0.7}})
 

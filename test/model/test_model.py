@@ -590,8 +590,7 @@ def test_any_field_of_the_wrong_type_is_one_model_error_or_a_usable_model(saved,
     entry, and its feature of the image, are reused (building the layouts and extracting are most of the time).
     """
     from place_recognition.cues.cue import CRFHCue, SIFTCue
-    from place_recognition.reliability.temporal import TemporalFilter
-    from place_recognition.runtime.gated import GatedCascade
+    from place_recognition.runtime.streaming import StreamingCascade, StreamOptions
     built, features = {}, {}
     real = PlaceModel._load_cue
 
@@ -631,8 +630,7 @@ def test_any_field_of_the_wrong_type_is_one_model_error_or_a_usable_model(saved,
                     cascade = Cascade(model, method=method)
                     assert np.isfinite(cascade.run(image).confidence), (path, value)
                     if model.calibration.temporal:
-                        run = GatedCascade(cascade, TemporalFilter.from_model(model, method),
-                                           model.calibration.gate.get(method))
+                        run = StreamingCascade.from_model(model, StreamOptions(method))
                         for i in range(2):
                             posterior = run.run(image, i / model.calibration.fps).filtered['posterior']
                             assert np.isfinite(posterior), (path, value)

@@ -14,10 +14,10 @@ from place_recognition.reliability.novelty import (
     calibrate_novelty,
     choose_reliable_threshold,
     dissimilarity,
-    open_cascade,
     precision_lower_bound,
 )
 from place_recognition.runtime.cascade import Cascade
+from place_recognition.runtime.gdas import open_cascade
 from place_recognition.svm.multiclass import METHODS, decide
 from place_recognition.training.folds import folds_for, out_of_fold
 from place_recognition.training.train import TrainingOptions, train_model
@@ -162,39 +162,6 @@ def test_reliable_calibration_per_stage_and_round_trip():
         ReliableCalibration.from_dict(doc, 3)
 
 
-# --------------------------------------------------------------------------- the open-set cascade on arrays
-def _hand_problem():
-    # OaA scores of 2 cues for 4 frames; tau = 0.5.
-    v1 = np.array([[2.0, 0.0], [0.3, 0.0], [2.0, 0.0], [0.1, 0.0]])      # confidences 2, 0.3, 2, 0.1
-    v2 = np.array([[0.0, 5.0], [0.0, 5.0], [0.0, 5.0], [0.0, 5.0]])
-    return [v1, v2]
-
-
-def test_open_cascade_rules_by_hand():
-    per_cue = _hand_problem()
-    cal = calibrate_novelty(['crfh', 'sift'], np.stack([np.arange(100.0)] * 2, axis=1), 0.02)
-    far, near = 1000.0, 10.0
-    d = np.array([[near, near], [near, near], [far, far], [far, near]])
-    bad = np.array([False, False, False, True])
-    r = open_cascade('oaa', per_cue, [1.0, 1.0], 0.5, d, cal, bad)
-    # frame 0 confident and typical: one cue; frame 1 unsure: two cues; frame 2 confident but novel:
-    # sent on by novelty, still novel with both cues -> unknown; frame 3 uninformative: stops, unknown.
-    assert r.used.tolist() == [1, 2, 2, 1]
-    assert r.novelty_triggered.tolist() == [False, False, True, False]
-    assert r.unknown.tolist() == [False, False, True, True]
-    assert r.uninformative.tolist() == [False, False, False, True]
-    assert r.best.tolist() == [0, 1, 1, 0]
-    assert r.novelty_cues == ['crfh', 'crfh+sift', 'crfh+sift', 'crfh']
-    # without calibration: the paper's cascade (frame 3 still stops: uninformative)
-    plain = open_cascade('oaa', per_cue, [1.0, 1.0], 0.5, None, None, bad)
-    assert plain.used.tolist() == [1, 2, 1, 1] and plain.unknown.tolist() == [False, False, False, True]
-    assert np.isnan(plain.novelty).all() and not plain.reliable.any()
-    rel = ReliableCalibration(0.99, {m: [1.0, 1.0] for m in METHODS}, {})
-    r = open_cascade('oaa', per_cue, [1.0, 1.0], 0.5, d, cal, bad, rel)
-    # confidences: 2 (1 cue), |5 - 0.3| = 4.7 (2 cues); unknown frames are never reliable
-    assert r.reliable.tolist() == [True, True, False, False]
-
-
 # --------------------------------------------------------------------------- on a trained model
 @pytest.fixture(scope='module')
 def two_place_model(synth_dataset):
@@ -259,10 +226,10 @@ def test_open_cascade_equals_the_step_wise_cascade(two_place_model, synth_image,
     m = len(model.places)
     for i, image in enumerate(images):
         state = runner.begin()
-        while runner.wants_more(state):
+        while runner.wants_more(state, tau):
             out = runner.evaluate(runner.next_cue(state), image)
             state = runner.advance(state, CueOutput.from_dict(json.loads(json.dumps(out.to_dict())), m))
-        c = runner.result(state)
+        c = runner.result(state, tau)
         assert len(c.cues) == r.used[i]
         assert c.unknown == r.unknown[i] and c.uninformative == r.uninformative[i]
         assert c.reliable == r.reliable[i]

@@ -353,15 +353,15 @@ def test_stepwise_cascade_with_outputs_sent_as_json_equals_run(synth_model, synt
     for _, image in synth_test_frames:
         ref = runner.run(image)
         state = runner.begin()
-        assert runner.wants_more(state) and runner.next_cue(state) == 'crfh'
-        while runner.wants_more(state):
+        assert runner.wants_more(state, tau) and runner.next_cue(state) == 'crfh'
+        while runner.wants_more(state, tau):
             out = runner.evaluate(runner.next_cue(state), image)
             # what the SIFT node sends and the place node rebuilds: a JSON round trip, exact
             wire = CueOutput.from_dict(json.loads(json.dumps(out.to_dict())), m)
             np.testing.assert_array_equal(wire.f_oaa, out.f_oaa)
             np.testing.assert_array_equal(wire.f_oao, out.f_oao)
             state = runner.advance(state, wire)
-        r = runner.result(state)
+        r = runner.result(state, tau)
         assert (r.label, r.cues, r.confident) == (ref.label, ref.cues, ref.confident)
         assert r.confidence == ref.confidence
         assert r.ranking == ref.ranking
@@ -372,18 +372,17 @@ def test_stepwise_cascade_checks_order_and_result_flags(synth_model, synth_test_
     image = synth_test_frames[0][1]
     state = runner.begin()
     with pytest.raises(ValueError, match='no cue'):
-        runner.result(state)
+        runner.result(state, np.inf)
     with pytest.raises(ValueError, match="expected the output of cue 'crfh'"):
         runner.advance(state, runner.evaluate('sift', image))
     state = runner.advance(state, runner.evaluate('crfh', image))
-    assert state.cues == ['crfh'] and runner.wants_more(state) and runner.next_cue(state) == 'sift'
-    r = runner.result(state, flags=['sift: timeout'])
+    assert state.cues == ['crfh'] and runner.wants_more(state, np.inf) and runner.next_cue(state) == 'sift'
+    r = runner.result(state, np.inf, flags=['sift: timeout'])
     assert r.cues == ['crfh'] and r.flags == ['sift: timeout'] and not r.confident
     state = runner.advance(state, runner.evaluate('sift', image))
-    assert not runner.wants_more(state) and runner.next_cue(state) is None
-    runner.tau = -np.inf          # tau may change between frames
+    assert not runner.wants_more(state, np.inf) and runner.next_cue(state) is None
     state = runner.advance(runner.begin(), runner.evaluate('crfh', image))
-    assert not runner.wants_more(state)
+    assert runner.wants_more(state, np.inf) and not runner.wants_more(state, -np.inf)   # the tau of the frame
 
 
 @pytest.mark.parametrize('bad, match', [

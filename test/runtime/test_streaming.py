@@ -159,9 +159,9 @@ def test_a_confident_frame_behind_an_absent_peer_is_released_at_once(synth_model
     e.submit(images[0], stamps[0], now=0.0)
     e.expire(1.0)
     assert e.absent
-    e.cascade.tau = -1e9                                          # a confident frame
+    e.tau = -1e9                                                  # a confident frame
     confident = e.submit(images[1], stamps[1], now=1.0)
-    e.cascade.tau = 1e9
+    e.tau = 1e9
     unsure = e.submit(images[2], stamps[2], now=1.0)
     assert [d.seq for d in confident.decisions + unsure.decisions] == [1, 2] and e.undecided == 0
 
