@@ -1,7 +1,7 @@
 """Local cue: Harris-Laplace interest points described by SIFT (paper section III-C).
 
 The descriptors are L2-normalised float32 rows so that |a - b|^2 = 2 - 2 a.b, which lets the match
-kernel (`place_recognition.kernels`) work on dot products alone. An image may yield no points at all
+kernel (`cues.match`) work on dot products alone. An image may yield no points at all
 (a blank wall, a dark frame): that is a valid, flagged result (an empty (0, 128) array), not an error.
 """
 from __future__ import annotations

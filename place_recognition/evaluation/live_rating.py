@@ -1,7 +1,7 @@
 """Rate what the live nodes decided during a bag replay, and check it against the offline cascade.
 
 Inputs are plain data (ROS-free): per frame its true label, the live decision and hypothesis
-documents (`messages.PlaceDecision`) with their arrival times, and the offline cascade's
+documents (`wire.decisions.PlaceDecision`) with their arrival times, and the offline cascade's
 `Classification` at the same tau. Outputs the `replay --json` document and its report.
 """
 from __future__ import annotations

@@ -297,7 +297,7 @@ def cascade_at_gdas(method: str, per_cue_scores: Sequence[np.ndarray], weights: 
 
 def cascade_point(method: str, per_cue_scores: Sequence[np.ndarray], weights: Sequence[float], y: np.ndarray,
                   n_classes: int, tau: float, cue_ms: Sequence[float] | None = None) -> dict:
-    """The cascade at one tau (run by `integration.cascade`): {tau, sift_fraction, avg_class_rate, compute_saving}."""
+    """The cascade at one tau (run by `runtime.gdas.cascade`): {tau, sift_fraction, avg_class_rate, compute_saving}."""
     result, used = cascade(method, per_cue_scores, weights, float(tau))
     fractions = [float(np.mean(used > k)) for k in range(1, len(per_cue_scores))]
     return {'tau': float(tau), 'sift_fraction': fractions[0] if fractions else 0.0,

@@ -1,6 +1,6 @@
 """A Markdown report with the paper's plots (Figs. 4, 5, 7), risk-coverage and a confusion matrix.
 
-`write_report(result, folder)` takes the dict of `metrics.evaluate_scored` (or the same dict read
+`write_report(result, folder)` takes the dict of `results.evaluate_scored` (or the same dict read
 back from JSON, where nan is None) and writes `folder/report.md` plus five PNG files beside it.
 Plots are drawn headless (matplotlib's Agg backend)."""
 from __future__ import annotations

@@ -49,7 +49,7 @@ def nothing_to_rate(n_test: int, test_labels: Sequence[str], places: Sequence[st
 
 
 def frames_in_training(model, digests: Sequence[str] | None) -> int | None:
-    """How many of these frames (by `datasets.image_digest`) are training frames of the model; None if unknown."""
+    """How many of these frames (by `dataset.image_digest`) are training frames of the model; None if unknown."""
     trained = (getattr(model, 'training', None) or {}).get('frame_digests')
     if trained is None or not digests:
         return None

@@ -106,7 +106,7 @@ class _Checker:
 
 def _check_training(check: _Checker, training: dict) -> None:
     """The training facts read after loading: `methods_unusable` (method -> reason) and `frame_digests`
-    (the training frames' `datasets.image_digest`, which evaluations compare test frames with)."""
+    (the training frames' `dataset.image_digest`, which evaluations compare test frames with)."""
     unusable = check.mapping(training.get('methods_unusable', {}), 'training.methods_unusable')
     for method, reason in unusable.items():
         if method not in METHODS or not isinstance(reason, str) or not reason:

@@ -93,7 +93,7 @@ class CueModel:
         return f_oaa, f_oao, similarity
 
     def evaluate(self, feature, extract_ms: float = 0.0):
-        """This cue's `integration.CueOutput` for one feature (classification timed here)."""
+        """This cue's `cues.output.CueOutput` for one feature (classification timed here)."""
         from place_recognition.cues.output import CueOutput
         t0 = time.perf_counter()
         f_oaa, f_oao, similarity = self.decision_and_similarity([feature])

@@ -1,9 +1,9 @@
 """Run the two nodes as separate processes and classify frames through them (what `demo` does).
 
 `NodeGraph(model_dir)` starts `place_node` and `sift_node` the way `ros2 run` does (their own
-processes, a namespace of their own, DDS kept on this machine), and `graph.classifier()` returns a
+processes, a namespace of their own, DDS kept on this machine), and `NodeGraph.classifier()` returns a
 callable for `demo.run_demo`: it publishes one frame on the place node's camera topic, waits for its
-decision on `~/decision` and returns it as an `integration.Classification`.
+decision on `~/decision` and returns it as a `runtime.cascade.Classification`.
 """
 from __future__ import annotations
 
@@ -190,7 +190,7 @@ class NodeClassifier:
 
 
 def to_classification(doc) -> Classification:
-    """A `messages.PlaceDecision` back as the core's `Classification` (what the demo summary reads)."""
+    """A `wire.decisions.PlaceDecision` back as the core's `Classification` (what the demo summary reads)."""
     timing = {c: CueTiming(float(t.get('extract', 0.0)), float(t.get('classify', 0.0)))
               for c, t in (doc.timing_ms or {}).items()}
     tau = doc.tau if doc.tau is not None else (-float('inf') if doc.confident else float('inf'))

@@ -97,7 +97,7 @@ class TemporalGate:
         self.last_check = float(stamp_sec)
 
     def record(self, result) -> None:
-        """Note a final decision (`integration.Classification`); those that used more than one cue count."""
+        """Note a final decision (`runtime.cascade.Classification`); those that used more than one cue count."""
         if len(result.cues) > 1:
             self.record_place(None if result.unknown else result.label)
 
@@ -106,7 +106,7 @@ class TemporalGate:
         self.last_place = place
 
     def flag(self, filt: TemporalFilter | None, state, stamp_sec: float) -> str | None:
-        """See the class docstring. `state` is an `integration.CascadeState` after its first cue; the filter
+        """See the class docstring. `state` is a `runtime.cascade.CascadeState` after its first cue; the filter
         holds the decisions of the frames before this one (it is not changed here)."""
         if (self.threshold is None or filt is None or len(state.outputs) != 1 or state.exceeded
                 or state.uninformative or state.decisions is None):

@@ -95,7 +95,7 @@ def _nearest_kept(kernel_rows: np.ndarray, labels: np.ndarray, kept_labels: np.n
 
 
 def _choose_kept(svm: CueSVM, kernel: np.ndarray, y: np.ndarray, budget: int) -> np.ndarray:
-    """Which support vectors to keep (boolean over `svm.support_`), at most `budget`.
+    """Which support vectors to keep (boolean over `CueSVM.support_`), at most `budget`.
 
     Each place gets a share of the budget in proportion to its support vectors (at least one). Within a
     place, the kept ones are chosen greedily to cover the place's support vectors in feature space

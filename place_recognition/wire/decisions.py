@@ -134,7 +134,7 @@ class PlaceDecision:
     @classmethod
     def from_classification(cls, result: Any, *, kind: str, stamp: Stamp, frame_id: str, frame: int = 0,
                             latency_ms: float = 0.0, model: str = '') -> 'PlaceDecision':
-        """From an `integration.Classification` and the source image's header."""
+        """From a `runtime.cascade.Classification` and the source image's header."""
         if kind not in KINDS:
             raise ValueError(f'kind must be one of {KINDS}, got {kind!r}')
         d = result.to_dict()

@@ -4,7 +4,7 @@ A request carries the frame exactly as the camera sent it (the bytes of the `sen
 `CompressedImage` data, base64 in the JSON: no re-encoding, compressed stays compressed), the
 identity of the model the place node holds, a request id and the asking node's name, so several
 place nodes can share one SIFT node over DDS with no shared file system or clock. A reply carries
-the SIFT cue's discriminant values for every machine (`integration.CueOutput`) or an error.
+the SIFT cue's discriminant values for every machine (`cues.output.CueOutput`) or an error.
 """
 from __future__ import annotations
 
