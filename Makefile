@@ -1,4 +1,4 @@
-# Two commands do everything on a fresh machine: `make demo` and `make test`.
+# Two commands do everything on a fresh machine: `make demo` and `make test` (`make lint` checks the code's style).
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   ?= .venv
 BIN    := $(VENV)/bin
@@ -7,7 +7,7 @@ SHARED ?= ../shared
 # Two pytest-xdist workers: the tests that start ROS nodes run in one (one after another), the rest in both.
 TEST_WORKERS ?= 2
 
-.PHONY: venv test demo model bench bench-nodes bench-two-robots open-set-table clean
+.PHONY: venv lint test demo model bench bench-nodes bench-two-robots open-set-table clean
 
 venv: $(STAMP)
 
@@ -17,6 +17,10 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	$(BIN)/python -m pip install --quiet -r requirements.txt
 	$(BIN)/python -m pip install --quiet --no-deps -e .
 	touch $@
+
+# ruff with the rules and line length of ruff.toml, on the package, tests, scripts, launch files and docs' scripts
+lint: venv
+	$(BIN)/ruff check .
 
 test: venv
 	$(BIN)/python -m pytest -q -p no:cacheprovider -n $(TEST_WORKERS) --dist loadgroup --durations=15 test

@@ -73,7 +73,7 @@ def run_experiment(train_set, test_set, options: TrainingOptions | None = None, 
     model.training['dataset'] = str(getattr(train_set, 'root', ''))
     model.training['n_frames'] = len(train_set)
     scored = score_dataset(model, test_set, progress=opt.progress, keep_features=peers)
-    y_train = np.array([model.places.index(l) for l in train.labels], np.int64)
+    y_train = np.array([model.places.index(label) for label in train.labels], np.int64)
     peer = peer_results(features, y_train, model, scored, opt.progress) if peers else {}
     meta = {'train': str(getattr(train_set, 'root', '')), 'test': str(getattr(test_set, 'root', '')),
             'n_train': len(train), 'every': opt.every,

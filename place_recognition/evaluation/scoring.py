@@ -63,7 +63,7 @@ def score_dataset(model, dataset, progress: bool = False, keep_features: bool = 
     """Extract and classify every cue of `model` on every frame of `dataset` (timed per frame)."""
     places = list(model.places)
     index = {p: i for i, p in enumerate(places)}
-    y = np.array([index.get(l, -1) for l in dataset.labels], np.int64)
+    y = np.array([index.get(label, -1) for label in dataset.labels], np.int64)
     n = len(dataset)
     f_oaa = {c.name: np.zeros((n, len(places))) for c in model.cues}
     f_oao = {c.name: np.zeros((n, len(places) * (len(places) - 1) // 2)) for c in model.cues}

@@ -188,8 +188,9 @@ def direct_light(points: np.ndarray, normals: np.ndarray, lights: RoomLights, oc
                 continue
             v = pos[None, :] - points
             d2 = np.einsum('ij,ij->i', v, v)
-            l = v / np.sqrt(d2)[:, None]
-            w = np.clip(np.einsum('ij,ij->i', normals, l), 0, None) * np.clip(-(l @ axis), 0, None) / np.maximum(d2, soft)
+            to_light = v / np.sqrt(d2)[:, None]
+            w = np.clip(np.einsum('ij,ij->i', normals, to_light), 0, None) * np.clip(-(to_light @ axis), 0, None) \
+                / np.maximum(d2, soft)
             if occluders is not None:
                 if kind == 'lamp':
                     cube = ShadowCube.render(occluders, pos - axis * 0.03, axis)

@@ -149,7 +149,7 @@ def train_model(dataset, options: TrainingOptions | None = None, *, features: di
     if UNKNOWN in places:
         raise ValueError(f"a place is called {UNKNOWN!r}, which is reserved for frames of places the model does "
                          f"not know: rename it or leave those frames out of training")
-    y = np.array([places.index(l) for l in train.labels], np.int64)
+    y = np.array([places.index(label) for label in train.labels], np.int64)
     m = len(places)
     counts = np.bincount(y, minlength=m)
     if counts.min() < 2:

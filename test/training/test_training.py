@@ -373,7 +373,7 @@ def test_train_model_single_cue(synth_dataset):
 
 
 def test_train_model_needs_two_places(synth_dataset):
-    one = synth_dataset.subset([i for i, l in enumerate(synth_dataset.labels) if l == 'alpha'])
+    one = synth_dataset.subset([i for i, label in enumerate(synth_dataset.labels) if label == 'alpha'])
     with pytest.raises(ValueError, match='two places'):
         train_model(one, TrainingOptions(cues=('crfh',), every=1))
 
@@ -419,7 +419,7 @@ def test_moaa_oof_refused_where_it_falls_below_chance():
     assert not set(test.names) & {data.names[i] for i in range(0, 1000, 50)}
     c = model.cues[0]
     f_oaa, f_oao = c.decision([c.cue.extract(im) for im in test.iter_images()])
-    y = np.array([model.places.index(l) for l in test.labels])
+    y = np.array([model.places.index(label) for label in test.labels])
     rate = {m: avg_class_rate(y, decide(m, scores(m, f_oaa, f_oao, c.dhat_for(m))).best, 4)
             for m in ('oaa', 'moaa', 'moaa-oof')}
     assert rate['moaa-oof'] < 0.25 < 0.5 < min(rate['oaa'], rate['moaa']), rate
@@ -428,7 +428,7 @@ def test_moaa_oof_refused_where_it_falls_below_chance():
 
 
 def test_place_with_one_frame_is_named(synth_dataset):
-    keep = [i for i, l in enumerate(synth_dataset.labels) if l != 'beta'] + [synth_dataset.labels.index('beta')]
+    keep = [i for i, label in enumerate(synth_dataset.labels) if label != 'beta'] + [synth_dataset.labels.index('beta')]
     with pytest.raises(ValueError, match=r"place 'beta' has 1 training frame; every place needs at least two"):
         train_model(synth_dataset.subset(keep), TrainingOptions(cues=('crfh',), every=1))
     with pytest.raises(ValueError, match=r"place 'alpha' has 1 training frame \(every 10-th of its 10 frames\)"):
