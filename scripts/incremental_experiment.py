@@ -187,7 +187,8 @@ def main() -> int:
         step = {'step': s, 'runs': seen, 'tests': tests, 'models': {}}
         for kind, model, seconds in (('batch', batch, batch_s), ('incremental', inc, inc_s), ('budget', red, red_s)):
             step['models'][kind] = {
-                'seconds': seconds[0], 'cpu_seconds': seconds[1], 'support_vectors': {c.name: len(c.svm.support_) for c in model.cues},
+                'seconds': seconds[0], 'cpu_seconds': seconds[1],
+                'support_vectors': {c.name: len(c.svm.support_) for c in model.cues},
                 'bytes': size_of(model, out / 'models' / f'{kind}-step{s}'),
                 'rates': {t: rates(model, test_sets[t], test_feats[t]) for t in tests},
                 'choice': choice(model)}
@@ -256,8 +257,10 @@ def report(results: dict, out: Path, plots: Path) -> None:
             ch = st['models'][k].get('choice')
             if ch:
                 lines.append(f"| {st['step']} | {k} | {ch['C']['crfh']:g} | {ch['gamma']['crfh']:.3g} "
-                             f"| {ch['C']['sift']:g} | {ch['gamma']['sift']:.3g} | {', '.join(f'{w:.2f}' for w in ch['weights'])} |")
-    lines += ['', '| step | model | SV crfh | SV sift | size (kB) | time (s) | CPU (s) |', '|---|---|---|---|---|---|---|']
+                             f"| {ch['C']['sift']:g} | {ch['gamma']['sift']:.3g} "
+                             f"| {', '.join(f'{w:.2f}' for w in ch['weights'])} |")
+    lines += ['', '| step | model | SV crfh | SV sift | size (kB) | time (s) | CPU (s) |',
+              '|---|---|---|---|---|---|---|']
     for st in results['steps']:
         for k in ('batch', 'incremental', 'budget'):
             r = st['models'][k]

@@ -186,7 +186,8 @@ def table(rows: list[dict]) -> str:
         auroc = '–' if r['auroc'] is None else f"{r['auroc']:.3f}"
         lines.append(f"| {r['set']} | {r['n_known']} | {r['n_unknown']}: {r['unknown']} | {_pct(r['gdas'])} | "
                      f"{_pct(r['per_frame'])} | {_pct(r['open_set'])} | {_pct(r['filtered'])} | "
-                     f"{_pct(r['reliable_precision'])} / {_pct(r['reliable_coverage'])} | {_pct(r['unknown_recall'])} | "
+                     f"{_pct(r['reliable_precision'])} / {_pct(r['reliable_coverage'])} | "
+                     f"{_pct(r['unknown_recall'])} | "
                      f"{_pct(r['known_false_unknown'])} | {auroc} |")
     return head + '\n'.join(lines) + '\n'
 

@@ -12,8 +12,19 @@ import argparse
 import os
 import sys
 
-from place_recognition.cli import (bench, classify, crfh, demo, experiment, export_bag, record, replay, simulate,
-                                   train, update)
+from place_recognition.cli import (
+    bench,
+    classify,
+    crfh,
+    demo,
+    experiment,
+    export_bag,
+    record,
+    replay,
+    simulate,
+    train,
+    update,
+)
 from place_recognition.cli.common import PROG, Parser, UsageError, join_negative_values, quiet_stdout
 from place_recognition.util.errors import one_line
 

@@ -9,7 +9,6 @@ from place_recognition.cli.common import PROG, UsageError, named_options, read_i
 from place_recognition.util import jsonio
 from place_recognition.util.errors import one_line
 
-
 OPTION_OF_FIELD = {'method': '--method', 'tau': '--tau', 'gate': '--gate'}
 
 

@@ -252,7 +252,8 @@ if AVAILABLE:
         where x = 0) the term is b / (b u + N_j): a float32 division per term, four rows at a time."""
         rows = np.empty(keys.size + 2 * COUNT_GROUP, np.int64)
         us = np.empty(keys.size + 2 * COUNT_GROUP, np.float32)
-        starts, ends, sparse_us = np.empty(keys.size, np.int64), np.empty(keys.size, np.int64), np.empty(keys.size, np.float32)
+        starts, ends, sparse_us = (np.empty(keys.size, np.int64), np.empty(keys.size, np.int64),
+                                   np.empty(keys.size, np.float32))
         m, n_sparse = _count_lookup(table, keys, u, rows, us, starts, ends, sparse_us, block.shape[0] - 1)
         _sparse_terms(out, sparse_owners, sparse_recip, starts, ends, sparse_us, n_sparse)
         n = out.size
@@ -336,8 +337,10 @@ if AVAILABLE and AVX512:
             first_index = context.cast(builder, args[5], signature.args[5], types.int64)
             stride = builder.extract_value(blk.strides, 0)
             block_ptr = builder.bitcast(blk.data, _I8.as_pointer())
-            acc_ptr, tot_ptr = builder.bitcast(acc_a.data, _F32.as_pointer()), builder.bitcast(tot_a.data, _F32.as_pointer())
-            rows_ptr, us_ptr = builder.bitcast(rows_a.data, _I64.as_pointer()), builder.bitcast(us_a.data, _F32.as_pointer())
+            acc_ptr, tot_ptr = (builder.bitcast(acc_a.data, _F32.as_pointer()),
+                                builder.bitcast(tot_a.data, _F32.as_pointer()))
+            rows_ptr, us_ptr = (builder.bitcast(rows_a.data, _I64.as_pointer()),
+                                builder.bitcast(us_a.data, _F32.as_pointer()))
 
             def splat(value):
                 v = builder.insert_element(ir.Constant(_V16F, None), value, ir.Constant(_I32, 0))
@@ -362,7 +365,8 @@ if AVAILABLE and AVX512:
                 starts.append(row_start(i))
                 inverses.append(splat(builder.load(builder.gep(us_ptr, [i]))))
                 following.append(row_start(builder.add(i, ir.Constant(_I64, COUNT_GROUP))))
-            two, zeros, all_lanes = ir.Constant(_V16F, [2.0] * 16), ir.Constant(_V16F, [0.0] * 16), ir.Constant(_I16, -1)
+            two, zeros, all_lanes = (ir.Constant(_V16F, [2.0] * 16), ir.Constant(_V16F, [0.0] * 16),
+                                     ir.Constant(_I16, -1))
             lines = builder.udiv(builder.extract_value(blk.shape, 1), ir.Constant(_I64, COUNT_LINE))
             with cgutils.for_range(builder, lines) as loop:
                 line = builder.mul(loop.index, ir.Constant(_I64, COUNT_LINE))
@@ -456,7 +460,8 @@ if AVAILABLE and AVX512:
         """`chi2_count_row` with COUNT_GROUP rows per pass and the AVX-512 reciprocal (`_count_group`)."""
         rows = np.empty(keys.size + 2 * COUNT_GROUP, np.int64)
         us = np.empty(keys.size + 2 * COUNT_GROUP, np.float32)
-        starts, ends, sparse_us = np.empty(keys.size, np.int64), np.empty(keys.size, np.int64), np.empty(keys.size, np.float32)
+        starts, ends, sparse_us = (np.empty(keys.size, np.int64), np.empty(keys.size, np.int64),
+                                   np.empty(keys.size, np.float32))
         m, n_sparse = _count_lookup(table, keys, u, rows, us, starts, ends, sparse_us, block.shape[0] - 1)
         _sparse_terms_avx512(out, sparse_owners, sparse_recip, starts, ends, sparse_us, n_sparse)
         acc = np.zeros(block.shape[1], np.float32)

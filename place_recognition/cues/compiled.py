@@ -1,4 +1,5 @@
-"""Compiled inner loops (numba) are optional: whether they are on, what the CPU has, and the one njit wrapper every compiled loop uses."""
+"""Compiled inner loops (numba) are optional: whether they are on, what the CPU has, and the one njit wrapper every
+compiled loop uses."""
 from __future__ import annotations
 
 import os

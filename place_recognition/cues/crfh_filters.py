@@ -1,4 +1,5 @@
-"""CRFH's filtering: the illumination channel, Gaussian kernels and the reference's filtering order, and the binning of responses."""
+"""CRFH's filtering: the illumination channel, Gaussian kernels and the reference's filtering order, and the binning
+of responses."""
 from __future__ import annotations
 
 import math

@@ -1,4 +1,5 @@
-"""CRFH descriptors and histograms as text: `parse_descriptor` / `format_descriptor`, the sparse `Histogram` and its text form."""
+"""CRFH descriptors and histograms as text: `parse_descriptor` / `format_descriptor`, the sparse `Histogram` and its
+text form."""
 from __future__ import annotations
 
 import math

@@ -1,4 +1,5 @@
-"""CRFH's fast path: one compiled pass over the image, from pixels to the histogram's bin keys (numba), beside the NumPy / OpenCV path in `crfh.py`."""
+"""CRFH's fast path: one compiled pass over the image, from pixels to the histogram's bin keys (numba), beside the
+NumPy / OpenCV path in `crfh.py`."""
 from __future__ import annotations
 
 import numpy as np

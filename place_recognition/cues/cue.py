@@ -87,7 +87,8 @@ class CRFHCue:
             return f'support histogram {int(np.argmax(lengths == 0))} is empty (a CRFH counts at least one pixel)'
         off = np.abs(bank.masses() - 1.0) > 1e-6
         if np.any(off):
-            return f'support histogram {int(np.argmax(off))} is not normalised (its values sum to {bank.masses()[off][0]:.6g})'
+            return (f'support histogram {int(np.argmax(off))} is not normalised (its values sum to '
+                    f'{bank.masses()[off][0]:.6g})')
         return None
 
     def config(self) -> dict:

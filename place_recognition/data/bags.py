@@ -125,7 +125,8 @@ def relative_to(intervals: list[Interval], origin_ns: int) -> list[Interval]:
 
 def csv_mismatch(labels_csv: str, intervals: list[Interval], stamps: list[int], topic: str,
                  origin_ns: int | None) -> str:
-    """Why the CSV's intervals label no frame: both ranges, and the option to try (`origin_ns`: with --labels-relative)."""
+    """Why the CSV's intervals label no frame: both ranges, and the option to try (`origin_ns`: with
+    --labels-relative)."""
     lo, hi = min(iv.start_ns for iv in intervals), max(iv.end_ns for iv in intervals)
     first, last = min(stamps), max(stamps)
     if origin_ns is None:

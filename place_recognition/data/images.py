@@ -191,7 +191,8 @@ def compressed_format(fmt: str) -> tuple[str | None, str | None]:
 
 
 def decode_compressed(msg: Any, *, strict: bool = False) -> np.ndarray:
-    """A sensor_msgs/CompressedImage (jpeg, png, ...) as BGR uint8 HxWx3, its `format` read as image_transport writes it.
+    """A sensor_msgs/CompressedImage (jpeg, png, ...) as BGR uint8 HxWx3, its `format` read as image_transport writes
+    it.
 
     Compressed depth is refused; with `strict` (the live nodes) so are 16-bit and Bayer originals.
     """

@@ -77,7 +77,8 @@ def check_thresholds(thresholds: dict | None) -> dict:
     out = dict(DEFAULT_THRESHOLDS)
     for key, value in (thresholds or {}).items():
         if key not in DEFAULT_THRESHOLDS:
-            raise ValueError(f"unknown image quality threshold {key!r} (expected one of {', '.join(DEFAULT_THRESHOLDS)})")
+            raise ValueError(f"unknown image quality threshold {key!r} "
+                             f"(expected one of {', '.join(DEFAULT_THRESHOLDS)})")
         value = float(value)
         if not np.isfinite(value):
             raise ValueError(f'image quality threshold {key} must be finite, got {value}')
@@ -87,7 +88,8 @@ def check_thresholds(thresholds: dict | None) -> dict:
 
 def _grey_small(image: np.ndarray) -> np.ndarray:
     if image.dtype != np.uint8 or image.ndim not in (2, 3) or image.size == 0:
-        raise ValueError(f'expected a non-empty uint8 grey or BGR image, got {image.dtype} array of shape {image.shape}')
+        raise ValueError(f'expected a non-empty uint8 grey or BGR image, got {image.dtype} array of shape '
+                         f'{image.shape}')
     grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 and image.shape[2] == 3 else (
         image if image.ndim == 2 else image[:, :, 0])
     h, w = grey.shape

@@ -79,8 +79,10 @@ class DemoSummary:
         pct = (lambda v: 'n/a' if not np.isfinite(v) else f'{100 * v:.1f} %')
         cues = ', '.join(f'{c} {ms:.1f} ms' for c, ms in self.cue_ms.items())
         lines = [
-            f'summary over {self.n_frames} frames ({self.n_known} of known places); method {self.method}, tau {self.tau:.3g}',
-            f'  per-place-averaged classification rate  {pct(self.avg_class_rate)}   (overall accuracy {pct(self.accuracy)})',
+            f'summary over {self.n_frames} frames ({self.n_known} of known places); method {self.method}, '
+            f'tau {self.tau:.3g}',
+            f'  per-place-averaged classification rate  {pct(self.avg_class_rate)}   '
+            f'(overall accuracy {pct(self.accuracy)})',
             '  per place: ' + ', '.join(f'{p} {pct(r)}' for p, r in self.per_place_rate.items()),
             f'  frames that needed SIFT                 {pct(self.second_cue_fraction)}'
             + (f'   (the temporal gate kept {pct(self.gated_fraction)} more from it)' if self.gated_fraction else ''),

@@ -1,4 +1,5 @@
-"""The report's figures (the paper's Figs. 4, 5 and 7, risk-coverage, confusion, temporal and novelty panels), drawn with matplotlib's Agg backend."""
+"""The report's figures (the paper's Figs. 4, 5 and 7, risk-coverage, confusion, temporal and novelty panels), drawn
+with matplotlib's Agg backend."""
 from __future__ import annotations
 
 import math

@@ -152,7 +152,8 @@ def format_live(result: dict) -> str:
              f"place-averaged rate {pct(result.get('avg_class_rate'))}, accuracy {pct(result.get('accuracy'))}"
              + (f", {result['decided_unknown']} of the rated frames decided unknown" if result.get('decided_unknown')
                 else '') + f"; SIFT asked for {pct(result.get('sift_fraction'))} of the frames",
-             f"latency p50 / p95 ms: hypothesis {ms(result['hypothesis_latency_ms'])}, decision {ms(result['latency_ms'])}, "
+             f"latency p50 / p95 ms: hypothesis {ms(result['hypothesis_latency_ms'])}, "
+             f"decision {ms(result['latency_ms'])}, "
              f"decision with SIFT {ms(result['latency_ms_sift_decisions'])} (node clock); end to end: hypothesis "
              f"{ms(result['end_to_end_ms']['hypothesis'])}, decision {ms(result['end_to_end_ms']['decision'])}"]
     if result.get('flags'):
@@ -211,7 +212,8 @@ def write_live_report(result: dict, frames, recording, folder, overwrite: bool =
 
     fig, ax = plt.subplots(figsize=(6, 3.2))
     series = [('hypothesis', [d.doc.latency_ms for d in recording.hypotheses.values()]),
-              ('decision, CRFH only', [d.doc.latency_ms for d in recording.decisions.values() if 'sift' not in d.doc.cues]),
+              ('decision, CRFH only',
+               [d.doc.latency_ms for d in recording.decisions.values() if 'sift' not in d.doc.cues]),
               ('decision with SIFT', [d.doc.latency_ms for d in recording.decisions.values() if 'sift' in d.doc.cues])]
     for name, values in series:
         if values:

@@ -223,7 +223,8 @@ def _cascade_sweep(method, per_cue_scores, weights, y, n_classes, taus=None):
         taus = tau_sweep(running)
     taus = np.sort(np.asarray(taus, np.float64))
     p = len(prefix)
-    fractions = np.array([_count_below(running[k], taus) / max(len(y), 1) for k in range(p - 1)]).reshape(p - 1, len(taus))
+    fractions = np.array([_count_below(running[k], taus) / max(len(y), 1)
+                          for k in range(p - 1)]).reshape(p - 1, len(taus))
     n_right = np.zeros((n_classes, len(taus)))
     n_place = np.zeros((n_classes, len(taus)))
     for j in range(n_classes):
@@ -245,7 +246,8 @@ def cascade_cost(cue_ms: Sequence[float], fractions: Sequence[float]) -> float:
 
 
 def compute_saving(cue_ms: Sequence[float] | None, fractions: Sequence[float]) -> float:
-    """1 - cost(cascade) / cost(G-DAS on every frame); nan without timings (cue_ms: mean extract+classify ms per cue)."""
+    """1 - cost(cascade) / cost(G-DAS on every frame); nan without timings (cue_ms: mean extract+classify ms per
+    cue)."""
     if cue_ms is None or len(cue_ms) == 0 or not all(np.isfinite(t) for t in cue_ms):
         return float('nan')
     full = float(sum(cue_ms))

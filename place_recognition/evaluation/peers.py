@@ -296,7 +296,8 @@ class BagOfWordsPeer:
         with warnings.catch_warnings():
             # duplicate descriptors may leave fewer distinct centres than k: harmless for a vocabulary
             warnings.simplefilter('ignore', ConvergenceWarning)
-            self.kmeans_ = MiniBatchKMeans(n_clusters=k, batch_size=batch, init_size=min(len(desc), max(3 * k, 3 * batch)),
+            self.kmeans_ = MiniBatchKMeans(n_clusters=k, batch_size=batch,
+                                           init_size=min(len(desc), max(3 * k, 3 * batch)),
                                            n_init='auto', random_state=self.seed).fit(desc)
         counts = self._counts(train_descriptors)
         splits = folds_for(y, self.folds, self.seed)
@@ -338,7 +339,8 @@ class BagOfWordsPeer:
         top2 = np.partition(f, len(f) - 2)[-2:]
         return int(np.argmax(f)), float(top2[1] - top2[0])
 
-    def decision_values(self, test_descriptors: DescriptorBank, per_frame: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    def decision_values(self, test_descriptors: DescriptorBank,
+                        per_frame: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """((n, M) one-vs-rest decision values, (n,) per-frame ms: words + tf-idf + SVM)."""
         n = len(test_descriptors)
         if not per_frame:
@@ -353,7 +355,8 @@ class BagOfWordsPeer:
             ms[i] = 1000 * (time.perf_counter() - t0)
         return f, ms
 
-    def predict(self, test_descriptors: DescriptorBank, per_frame: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def predict(self, test_descriptors: DescriptorBank,
+                per_frame: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(predicted place, confidence = top-two decision margin, per-frame ms)."""
         f, ms = self.decision_values(test_descriptors, per_frame)
         return np.argmax(f, axis=1).astype(np.int64), top_two_margin(f), ms

@@ -111,7 +111,8 @@ def _markdown(result: dict) -> str:
         out.append('- Cues, in cascade order: ' + ', '.join(_cue_label(c) for c in cues))
     empty = result.get('empty_feature_fraction') or {}
     if any(_num(v) for v in empty.values()):
-        out.append('- Frames with an empty feature: ' + ', '.join(f'{_cue_label(c)} {_pct(v)} %' for c, v in empty.items()))
+        out.append('- Frames with an empty feature: '
+                   + ', '.join(f'{_cue_label(c)} {_pct(v)} %' for c, v in empty.items()))
     if result.get('default_method'):
         out.append(f"- Default method: {_method_label(result['default_method'])} (`{result['default_method']}`)")
     meta = result.get('meta') or {}
@@ -267,7 +268,8 @@ def _open_markdown(result: dict) -> list[str]:
                        rows), '']
     if t:
         rows = [['filtered', _pct(t.get('avg_class_rate')), _pct(t.get('accuracy')), str(t.get('switches'))],
-                ['per frame', _pct(t.get('raw_avg_class_rate')), _pct(t.get('raw_accuracy')), str(t.get('raw_switches'))],
+                ['per frame', _pct(t.get('raw_avg_class_rate')), _pct(t.get('raw_accuracy')),
+                 str(t.get('raw_switches'))],
                 ['true', '', '', str(t.get('true_switches'))]]
         out += [f"Temporal filter ({_method_label(t.get('method'))}), {t.get('frames')} test frames in order; median "
                 f"delay from a true change to the filtered one: {_fix(t.get('delay_frames_median'), 1)} frames; "
@@ -276,7 +278,8 @@ def _open_markdown(result: dict) -> list[str]:
         u = t.get('then_unknown')
         if u:
             out += [f"Followed by the {u['frames']} unknown frames: filtered unknown on "
-                    f"{_pct(u.get('filtered_unknown_fraction'))} % of them (per frame {_pct(u.get('raw_unknown_fraction'))} %), "
+                    f"{_pct(u.get('filtered_unknown_fraction'))} % of them "
+                    f"(per frame {_pct(u.get('raw_unknown_fraction'))} %), "
                     f"first after {u.get('delay_frames')} frames.", '']
         out += ['![temporal](temporal.png)', '']
         g = t.get('gate')

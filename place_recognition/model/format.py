@@ -1,4 +1,5 @@
-"""The model file format's checks: every field read is checked, nothing executes code, and a model folder is replaced only when it is one."""
+"""The model file format's checks: every field read is checked, nothing executes code, and a model folder is replaced
+only when it is one."""
 from __future__ import annotations
 
 import hashlib

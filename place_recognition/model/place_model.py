@@ -16,8 +16,8 @@ Arrays are loaded with `allow_pickle=False` and the manifest is plain JSON, so l
 executes code. Loading checks the version, the type and range of every manifest field it uses, every
 array's dtype, shape and invariants (finite values, ascending keys and indices, normalised histograms,
 unit descriptors) and that all cues agree on the places, and fails with one `ModelError` line naming
-the file and the problem; a file that is not a regular file (a FIFO would block) is never opened. Saving refuses to replace an
-existing model unless asked to, and writes to a temporary folder first so a crash leaves no half model."""
+the file and the problem; a file that is not a regular file (a FIFO would block) is never opened. Saving refuses to
+replace an existing model unless asked to, and writes to a temporary folder first so a crash leaves no half model."""
 from __future__ import annotations
 
 import json

@@ -123,7 +123,8 @@ class NodeClassifier:
         self._decisions: dict[int, object] = {}
         self.places: PlaceSet | None = None
         reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
-        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.node.create_subscription(String, f'{namespace}/place_node/decision', self._on_decision, reliable)
         self.node.create_subscription(String, f'{namespace}/place_node/places', self._on_places, latched)
         self._pub = self.node.create_publisher(Image, f'{namespace}/image', reliable)

@@ -140,7 +140,8 @@ class PlaceNode(Node):
         self._places_pub = self.create_publisher(String, '~/places', LATCHED_QOS)
         self._reload_srv = self.create_service(Trigger, '~/reload', self._on_reload)
         self._diag_pub = diagnostics_publisher(self)
-        self._debug_pub = self.create_publisher(Image, '~/debug_image', QoSProfile(depth=2)) if given['debug_image'] else None
+        self._debug_pub = (self.create_publisher(Image, '~/debug_image', QoSProfile(depth=2))
+                           if given['debug_image'] else None)
         if self._needs_remote:
             self._request_pub = self.create_publisher(String, 'sift_request', RELIABLE_QOS)
             self._reply_sub = self.create_subscription(String, 'sift_reply', self._on_reply, RELIABLE_QOS)

@@ -1,4 +1,5 @@
-"""`place_node`'s parameters: the ones read at startup (`model` settable at run time too) and the three settable at run time (with descriptors)."""
+"""`place_node`'s parameters: the ones read at startup (`model` settable at run time too) and the three settable at
+run time (with descriptors)."""
 from __future__ import annotations
 
 from place_recognition.nodes.common import ParameterSpec, max_image_pixels_spec

@@ -74,7 +74,8 @@ def message_class(msgtype: str):
 
 
 def record(topics: list[str], out: str, *, storage: str = 'sqlite3', duration: float | None = None,
-           frames: int | None = None, wait: float = 15.0, on_start=None, stop: threading.Event | None = None) -> Recorded:
+           frames: int | None = None, wait: float = 15.0, on_start=None,
+           stop: threading.Event | None = None) -> Recorded:
     """Record `topics` into a new bag at `out` until a limit, Ctrl-C, SIGTERM or `stop` is set.
 
     `on_start(types)` (optional) is called with {topic: type} once every subscription is made.

@@ -56,7 +56,8 @@ class BagFrames:
         """Frame i decoded exactly as the place node decodes it (FrameError for a bad frame)."""
         store = typestore()
         msg = store.deserialize_cdr(self.raw[i], self.msgtype)
-        return decode_compressed(msg, strict=True) if self.msgtype == COMPRESSED_TYPE else decode_image(msg, strict=True)
+        return (decode_compressed(msg, strict=True) if self.msgtype == COMPRESSED_TYPE
+                else decode_image(msg, strict=True))
 
 
 def read_bag_frames(path: str, image_topic: str | None = None, label_topic: str | None = None,
@@ -165,7 +166,8 @@ def replay(frames: BagFrames, *, rate: float = 1.0, image_topic: str = 'image',
     spinner = None
     try:
         reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
         def on_result(target: dict):
             def callback(msg):

@@ -93,7 +93,8 @@ class SiftNode(Node):
         self._max_pixels = declare(self, max_image_pixels_spec())
         self.model = load_model(model)
         if CUE not in self.model.cue_names:
-            raise StartupError(f'model {self.model.identity} has no {CUE} cue (cues: {", ".join(self.model.cue_names)})')
+            raise StartupError(f'model {self.model.identity} has no {CUE} cue '
+                               f'(cues: {", ".join(self.model.cue_names)})')
         self._cue = self.model.cue(CUE)
         self._model_path = model
         self._models: OrderedDict[str, Held] = OrderedDict(
@@ -115,7 +116,8 @@ class SiftNode(Node):
         from std_srvs.srv import Trigger
         self._reload_srv = self.create_service(Trigger, '~/reload', self._on_reload)
         self._worker = Worker('sift_node.sift', self._work, self.get_logger(), alive=lambda: context_ok(self)).start()
-        self.get_logger().info(f'model {self.model.identity}: answering SIFT requests on {self._request_sub.topic_name}')
+        self.get_logger().info(f'model {self.model.identity}: answering SIFT requests on '
+                               f'{self._request_sub.topic_name}')
 
     # ------------------------------------------------------------------ model swaps
     def _on_set_parameters(self, params) -> SetParametersResult:
@@ -300,7 +302,8 @@ class SiftNode(Node):
                                                           'internal errors')
                     if counts[k] != last[k]]
         if counts['model swaps failed'] != last.get('model swaps failed', 0):
-            problems.append(f'model swap failed ({swaps["error"]}): still answering with model {held[-1].model.identity}')
+            problems.append(f'model swap failed ({swaps["error"]}): still answering with model '
+                            f'{held[-1].model.identity}')
         values = [*counts.items(), ('queued requests', queued), ('max_image_pixels', self._max_pixels),
                   ('SIFT extraction p50 ms', self._extract_ms.percentile(50)),
                   ('SIFT extraction p95 ms', self._extract_ms.percentile(95)),

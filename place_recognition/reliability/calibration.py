@@ -1,4 +1,5 @@
-"""Everything a model knows about its own reliability: the record stored in the model (chosen at training time by `training.calibrate`)."""
+"""Everything a model knows about its own reliability: the record stored in the model (chosen at training time by
+`training.calibrate`)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field

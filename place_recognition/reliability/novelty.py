@@ -207,7 +207,8 @@ def calibrate_novelty(cues: Sequence[str], holdout_dissim: np.ndarray, rate: flo
     for c in range(d.shape[1]):
         v = d[np.isfinite(d[:, c]), c]
         if v.size < 2:
-            raise ValueError(f'cue {cues[c]!r}: fewer than two held-out frames with a feature; cannot calibrate novelty')
+            raise ValueError(f'cue {cues[c]!r}: fewer than two held-out frames with a feature; cannot calibrate '
+                             'novelty')
         q25, q50, q75 = np.percentile(v, [25, 50, 75])
         spread = q75 - q25
         if not spread > 0:
@@ -285,14 +286,16 @@ class ReliableCalibration:
     def to_dict(self) -> dict:
         """JSON-able; a threshold of inf (never reliable) is written as null."""
         return {'target_precision': float(self.target),
-                'thresholds': {m: [float(t) if np.isfinite(t) else None for t in v] for m, v in self.thresholds.items()},
+                'thresholds': {m: [float(t) if np.isfinite(t) else None for t in v]
+                               for m, v in self.thresholds.items()},
                 'holdout': finite_or_none(self.holdout)}
 
     @classmethod
     def from_dict(cls, d: dict, n_cues: int) -> 'ReliableCalibration':
         try:
             out = cls(float(d['target_precision']),
-                      {str(m): [float('inf') if t is None else float(t) for t in v] for m, v in d['thresholds'].items()},
+                      {str(m): [float('inf') if t is None else float(t) for t in v]
+                       for m, v in d['thresholds'].items()},
                       dict(d.get('holdout', {})))
         except (KeyError, TypeError, ValueError, AttributeError) as e:
             raise ValueError(f'malformed reliable calibration ({type(e).__name__}: {e})') from None

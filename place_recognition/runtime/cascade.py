@@ -1,4 +1,5 @@
-"""The confidence cascade frame by frame: the first cue on every frame, the costly one only when unsure, G-DAS and the open-set rules."""
+"""The confidence cascade frame by frame: the first cue on every frame, the costly one only when unsure, G-DAS and the
+open-set rules."""
 from __future__ import annotations
 
 import time

@@ -10,4 +10,5 @@ from place_recognition.simulation.building import PLACES
 from place_recognition.simulation.lighting import LIGHTINGS
 from place_recognition.simulation.run import SimFrame, Simulation, SimulationError, check_request, visit_list, write_run
 
-__all__ = ['LIGHTINGS', 'PLACES', 'SimFrame', 'Simulation', 'SimulationError', 'check_request', 'visit_list', 'write_run']
+__all__ = ['LIGHTINGS', 'PLACES', 'SimFrame', 'Simulation', 'SimulationError', 'check_request', 'visit_list',
+           'write_run']

@@ -80,7 +80,8 @@ class Room:
     entered: bool = False         # a room beyond the five places that this run's drive enters
 
     def contains(self, x, y):
-        return (np.asarray(x) >= self.x0) & (np.asarray(x) < self.x1) & (np.asarray(y) >= self.y0) & (np.asarray(y) < self.y1)
+        return ((np.asarray(x) >= self.x0) & (np.asarray(x) < self.x1)
+                & (np.asarray(y) >= self.y0) & (np.asarray(y) < self.y1))
 
 
 def rooms() -> list[Room]:
@@ -263,7 +264,8 @@ def shell(room_list: list[Room]) -> list[Box]:
     boxes += _wall('x', 2.0, 11.5, 16 - e, openings('x', 2.0, 11.5, 16 - e), paint['printer_area'], paint['meeting'])
     boxes += _wall('x', 0.0, e, 3.8, openings('x', 0.0, e, 3.8), paint['office_south_1'], paint['corridor'])
     boxes += _wall('x', 0.0, 3.8, 7.6, openings('x', 0.0, 3.8, 7.6), paint['office_south_2'], paint['corridor'])
-    boxes += _wall('x', 0.0, 7.6, 11.5 + e, openings('x', 0.0, 7.6, 11.5 + e), paint['office_south_3'], paint['corridor'])
+    boxes += _wall('x', 0.0, 7.6, 11.5 + e, openings('x', 0.0, 7.6, 11.5 + e), paint['office_south_3'],
+                   paint['corridor'])
     boxes += _wall('x', -1.2, 11.5 + e, 16 - e, openings('x', -1.2, 11.5 + e, 16 - e), paint['storage'],
                    paint['printer_area'])
     # partitions
@@ -279,7 +281,8 @@ def shell(room_list: list[Room]) -> list[Box]:
         boxes.append(box_from_bounds((r.x0, r.y0, -0.02), (r.x1, r.y1, 0.0), r.floor))
         boxes.append(box_from_bounds((r.x0, r.y0, CEILING), (r.x1, r.y1, CEILING + 0.05), 'ceiling'))
         for lx, ly in r.lamps:
-            boxes.append(Box((lx, ly, CEILING - 0.015), (0.6, 0.15, 0.015), 'lamp', emit=LAMP_RADIANCE if r.lamps_on else 0.0,
+            boxes.append(Box((lx, ly, CEILING - 0.015), (0.6, 0.15, 0.015), 'lamp',
+                             emit=LAMP_RADIANCE if r.lamps_on else 0.0,
                              occluder=False))
         for w in r.windows:
             boxes += _window_fittings(w)
@@ -344,7 +347,8 @@ def desk(x: float, y: float, w: float, d: float, yaw: float, pedestal: bool = Tr
     def at(lx, ly):
         return x + c * lx - s * ly, y + s * lx + c * ly
 
-    out = [Box((x, y, 0.735), (w / 2, d / 2, 0.015), ('desk_edge', 'desk_edge', 'desk_edge', 'desk_edge', 'desk', 'desk'),
+    out = [Box((x, y, 0.735), (w / 2, d / 2, 0.015),
+               ('desk_edge', 'desk_edge', 'desk_edge', 'desk_edge', 'desk', 'desk'),
                yaw=yaw)]
     for lx in (-w / 2 + 0.04, w / 2 - 0.04):
         for ly in (-d / 2 + 0.04, d / 2 - 0.04):
@@ -355,7 +359,8 @@ def desk(x: float, y: float, w: float, d: float, yaw: float, pedestal: bool = Tr
     if pedestal:
         px, py = at(w / 2 - 0.27, 0.02)
         out.append(Box((px, py, 0.31), (0.2, d / 2 - 0.08, 0.29),
-                       ('cabinet_side', 'cabinet_side', 'cabinet', 'cabinet_side', 'cabinet_side', 'cabinet_side'), yaw=yaw))
+                       ('cabinet_side', 'cabinet_side', 'cabinet', 'cabinet_side', 'cabinet_side', 'cabinet_side'),
+                       yaw=yaw))
     return out
 
 
@@ -413,7 +418,8 @@ def desk_clutter(rng: np.random.Generator, x: float, y: float, w: float, d: floa
         elif kind == 'lamp':
             cyls.append(Cylinder(px, py, 0.07, top, top + 0.02, 'black'))
             cyls.append(Cylinder(px, py, 0.012, top + 0.02, top + 0.4, 'steel'))
-            boxes.append(Box((px + 0.06 * np.cos(a), py + 0.06 * np.sin(a), top + 0.42), (0.09, 0.05, 0.03), 'black', yaw=a))
+            boxes.append(Box((px + 0.06 * np.cos(a), py + 0.06 * np.sin(a), top + 0.42), (0.09, 0.05, 0.03), 'black',
+                             yaw=a))
         elif kind == 'binders':
             for j in range(int(rng.integers(2, 5))):
                 bx, by = at(lx + 0.055 * j - 0.08, ly)
@@ -531,7 +537,8 @@ def furnish(rng: np.random.Generator, path_xy: np.ndarray, lighting, visit=()) -
 
     # doors: the robot's rooms open wide; the others open or closed
     for d in DOORS:
-        angle = rng.uniform(1.5, 1.68) if d.entered or d.sign in entered_doors else (rng.uniform(0.3, 1.6) if rng.random() < 0.35 else 0.0)
+        angle = rng.uniform(1.5, 1.68) if d.entered or d.sign in entered_doors else \
+            (rng.uniform(0.3, 1.6) if rng.random() < 0.35 else 0.0)
         if d.sign == 8:
             angle = 0.0
         facts['doors_open'][f'{d.axis}{d.pos:+.1f}@{d.a0:.1f}'] = round(float(np.degrees(angle)))
@@ -653,7 +660,8 @@ def furnish(rng: np.random.Generator, path_xy: np.ndarray, lighting, visit=()) -
         if rng.random() < 0.6:
             spot = place(lambda: (rng.uniform(region[0], region[1]), rng.uniform(region[2], region[3])), 0.16, 0.2)
             if spot:
-                cyls.append(Cylinder(spot[0], spot[1], 0.15, 0.0, 0.36, 'bin' if rng.random() < 0.5 else 'recycle_blue'))
+                cyls.append(Cylinder(spot[0], spot[1], 0.15, 0.0, 0.36,
+                                     'bin' if rng.random() < 0.5 else 'recycle_blue'))
     for region in ((0.25, 0.6, 5.7, 6.2), (7.45, 7.7, 5.75, 6.15), (12.0, 12.4, 1.5, 1.75), (6.0, 7.0, 0.25, 0.35)):
         if rng.random() < 0.5:
             spot = place(lambda: (rng.uniform(region[0], region[1]), rng.uniform(region[2], region[3])), 0.3, 0.15)

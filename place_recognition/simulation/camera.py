@@ -98,7 +98,8 @@ class Sensor:
         rad = radiance.astype(np.float32) * self._vignette
         mean = float((luminance(rad) * self._metering).sum())
         target = np.log(MID_GREY / max(mean, 1e-6))
-        self.log_exposure = target if self.log_exposure is None else self.log_exposure + 0.55 * (target - self.log_exposure)
+        self.log_exposure = target if self.log_exposure is None else \
+            self.log_exposure + 0.55 * (target - self.log_exposure)
         wanted = float(np.exp(self.log_exposure))               # full scale per unit radiance
         t_exp = float(np.clip(wanted / SENSITIVITY, T_MIN, T_MAX))
         gain = float(np.clip(wanted / (SENSITIVITY * t_exp), 1.0, GAIN_MAX))

@@ -170,7 +170,8 @@ class ShadowCube:
         return out
 
 
-def direct_light(points: np.ndarray, normals: np.ndarray, lights: RoomLights, occluders: Scene | None = None) -> np.ndarray:
+def direct_light(points: np.ndarray, normals: np.ndarray, lights: RoomLights,
+                 occluders: Scene | None = None) -> np.ndarray:
     """(n, 3) irradiance from a room's lamps and sky at surface points; shadowed (soft shadow maps from each
     lamp and each window centre) when the occluder scene is given."""
     out = np.zeros((len(points), 3))

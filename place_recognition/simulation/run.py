@@ -79,7 +79,8 @@ def check_request(lighting: str, camera_height: float, seed: int, frames: int | 
                               f'(the ceiling is at {CEILING} m), got {camera_height}')
     if isinstance(seed, bool) or int(seed) != seed or seed < 0:
         raise SimulationError(f'seed must be a whole number >= 0, got {seed}')
-    if frames is not None and (isinstance(frames, bool) or int(frames) != frames or not MIN_FRAMES <= frames <= MAX_FRAMES):
+    if frames is not None and (isinstance(frames, bool) or int(frames) != frames
+                               or not MIN_FRAMES <= frames <= MAX_FRAMES):
         raise SimulationError(f'frames must be a whole number from {MIN_FRAMES} (the tour visits five rooms) to '
                               f'{MAX_FRAMES} (about 5.5 hours at 5 fps), got {frames}')
 

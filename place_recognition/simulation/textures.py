@@ -192,7 +192,8 @@ def poster(rng, palette, size=(384, 288), text=True) -> np.ndarray:
         if kind == 0:
             cv2.circle(img, (x, y), int(rng.integers(15, w // 3)), colour, -1, cv2.LINE_AA)
         elif kind == 1:
-            cv2.rectangle(img, (x, y), (x + int(rng.integers(20, w // 2)), y + int(rng.integers(20, h // 3))), colour, -1)
+            cv2.rectangle(img, (x, y), (x + int(rng.integers(20, w // 2)), y + int(rng.integers(20, h // 3))), colour,
+                          -1)
         else:
             pts = rng.integers(0, [w, int(h * 0.7)], (3, 2)).astype(np.int32)
             cv2.fillPoly(img, [pts], colour, cv2.LINE_AA)
@@ -478,8 +479,10 @@ def storage_rack(rng, size=(512, 384), shelves=4) -> np.ndarray:
             x1 = min(x + bw, w - 14)
             img[bottom - bh:bottom, x:x1] = _tint(_canvas(bh, x1 - x, colour), noise((bh, x1 - x), 3, rng, 2), 0.12)
             if rng.random() < 0.6:                    # a label on the box
-                cv2.rectangle(img, (x + 8, bottom - bh + 8), (min(x + 48, x1 - 4), bottom - bh + 30), _cv('#f4f4ec'), -1)
-                _text_lines(img, rng, (x + 10, bottom - bh + 10, min(x + 46, x1 - 6), bottom - bh + 28), '#202020', 0.25)
+                cv2.rectangle(img, (x + 8, bottom - bh + 8), (min(x + 48, x1 - 4), bottom - bh + 30), _cv('#f4f4ec'),
+                              -1)
+                _text_lines(img, rng, (x + 10, bottom - bh + 10, min(x + 46, x1 - 6), bottom - bh + 28), '#202020',
+                            0.25)
             x = x1 + int(rng.integers(2, 10))
         img[bottom:bottom + 8] = _rgb('#9a9ca0')
         cv2.line(img, (0, bottom + 8), (w, bottom + 8), _cv('#202020'), 1)
@@ -516,7 +519,8 @@ def city_map(rng, size=(256, 384)) -> np.ndarray:
     for _ in range(14):
         a = rng.integers(0, [w, h], 2)
         b = rng.integers(0, [w, h], 2)
-        cv2.line(img, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])), _cv(['#e08a20', '#f8f8f0', '#c03030'][rng.integers(0, 3)]),
+        cv2.line(img, (int(a[0]), int(a[1])), (int(b[0]), int(b[1])),
+                 _cv(['#e08a20', '#f8f8f0', '#c03030'][rng.integers(0, 3)]),
                  int(rng.integers(1, 5)), cv2.LINE_AA)
     cv2.rectangle(img, (0, 0), (w - 1, h - 1), _cv('#303030'), 8)
     return img

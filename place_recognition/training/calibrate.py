@@ -1,4 +1,5 @@
-"""A model's reliability chosen on the training set's held-out frames only: novelty, `reliable`, the temporal filter and the gate."""
+"""A model's reliability chosen on the training set's held-out frames only: novelty, `reliable`, the temporal filter
+and the gate."""
 from __future__ import annotations
 
 from typing import Sequence

@@ -80,5 +80,6 @@ def choose_tau(method: str, per_cue: Sequence[np.ndarray], weights: Sequence[flo
                  f'hold-out G-DAS; tau sending {100 * ERROR_COVERAGE:g} % of the first cue\'s hold-out errors on '
                  f'(when it makes at least {MIN_ERRORS})'),
         'tau_gdas_rule': tau_gdas, 'tau_error_rule': tau_errors, 'holdout_first_cue_errors': int(len(wrong)),
-        'holdout_gdas_avg_class_rate': target, 'holdout_cascade_avg_class_rate': avg_class_rate(y, result.best, n_classes),
+        'holdout_gdas_avg_class_rate': target,
+        'holdout_cascade_avg_class_rate': avg_class_rate(y, result.best, n_classes),
         'holdout_second_cue_fraction': float(np.mean(used > 1))}

@@ -282,7 +282,8 @@ def update_model(model: PlaceModel, dataset, options: UpdateOptions | None = Non
     # support_ holds training frame ids common to all cues: the old support vectors keep theirs, the new
     # run's frames are numbered after every frame the model was trained on
     base = max([int(c.svm.support_.max()) + 1 for c in model.cues if len(c.svm.support_)]
-               + [sum(int(h.get('train_frames') or 0) for h in model.history) or int(model.training.get('n_train') or 0)])
+               + [sum(int(h.get('train_frames') or 0) for h in model.history)
+                  or int(model.training.get('n_train') or 0)])
     new_ids = base + np.arange(len(y_new), dtype=np.int64)
     for cue, old in zip(cues, model.cues):
         old_weight = support_weights(old, model.training, old_places)

@@ -84,7 +84,8 @@ class TrainingOptions:
     unknown_rate: float = DEFAULT_UNKNOWN_RATE        # held-out known frames allowed above the novelty threshold
     target_precision: float = DEFAULT_TARGET_PRECISION  # precision of the `reliable` flag on held-out frames
     fps: float = DEFAULT_FPS                          # frame rate of a training sequence without stamps
-    workers: int | None = 1         # cores for extraction and SVM fits (None: all available; the CLI default); same results
+    # cores for extraction and SVM fits (None: all available; the CLI default); same results
+    workers: int | None = 1
 
     def __post_init__(self) -> None:
         """Refuse every value training cannot use, in the order the CLI has always reported them."""
@@ -211,7 +212,8 @@ def train_model(dataset, options: TrainingOptions | None = None, *, features: di
         list(sequence.labels), times, holdout_times, opt.unknown_rate, opt.target_precision, opt.fps)
     calibration_facts['sequence'] = {'frames': int(len(sequence)),
                                      'times': 'stamps' if getattr(sequence, 'stamps', None) is not None
-                                     else f'frame order at {opt.fps:g} fps' + (f', every {step}th frame' if step > 1 else '')}
+                                     else f'frame order at {opt.fps:g} fps'
+                                     + (f', every {step}th frame' if step > 1 else '')}
 
     training = {
         'dataset': str(getattr(dataset, 'root', '')), 'n_frames': int(len(dataset)), 'n_train': int(len(y)),

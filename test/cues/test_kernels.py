@@ -395,7 +395,8 @@ def test_count_layout_table_width_follows_the_keys(rng, count_loops):
     assert narrow.table.dtype == np.int32 and wide.table.dtype == np.int64
     queries = count_histograms(rng, 4, pool=np.unique(np.concatenate([k for k, _ in support])))
     np.testing.assert_allclose(narrow.distances(HistogramBank.from_histograms(queries)),
-                               wide.distances(HistogramBank.from_histograms([(k * 8 - 2 ** 35, v) for k, v in queries])),
+                               wide.distances(HistogramBank.from_histograms(
+                                   [(k * 8 - 2 ** 35, v) for k, v in queries])),
                                rtol=0, atol=1e-15)
 
 

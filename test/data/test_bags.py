@@ -370,7 +370,8 @@ def epoch_bag(tmp_path: Path) -> Path:
     store = typestore()
     ok = padded(np.zeros((4, 6, 3), dtype=np.uint8), pad=0)
     return write_bag(tmp_path / 'epoch', 'sqlite3', [
-        ('/cam', IMAGE, EPOCH + i * SEC // 2 + 50_000_000, raw_image(store, 'bgr8', ok, 6, stamp_ns=EPOCH + i * SEC // 2))
+        ('/cam', IMAGE, EPOCH + i * SEC // 2 + 50_000_000,
+         raw_image(store, 'bgr8', ok, 6, stamp_ns=EPOCH + i * SEC // 2))
         for i in range(10)])
 
 
@@ -402,7 +403,8 @@ def test_string_labels_after_every_frame_name_both_times(tmp_path: Path) -> None
     store = typestore()
     ok = padded(np.zeros((4, 6, 3), dtype=np.uint8), pad=0)
     bag = write_bag(tmp_path / 'late', 'mcap', [('/cam', IMAGE, i * SEC, raw_image(store, 'bgr8', ok, 6))
-                                                for i in range(1, 4)] + [('/label', STRING, 9 * SEC, label(store, 'a'))])
+                                                for i in range(1, 4)] + [('/label', STRING, 9 * SEC,
+                                                                          label(store, 'a'))])
     with pytest.raises(DatasetError, match=r'no label: 3\); the label messages on /label arrive 9.000..9.000 s, '
                                            r'the frames 1.000..3.000 s \(bag receive times\)$'):
         load_bag(str(bag))

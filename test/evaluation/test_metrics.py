@@ -190,7 +190,8 @@ def test_cascade_at_gdas_by_hand():
     assert np.mean(used > 1) == 0.5 and avg_class_rate(y, result.best, 2) == 1.0
     assert math.isnan(mt.cascade_at_gdas('oaa', [crfh, sift], [1.0, 1.0], y, 2)['compute_saving'])
     p = mt.cascade_point('oaa', [crfh, sift], [1.0, 1.0], y, 2, 0.5, cue_ms=[5, 25])
-    assert p == {'tau': 0.5, 'sift_fraction': 0.5, 'avg_class_rate': 1.0, 'compute_saving': pytest.approx(1 - 17.5 / 30)}
+    assert p == {'tau': 0.5, 'sift_fraction': 0.5, 'avg_class_rate': 1.0,
+                 'compute_saving': pytest.approx(1 - 17.5 / 30)}
 
 
 def test_cascade_at_gdas_needing_every_frame_gives_finite_tau():
@@ -349,7 +350,8 @@ def test_nothing_to_rate_is_a_clear_error():
     scored = ScoredSet(places, cues, np.full(n, -1), ['x'] * n, f, {'crfh': np.zeros((n, 1))},
                        {'crfh': {'moaa': np.zeros(2), 'moaa-oof': np.zeros(2)}})
     model = SimpleNamespace(places=places, cue_names=cues, default_method='moaa',
-                            weights={m: [1.0] for m in METHODS}, tau={m: 0.1 for m in METHODS}, calibration=Calibration())
+                            weights={m: [1.0] for m in METHODS}, tau={m: 0.1 for m in METHODS},
+                            calibration=Calibration())
     with pytest.raises(ValueError, match=r'none of the 3 test frames is of a place the model knows: nothing to rate '
                                          r'\(test labels x; model places a, b\)'):
         evaluate_scored(model, scored)

@@ -29,7 +29,8 @@ def test_row_reads_each_figure_from_its_place(script):
     assert (r['unknown_recall'], r['known_false_unknown'], r['auroc']) == (0.7, 0.02, 0.955)
     assert r['filtered_unknown_in_test'] == 0.5 and r['n_unknown'] == 100
     line = script.table([r, script.row(_result(auroc=None, unknown_recall=None), 'b set', 'none')])
-    assert '| a set | 400 | 100: rooms | 90.0 % | 88.0 % | 86.0 % | 91.0 % | 98.5 % / 61.0 % | 70.0 % | 2.0 % | 0.955 |' in line
+    assert ('| a set | 400 | 100: rooms | 90.0 % | 88.0 % | 86.0 % | 91.0 % | 98.5 % / 61.0 % | 70.0 % | 2.0 % '
+            '| 0.955 |') in line
     assert line.rstrip().endswith('| – | 2.0 % | – |')
 
 

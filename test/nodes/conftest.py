@@ -305,9 +305,8 @@ def graph(live_model, tau_split):
                                    '/gated'),
         'gated_sift': NodeProcess('sift_node', {'model': str(path)}, '/gated'),
         'qos_place': NodeProcess('place_node', {**common, 'tau': -1e9}, '/qos'),
-        'qos_be_place': NodeProcess('place_node', {**common, 'tau': -1e9,
-                                                   'qos_overrides./qos_be/image.subscription.reliability': 'best_effort'},
-                                    '/qos_be'),
+        'qos_be_place': NodeProcess('place_node', {
+            **common, 'tau': -1e9, 'qos_overrides./qos_be/image.subscription.reliability': 'best_effort'}, '/qos_be'),
         **{f'robot{i}': NodeProcess('place_node', {**common, 'sift_timeout': 3.0}, f'/r{i}',
                                     remaps={'sift_request': '/shared/sift_request', 'sift_reply': '/shared/sift_reply'})
            for i in (1, 2)},

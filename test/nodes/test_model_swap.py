@@ -16,9 +16,9 @@ from conftest import CONNECTED, NodeProcess, diag_values, image_msg, wait_until
 from rclpy.parameter import Parameter
 
 from place_recognition.evaluation.live_rating import compare, live_tau
-from place_recognition.util.blas import one_blas_thread
 from place_recognition.nodes.common import WARN
 from place_recognition.nodes.model_swap import ModelLoader, model_path_problem
+from place_recognition.util.blas import one_blas_thread
 from place_recognition.wire.decisions import PlaceDecision, PlaceSet
 from place_recognition.wire.sift import SiftReply
 

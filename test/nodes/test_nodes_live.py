@@ -261,7 +261,8 @@ def test_replay_waits_for_the_place_node_to_reach_a_sift_node_that_starts_late(l
     try:
         place.wait_ready()
         holder = {}
-        thread = threading.Thread(target=lambda: holder.update(rec=run_replay(live_bags[0], ns='/late', wait_for_nodes=60)))
+        thread = threading.Thread(target=lambda: holder.update(rec=run_replay(live_bags[0], ns='/late',
+                                                                              wait_for_nodes=60)))
         thread.start()
         time.sleep(3.0)                            # the replay is waiting; no SIFT node yet
         assert 'rec' not in holder

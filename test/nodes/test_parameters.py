@@ -1,4 +1,5 @@
-"""Parameters: declared with descriptors and ranges, the shipped YAML names only declared ones, bad starts are one line."""
+"""Parameters: declared with descriptors and ranges, the shipped YAML names only declared ones, bad starts are one
+line."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -32,7 +33,8 @@ def test_yaml_names_declared_parameters_with_descriptions(probe, live_model, cls
             assert descriptor.description, descriptor.name
         assert not node.describe_parameter('model').read_only          # settable at run time (model swap)
         if cls is PlaceNode:
-            assert not node.describe_parameter('tau').read_only and not node.describe_parameter('sift_timeout').read_only
+            assert not node.describe_parameter('tau').read_only \
+                and not node.describe_parameter('sift_timeout').read_only
             assert node.describe_parameter('queue_size').integer_range[0].from_value == 1
             assert node.get_parameter('tau').value == pytest.approx(live_model[0].tau['moaa'])   # the model's
             assert not node.describe_parameter('temporal_gate').read_only

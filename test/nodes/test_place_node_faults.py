@@ -27,7 +27,8 @@ class Node:
             Parameter('model', value=str(model_path)), Parameter('temporal_gate', value=0.0),
             *[Parameter(k, value=v) for k, v in params.items()]])
         self.decisions, self.requests, self.diagnostics = [], [], []
-        monkeypatch.setattr(self.node._decision_pub, 'publish', lambda m: self.decisions.append(PlaceDecision.from_msg(m)))
+        monkeypatch.setattr(self.node._decision_pub, 'publish',
+                            lambda m: self.decisions.append(PlaceDecision.from_msg(m)))
         monkeypatch.setattr(self.node._diag_pub, 'publish', lambda m: self.diagnostics.append(m.status[0]))
         if hasattr(self.node, '_request_pub'):
             monkeypatch.setattr(self.node._request_pub, 'publish',

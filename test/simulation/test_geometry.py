@@ -24,7 +24,8 @@ def _random_scene(rng):
     boxes = [Box(tuple(rng.uniform([-4, -4, 0], [4, 4, 2])), tuple(rng.uniform(0.05, 1.0, 3)), 'm',
                  yaw=float(rng.choice([0.0, rng.uniform(-3, 3)]))) for _ in range(40)]
     boxes.append(Box((0, 0, -0.5), (10, 10, 0.5), 'm'))              # a floor the camera stands on
-    cyls = [Cylinder(*rng.uniform([-4, -4], [4, 4]), float(rng.uniform(0.05, 0.5)), 0.0, float(rng.uniform(0.3, 2)), 'm')
+    cyls = [Cylinder(*rng.uniform([-4, -4], [4, 4]), float(rng.uniform(0.05, 0.5)), 0.0, float(rng.uniform(0.3, 2)),
+                     'm')
             for _ in range(8)]
     sphs = [Sphere(tuple(rng.uniform([-4, -4, 0.2], [4, 4, 2])), float(rng.uniform(0.1, 0.6)), 'm') for _ in range(6)]
     return Scene.pack(boxes, cyls, sphs, MATS)

@@ -99,7 +99,8 @@ def test_kind_is_checked():
 def test_place_set_round_trip():
     s = PlaceSet(['a', 'b'], 'sha256:01', 'moaa', math.inf, ['crfh', 'sift'])
     back = PlaceSet.from_msg(s.to_msg())
-    assert back.places == ['a', 'b'] and back.model == 'sha256:01' and back.tau is None and back.cues == ['crfh', 'sift']
+    assert (back.places == ['a', 'b'] and back.model == 'sha256:01' and back.tau is None
+            and back.cues == ['crfh', 'sift'])
     with pytest.raises(MessageError):
         PlaceSet.from_json(json.dumps({'schema': 'place_recognition/PlaceSet', 'version': 1}))
 
