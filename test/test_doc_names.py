@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / 'place_recognition'
 PAGES = [ROOT / 'README.md', ROOT / 'CONTRIBUTING.md'] + sorted((ROOT / 'docs').glob('*.md'))
 NAME = re.compile(r'`([A-Za-z_][A-Za-z0-9_]*(?:\.[A-Za-z_][A-Za-z0-9_]*)+)(?:\([^`]*\))?`')
-FILES = re.compile(r'\.(py|json|png|md|lst|csv|txt|yaml|yml|cfg|xml|npz|sh)$')
+FILES = re.compile(r'\.(py|json|png|md|lst|csv|txt|yaml|yml|cfg|toml|xml|npz|sh)$')
 
 # first parts that are not this package's: other libraries, and names the pages use for an object or a
 # document of another kind (an example's variable, a field of the streaming cascade's update)
