@@ -152,7 +152,7 @@ class PlaceNode(Node):
         self._publish_places()
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
         if self._needs_remote:
-            self._sift_watch = self.create_timer(SIFT_WATCH_PERIOD, self._watch_sift_node)
+            self._sift_watch_timer = self.create_timer(SIFT_WATCH_PERIOD, self._watch_sift_node)
         self._worker = Worker('place_node.crfh', self._work, self.get_logger(), alive=lambda: context_ok(self)).start()
         gate = stream.gate_threshold
         self.get_logger().info(
