@@ -13,6 +13,7 @@ import numpy as np
 from place_recognition.data.dataset import image_digest, naming_frame
 from place_recognition.data.framesize import conform
 from place_recognition.data.quality import assess
+from place_recognition.runtime.cascade import resolve_tau
 from place_recognition.runtime.gdas import accumulate, cascade
 from place_recognition.svm.multiclass import METHODS, decide, scores
 from place_recognition.svm.rates import avg_class_rate
@@ -106,7 +107,7 @@ def method_summary(model, scored: ScoredSet, method: str, tau: float | None = No
     per_cue = [v[k] for v in scored.per_cue(method)]
     weights = model.weights[method]
     out = {c: avg_class_rate(y, decide(method, v).best, m) for c, v in zip(scored.cue_names, per_cue)}
-    tau = float(model.tau[method] if tau is None else tau)
+    tau = resolve_tau(model, method, tau)
     if len(per_cue) > 1:
         out['gdas'] = avg_class_rate(y, decide(method, accumulate(per_cue, weights)).best, m)
         result, used = cascade(method, per_cue, weights, tau)
