@@ -13,6 +13,7 @@ import numpy as np
 from place_recognition.data.dataset import image_digest, naming_frame
 from place_recognition.data.framesize import conform
 from place_recognition.data.quality import assess
+from place_recognition.runtime.cascade import resolve_tau
 from place_recognition.runtime.gdas import accumulate, cascade
 from place_recognition.svm.multiclass import METHODS, decide, scores
 from place_recognition.svm.rates import avg_class_rate
@@ -63,7 +64,7 @@ def score_dataset(model, dataset, progress: bool = False, keep_features: bool = 
     """Extract and classify every cue of `model` on every frame of `dataset` (timed per frame)."""
     places = list(model.places)
     index = {p: i for i, p in enumerate(places)}
-    y = np.array([index.get(l, -1) for l in dataset.labels], np.int64)
+    y = np.array([index.get(label, -1) for label in dataset.labels], np.int64)
     n = len(dataset)
     f_oaa = {c.name: np.zeros((n, len(places))) for c in model.cues}
     f_oao = {c.name: np.zeros((n, len(places) * (len(places) - 1) // 2)) for c in model.cues}
@@ -74,8 +75,8 @@ def score_dataset(model, dataset, progress: bool = False, keep_features: bool = 
     digests = []
     sim = {c.name: np.zeros(n) for c in model.cues}
     uninformative = np.zeros(n, bool)
-    thresholds = getattr(getattr(model, 'calibration', None), 'quality', None)
-    frame_size = getattr(model, 'frame_size', None)
+    thresholds = model.calibration.quality
+    frame_size = model.frame_size
     for i, image in enumerate(show_progress(dataset.iter_images(), total=n, desc='scoring frames', unit='frame',
                                             enabled=progress)):
         with naming_frame(dataset, i):          # an error about one frame names its file
@@ -106,7 +107,7 @@ def method_summary(model, scored: ScoredSet, method: str, tau: float | None = No
     per_cue = [v[k] for v in scored.per_cue(method)]
     weights = model.weights[method]
     out = {c: avg_class_rate(y, decide(method, v).best, m) for c, v in zip(scored.cue_names, per_cue)}
-    tau = float(model.tau[method] if tau is None else tau)
+    tau = resolve_tau(model, method, tau)
     if len(per_cue) > 1:
         out['gdas'] = avg_class_rate(y, decide(method, accumulate(per_cue, weights)).best, m)
         result, used = cascade(method, per_cue, weights, tau)

@@ -16,8 +16,8 @@ Arrays are loaded with `allow_pickle=False` and the manifest is plain JSON, so l
 executes code. Loading checks the version, the type and range of every manifest field it uses, every
 array's dtype, shape and invariants (finite values, ascending keys and indices, normalised histograms,
 unit descriptors) and that all cues agree on the places, and fails with one `ModelError` line naming
-the file and the problem; a file that is not a regular file (a FIFO would block) is never opened. Saving refuses to replace an
-existing model unless asked to, and writes to a temporary folder first so a crash leaves no half model."""
+the file and the problem; a file that is not a regular file (a FIFO would block) is never opened. Saving refuses to
+replace an existing model unless asked to, and writes to a temporary folder first so a crash leaves no half model."""
 from __future__ import annotations
 
 import json
@@ -93,7 +93,7 @@ class CueModel:
         return f_oaa, f_oao, similarity
 
     def evaluate(self, feature, extract_ms: float = 0.0):
-        """This cue's `integration.CueOutput` for one feature (classification timed here)."""
+        """This cue's `cues.output.CueOutput` for one feature (classification timed here)."""
         from place_recognition.cues.output import CueOutput
         t0 = time.perf_counter()
         f_oaa, f_oao, similarity = self.decision_and_similarity([feature])

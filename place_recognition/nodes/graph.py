@@ -1,9 +1,9 @@
 """Run the two nodes as separate processes and classify frames through them (what `demo` does).
 
 `NodeGraph(model_dir)` starts `place_node` and `sift_node` the way `ros2 run` does (their own
-processes, a namespace of their own, DDS kept on this machine), and `graph.classifier()` returns a
+processes, a namespace of their own, DDS kept on this machine), and `NodeGraph.classifier()` returns a
 callable for `demo.run_demo`: it publishes one frame on the place node's camera topic, waits for its
-decision on `~/decision` and returns it as an `integration.Classification`.
+decision on `~/decision` and returns it as a `runtime.cascade.Classification`.
 """
 from __future__ import annotations
 
@@ -123,7 +123,8 @@ class NodeClassifier:
         self._decisions: dict[int, object] = {}
         self.places: PlaceSet | None = None
         reliable = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
-        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.node.create_subscription(String, f'{namespace}/place_node/decision', self._on_decision, reliable)
         self.node.create_subscription(String, f'{namespace}/place_node/places', self._on_places, latched)
         self._pub = self.node.create_publisher(Image, f'{namespace}/image', reliable)
@@ -190,7 +191,7 @@ class NodeClassifier:
 
 
 def to_classification(doc) -> Classification:
-    """A `messages.PlaceDecision` back as the core's `Classification` (what the demo summary reads)."""
+    """A `wire.decisions.PlaceDecision` back as the core's `Classification` (what the demo summary reads)."""
     timing = {c: CueTiming(float(t.get('extract', 0.0)), float(t.get('classify', 0.0)))
               for c, t in (doc.timing_ms or {}).items()}
     tau = doc.tau if doc.tau is not None else (-float('inf') if doc.confident else float('inf'))
