@@ -155,3 +155,16 @@ def project_script():
         spec.loader.exec_module(module)
         return module
     return load
+
+
+# --------------------------------------------------------------------------- the rendered other building
+# `train` and `experiment` render the simulated office once as the other building of a model's calibration
+# (simulation/other_building.py); the tests keep that run in one folder of the temporary directory, shared
+# by every test process and reused between runs, instead of the user's cache.
+def _test_cache() -> str:
+    import os
+    import tempfile
+    return os.path.join(tempfile.gettempdir(), f'place-recognition-test-cache-{os.getuid()}')
+
+
+__import__('os').environ.setdefault('PLACE_RECOGNITION_CACHE', _test_cache())

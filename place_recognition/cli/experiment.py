@@ -19,7 +19,7 @@ from place_recognition.cli.common import (
     warn,
     write_outputs,
 )
-from place_recognition.cli.train import add_training_options, training_options
+from place_recognition.cli.train import add_training_options, other_building, training_options
 
 
 def add_open_set_options(q: argparse.ArgumentParser) -> None:
@@ -98,7 +98,7 @@ def run_experiment(args: argparse.Namespace) -> int:
         test = _blocks_selection(test, args.test_blocks, args.block_size, '--test-blocks')
     unknown = _load_unknown(args)
     model, result = experiment(train, test, options, peers=not args.no_peers, unknown_set=unknown,
-                               temporal=args.temporal)
+                               temporal=args.temporal, other_building=other_building(args, args.train))
     if args.save_model:
         model.save(args.save_model, overwrite=args.overwrite)
     print(format_evaluation(result))
@@ -193,14 +193,36 @@ def format_open_set(result: dict) -> list[str]:
         lines.append(line)
     r = result.get('reliable') or {}
     if r.get('calibrated'):
-        lines.append(f"reliable ({r['method']}, target {pct(r.get('target_precision'))}): precision "
-                     f"{pct(r.get('precision'))}, coverage {pct(r.get('coverage'))}")
+        line = (f"reliable per frame ({r['method']}, target {pct(r.get('target_precision'))}): precision "
+                f"{pct(r.get('precision'))}, coverage {pct(r.get('coverage'))}")
+        if r.get('n_unknown'):
+            line += (f"; unknown frames flagged {pct(r.get('unknown_flagged'))}, precision counting them "
+                     f"{pct(r.get('precision_with_unknown'))}")
+        lines.append(line)
+    score = lambda s: 'n/a' if not s else f"{s['score']:g} of {s['frames']}"    # noqa: E731
+    clef = o.get('imageclef')
+    if clef:
+        lines.append(f"ImageCLEF score per frame: {score(clef['with_open_set'])} (refraining unless reliable "
+                     f"{score(clef['with_open_set_refrain_unless_reliable'])}; without the open-set rules "
+                     f"{score(clef['without_open_set'])})")
     t = result.get('temporal')
     if t:
         delay = t.get('delay_frames_median')
         lines.append(f"temporal filter ({t['method']}): {pct(t.get('avg_class_rate'))} (per frame "
                      f"{pct(t.get('raw_avg_class_rate'))}), switches {t['switches']} (per frame {t['raw_switches']}, "
                      f"true {t['true_switches']}), median delay {'n/a' if delay is None else f'{delay:g}'} frames")
+        fr = t.get('reliable') or {}
+        if fr.get('threshold') is not None:
+            line = (f"filtered reliable (posterior >= {fr['threshold']:g}): precision {pct(fr.get('precision'))}, "
+                    f"coverage {pct(fr.get('coverage'))}")
+            if fr.get('n_unknown'):
+                line += (f"; unknown frames flagged {pct(fr.get('unknown_flagged'))}, precision counting them "
+                         f"{pct(fr.get('precision_with_unknown'))}")
+            lines.append(line)
+        clef = t.get('imageclef')
+        if clef:
+            lines.append(f"ImageCLEF score filtered: {score(clef['filtered'])} (refraining unless reliable "
+                         f"{score(clef['filtered_refrain_unless_reliable'])})")
         g = t.get('gate')
         if g:
             a, w = g['at_model_gate'], g['without']

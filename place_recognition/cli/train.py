@@ -20,6 +20,7 @@ OPTION_OF_FIELD = {'every': '--every', 'folds': '--folds', 'seed': '--seed', 'wo
 
 def add_training_options(q: argparse.ArgumentParser) -> None:
     """The options of `train` and `experiment` that become `TrainingOptions`."""
+    from place_recognition.reliability.novelty import DEFAULT_UNKNOWN_RATE
     from place_recognition.svm.multiclass import METHODS
     q.add_argument('--cues', default='crfh,sift', help='cues in cascade order (default crfh,sift)')
     q.add_argument('--every', type=int, default=5, help='train on every N-th frame of each place (default 5)')
@@ -28,14 +29,38 @@ def add_training_options(q: argparse.ArgumentParser) -> None:
     q.add_argument('--method', choices=METHODS, default='moaa', help='default method stored in the model')
     q.add_argument('--descriptor', help='CRFH descriptor (default: the 6-D one of the paper)')
     q.add_argument('--max-points', type=int, help='SIFT points kept per image (default 300)')
-    q.add_argument('--unknown-rate', type=float, default=0.01,
-                   help='fraction of held-out known-place frames allowed above the novelty threshold (default 0.01)')
+    q.add_argument('--unknown-rate', type=float, default=DEFAULT_UNKNOWN_RATE,
+                   help='fraction of held-out known-place frames allowed above the novelty threshold '
+                        f'(default {DEFAULT_UNKNOWN_RATE:g})')
     q.add_argument('--precision', type=float, default=0.99,
                    help='target precision of the reliable flag, chosen on held-out frames (default 0.99)')
     q.add_argument('--fps', type=float, default=5.0,
                    help='frame rate of a training sequence without stamps (list files, folders; default 5)')
     q.add_argument('--workers', type=int, help='cores for feature extraction and SVM fits (default: all; '
                                                'the model does not depend on it)')
+    q.add_argument('--other-building', default=SIMULATED, metavar='simulated|none|DATASET',
+                   help="frames of another building for the open-set calibration: 'simulated' (default: a short "
+                        "run of the simulated office, rendered once into the cache; skipped when the training "
+                        "frames are a simulator run), 'none', or a data set (folder, list file or bag; labels "
+                        'ignored)')
+
+
+SIMULATED = 'simulated'
+
+
+def other_building(args: argparse.Namespace, training_spec: str):
+    """The frames of another building `train` / `experiment` calibrate with (None: none), as `--other-building` says."""
+    choice = args.other_building
+    if choice == 'none':
+        return None
+    if choice == SIMULATED:
+        from place_recognition.simulation.other_building import is_simulated_run, other_building_run
+        if is_simulated_run(training_spec):
+            return None                 # the simulated office is no other building for a model of it
+        from place_recognition.data.load import load_unlabelled
+        return load_unlabelled(str(other_building_run(progress(args))))
+    from place_recognition.data.load import load_unlabelled
+    return load_unlabelled(choice, image_topic=getattr(args, 'image_topic', None))
 
 
 def training_options(args: argparse.Namespace):
@@ -70,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     check_out(args.out, args.overwrite)
     options = training_options(args)
     dataset = load_dataset(args, args.dataset)
-    model = train_model(dataset, options)
+    model = train_model(dataset, options, other_building=other_building(args, args.dataset))
     model.save(args.out, overwrite=args.overwrite)
     t = model.training
     cv = ', '.join(f"{c}: C={v['C']:g} gamma={v['gamma']:.3g} ({v['n_support']} SV)"

@@ -24,6 +24,7 @@ flags 19 % / 95 % / 100 % of its 500 test frames (measured in the README).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Sequence
 
 import cv2
 import numpy as np
@@ -83,6 +84,22 @@ def check_thresholds(thresholds: dict | None) -> dict:
         if not np.isfinite(value):
             raise ValueError(f'image quality threshold {key} must be finite, got {value}')
         out[key] = value
+    return out
+
+
+BLUR_SHARE = 0.75         # a frame is blurred below this share of the training frames' sharpness (1st percentile)
+
+
+def calibrate_thresholds(sharpness: Sequence[float] | None) -> dict:
+    """The thresholds of a model trained on frames of these sharpnesses: the defaults, with the blur threshold
+    lowered to `BLUR_SHARE` of the training frames' 1st percentile when that is below it. A model trained
+    on frames smeared by motion decides such frames as well as its others (it was trained on them), so a
+    frame is blurred only when it is clearly blurrier than what the model learned from."""
+    out = dict(DEFAULT_THRESHOLDS)
+    v = np.asarray([] if sharpness is None else sharpness, np.float64)
+    v = v[np.isfinite(v)]
+    if v.size:
+        out['blur_sharpness'] = float(min(out['blur_sharpness'], BLUR_SHARE * np.percentile(v, 1)))
     return out
 
 

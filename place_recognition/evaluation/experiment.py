@@ -59,9 +59,10 @@ def score_unknown(model, unknown_set, progress: bool = False):
 
 
 def run_experiment(train_set, test_set, options: TrainingOptions | None = None, peers: bool = True,
-                   unknown_set=None, temporal: bool = False) -> tuple:
+                   unknown_set=None, temporal: bool = False, other_building=None) -> tuple:
     """Train on `train_set` (every options.every-th frame per place), evaluate on all of `test_set`
-    (and on `unknown_set`, frames of places the model must not know, for the open-set figures)."""
+    (and on `unknown_set`, frames of places the model must not know, for the open-set figures);
+    `other_building`: frames of another building for the calibration (`train_model`)."""
     opt = options or TrainingOptions()
     if len(train_set) == 0:
         raise ValueError('the training set has no frames')
@@ -69,7 +70,7 @@ def run_experiment(train_set, test_set, options: TrainingOptions | None = None, 
     train = every_nth(train_set, opt.every)
     cues = [make_cue(n, opt.cue_configs.get(n)) for n in opt.cues]
     features = extract_features(train, cues, opt.progress, opt.workers)
-    model = train_model(train, opt, features=features, sequence=train_set)
+    model = train_model(train, opt, features=features, sequence=train_set, other_building=other_building)
     model.training['dataset'] = str(getattr(train_set, 'root', ''))
     model.training['n_frames'] = len(train_set)
     scored = score_dataset(model, test_set, progress=opt.progress, keep_features=peers)

@@ -168,7 +168,7 @@ def run_gated(filt: TemporalFilter, plain: OpenDecisions, first: OpenDecisions, 
         d = first if gated[i] else plain
         exceeded = None if not np.isfinite(d.novelty[i]) else bool(d.novelty[i] > 1.0)
         states[i], posterior[i] = filt.update_values(d.gaps[i], int(d.used[i]), bool(d.uninformative[i]), exceeded,
-                                                     d.novelty_cues[i], times[i])
+                                                     d.novelty_cues[i], times[i], float(d.novelty[i]))
         us[i] = 1e6 * (time.perf_counter() - t0)
     return GatedRun(_pick(plain, first, gated), gated, states, posterior, us)
 

@@ -41,11 +41,14 @@ import numpy as np
 from place_recognition.svm.multiclass import METHODS
 
 UNKNOWN = 'unknown'
-DEFAULT_UNKNOWN_RATE = 0.01
+DEFAULT_UNKNOWN_RATE = 0.003
 DEFAULT_TARGET_PRECISION = 0.99
 DEFAULT_COMBINE = 'min'
 DEFAULT_SEND_RATE = None           # None: the unknown rate; e.g. 0.5: CRFH sends a frame on above its held-out median
 COMBINE_RULES = ('min', 'mean', 'max', 'last')
+DEFAULT_MARGIN = 0.75              # share of the way from the held-out threshold to the other building's edge
+FOREIGN_QUANTILE = 0.05            # the other building's edge: this quantile of its combined scores
+DEFAULT_SELF_MARGIN = 0.1          # without another building: a final threshold this share further from the median
 DEFAULT_BOUND_CONFIDENCE = 0.0     # 0: the point precision; e.g. 0.8: the one-sided 80 % Clopper-Pearson lower limit
 _MIN_SPREAD = 1e-9
 
@@ -187,13 +190,19 @@ def _subset_keys(cues: Sequence[str]) -> list[str]:
 
 
 def calibrate_novelty(cues: Sequence[str], holdout_dissim: np.ndarray, rate: float = DEFAULT_UNKNOWN_RATE,
-                      combine: str = DEFAULT_COMBINE, send_rate: float | None = DEFAULT_SEND_RATE
-                      ) -> NoveltyCalibration:
+                      combine: str = DEFAULT_COMBINE, send_rate: float | None = DEFAULT_SEND_RATE,
+                      foreign_dissim: np.ndarray | None = None, margin: float = DEFAULT_MARGIN,
+                      self_margin: float = DEFAULT_SELF_MARGIN) -> NoveltyCalibration:
     """Novelty calibration from the (n, P) held-out dissimilarities of known-place training frames.
 
     The threshold of a set of cues the cascade can still add to (its first cues: 'crfh' of crfh, sift)
     is the (1 - send_rate) quantile: above it a frame is sent on to the next cue, whose combined score
-    decides; of every other set (the final ones) the (1 - rate) quantile.
+    decides; of every other set (the final ones) the (1 - rate) quantile. With `foreign_dissim`, the
+    dissimilarities of frames of another building scored by the model, a final threshold below their
+    `FOREIGN_QUANTILE` quantile is moved up towards it by `margin` of the way: known frames of a new drive
+    (another light, a stretch the training frames did not reach) spread further than the held-out
+    ones, and the other building shows how much room there is before its frames begin. Without it, every
+    final threshold is moved up by `self_margin` of its distance from the held-out median instead.
     """
     if combine not in COMBINE_RULES:
         raise ValueError(f'novelty combination must be one of {", ".join(COMBINE_RULES)}, got {combine!r}')
@@ -202,6 +211,10 @@ def calibrate_novelty(cues: Sequence[str], holdout_dissim: np.ndarray, rate: flo
     send = float(rate if send_rate is None else send_rate)
     if not rate <= send < 1:
         raise ValueError(f'the send rate must be in [rate, 1), got {send_rate}')
+    if not 0 <= margin < 1:
+        raise ValueError(f'the novelty margin must be in [0, 1), got {margin}')
+    if not 0 <= self_margin < 1:
+        raise ValueError(f'the novelty self margin must be in [0, 1), got {self_margin}')
     d = np.asarray(holdout_dissim, np.float64)
     median, scale = [], []
     for c in range(d.shape[1]):
@@ -217,6 +230,7 @@ def calibrate_novelty(cues: Sequence[str], holdout_dissim: np.ndarray, rate: flo
         scale.append(float(spread))
     cal = NoveltyCalibration(list(cues), median, scale, {}, {}, {}, float(rate), int(len(d)), combine, send)
     z = cal.standardise(d)
+    zf = None if foreign_dissim is None else cal.standardise(np.asarray(foreign_dissim, np.float64))
     for r in range(1, len(cues) + 1):
         for combo in combinations(range(len(cues)), r):
             key = subset_key([cues[i] for i in combo])
@@ -225,7 +239,17 @@ def calibrate_novelty(cues: Sequence[str], holdout_dissim: np.ndarray, rate: flo
             s = combine_z(full, combine) if len(full) else np.zeros(1)
             first = combo == tuple(range(r)) and r < len(cues)
             thr = float(np.quantile(s, 1.0 - (send if first else rate), method='higher'))
-            cal.center[key] = float(np.median(s))
+            centre = float(np.median(s))
+            if zf is not None and not first:
+                fs = zf[:, list(combo)]
+                fs = fs[~np.isnan(fs).any(axis=1)]
+                if len(fs):
+                    edge = float(np.quantile(combine_z(fs, combine), FOREIGN_QUANTILE))
+                    if edge > thr:
+                        thr += margin * (edge - thr)
+            elif not first:
+                thr += self_margin * max(thr - centre, 0.0)
+            cal.center[key] = centre
             cal.threshold[key] = thr
             cal.holdout_exceed[key] = float(np.mean(s > thr))
     return cal
@@ -327,25 +351,40 @@ class OpenDecisions:
 
 def calibrate_reliable(decisions: dict[str, OpenDecisions], y: np.ndarray, n_cues: int,
                        target: float = DEFAULT_TARGET_PRECISION,
-                       bound_confidence: float = DEFAULT_BOUND_CONFIDENCE) -> ReliableCalibration:
+                       bound_confidence: float = DEFAULT_BOUND_CONFIDENCE,
+                       unknown: dict[str, list[OpenDecisions]] | None = None) -> ReliableCalibration:
     """Reliable thresholds per method and number of cues (`choose_reliable_threshold` with the point
     precision, or its lower limit at `bound_confidence`), from each method's open-set cascade on the
-    held-out frames (`runtime.gdas.open_cascade` of the novelty calibration, without reliable thresholds)."""
+    held-out frames (`runtime.gdas.open_cascade` of the novelty calibration, without reliable thresholds).
+
+    `unknown`: per method, the decisions of frames of places the model must not know (e.g. each place left
+    out of a model trained on the others); any of them that is not decided unknown is a wrong decision, so
+    a threshold that would flag it reliable counts it as an error."""
     if not 0 < target < 1:
         raise ValueError(f'the target precision must be in (0, 1), got {target}')
     thresholds, facts = {}, {}
     for method in METHODS:
         r = decisions[method]
         right = (r.best == y) & ~r.unknown
+        others = (unknown or {}).get(method, [])
         thresholds[method], stages = [], []
         for k in range(1, n_cues + 1):
             sel = (r.used == k) & ~r.unknown
-            t, f = choose_reliable_threshold(r.confidence[sel], right[sel], target, bound_confidence)
+            conf, ok = [r.confidence[sel]], [right[sel]]
+            for u in others:
+                s_u = (u.used == k) & ~u.unknown
+                conf.append(u.confidence[s_u])
+                ok.append(np.zeros(int(s_u.sum()), bool))
+            t, f = choose_reliable_threshold(np.concatenate(conf), np.concatenate(ok), target, bound_confidence)
             thresholds[method].append(t)
             stages.append(f)
-        rel = ReliableCalibration(target, {method: thresholds[method]}, {}).reliable(method, r.confidence, r.used) \
-            & ~r.unknown
+        calibration = ReliableCalibration(target, {method: thresholds[method]}, {})
+        rel = calibration.reliable(method, r.confidence, r.used) & ~r.unknown
+        flagged_unknown = sum(int(np.sum(calibration.reliable(method, u.confidence, u.used) & ~u.unknown))
+                              for u in others)
         facts[method] = {'holdout_precision': float(np.mean(right[rel])) if rel.any() else float('nan'),
                          'holdout_coverage': float(np.mean(rel)), 'stages': stages,
-                         'bound_confidence': float(bound_confidence)}
+                         'bound_confidence': float(bound_confidence),
+                         'unknown_frames': int(sum(len(u.best) for u in others)),
+                         'unknown_flagged': flagged_unknown}
     return ReliableCalibration(target, thresholds, facts)

@@ -50,6 +50,15 @@ DEFAULT_SMOOTHING = 0.5
 UNKNOWN_EXCEED = 0.5
 
 
+CURVE_FIELDS = ('slope', 'centre', 'limit')
+
+
+DEFAULT_NOVELTY_CURVE = {'slope': 1.5, 'centre': 0.5, 'limit': 2.0}   # the filter's novelty evidence (`novelty_ratio`)
+
+
+RELIABLE_NOVELTY = 0.5         # the largest novelty of a frame the filtered answer may vouch for
+
+
 BETA_MAX = 1000.0
 
 
@@ -296,10 +305,16 @@ class EvidenceModel:
     beta: dict[str, list[float]]          # method -> beta per number of cues used
     exceed_known: dict[str, float]        # cue subset key -> P(novelty > 1 | known place)
     exceed_unknown: float = UNKNOWN_EXCEED
+    novelty_curve: dict[str, dict] = field(default_factory=dict)   # cue subset key -> {slope, centre, limit}
+    reliable: dict[str, float | None] = field(default_factory=dict)   # method -> posterior of a reliable answer
 
     def likelihoods(self, method: str, gaps: np.ndarray, used: int, uninformative: bool,
-                    exceeded: bool | None, subset: str | None) -> np.ndarray:
-        """(M + 1,) likelihood of the places and `unknown` for one decision."""
+                    exceeded: bool | None, subset: str | None, novelty: float | None = None) -> np.ndarray:
+        """(M + 1,) likelihood of the places and `unknown` for one decision.
+
+        With a novelty curve for the decision's cues (`novelty_curve`) and a finite `novelty`, the
+        `unknown` likelihood is multiplied by the ratio of the curve at that novelty; otherwise by the
+        exceed rates (novelty above 1 or not)."""
         m = len(gaps)
         if uninformative:
             return np.ones(m + 1)
@@ -308,7 +323,10 @@ class EvidenceModel:
         out = np.empty(m + 1)
         out[:m] = m * q
         out[m] = 1.0
-        if exceeded is not None and subset in self.exceed_known:
+        curve = self.novelty_curve.get(subset) if subset is not None else None
+        if curve is not None and novelty is not None and np.isfinite(novelty):
+            out[m] *= novelty_ratio(float(novelty), curve)
+        elif exceeded is not None and subset in self.exceed_known:
             known = self.exceed_known[subset]
             if exceeded:
                 out[:m] *= known
@@ -319,17 +337,32 @@ class EvidenceModel:
         return out
 
     def to_dict(self) -> dict:
-        return {'beta': {k: [float(b) for b in v] for k, v in self.beta.items()},
-                'exceed_known': {k: float(v) for k, v in self.exceed_known.items()},
-                'exceed_unknown': float(self.exceed_unknown)}
+        out = {'beta': {k: [float(b) for b in v] for k, v in self.beta.items()},
+               'exceed_known': {k: float(v) for k, v in self.exceed_known.items()},
+               'exceed_unknown': float(self.exceed_unknown)}
+        if self.novelty_curve:
+            out['novelty_curve'] = {k: {f: float(v) for f, v in c.items()} for k, c in self.novelty_curve.items()}
+        if self.reliable:
+            out['reliable'] = {k: None if v is None else float(v) for k, v in self.reliable.items()}
+        return out
 
     @classmethod
     def from_dict(cls, d: dict, n_cues: int) -> 'EvidenceModel':
         try:
             out = cls({str(k): [float(b) for b in v] for k, v in d['beta'].items()},
-                      {str(k): float(v) for k, v in d['exceed_known'].items()}, float(d['exceed_unknown']))
+                      {str(k): float(v) for k, v in d['exceed_known'].items()}, float(d['exceed_unknown']),
+                      {str(k): {f: float(c[f]) for f in CURVE_FIELDS} for k, c in d.get('novelty_curve', {}).items()},
+                      {str(k): None if v is None else float(v) for k, v in d.get('reliable', {}).items()})
         except (KeyError, TypeError, ValueError, AttributeError) as e:
             raise ValueError(f'malformed temporal likelihood model ({type(e).__name__}: {e})') from None
+        for key, c in out.novelty_curve.items():
+            if not (np.isfinite(c['slope']) and c['slope'] >= 0 and np.isfinite(c['centre'])
+                    and np.isfinite(c['limit']) and c['limit'] > 0):
+                raise ValueError(f'temporal novelty curve of cues {key!r} needs a finite slope >= 0, a finite centre '
+                                 'and a positive limit')
+        for key, v in out.reliable.items():
+            if v is not None and not 0 < v <= 1:
+                raise ValueError(f'filtered reliable posterior of method {key!r} must be in (0, 1] or null, got {v}')
         for mth in METHODS:
             b = out.beta.get(mth, [])
             if len(b) != n_cues or not all(np.isfinite(v) and v >= 0 for v in b):
@@ -354,15 +387,46 @@ def calibrate_evidence(holdout_gaps: dict[str, tuple[np.ndarray, np.ndarray]], y
     return EvidenceModel(beta, exceed)
 
 
+def filtered_reliable(states: np.ndarray, posterior: np.ndarray, best: np.ndarray, unknown: np.ndarray,
+                      novelty: np.ndarray, threshold: float | None, n_places: int,
+                      novelty_max: float | None = None) -> np.ndarray:
+    """(n,) whether each filtered answer is reliable (see `reliability.filtered`); all False without a threshold."""
+    states = np.asarray(states, np.int64)
+    if threshold is None:
+        return np.zeros(len(states), bool)
+    nov = np.asarray(novelty, np.float64)
+    inside = ~(np.nan_to_num(nov, nan=-np.inf) > (RELIABLE_NOVELTY if novelty_max is None else novelty_max))
+    return ((states < n_places) & (np.asarray(posterior, np.float64) >= threshold)
+            & (np.asarray(best, np.int64) == states) & ~np.asarray(unknown, bool) & inside)
+
+
+def novelty_ratio(novelty: float, curve: dict) -> float:
+    """P(novelty | unknown) / P(novelty | known) of a novelty curve: exp(slope (novelty - centre)), the
+    exponent clipped to +-limit (one frame never settles the question alone)."""
+    x = curve['slope'] * (float(novelty) - curve['centre'])
+    return float(np.exp(min(max(x, -curve['limit']), curve['limit'])))
+
+
 # --------------------------------------------------------------------------- the filter
 @dataclass
 class FilteredPlace:
+    """The filter's answer after one frame: the state it names, its posterior, every state's probability,
+    and whether the answer is reliable (`filtered.filtered_reliable`; None for a model without the threshold)."""
+
     label: str
     posterior: float
     probabilities: dict[str, float]
+    reliable: bool | None = None
+
+    @property
+    def unknown(self) -> bool:
+        return self.label == UNKNOWN
 
     def to_dict(self) -> dict:
-        return {'label': self.label, 'posterior': float(self.posterior)}
+        out = {'label': self.label, 'posterior': float(self.posterior), 'unknown': self.unknown}
+        if self.reliable is not None:
+            out['reliable'] = bool(self.reliable)
+        return out
 
 
 class TemporalFilter:
@@ -419,13 +483,20 @@ class TemporalFilter:
         novelty = classification.novelty
         exceeded = None if novelty is None or not np.isfinite(novelty) else bool(novelty > 1.0)
         j, posterior = self.update_values(gaps, max(len(classification.cues), 1), classification.uninformative,
-                                          exceeded, classification.novelty_cues, stamp_sec)
-        out = FilteredPlace(self.states[j], posterior, {s: float(v) for s, v in zip(self.states, self.belief)})
+                                          exceeded, classification.novelty_cues, stamp_sec, novelty)
+        reliable = None
+        if self.method in self.evidence.reliable:
+            best = self._index.get(classification.best_guess, -1)
+            reliable = bool(filtered_reliable(
+                [j], [posterior], [best], [classification.unknown], [np.nan if novelty is None else novelty],
+                self.evidence.reliable[self.method], len(self.places))[0])
+        out = FilteredPlace(self.states[j], posterior, {s: float(v) for s, v in zip(self.states, self.belief)},
+                            reliable)
         classification.filtered = out.to_dict()
         return out
 
     def update_values(self, gaps: np.ndarray, n_cues: int, uninformative: bool, exceeded: bool | None,
-                      novelty_cues: str | None, stamp_sec: float) -> tuple[int, float]:
+                      novelty_cues: str | None, stamp_sec: float, novelty: float | None = None) -> tuple[int, float]:
         """`update` on plain values: gaps in place order; returns (state index, its posterior)."""
         stamp = float(stamp_sec)
         if not np.isfinite(stamp):
@@ -433,7 +504,7 @@ class TemporalFilter:
         if self.last_stamp is not None and stamp < self.last_stamp:
             self.reset()
         prior = self.predict(stamp)
-        like = self.evidence.likelihoods(self.method, gaps, n_cues, uninformative, exceeded, novelty_cues)
+        like = self.evidence.likelihoods(self.method, gaps, n_cues, uninformative, exceeded, novelty_cues, novelty)
         post = prior * like
         total = post.sum()
         self.belief = post / total if total > 0 and np.isfinite(total) else prior

@@ -91,6 +91,19 @@ def out_of_fold(kernel: np.ndarray, y: np.ndarray, n_classes: int, C: float, gam
     return _assemble(results, splits, len(y), n_classes)
 
 
+def left_out_place(kernel: np.ndarray, y: np.ndarray, n_classes: int, C: float, gamma: float, place: int) -> OutOfFold:
+    """Decision values of the frames of `place` from a model trained on the other places' frames alone (M - 1
+    places, in their order without `place`): frames of a room the model does not know, from the user's own data."""
+    train, test = np.flatnonzero(y != place), np.flatnonzero(y == place)
+    remap = np.full(n_classes, -1, np.int64)
+    remap[[j for j in range(n_classes) if j != place]] = np.arange(n_classes - 1)
+    svm = CueSVM(C=C, gamma=gamma).fit(kernel[np.ix_(train, train)], remap[y[train]], n_classes - 1)
+    rows = kernel[np.ix_(test, train[svm.support_])]
+    a, b = svm.decision_function(rows)
+    similarity = rows.max(axis=1) if rows.shape[1] else np.zeros(len(test))
+    return OutOfFold(a, b, np.repeat(svm.dhat_[None, :], len(test), axis=0), similarity)
+
+
 @dataclass
 class CrossValidation:
     """What the grid search found: the parameters, the table, and the best point's kernel and out-of-fold values."""

@@ -717,3 +717,35 @@ def test_classify_text_line_shows_a_resize_as_a_note_not_a_flag(tiny_set, tiny_m
     assert main(['classify', str(tiny_model), str(big)]) == 0
     line = capsys.readouterr().out.strip()
     assert '\tnotes: resized ' in line and 'flags: resized' not in line
+
+
+def test_train_calibrates_with_the_rendered_other_building_unless_told_otherwise(tiny_set, tiny_model, tmp_path):
+    facts = json.loads((tiny_model / 'model.json').read_text())['training']['calibration']
+    assert facts['unknown_frames'] == {'other building': 60, 'place left out': 24}      # the default: simulated
+    out = tmp_path / 'none'
+    assert main(['train', str(tiny_set), '--out', str(out), '--every', '1', '--folds', '3', '--quiet',
+                 '--other-building', 'none']) == 0
+    facts = json.loads((out / 'model.json').read_text())['training']['calibration']
+    assert facts['unknown_frames'] == {'place left out': 24}
+    assert facts['novelty_choice']['rule'].startswith('asked for')
+    # frames of another building given as a folder of images (labels ignored)
+    other = tmp_path / 'elsewhere'
+    other.mkdir()
+    rng = np.random.default_rng(9)
+    for k in range(5):
+        cv2.imwrite(str(other / f'{k}.png'), rng.integers(0, 255, (96, 128, 3), dtype=np.uint8))
+    out = tmp_path / 'given'
+    assert main(['train', str(tiny_set), '--out', str(out), '--every', '1', '--folds', '3', '--quiet',
+                 '--other-building', str(other)]) == 0
+    facts = json.loads((out / 'model.json').read_text())['training']['calibration']
+    assert facts['unknown_frames'] == {'other building': 5, 'place left out': 24}
+
+
+def test_a_simulator_run_is_not_its_own_other_building(tiny_set, tmp_path):
+    run = tmp_path / 'sim'
+    shutil.copytree(tiny_set, run)
+    (run / 'run.json').write_text(json.dumps({'simulator_version': 1}))
+    out = tmp_path / 'model'
+    assert main(['train', str(run), '--out', str(out), '--every', '1', '--folds', '3', '--quiet']) == 0
+    facts = json.loads((out / 'model.json').read_text())['training']['calibration']
+    assert facts['unknown_frames'] == {'place left out': 24}

@@ -132,3 +132,14 @@ def test_real_frames_pass_and_their_ruined_versions_do_not(real_frames):
         assert 'dark' in assess((im * 0.1).astype(np.uint8)).reasons               # lights off
         assert 'bright' in assess(np.clip(im.astype(np.int32) + 220, 0, 255).astype(np.uint8)).reasons  # blinded
         assert 'blurred' in assess(cv2.GaussianBlur(im, (0, 0), 32)).reasons
+
+
+def test_blur_threshold_follows_the_training_frames():
+    from place_recognition.data.quality import BLUR_SHARE, DEFAULT_THRESHOLDS, calibrate_thresholds
+    assert calibrate_thresholds(None) == DEFAULT_THRESHOLDS
+    sharp = calibrate_thresholds(np.linspace(7.0, 12.0, 100))          # real frames: the default stays
+    assert sharp['blur_sharpness'] == DEFAULT_THRESHOLDS['blur_sharpness']
+    smeared = calibrate_thresholds(np.r_[np.full(99, 2.5), 8.0])      # frames smeared by motion, as trained on
+    assert smeared['blur_sharpness'] == pytest.approx(BLUR_SHARE * 2.5)
+    assert {k: v for k, v in smeared.items() if k != 'blur_sharpness'} == \
+        {k: v for k, v in DEFAULT_THRESHOLDS.items() if k != 'blur_sharpness'}

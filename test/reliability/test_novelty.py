@@ -8,6 +8,7 @@ import pytest
 
 from place_recognition.cues.output import CueOutput
 from place_recognition.reliability.novelty import (
+    DEFAULT_UNKNOWN_RATE,
     UNKNOWN,
     NoveltyCalibration,
     ReliableCalibration,
@@ -195,10 +196,10 @@ def test_calibration_comes_from_the_contiguous_hold_out_folds_of_training(synth_
         bank = c.cue.bank([c.cue.extract(im) for im in synth_dataset.iter_images()])
         kernel = c.cue.pairwise(bank).kernel(c.svm.gamma)
         sims.append(out_of_fold(kernel, y, len(model.places), c.svm.C, c.svm.gamma, holdout).similarity)
-    expected = calibrate_novelty(model.cue_names, dissimilarity(np.stack(sims, axis=1)), 0.01)
+    expected = calibrate_novelty(model.cue_names, dissimilarity(np.stack(sims, axis=1)), DEFAULT_UNKNOWN_RATE)
     got = model.calibration.novelty
     assert got.threshold == pytest.approx(expected.threshold) and got.median == pytest.approx(expected.median)
-    assert got.rate == 0.01 and got.n_holdout == len(y)
+    assert got.rate == DEFAULT_UNKNOWN_RATE and got.n_holdout == len(y)
     assert model.training['calibration']['on'].startswith('contiguous hold-out')
 
 

@@ -151,7 +151,7 @@ def test_filter_records_its_answer_in_the_classification_json():
     f = _filter()
     c = _frame('hall')
     out = f.update(c, 0.0)
-    assert c.filtered == {'label': out.label, 'posterior': out.posterior}
+    assert c.filtered == {'label': out.label, 'posterior': out.posterior, 'unknown': out.label == UNKNOWN}
     assert c.to_dict()['filtered'] == c.filtered
     assert set(out.probabilities) == set(PLACES + [UNKNOWN])
     assert sum(out.probabilities.values()) == pytest.approx(1.0)
@@ -363,3 +363,86 @@ def test_filter_is_never_below_per_frame_on_long_stretches_with_scattered_errors
     assert all(any(0 <= i - c <= 4 for c in changes) for i in wrong)    # every isolated error corrected
     if error_rate >= 0.05:
         assert rate >= per_frame
+
+
+# --------------------------------------------------------------------------- unknown over time
+def _curve_filter(curve=None, reliable=None):
+    f = _filter()
+    if curve is not None:
+        f.evidence.novelty_curve = {'crfh': dict(curve), 'crfh+sift': dict(curve)}
+    if reliable is not None:
+        f.evidence.reliable = {m: reliable for m in METHODS}
+    return f
+
+
+def test_novelty_ratio_is_the_clipped_exponential_of_the_curve():
+    from place_recognition.reliability.temporal import DEFAULT_NOVELTY_CURVE, novelty_ratio
+    c = {'slope': 2.0, 'centre': 0.5, 'limit': 1.5}
+    assert novelty_ratio(0.5, c) == pytest.approx(1.0)
+    assert novelty_ratio(1.0, c) == pytest.approx(np.exp(1.0))
+    assert novelty_ratio(10.0, c) == pytest.approx(np.exp(1.5))
+    assert novelty_ratio(-10.0, c) == pytest.approx(np.exp(-1.5))
+    assert set(DEFAULT_NOVELTY_CURVE) == {'slope', 'centre', 'limit'}
+
+
+def test_a_run_of_frames_each_below_the_threshold_drives_the_curve_filter_to_unknown():
+    # novelty 0.9: below the per-frame threshold (1), so no frame alone is decided unknown
+    def run(f):
+        for i in range(20):
+            f.update(_frame('hall'), i / 5.0)
+        return [f.update(_frame('kitchen', gap=0.2, novelty=0.9), (20 + i) / 5.0).label for i in range(40)]
+    with_curve = run(_curve_filter({'slope': 1.5, 'centre': 0.5, 'limit': 2.0}))
+    step = run(_filter())
+    assert with_curve[0] != UNKNOWN and with_curve[-1] == UNKNOWN
+    assert UNKNOWN not in step                      # the step of the exceed rates never sees them
+
+
+def test_typical_frames_keep_the_curve_filter_on_the_known_place():
+    f = _curve_filter({'slope': 1.5, 'centre': 0.5, 'limit': 2.0})
+    labels = [f.update(_frame('hall', novelty=0.2), i / 5.0).label for i in range(60)]
+    assert labels[-40:] == ['hall'] * 40
+
+
+def test_filtered_answer_carries_unknown_and_reliable():
+    f = _curve_filter({'slope': 1.5, 'centre': 0.5, 'limit': 2.0}, reliable=0.99)
+    outs = [f.update(_frame('hall', gap=2.0, novelty=0.0), i / 5.0) for i in range(30)]
+    assert outs[-1].label == 'hall' and outs[-1].reliable and outs[-1].posterior >= 0.99
+    assert outs[-1].to_dict() == {'label': 'hall', 'posterior': outs[-1].posterior, 'unknown': False,
+                                  'reliable': True}
+    assert not outs[0].reliable                     # one frame is not a stretch: the posterior is low
+    # a frame that disagrees with the filtered place is not vouched for by the stretch before it
+    c = _frame('kitchen', gap=2.0, novelty=0.0)
+    out = f.update(c, 6.0)
+    assert out.label == 'hall' and out.reliable is False and c.filtered['reliable'] is False
+    # nor is a frame outside what the model knows (novelty above RELIABLE_NOVELTY)
+    f.update(_frame('hall', gap=2.0), 6.2)
+    out = f.update(_frame('hall', gap=2.0, novelty=0.8), 6.4)
+    assert out.label == 'hall' and out.reliable is False
+
+
+def test_filtered_reliable_rule_on_arrays():
+    from place_recognition.reliability.temporal import filtered_reliable
+    states = np.array([0, 0, 1, 3, 0, 0])            # 3 places: index 3 is unknown
+    posterior = np.array([0.999, 0.9, 0.999, 0.999, 0.999, 0.999])
+    best = np.array([0, 0, 1, 0, 2, 0])
+    unknown = np.array([False, False, False, False, False, True])
+    novelty = np.array([0.0, 0.0, np.nan, 0.0, 0.0, 0.0])
+    got = filtered_reliable(states, posterior, best, unknown, novelty, 0.99, 3)
+    assert got.tolist() == [True, False, True, False, False, False]
+    assert not filtered_reliable(states, posterior, best, unknown, novelty, None, 3).any()
+
+
+def test_evidence_model_round_trips_its_curve_and_filtered_threshold():
+    e = EvidenceModel({m: [2.0, 1.0] for m in METHODS}, {'crfh': 0.02, 'crfh+sift': 0.01}, 0.5,
+                      {'crfh': {'slope': 1.5, 'centre': 0.5, 'limit': 2.0}}, {m: 0.999 for m in METHODS})
+    again = EvidenceModel.from_dict(json.loads(json.dumps(e.to_dict())), 2)
+    assert again == e
+    old = {k: v for k, v in e.to_dict().items() if k not in ('novelty_curve', 'reliable')}
+    loaded = EvidenceModel.from_dict(old, 2)        # a model saved before them: the step, no filtered flag
+    assert loaded.novelty_curve == {} and loaded.reliable == {}
+    with pytest.raises(ValueError, match='novelty curve'):
+        EvidenceModel.from_dict({**e.to_dict(), 'novelty_curve': {'crfh': {'slope': -1, 'centre': 0, 'limit': 1}}}, 2)
+    with pytest.raises(ValueError, match='malformed'):
+        EvidenceModel.from_dict({**e.to_dict(), 'novelty_curve': {'crfh': {'slope': 1}}}, 2)
+    with pytest.raises(ValueError, match='filtered reliable'):
+        EvidenceModel.from_dict({**e.to_dict(), 'reliable': {'oaa': 1.5}}, 2)

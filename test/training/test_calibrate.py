@@ -10,6 +10,7 @@ import pytest
 from place_recognition.model.format import MANIFEST, ModelError
 from place_recognition.model.place_model import PlaceModel
 from place_recognition.reliability.calibration import Calibration
+from place_recognition.reliability.novelty import DEFAULT_UNKNOWN_RATE
 from place_recognition.runtime.cascade import Cascade
 from place_recognition.svm.multiclass import METHODS
 from place_recognition.training.train import TrainingOptions, train_model
@@ -94,7 +95,7 @@ def test_calibration_from_none_is_empty():
 
 def test_training_facts_and_options(synth_model, synth_dataset):
     facts = synth_model.training['calibration']
-    assert facts['unknown_rate'] == 0.01 and facts['target_precision'] == 0.99
+    assert facts['unknown_rate'] == DEFAULT_UNKNOWN_RATE and facts['target_precision'] == 0.99
     assert set(facts['reliable_holdout']) == set(METHODS)
     assert facts['sequence'] == {'frames': 30, 'times': 'frame order at 5 fps'}
     model = train_model(synth_dataset, TrainingOptions(cues=('crfh',), every=2, folds=2, unknown_rate=0.2,

@@ -1,0 +1,120 @@
+"""The filtered answer a navigation stack acts on: `reliable` over a stretch of agreeing frames, and its
+calibration on the training frames' held-out sequences, with the places left out as unknown rooms.
+
+A per-frame `reliable` must be right at the target precision from one frame's scores, so it is set on few
+frames. The temporal filter sees the stretch: its posterior of the place it names gathers the agreeing
+frames before this one. The filtered answer is reliable when
+
+* the filter names a place (not `unknown`) with a posterior of at least the model's threshold,
+* this frame's own decision names the same place and is not `unknown` (a frame that disagrees, or is
+  uninformative, is not vouched for by the stretch before it), and
+* this frame's novelty is at most `RELIABLE_NOVELTY` (inside what the model knows: below the centre of the
+  filter's novelty curve, where a frame favours a known place).
+
+The posterior threshold is `DEFAULT_POSTERIOR` (0.999) for every model. The held-out sequences cannot
+choose it, and training records why (`filtered_reliable_facts`): the filter runs over the held-out decisions
+in drive order (the contiguous hold-out stretches, as for the gate), and once more for each place with
+that place's frames replaced by their leave-one-place-out decisions (an unknown room entered in the middle
+of a drive; a frame of it flagged reliable is an error). Each held-out stretch is missing from the model
+that scores it, so these sequences are far harder than a drive along the trained route (held-out rates of
+60-65 % against 80-90 % on new drives): on them no posterior of `POSTERIOR_GRID` reaches a 99 %
+precision for most models, while on new drives 0.999 does (docs/open-set.md).
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from place_recognition.reliability.gate import run_gated
+from place_recognition.reliability.novelty import OpenDecisions
+from place_recognition.reliability.temporal import TemporalFilter, filtered_reliable
+
+POSTERIOR_GRID = (0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 0.999)
+
+
+DEFAULT_POSTERIOR = 0.999      # the filter's posterior a reliable filtered answer needs
+
+
+LEFT_OUT_GAP = 1.0             # how far behind a left-out place's best other place is put (it was never scored)
+
+
+def with_place_left_out(d: OpenDecisions, place: int) -> OpenDecisions:
+    """Decisions of a model trained without `place` (M - 1 places) as decisions over all M places: the left-out
+    place put `LEFT_OUT_GAP` behind the worst other place, indices shifted past it."""
+    keep = np.array([j for j in range(d.gaps.shape[1] + 1) if j != place])
+    n = len(d.best)
+    gaps = np.zeros((n, len(keep) + 1))
+    gaps[:, keep] = d.gaps
+    gaps[:, place] = d.gaps.max(axis=1) + LEFT_OUT_GAP
+    order = np.argsort(gaps, axis=1, kind='stable')
+    values = {k: v for k, v in vars(d).items()}
+    values.update(best=keep[np.asarray(d.best, np.int64)], gaps=gaps, order=order)
+    return OpenDecisions(**values)
+
+
+def _replace(d: OpenDecisions, rows: np.ndarray, other: OpenDecisions) -> OpenDecisions:
+    out = {}
+    for name, a in vars(d).items():
+        b = getattr(other, name)
+        if isinstance(a, np.ndarray):
+            a = a.copy()
+            a[rows] = b
+            out[name] = a
+        else:
+            a = list(a)
+            for r, v in zip(rows, b):
+                a[int(r)] = v
+            out[name] = a
+    return OpenDecisions(**out)
+
+
+def filtered_reliable_facts(make_filter, known: OpenDecisions, times: np.ndarray, y: np.ndarray,
+                            left_out: Sequence[tuple[int, np.ndarray, OpenDecisions]], target: float,
+                            grid: Sequence[float] = POSTERIOR_GRID) -> dict:
+    """The filtered `reliable` of one method on the held-out sequences, at each posterior of `grid` (see the
+    module docstring): precision (left-out frames counted as errors), flagged frames, known coverage, and the
+    smallest posterior reaching `target` there (`holdout_choice`, None when none does).
+
+    make_filter() gives a fresh filter; known: held-out decisions in drive order (times, true places y);
+    left_out: (place, rows of `known` that are that place's frames, their leave-one-place-out decisions)."""
+    y = np.asarray(y, np.int64)
+    m = int(known.gaps.shape[1])
+    runs = []
+    run = run_gated(make_filter(), known, known, times, None)
+    runs.append((run.states, run.posterior, known, np.ones(len(y), bool), y))
+    for place, rows, d in left_out:
+        seq = _replace(known, np.asarray(rows, np.int64), with_place_left_out(d, place))
+        run = run_gated(make_filter(), seq, seq, times, None)
+        only = np.zeros(len(y), bool)
+        only[np.asarray(rows, np.int64)] = True
+        truth = np.where(only, -1, y)
+        runs.append((run.states, run.posterior, seq, only, truth))
+    table, chosen = [], None
+    for t in grid:
+        right = flagged = unknown_flagged = 0
+        for states, posterior, seq, rated, truth in runs:
+            rel = filtered_reliable(states, posterior, seq.best, seq.unknown, seq.novelty, t, m) & rated
+            flagged += int(rel.sum())
+            right += int(np.sum(rel & (states == truth)))
+            unknown_flagged += int(np.sum(rel & (truth < 0)))
+        known_coverage = float(np.mean(filtered_reliable(runs[0][0], runs[0][1], known.best, known.unknown,
+                                                         known.novelty, t, m)))
+        precision = right / flagged if flagged else float('nan')
+        table.append({'posterior': float(t), 'precision': precision, 'flagged': flagged,
+                      'left_out_flagged': unknown_flagged, 'known_coverage': known_coverage})
+        if chosen is None and flagged and precision >= target - 1e-12:
+            chosen = float(t)
+    return {'posterior': DEFAULT_POSTERIOR, 'target_precision': float(target),
+            'left_out_frames': int(sum(len(r) for _, r, _ in left_out)), 'holdout_grid': table,
+            'holdout_choice': chosen}
+
+
+def filter_reliable_run(model, d: OpenDecisions, times: np.ndarray, method: str) -> tuple[np.ndarray, np.ndarray,
+                                                                                          np.ndarray]:
+    """(filtered state, posterior, filtered reliable) of the model's filter over decisions in time order."""
+    filt = TemporalFilter.from_model(model, method)
+    run = run_gated(filt, d, d, times, None)
+    rel = filtered_reliable(run.states, run.posterior, d.best, d.unknown, d.novelty,
+                            filt.evidence.reliable.get(method), len(filt.places))
+    return run.states, run.posterior, rel
