@@ -94,6 +94,8 @@ def format_classification(path: str, result) -> str:
     extra = '' if result.reliable is None else ('\treliable' if result.reliable else '\tnot reliable')
     if result.filtered is not None:
         extra += f"\tfiltered {result.filtered['label']} ({result.filtered['posterior']:.3f})"
+        if result.filtered.get('reliable') is not None:
+            extra += ' reliable' if result.filtered['reliable'] else ' not reliable'
     ranking = ' '.join(f'{p}:{g:.3g}' for p, g in result.ranking)
     flags = f"\tflags: {'; '.join(result.flags)}" if result.flags else ''
     notes = f"\tnotes: {'; '.join(result.notes)}" if result.notes else ''

@@ -336,3 +336,21 @@ def cascade_oracle(method: str, per_cue_scores: Sequence[np.ndarray], weights: S
     return {'sift_fraction': float(fraction), 'avg_class_rate': float(reached[need]),
             'compute_saving': compute_saving(cue_ms, [fraction] * (len(per_cue_scores) - 1)),
             'gdas_avg_class_rate': float(target), 'mendable_fraction': float(np.mean(mendable))}
+
+
+def imageclef_score(truth: np.ndarray, answer: np.ndarray, refrain: np.ndarray | None = None) -> dict:
+    """The ImageCLEF 2009 RobotVision score (the open-set protocol on IDOL2) of a sequence of answers.
+
+    truth and answer hold place indices, -1 for a place the model does not know (an answer of -1 is
+    `unknown`). Each answered frame scores +1 when right (a known place named, or `unknown` on a frame of an
+    unknown place) and -0.5 otherwise (`unknown` on a known place included); a frame where `refrain` is set
+    scores 0. Returns the score, the frames, the score per frame and the counts."""
+    truth = np.asarray(truth, np.int64)
+    answer = np.asarray(answer, np.int64)
+    held = np.zeros(len(truth), bool) if refrain is None else np.asarray(refrain, bool)
+    right = ~held & (answer == truth)
+    wrong = ~held & (answer != truth)
+    score = float(right.sum() - 0.5 * wrong.sum())
+    n = int(len(truth))
+    return {'score': score, 'frames': n, 'per_frame': score / n if n else None, 'right': int(right.sum()),
+            'wrong': int(wrong.sum()), 'refrained': int(held.sum())}

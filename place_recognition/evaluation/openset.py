@@ -23,10 +23,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from place_recognition.evaluation.metrics import auroc, compute_saving
+from place_recognition.evaluation.metrics import auroc, compute_saving, imageclef_score
 from place_recognition.reliability.gate import GATE_GRID, decided_rate, harm_and_help, run_gated
 from place_recognition.reliability.novelty import UNKNOWN, OpenDecisions
-from place_recognition.reliability.temporal import TemporalFilter, sequence_times
+from place_recognition.reliability.temporal import TemporalFilter, filtered_reliable, sequence_times
 from place_recognition.runtime.gdas import open_cascade
 from place_recognition.svm.rates import avg_class_rate
 
@@ -92,6 +92,7 @@ def open_set_metrics(model, scored, unknown_scored=None, method: str | None = No
             _, exceeded = cal.novelty.score(np.where(subset[None, :], dis, np.nan))
             out['known_exceed_all_frames'][_key(model, subset)] = float(np.mean(exceeded))
     du, n_in_test = _unknown_decisions(model, scored, unknown_scored, method)
+    out['imageclef'] = _imageclef_per_frame(model, scored, unknown_scored, method, dk, du)
     if du is None:
         return out
     if n_in_test:
@@ -120,6 +121,33 @@ def open_set_metrics(model, scored, unknown_scored=None, method: str | None = No
     return out
 
 
+def _imageclef_per_frame(model, scored, unknown_scored, method: str, dk: OpenDecisions,
+                         du: OpenDecisions | None) -> dict:
+    """ImageCLEF scores of the per-frame decisions on the known frames, then the unknown ones: with the open-set
+    rules (every frame answered, and refraining unless `reliable`) and without them (the cascade's best place)."""
+    known = scored.known
+    truth = np.r_[scored.y[known], np.full(0 if du is None else len(du.best), -1)]
+    d = dk if du is None else _concat(dk, du)
+    answer = np.where(d.unknown, -1, d.best)
+    plain = [_plain_decisions(model, scored, method, known)]
+    if du is not None:
+        if (~known).any():
+            plain.append(_plain_decisions(model, scored, method, ~known))
+        if unknown_scored is not None and len(unknown_scored.y):
+            plain.append(_plain_decisions(model, unknown_scored, method, np.ones(len(unknown_scored.y), bool)))
+    plain_best = np.concatenate([p.best for p in plain])
+    return {'with_open_set': imageclef_score(truth, answer),
+            'with_open_set_refrain_unless_reliable': imageclef_score(truth, answer, ~d.reliable),
+            'without_open_set': imageclef_score(truth, plain_best),
+            'frames': 'the known test frames, then the unknown ones'}
+
+
+def _plain_decisions(model, scored, method: str, mask: np.ndarray) -> OpenDecisions:
+    """The cascade at the model's tau without any open-set rule (no novelty, no image-quality check)."""
+    per_cue = [v[np.asarray(mask, bool)] for v in scored.per_cue(method)]
+    return open_cascade(method, per_cue, model.weights[method], model.tau[method])
+
+
 def _subsets(p: int) -> list[np.ndarray]:
     return [np.array([code >> c & 1 for c in range(p)], bool) for code in range(1, 1 << p)]
 
@@ -128,14 +156,18 @@ def _key(model, subset: np.ndarray) -> str:
     return '+'.join(c for c, used in zip(model.cue_names, subset) if used)
 
 
-def reliable_metrics(model, scored, method: str | None = None) -> dict:
-    """{precision, coverage, target_precision, by_method, ...} of `reliable` on the known frames."""
+def reliable_metrics(model, scored, method: str | None = None, unknown_scored=None) -> dict:
+    """{precision, coverage, target_precision, by_method, ...} of the per-frame `reliable` on the known frames,
+    and with frames of places the model must not know (the test set's own and `unknown_scored`) the share of
+    them flagged reliable (`unknown_flagged`) and the precision counting each of them as an error
+    (`precision_with_unknown`)."""
     method = method or model.default_method
     cal = model.calibration
     known = scored.known
     out = {'method': method, 'calibrated': cal.reliable is not None,
            'target_precision': None if cal.reliable is None else cal.reliable.target,
-           'precision': None, 'coverage': None, 'by_method': {}}
+           'precision': None, 'coverage': None, 'by_method': {}, 'n_unknown': 0, 'unknown_flagged': None,
+           'precision_with_unknown': None}
     if cal.reliable is None or not known.any():
         return out
     y = scored.y[known]
@@ -152,16 +184,28 @@ def reliable_metrics(model, scored, method: str | None = None) -> dict:
         entry = {'precision': float(np.mean(right[d.reliable])) if d.reliable.any() else None,
                  'coverage': float(np.mean(d.reliable)), 'by_cues_used': stages,
                  'holdout': cal.reliable.holdout.get(m, {})}
+        du, _ = _unknown_decisions(model, scored, unknown_scored, m)
+        if du is not None:
+            flagged = int(du.reliable.sum())
+            entry['n_unknown'] = int(len(du.best))
+            entry['unknown_flagged'] = flagged / len(du.best)
+            total = int(d.reliable.sum()) + flagged
+            entry['precision_with_unknown'] = float(np.sum(right[d.reliable]) / total) if total else None
         out['by_method'][m] = entry
-    out['precision'] = out['by_method'][method]['precision']
-    out['coverage'] = out['by_method'][method]['coverage']
+    chosen = out['by_method'][method]
+    for key in ('precision', 'coverage', 'n_unknown', 'unknown_flagged', 'precision_with_unknown'):
+        out[key] = chosen.get(key, out[key])
     return out
 
 
-def run_filter(model, d: OpenDecisions, times: np.ndarray, method: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(filtered state index, its posterior, microseconds per update) over frames in time order."""
-    run = run_gated(TemporalFilter.from_model(model, method), d, d, times, None)
-    return run.states, run.posterior, run.update_us
+def run_filter(model, d: OpenDecisions, times: np.ndarray, method: str
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(filtered state index, its posterior, microseconds per update, filtered reliable) over frames in time order."""
+    filt = TemporalFilter.from_model(model, method)
+    run = run_gated(filt, d, d, times, None)
+    reliable = filtered_reliable(run.states, run.posterior, d.best, d.unknown, d.novelty,
+                                 filt.evidence.reliable.get(method), len(filt.places))
+    return run.states, run.posterior, run.update_us, reliable
 
 
 def gate_metrics(model, d: OpenDecisions, first: OpenDecisions, y: np.ndarray, times: np.ndarray, method: str,
@@ -221,14 +265,17 @@ def temporal_metrics(model, scored, unknown_scored=None, method: str | None = No
     d = open_decisions(model, scored, method, known)
     times = _times(model, scored, known)
     if known.all():
-        states, posterior, us = run_filter(model, d, times, method)
+        states, posterior, us, rel = run_filter(model, d, times, method)
+        seq_truth, seq_states, seq_rel, seq_d = y, states, rel, d
     else:       # the whole sequence in order, unknown places included, rated on its known frames
         d_all = open_decisions(model, scored, method)
-        s_all, p_all, us = run_filter(model, d_all, _times(model, scored), method)
-        states, posterior = s_all[known], p_all[known]
+        s_all, p_all, us, r_all = run_filter(model, d_all, _times(model, scored), method)
+        states, posterior, rel = s_all[known], p_all[known], r_all[known]
         inside = ~known
         unknown_in_test = {'frames': int(inside.sum()), 'filtered_unknown_fraction': float(np.mean(s_all[inside] == m)),
-                           'raw_unknown_fraction': float(np.mean(d_all.unknown[inside]))}
+                           'raw_unknown_fraction': float(np.mean(d_all.unknown[inside])),
+                           'filtered_reliable_fraction': float(np.mean(r_all[inside]))}
+        seq_truth, seq_states, seq_rel, seq_d = np.where(known, scored.y, -1), s_all, r_all, d_all
     raw = np.where(d.unknown, m, d.best)
     out = {'method': method, 'frames': int(len(y)),
            'avg_class_rate': avg_class_rate(y, states, m), 'accuracy': float(np.mean(states == y)),
@@ -239,6 +286,10 @@ def temporal_metrics(model, scored, unknown_scored=None, method: str | None = No
            'update_us_median': float(np.median(us)) if len(us) else None,
            'timeline': {'states': list(model.places) + [UNKNOWN], 'true': y.tolist(), 'raw': raw.tolist(),
                         'filtered': states.tolist(), 'posterior': posterior.tolist()}}
+    evidence = model.calibration.evidence
+    out['reliable'] = {'threshold': evidence.reliable.get(method) if evidence is not None else None,
+                       'precision': float(np.mean(states[rel] == y[rel])) if rel.any() else None,
+                       'coverage': float(np.mean(rel)) if len(rel) else None}
     if out['delays_frames']:
         out['delay_frames_median'] = float(np.median(out['delays_frames']))
     if not known.all():
@@ -254,10 +305,29 @@ def temporal_metrics(model, scored, unknown_scored=None, method: str | None = No
         period = float(np.median(np.diff(t_known))) if len(t_known) > 1 else 1.0 / model.calibration.fps
         t_unknown = t_known[-1] + period * (1 + np.arange(len(du.best))) if len(t_known) else \
             period * np.arange(len(du.best))
-        s2, _, _ = run_filter(model, both, np.r_[t_known, t_unknown], method)
+        s2, _, _, r2 = run_filter(model, both, np.r_[t_known, t_unknown], method)
         tail = s2[len(y):]
         hit = np.flatnonzero(tail == m)
         out['then_unknown'] = {'frames': int(len(tail)), 'filtered_unknown_fraction': float(np.mean(tail == m)),
                                'delay_frames': int(hit[0]) if hit.size else int(len(tail)),
-                               'raw_unknown_fraction': float(np.mean(du.unknown))}
+                               'raw_unknown_fraction': float(np.mean(du.unknown)),
+                               'filtered_reliable_fraction': float(np.mean(r2[len(y):]))}
+        seq_truth = np.r_[seq_truth, np.full(len(tail), -1)]
+        seq_states = np.r_[seq_states, tail]
+        seq_rel = np.r_[seq_rel, r2[len(y):]]
+        seq_d = _concat(seq_d, du)
+    # every frame the filter was rated on, known and unknown: the reliable flag counting unknown frames as errors
+    flagged_unknown = int(np.sum(seq_rel & (seq_truth < 0)))
+    n_unknown = int(np.sum(seq_truth < 0))
+    out['reliable'].update({
+        'n_unknown': n_unknown, 'unknown_flagged': flagged_unknown / n_unknown if n_unknown else None,
+        'precision_with_unknown': float(np.sum(seq_rel & (seq_states == seq_truth)) / seq_rel.sum())
+        if seq_rel.any() else None})
+    filtered_answer = np.where(seq_states == m, -1, seq_states)
+    raw_answer = np.where(seq_d.unknown, -1, seq_d.best)
+    out['imageclef'] = {'filtered': imageclef_score(seq_truth, filtered_answer),
+                        'filtered_refrain_unless_reliable': imageclef_score(seq_truth, filtered_answer, ~seq_rel),
+                        'per_frame': imageclef_score(seq_truth, raw_answer),
+                        'per_frame_refrain_unless_reliable': imageclef_score(seq_truth, raw_answer, ~seq_d.reliable),
+                        'frames': 'the rated sequence: the test frames in order, then the unknown frames'}
     return out

@@ -266,6 +266,25 @@ def _open_markdown(result: dict) -> list[str]:
                 'held-out training frames):', '',
                 _table(['method', 'precision (%)', 'coverage (%)', 'held-out precision (%)', 'held-out coverage (%)'],
                        rows), '']
+        if r.get('n_unknown'):
+            out += [f"Of the {r['n_unknown']} unknown frames {_pct(r.get('unknown_flagged'))} % are flagged `reliable` "
+                    f"({_method_label(r.get('method'))}); counting each of them as an error, `reliable` is "
+                    f"{_pct(r.get('precision_with_unknown'))} % precise.", '']
+    per_frame = o.get('imageclef') or {}
+    clef = [('per frame, every frame answered', per_frame.get('with_open_set')),
+            ('per frame, refraining unless `reliable`', per_frame.get('with_open_set_refrain_unless_reliable')),
+            ('per frame without the open-set rules', per_frame.get('without_open_set'))]
+    if t:
+        clef += [('filtered, every frame answered', (t.get('imageclef') or {}).get('filtered')),
+                 ('filtered, refraining unless the filtered answer is reliable',
+                  (t.get('imageclef') or {}).get('filtered_refrain_unless_reliable'))]
+    clef = [(name, v) for name, v in clef if v]
+    if clef:
+        out += ['ImageCLEF 2009 RobotVision score (+1 a right room or `unknown` on an unknown room, -0.5 any other '
+                'answer, 0 where refrained):', '',
+                _table(['answers', 'score', 'frames', 'right', 'wrong', 'refrained'],
+                       [[name, _fix(v['score'], 1), str(v['frames']), str(v['right']), str(v['wrong']),
+                         str(v['refrained'])] for name, v in clef]), '']
     if t:
         rows = [['filtered', _pct(t.get('avg_class_rate')), _pct(t.get('accuracy')), str(t.get('switches'))],
                 ['per frame', _pct(t.get('raw_avg_class_rate')), _pct(t.get('raw_accuracy')),
@@ -275,6 +294,14 @@ def _open_markdown(result: dict) -> list[str]:
                 f"delay from a true change to the filtered one: {_fix(t.get('delay_frames_median'), 1)} frames; "
                 f"median update {_fix(t.get('update_us_median'), 1)} us:", '',
                 _table(['decisions', 'rate (%)', 'accuracy (%)', 'place changes'], rows), '']
+        fr = t.get('reliable') or {}
+        if fr.get('threshold') is not None:
+            line = (f"The filtered answer is `reliable` (posterior >= {_fix(fr['threshold'])}, the frame agreeing) on "
+                    f"{_pct(fr.get('coverage'))} % of the known frames, {_pct(fr.get('precision'))} % precise")
+            if fr.get('n_unknown'):
+                line += (f"; {_pct(fr.get('unknown_flagged'))} % of the {fr['n_unknown']} unknown frames are flagged, "
+                         f"{_pct(fr.get('precision_with_unknown'))} % precise counting them as errors")
+            out += [line + '.', '']
         u = t.get('then_unknown')
         if u:
             out += [f"Followed by the {u['frames']} unknown frames: filtered unknown on "

@@ -134,7 +134,7 @@ def evaluate_scored(model, scored, peers: dict | None = None, meta: dict | None 
             }
     from place_recognition.evaluation.openset import open_set_metrics, reliable_metrics, temporal_metrics
     result['open_set'] = open_set_metrics(model, scored, unknown_scored)
-    result['reliable'] = reliable_metrics(model, scored)
+    result['reliable'] = reliable_metrics(model, scored, unknown_scored=unknown_scored)
     if temporal:
         result['temporal'] = temporal_metrics(model, scored, unknown_scored, cue_ms=cue_ms)
     return jsonable(result)

@@ -99,3 +99,27 @@ def test_test_frames_of_places_the_model_does_not_know_count_as_unknown(synth_mo
     assert 0 <= t['unknown_in_test']['filtered_unknown_fraction'] <= 1
     assert 'unknown_in_test' not in temporal_metrics(synth_model, scored_synth)
     assert 'n_unknown_in_test' not in open_set_metrics(synth_model, scored_synth)
+
+
+def test_unknown_frames_flagged_reliable_and_the_imageclef_scores(synth_model, scored_synth):
+    import dataclasses
+    unknown = dataclasses.replace(scored_synth, y=np.full(len(scored_synth.y), -1))
+    r = reliable_metrics(synth_model, scored_synth, unknown_scored=unknown)
+    # the same frames as 'unknown': every one of them flagged reliable on the known side is an error here
+    flagged = r['coverage'] * r['n_unknown']
+    assert r['n_unknown'] == 30 and r['unknown_flagged'] == pytest.approx(r['coverage'])
+    if flagged:
+        assert r['precision_with_unknown'] == pytest.approx(r['precision'] / 2)
+    o = open_set_metrics(synth_model, scored_synth, unknown)
+    clef = o['imageclef']
+    assert clef['with_open_set']['frames'] == clef['without_open_set']['frames'] == 60
+    assert clef['without_open_set']['right'] <= 30              # without the rules no unknown frame is right
+    s = clef['with_open_set']
+    assert s['score'] == s['right'] - 0.5 * s['wrong'] and s['right'] + s['wrong'] == 60
+    refrain = clef['with_open_set_refrain_unless_reliable']
+    assert refrain['refrained'] == 60 - round(r['coverage'] * 30 + r['unknown_flagged'] * 30)
+    t = temporal_metrics(synth_model, scored_synth, unknown)
+    assert t['reliable']['threshold'] == synth_model.calibration.evidence.reliable['moaa']
+    assert t['reliable']['n_unknown'] == 30 and 0 <= t['reliable']['unknown_flagged'] <= 1
+    assert t['imageclef']['filtered']['frames'] == 60 and t['imageclef']['per_frame']['frames'] == 60
+    assert t['imageclef']['filtered_refrain_unless_reliable']['refrained'] >= 0

@@ -359,3 +359,15 @@ def test_nothing_to_rate_is_a_clear_error():
                       {'crfh': np.zeros((0, 1))}, scored.dhat)
     with pytest.raises(ValueError, match='the test set has no frames: nothing to rate'):
         evaluate_scored(model, empty)
+
+
+def test_imageclef_score_by_hand():
+    from place_recognition.evaluation.metrics import imageclef_score
+    truth = np.array([0, 1, -1, -1, 2, 0])
+    answer = np.array([0, 2, -1, 1, -1, 0])          # right, wrong, unknown right, wrong, unknown on known, right
+    s = imageclef_score(truth, answer)
+    assert s == {'score': 3 - 0.5 * 3, 'frames': 6, 'per_frame': 1.5 / 6, 'right': 3, 'wrong': 3, 'refrained': 0}
+    refrain = np.array([False, True, False, True, True, False])
+    s = imageclef_score(truth, answer, refrain)       # the three wrong answers refrained: 0 each
+    assert s['score'] == 3.0 and s['refrained'] == 3 and s['wrong'] == 0
+    assert imageclef_score(np.zeros(0), np.zeros(0))['per_frame'] is None
