@@ -123,8 +123,20 @@ class PlaceDecision:
 
     @property
     def filtered(self) -> dict | None:
-        """The temporal filter's {'label', 'posterior', ...} after this frame (decisions only)."""
+        """The temporal filter's {'label', 'posterior', 'unknown', 'reliable'} after this frame (decisions only)."""
         return self.extra.get('filtered')
+
+    @property
+    def filtered_reliable(self) -> bool | None:
+        """The filtered answer is reliable (the flag to act on where a filter runs); None without a filter or a
+        model without the threshold."""
+        f = self.filtered or {}
+        return None if f.get('reliable') is None else bool(f['reliable'])
+
+    @property
+    def filtered_unknown(self) -> bool:
+        """The filter names no known place (a run of novel frames, or a stretch it cannot place)."""
+        return (self.filtered or {}).get('label') == 'unknown'
 
     @property
     def results(self) -> list[dict]:

@@ -121,15 +121,16 @@ def test_the_docs_navigation_example_decodes_live_decisions_of_a_larger_camera(p
     assert docs and all(d.notes and d.notes[0].startswith('resized 192x192 to 96x96') for d in docs)
     for d in docs:
         listener.on_decision(d.to_msg())
-    reliable = [d for d in docs if d.reliable and not d.flags]
-    assert len(said) == len(reliable) > 0
+    acted = [d for d in docs if d.filtered_reliable or (d.filtered_reliable is None and d.reliable and not d.flags)]
+    assert len(said) == len(acted) > 0
     assert all(s.startswith('in ') for s in said)
     listener.destroy_node()
 
 
 def test_the_docs_navigation_example_runs_as_a_script_and_stops_cleanly_on_ctrl_c(probe, tmp_path):
     """The snippet as a script: it logs a reliable decision without flags (notes do not count), not a
-    flagged one, and SIGINT ends it with exit code 0 and no traceback."""
+    flagged one, and a reliable filtered answer whatever the frame's own flag; SIGINT ends it with exit code 0
+    and no traceback."""
     import subprocess
     import sys
 
@@ -152,7 +153,10 @@ def test_the_docs_navigation_example_runs_as_a_script_and_stops_cleanly_on_ctrl_
                 'cues': ['crfh'], 'extra': {'reliable': True}}
         pub.publish(PlaceDecision(**base, flags=['sift: timeout'], notes=[note]).to_msg())
         pub.publish(PlaceDecision(**{**base, 'label': 'office'}, notes=[note]).to_msg())
-        wait_until(lambda: any('in office' in line for line in lines), 20, 'the listener logging the decision')
+        filtered = {'label': 'hall', 'posterior': 0.9995, 'unknown': False, 'reliable': True}
+        pub.publish(PlaceDecision(**{**base, 'label': 'hall', 'stamp': Stamp(4, 0),
+                                     'extra': {'reliable': False, 'filtered': filtered}}).to_msg())
+        wait_until(lambda: any('in hall' in line for line in lines), 20, 'the listener logging the decisions')
     finally:
         proc.send_signal(signal.SIGINT)
         code = proc.wait(15)
@@ -161,6 +165,7 @@ def test_the_docs_navigation_example_runs_as_a_script_and_stops_cleanly_on_ctrl_
     output = ''.join(lines)
     assert code == 0 and 'Traceback' not in output, output
     assert 'in kitchen' not in output and 'in office (C=0.75) at 3.00' in output, output
+    assert 'in hall (filtered) at 4.00' in output, output
 
 
 def test_tau_changes_at_run_time_and_invalid_values_are_refused(probe, live_bags, tau_split):

@@ -124,3 +124,19 @@ def test_place_set_says_whether_the_sift_node_is_reached():
     assert PlaceSet.from_json(json.dumps(older)).sift_connected is None       # a node that does not say
     with pytest.raises(MessageError, match='sift_connected'):
         PlaceSet.from_json(json.dumps({**older, 'sift_connected': 'yes'}))
+
+
+def test_the_filtered_answer_travels_with_its_unknown_and_reliable_flags():
+    c = classification(reliable=False, unknown=False, novelty=0.2)
+    c.filtered = {'label': 'kitchen', 'posterior': 0.9995, 'unknown': False, 'reliable': True}
+    msg = PlaceDecision.from_classification(c, kind='decision', stamp=Stamp(3, 5), frame_id='cam')
+    back = PlaceDecision.from_json(msg.to_json())
+    assert back.filtered == c.filtered and back.reliable is False
+    assert back.filtered_reliable is True and back.filtered_unknown is False
+    # a document written before the filtered flags: the filter's label alone, the flags read as None / False
+    doc = json.loads(msg.to_json())
+    doc['filtered'] = {'label': 'unknown', 'posterior': 0.7}
+    old = PlaceDecision.from_json(json.dumps(doc))
+    assert old.filtered_reliable is None and old.filtered_unknown is True
+    doc.pop('filtered')
+    assert PlaceDecision.from_json(json.dumps(doc)).filtered_reliable is None
