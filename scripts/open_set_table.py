@@ -6,14 +6,18 @@ Figures: docs/open-set.md, section "Over every set the project can make or holds
 The simulated sets are rendered (once; an existing folder is reused) into build/open-set/ and rated
 with the bundled model models/default (trained on a simulated cloudy run, seed 1). The multifloor
 frames of ../shared are both another building for that model and, split into blocks, the held-out
-test of a multifloor model trained here (blocks 0,2,4,6,8, every 5th frame; test blocks 1,3,5,7,9),
-for which the simulated same-light set is the other building. Every threshold comes from the models'
-own training frames (their calibration); nothing here looks at a test label before rating.
+test of a multifloor model trained here (blocks 0,2,4,6,8, every 5th frame: 100 frames; test blocks
+1,3,5,7,9), for which the simulated same-light set is the other building; a small model of the
+simulated office (every 10th frame of the bundled model's training run: 106 frames) is rated on the
+same-light set with the multifloor frames as the other building. Each model is rated twice: with the
+package's default rules (the multifloor model calibrated with the rendered other building, as `train`
+does by default) and with the simpler rules `SIMPLE` (the same SVMs, recalibrated). Every threshold comes
+from the models' own training frames (their calibration); nothing here looks at a test label before rating.
 
-    python scripts/open_set_table.py [--shared ../shared] [--out build/open-set] [--no-docs]
+    python scripts/open_set_table.py [--shared ../shared] [--out build/open-set] [--no-docs] [--curve SLOPE,CENTRE]
 
 Writes OUT/table.json (every figure, and each set's full evaluation in OUT/<set>.json) and replaces
-the table between the markers in docs/open-set.md. The decision values of every scored set are kept in
+the tables between the markers in docs/open-set.md. The decision values of every scored set are kept in
 OUT/scored/ under the SHA-256 of the model's arrays (the SVMs; not the calibration), so a rerun after a
 change of calibration only re-rates (`--rescore` scores again). Takes about half an hour on a 2-core machine
 (rendering about 3400 frames and scoring about 5400 with both cues).
@@ -43,6 +47,12 @@ SIM_SETS = [
 ]
 SAME_LIGHT = 'sim-cloudy-seed2'
 BEGIN, END = '<!-- open-set-table: begin -->', '<!-- open-set-table: end -->'
+MODEL_RUN = 'sim-cloudy-0.98-seed1'          # the bundled model's training run (`make model`)
+# the simpler rules: one novelty rule (min) at 1 % of held-out frames, no place left out, no other building,
+# the fixed blur threshold, the step of the exceed rates in the filter, no filtered `reliable`
+SIMPLE = {'unknown_rate': 0.01,
+          'rules': {'left_out': False, 'sharpness': None, 'margin': 0.0, 'self_margin': 0.0, 'novelty_curve': None,
+                    'filtered_posterior': None}}
 START = time.perf_counter()
 
 
@@ -54,11 +64,14 @@ RESCORE = False
 
 
 def model_key(model_dir: Path) -> str:
-    """SHA-256 (16 hex digits) of a saved model's arrays: what the decision values depend on."""
+    """SHA-256 (16 hex digits) of a saved model's arrays and image-quality thresholds: what the decision values
+    and the uninformative flags of a scored set depend on."""
     import hashlib
     h = hashlib.sha256()
     for f in sorted(Path(model_dir).glob('*.npz')):
         h.update(f.name.encode() + f.read_bytes())
+    quality = json.loads((Path(model_dir) / 'model.json').read_text()).get('calibration', {}).get('quality')
+    h.update(json.dumps(quality, sort_keys=True).encode())
     return h.hexdigest()[:16]
 
 
@@ -89,6 +102,11 @@ def render(out: Path) -> dict:
             write_run(folder, light, height, seed, frames, progress=True,
                       visit=visit_list(tour or None))
         paths[name] = folder / 'places.lst'
+    folder = out / MODEL_RUN            # the bundled model's training run, as `make model` renders it
+    if not (folder / 'places.lst').is_file():
+        say(f'{MODEL_RUN}: rendering the bundled model\'s training run')
+        write_run(folder, 'cloudy', 0.98, 1, None, progress=True)
+    paths[MODEL_RUN] = folder / 'places.lst'
     return paths
 
 
@@ -96,15 +114,32 @@ def row(result: dict, what: str, unknown_kind: str) -> dict:
     """The table's figures from one evaluation (`evaluate_scored` with temporal)."""
     method = result['default_method']
     t, o, r = result['temporal'], result['open_set'], result['reliable']
+    tr = t.get('reliable') or {}
+    tu = t.get('then_unknown') or t.get('unknown_in_test') or {}
+    clef, tclef = o.get('imageclef') or {}, t.get('imageclef') or {}
+    score = lambda d: None if not d else d['score']       # noqa: E731
+    per_frame = result['cascade'][method]['at_model_tau']['avg_class_rate']
     return {'set': what, 'unknown': unknown_kind, 'method': method, 'n_known': result['n_known'],
             'n_unknown': o['n_unknown'],
             'gdas': result['methods']['gdas'][method]['avg_class_rate'],
-            'per_frame': result['cascade'][method]['at_model_tau']['avg_class_rate'],
-            'open_set': t['raw_avg_class_rate'], 'filtered': t['avg_class_rate'],
-            'reliable_precision': r['precision'], 'reliable_coverage': r['coverage'],
+            'per_frame': per_frame, 'open_set': t['raw_avg_class_rate'], 'filtered': t['avg_class_rate'],
+            'open_set_cost': per_frame - t['raw_avg_class_rate'], 'filter_gain': t['avg_class_rate'] - per_frame,
+            'reliable_precision': r['precision_with_unknown'] if r.get('n_unknown') else r['precision'],
+            'reliable_precision_known': r['precision'], 'reliable_coverage': r['coverage'],
+            'reliable_unknown_flagged': r.get('unknown_flagged'),
+            'filtered_reliable_precision': tr.get('precision_with_unknown') if tr.get('n_unknown')
+            else tr.get('precision'),
+            'filtered_reliable_coverage': tr.get('coverage') if tr.get('threshold') is not None else None,
+            'filtered_reliable_unknown_flagged': tr.get('unknown_flagged') if tr.get('threshold') is not None else None,
             'unknown_recall': o['unknown_recall'], 'known_false_unknown': o['known_false_unknown'],
+            'filtered_unknown_recall': tu.get('filtered_unknown_fraction'),
+            'filtered_known_unknown': t['filtered_unknown_fraction'],
             'auroc': o['auroc'], 'delay_median': t['delay_frames_median'],
-            'filtered_unknown_in_test': (t.get('unknown_in_test') or {}).get('filtered_unknown_fraction')}
+            'imageclef': score(clef.get('with_open_set')), 'imageclef_without': score(clef.get('without_open_set')),
+            'imageclef_refrain': score(clef.get('with_open_set_refrain_unless_reliable')),
+            'imageclef_filtered': score(tclef.get('filtered')),
+            'imageclef_filtered_refrain': score(tclef.get('filtered_refrain_unless_reliable')),
+            'imageclef_frames': (clef.get('with_open_set') or {}).get('frames')}
 
 
 def evaluate(model, scored, unknown, meta: dict, out: Path, name: str) -> dict:
@@ -114,14 +149,42 @@ def evaluate(model, scored, unknown, meta: dict, out: Path, name: str) -> dict:
     return result
 
 
-def simulated_rows(paths: dict, multifloor: Path | None, out: Path) -> list[dict]:
+CURVE = None          # --curve: the filter's novelty curve of the 'curve' rules
+
+
+def train(dataset, sequence, every: int, out_dir: Path, rules: str, other=None):
+    """A model of `dataset` with the default rules ('default'), `SIMPLE` ('simple') or the default ones with the
+    --curve novelty curve ('curve'), saved to out_dir."""
+    from place_recognition.training.train import TrainingOptions, train_model
+    if rules == 'curve':
+        model = train_model(dataset, TrainingOptions(cues=('crfh', 'sift'), every=every, folds=5, seed=0,
+                                                     default_method='moaa', progress=True),
+                            sequence=sequence, other_building=other, rules={'novelty_curve': CURVE})
+        model.save(out_dir, overwrite=True)
+        return model
+    extra = {} if rules == 'default' else SIMPLE
+    options = TrainingOptions(cues=('crfh', 'sift'), every=every, folds=5, seed=0, default_method='moaa',
+                              progress=True, **({'unknown_rate': extra['unknown_rate']} if extra else {}))
+    model = train_model(dataset, options, sequence=sequence, other_building=None if extra else other,
+                        rules=extra.get('rules'))
+    model.save(out_dir, overwrite=True)
+    return model
+
+
+def simulated_rows(paths: dict, multifloor: Path | None, out: Path, rules: str) -> list[dict]:
     from place_recognition.data.load import load_dataset, load_unlabelled
     from place_recognition.evaluation.experiment import score_unknown
     from place_recognition.evaluation.scoring import score_dataset
     from place_recognition.model.place_model import PlaceModel
-    model_dir = ROOT / 'models' / 'default'
-    model = PlaceModel.load(model_dir)
-    say('bundled model models/default loaded')
+    if rules == 'default':
+        model_dir = ROOT / 'models' / 'default'
+        model = PlaceModel.load(model_dir)
+        say('bundled model models/default loaded')
+    else:
+        model_dir = out / f'bundled-{rules}-model'
+        say(f'the bundled model with the {rules} rules: trained again on its training run')
+        data = load_dataset(str(paths[MODEL_RUN]))
+        model = train(data, data, 5, model_dir, rules)
     other = None
     if multifloor is not None:
         say(f'scoring the other building for the bundled model: {multifloor}')
@@ -136,33 +199,53 @@ def simulated_rows(paths: dict, multifloor: Path | None, out: Path) -> list[dict
         unknown = None if entered else other
         kind = 'rooms it enters beyond the five places' if entered else \
             ('another building (multifloor, 1000 frames)' if other is not None else 'none')
-        result = evaluate(model, scored, unknown, {'test': str(paths[name]), 'unknown': kind}, out, name)
+        result = evaluate(model, scored, unknown, {'test': str(paths[name]), 'unknown': kind, 'rules': rules}, out,
+                          f'{name}-{rules}')
         rows.append(row(result, what, kind))
         say(f'{name}: {_line(rows[-1])}')
     return rows
 
 
-def multifloor_row(multifloor: Path, same_light: Path, out: Path) -> dict:
+def multifloor_row(multifloor: Path, same_light: Path, out: Path, rules: str) -> dict:
     from place_recognition.data.load import load_dataset, load_unlabelled
     from place_recognition.evaluation.experiment import score_unknown
     from place_recognition.evaluation.scoring import score_dataset
-    from place_recognition.training.train import TrainingOptions, train_model
+    from place_recognition.simulation.other_building import other_building_run
     data = load_dataset(str(multifloor))
     train_set, test_set = data.select_blocks([0, 2, 4, 6, 8]), data.select_blocks([1, 3, 5, 7, 9])
-    options = TrainingOptions(cues=('crfh', 'sift'), every=5, folds=5, seed=0, default_method='moaa', progress=True)
-    say('training the multifloor model on blocks 0,2,4,6,8 (every 5th frame)')
-    model = train_model(train_set, options, sequence=train_set)
-    model.save(out / 'multifloor-model', overwrite=True)
+    other = load_unlabelled(str(other_building_run(progress=True))) if rules != 'simple' else None
+    say(f'training the multifloor model on blocks 0,2,4,6,8 (every 5th frame), {rules} rules')
+    model_dir = out / f'multifloor-model-{rules}'
+    model = train(train_set, train_set, 5, model_dir, rules, other)
     say('scoring the multifloor test blocks 1,3,5,7,9 and the simulated office with the multifloor model')
-    model_dir = out / 'multifloor-model'
     scored = cached(out, model_dir, 'multifloor-test', lambda: score_dataset(model, test_set, progress=True))
     unknown = cached(out, model_dir, 'sim-same-light-unknown',
                      lambda: score_unknown(model, load_unlabelled(str(same_light)), progress=True))
     kind = 'another building (the simulated same-light set, 500 frames)'
-    result = evaluate(model, scored, unknown, {'test': f'{multifloor} blocks 1,3,5,7,9', 'unknown': kind},
-                      out, 'multifloor-heldout')
-    r = row(result, 'multifloor held-out blocks (train 0,2,4,6,8, test 1,3,5,7,9)', kind)
+    result = evaluate(model, scored, unknown, {'test': f'{multifloor} blocks 1,3,5,7,9', 'unknown': kind,
+                                               'rules': rules}, out, f'multifloor-heldout-{rules}')
+    r = row(result, 'multifloor held-out blocks (100 training frames)', kind)
     say(f'multifloor: {_line(r)}')
+    return r
+
+
+def small_office_row(paths: dict, multifloor: Path, out: Path, rules: str) -> dict:
+    from place_recognition.data.load import load_dataset, load_unlabelled
+    from place_recognition.evaluation.experiment import score_unknown
+    from place_recognition.evaluation.scoring import score_dataset
+    data = load_dataset(str(paths[MODEL_RUN]))
+    say(f'training the small office model (every 10th frame of {MODEL_RUN}), {rules} rules')
+    model_dir = out / f'small-office-model-{rules}'
+    model = train(data, data, 10, model_dir, rules)
+    scored = cached(out, model_dir, SAME_LIGHT,
+                    lambda: score_dataset(model, load_dataset(str(paths[SAME_LIGHT])), progress=True))
+    unknown = cached(out, model_dir, 'multifloor-unknown',
+                     lambda: score_unknown(model, load_unlabelled(str(multifloor)), progress=True))
+    kind = 'another building (multifloor, 1000 frames)'
+    result = evaluate(model, scored, unknown, {'test': str(paths[SAME_LIGHT]), 'unknown': kind, 'rules': rules},
+                      out, f'small-office-{rules}')
+    r = row(result, f'small office model ({model.training["n_train"]} training frames), same light', kind)
+    say(f'small office: {_line(r)}')
     return r
 
 
@@ -170,46 +253,81 @@ def _pct(v) -> str:
     return '–' if v is None else f'{100 * v:.1f} %'
 
 
+def _pts(v) -> str:
+    return '–' if v is None else f'{100 * v:+.1f}'
+
+
+def _num(v) -> str:
+    return '–' if v is None else f'{v:g}'
+
+
 def _line(r: dict) -> str:
     return (f"per frame {_pct(r['per_frame'])}, open set {_pct(r['open_set'])}, filtered {_pct(r['filtered'])}, "
-            f"reliable {_pct(r['reliable_precision'])} at {_pct(r['reliable_coverage'])}, unknown recall "
-            f"{_pct(r['unknown_recall'])}, known decided unknown {_pct(r['known_false_unknown'])}, AUROC "
-            f"{'–' if r['auroc'] is None else format(r['auroc'], '.3f')}")
+            f"reliable {_pct(r['reliable_precision'])} at {_pct(r['reliable_coverage'])}, filtered reliable "
+            f"{_pct(r['filtered_reliable_precision'])} at {_pct(r['filtered_reliable_coverage'])}, unknown recall "
+            f"{_pct(r['unknown_recall'])} (filtered {_pct(r['filtered_unknown_recall'])}), known decided unknown "
+            f"{_pct(r['known_false_unknown'])} (filtered {_pct(r['filtered_known_unknown'])}), AUROC "
+            f"{'–' if r['auroc'] is None else format(r['auroc'], '.3f')}, ImageCLEF {_num(r['imageclef'])} "
+            f"(without the rules {_num(r['imageclef_without'])})")
 
 
 def table(rows: list[dict]) -> str:
-    head = ('| set | known frames | unknown frames | G-DAS | per frame | with open-set rules | filtered | '
-            '`reliable` precision / coverage | unknown recall | known decided unknown | AUROC |\n'
-            '|---|--:|---|--:|--:|--:|--:|--:|--:|--:|--:|\n')
+    """The decisions (rates, unknown) and the flags and scores, one table each."""
+    head = ('| set | known frames | unknown frames | G-DAS | per frame | with open-set rules (cost) | filtered (gain) '
+            '| unknown recall, per frame / filtered | known decided unknown, per frame / filtered | AUROC |\n'
+            '|---|--:|---|--:|--:|--:|--:|--:|--:|--:|\n')
     lines = []
     for r in rows:
         auroc = '–' if r['auroc'] is None else f"{r['auroc']:.3f}"
         lines.append(f"| {r['set']} | {r['n_known']} | {r['n_unknown']}: {r['unknown']} | {_pct(r['gdas'])} | "
-                     f"{_pct(r['per_frame'])} | {_pct(r['open_set'])} | {_pct(r['filtered'])} | "
-                     f"{_pct(r['reliable_precision'])} / {_pct(r['reliable_coverage'])} | "
-                     f"{_pct(r['unknown_recall'])} | "
-                     f"{_pct(r['known_false_unknown'])} | {auroc} |")
-    return head + '\n'.join(lines) + '\n'
+                     f"{_pct(r['per_frame'])} | {_pct(r['open_set'])} ({_pts(-r['open_set_cost'])}) | "
+                     f"{_pct(r['filtered'])} ({_pts(r['filter_gain'])}) | {_pct(r['unknown_recall'])} / "
+                     f"{_pct(r['filtered_unknown_recall'])} | {_pct(r['known_false_unknown'])} / "
+                     f"{_pct(r['filtered_known_unknown'])} | {auroc} |")
+    head2 = ('\n| set | `reliable` per frame: precision / coverage / unknown flagged | filtered `reliable`: '
+             'precision / coverage / unknown flagged | ImageCLEF per frame: with the rules / without / refraining '
+             'unless `reliable` | ImageCLEF filtered: answered / refraining unless `reliable` | frames scored |\n'
+             '|---|--:|--:|--:|--:|--:|\n')
+    lines2 = []
+    for r in rows:
+        lines2.append(f"| {r['set']} | {_pct(r['reliable_precision'])} / {_pct(r['reliable_coverage'])} / "
+                      f"{_pct(r['reliable_unknown_flagged'])} | {_pct(r['filtered_reliable_precision'])} / "
+                      f"{_pct(r['filtered_reliable_coverage'])} / {_pct(r['filtered_reliable_unknown_flagged'])} | "
+                      f"{_num(r['imageclef'])} / {_num(r['imageclef_without'])} / {_num(r['imageclef_refrain'])} | "
+                      f"{_num(r['imageclef_filtered'])} / {_num(r['imageclef_filtered_refrain'])} | "
+                      f"{_num(r['imageclef_frames'])} |")
+    return head + '\n'.join(lines) + '\n' + head2 + '\n'.join(lines2) + '\n'
 
 
-def write_docs(text: str) -> None:
+def write_docs(texts: dict[str, str]) -> None:
+    """Replace the text between each pair of markers (`BEGIN`/`END` with the key inserted) in docs/open-set.md."""
     doc = ROOT / 'docs' / 'open-set.md'
     s = doc.read_text()
-    if BEGIN not in s or END not in s:
-        raise SystemExit(f'{doc}: the table markers {BEGIN} / {END} are missing')
-    a, b = s.index(BEGIN) + len(BEGIN), s.index(END)
-    doc.write_text(s[:a] + '\n' + text + s[b:])
+    for key, text in texts.items():
+        begin, end = BEGIN.replace('table', f'table{key}'), END.replace('table', f'table{key}')
+        if begin not in s or end not in s:
+            raise SystemExit(f'{doc}: the table markers {begin} / {end} are missing')
+        a, b = s.index(begin) + len(begin), s.index(end)
+        s = s[:a] + '\n' + text + s[b:]
+    doc.write_text(s)
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument('--shared', default=str(ROOT.parent / 'shared'), help='the shared folder (default ../shared)')
     p.add_argument('--out', default=str(ROOT / 'build' / 'open-set'), help='rendered sets and results')
-    p.add_argument('--no-docs', action='store_true', help='do not rewrite the table in docs/open-set.md')
+    p.add_argument('--no-docs', action='store_true', help='do not rewrite the tables in docs/open-set.md')
     p.add_argument('--rescore', action='store_true', help='score every set again (ignore OUT/scored/)')
+    p.add_argument('--curve', metavar='SLOPE,CENTRE',
+                   help="rate only the package's rules with this novelty curve of the filter (for reading; the "
+                        'docs are not rewritten)')
     args = p.parse_args(argv)
-    global RESCORE
+    global RESCORE, CURVE
     RESCORE = args.rescore
+    if args.curve:
+        slope, centre = (float(v) for v in args.curve.split(','))
+        CURVE = {'slope': slope, 'centre': centre, 'limit': 2.0}
+        args.no_docs = True
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     multifloor = Path(args.shared) / 'data' / 'multifloor' / 'places.lst'
@@ -217,16 +335,21 @@ def main(argv=None) -> int:
         say(f'{multifloor}: not found; the multifloor rows and the other-building figures are left out')
         multifloor = None
     paths = render(out)
-    rows = simulated_rows(paths, multifloor, out)
-    if multifloor is not None:
-        rows.append(multifloor_row(multifloor, paths[SAME_LIGHT], out))
-    (out / 'table.json').write_text(json.dumps(rows, indent=1) + '\n')
-    text = table(rows)
-    print(text)
+    tables, everything = {}, {}
+    for rules in (('curve',) if CURVE else ('default', 'simple')):
+        rows = simulated_rows(paths, multifloor, out, rules)
+        if multifloor is not None:
+            rows.append(multifloor_row(multifloor, paths[SAME_LIGHT], out, rules))
+            rows.append(small_office_row(paths, multifloor, out, rules))
+        everything[rules] = rows
+        tables['' if rules == 'default' else f'-{rules}'] = table(rows)
+        print(tables['' if rules == 'default' else f'-{rules}'])
+    name = f"table-curve-{args.curve.replace(',', '-')}.json" if CURVE else 'table.json'
+    (out / name).write_text(json.dumps(everything, indent=1) + '\n')
     if not args.no_docs:
-        write_docs(text)
-        say('docs/open-set.md: table rewritten')
-    say(f'done; every figure in {out / "table.json"}')
+        write_docs(tables)
+        say('docs/open-set.md: tables rewritten')
+    say(f'done; every figure in {out / name}')
     return 0
 
 
