@@ -159,11 +159,14 @@ def calibrate_model(places: Sequence[str], cue_names: Sequence[str], y: np.ndarr
     reliable = calibrate_reliable(plain, y, len(cue_names), target_precision, bound_confidence,
                                   {m: [d for _, _, d in v] for m, v in left_out.items()})
     evidence = calibrate_evidence(holdout_gaps, y, len(cue_names), novelty.holdout_exceed, len(y))
-    # the curve is the default in units of the held-out threshold: a self margin's longer unit is undone
-    stretch = 1.0 if foreign else 1.0 + self_margin
-    evidence.novelty_curve = {} if novelty_curve is None else {
-        key: {'slope': novelty_curve['slope'] * stretch, 'centre': novelty_curve['centre'] / stretch,
-              'limit': novelty_curve['limit']} for key in novelty.threshold}
+    # the curve is the default in units of the held-out threshold: the longer unit of a final threshold moved
+    # by the self margin is undone (the first cue's send threshold is never moved)
+    first = cue_names[0] if len(cue_names) > 1 else None
+    evidence.novelty_curve = {}
+    for key in novelty.threshold if novelty_curve is not None else ():
+        stretch = 1.0 if foreign or key == first else 1.0 + self_margin
+        evidence.novelty_curve[key] = {'slope': novelty_curve['slope'] * stretch,
+                                       'centre': novelty_curve['centre'] / stretch, 'limit': novelty_curve['limit']}
     transitions = fit_transitions(sequence_labels, sequence_times, places, smoothing)
     times = np.asarray(holdout_times, np.float64)
     filtered_facts = {}
