@@ -18,7 +18,6 @@ from place_recognition.reliability.calibration import Calibration
 from place_recognition.reliability.filtered import DEFAULT_POSTERIOR, filtered_reliable_facts
 from place_recognition.reliability.gate import choose_gate
 from place_recognition.reliability.novelty import (
-    COMBINE_RULES,
     DEFAULT_BOUND_CONFIDENCE,
     DEFAULT_COMBINE,
     DEFAULT_MARGIN,
@@ -45,7 +44,8 @@ from place_recognition.svm.multiclass import METHODS
 
 PLACE_LEFT_OUT = 'place left out'
 OTHER_BUILDING = 'other building'
-SEND_CHOICES = (None, 0.5)      # the send rates a model with other-building frames chooses from (None: the rate)
+CHOICE_RULES = ('min', 'last')  # the rules a model with other-building frames chooses from: SIFT must agree
+SEND_CHOICES = (None, 0.5)      # the send rates it chooses from (None: the rate)
 CHOICE_TOLERANCE = 0.005        # recall within this of the best: the simpler rule (the default, then less SIFT)
 
 
@@ -86,11 +86,14 @@ def choose_novelty(cue_names: Sequence[str], dissim: np.ndarray, holdout_scores:
 
     Without frames of another building the rule is the one asked for (`combine`, `send_rate`): unknown
     rooms of the same building alone cannot tell which cue separates buildings. With them, every
-    combination of `COMBINE_RULES` and `SEND_CHOICES` is calibrated (its thresholds moved towards the other
+    combination of `CHOICE_RULES` and `SEND_CHOICES` is calibrated (its thresholds moved towards the other
     building by `margin`) and the one whose open-set cascade of the default method decides most of the
     unknown frames unknown (the mean over kinds: places left out, other building) is kept; within
     `CHOICE_TOLERANCE` of the best, the asked-for rule, then the one sending fewer held-out frames to the
-    next cue. Every frame it reads is a training frame or a frame the package rendered.
+    next cue. Only rules under which the costly cue must find a frame far are candidates (`min`, `last`):
+    under `mean` or `max` a first cue that drifts with a new drive decides known frames unknown by itself
+    (a 500-frame multifloor model choosing `max` decided 12.6 % of its known test frames unknown). Every
+    frame it reads is a training frame or a frame the package rendered.
     """
     foreign = [u for u in unknown if u.kind == OTHER_BUILDING]
     fd = np.concatenate([u.dissim() for u in foreign]) if foreign else None
@@ -100,7 +103,7 @@ def choose_novelty(cue_names: Sequence[str], dissim: np.ndarray, holdout_scores:
                        'asked for (one cue)', 'combine': asked.combine, 'send_rate': asked.send_rate}
     w, tau = weights[method], taus[method]
     rows = []
-    for comb in COMBINE_RULES:
+    for comb in CHOICE_RULES:
         for send in SEND_CHOICES:
             cal = asked if (comb, send) == (combine, send_rate) else \
                 calibrate_novelty(list(cue_names), dissim, rate, comb, send, fd, margin, self_margin)

@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from place_recognition.reliability.novelty import COMBINE_RULES, calibrate_novelty, dissimilarity
+from place_recognition.reliability.novelty import calibrate_novelty, dissimilarity
 from place_recognition.runtime.gdas import open_cascade
 from place_recognition.svm.multiclass import METHODS
 from place_recognition.training.calibrate import (
+    CHOICE_RULES,
     OTHER_BUILDING,
     PLACE_LEFT_OUT,
     UnknownFrames,
@@ -80,8 +81,8 @@ def test_the_rule_is_chosen_on_the_other_building_where_only_the_last_cue_separa
     weights, taus = {'moaa': [1.0, 1.0]}, {'moaa': np.inf}     # every frame uses both cues
     cal, facts = choose_novelty(['crfh', 'sift'], d, known_scores, weights, taus, 'moaa', unknown, 0.01, 'min',
                                 None, 0.75)
-    assert cal.combine in ('last', 'max', 'mean') and facts['combine'] == cal.combine
-    assert {r['combine'] for r in facts['candidates']} == set(COMBINE_RULES)
+    assert cal.combine == 'last' and facts['combine'] == cal.combine
+    assert {r['combine'] for r in facts['candidates']} == set(CHOICE_RULES) == {'min', 'last'}
     chosen = open_cascade('moaa', f_scores['moaa'], [1.0, 1.0], np.inf, dissimilarity(f_sim), cal)
     assert chosen.unknown.mean() > 0.9
     # without the other building the asked-for rule stays
