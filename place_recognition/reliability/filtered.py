@@ -17,8 +17,8 @@ in drive order (the contiguous hold-out stretches, as for the gate), and once mo
 that place's frames replaced by their leave-one-place-out decisions (an unknown room entered in the middle
 of a drive; a frame of it flagged reliable is an error). Each held-out stretch is missing from the model
 that scores it, so these sequences are far harder than a drive along the trained route (held-out rates of
-60-65 % against 80-90 % on new drives): on them no posterior of `POSTERIOR_GRID` reaches a 99 %
-precision for most models, while on new drives 0.999 does (docs/open-set.md).
+55-64 % against 81-88 % on the new drives of docs/open-set.md): on them no posterior of `POSTERIOR_GRID` reaches
+a 99 % precision for most models, while on those drives 0.999 does.
 """
 from __future__ import annotations
 

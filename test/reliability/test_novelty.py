@@ -34,7 +34,7 @@ def test_calibrate_novelty_by_hand():
     # cue a: held-out d = 0..99 (median 49.5, IQR 49.5); cue b: d = 2 * (0..99) (median 99, IQR 99).
     d = np.stack([np.arange(100.0), 2 * np.arange(100.0)], axis=1)
     assert calibrate_novelty(['a', 'b'], d, rate=0.05, send_rate=0.5).threshold['a'] == pytest.approx(1 / 99)
-    cal = calibrate_novelty(['a', 'b'], d, rate=0.05)
+    cal = calibrate_novelty(['a', 'b'], d, rate=0.05, self_margin=0.0)   # the quantile itself
     assert cal.median == [49.5, 99.0] and cal.scale == pytest.approx([49.5, 99.0])
     # z is the same for both cues, so min(z_a, z_b) = z; (1 - 0.05) quantile, 'higher': the 95th of 100 values.
     z = (np.arange(100.0) - 49.5) / 49.5
@@ -63,7 +63,7 @@ def test_last_rule_far_in_the_last_cue_is_novel_and_the_first_cue_only_sends_on(
     # with 'last', a frame with both cues is judged by the last (SIFT) alone: far in SIFT, or far in
     # both, is novel; far in CRFH only is not. CRFH's own threshold is its send level (send_rate).
     d = np.stack([np.arange(100.0), np.arange(100.0)], axis=1)
-    cal = calibrate_novelty(['crfh', 'sift'], d, rate=0.02, combine='last', send_rate=0.25)
+    cal = calibrate_novelty(['crfh', 'sift'], d, rate=0.02, combine='last', send_rate=0.25, self_margin=0.0)
     far, near = 500.0, 10.0
     _, exceeded = cal.score(np.array([[far, far], [far, near], [near, far], [near, np.nan]]))
     assert exceeded.tolist() == [True, False, True, False]
