@@ -1,3 +1,4 @@
+# ruff: noqa  (exploration code, kept as it was run: see README.md)
 """Harness: photometric variants of the training frames, scored against the contiguous-fold models (known frames
 under other light), to see whether they move like the sunny / night / 36 cm known frames."""
 import sys, time

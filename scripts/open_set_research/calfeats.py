@@ -1,3 +1,4 @@
+# ruff: noqa  (exploration code, kept as it was run: see README.md)
 """Harness: candidate novelty features on the calibration folds (held-out known, LOPO unknown)."""
 import sys; sys.path.insert(0, str(__import__('pathlib').Path(__file__).resolve().parent))
 from calib import *

@@ -1,3 +1,4 @@
+# ruff: noqa  (exploration code, kept as it was run: see README.md)
 """Harness: calibration folds of a model from its training frames only: contiguous hold-out stretches (known
 frames, each scored by a model trained without its stretch) and leave-one-place-out (the left-out place's
 frames scored by a model trained on the other places: unknown rooms of the same building)."""

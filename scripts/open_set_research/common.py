@@ -1,3 +1,4 @@
+# ruff: noqa  (exploration code, kept as it was run: see README.md)
 """Harness: shared loading of cached features and models."""
 import os, sys
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1'); os.environ.setdefault('OMP_NUM_THREADS', '1')

@@ -1,3 +1,4 @@
+# ruff: noqa  (exploration code, kept as it was run: see README.md)
 """Harness step 1: features of every frame of a set (CRFH bank, SIFT bank), uninformative flags, labels."""
 import os, sys, time
 from pathlib import Path

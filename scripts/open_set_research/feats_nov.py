@@ -1,3 +1,4 @@
+# ruff: noqa  (exploration code, kept as it was run: see README.md)
 """Harness: candidate novelty features of frames from kernel rows (and SIFT per-descriptor best dots)."""
 import numpy as np
 

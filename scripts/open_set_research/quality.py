@@ -1,3 +1,4 @@
+# ruff: noqa  (exploration code, kept as it was run: see README.md)
 import sys
 from pathlib import Path as _Path
 ROOT = _Path(__file__).resolve().parents[2]; sys.path.insert(0, str(__import__('pathlib').Path(__file__).resolve().parent))

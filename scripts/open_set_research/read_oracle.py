@@ -1,3 +1,4 @@
+# ruff: noqa  (exploration code, kept as it was run: see README.md)
 """Reading only: best recall any threshold could reach with FU <= 3 % on every set (an oracle on test labels)."""
 import sys; sys.path.insert(0, str(__import__('pathlib').Path(__file__).resolve().parent))
 from read_thr import *

@@ -1,3 +1,4 @@
+# ruff: noqa  (exploration code, kept as it was run: see README.md)
 import sys; sys.path.insert(0, str(__import__('pathlib').Path(__file__).resolve().parent))
 from calfeats import cal_feats
 from read_auroc import frame_feats, au

@@ -1,8 +1,9 @@
+# ruff: noqa  (exploration code, kept as it was run: see README.md)
 """Reading: how often the cascade (no open-set rule) is right on the known frames the fixed blur threshold (3)
 flags uninformative, per simulated set."""
 import sys; sys.path.insert(0, str(__import__('pathlib').Path(__file__).resolve().parent))
 from scored import *
-from place_recognition.reliability.novelty import open_cascade
+from place_recognition.runtime.gdas import open_cascade
 from place_recognition.data.quality import assess
 from place_recognition.data.load import load_dataset
 for s in ['sim-cloudy-seed2','sim-sunny-seed7','sim-night-seed3','sim-cloudy-0.36-seed4','sim-extended-cloudy-seed5']:

@@ -1,3 +1,4 @@
+# ruff: noqa  (exploration code, kept as it was run: see README.md)
 """Harness step 2: kernel rows of every frame of a set against a model's support vectors, and for SIFT the
 best dot product of each query descriptor with the support descriptors of each place."""
 import sys, time

@@ -1,3 +1,4 @@
+# ruff: noqa  (exploration code, kept as it was run: see README.md)
 """Harness: ScoredSets (the package's own structure) rebuilt from cached kernel rows."""
 import sys
 from pathlib import Path as _Path

@@ -1,3 +1,4 @@
+# ruff: noqa  (exploration code, kept as it was run: see README.md)
 """Harness: the table's models trained from cached features (identical to training from the images)."""
 import sys
 from pathlib import Path as _Path

@@ -1,3 +1,4 @@
+# ruff: noqa  (exploration code, kept as it was run: see README.md)
 """Prototype: the simulated office with other materials (a look-alike building), by patching the texture seed and colours."""
 import sys, os
 sys.path.insert(0, str(__import__('pathlib').Path(__file__).resolve().parents[2]))
