@@ -16,6 +16,11 @@ no arithmetic. Volatile fields were found by running every command twice (and on
 only these differed. The data paths are given relative to the multifloor folder (the subprocesses run
 there), so the recorded paths ('places.lst', 'floor1/frame00006.jpg') are the same on every machine.
 
+The runs use the reference kernels (REFERENCE_KERNELS: the float32 SIFT product and the count rows'
+IEEE division), which give the same numbers on every CPU family; the kernels this CPU selects (the
+exact integer SIFT product, the AVX2 or AVX-512 count rows) move the last digits of kernel values, and
+`test_classify_decisions_with_this_cpus_kernels` checks that they decide every frame as the reference.
+
 After an intended change of the numbers, re-record the files in test/golden/ with the commands of
 golden/README.md (and say why in the commit).
 """
@@ -50,6 +55,13 @@ EXPERIMENT_VOLATILE = frozenset({
     'compute_saving',      # cascade.*.{at_gdas,at_model_tau,oracle}, temporal.gate.*: computed from the
                            # measured mean ms per cue (metrics.compute_saving), so it moves with them
 })
+
+# The reference kernels (cues/match_int16.py, cues/compiled.py), pinned so the numbers do not depend on the CPU.
+REFERENCE_KERNELS = {'PLACE_RECOGNITION_MATCH': 'float32', 'PLACE_RECOGNITION_CRFH_ROWS': 'exact'}
+# What a decision is (compared exactly with this CPU's kernels; the other numbers within DECISION_ATOL).
+DECISION_FIELDS = ('image', 'label', 'confident', 'cues', 'unsure_between', 'method', 'best_guess',
+                   'uninformative', 'unknown', 'reliable', 'flags')
+DECISION_ATOL = 1e-5
 
 TRAIN = ['train', 'places.lst', '--cues', 'crfh,sift', '--every', '10', '--folds', '3', '--seed', '0',
          '--method', 'moaa', '--workers', '2', '--quiet']
@@ -112,11 +124,15 @@ def assert_same(what: str, golden, actual, volatile: frozenset = frozenset()) ->
                     f'({len(diffs)} difference{"s" if len(diffs) > 1 else ""}):\n  {shown}{more}', pytrace=False)
 
 
-def cli(args: list[str]) -> subprocess.CompletedProcess:
-    """Run `python -m place_recognition.cli ARGS` on this checkout's code, in the multifloor folder."""
+def cli(args: list[str], reference: bool = True) -> subprocess.CompletedProcess:
+    """Run `python -m place_recognition.cli ARGS` on this checkout's code, in the multifloor folder, with the
+    reference kernels (or, reference=False, the kernels this CPU selects)."""
     env = {**os.environ, 'OPENBLAS_NUM_THREADS': '1', 'OMP_NUM_THREADS': '1',
            'PYTHONPATH': os.pathsep.join([str(ROOT)] + [p for p in [os.environ.get('PYTHONPATH')] if p])}
-    env.pop('PLACE_RECOGNITION_DEBUG', None)
+    for name in ('PLACE_RECOGNITION_DEBUG', *REFERENCE_KERNELS):
+        env.pop(name, None)
+    if reference:
+        env.update(REFERENCE_KERNELS)
     proc = subprocess.run([sys.executable, '-m', 'place_recognition.cli', *args], cwd=MULTIFLOOR, env=env,
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, (f'place-recognition {args[0]} exited {proc.returncode}\n'
@@ -138,8 +154,10 @@ def runs(tmp_path_factory):
     model = out / 'model'
     cli(TRAIN + ['--out', str(model)])
     classify = cli(['classify', str(model), *CLASSIFY_FRAMES, '--json'])
+    this_cpu = cli(['classify', str(model), *CLASSIFY_FRAMES, '--json'], reference=False)
     cli(EXPERIMENT + ['--json', str(out / 'experiment.json')])
-    return {'model': model, 'classify': classify.stdout, 'experiment': out / 'experiment.json'}
+    return {'model': model, 'classify': classify.stdout, 'classify_this_cpu': this_cpu.stdout,
+            'experiment': out / 'experiment.json'}
 
 
 def test_model_json(runs):
@@ -161,6 +179,20 @@ def test_model_arrays(runs):
 def test_classify_json(runs):
     golden = load_json_lines((GOLDEN / 'classify.json').read_text())
     assert_same('classify --json', golden, load_json_lines(runs['classify']), CLASSIFY_VOLATILE)
+
+
+def test_classify_decisions_with_this_cpus_kernels(runs):
+    """The kernels this CPU selects decide every golden frame as the reference kernels: the same label,
+    confidence flag, cues, open-set fields; confidences, rankings and novelty within DECISION_ATOL."""
+    golden = load_json_lines((GOLDEN / 'classify.json').read_text())
+    actual = load_json_lines(runs['classify_this_cpu'])
+    assert len(actual) == len(golden)
+    for g, a in zip(golden, actual):
+        assert {k: a.get(k) for k in DECISION_FIELDS} == {k: g.get(k) for k in DECISION_FIELDS}, g['image']
+        assert [place for place, _ in a['ranking']] == [place for place, _ in g['ranking']], g['image']
+        np.testing.assert_allclose([v for _, v in a['ranking']] + [a['confidence'], a['novelty']],
+                                   [v for _, v in g['ranking']] + [g['confidence'], g['novelty']],
+                                   rtol=0, atol=DECISION_ATOL, err_msg=g['image'])
 
 
 def test_experiment_json(runs):

@@ -374,6 +374,8 @@ class Chi2CountLayout(_Chi2Rows):
     def _choose_loops(self) -> None:
         if compiled.AVX512:
             self._row, self._kernel_row = chi2_jit.chi2_count_row_avx512, chi2_jit.chi2_count_kernel_row_avx512
+        elif compiled.AVX2:
+            self._row, self._kernel_row = chi2_jit.chi2_count_row_avx2, chi2_jit.chi2_count_kernel_row_avx2
         else:
             self._row, self._kernel_row = chi2_jit.chi2_count_row, chi2_jit.chi2_count_kernel_row
 

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from place_recognition.cues.compiled import AVAILABLE, AVX512, _compiled
+from place_recognition.cues.compiled import AVAILABLE, AVX2, AVX512, _compiled
 
 # Rows of a chi-square block summed in the layout's dtype before they are added to the float64 row
 # (float32 sums of at most this many terms, as in the NumPy path's chunks); a multiple of 4.
@@ -480,4 +480,105 @@ if AVAILABLE and AVX512:
         mass = _count_reciprocals(values, divisor, u)
         out[:] = 0.0
         chi2_count_row_avx512(table, sparse_owners, sparse_recip, block, totals, keys, u, out)
+        _count_to_kernel(out, mass, masses, gamma)
+
+
+if AVAILABLE and AVX2 and not AVX512:
+    _I8, _I32, _I64, _F32 = ir.IntType(8), ir.IntType(32), ir.IntType(64), ir.FloatType()
+    _V8I, _V8F, _V8B = ir.VectorType(_I32, 8), ir.VectorType(_F32, 8), ir.VectorType(_I8, 8)
+
+    @intrinsic
+    def _count_group_avx2(typingctx, block, acc, totals, rows, us, first):
+        """`_count_group` in 256-bit vectors: acc[j] += sum over rows[first:first + COUNT_GROUP] of
+        b / (b u + N_j), 64 columns (a cache line of each row) per step while the next group's lines are
+        prefetched. 1 / d comes from VRCPPS (relative error below 1.5 2^-12) and one Newton step, r (2 - d r),
+        taken into the sum as an FMA of b r0 and (2 - d r0): a few float32 ulps where VDIVPS, a quarter of
+        the rate, would round exactly. d = b u + N_j >= 1: no infinity or NaN."""
+        sig = types.void(block, acc, totals, rows, us, first)
+
+        def codegen(context, builder, signature, args):
+            blk, acc_a, tot_a, rows_a, us_a = (context.make_array(t)(context, builder, v)
+                                               for t, v in zip(signature.args[:5], args[:5]))
+            first_index = context.cast(builder, args[5], signature.args[5], types.int64)
+            stride = builder.extract_value(blk.strides, 0)
+            block_ptr = builder.bitcast(blk.data, _I8.as_pointer())
+            acc_ptr = builder.bitcast(acc_a.data, _F32.as_pointer())
+            tot_ptr = builder.bitcast(tot_a.data, _F32.as_pointer())
+            rows_ptr = builder.bitcast(rows_a.data, _I64.as_pointer())
+            us_ptr = builder.bitcast(us_a.data, _F32.as_pointer())
+
+            def splat(value):
+                v = builder.insert_element(ir.Constant(_V8F, None), value, ir.Constant(_I32, 0))
+                return builder.shuffle_vector(v, ir.Constant(_V8F, None), ir.Constant(_V8I, [0] * 8))
+
+            def vector_at(ptr, offset, kind, align):
+                return builder.load(builder.bitcast(builder.gep(ptr, [offset]), kind.as_pointer()), align=align)
+
+            module = builder.module
+            rcp = cgutils.get_or_insert_function(module, ir.FunctionType(_V8F, [_V8F]), 'llvm.x86.avx.rcp.ps.256')
+            fma = cgutils.get_or_insert_function(module, ir.FunctionType(_V8F, [_V8F] * 3), 'llvm.fma.v8f32')
+            prefetch_hint = cgutils.get_or_insert_function(
+                module, ir.FunctionType(ir.VoidType(), [_I8.as_pointer(), _I32, _I32, _I32]), 'llvm.prefetch.p0i8')
+
+            def row_start(i):
+                return builder.gep(block_ptr, [builder.mul(builder.load(builder.gep(rows_ptr, [i])), stride)])
+
+            starts, inverses, following = [], [], []
+            for k in range(COUNT_GROUP):
+                i = builder.add(first_index, ir.Constant(_I64, k))
+                starts.append(row_start(i))
+                inverses.append(splat(builder.load(builder.gep(us_ptr, [i]))))
+                following.append(row_start(builder.add(i, ir.Constant(_I64, COUNT_GROUP))))
+            two = ir.Constant(_V8F, [2.0] * 8)
+            lines = builder.udiv(builder.extract_value(blk.shape, 1), ir.Constant(_I64, COUNT_LINE))
+            with cgutils.for_range(builder, lines) as loop:
+                line = builder.mul(loop.index, ir.Constant(_I64, COUNT_LINE))
+                for k in range(COUNT_GROUP):
+                    builder.call(prefetch_hint, [builder.gep(following[k], [line])]
+                                 + [ir.Constant(_I32, v) for v in (0, 2, 1)])
+                for eighth in range(COUNT_LINE // 8):
+                    j = builder.add(line, ir.Constant(_I64, 8 * eighth))
+                    total_n = vector_at(tot_ptr, j, _V8F, 4)
+                    partial = [None] * 4        # four sums of four rows: short chains, small round-off
+                    for k in range(COUNT_GROUP):
+                        b = builder.uitofp(vector_at(starts[k], j, _V8B, 1), _V8F)
+                        d = builder.call(fma, [b, inverses[k], total_n])
+                        r = builder.call(rcp, [d])
+                        newton = builder.call(fma, [builder.fneg(d), r, two])
+                        q = k % 4
+                        partial[q] = (builder.fmul(builder.fmul(b, r), newton) if partial[q] is None
+                                      else builder.call(fma, [builder.fmul(b, r), newton, partial[q]]))
+                    total = builder.fadd(builder.fadd(partial[0], partial[1]), builder.fadd(partial[2], partial[3]))
+                    p = builder.bitcast(builder.gep(acc_ptr, [j]), _V8F.as_pointer())
+                    builder.store(builder.fadd(builder.load(p, align=4), total), p, align=4)
+            return context.get_dummy_value()
+
+        return sig, codegen
+
+    @_compiled
+    def chi2_count_row_avx2(table, sparse_owners, sparse_recip, block, totals, keys, u,
+                            out):  # pragma: no cover - compiled
+        """`chi2_count_row` with COUNT_GROUP rows per pass and the AVX2 reciprocal (`_count_group_avx2`)."""
+        rows = np.empty(keys.size + 2 * COUNT_GROUP, np.int64)
+        us = np.empty(keys.size + 2 * COUNT_GROUP, np.float32)
+        starts, ends, sparse_us = (np.empty(keys.size, np.int64), np.empty(keys.size, np.int64),
+                                   np.empty(keys.size, np.float32))
+        m, n_sparse = _count_lookup(table, keys, u, rows, us, starts, ends, sparse_us, block.shape[0] - 1)
+        _sparse_terms(out, sparse_owners, sparse_recip, starts, ends, sparse_us, n_sparse)
+        acc = np.zeros(block.shape[1], np.float32)
+        for i in range(0, m, COUNT_GROUP):
+            _count_group_avx2(block, acc, totals, rows, us, i)
+            if (i + COUNT_GROUP) % FOLD_ROWS == 0 or i + COUNT_GROUP == m:
+                for j in range(out.size):
+                    out[j] += acc[j]
+                    acc[j] = 0.0
+
+    @_compiled
+    def chi2_count_kernel_row_avx2(table, sparse_owners, sparse_recip, block, totals, masses, keys, values,
+                                   divisor, gamma, out):  # pragma: no cover - compiled
+        """`chi2_count_kernel_row` with the AVX2 dense loop."""
+        u = np.empty(values.size, np.float32)
+        mass = _count_reciprocals(values, divisor, u)
+        out[:] = 0.0
+        chi2_count_row_avx2(table, sparse_owners, sparse_recip, block, totals, keys, u, out)
         _count_to_kernel(out, mass, masses, gamma)

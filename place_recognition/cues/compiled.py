@@ -31,8 +31,12 @@ def host_has(*features: str) -> bool:
     return all(found.get(f, False) for f in features)
 
 
-# The count rows' AVX-512 loop (reciprocal estimate plus one Newton step instead of a division).
-AVX512 = host_has('avx512f')
+# The count rows' loops with a reciprocal estimate plus one Newton step instead of a division: AVX-512
+# (16 lanes), or AVX2 with FMA (8 lanes) where the CPU has no AVX-512. PLACE_RECOGNITION_CRFH_ROWS=exact
+# keeps the portable loop (IEEE division) on every CPU.
+_EXACT_ROWS = os.environ.get('PLACE_RECOGNITION_CRFH_ROWS', 'auto') == 'exact'
+AVX512 = host_has('avx512f') and not _EXACT_ROWS
+AVX2 = host_has('avx2', 'fma') and not AVX512 and not _EXACT_ROWS
 
 
 def _compiled(function):

@@ -7,6 +7,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
+from place_recognition.cues import match_int16 as int16
 from place_recognition.cues import match_vnni as vnni
 from place_recognition.cues.banks import _offsets, _parallel, _ragged_arange
 
@@ -158,6 +159,27 @@ def _pooled_similarity(best: np.ndarray, offsets: np.ndarray, gamma: float, work
     return out
 
 
+def exact_kernel() -> str | None:
+    """The integer product a new `MatchLayout` uses on this machine: 'avx512-vnni', 'int16-pairs' or None
+    (the float32 product)."""
+    if vnni.AVAILABLE:
+        return 'avx512-vnni'
+    if int16.AVAILABLE:
+        return 'int16-pairs'
+    return None
+
+
+def exact_tiles(bank: DescriptorBank) -> 'vnni.MatchTiles | int16.PairTiles | None':
+    """The bank's tiles for this machine's integer product, or None (no such product here, descriptors
+    that are not OpenCV SIFT's, or an empty bank)."""
+    kind = exact_kernel()
+    if kind == 'avx512-vnni':
+        return vnni.MatchTiles.from_bank(bank.descriptors, bank.offsets)
+    if kind == 'int16-pairs':
+        return int16.PairTiles.from_bank(bank.descriptors, bank.offsets)
+    return None
+
+
 class MatchLayout:
     """The descriptor sets of a bank laid out for match-kernel rows of query sets against all of them.
 
@@ -176,9 +198,10 @@ class MatchLayout:
         self.nonempty = np.flatnonzero(bank.lengths > 0)
         self.starts = bank.offsets[self.nonempty]
         self.lengths = bank.lengths[self.nonempty].astype(np.float64)
-        # Integer tiles for the exact 8-bit product where the CPU has AVX-512 VNNI and the descriptors
-        # are OpenCV SIFT's (vnni.py); otherwise every row takes the float32 product.
-        self.tiles = vnni.MatchTiles.from_bank(bank.descriptors, bank.offsets) if vnni.AVAILABLE else None
+        # Integer tiles for the exact product where the descriptors are OpenCV SIFT's: 8-bit with AVX-512
+        # VNNI (match_vnni.py), 16-bit pairs with AVX2 or NEON (match_int16.py); otherwise (or for a frame
+        # whose descriptors are not SIFT's) the float32 product.
+        self.tiles = exact_tiles(bank)
 
     def kernel_row(self, query: np.ndarray, gamma: float) -> np.ndarray:
         """K(query, B_j) for every set j of the bank (0 where either set is empty), float64."""

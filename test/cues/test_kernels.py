@@ -11,6 +11,7 @@ import pytest
 
 from place_recognition.cues import chi2, chi2_jit, match
 from place_recognition.cues import compiled as accel
+from place_recognition.cues import match_int16 as int16
 from place_recognition.cues import match_vnni as vnni
 from place_recognition.cues.chi2 import Chi2Distances, HistogramBank, chi2_kernel
 from place_recognition.cues.crfh_format import Histogram
@@ -19,17 +20,19 @@ from place_recognition.cues.match import DescriptorBank, MatchSimilarities, matc
 
 @pytest.fixture(params=['numpy', 'numba', 'numba-portable'])
 def inner_loops(request, monkeypatch):
-    """Runs a test on every implementation of the per-frame inner loops: NumPy, the compiled ones (the
-    chi-square rows, with their AVX-512 forms, and the 8-bit match product where the CPU has AVX-512
-    VNNI), and the compiled ones a CPU without AVX-512 runs (the portable count loop, float32 matching)."""
+    """Runs a test on every implementation of the per-frame inner loops: NumPy, the compiled ones this CPU
+    selects (the chi-square rows with their AVX-512 or AVX2 forms, the integer match product: AVX-512 VNNI
+    or 16-bit pairs), and the portable compiled ones (IEEE-division count loop, float32 matching)."""
     compiled = request.param != 'numpy'
     if compiled and not accel.AVAILABLE:
         pytest.skip('numba is not installed (or PLACE_RECOGNITION_JIT=0): only the NumPy loops exist')
-    if request.param == 'numba-portable' and not (accel.AVX512 or vnni.AVAILABLE):
-        pytest.skip('this CPU has no AVX-512: the numba case already runs the portable loops')
+    if request.param == 'numba-portable' and not (accel.AVX512 or accel.AVX2 or vnni.AVAILABLE or int16.AVAILABLE):
+        pytest.skip('this CPU has neither AVX-512 nor AVX2 loops: the numba case already runs the portable loops')
     monkeypatch.setattr(accel, 'AVAILABLE', compiled)
     monkeypatch.setattr(accel, 'AVX512', accel.AVX512 and request.param == 'numba')
+    monkeypatch.setattr(accel, 'AVX2', accel.AVX2 and request.param == 'numba')
     monkeypatch.setattr(vnni, 'AVAILABLE', vnni.AVAILABLE and request.param == 'numba')   # 8-bit SIFT product
+    monkeypatch.setattr(int16, 'AVAILABLE', int16.AVAILABLE and request.param == 'numba')  # 16-bit pairs
     return request.param
 
 
@@ -256,15 +259,21 @@ def test_chi2_gamma_grid_around_inverse_mean_distance(rng):
 
 
 # --------------------------------------------------------------------------- 8-bit count layout
-@pytest.fixture(params=['avx512', 'portable'])
+@pytest.fixture(params=['avx512', 'avx2', 'portable'])
 def count_loops(request, monkeypatch):
-    """Runs a test on both compiled loops of the count layout: the AVX-512 one (reciprocal estimate, 16
-    rows per pass) where the CPU has it, and the portable one (float32 division, four rows per pass)."""
+    """Runs a test on every compiled loop of the count layout this CPU runs: the AVX-512 one (reciprocal
+    estimate, 16 rows per pass), the AVX2 one (the same in 8 lanes) where the CPU has AVX2 and no AVX-512,
+    and the portable one (float32 division, four rows per pass)."""
     if not accel.AVAILABLE:
         pytest.skip('numba is not installed (or PLACE_RECOGNITION_JIT=0): the count layout needs it')
     if request.param == 'avx512' and not accel.AVX512:
-        pytest.skip('this CPU (or numba target) has no AVX-512: only the portable loop runs here')
+        pytest.skip('this CPU (or numba target) has no AVX-512 (or PLACE_RECOGNITION_CRFH_ROWS=exact): '
+                    'the AVX-512 count loop cannot run here')
+    if request.param == 'avx2' and not accel.AVX2:
+        pytest.skip('this CPU has AVX-512 or no AVX2 with FMA (or PLACE_RECOGNITION_CRFH_ROWS=exact): '
+                    'the AVX2 count loop is not built here')
     monkeypatch.setattr(accel, 'AVX512', request.param == 'avx512')
+    monkeypatch.setattr(accel, 'AVX2', request.param == 'avx2')
     return request.param
 
 

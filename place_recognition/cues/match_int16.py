@@ -1,0 +1,248 @@
+"""Exact SIFT matching in 16-bit integer pairs on CPUs without AVX-512 VNNI (AVX2, AVX-VNNI, ARM NEON):
+one kernel written in portable LLVM vector IR that LLVM specialises for the CPU it compiles on.
+
+OpenCV's SIFT descriptors are integers 0..255 (`match_vnni.integer_descriptors` recovers them from the
+unit rows), so a frame's dot products with the support descriptors are integer dot products, exact in
+int32 (at most 128 * 255^2 < 2^23). Each int32 lane of a vector holds two dimensions of one frame
+descriptor as two int16; the kernel multiplies them by the same two dimensions of one support
+descriptor (broadcast), both sign-extended to int32, and adds the even and odd products into the
+lane's accumulator. That pattern is what LLVM turns into VPMADDWD + VPADDD on AVX2, into one VPDPWSSD
+where the CPU has AVX-VNNI (or AVX-512 VNNI), and into SMULL / SMULL2 / ADDP on ARM NEON (checked by
+`test_match_int16.py` on the generated code). No saturating instruction is involved (VPMADDUBSW would
+saturate int16 with SIFT's 8-bit values).
+
+A pass takes up to REGISTERS x 8 frame descriptors (REGISTERS accumulators of 8 lanes, which with the
+broadcast and a temporary fit AVX2's 16 registers) against every support descriptor, one at a time:
+64 dimension pairs, then in registers the best dot / |v| of each frame descriptor within the support
+descriptor's image (`rowbest`) and the best dot / |q| of the support descriptor over the frame's
+descriptors (`colbest`). A frame of up to 96 descriptors is one pass over the support descriptors
+(int16: 256 bytes each); more descriptors are split into passes of equal size.
+
+The float arithmetic after the integer product is `match_vnni`'s (float32(dot) / |v| and / |q|, the
+maxima, then the other norm), so both kernels give the same values bit for bit, and they equal the
+float32 product's within float32 round-off (about 1e-7).
+
+Built where numba compiles for this machine's CPU and it has AVX2 or NEON and no AVX-512 (`AVAILABLE`;
+an AVX-512 CPU keeps `match_vnni`'s kernel where it has VNNI, else the float32 product, as before).
+`PLACE_RECOGNITION_MATCH=float32` (or `PLACE_RECOGNITION_JIT=0`, or no numba) leaves the float32 product.
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from place_recognition.cues import compiled
+from place_recognition.cues.match_vnni import _inverse_norms, integer_descriptors
+
+LANES = 8                    # int32 lanes per vector (256 bits: AVX2; NEON splits it in two)
+REGISTERS = 12               # frame-descriptor vectors per pass: 12 accumulators + broadcast + temporary
+PAIRS = 64                   # 128 dimensions as 64 pairs of int16 (one int32 lane each)
+
+
+def _host_has_int16_simd() -> bool:
+    """True when numba compiles for this machine's CPU, it has AVX2 (x86) or NEON (ARM), no AVX-512, and
+    the kernel is not switched off (`PLACE_RECOGNITION_MATCH=float32`)."""
+    if os.environ.get('PLACE_RECOGNITION_MATCH', 'auto') == 'float32':
+        return False
+    if compiled.host_has('avx512f'):
+        return False          # AVX-512: match_vnni's kernel (VNNI) or the float32 product, unchanged
+    return compiled.host_has('avx2') or compiled.host_has('neon')
+
+
+AVAILABLE = _host_has_int16_simd()
+
+
+class PairTiles:
+    """A bank's support descriptors as int16 pairs for `best_matches`."""
+
+    def __init__(self, integers: np.ndarray, offsets: np.ndarray):
+        lengths = np.diff(offsets)
+        self.nonempty = np.flatnonzero(lengths > 0)
+        self.size = len(integers)
+        self.support = np.ascontiguousarray(integers.astype(np.int16)).view(np.int32)      # (rows, 64)
+        self.inverse_norms = _inverse_norms(integers)
+        image_of_row = np.full(len(integers), -1, np.int64)
+        image_of_row[:] = np.repeat(np.arange(len(lengths)), lengths)
+        position = np.full(len(lengths), -1, np.int64)
+        position[self.nonempty] = np.arange(len(self.nonempty))
+        self.row_image = np.ascontiguousarray(position[image_of_row], np.int64)   # row -> its non-empty image
+
+    @classmethod
+    def from_bank(cls, descriptors: np.ndarray, offsets: np.ndarray) -> 'PairTiles | None':
+        """Tiles of a bank, or None when its descriptors are not integer SIFT vectors (or it is empty)."""
+        integers = integer_descriptors(descriptors)
+        if integers is None or len(integers) == 0:
+            return None
+        tiles = cls(integers, np.asarray(offsets, np.int64))
+        tiles.best_matches(np.asarray(descriptors[:1], np.float32))   # compile (or load) now, not on a frame
+        return tiles
+
+    def best_matches(self, query: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """(best_ab, best_ba) as the float32 product gives them: for each query row its largest cosine with
+        each non-empty image, (n, images); for each support row its largest cosine with the query rows,
+        (total,). None when the query rows are not integer SIFT vectors."""
+        q = integer_descriptors(query)
+        if q is None or len(q) == 0:
+            return None
+        packed, query_inverse, n = pack_query(q)
+        rowbest = np.full((len(self.nonempty), packed.shape[0] * LANES), -np.inf, np.float32)
+        colbest = np.full(self.size, -np.inf, np.float32)
+        best_matches(packed, query_inverse, self.support, self.inverse_norms, self.row_image, rowbest, colbest)
+        best_ab = (rowbest[:, :n].T * query_inverse.reshape(-1)[:n, None]).astype(np.float32)
+        best_ba = colbest * self.inverse_norms
+        return best_ab, best_ba
+
+
+def pack_query(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """The frame's integer rows as (registers, 64 pairs, 8 lanes) int32 (lane l of register z: dimensions
+    2p, 2p + 1 of row 8z + l as two int16), padded with copies of the first row (they change no maximum),
+    and 1 / |q| per lane, (registers, 8) float32."""
+    n = len(q)
+    lanes = -(-n // LANES) * LANES
+    padded = np.concatenate([q, np.repeat(q[:1], lanes - n, axis=0)]).astype(np.int16)
+    packed = np.ascontiguousarray(padded.view(np.int32).reshape(lanes // LANES, LANES, PAIRS).transpose(0, 2, 1))
+    return packed, _inverse_norms(padded.astype(np.uint8)).reshape(-1, LANES), n
+
+
+def pair_dot(builder, acc, a, b):
+    """acc + (even + odd) of sext(a) * sext(b) in llvmlite IR, a and b 2 x LANES int16 seen as LANES int32:
+    the portable form of a 16-bit multiply-add (VPMADDWD + VPADDD, VPDPWSSD with VNNI, SMULL + ADDP on
+    NEON; `test_match_int16.py` compiles it for each)."""
+    from llvmlite import ir
+    i16, i32 = ir.IntType(16), ir.IntType(32)
+    lanes = ir.VectorType(i32, LANES)
+    wide, halves = ir.VectorType(i32, 2 * LANES), ir.VectorType(i16, 2 * LANES)
+    p = builder.mul(builder.sext(builder.bitcast(a, halves), wide), builder.sext(builder.bitcast(b, halves), wide))
+    even = builder.shuffle_vector(p, p, ir.Constant(lanes, list(range(0, 2 * LANES, 2))))
+    odd = builder.shuffle_vector(p, p, ir.Constant(lanes, list(range(1, 2 * LANES, 2))))
+    return builder.add(acc, builder.add(even, odd))
+
+
+if AVAILABLE:
+    from llvmlite import ir
+    from numba import types
+    from numba.core import cgutils
+    from numba.extending import intrinsic
+
+    _I32, _I64, _F32 = ir.IntType(32), ir.IntType(64), ir.FloatType()
+    _VI, _VF = ir.VectorType(_I32, LANES), ir.VectorType(_F32, LANES)
+
+    def _pass_kernel(registers: int):
+        """`registers` x 8 frame descriptors against one support descriptor, as a numba intrinsic:
+        step(query, query_inverse, support, support_inverse, rowbest, colbest, register0, row, row_offset)
+        updates rowbest[row_offset + 8 z + l] (the row's image) and colbest[row]."""
+
+        @intrinsic
+        def step(typingctx, query, query_inverse, support, support_inverse, rowbest, colbest, register0, row,
+                 row_offset):
+            sig = types.void(query, query_inverse, support, support_inverse, rowbest, colbest, register0, row,
+                             row_offset)
+
+            def codegen(context, builder, signature, args):
+                arrays = [context.make_array(t)(context, builder, v) for t, v in zip(signature.args[:6], args[:6])]
+                z0, t, row0 = (context.cast(builder, v, ty, types.int64)
+                               for v, ty in zip(args[6:], signature.args[6:]))
+                kinds = (_I32, _F32, _I32, _F32, _F32, _F32)
+                q_ptr, qi_ptr, s_ptr, si_ptr, rb_ptr, cb_ptr = (
+                    builder.bitcast(a.data, k.as_pointer()) for a, k in zip(arrays, kinds))
+
+                def at(ptr, *terms):
+                    offset = ir.Constant(_I64, 0)
+                    for scale, value in terms:
+                        offset = builder.add(offset, builder.mul(value, ir.Constant(_I64, scale)))
+                    return builder.gep(ptr, [offset])
+
+                def vector(ptr, kind):
+                    return builder.load(builder.bitcast(ptr, kind.as_pointer()), align=4)
+
+                def splat(value, kind):
+                    v = builder.insert_element(ir.Constant(kind, None), value, ir.Constant(_I32, 0))
+                    return builder.shuffle_vector(v, ir.Constant(kind, None), ir.Constant(_VI, [0] * LANES))
+
+                module = builder.module
+                vmax = cgutils.get_or_insert_function(module, ir.FunctionType(_VF, [_VF] * 2),
+                                                      f'llvm.maxnum.v{LANES}f32')
+                hmax = cgutils.get_or_insert_function(module, ir.FunctionType(_F32, [_VF]),
+                                                      f'llvm.vector.reduce.fmax.v{LANES}f32')
+                one = ir.Constant(_I64, 1)
+                q_base = at(q_ptr, (PAIRS * LANES, z0))
+                s_base = at(s_ptr, (PAIRS, t))
+                accumulators = [cgutils.alloca_once_value(builder, ir.Constant(_VI, [0] * LANES))
+                                for _ in range(registers)]
+                with cgutils.for_range(builder, ir.Constant(_I64, PAIRS)) as loop:
+                    g = loop.index
+                    b = splat(builder.load(at(s_base, (1, g))), _VI)
+                    for z in range(registers):
+                        lanes = vector(at(q_base, (PAIRS * LANES * z, one), (LANES, g)), _VI)
+                        acc = accumulators[z]
+                        builder.store(pair_dot(builder, builder.load(acc), lanes, b), acc)
+                support_inv = splat(builder.load(at(si_ptr, (1, t))), _VF)
+                column = None
+                for z in range(registers):
+                    value = builder.sitofp(builder.load(accumulators[z]), _VF)
+                    q_inv = vector(at(qi_ptr, (LANES, z0), (LANES * z, one)), _VF)
+                    c = builder.fmul(value, q_inv)
+                    column = c if column is None else builder.call(vmax, [column, c])
+                    rb = at(rb_ptr, (1, row0), (LANES, z0), (LANES * z, one))
+                    builder.store(builder.call(vmax, [vector(rb, _VF), builder.fmul(value, support_inv)]),
+                                  builder.bitcast(rb, _VF.as_pointer()), align=4)
+                cb = at(cb_ptr, (1, t))
+                best = builder.call(hmax, [column])
+                old = builder.load(cb)
+                builder.store(builder.select(builder.fcmp_ordered('>', best, old), best, old), cb)
+                return context.get_dummy_value()
+
+            return sig, codegen
+
+        return step
+
+    (_step1, _step2, _step3, _step4, _step5, _step6, _step7, _step8, _step9, _step10, _step11,
+     _step12) = (_pass_kernel(r) for r in range(1, REGISTERS + 1))
+
+    @compiled._compiled
+    def _support_pass(r, query, query_inverse, support, support_inverse, row_image, rowbest, colbest,
+                      z0):  # pragma: no cover - compiled
+        """Registers z0 .. z0 + r of the query against every support row (r <= REGISTERS)."""
+        lanes = rowbest.shape[1]
+        flat_rows = rowbest.reshape(rowbest.size)
+        for t in range(row_image.size):
+            row0 = row_image[t] * lanes
+            if r == 12:
+                _step12(query, query_inverse, support, support_inverse, flat_rows, colbest, z0, t, row0)
+            elif r == 11:
+                _step11(query, query_inverse, support, support_inverse, flat_rows, colbest, z0, t, row0)
+            elif r == 10:
+                _step10(query, query_inverse, support, support_inverse, flat_rows, colbest, z0, t, row0)
+            elif r == 9:
+                _step9(query, query_inverse, support, support_inverse, flat_rows, colbest, z0, t, row0)
+            elif r == 8:
+                _step8(query, query_inverse, support, support_inverse, flat_rows, colbest, z0, t, row0)
+            elif r == 7:
+                _step7(query, query_inverse, support, support_inverse, flat_rows, colbest, z0, t, row0)
+            elif r == 6:
+                _step6(query, query_inverse, support, support_inverse, flat_rows, colbest, z0, t, row0)
+            elif r == 5:
+                _step5(query, query_inverse, support, support_inverse, flat_rows, colbest, z0, t, row0)
+            elif r == 4:
+                _step4(query, query_inverse, support, support_inverse, flat_rows, colbest, z0, t, row0)
+            elif r == 3:
+                _step3(query, query_inverse, support, support_inverse, flat_rows, colbest, z0, t, row0)
+            elif r == 2:
+                _step2(query, query_inverse, support, support_inverse, flat_rows, colbest, z0, t, row0)
+            else:
+                _step1(query, query_inverse, support, support_inverse, flat_rows, colbest, z0, t, row0)
+
+    @compiled._compiled
+    def best_matches(query, query_inverse, support, support_inverse, row_image, rowbest,
+                     colbest):  # pragma: no cover - compiled
+        """rowbest[image, l] = max dot / |v| over the image's rows v, colbest[row] = max dot / |q| over the
+        query rows q (both start at -inf). query: (registers, 64, 8) int32 of int16 pairs; support: (rows,
+        64) int32 of int16 pairs; row_image: each support row's non-empty image. Passes of equal size."""
+        registers = query.shape[0]
+        passes = (registers + REGISTERS - 1) // REGISTERS
+        z0 = 0
+        for p in range(passes):
+            r = registers // passes + (1 if p < registers % passes else 0)
+            _support_pass(r, query, query_inverse, support, support_inverse, row_image, rowbest, colbest, z0)
+            z0 += r
