@@ -487,11 +487,14 @@ if AVAILABLE and AVX2 and not AVX512:
     _I8, _I32, _I64, _F32 = ir.IntType(8), ir.IntType(32), ir.IntType(64), ir.FloatType()
     _V8I, _V8F, _V8B = ir.VectorType(_I32, 8), ir.VectorType(_F32, 8), ir.VectorType(_I8, 8)
 
+    AVX2_ROWS = 8         # rows per pass in 256-bit vectors: their pointers, u and the next rows' pointers
+                          # stay in registers (16 rows spill on AVX2's 16 vector registers)
+
     @intrinsic
     def _count_group_avx2(typingctx, block, acc, totals, rows, us, first):
-        """`_count_group` in 256-bit vectors: acc[j] += sum over rows[first:first + COUNT_GROUP] of
-        b / (b u + N_j), 64 columns (a cache line of each row) per step while the next group's lines are
-        prefetched. 1 / d comes from VRCPPS (relative error below 1.5 2^-12) and one Newton step, r (2 - d r),
+        """`_count_group` in 256-bit vectors: acc[j] += sum over rows[first:first + AVX2_ROWS] of
+        b / (b u + N_j), 64 columns (a cache line of each row) per step while the next AVX2_ROWS rows'
+        lines are prefetched. 1 / d comes from VRCPPS (relative error below 1.5 2^-12) and one Newton step, r (2 - d r),
         taken into the sum as an FMA of b r0 and (2 - d r0): a few float32 ulps where VDIVPS, a quarter of
         the rate, would round exactly. d = b u + N_j >= 1: no infinity or NaN."""
         sig = types.void(block, acc, totals, rows, us, first)
@@ -524,23 +527,23 @@ if AVAILABLE and AVX2 and not AVX512:
                 return builder.gep(block_ptr, [builder.mul(builder.load(builder.gep(rows_ptr, [i])), stride)])
 
             starts, inverses, following = [], [], []
-            for k in range(COUNT_GROUP):
+            for k in range(AVX2_ROWS):
                 i = builder.add(first_index, ir.Constant(_I64, k))
                 starts.append(row_start(i))
                 inverses.append(splat(builder.load(builder.gep(us_ptr, [i]))))
-                following.append(row_start(builder.add(i, ir.Constant(_I64, COUNT_GROUP))))
+                following.append(row_start(builder.add(i, ir.Constant(_I64, AVX2_ROWS))))
             two = ir.Constant(_V8F, [2.0] * 8)
             lines = builder.udiv(builder.extract_value(blk.shape, 1), ir.Constant(_I64, COUNT_LINE))
             with cgutils.for_range(builder, lines) as loop:
                 line = builder.mul(loop.index, ir.Constant(_I64, COUNT_LINE))
-                for k in range(COUNT_GROUP):
+                for k in range(AVX2_ROWS):
                     builder.call(prefetch_hint, [builder.gep(following[k], [line])]
                                  + [ir.Constant(_I32, v) for v in (0, 2, 1)])
                 for eighth in range(COUNT_LINE // 8):
                     j = builder.add(line, ir.Constant(_I64, 8 * eighth))
                     total_n = vector_at(tot_ptr, j, _V8F, 4)
-                    partial = [None] * 4        # four sums of four rows: short chains, small round-off
-                    for k in range(COUNT_GROUP):
+                    partial = [None] * 4        # four sums of two rows: short chains, small round-off
+                    for k in range(AVX2_ROWS):
                         b = builder.uitofp(vector_at(starts[k], j, _V8B, 1), _V8F)
                         d = builder.call(fma, [b, inverses[k], total_n])
                         r = builder.call(rcp, [d])
@@ -558,7 +561,7 @@ if AVAILABLE and AVX2 and not AVX512:
     @_compiled
     def chi2_count_row_avx2(table, sparse_owners, sparse_recip, block, totals, keys, u,
                             out):  # pragma: no cover - compiled
-        """`chi2_count_row` with COUNT_GROUP rows per pass and the AVX2 reciprocal (`_count_group_avx2`)."""
+        """`chi2_count_row` with AVX2_ROWS rows per pass and the AVX2 reciprocal (`_count_group_avx2`)."""
         rows = np.empty(keys.size + 2 * COUNT_GROUP, np.int64)
         us = np.empty(keys.size + 2 * COUNT_GROUP, np.float32)
         starts, ends, sparse_us = (np.empty(keys.size, np.int64), np.empty(keys.size, np.int64),
@@ -566,9 +569,9 @@ if AVAILABLE and AVX2 and not AVX512:
         m, n_sparse = _count_lookup(table, keys, u, rows, us, starts, ends, sparse_us, block.shape[0] - 1)
         _sparse_terms(out, sparse_owners, sparse_recip, starts, ends, sparse_us, n_sparse)
         acc = np.zeros(block.shape[1], np.float32)
-        for i in range(0, m, COUNT_GROUP):
+        for i in range(0, m, AVX2_ROWS):          # m and FOLD_ROWS are multiples of COUNT_GROUP = 2 AVX2_ROWS
             _count_group_avx2(block, acc, totals, rows, us, i)
-            if (i + COUNT_GROUP) % FOLD_ROWS == 0 or i + COUNT_GROUP == m:
+            if (i + AVX2_ROWS) % FOLD_ROWS == 0 or i + AVX2_ROWS == m:
                 for j in range(out.size):
                     out[j] += acc[j]
                     acc[j] = 0.0

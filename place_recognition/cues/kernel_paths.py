@@ -69,6 +69,12 @@ def kernel_paths(cues: dict) -> dict:
     return {**cpu_features(), 'stages': stages}
 
 
+def model_kernel_paths(cue_models) -> dict:
+    """`kernel_paths` of a model's cues (objects with `.name`, `.cue.extractor` and `.layout`, as
+    `model.CueModel`s are), e.g. `model_kernel_paths(place_model.cues)`."""
+    return kernel_paths({c.name: (getattr(c.cue, 'extractor', None), c.layout) for c in cue_models})
+
+
 def describe(paths: dict) -> str:
     """One line of `kernel_paths` output: 'CPU znver3 (avx2 fma); crfh_classify: ..., sift_classify: ...'."""
     cpu = f"CPU {paths['cpu']} ({' '.join(paths['features']) or 'no SIMD feature probed'})" if paths['numba'] \

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from place_recognition.cues.kernel_paths import describe, kernel_paths
+from place_recognition.cues.kernel_paths import describe, model_kernel_paths
 from place_recognition.data.dataset import naming_frame
 from place_recognition.data.framesize import conform
 from place_recognition.data.quality import assess
@@ -99,7 +99,7 @@ def run_bench(model, dataset, method: str | None = None, max_frames: int | None 
     gdas_ms = sum(times.values())
     out = {
         'frames': n, 'method': method, 'tau': cascade.tau, 'threads': 1, 'cues': list(model.cue_names),
-        'kernels': model_kernel_paths(model),
+        'kernels': model_kernel_paths(model.cues),      # the CPU's SIMD features, each stage's kernel
         'support_vectors': {c.name: int(len(c.support_bank)) for c in model.cues},
         'stages_ms': {k: _stats(v) for k, v in times.items()},
         f'{first}_path_ms': _stats(first_ms),
@@ -128,11 +128,6 @@ def run_bench(model, dataset, method: str | None = None, max_frames: int | None 
         out['bow_peer_ms'] = {'classify': _stats(bow_ms), 'sift_extract_plus_classify': _stats(bow_total),
                               'fps': 1e3 / float(np.mean(bow_total)), 'trained_on': 'the model SIFT support vectors'}
     return out
-
-
-def model_kernel_paths(model) -> dict:
-    """The CPU's SIMD features and the kernel each stage of `model` runs here (`cues.kernel_paths`)."""
-    return kernel_paths({c.name: (getattr(c.cue, 'extractor', None), c.layout) for c in model.cues})
 
 
 def format_bench(b: dict) -> str:
