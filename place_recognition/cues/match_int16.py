@@ -43,7 +43,8 @@ from place_recognition.cues import compiled
 from place_recognition.cues.match_vnni import _inverse_norms, integer_descriptors
 
 LANES = 8                    # int32 lanes per vector (256 bits: AVX2; NEON splits it in two)
-REGISTERS = 12               # frame-descriptor vectors per pass: 12 accumulators + broadcast + temporary
+REGISTERS = 12               # frame-descriptor vectors per pass: 12 accumulators, the two broadcasts and
+                             # the sums fit AVX2's 16 vector registers (llvm-mca: no spill)
 GROUPS = 32                  # 128 dimensions as 32 groups of four (two int32 lanes of two int16 each)
 
 # Each group's dimensions in the order they are packed: the frame's (q0, q2), (q1, q3) and the support
@@ -75,8 +76,7 @@ class PairTiles:
         self.support = np.ascontiguousarray(integers[:, _SUPPORT_ORDER].astype(np.int16)).view(np.int32)  # (rows, 64)
         self.eta = pair_products(integers)
         self.inverse_norms = _inverse_norms(integers)
-        image_of_row = np.full(len(integers), -1, np.int64)
-        image_of_row[:] = np.repeat(np.arange(len(lengths)), lengths)
+        image_of_row = np.repeat(np.arange(len(lengths)), lengths)
         position = np.full(len(lengths), -1, np.int64)
         position[self.nonempty] = np.arange(len(self.nonempty))
         self.row_image = np.ascontiguousarray(position[image_of_row], np.int64)   # row -> its non-empty image
