@@ -56,8 +56,9 @@ class SiftWatch:
 class PlaceDiagnostics:
     """The place node's diagnostics status, one per tick (`status`), and the latencies it reports."""
 
-    def __init__(self, node, image_sub, image_qos, needs_remote: bool, max_pixels: int):
+    def __init__(self, node, image_sub, image_qos, needs_remote: bool, max_pixels: int, kernels: str):
         self._node = node                        # for its logger, name, clock and graph
+        self._kernels = kernels                  # the CPU's SIMD features and each stage's kernel, named at start
         self._image_sub, self._image_qos = image_sub, image_qos
         self._needs_remote, self._max_pixels = needs_remote, max_pixels
         self.hardware_id = 'camera'              # the frame id of the last frame classified
@@ -108,6 +109,7 @@ class PlaceDiagnostics:
             ('model load s', swap.load_s),
             ('first frame of the model', swap.first_frame if swap.first_frame is not None else 'startup'),
             ('frames decided by the previous model', state.retiring),
+            ('kernels', self._kernels),
         ]
         message = '; '.join(problems) if problems else 'ok'
         return diagnostic_array(self._node, 'place recognition', self.hardware_id, level, message, values)

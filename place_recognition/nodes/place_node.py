@@ -37,6 +37,7 @@ from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from place_recognition.cues.kernel_paths import describe, model_kernel_paths
 from place_recognition.cues.output import CueOutput
 from place_recognition.data.frames import decode_frame
 from place_recognition.data.images import FrameError
@@ -148,7 +149,7 @@ class PlaceNode(Node):
         self._image_sub, self._image_qos = subscribe_images(self, given['compressed'], self._on_image,
                                                             self._on_incompatible_qos, self._on_frames_lost)
         self.diagnostics = PlaceDiagnostics(self, self._image_sub, self._image_qos, self._needs_remote,
-                                            self._max_pixels)
+                                            self._max_pixels, describe(model_kernel_paths(model.cues)))
         self._publish_places()
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
         if self._needs_remote:

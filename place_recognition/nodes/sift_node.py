@@ -26,6 +26,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
+from place_recognition.cues.kernel_paths import describe, model_kernel_paths
 from place_recognition.data.frames import decode_frame
 from place_recognition.data.framesize import conform
 from place_recognition.data.images import FrameError
@@ -97,6 +98,7 @@ class SiftNode(Node):
                                f'(cues: {", ".join(self.model.cue_names)})')
         self._cue = self.model.cue(CUE)
         self._model_path = model
+        self._kernels = describe(model_kernel_paths([self._cue]))       # the CPU's SIMD path, for diagnostics
         self._models: OrderedDict[str, Held] = OrderedDict(
             {self.model.identity: Held(self.model, self._cue, resolve_model_path(model))})
         self._loader = ModelLoader('sift_node.model')
@@ -310,7 +312,8 @@ class SiftNode(Node):
                   ('request p95 ms', self._total_ms.percentile(95)), ('model', held[-1].model.identity),
                   ('model path', held[-1].path), ('models held', ' '.join(h.model.identity for h in held)),
                   ('model loading', self._loader.loading or 'no'), ('model swaps', swaps['done']),
-                  ('model swap error', swaps['error']), ('model load s', swaps['load_s'])]
+                  ('model swap error', swaps['error']), ('model load s', swaps['load_s']),
+                  ('kernels', self._kernels)]
         message = '; '.join(problems) if problems else ('idle' if counts['requests'] == last['requests'] else 'ok')
         self._diag_pub.publish(diagnostic_array(self, 'SIFT cue', held[-1].model.identity, WARN if problems else OK,
                                                 message, values))

@@ -137,6 +137,7 @@ def test_sift_replies_overloaded_another_model_and_unreadable_are_counted_and_fl
     assert (s.sift_overloaded, c.sift_errors, c.sift_unreadable, s.sift_late_replies) == (2, 1, 2, 0)
     values = diag_values(n.tick())
     assert values['internal errors'] == '0' and values['SIFT overloaded'] == '2' and values['SIFT errors'] == '1'
+    assert 'crfh_classify: ' in values['kernels'] and 'sift_classify: ' in values['kernels']   # the path, once
     assert n.log.said('warn', 'is overloaded') and n.log.said('warn', 'replies with model sha256:another')
     assert n.log.said('warn', 'id must be an integer, got inf')
 

@@ -7,7 +7,7 @@ import threading
 import cv2
 import numpy as np
 import pytest
-from conftest import RecordingLogger, png_header, wait_until
+from conftest import RecordingLogger, diag_values, png_header, wait_until
 from rclpy.parameter import Parameter
 
 from place_recognition.nodes.sift_node import SiftNode
@@ -68,8 +68,11 @@ def test_every_bad_frame_or_malformed_image_is_answered_bad_frame(sift, live_fra
     assert by_id[4].error.startswith('bad frame: malformed image') and 'height must be an integer' in by_id[4].error
     assert by_id[6].error is None and by_id[6].output['cue'] == 'sift'
     assert node.counts['bad frames'] == 3 and node.counts['bad requests'] == 2
+    published = []
+    node._diag_pub = type('Recorder', (), {'publish': staticmethod(published.append)})()
     node._publish_diagnostics()
     assert node.counts['internal errors'] == 0 and node._worker.errors == 0 and not node.callback_errors
+    assert 'sift_classify: ' in diag_values(published[0].status[0])['kernels']       # the CPU's path, once
 
 
 def test_frames_above_max_image_pixels_are_refused_before_extraction(sift, live_frames, monkeypatch):
