@@ -4,6 +4,7 @@ diagnostics), so a figure can be told apart by the path that produced it."""
 from __future__ import annotations
 
 from place_recognition.cues import chi2_jit, compiled
+from place_recognition.cues import match_avx2 as avx2
 from place_recognition.cues import match_int16 as int16
 from place_recognition.cues import match_vnni as vnni
 
@@ -47,6 +48,8 @@ def sift_classify_kernel(layout) -> str:
     tiles = getattr(layout, 'tiles', None)
     if isinstance(tiles, vnni.MatchTiles):
         return 'int8 product, AVX-512 VNNI'
+    if isinstance(tiles, avx2.ChunkTiles):
+        return 'int8 product in 16-bit chunks (VPMADDUBSW + VPMADDWD, AVX2)'
     if isinstance(tiles, int16.PairTiles):
         features = cpu_features()['features']
         instruction = ('VPDPWSSD, AVX-VNNI' if 'avxvnni' in features else 'VPMADDWD, AVX2' if 'avx2' in features

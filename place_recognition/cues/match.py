@@ -7,6 +7,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
+from place_recognition.cues import match_avx2 as avx2
 from place_recognition.cues import match_int16 as int16
 from place_recognition.cues import match_vnni as vnni
 from place_recognition.cues.banks import _offsets, _parallel, _ragged_arange
@@ -160,21 +161,25 @@ def _pooled_similarity(best: np.ndarray, offsets: np.ndarray, gamma: float, work
 
 
 def exact_kernel() -> str | None:
-    """The integer product a new `MatchLayout` uses on this machine: 'avx512-vnni', 'int16-pairs' or None
-    (the float32 product)."""
+    """The integer product a new `MatchLayout` uses on this machine: 'avx512-vnni', 'avx2-byte-chunks',
+    'int16-pairs' or None (the float32 product)."""
     if vnni.AVAILABLE:
         return 'avx512-vnni'
+    if avx2.AVAILABLE:
+        return 'avx2-byte-chunks'
     if int16.AVAILABLE:
         return 'int16-pairs'
     return None
 
 
-def exact_tiles(bank: DescriptorBank) -> 'vnni.MatchTiles | int16.PairTiles | None':
+def exact_tiles(bank: DescriptorBank) -> 'vnni.MatchTiles | avx2.ChunkTiles | int16.PairTiles | None':
     """The bank's tiles for this machine's integer product, or None (no such product here, descriptors
     that are not OpenCV SIFT's, or an empty bank)."""
     kind = exact_kernel()
     if kind == 'avx512-vnni':
         return vnni.MatchTiles.from_bank(bank.descriptors, bank.offsets)
+    if kind == 'avx2-byte-chunks':
+        return avx2.ChunkTiles.from_bank(bank.descriptors, bank.offsets)
     if kind == 'int16-pairs':
         return int16.PairTiles.from_bank(bank.descriptors, bank.offsets)
     return None
@@ -199,8 +204,8 @@ class MatchLayout:
         self.starts = bank.offsets[self.nonempty]
         self.lengths = bank.lengths[self.nonempty].astype(np.float64)
         # Integer tiles for the exact product where the descriptors are OpenCV SIFT's: 8-bit with AVX-512
-        # VNNI (match_vnni.py), 16-bit pairs with AVX2 or NEON (match_int16.py); otherwise (or for a frame
-        # whose descriptors are not SIFT's) the float32 product.
+        # VNNI (match_vnni.py), bytes in 16-bit chunks with AVX2 (match_avx2.py), 16-bit pairs with NEON
+        # (match_int16.py); otherwise (or for a frame whose descriptors are not SIFT's) the float32 product.
         self.tiles = exact_tiles(bank)
 
     def kernel_row(self, query: np.ndarray, gamma: float) -> np.ndarray:

@@ -15,9 +15,10 @@ broadcast and added (16-bit adds: at most 510), and the two sums are multiplied,
 and their even and odd products added into the lane's accumulator (at most 32 * 2 * 510^2 < 2^31). That
 multiply-add is what LLVM turns into VPMADDWD + VPADDD on AVX2, into one VPDPWSSD where the CPU has
 AVX-VNNI (or AVX-512 VNNI), and into SMULL / SMULL2 / ADDP on ARM NEON (`test_match_int16.py` compiles
-it for each). No saturating instruction is involved (VPMADDUBSW would saturate int16 with SIFT's 8-bit
-values). On this machine's Zen 3 cores the form ran in 0.72 of the plain pair product's time (both
-exact; the multiplies share two of the four vector pipes with the adds).
+it for each). No saturating instruction is involved (VPMADDUBSW saturates int16 on SIFT's 8-bit values
+unless the sums it adds are bounded, as `match_avx2` bounds them). On this machine's Zen 3 cores the form
+ran in 0.72 of the plain pair product's time (both exact; the multiplies share two of the four vector
+pipes with the adds).
 
 A pass takes up to REGISTERS x 8 frame descriptors (REGISTERS accumulators of 8 lanes) against every
 support descriptor, one at a time: 32 groups, then in registers the best dot / |v| of each frame
@@ -30,8 +31,10 @@ maxima, then the other norm), so both kernels give the same values bit for bit, 
 float32 product's within float32 round-off (about 1e-7).
 
 Built where numba compiles for this machine's CPU and it has AVX2 or NEON and no AVX-512 (`AVAILABLE`;
-an AVX-512 CPU keeps `match_vnni`'s kernel where it has VNNI, else the float32 product, as before).
-`PLACE_RECOGNITION_MATCH=float32` (or `PLACE_RECOGNITION_JIT=0`, or no numba) leaves the float32 product.
+an AVX-512 CPU keeps `match_vnni`'s kernel where it has VNNI, else the float32 product, as before). It is
+the product on ARM; on AVX2, `match_avx2`'s byte chunks take fewer instructions and go first, and this
+kernel runs with `PLACE_RECOGNITION_MATCH=int16`. `PLACE_RECOGNITION_MATCH=float32` (or
+`PLACE_RECOGNITION_JIT=0`, or no numba) leaves the float32 product.
 """
 from __future__ import annotations
 

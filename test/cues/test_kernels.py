@@ -11,6 +11,7 @@ import pytest
 
 from place_recognition.cues import chi2, chi2_jit, match
 from place_recognition.cues import compiled as accel
+from place_recognition.cues import match_avx2 as avx2
 from place_recognition.cues import match_int16 as int16
 from place_recognition.cues import match_vnni as vnni
 from place_recognition.cues.chi2 import Chi2Distances, HistogramBank, chi2_kernel
@@ -21,17 +22,20 @@ from place_recognition.cues.match import DescriptorBank, MatchSimilarities, matc
 @pytest.fixture(params=['numpy', 'numba', 'numba-portable'])
 def inner_loops(request, monkeypatch):
     """Runs a test on every implementation of the per-frame inner loops: NumPy, the compiled ones this CPU
-    selects (the chi-square rows with their AVX-512 or AVX2 forms, the integer match product: AVX-512 VNNI
-    or 16-bit pairs), and the portable compiled ones (IEEE-division count loop, float32 matching)."""
+    selects (the chi-square rows with their AVX-512 or AVX2 forms, the integer match product: AVX-512 VNNI,
+    the AVX2 chunks or 16-bit pairs), and the portable compiled ones (IEEE-division count loop, float32
+    matching)."""
     compiled = request.param != 'numpy'
     if compiled and not accel.AVAILABLE:
         pytest.skip('numba is not installed (or PLACE_RECOGNITION_JIT=0): only the NumPy loops exist')
-    if request.param == 'numba-portable' and not (accel.AVX512 or accel.AVX2 or vnni.AVAILABLE or int16.AVAILABLE):
+    if request.param == 'numba-portable' and not (accel.AVX512 or accel.AVX2 or vnni.AVAILABLE or avx2.AVAILABLE
+                                                  or int16.AVAILABLE):
         pytest.skip('this CPU has neither AVX-512 nor AVX2 loops: the numba case already runs the portable loops')
     monkeypatch.setattr(accel, 'AVAILABLE', compiled)
     monkeypatch.setattr(accel, 'AVX512', accel.AVX512 and request.param == 'numba')
     monkeypatch.setattr(accel, 'AVX2', accel.AVX2 and request.param == 'numba')
     monkeypatch.setattr(vnni, 'AVAILABLE', vnni.AVAILABLE and request.param == 'numba')   # 8-bit SIFT product
+    monkeypatch.setattr(avx2, 'AVAILABLE', avx2.AVAILABLE and request.param == 'numba')    # AVX2 chunks
     monkeypatch.setattr(int16, 'AVAILABLE', int16.AVAILABLE and request.param == 'numba')  # 16-bit pairs
     return request.param
 

@@ -12,6 +12,7 @@ import pytest
 from test_match_vnni import reference_best, sift_like, sift_sets  # the SIFT-like rows and float64 reference
 
 from place_recognition.cues import compiled, kernel_paths, match
+from place_recognition.cues import match_avx2 as avx2
 from place_recognition.cues import match_int16 as int16
 from place_recognition.cues import match_vnni as vnni
 from place_recognition.cues.match import DescriptorBank
@@ -110,9 +111,11 @@ def test_pairs_give_the_vnni_kernels_values(rng):
 
 
 @pytest.mark.parametrize('gamma', [0.5, 2.0])
-def test_kernel_rows_with_and_without_pairs_agree(rng, gamma):
-    """MatchLayout.kernel_row with the 16-bit pairs against the float32 reference product."""
+def test_kernel_rows_with_and_without_pairs_agree(rng, gamma, monkeypatch):
+    """MatchLayout.kernel_row with the 16-bit pairs (the AVX2 chunks switched off, as
+    PLACE_RECOGNITION_MATCH=int16 does) against the float32 reference product."""
     need_int16()
+    monkeypatch.setattr(avx2, 'AVAILABLE', False)
     sets = sift_sets(rng, [5, 0, 12, 3, 40, 1])
     layout = match.MatchLayout(DescriptorBank.from_sets(sets))
     assert isinstance(layout.tiles, int16.PairTiles)
@@ -126,8 +129,9 @@ def test_kernel_rows_with_and_without_pairs_agree(rng, gamma):
         assert fast[1] == 0.0
 
 
-def test_queries_that_are_not_sift_take_the_float32_product(rng):
+def test_queries_that_are_not_sift_take_the_float32_product(rng, monkeypatch):
     need_int16()
+    monkeypatch.setattr(avx2, 'AVAILABLE', False)
     sets = sift_sets(rng, [3, 7])
     layout = match.MatchLayout(DescriptorBank.from_sets(sets))
     other = np.abs(rng.normal(size=(6, 128))).astype(np.float32)
@@ -184,8 +188,8 @@ def test_kernel_paths_name_the_cpu_and_each_stage(rng):
     paths = kernel_paths.kernel_paths({'sift': (None, sift_layout)})
     assert paths['numba'] == compiled.AVAILABLE
     assert set(paths['features']) <= set(kernel_paths.SIMD_FEATURES)
-    expected = ('int8 product, AVX-512 VNNI' if vnni.AVAILABLE else 'int16-pair product' if int16.AVAILABLE
-                else 'float32 product')
+    expected = ('int8 product, AVX-512 VNNI' if vnni.AVAILABLE else 'int8 product in 16-bit chunks' if avx2.AVAILABLE
+                else 'int16-pair product' if int16.AVAILABLE else 'float32 product')
     assert paths['stages']['sift_classify'].startswith(expected)
     if compiled.AVAILABLE:
         assert paths['cpu'] and ('avx2' in paths['features']) == compiled.host_has('avx2')
