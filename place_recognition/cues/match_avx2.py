@@ -47,7 +47,7 @@ import numpy as np
 
 from place_recognition.cues import compiled
 from place_recognition.cues.banks import _ragged_arange
-from place_recognition.cues.match_vnni import _inverse_norms, integer_descriptors
+from place_recognition.cues.match_vnni import _inverse_norms, aligned_empty, integer_descriptors
 
 LANES = 8                    # int32 lanes per vector (256 bits)
 REGISTERS = 12               # frame-descriptor vectors per pass: 12 int32 accumulators, three broadcast
@@ -134,16 +134,6 @@ def pack_query(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     packed[:, :GROUPS] = signed.reshape(lanes // LANES, LANES, GROUPS).transpose(0, 2, 1)
     packed[:, GROUPS:] = 0
     return packed, _inverse_norms(padded).reshape(-1, LANES), n
-
-
-def aligned_empty(shape: tuple, dtype, alignment: int = 64) -> np.ndarray:
-    """An empty C-ordered array whose data starts on a multiple of `alignment` bytes: a 32-byte load
-    from it never straddles two cache lines (NumPy aligns small arrays to 16 bytes only)."""
-    dtype = np.dtype(dtype)
-    size = int(np.prod(shape)) * dtype.itemsize
-    raw = np.empty(size + alignment, np.uint8)
-    start = -raw.ctypes.data % alignment
-    return raw[start:start + size].view(dtype).reshape(shape)
 
 
 def chunk_sums(groups: np.ndarray, words: np.ndarray, counts: np.ndarray, row_steps: np.ndarray,

@@ -43,12 +43,14 @@ import os
 import numpy as np
 
 from place_recognition.cues import compiled
-from place_recognition.cues.match_vnni import _inverse_norms, integer_descriptors
+from place_recognition.cues.match_vnni import _inverse_norms, aligned_empty, integer_descriptors
 
 LANES = 8                    # int32 lanes per vector (256 bits: AVX2; NEON splits it in two)
 REGISTERS = 12               # frame-descriptor vectors per pass: 12 accumulators, the two broadcasts and
                              # the sums fit AVX2's 16 vector registers (llvm-mca: no spill)
 GROUPS = 32                  # 128 dimensions as 32 groups of four (two int32 lanes of two int16 each)
+REGISTER_STRIDE = 2 * GROUPS + 1  # 32-byte vectors per frame register in memory, one unused: loads 2048
+                                  # bytes apart ran at 0.79 per cycle on Zen 3, 2080 apart at 2 (measured)
 
 # Each group's dimensions in the order they are packed: the frame's (q0, q2), (q1, q3) and the support
 # descriptor's (v1, v3), (v0, v2), as consecutive int16 pairs.
@@ -118,14 +120,17 @@ def pair_products(v: np.ndarray) -> np.ndarray:
 
 
 def pack_query(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """The frame's integer rows as (registers, 64, 8) int32: lane l of register z holds row 8z + l, at
-    index 2g its (q0, q2) of group g and at 2g + 1 its (q1, q3), as two int16; padded with copies of the
-    first row (they change no maximum). With xi and 1 / |q| per lane, (registers, 8)."""
+    """The frame's integer rows as (registers, REGISTER_STRIDE, 8) int32, 64-byte aligned: lane l of
+    register z holds row 8z + l, at index 2g its (q0, q2) of group g and at 2g + 1 its (q1, q3), as two
+    int16; padded with copies of the first row (they change no maximum). With xi and 1 / |q| per lane,
+    (registers, 8)."""
     n = len(q)
     lanes = -(-n // LANES) * LANES
     padded = np.concatenate([q, np.repeat(q[:1], lanes - n, axis=0)])
     ordered = np.ascontiguousarray(padded[:, _QUERY_ORDER].astype(np.int16)).view(np.int32)
-    packed = np.ascontiguousarray(ordered.reshape(lanes // LANES, LANES, 2 * GROUPS).transpose(0, 2, 1))
+    packed = aligned_empty((lanes // LANES, REGISTER_STRIDE, LANES), np.int32)
+    packed[:, :2 * GROUPS] = ordered.reshape(lanes // LANES, LANES, 2 * GROUPS).transpose(0, 2, 1)
+    packed[:, 2 * GROUPS:] = 0
     return packed, pair_products(padded).reshape(-1, LANES), _inverse_norms(padded).reshape(-1, LANES), n
 
 
@@ -193,7 +198,7 @@ if AVAILABLE:
                 hmax = cgutils.get_or_insert_function(module, ir.FunctionType(_F32, [_VF]),
                                                       f'llvm.vector.reduce.fmax.v{LANES}f32')
                 one = ir.Constant(_I64, 1)
-                q_base = at(q_ptr, (2 * GROUPS * LANES, z0))
+                q_base = at(q_ptr, (REGISTER_STRIDE * LANES, z0))
                 s_base = at(s_ptr, (2 * GROUPS, t))
                 accumulators = [cgutils.alloca_once_value(builder, ir.Constant(_VI, [0] * LANES))
                                 for _ in range(registers)]
@@ -202,8 +207,8 @@ if AVAILABLE:
                     v13 = splat(builder.load(at(s_base, (2, g))), _VI)
                     v02 = splat(builder.load(at(s_base, (2, g), (1, one))), _VI)
                     for z in range(registers):
-                        q02 = vector(at(q_base, (2 * GROUPS * LANES * z, one), (2 * LANES, g)), _VI)
-                        q13 = vector(at(q_base, (2 * GROUPS * LANES * z + LANES, one), (2 * LANES, g)), _VI)
+                        q02 = vector(at(q_base, (REGISTER_STRIDE * LANES * z, one), (2 * LANES, g)), _VI)
+                        q13 = vector(at(q_base, (REGISTER_STRIDE * LANES * z + LANES, one), (2 * LANES, g)), _VI)
                         acc = accumulators[z]
                         builder.store(pair_dot(builder, builder.load(acc), add16(q02, v13), add16(q13, v02)), acc)
                 support_inv = splat(builder.load(at(si_ptr, (1, t))), _VF)
@@ -269,7 +274,7 @@ if AVAILABLE:
     def best_matches(query, xi, query_inverse, support, eta, support_inverse, row_image, rowbest,
                      colbest):  # pragma: no cover - compiled
         """rowbest[image, l] = max dot / |v| over the image's rows v, colbest[row] = max dot / |q| over the
-        query rows q (both start at -inf). query: (registers, 64, 8) int32 of int16 pairs (`pack_query`),
+        query rows q (both start at -inf). query: (registers, REGISTER_STRIDE, 8) int32 of int16 pairs (`pack_query`),
         xi: (registers, 8); support: (rows, 64) int32 of int16 pairs in _SUPPORT_ORDER, eta: (rows,);
         row_image: each support row's non-empty image. Passes of equal size."""
         registers = query.shape[0]
