@@ -2,6 +2,7 @@
 open-set rules."""
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
@@ -26,6 +27,16 @@ def check_tau(tau) -> float:
     if np.isnan(value):
         raise InvalidOption('tau', 'must be a number, got nan')
     return value
+
+
+TAU_INFINITIES = {math.inf: 'inf', -math.inf: '-inf'}
+
+
+def tau_to_json(tau: float) -> float | str:
+    """tau as strict JSON: its number, or the string 'inf' / '-inf' for an infinity (every informative frame
+    gets the next cue / only novel frames do), which JSON has no number for and `null` would not tell apart."""
+    value = float(tau)
+    return TAU_INFINITIES.get(value, value)
 
 
 def resolve_tau(model, method: str, tau: float | None = None) -> float:
@@ -76,7 +87,7 @@ class Classification:
             'label': self.label, 'confidence': float(self.confidence), 'confident': bool(self.confident),
             'ranking': [[p, float(g)] for p, g in self.ranking], 'cues': list(self.cues),
             'unsure_between': self.unsure_between() if not self.confident else [self.label],
-            'method': self.method, 'tau': float(self.tau), 'flags': list(self.flags),
+            'method': self.method, 'tau': tau_to_json(self.tau), 'flags': list(self.flags),
             'notes': list(self.notes),
             'timing_ms': {c: {'extract': t.extract_ms, 'classify': t.classify_ms} for c, t in self.timing_ms.items()},
             'best_guess': self.best_guess, 'uninformative': bool(self.uninformative), 'unknown': bool(self.unknown),

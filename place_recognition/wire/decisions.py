@@ -13,12 +13,15 @@ This single ament_python package cannot generate ROS interfaces, so the node pub
   other place is behind it in the method's scores. It is a margin, not a probability.
 
 Everything else (confidence, the confident flag, cues used, flags, notes, latency, ...) is documented in
-docs/ros2.md ("Message schema"). Strict JSON: non-finite numbers are written as null.
+docs/ros2.md ("Message schema"). Strict JSON: non-finite numbers are written as null, but for `tau`, whose
+infinities mean opposite things: the strings "inf" and "-inf" (`runtime.cascade.tau_to_json`).
 
 Fields added to a version are optional, so a decoder reads documents written before them and one
 written before them reads the new documents (the new field lands in its `extra`): `notes` (what was
 done to the frame without weakening the decision) is read from a document without it as its flags
-that are notes (`resized ...`, which such documents carried as a flag).
+that are notes (`resized ...`, which such documents carried as a flag). `tau` took the strings "inf" and
+"-inf" where it was null: a document with a null tau still decodes (tau None, an infinity of unknown sign),
+and this package's decoders of before read the strings as the floats they name.
 """
 from __future__ import annotations
 
@@ -28,6 +31,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from place_recognition.data.framesize import is_note
+from place_recognition.runtime.cascade import TAU_INFINITIES, tau_to_json
 from place_recognition.wire.versioned import load_versioned
 
 DECISION_SCHEMA = 'place_recognition/PlaceDecision'
@@ -42,6 +46,24 @@ class MessageError(ValueError):
 
 def _finite_or_none(x: float | None) -> float | None:
     return None if x is None or not math.isfinite(float(x)) else float(x)
+
+
+def _tau_or_none(value: Any) -> float | None:
+    """A tau read from a document: a number, "inf" or "-inf"; None for null (written before the strings)."""
+    if value is None:
+        return None
+    if isinstance(value, str):
+        for number, text in TAU_INFINITIES.items():
+            if value == text:
+                return number
+        raise ValueError(f'tau must be a number, "inf", "-inf" or null, got {value!r}')
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f'tau must be a number, "inf", "-inf" or null, got {value!r}')
+    return float(value)
+
+
+def _tau_out(tau: float | None) -> float | str | None:
+    return None if tau is None else tau_to_json(tau)
 
 
 def _dump(doc: dict) -> str:
@@ -89,7 +111,7 @@ class PlaceDecision:
     unsure_between: list[str] = field(default_factory=list)
     flags: list[str] = field(default_factory=list)   # what weakens the decision (`sift: timeout`, ...)
     method: str = ''
-    tau: float | None = None              # null when tau is infinite
+    tau: float | None = None              # +-inf as "inf" / "-inf"; None only from a document that had null
     latency_ms: float = 0.0               # from receiving the image to publishing this message
     timing_ms: dict = field(default_factory=dict)   # cue -> {extract, classify}
     model: str = ''                       # identity (content hash) of the model that decided
@@ -142,7 +164,7 @@ class PlaceDecision:
                    confidence=_finite_or_none(d['confidence']), confident=bool(d['confident']),
                    ranking=[(p, float(g)) for p, g in d['ranking']], cues=list(d['cues']),
                    unsure_between=list(d.get('unsure_between', [d['label']])), flags=list(d.get('flags', [])),
-                   method=d.get('method', ''), tau=_finite_or_none(d.get('tau')), latency_ms=float(latency_ms),
+                   method=d.get('method', ''), tau=_tau_or_none(d.get('tau')), latency_ms=float(latency_ms),
                    timing_ms=dict(d.get('timing_ms', {})), model=model, frame=int(frame),
                    extra={k: v for k, v in d.items() if k not in _MAPPED}, notes=list(d.get('notes', [])))
 
@@ -155,7 +177,7 @@ class PlaceDecision:
             'label': self.label, 'confidence': _finite_or_none(self.confidence), 'confident': bool(self.confident),
             'results': self.results,
             'unsure_between': list(self.unsure_between), 'cues': list(self.cues), 'flags': list(self.flags),
-            'notes': list(self.notes), 'method': self.method, 'tau': _finite_or_none(self.tau),
+            'notes': list(self.notes), 'method': self.method, 'tau': _tau_out(self.tau),
             'latency_ms': float(self.latency_ms), 'timing_ms': self.timing_ms, 'model': self.model,
             'frame': int(self.frame),
         }
@@ -188,7 +210,7 @@ class PlaceDecision:
                        confident=bool(doc['confident']), ranking=ranking, cues=[str(c) for c in doc['cues']],
                        unsure_between=[str(p) for p in doc.get('unsure_between', [])],
                        flags=flags, notes=notes, method=str(doc.get('method', '')),
-                       tau=None if doc.get('tau') is None else float(doc['tau']),
+                       tau=_tau_or_none(doc.get('tau')),
                        latency_ms=float(doc.get('latency_ms', 0.0)), timing_ms=dict(doc.get('timing_ms', {})),
                        model=str(doc.get('model', '')), frame=int(doc.get('frame', 0)),
                        extra={k: v for k, v in doc.items() if k not in known})
@@ -226,14 +248,14 @@ class PlaceSet:
     places: list[str]
     model: str = ''           # model identity (content hash)
     method: str = ''
-    tau: float | None = None
+    tau: float | None = None  # +-inf as "inf" / "-inf"; None only from a document that had null
     cues: list[str] = field(default_factory=list)
     sift_connected: bool | None = None   # whether the node reaches a SIFT node (None: no SIFT cue, or not said)
     temporal_gate: float | None = None   # the node's temporal gate (None: off, see `place_recognition.gate`)
 
     def to_dict(self) -> dict:
         return {'schema': PLACES_SCHEMA, 'version': VERSION, 'places': list(self.places), 'model': self.model,
-                'method': self.method, 'tau': _finite_or_none(self.tau), 'cues': list(self.cues),
+                'method': self.method, 'tau': _tau_out(self.tau), 'cues': list(self.cues),
                 'sift_connected': self.sift_connected, 'temporal_gate': self.temporal_gate}
 
     def to_json(self) -> str:
@@ -247,7 +269,7 @@ class PlaceSet:
             if connected is not None and not isinstance(connected, bool):
                 raise ValueError(f'sift_connected must be true, false or null, got {connected!r}')
             return cls([str(p) for p in doc['places']], str(doc.get('model', '')), str(doc.get('method', '')),
-                       None if doc.get('tau') is None else float(doc['tau']), [str(c) for c in doc.get('cues', [])],
+                       _tau_or_none(doc.get('tau')), [str(c) for c in doc.get('cues', [])],
                        connected, _gate_or_none(doc.get('temporal_gate')))
         except (KeyError, TypeError, ValueError) as e:
             raise MessageError(f'malformed {PLACES_SCHEMA} document ({type(e).__name__}: {e})') from None

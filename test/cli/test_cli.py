@@ -304,16 +304,17 @@ def test_nothing_to_rate_fails_before_any_work(tiny_set, tiny_model, tmp_path, c
 
 
 def test_classify_json_is_strict_and_negative_tau_is_accepted(tiny_set, tiny_model, capsys):
-    """Item 5 (tau inf is null, not Infinity) and item 9 (`--tau -inf` needs no `=`)."""
+    """tau's infinities are the strings "inf" and "-inf" (strict JSON, and apart: they mean opposite
+    things; null told neither), and `--tau -inf` needs no `=`."""
     image = str(sorted((tiny_set / 'room2').glob('*.png'))[0])
     capsys.readouterr()
     assert main(['classify', str(tiny_model), image, '--json', '--tau', 'inf']) == 0
     r = _strict_json(capsys.readouterr().out)
-    assert r['tau'] is None and r['cues'] == ['crfh', 'sift']
-    for tau in ('-inf', '-1e3'):
+    assert r['tau'] == 'inf' and r['cues'] == ['crfh', 'sift']
+    for tau, written in (('-inf', '-inf'), ('-1e3', -1000.0)):
         assert main(['classify', str(tiny_model), image, '--json', '--method', 'oao', '--tau', tau]) == 0
         r = _strict_json(capsys.readouterr().out)
-        assert r['cues'] == ['crfh'] and r['confident'] is True
+        assert r['cues'] == ['crfh'] and r['confident'] is True and r['tau'] == written
 
 
 def test_classify_stops_quietly_on_a_closed_pipe(tiny_set, tiny_model):

@@ -43,14 +43,43 @@ def test_strict_json_for_infinite_values_and_later_fields_are_kept():
     c_json = c.to_dict()
     doc = PlaceDecision.from_classification(c, kind='hypothesis', stamp=Stamp(), frame_id='')
     text = doc.to_json()
-    json.loads(text, parse_constant=lambda name: pytest.fail(f'non-strict JSON constant {name}'))
-    assert doc.confidence is None and doc.tau is None
+    raw = json.loads(text, parse_constant=lambda name: pytest.fail(f'non-strict JSON constant {name}'))
+    assert doc.confidence is None and doc.tau == -math.inf and raw['tau'] == '-inf'
     # a field a later core version adds to Classification.to_dict() reaches subscribers unchanged
     extended = PlaceDecision.from_classification(type('C', (), {'to_dict': lambda self: {**c_json, 'later': [1, 2]}})(),
                                                  kind='decision', stamp=Stamp(), frame_id='')
     extra = PlaceDecision.from_json(extended.to_json()).extra
     assert extra['later'] == [1, 2]
     assert {'unknown', 'uninformative', 'novelty', 'reliable', 'best_guess'} <= set(extra)     # issue 8's fields
+
+
+@pytest.mark.parametrize('tau, written', [(math.inf, 'inf'), (-math.inf, '-inf'), (0.75, 0.75)])
+def test_the_infinities_of_tau_are_told_apart_in_decisions_and_place_sets(tau, written):
+    """+inf (every informative frame to SIFT) and -inf (only novel ones) mean opposite things: each is a string
+    a strict parser reads, and each decodes back to its float."""
+    strict = dict(parse_constant=lambda name: pytest.fail(f'non-strict JSON constant {name}'))
+    doc = PlaceDecision.from_classification(classification(tau=tau), kind='decision', stamp=Stamp(), frame_id='')
+    assert json.loads(doc.to_json(), **strict)['tau'] == written
+    assert PlaceDecision.from_json(doc.to_json()).tau == tau
+    places = PlaceSet(['a'], 'sha256:01', 'moaa', tau, ['crfh'])
+    assert json.loads(places.to_json(), **strict)['tau'] == written
+    assert PlaceSet.from_json(places.to_json()).tau == tau
+
+
+def test_a_null_tau_of_an_older_document_still_decodes_and_a_bad_one_is_refused():
+    raw = json.loads(PlaceDecision.from_classification(classification(), kind='decision', stamp=Stamp(),
+                                                       frame_id='').to_json())
+    raw['tau'] = None
+    assert PlaceDecision.from_json(json.dumps(raw)).tau is None
+    places = json.loads(PlaceSet(['a'], 'sha256:01', 'moaa', 0.5, ['crfh']).to_json())
+    places['tau'] = None
+    assert PlaceSet.from_json(json.dumps(places)).tau is None
+    for bad in ('infinity', 'nan', True):
+        raw['tau'] = places['tau'] = bad
+        with pytest.raises(MessageError, match='tau must be'):
+            PlaceDecision.from_json(json.dumps(raw))
+        with pytest.raises(MessageError, match='tau must be'):
+            PlaceSet.from_json(json.dumps(places))
 
 
 def test_notes_travel_apart_from_flags():
@@ -99,7 +128,7 @@ def test_kind_is_checked():
 def test_place_set_round_trip():
     s = PlaceSet(['a', 'b'], 'sha256:01', 'moaa', math.inf, ['crfh', 'sift'])
     back = PlaceSet.from_msg(s.to_msg())
-    assert (back.places == ['a', 'b'] and back.model == 'sha256:01' and back.tau is None
+    assert (back.places == ['a', 'b'] and back.model == 'sha256:01' and back.tau == math.inf
             and back.cues == ['crfh', 'sift'])
     with pytest.raises(MessageError):
         PlaceSet.from_json(json.dumps({'schema': 'place_recognition/PlaceSet', 'version': 1}))
