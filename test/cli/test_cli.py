@@ -317,6 +317,22 @@ def test_classify_json_is_strict_and_negative_tau_is_accepted(tiny_set, tiny_mod
         assert r['cues'] == ['crfh'] and r['confident'] is True and r['tau'] == written
 
 
+def test_tau_minus_inf_still_sends_a_novel_frame_to_the_second_cue_as_docs_cli_says(tiny_set, tiny_model, tmp_path,
+                                                                                    capsys):
+    """At `--tau -inf` no frame is unsure, but a frame CRFH finds novel still gets SIFT (CRFH alone cannot call a
+    frame unknown): docs/cli.md says so, not "never the second cue"."""
+    novel = tmp_path / 'novel.png'
+    cv2.imwrite(str(novel), _texture(3, 2, np.random.default_rng(3)))          # a place the model never saw
+    known = str(sorted((tiny_set / 'room1').glob('*.png'))[0])
+    capsys.readouterr()
+    assert main(['classify', str(tiny_model), known, str(novel), '--json', '--method', 'oao', '--tau', '-inf']) == 0
+    seen, new = (_strict_json(line) for line in capsys.readouterr().out.strip().splitlines())
+    assert seen['cues'] == ['crfh'] and new['cues'] == ['crfh', 'sift'] and new['tau'] == '-inf'
+    cli = ' '.join((Path(__file__).resolve().parents[2] / 'docs' / 'cli.md').read_text().split())
+    sentence = cli[cli.index('`--tau -inf` ('):][:300]
+    assert 'never the second cue' not in sentence and 'novel still gets the second cue' in sentence
+
+
 def test_classify_stops_quietly_on_a_closed_pipe(tiny_set, tiny_model):
     """Item 6: `classify ... | head -1` ends without an error message (exit 141 = 128 + SIGPIPE)."""
     images = [str(p) for p in sorted((tiny_set / 'room0').glob('*.png'))] * 40
