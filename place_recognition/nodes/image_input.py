@@ -38,17 +38,22 @@ def _check_image_qos(qos: QoSProfile) -> SetParametersResult:
 
 
 def subscribe_images(node, compressed: bool, on_image: Callable, on_incompatible_qos: Callable,
-                     on_frames_lost: Callable):
+                     on_frames_lost: Callable, on_publishers_matched: Callable):
     """(subscription, its QoS): the camera subscription, its QoS settable by `qos_overrides.<topic>.
-    subscription.*` (read-only parameters rclpy declares); StartupError for a bad override."""
+    subscription.*` (read-only parameters rclpy declares); StartupError for a bad override.
+
+    `on_image(msg, info)` gets each frame with rclpy's message info (its `publication_sequence_number`
+    tells frames lost on the way from pauses, `runtime.stamps.StampGaps`); `on_publishers_matched(info)`
+    each time a publisher of the topic is matched or leaves."""
     topic = 'image/compressed' if compressed else 'image'
     qos = image_qos()
-    events = SubscriptionEventCallbacks(incompatible_qos=on_incompatible_qos, message_lost=on_frames_lost)
+    events = SubscriptionEventCallbacks(incompatible_qos=on_incompatible_qos, message_lost=on_frames_lost,
+                                        matched=on_publishers_matched)
     try:
         with warnings.catch_warnings():          # rclpy warns of depth 0 itself; _check_image_qos says it
             warnings.simplefilter('ignore', UserWarning)
             sub = node.create_subscription(
-                CompressedImage if compressed else Image, topic, on_image, qos,
+                CompressedImage if compressed else Image, topic, lambda msg, info: on_image(msg, info), qos,
                 qos_overriding_options=QoSOverridingOptions.with_default_policies(callback=_check_image_qos),
                 event_callbacks=events)
     except (ParameterException, InvalidQosOverridesError, RuntimeError, ValueError) as e:

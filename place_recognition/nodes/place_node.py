@@ -128,6 +128,7 @@ class PlaceNode(Node):
         self._queue: deque[Frame] = deque()
         self._seq = itertools.count()
         self._stamps, self._gaps = StampClock(), StampGaps()
+        self._camera_publishers = 0                    # camera publishers matched (the matched event)
         self.counters = Counters()
         self._last_frame: float | None = None          # time.monotonic() of the last frame received
         self._current_place: str | None = None         # the last place published on ~/place
@@ -146,7 +147,8 @@ class PlaceNode(Node):
             self._request_pub = self.create_publisher(String, 'sift_request', RELIABLE_QOS)
             self._reply_sub = self.create_subscription(String, 'sift_reply', self._on_reply, RELIABLE_QOS)
         self._image_sub, self._image_qos = subscribe_images(self, given['compressed'], self._on_image,
-                                                            self._on_incompatible_qos, self._on_frames_lost)
+                                                            self._on_incompatible_qos, self._on_frames_lost,
+                                                            self._on_publishers_matched)
         self.diagnostics = PlaceDiagnostics(self, self._image_sub, self._image_qos, self._needs_remote,
                                             self._max_pixels)
         self._publish_places()
@@ -299,26 +301,36 @@ class PlaceNode(Node):
 
     # ------------------------------------------------------------------ callbacks (executor thread)
     @guarded
-    def _on_image(self, msg) -> None:
-        """Queue the frame and return: classification never runs here."""
+    def _on_image(self, msg, info: dict | None = None) -> None:
+        """Queue the frame and return: classification never runs here. `info` is rclpy's message info (its
+        publisher's sequence number tells lost frames from pauses; None: read the stamps alone)."""
         received = time.monotonic()
         dropped = None
         stamp = msg.header.stamp
+        # several publishers on the topic interleave their counts: the stamps alone then
+        sequence = (info or {}).get('publication_sequence_number') if self._camera_publishers < 2 else None
         with self._lock:
             frame = Frame(next(self._seq), msg, received, self._stamps(stamp.sec, stamp.nanosec, received))
             self._last_frame = received
             self.counters.frames_in += 1
-            missed = self._gaps.add(stamp.sec, stamp.nanosec)
-            self.counters.frames_missed += missed
+            gap = self._gaps.add(stamp.sec, stamp.nanosec, sequence)
+            self.counters.frames_missed = self._gaps.missed
+            self.counters.pauses, self.counters.longest_pause = self._gaps.pauses, self._gaps.longest_pause
             self._queue.append(frame)
             while len(self._queue) > self._queue_size:
                 dropped = self._queue.popleft()
                 self.counters.frames_dropped += 1
             total = self.counters.frames_dropped
             self._lock.notify()
-        if missed:
-            self.get_logger().warn(f'{missed} frames missing before frame {frame.seq} (a gap of its stamp to the '
-                                   f'previous one; {self.counters.frames_missed} so far)', throttle_duration_sec=5.0)
+        if gap.missed:
+            how = (f"its publisher's sequence number is {gap.missed + 1} past the previous frame's" if gap.exact
+                   else 'a gap of its stamp to the previous one')
+            self.get_logger().warn(f'{gap.missed} frames sent but never received before frame {frame.seq} ({how}; '
+                                   f'{self._gaps.missed} so far)', throttle_duration_sec=5.0)
+        if gap.pause:
+            self.get_logger().info(f'frames again on {self._image_sub.topic_name} after a pause of {gap.pause:.3g} s '
+                                   f"between the camera's stamps (a pause, not lost frames; {self._gaps.pauses} "
+                                   'so far)', throttle_duration_sec=5.0)
         if dropped is not None:
             self.get_logger().warn(f'queue full (queue_size {self._queue_size}): frame {dropped.seq} dropped, {total} '
                                    'so far (frames come faster than CRFH runs)', throttle_duration_sec=5.0)
@@ -334,6 +346,14 @@ class PlaceNode(Node):
         self.get_logger().warn(f'a publisher on {self._image_sub.topic_name} offers a QoS this subscription '
                                f'({qos_text(self._image_qos)}) cannot match ({policy.lower()}): its frames are not '
                                f'received{hint}', throttle_duration_sec=5.0)
+
+    @guarded
+    def _on_publishers_matched(self, info) -> None:
+        """A camera publisher was matched or left: the next frame may start another publisher's count."""
+        with self._lock:
+            self._camera_publishers = int(info.current_count)
+            if info.current_count_change:
+                self._gaps.new_source()
 
     @guarded
     def _on_frames_lost(self, info) -> None:

@@ -15,7 +15,9 @@ class Counters:
     frames_dropped: int = 0
     frames_bad: int = 0
     bad_by_kind: dict = field(default_factory=dict)
-    frames_missed: int = 0        # frames whose stamps are missing between two that arrived (stamp gaps)
+    frames_missed: int = 0        # frames the camera sent that never arrived (`runtime.stamps.StampGaps`)
+    pauses: int = 0               # gaps of the stream that no lost frame explains (the camera paused, restarted)
+    longest_pause: float = 0.0    # seconds between the stamps around the longest pause
     hypotheses: int = 0
     uninformative: int = 0
     sift_errors: int = 0          # error replies (model mismatch, bad frame), replies of another model, bad scores
@@ -27,7 +29,7 @@ class Counters:
 
 # counters that grew within the window, as the status message says them
 PROBLEMS = (('frames_lost', 'frames lost in transport'), ('frames_dropped', 'frames dropped'),
-            ('frames_missed', 'frames missed (stamp gaps)'),
+            ('frames_missed', 'frames missed (sent, never received)'),
             ('sift_errors', 'SIFT errors'), ('sift_unreadable', 'unreadable SIFT replies'),
             ('sift_overloaded', 'frames decided without SIFT (overloaded)'), ('frames_bad', 'bad frames'),
             ('filter_restarts', 'temporal filter restarts (stamps went back)'),
@@ -36,7 +38,8 @@ PROBLEMS = (('frames_lost', 'frames lost in transport'), ('frames_dropped', 'fra
 # diagnostics key -> counter, in the order they are published (frames bad by kind after 'frames bad')
 FRAME_VALUES = (('frames in', 'frames_in'), ('frames dropped', 'frames_dropped'), ('frames bad', 'frames_bad'))
 COUNT_VALUES = (
-    ('frames lost in transport', 'frames_lost'), ('frames missed (stamp gaps)', 'frames_missed'),
+    ('frames lost in transport', 'frames_lost'), ('frames missed', 'frames_missed'), ('stream pauses', 'pauses'),
+    ('longest stream pause s', 'longest_pause'),
     ('hypotheses', 'hypotheses'), ('decisions', 'decisions'), ('frames uninformative', 'uninformative'),
     ('SIFT requests', 'sift_requests'), ('SIFT replies', 'sift_replies'), ('SIFT timeouts', 'sift_timeouts'),
     ('SIFT errors', 'sift_errors'), ('SIFT unreadable replies', 'sift_unreadable'),
@@ -65,5 +68,6 @@ def count_values(snapshot: dict) -> list[tuple[str, object]]:
     values = [(label, snapshot[k]) for label, k in FRAME_VALUES]
     values += [(f'frames bad: {k}', v) for k, v in sorted(snapshot['bad_by_kind'].items())]
     values += [(label, snapshot[k]) for label, k in COUNT_VALUES]
-    values.insert(len(values) - len(COUNT_VALUES) + 5, ('fraction of frames that needed SIFT', fraction))
+    after = next(i for i, (label, _) in enumerate(values) if label == 'frames uninformative') + 1
+    values.insert(after, ('fraction of frames that needed SIFT', fraction))
     return values

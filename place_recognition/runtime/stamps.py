@@ -1,17 +1,21 @@
-"""Frame times of a camera stream: the time line the temporal filter and gate see, and the frames it misses.
+"""Frame times of a camera stream: the time line the temporal filter and gate see, the frames that were sent but
+never arrived, and the pauses of the stream.
 
-ROS-free: `place_node` feeds it header stamps as they arrive; `replay`'s offline comparison uses the
-same rule for the stamps of a bag (a zero stamp is "not stamped").
+ROS-free: `place_node` feeds it each frame's header stamp and its publisher's sequence number as they arrive.
 """
 from __future__ import annotations
 
 from collections import deque
+from dataclasses import dataclass
 
 import numpy as np
 
-GAP_FACTOR = 1.5         # a step between two stamps longer than this many median periods hides missed frames
+GAP_FACTOR = 1.5         # a step between two stamps longer than this many median periods is a gap
 GAP_WINDOW = 50          # steps the median period is taken over
 GAP_MIN_STEPS = 5        # steps needed before a gap is judged (the period is not known before)
+PAUSE_PERIODS = 3        # a gap this many periods longer than its missing frames explain is a pause
+PAUSE_AFTER = 10         # without sequence numbers: a gap of more periods is a pause, a shorter one missed frames
+NO_SEQUENCE = 2 ** 64 - 1   # what an rmw without publication sequence numbers reports
 
 
 def stamp_seconds(sec: int, nanosec: int) -> float:
@@ -45,38 +49,94 @@ class StampClock:
         return self._anchor[0] + (received - self._anchor[1])
 
 
-class StampGaps:
-    """Frames missed before they reached the node, counted from the steps between stamps.
+@dataclass
+class Gap:
+    """What the step before one frame shows: frames sent that never arrived, and whether the stream paused."""
 
-    sensor_msgs/Image carries no sequence number, so a frame the middleware dropped (a keep_last
-    queue that overflowed while the node was stopped or slow, a lost sample) leaves no trace but a
-    longer step between two stamps. A step longer than `GAP_FACTOR` times the median step of the last
-    `GAP_WINDOW` steps counts round(step / median) - 1 frames. Only real (non-zero) stamps that move
-    forward count; a camera with an irregular rate, or frames dropped before they were stamped, are
-    not seen.
+    missed: int = 0          # frames the publisher sent between the two that never reached the node
+    pause: float = 0.0       # seconds between the two stamps when the stream paused there (0: no pause)
+    exact: bool = False      # `missed` is the publisher's own count (sequence numbers), not read from stamps
+
+
+class StampGaps:
+    """Frames a publisher sent that never arrived, told apart from pauses of the stream.
+
+    sensor_msgs/Image carries no sequence number, but DDS numbers the samples of each publisher
+    (`publication_sequence_number` of rclpy's message info, given by Fast DDS): a jump from n to
+    n + k + 1 between two frames of one publisher means k frames were sent and lost on the way (in
+    transport, or overwritten in a queue while the node was stopped or starved), whatever the stamps say.
+    Without sequence numbers (`sequence` None: another rmw, or several publishers on the topic) the
+    stamps are all there is: a step longer than `GAP_FACTOR` median periods (of the last `GAP_WINDOW`
+    steps) hides round(step / period) - 1 frames.
+
+    A **pause** is a gap the missing frames do not explain: the camera sent nothing for a while (stopped,
+    restarted, a publisher that left and came back), or its stamps jumped. With sequence numbers it is a
+    step at least `PAUSE_PERIODS` periods longer than the frames lost in it; without them a step of more
+    than `PAUSE_AFTER` periods; and any gap across a change of publisher (`new_source`, or a sequence
+    that starts again). A pause counts no missed frames: `pauses` and `longest_pause` (seconds) count it.
+    Only real (non-zero) stamps that move forward give steps; the missed count of sequence numbers needs
+    no stamps.
     """
 
-    def __init__(self, factor: float = GAP_FACTOR, window: int = GAP_WINDOW, min_steps: int = GAP_MIN_STEPS):
+    def __init__(self, factor: float = GAP_FACTOR, window: int = GAP_WINDOW, min_steps: int = GAP_MIN_STEPS,
+                 pause_periods: float = PAUSE_PERIODS, pause_after: float = PAUSE_AFTER):
         self.factor, self.min_steps = float(factor), int(min_steps)
+        self.pause_periods, self.pause_after = float(pause_periods), float(pause_after)
         self._steps: deque[float] = deque(maxlen=int(window))
         self._last: float | None = None
+        self._last_sequence: int | None = None
+        self._new_source = False
         self.missed = 0
+        self.pauses = 0
+        self.longest_pause = 0.0
 
-    def add(self, sec: int, nanosec: int) -> int:
-        """Note one frame's header stamp; the frames this step shows missed (0 mostly)."""
+    def new_source(self) -> None:
+        """A publisher of the stream appeared or left: the step before the next frame does not count frames
+        (they came from another publisher), and is a pause when it is a gap."""
+        self._new_source = True
+
+    @property
+    def period(self) -> float | None:
+        """The median step of the last frames (None before `min_steps` of them)."""
+        return float(np.median(self._steps)) if len(self._steps) >= self.min_steps else None
+
+    def add(self, sec: int, nanosec: int, sequence: int | None = None) -> Gap:
+        """Note one frame's header stamp and its publisher's sequence number (None when unknown)."""
+        if sequence is not None and not 0 < int(sequence) < NO_SEQUENCE:
+            sequence = None
+        new_source, self._new_source = self._new_source, False
+        last_sequence, self._last_sequence = self._last_sequence, sequence
+        if sequence is not None and last_sequence is not None and sequence <= last_sequence:
+            new_source = True                     # the count started again: another publisher (or a restart)
+        exact = not new_source and sequence is not None and last_sequence is not None
+        gap = Gap(missed=sequence - last_sequence - 1 if exact else 0, exact=exact)
+
         stamp = stamp_seconds(sec, nanosec)
-        if stamp <= 0:
-            return 0
-        last, self._last = self._last, stamp
-        if last is None or stamp <= last:
-            return 0
-        step = stamp - last
-        missed = 0
-        if len(self._steps) >= self.min_steps:
-            period = float(np.median(self._steps))
-            if step > self.factor * period:
-                missed = max(round(step / period) - 1, 0)
-        if not missed:
-            self._steps.append(step)       # a gap is not a period
-        self.missed += missed
-        return missed
+        last = self._last
+        if stamp > 0:
+            self._last = stamp
+        if stamp <= 0 or last is None or stamp <= last:
+            return self._count(gap)
+        step, period = stamp - last, self.period
+        if period is None or step <= self.factor * period:
+            self._steps.append(step if not exact else step / (gap.missed + 1))
+            return self._count(gap)
+        if new_source:
+            gap.pause = step
+        elif exact:
+            if step > (gap.missed + self.pause_periods) * period:
+                gap.pause = step
+            else:
+                self._steps.append(step / (gap.missed + 1))     # a period again, the lost frames taken out
+        elif step > self.pause_after * period:
+            gap.pause = step
+        else:
+            gap.missed = max(round(step / period) - 1, 0)      # a gap is not a period
+        return self._count(gap)
+
+    def _count(self, gap: Gap) -> Gap:
+        self.missed += gap.missed
+        if gap.pause:
+            self.pauses += 1
+            self.longest_pause = max(self.longest_pause, gap.pause)
+        return gap

@@ -64,11 +64,41 @@ def test_a_first_frame_stamped_zero_does_not_restart_the_filter(node, live_frame
     assert n.engine.stats.filter_restarts == 0 and n.engine.filter.last_stamp == pytest.approx(0.4)
 
 
+def feed_numbered(n, image, frames) -> None:
+    """(stamp, publisher sequence number) frames, each decided before the next, with rclpy's message info."""
+    before = len(n.published)
+    for i, (sec, number) in enumerate(frames):
+        n._on_image(frame_msg(image, sec), {'publication_sequence_number': number, 'source_timestamp': 0,
+                                            'received_timestamp': 0, 'reception_sequence_number': None})
+        wait_until(lambda i=i: len(n.published) == before + i + 1, what=f'decision {i}')
+
+
 def test_frames_missing_between_stamps_are_counted_in_diagnostics(node, live_frames):
     n = node('/gaps', tau=-1e9)
     stamps = [5.0 + 0.2 * i for i in range(8)] + [5.0 + 0.2 * i for i in range(12, 14)]   # frames 8..11 missing
     feed(n, next(live_frames.iter_images()), stamps)
     n._publish_diagnostics()
     status = n.statuses[-1]
-    assert diag_values(status)['frames missed (stamp gaps)'] == '4' and n.counters.frames_missed == 4
-    assert '4 frames missed (stamp gaps)' in status.message
+    assert diag_values(status)['frames missed'] == '4' and n.counters.frames_missed == 4
+    assert '4 frames missed (sent, never received)' in status.message
+
+
+def test_a_camera_pause_is_reported_as_a_pause_not_as_missing_frames(node, live_frames, monkeypatch):
+    """45 frames at 15 fps, 10 s without frames, 45 more (the publisher's sequence numbers go on by one): the
+    node said "149 frames missing before frame 45" and warned; it is one pause of 10 s, no frame missed."""
+    from conftest import RecordingLogger
+    n = node('/pause', tau=-1e9)
+    log = RecordingLogger()
+    monkeypatch.setattr(n, 'get_logger', lambda: log)
+    frames = [(100.0 + k / 15, k + 1) for k in range(45)]
+    frames += [(frames[-1][0] + 10.0 + k / 15, 46 + k) for k in range(45)]
+    feed_numbered(n, next(live_frames.iter_images()), frames)
+    n._publish_diagnostics()
+    status, values = n.statuses[-1], diag_values(n.statuses[-1])
+    assert (values['frames missed'], values['stream pauses'], values['longest stream pause s']) == ('0', '1', '10')
+    assert 'missed' not in status.message and not log.said('warn', 'never received')
+    (line,) = log.said('info', 'after a pause of 10 s')
+    assert 'not lost frames' in line[1]
+    lost = [(frames[-1][0] + (k + 4) / 15, 94 + k) for k in range(2)]       # 3 frames sent and lost in transport
+    feed_numbered(n, next(live_frames.iter_images()), lost)
+    assert n.counters.frames_missed == 3 and log.said('warn', '3 frames sent but never received before frame 90')
