@@ -238,9 +238,12 @@ class PlaceNode(Node):
         return SetParametersResult(successful=True)
 
     def _publish_places(self) -> None:
+        """`~/places`: the running model, tau and gate, and whether unsure frames reach a SIFT node (reachable
+        and not counted absent after timeouts)."""
         stream, model = self.stream, self.model
-        doc = PlaceSet(list(model.places), model.identity, stream.method, stream.tau, model.cue_names,
-                       self.sift_watch.connected if self._needs_remote else None, stream.gate_threshold)
+        connected = self.sift_watch.connected and not stream.absent if self._needs_remote else None
+        doc = PlaceSet(list(model.places), model.identity, stream.method, stream.tau, model.cue_names, connected,
+                       stream.gate_threshold)
         self._places_pub.publish(doc.to_msg())
 
     # ------------------------------------------------------------------ model swaps
@@ -475,6 +478,8 @@ class PlaceNode(Node):
                                    f'probed every {stream.probe_period:g} s')
         if update.back:
             self.get_logger().info('the SIFT node answers again: unsure frames are sent to it again')
+        if (update.absent or update.back) and slot is self.slots.current:
+            self._publish_places()             # ~/places says it too: sift_connected false while it is absent
         for decision in self.slots.in_order(update.decisions, slot):
             self._release(decision)
 
@@ -537,6 +542,8 @@ class PlaceNode(Node):
                 stream.peer_back()          # a SIFT node (re)appeared: ask it again without waiting for a probe
                 self.get_logger().info(f'a SIFT node appeared on {self._request_pub.topic_name}: unsure frames '
                                        'are sent to it again')
+        if back and not changed:
+            self._publish_places()             # no longer absent: sift_connected is true again
         if not changed:
             return
         self._publish_places()                 # ~/places says it too (latched: replay waits on it)

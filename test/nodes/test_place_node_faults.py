@@ -15,7 +15,7 @@ from rclpy.parameter import Parameter
 from place_recognition.data import frames
 from place_recognition.nodes.common import ERROR, WARN
 from place_recognition.nodes.place_node import WARN_WINDOW, PlaceNode
-from place_recognition.wire.decisions import PlaceDecision
+from place_recognition.wire.decisions import PlaceDecision, PlaceSet
 from place_recognition.wire.sift import OVERLOADED, SiftReply, SiftRequest
 
 
@@ -26,9 +26,10 @@ class Node:
         self.node = PlaceNode(namespace=ns, parameter_overrides=[
             Parameter('model', value=str(model_path)), Parameter('temporal_gate', value=0.0),
             *[Parameter(k, value=v) for k, v in params.items()]])
-        self.decisions, self.requests, self.diagnostics = [], [], []
+        self.decisions, self.requests, self.diagnostics, self.places = [], [], [], []
         monkeypatch.setattr(self.node._decision_pub, 'publish',
                             lambda m: self.decisions.append(PlaceDecision.from_msg(m)))
+        monkeypatch.setattr(self.node._places_pub, 'publish', lambda m: self.places.append(PlaceSet.from_msg(m)))
         monkeypatch.setattr(self.node._diag_pub, 'publish', lambda m: self.diagnostics.append(m.status[0]))
         if hasattr(self.node, '_request_pub'):
             monkeypatch.setattr(self.node._request_pub, 'publish',
@@ -139,6 +140,34 @@ def test_sift_replies_overloaded_another_model_and_unreadable_are_counted_and_fl
     assert values['internal errors'] == '0' and values['SIFT overloaded'] == '2' and values['SIFT errors'] == '1'
     assert n.log.said('warn', 'is overloaded') and n.log.said('warn', 'replies with model sha256:another')
     assert n.log.said('warn', 'id must be an integer, got inf')
+
+
+def test_places_says_sift_is_not_connected_while_the_node_counts_absent_and_again_when_it_answers(make, live_frames,
+                                                                                                 monkeypatch):
+    """A SIGKILLed SIFT node still looks reachable (its DDS endpoints linger): after the timeouts it counts
+    absent, and ~/places is published again with sift_connected false, then true once a probe is answered
+    (it stayed true through the whole absence)."""
+    n = make('/absent_places', tau=1e9, sift_timeout=0.05, sift_absent_after=2, sift_probe_period=0.1)
+    monkeypatch.setattr(n.node, '_sift_reachable', lambda: True)       # reachable, and answers nothing
+    n.node._watch_sift_node()
+    assert n.places[-1].sift_connected is True
+    frame = next(live_frames.iter_images())
+    for i in range(2):
+        n.node._on_image(image_msg(frame, 1 + i))
+        wait_until(lambda i=i: len(n.decisions) == i + 1, what=f'timed-out decision {i}')
+    assert n.node.stream.absent and n.places[-1].sift_connected is False
+    assert diag_values(n.tick())['SIFT node connected'] == 'absent (timeouts)'
+    n.node._watch_sift_node()                                           # still reachable: nothing changes
+    assert n.places[-1].sift_connected is False
+    import time
+    time.sleep(0.15)
+    count = len(n.requests)
+    n.node._on_image(image_msg(frame, 5))                               # decided at once, and probes
+    wait_until(lambda: len(n.requests) > count and len(n.decisions) == 3, what='the probe')
+    assert n.decisions[-1].flags == ['sift: absent']
+    cue = n.node.model.cue('sift')
+    _reply(n, n.requests[-1], output=cue.evaluate(cue.cue.extract(frame)).to_dict())
+    assert not n.node.stream.absent and n.places[-1].sift_connected is True
 
 
 def test_sift_timeouts_and_queue_drops_are_logged(make, live_frames, monkeypatch):

@@ -49,7 +49,11 @@ def test_live_equals_offline_from_the_first_frame_with_a_sift_node_slow_at_first
 
 def test_a_killed_sift_node_holds_no_confident_decision_back_and_a_restarted_one_is_used(probe, live_model,
                                                                                          live_frames, tau_split):
+    """... and ~/places says sift_connected false once the killed node counts absent, true when one is back."""
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
+
+    from place_recognition.wire.decisions import PlaceSet
     common = {'model': str(live_model[1]), 'method': 'moaa'}
     place = NodeProcess('place_node', {**common, 'tau': f'{tau_split:.12f}', 'temporal_gate': 0.0,
                                        'sift_timeout': 0.4, 'sift_absent_after': 3, 'sift_probe_period': 1.0},
@@ -58,6 +62,11 @@ def test_a_killed_sift_node_holds_no_confident_decision_back_and_a_restarted_one
     restarted = None
     images = list(live_frames.iter_images())
     seen = probe.record(String, '/dead/place_node/decision')
+    places = probe.record(String, '/dead/place_node/places', QoSProfile(
+        depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+
+    def connected(after: float) -> list:
+        return [PlaceSet.from_msg(m).sift_connected for t, m in list(places) if t > after]
     try:
         place.wait_ready()
         sift.wait_ready()
@@ -91,11 +100,13 @@ def test_a_killed_sift_node_holds_no_confident_decision_back_and_a_restarted_one
         assert max(confident) < 300 and float(np.median(confident)) < 100, confident   # none waited for a timeout
         assert all(d.cues == ['crfh'] and d.flags[0] in ('sift: absent', 'sift: no SIFT node') for d in unsure)
         assert 'the SIFT node counts as absent' in place.output
+        assert connected(killed)[:1] == [False], connected(0.0)       # republished when it counts absent
         restarted = NodeProcess('sift_node', common, '/dead')
         restarted.wait_ready()
         back = time.monotonic()
         camera(20.0, until=lambda: any('sift' in d.cues for d in decisions(back)))
         assert any('sift' in d.cues for d in decisions(back)), 'the restarted SIFT node is used again'
+        assert connected(killed)[-1] is True, connected(killed)
     finally:
         for node in (restarted, sift, place):
             if node is not None:
