@@ -6,6 +6,8 @@
     model: ""               # model folder; "" = the bundled share/place_recognition/models/default
     method: ""              # oao, oaa, moaa, moaa-oof; "" = the model's default
     compressed: false       # true: sensor_msgs/CompressedImage on image/compressed
+    # tau and temporal_gate are left to the model (each model's own, also after a model swap); set here,
+    # they are yours and a swap keeps them
     # tau: 0.5              # confidence threshold (default: the model's tau for the method); run-time settable
     sift_timeout: 0.5       # s to wait for sift_node before deciding by CRFH alone; run-time settable
     # temporal_gate: 0.9    # unsure frames whose CRFH place the temporal filter backs this much skip SIFT;

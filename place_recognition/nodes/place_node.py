@@ -11,7 +11,8 @@ Diagnostics (`place_diagnostics.py`) count what the node and the stream saw.
 
 The `model` parameter (and `~/reload`) swaps the model without a restart (`place_swap.ModelSlots`): the new
 one loads in a thread (`model_swap.ModelLoader`) while the old one goes on deciding; between two frames the
-worker switches to a stream of the new model, at the running stream's tau and gate. Frames the old one
+worker switches to a stream of the new model: at the tau and gate the user set (command line, params file,
+at run time), and at the new model's own where the user set none, as a restart with it would. Frames the old one
 holds (waiting for SIFT) are decided by it, and its decisions still go first: the new stream's wait until
 the old one is done. Every hypothesis, decision and SIFT request names the model it belongs to. A load
 that fails leaves the old model running.
@@ -118,6 +119,9 @@ class PlaceNode(Node):
         stream.tau = declare(self, self._runtime['tau'])
         stream.timeout = declare(self, self._runtime['sift_timeout'])
         stream.gate.threshold = declare(self, self._runtime['temporal_gate']) or None
+        # set by the user (command line, params file, at run time): a swap keeps them; the others follow the model
+        self._user_set = {name for name in self._runtime if name in getattr(self, '_parameter_overrides', {})}
+        self._setting_model_values: int | None = None     # the thread that sets them to a new model's own
         self.add_pre_set_parameters_callback(integers_as_doubles(self._runtime.values()))
         self.add_on_set_parameters_callback(self._on_set_parameters)
         if stream.filter is None:
@@ -201,6 +205,8 @@ class PlaceNode(Node):
 
     # ------------------------------------------------------------------ parameters
     def _on_set_parameters(self, params) -> SetParametersResult:
+        if self._setting_model_values == threading.get_ident():
+            return SetParametersResult(successful=True)     # a swap shows the new model's own tau and gate
         updates = {}
         for p in params:
             if p.name == 'model':
@@ -221,6 +227,7 @@ class PlaceNode(Node):
             except ValueError as e:
                 return SetParametersResult(successful=False, reason=f'{p.name} {e}')
         with self._lock:
+            self._user_set.update(updates)
             stream = self.stream
             if 'tau' in updates:
                 stream.tau = updates['tau']
@@ -291,16 +298,38 @@ class PlaceNode(Node):
             self._lock.notify()
 
     def _switch(self) -> None:
-        """Between two frames (worker, lock held): the loaded model takes the next frame."""
-        value, old = self.slots.switch()
+        """Between two frames (worker, lock held): the loaded model takes the next frame, with the tau and gate
+        the user set, and the new model's own for those the user never set (as a restart with it would)."""
+        follow = {key for key, name in (('tau', 'tau'), ('gate', 'temporal_gate')) if name not in self._user_set}
+        value, old = self.slots.switch(follow)
         self._model_path = value
+        self._show_model_values(follow)
         self._publish_places()
         current, seconds = self.slots.current, self.swap.load_s
-        model, held = current.model, old.stream.undecided
+        model, held, stream = current.model, old.stream.undecided, current.stream
+        gate = stream.gate_threshold
+        whose = {name: "the model's" if name in follow else 'set' for name in ('tau', 'gate')}
         self.get_logger().info(
             f'model {model.identity} ({current.path}, {len(model.places)} places: {", ".join(model.places)}) '
             f'loaded in {seconds:.2f} s, in place of {old.model.identity}: it decides from the next frame on'
-            f'{f"; the old one decides the {held} frames it holds" if held else ""}')
+            f'{f"; the old one decides the {held} frames it holds" if held else ""}; method {stream.method}, tau '
+            f'{stream.tau:.4g} ({whose["tau"]}), temporal gate {"off" if gate is None else f"{gate:g}"} '
+            f'({whose["gate"]})')
+
+    def _show_model_values(self, follow: set[str]) -> None:
+        """The `tau` and `temporal_gate` parameters say the new stream's values where they follow the model
+        (`ros2 param get` shows what runs); such a set is not the user's."""
+        from rclpy.parameter import Parameter
+        stream = self.stream
+        params = ([Parameter('tau', value=float(stream.tau))] if 'tau' in follow else []) + (
+            [Parameter('temporal_gate', value=float(stream.gate_threshold or 0.0))] if 'gate' in follow else [])
+        if not params:
+            return
+        self._setting_model_values = threading.get_ident()
+        try:
+            self.set_parameters(params)
+        finally:
+            self._setting_model_values = None
 
     # ------------------------------------------------------------------ callbacks (executor thread)
     @guarded

@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from typing import Any
 
 from place_recognition.nodes.model_swap import ModelLoader
-from place_recognition.runtime.streaming import Decision, StreamingCascade, StreamOptions
+from place_recognition.runtime.streaming import MODEL_GATE, Decision, StreamingCascade, StreamOptions
 from place_recognition.svm.multiclass import METHODS
 
 REMOTE_CUE = 'sift'     # the cue the SIFT node computes
@@ -59,8 +59,9 @@ class ModelSlots:
 
     `open_stream(model, options, **engine)` builds a model's stream (`StreamingCascade.from_model` with the
     node's engine options); every stream takes its request ids from one counter (`ids`), so the requests
-    of an old and a new model never share an id, and a new model's stream keeps the running one's SIFT
-    timeout, tau and temporal gate."""
+    of an old and a new model never share an id. A new model's stream keeps the running one's SIFT timeout,
+    and its tau and temporal gate unless `switch` is told to take the new model's (what the node does for
+    the parameters the user never set)."""
 
     def __init__(self, model, path: str, method: str,
                  open_stream: Callable[..., StreamingCascade]):
@@ -112,9 +113,13 @@ class ModelSlots:
         """A loaded model waits and no earlier swap still holds frames (one old model at a time)."""
         return self._ready is not None and not self.retiring
 
-    def switch(self) -> tuple[str, ModelSlot]:
-        """Between two frames: the loaded model takes the next frame, at the running stream's tau and gate.
-        Returns the `model` parameter value it came from and the model it replaced."""
+    def switch(self, from_model: Collection[str] = ()) -> tuple[str, ModelSlot]:
+        """Between two frames: the loaded model takes the next frame, at the running stream's tau and gate,
+        or at the new model's for those named in `from_model` ('tau', 'gate'): as a stream of that model
+        starts. Returns the `model` parameter value it came from and the model it replaced."""
+        unknown = set(from_model) - {'tau', 'gate'}
+        if unknown:
+            raise ValueError(f'from_model names {sorted(unknown)}: expected tau and gate only')
         value, path, model, seconds = self._ready
         self._ready = None
         old = self.current
@@ -122,7 +127,8 @@ class ModelSlots:
             self.retiring.append(old)
         else:
             self._retire(old)
-        options = StreamOptions(self.method or None, old.stream.tau, old.stream.gate.threshold)
+        options = StreamOptions(self.method or None, None if 'tau' in from_model else old.stream.tau,
+                                MODEL_GATE if 'gate' in from_model else old.stream.gate.threshold)
         self.current = ModelSlot(model, path, self._open_stream(model, options, ids=self._ids,
                                                                   timeout=old.stream.timeout))
         self.swap.done += 1

@@ -9,6 +9,7 @@ import json
 import shutil
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -180,6 +181,94 @@ def test_reload_loads_the_folder_again(node, live_model, tmp_path, live_frames):
     n.node._on_image(image_msg(next(live_frames.iter_images()), 1))
     wait_until(lambda: n.decisions, what='a decision')
     assert n.decisions[0].model == n.node.model.identity == n.places[-1].model
+
+
+# --------------------------------------------------------------------------- a swap decides as a restart
+YAML = Path(__file__).resolve().parents[2] / 'config' / 'place_recognition.yaml'
+
+
+@pytest.fixture(scope='session')
+def gated_model(second_model, live_dir):
+    """The second model with a temporal gate of its own for moaa: its tau and gate both differ from the live
+    model's (0.6 against off)."""
+    from place_recognition.model.place_model import PlaceModel
+    path = live_dir / 'gated_model'
+    shutil.copytree(second_model[1], path, dirs_exist_ok=True)
+    manifest = json.loads((path / 'model.json').read_text())
+    manifest['calibration']['temporal']['gate']['moaa'] = 0.6
+    (path / 'model.json').write_text(json.dumps(manifest))
+    return PlaceModel.load(path), path
+
+
+def bundled_yaml(model_path, **startup) -> list[Parameter]:
+    """The bundled config/place_recognition.yaml's place_node parameters with `model` and `startup` set."""
+    from rclpy.parameter import parameter_dict_from_yaml_file
+    values = parameter_dict_from_yaml_file(str(YAML), target_nodes=['/**/place_node'])
+    params = {p.name: Parameter.from_parameter_msg(p) for p in values.values()}
+    params.update({k: Parameter(k, value=v) for k, v in {'model': str(model_path), **startup}.items()})
+    return list(params.values())
+
+
+def started(monkeypatch, ns: str, params: list[Parameter]):
+    """A PlaceNode (not spun) with no SIFT node and its decisions and ~/places captured."""
+    from place_recognition.nodes.place_node import PlaceNode
+    n = PlaceNode(namespace=ns, parameter_overrides=params)
+    n.decisions, n.places = [], []
+    monkeypatch.setattr(n._decision_pub, 'publish', lambda m: n.decisions.append(PlaceDecision.from_msg(m)))
+    monkeypatch.setattr(n._places_pub, 'publish', lambda m: n.places.append(PlaceSet.from_msg(m)))
+    monkeypatch.setattr(n, '_sift_reachable', lambda: False)
+    return n
+
+
+def decided(n, images) -> list[tuple]:
+    """Every field of the decisions of `images`, one frame at a time, stamped 0.2 s apart."""
+    for k, image in enumerate(images):
+        n._on_image(_stamped(image, 50.0 + 0.2 * k))
+        wait_until(lambda k=k: len(n.decisions) == k + 1, what=f'decision {k}')
+    return [(d.label, d.confidence, d.confident, d.cues, d.flags, d.tau, d.filtered, d.reliable, d.unknown)
+            for d in n.decisions]
+
+
+def _stamped(image, sec: float):
+    msg = image_msg(image, 0)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(round(sec * 1e9), 1_000_000_000)
+    return msg
+
+
+@pytest.mark.parametrize('startup, at_run_time', [({}, {}), ({'tau': 0.05}, {}), ({}, {'temporal_gate': 0.3})],
+                         ids=['nothing set', 'tau set at startup', 'gate set at run time'])
+def test_a_swap_decides_as_a_restart_with_the_new_model_and_the_parameters_the_user_set(
+        probe, monkeypatch, live_model, gated_model, live_frames, startup, at_run_time):
+    """With the bundled YAML, `model` set to another model: tau and the temporal gate the user never set are the
+    new model's (the node kept the old model's), the ones set on the command line, in a params file or at run
+    time stay; the node then decides every frame as a fresh start with that model and those settings does."""
+    (a, a_path, _), (b, b_path) = live_model, gated_model
+    assert not {'tau', 'temporal_gate'} & {p.name for p in bundled_yaml(a_path)}    # left to the model
+    assert a.tau['moaa'] != b.tau['moaa']
+    nodes = [started(monkeypatch, '/swap_like_restart', bundled_yaml(a_path, **startup))]
+    try:
+        swapped = nodes[0]
+        for name, value in at_run_time.items():
+            assert swapped.set_parameters([Parameter(name, value=value)])[0].successful
+        assert swapped.set_parameters([Parameter('model', value=str(b_path))])[0].successful
+        wait_until(lambda: swapped.model.identity == b.identity, what='the swap')
+        nodes.append(started(monkeypatch, '/fresh_start', bundled_yaml(b_path, **startup, **at_run_time)))
+        fresh = nodes[1]
+        names = ('tau', 'temporal_gate', 'sift_timeout', 'method')
+        assert [swapped.get_parameter(k).value for k in names] == [fresh.get_parameter(k).value for k in names]
+        settings = lambda n: (n.stream.method, n.stream.tau, n.stream.gate_threshold, n.stream.timeout)  # noqa: E731
+        assert settings(swapped) == settings(fresh)
+        tau, gate = startup.get('tau', b.tau['moaa']), at_run_time.get('temporal_gate', 0.6)
+        assert swapped.stream.tau == pytest.approx(tau) and swapped.stream.gate_threshold == pytest.approx(gate)
+        assert swapped.places[-1].model == b.identity                  # published by the swap
+        fresh._publish_places()
+        assert swapped.places[-1] == fresh.places[-1]
+        images = list(live_frames.iter_images())
+        assert decided(swapped, images) == decided(fresh, images)
+    finally:
+        for n in nodes:
+            n.close()
+            n.destroy_node()
 
 
 # --------------------------------------------------------------------------- live pair

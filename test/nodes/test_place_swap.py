@@ -48,3 +48,21 @@ def test_a_model_the_node_cannot_switch_to_is_refused_in_the_loader(synth_model)
         usable(synth_model, 'best', remote=True)
     with pytest.raises(ValueError, match='restart the node'):       # a SIFT model on a node without SIFT topics
         usable(synth_model, '', remote=False)
+
+
+def test_a_swap_takes_the_new_models_tau_and_gate_where_told(synth_model, synth_test_frames):
+    """What the node asks for the parameters the user never set: the new model's own tau and gate (as its
+    fresh stream has them), the running timeout all the same."""
+    slots = slots_of(synth_model)
+    fresh = StreamingCascade.from_model(synth_model)
+    slots.current.stream.tau, slots.current.stream.timeout = 0.9, 7.0
+    slots.current.stream.gate.threshold = 0.4
+    slots.offer('b', '/models/b', synth_model, 0.5)
+    slots.switch(from_model=('tau', 'gate'))
+    new = slots.current.stream
+    assert (new.tau, new.gate.threshold, new.timeout) == (fresh.tau, fresh.gate.threshold, 7.0)
+    slots.offer('c', '/models/c', synth_model, 0.5)
+    slots.switch(from_model=('gate',))
+    assert (slots.current.stream.tau, slots.current.stream.gate.threshold) == (fresh.tau, fresh.gate.threshold)
+    with pytest.raises(ValueError, match='tau and gate only'):
+        slots.offer('d', '/models/d', synth_model, 0.5) or slots.switch(from_model=('timeout',))
