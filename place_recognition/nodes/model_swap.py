@@ -41,8 +41,9 @@ def model_path_problem(path: Any) -> str | None:
 
 
 class ModelLoader:
-    """Loads one model at a time beside the one the node holds: `start(path, build, done)` returns at once;
-    a thread runs `build(PlaceModel.load(path))` and then `done(result, None, seconds)`, or
+    """Loads one model at a time beside the one the node holds: `start(path, build, done, started)` returns at
+    once; `started()` runs first (the node's "loading" line, so it comes before anything the load says), then
+    a thread runs `build(PlaceModel.load(path))` and `done(result, None, seconds)`, or
     `done(None, reason, seconds)` when the load or `build` raised (the node keeps its model)."""
 
     def __init__(self, name: str):
@@ -55,12 +56,15 @@ class ModelLoader:
         with self._lock:
             return self.loading is not None
 
-    def start(self, path: str, build: Callable[[Any], Any], done: Callable[[Any, str | None, float], None]) -> bool:
+    def start(self, path: str, build: Callable[[Any], Any], done: Callable[[Any, str | None, float], None],
+              started: Callable[[], None] | None = None) -> bool:
         """False (nothing started) while another load is running."""
         with self._lock:
             if self.loading is not None:
                 return False
             self.loading = path
+        if started is not None:
+            started()
         threading.Thread(target=self._run, args=(path, build, done), name=self.name, daemon=True).start()
         return True
 

@@ -105,7 +105,7 @@ class PlaceDiagnostics:
             ('max_image_pixels', self._max_pixels), ('method', state.method), ('model', state.model),
             ('model path', state.path), ('model loading', state.loading or 'no'), ('model swaps', swap.done),
             ('model swaps failed', swap.failed), ('model swap error', swap.error),
-            ('model load s', swap.load_s),
+            ('model load s', swap.load_s if swap.done else 'none yet'),
             ('first frame of the model', swap.first_frame if swap.first_frame is not None else 'startup'),
             ('frames decided by the previous model', state.retiring),
         ]

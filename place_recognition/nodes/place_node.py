@@ -216,8 +216,6 @@ class PlaceNode(Node):
                 if problem is not None:
                     self._refused(problem)
                     return SetParametersResult(successful=False, reason=problem)
-                self.get_logger().info(f'loading model {resolve_model_path(p.value)}; model '
-                                       f'{self.model.identity} decides until it is in')
                 continue
             spec = self._runtime.get(p.name)
             if spec is None:
@@ -240,6 +238,8 @@ class PlaceNode(Node):
         if 'temporal_gate' in updates:
             gate = updates['temporal_gate'] or None
             self.get_logger().info(f'temporal gate set to {"off" if gate is None else f"{gate:g}"}')
+        if 'sift_timeout' in updates:
+            self.get_logger().info(f'sift_timeout set to {updates["sift_timeout"]:g} s')
         if 'tau' in updates or 'temporal_gate' in updates:
             self._publish_places()
         return SetParametersResult(successful=True)
@@ -270,7 +270,9 @@ class PlaceNode(Node):
             return f'model {problem}'
         path = resolve_model_path(value)
         build = lambda model: usable(model, self.slots.method, self._needs_remote)   # noqa: E731
-        if not self.slots.loader.start(path, build, lambda *a: self._loaded(value, path, *a)):
+        announce = lambda: self.get_logger().info(                                     # noqa: E731
+            f'loading model {path}; model {self.model.identity} decides until it is in')
+        if not self.slots.loader.start(path, build, lambda *a: self._loaded(value, path, *a), announce):
             return (f'model: a model is loading already ({self.slots.loader.loading}); set it again once that '
                     'one is in')
         return None

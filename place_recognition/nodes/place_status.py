@@ -43,9 +43,9 @@ COUNT_VALUES = (
     ('hypotheses', 'hypotheses'), ('decisions', 'decisions'), ('frames uninformative', 'uninformative'),
     ('SIFT requests', 'sift_requests'), ('SIFT replies', 'sift_replies'), ('SIFT timeouts', 'sift_timeouts'),
     ('SIFT errors', 'sift_errors'), ('SIFT unreadable replies', 'sift_unreadable'),
-    ('SIFT late replies', 'sift_late_replies'), ('SIFT node absent', 'sift_unavailable'),
-    ('SIFT overloaded', 'sift_overloaded'), ('SIFT skipped by temporal gate', 'sift_gated'),
-    ('SIFT skipped (node absent after timeouts)', 'sift_absent'), ('SIFT probes', 'sift_probes'),
+    ('SIFT late replies', 'sift_late_replies'), ('SIFT skipped (no SIFT node)', 'sift_unavailable'),
+    ('SIFT skipped (SIFT node absent)', 'sift_absent'), ('SIFT skipped (overloaded)', 'sift_overloaded'),
+    ('SIFT skipped (temporal gate)', 'sift_gated'), ('SIFT probes', 'sift_probes'),
     ('frames held for the temporal gate', 'held'), ('temporal filter restarts', 'filter_restarts'),
     ('internal errors', 'internal_errors'))
 

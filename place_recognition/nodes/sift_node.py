@@ -127,8 +127,6 @@ class SiftNode(Node):
             problem = self._start_load(p.value)
             if problem is not None:
                 return SetParametersResult(successful=False, reason=problem)
-            self.get_logger().info(f'loading model {resolve_model_path(p.value)}; model {self.model.identity} '
-                                   'answers until it is in')
         return SetParametersResult(successful=True)
 
     def _on_reload(self, request, response):
@@ -142,7 +140,9 @@ class SiftNode(Node):
         problem = model_path_problem(value)
         if problem is not None:
             problem = f'model {problem}'
-        elif not self._loader.start(resolve_model_path(value), self._build, lambda *a: self._loaded(value, *a)):
+        elif not self._loader.start(resolve_model_path(value), self._build, lambda *a: self._loaded(value, *a),
+                                    lambda: self.get_logger().info(f'loading model {resolve_model_path(value)}; model '
+                                                                   f'{self.model.identity} answers until it is in')):
             problem = f'model: a model is loading already ({self._loader.loading}); set it again once that one is in'
         if problem is not None:
             self._failed(problem)
@@ -310,7 +310,8 @@ class SiftNode(Node):
                   ('request p95 ms', self._total_ms.percentile(95)), ('model', held[-1].model.identity),
                   ('model path', held[-1].path), ('models held', ' '.join(h.model.identity for h in held)),
                   ('model loading', self._loader.loading or 'no'), ('model swaps', swaps['done']),
-                  ('model swap error', swaps['error']), ('model load s', swaps['load_s'])]
+                  ('model swap error', swaps['error']),
+                  ('model load s', swaps['load_s'] if swaps['done'] else 'none yet')]
         message = '; '.join(problems) if problems else ('idle' if counts['requests'] == last['requests'] else 'ok')
         self._diag_pub.publish(diagnostic_array(self, 'SIFT cue', held[-1].model.identity, WARN if problems else OK,
                                                 message, values))

@@ -503,7 +503,7 @@ def test_the_temporal_gate_skips_sift_where_the_filter_backs_crfh_and_equals_off
     asked = [k for k, r in rec.decisions.items() if asked_sift(r.doc)]
     assert len(asked) + len(gated) == len(frames)               # tau is huge: every other frame asked SIFT
     place = diag_values(probe.diagnostic('gated/place_node: place recognition', newer_than=time.monotonic()))
-    assert int(place['SIFT skipped by temporal gate']) == len(gated) and place['temporal_gate'] == '0.5'
+    assert int(place['SIFT skipped (temporal gate)']) == len(gated) and place['temporal_gate'] == '0.5'
     assert int(place['SIFT requests']) == len(asked)
 
 

@@ -137,7 +137,8 @@ def test_sift_replies_overloaded_another_model_and_unreadable_are_counted_and_fl
     c, s = n.node.counters, n.node.engine.stats
     assert (s.sift_overloaded, c.sift_errors, c.sift_unreadable, s.sift_late_replies) == (2, 1, 2, 0)
     values = diag_values(n.tick())
-    assert values['internal errors'] == '0' and values['SIFT overloaded'] == '2' and values['SIFT errors'] == '1'
+    assert values['internal errors'] == '0' and values['SIFT skipped (overloaded)'] == '2'
+    assert values['SIFT errors'] == '1'
     assert n.log.said('warn', 'is overloaded') and n.log.said('warn', 'replies with model sha256:another')
     assert n.log.said('warn', 'id must be an integer, got inf')
 
@@ -323,3 +324,56 @@ def test_max_pending_sift_reached_is_flagged_overloaded_counted_and_logged(make,
     assert [d.flags for d in n.decisions] == [['sift: overloaded']] * 2 and len(n.requests) == 1
     said = n.log.said('warn', '1 SIFT requests in flight (max_pending_sift)')
     assert said and said[0][2].get('throttle_duration_sec')
+
+
+def test_each_sift_skip_is_counted_under_one_key_named_as_its_flag(make, live_frames, monkeypatch):
+    """`SIFT node absent` read 0 through an absence, whose count was under `SIFT skipped (node absent after
+    timeouts)`: one fact, one name, as the decision's flag says it."""
+    n = make('/skip_names', tau=1e9, sift_timeout=0.05, sift_absent_after=1, sift_probe_period=600.0)
+    frame = next(live_frames.iter_images())
+    n.node._on_image(image_msg(frame, 1))                               # no SIFT node reachable
+    wait_until(lambda: len(n.decisions) == 1, what='the first decision')
+    monkeypatch.setattr(n.node, '_sift_reachable', lambda: True)       # reachable, never answers
+    for sec in (2, 3, 4):                                               # a timeout: absent; then skipped twice
+        n.node._on_image(image_msg(frame, sec))
+        wait_until(lambda sec=sec: len(n.decisions) == sec, what=f'decision {sec}')
+    assert [d.flags for d in n.decisions] == [['sift: no SIFT node'], ['sift: timeout'], ['sift: absent'],
+                                              ['sift: absent']]
+    values = diag_values(n.tick())
+    assert (values['SIFT skipped (no SIFT node)'], values['SIFT skipped (SIFT node absent)']) == ('1', '2')
+    assert values['SIFT timeouts'] == '1' and values['SIFT node connected'] == 'absent (timeouts)'
+    assert not {'SIFT node absent', 'SIFT skipped (node absent after timeouts)'} & set(values)
+
+
+def test_model_load_s_says_none_yet_before_a_swap(make):
+    n = make('/load_s')
+    assert diag_values(n.tick())['model load s'] == 'none yet'            # was nan
+
+
+def test_setting_sift_timeout_is_logged_as_tau_and_the_gate_are(make):
+    n = make('/small_ones')
+    assert n.node.set_parameters([Parameter('sift_timeout', value=1.5)])[0].successful
+    assert n.node.sift_timeout == 1.5 and n.log.said('info', 'sift_timeout set to 1.5 s')
+    assert n.node.set_parameters([Parameter('tau', value=0.25)])[0].successful
+    assert n.log.said('info', 'tau set to 0.25') and not n.log.said('info', 'sift_timeout set to 0.5')
+
+
+def test_a_failed_swap_logs_loading_before_failed(make, live_model, live_dir, monkeypatch):
+    """The load runs in a thread: a model that fails at once logged "model swap failed" before the node's own
+    "loading model" line, which the parameter callback wrote after starting the load."""
+    import shutil
+
+    from place_recognition.nodes import place_node
+    broken = live_dir / 'broken_for_the_log'
+    shutil.copytree(live_model[1], broken, dirs_exist_ok=True)
+    (broken / 'model.json').write_text('{"format": ')
+    n = make('/swap_log_order')
+    real = place_node.resolve_model_path
+    slow = lambda value: (__import__('time').sleep(0.3), real(value))[1]       # noqa: E731 (a slow moment)
+    monkeypatch.setattr(place_node, 'resolve_model_path', slow)
+    assert n.node.set_parameters([Parameter('model', value=str(broken))])[0].successful
+    wait_until(lambda: n.node.swap.failed == 1 and n.log.said('info', 'loading model'), what='the failed load')
+    texts = [text for _, text, _ in n.log.lines]
+    loading = next(i for i, t in enumerate(texts) if t.startswith('loading model'))
+    failed = next(i for i, t in enumerate(texts) if t.startswith('model swap failed'))
+    assert loading < failed

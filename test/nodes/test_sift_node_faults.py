@@ -126,3 +126,33 @@ def test_the_first_reply_waits_for_a_reply_reader_then_never_again_in_vain(sift,
     t0 = time.monotonic()
     node._await_reply_reader()                      # and not again
     assert time.monotonic() - t0 < 0.1
+
+
+def test_model_load_s_says_none_yet_before_a_swap_and_a_failed_swap_logs_loading_first(sift, live_model, live_dir,
+                                                                                      monkeypatch):
+    import shutil
+
+    from place_recognition.nodes import sift_node
+    node = sift('/sift_small_ones')
+    statuses = []
+    monkeypatch.setattr(node._diag_pub, 'publish', lambda m: statuses.append(m.status[0]))
+    node._publish_diagnostics()
+    assert {kv.key: kv.value for kv in statuses[-1].values}['model load s'] == 'none yet'      # was nan
+    broken = live_dir / 'broken_for_the_sift_log'
+    shutil.copytree(live_model[1], broken, dirs_exist_ok=True)
+    (broken / 'model.json').write_text('{"format": ')
+    real = sift_node.resolve_model_path
+    calls = [0]
+
+    def slow(value):             # the log line's own lookup comes after the load started
+        calls[0] += 1
+        if calls[0] > 1:
+            __import__('time').sleep(0.3)
+        return real(value)
+    monkeypatch.setattr(sift_node, 'resolve_model_path', slow)
+    assert node.set_parameters([Parameter('model', value=str(broken))])[0].successful
+    wait_until(lambda: node.swaps['failed'] == 1 and node.log.said('info', 'loading model'), what='the failed load')
+    texts = [text for _, text, _ in node.log.lines]
+    loading = next(i for i, t in enumerate(texts) if t.startswith('loading model'))
+    failed = next(i for i, t in enumerate(texts) if t.startswith('model swap failed'))
+    assert loading < failed
