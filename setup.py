@@ -1,10 +1,35 @@
 """ament_python package setup: serves both colcon (apt-installed ROS) and pip (the .venv of `make venv`)."""
 import os
+import subprocess
+import sys
 from glob import glob
 
 from setuptools import find_packages, setup
+from setuptools.command.install import install
 
 PACKAGE = 'place_recognition'
+
+
+class InstallWithCompiledLoops(install):
+    """`setup.py install` (what `colcon build` runs), then the bundled model's frame path once from the installed
+    code (`place_recognition.runtime.warm`), so that numba's cache beside it holds this CPU's compiled loops and
+    the first start of a node does not spend tens of seconds compiling them. Skipped for a staged install (a
+    wheel: built elsewhere, for another path); a failure only means the first start compiles them."""
+
+    def run(self):
+        super().run()
+        model = os.path.join(self.install_data, 'share', PACKAGE, 'models', 'default')
+        if self.root or not os.path.isfile(os.path.join(model, 'model.json')):
+            return
+        print('compiling the numba loops for this CPU into the cache beside the installed code (tens of seconds, '
+              'once)', flush=True)
+        lib = os.path.abspath(self.install_lib)
+        path = os.pathsep.join(p for p in (lib, os.environ.get('PYTHONPATH')) if p)
+        done = subprocess.run([sys.executable, '-m', f'{PACKAGE}.runtime.warm', model], cwd=lib,   # not the sources
+                              env=dict(os.environ, PYTHONPATH=path))
+        if done.returncode:
+            print(f'warning: compiling the loops failed (exit {done.returncode}): the first start of a node compiles '
+                  'them instead', flush=True)
 
 
 def tree(root: str) -> list:
@@ -30,6 +55,7 @@ setup(
     ],
     install_requires=['setuptools'],
     zip_safe=True,
+    cmdclass={'install': InstallWithCompiledLoops},
     maintainer='place_recognition maintainers',
     maintainer_email='place-recognition@example.com',
     description='Confidence-based cue integration for visual place recognition (CRFH + SIFT, G-DAS).',

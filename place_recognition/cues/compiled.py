@@ -1,8 +1,14 @@
-"""Compiled inner loops (numba) are optional: whether they are on, what the CPU has, and the one njit wrapper every
-compiled loop uses."""
+"""Compiled inner loops (numba) are optional: whether they are on, what the CPU has, the one njit wrapper every
+compiled loop uses, and a watch that says when numba compiles (a first start after an install takes tens of
+seconds for it: without a word it looks like a hang)."""
 from __future__ import annotations
 
 import os
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
 
 AVAILABLE = False
 
@@ -31,6 +37,8 @@ def host_has(*features: str) -> bool:
     return all(found.get(f, False) for f in features)
 
 
+CACHED = True            # every compiled loop is cached on disk (False: some found no writable cache folder)
+
 # The count rows' AVX-512 loop (reciprocal estimate plus one Newton step instead of a division).
 AVX512 = host_has('avx512f')
 
@@ -39,8 +47,52 @@ def _compiled(function):
     """njit with numba's on-disk cache; without it where numba finds no writable cache folder (a
     read-only install and no writable home), rather than failing at import: then each process compiles
     once, about a second, when its first layout is built."""
+    global CACHED
     options = dict(nogil=True, boundscheck=False, error_model='numpy')
     try:
         return njit(cache=True, **options)(function)
     except RuntimeError:         # numba: "cannot cache function ...: no locator available"
+        CACHED = False
         return njit(cache=False, **options)(function)
+
+
+@dataclass
+class Compiles:
+    """What numba compiled while `watch_compiles` watched: loops not found in its cache, and the seconds spent."""
+
+    count: int = 0
+    seconds: float = 0.0
+
+
+@contextmanager
+def watch_compiles(announce: Callable[[str], None]) -> Iterator[Compiles]:
+    """While inside, call `announce(name of the loop)` once, the moment numba starts compiling a loop it found
+    in no cache (a first start after an install, another CPU, an unwritable cache folder); yields the
+    `Compiles` of the block. Loading a cached loop is no compile. Without numba nothing is compiled."""
+    compiles = Compiles()
+    if not AVAILABLE:
+        yield compiles
+        return
+    from numba.core import event
+    lock, depth, started = threading.Lock(), [0], [0.0]
+
+    class Listener(event.Listener):
+        def on_start(self, ev) -> None:
+            with lock:
+                depth[0] += 1
+                compiles.count += 1
+                first = compiles.count == 1
+                if depth[0] == 1:
+                    started[0] = time.perf_counter()
+            if first:
+                dispatcher = ev.data.get('dispatcher')
+                announce(getattr(getattr(dispatcher, 'py_func', None), '__name__', 'a compiled loop'))
+
+        def on_end(self, ev) -> None:
+            with lock:
+                depth[0] -= 1
+                if depth[0] == 0:
+                    compiles.seconds += time.perf_counter() - started[0]
+
+    with event.install_listener('numba:compile', Listener()):
+        yield compiles

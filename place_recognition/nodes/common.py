@@ -5,6 +5,8 @@ import math
 import sys
 import threading
 from collections import deque
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable
 
@@ -33,6 +35,34 @@ def load_model(path: str, parameter: str = 'model'):
         return PlaceModel.load(path)
     except ModelError as e:
         raise StartupError(f"parameter '{parameter}' = {path!r}: {e}") from None
+
+
+@contextmanager
+def starting(logger, model_value: str) -> Iterator:
+    """Around a node's start: says at once which model it loads, and, the moment numba starts compiling a loop
+    it has not cached (a first start after an install: tens of seconds), that it compiles; yields the
+    `cues.compiled.Compiles` for `loaded`."""
+    from place_recognition.cues.compiled import watch_compiles
+    from place_recognition.nodes.model_swap import resolve_model_path
+    folder = resolve_model_path(model_value)
+    if folder:
+        logger.info(f'loading model {folder}')
+
+    def compiling(name: str) -> None:
+        logger.info(f"compiling the numba loops for this CPU ({name} first): they are not in numba's cache (the "
+                    'first start after an install, or on another CPU); tens of seconds, once')
+    with watch_compiles(compiling) as compiles:
+        yield compiles
+
+
+def loaded(logger, model, seconds: float, compiles) -> None:
+    """The line after `starting`: the model is in, how long it took, and what numba compiled for it."""
+    from place_recognition.cues import compiled
+    kept = ('numba caches them for the next start' if compiled.CACHED else
+            'numba found no writable cache folder: every start compiles them (set NUMBA_CACHE_DIR)')
+    built = f'; {compiles.count} numba loops compiled in {compiles.seconds:.1f} s, {kept}' if compiles.count else ''
+
+    logger.info(f'model {model.identity} loaded in {seconds:.2f} s{built}')
 
 
 @dataclass(frozen=True)

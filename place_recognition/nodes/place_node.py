@@ -51,7 +51,9 @@ from place_recognition.nodes.common import (
     integers_as_doubles,
     internal_errors,
     load_model,
+    loaded,
     run,
+    starting,
 )
 from place_recognition.nodes.image_input import qos_parameter, qos_text, subscribe_images
 from place_recognition.nodes.model_swap import model_path_problem, resolve_model_path, set_back
@@ -62,6 +64,7 @@ from place_recognition.nodes.place_swap import REMOTE_CUE, ModelSlot, ModelSlots
 from place_recognition.runtime.stamps import StampClock, StampGaps
 from place_recognition.runtime.streaming import StreamingCascade, StreamOptions
 from place_recognition.runtime.streaming import Update as StreamUpdate
+from place_recognition.runtime.warm import warm_up
 from place_recognition.svm.multiclass import METHODS
 from place_recognition.wire.decisions import PlaceDecision, PlaceSet, Stamp
 from place_recognition.wire.sift import OVERLOADED, ProtocolError, SiftReply, SiftRequest
@@ -100,20 +103,27 @@ class PlaceNode(Node):
         given = {spec.name: declare(self, spec) for spec in startup_specs()}
         self._queue_size, self._max_pixels = given['queue_size'], given['max_image_pixels']
 
-        # the model and its stream: tau and the temporal gate default to the model's, then the parameters own them
-        model = load_model(given['model'])
+        # the model and its stream: tau and the temporal gate default to the model's, then the parameters own them.
+        # Everything slow happens here, said at once, before the camera subscription exists (frames that came
+        # meanwhile would wait in its queue and arrive in one burst, overflowing queue_size).
         self._model_path = given['model']          # the value of `model` that the running model came from
-        method = given['method'] or model.default_method
-        if method not in METHODS:
-            raise StartupError(f"parameter 'method' = {method!r}: expected one of {', '.join(METHODS)} or empty")
-        self._needs_remote = REMOTE_CUE in model.cue_names
-        self._engine = {'remote': (REMOTE_CUE,) if self._needs_remote else (),
-                        'reachable': lambda: self._sift_reachable(), 'max_pending': given['max_pending_sift'],
-                        'absent_after': given['sift_absent_after'], 'probe_period': given['sift_probe_period']}
-        try:
-            self.slots = ModelSlots(model, resolve_model_path(self._model_path), given['method'], self._open_stream)
-        except ValueError as e:                  # ModelError: a method the model marks not usable
-            raise StartupError(f"parameter 'method' = {method!r}: {e}") from None
+        started = time.perf_counter()
+        with starting(self.get_logger(), self._model_path) as compiles:
+            model = load_model(given['model'])
+            method = given['method'] or model.default_method
+            if method not in METHODS:
+                raise StartupError(f"parameter 'method' = {method!r}: expected one of {', '.join(METHODS)} or empty")
+            self._needs_remote = REMOTE_CUE in model.cue_names
+            self._engine = {'remote': (REMOTE_CUE,) if self._needs_remote else (),
+                            'reachable': lambda: self._sift_reachable(), 'max_pending': given['max_pending_sift'],
+                            'absent_after': given['sift_absent_after'], 'probe_period': given['sift_probe_period']}
+            try:
+                self.slots = ModelSlots(model, resolve_model_path(self._model_path), given['method'],
+                                        self._open_stream)
+            except ValueError as e:                  # ModelError: a method the model marks not usable
+                raise StartupError(f"parameter 'method' = {method!r}: {e}") from None
+            warm_up(model, self._local_cues(model))
+        loaded(self.get_logger(), model, time.perf_counter() - started, compiles)
         stream = self.stream
         self._runtime = runtime_specs(stream.tau, stream.gate_threshold)
         stream.tau = declare(self, self._runtime['tau'])
@@ -150,22 +160,27 @@ class PlaceNode(Node):
         if self._needs_remote:
             self._request_pub = self.create_publisher(String, 'sift_request', RELIABLE_QOS)
             self._reply_sub = self.create_subscription(String, 'sift_reply', self._on_reply, RELIABLE_QOS)
+        self._publish_places()
+        self._worker = Worker('place_node.crfh', self._work, self.get_logger(), alive=lambda: context_ok(self)).start()
+        # the camera subscription last: from here on the node only says it is ready and spins
         self._image_sub, self._image_qos = subscribe_images(self, given['compressed'], self._on_image,
                                                             self._on_incompatible_qos, self._on_frames_lost,
                                                             self._on_publishers_matched)
         self.diagnostics = PlaceDiagnostics(self, self._image_sub, self._image_qos, self._needs_remote,
                                             self._max_pixels)
-        self._publish_places()
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
         if self._needs_remote:
             self._sift_watch_timer = self.create_timer(SIFT_WATCH_PERIOD, self._watch_sift_node)
-        self._worker = Worker('place_node.crfh', self._work, self.get_logger(), alive=lambda: context_ok(self)).start()
         gate = stream.gate_threshold
         self.get_logger().info(
             f'model {model.identity} ({len(model.places)} places: {", ".join(model.places)}; cues '
             f'{"+".join(model.cue_names)}), method {method}, tau {stream.tau:.4g}, temporal gate '
             f'{"off" if gate is None else f"{gate:g}"}, listening on {self._image_sub.topic_name} '
             f'({qos_text(self._image_qos)})')
+
+    def _local_cues(self, model) -> list[str]:
+        """The cues this node computes (the SIFT node computes the remote one)."""
+        return [c for c in model.cue_names if c not in self._engine['remote']]
 
     def _open_stream(self, model, options: StreamOptions, **engine) -> StreamingCascade:
         """A model's stream with the node's engine options (`ModelSlots` builds every model's with it)."""
@@ -269,7 +284,10 @@ class PlaceNode(Node):
         if problem is not None:
             return f'model {problem}'
         path = resolve_model_path(value)
-        build = lambda model: usable(model, self.slots.method, self._needs_remote)   # noqa: E731
+        def build(model):
+            usable(model, self.slots.method, self._needs_remote)
+            warm_up(model, self._local_cues(model))     # its first frame compiles or loads nothing
+            return model
         announce = lambda: self.get_logger().info(                                     # noqa: E731
             f'loading model {path}; model {self.model.identity} decides until it is in')
         if not self.slots.loader.start(path, build, lambda *a: self._loaded(value, path, *a), announce):

@@ -43,8 +43,10 @@ from place_recognition.nodes.common import (
     guarded,
     internal_errors,
     load_model,
+    loaded,
     max_image_pixels_spec,
     run,
+    starting,
 )
 from place_recognition.nodes.model_swap import (
     ModelLoader,
@@ -52,6 +54,7 @@ from place_recognition.nodes.model_swap import (
     resolve_model_path,
     set_back,
 )
+from place_recognition.runtime.warm import warm_up
 from place_recognition.util.errors import one_line
 from place_recognition.wire.sift import (
     COMPRESSED,
@@ -91,10 +94,14 @@ class SiftNode(Node):
         self._queue_size = declare(self, ParameterSpec(
             'queue_size', 4, 'requests waiting; when full the oldest is answered "overloaded"', low=1, high=1000))
         self._max_pixels = declare(self, max_image_pixels_spec())
-        self.model = load_model(model)
-        if CUE not in self.model.cue_names:
-            raise StartupError(f'model {self.model.identity} has no {CUE} cue '
-                               f'(cues: {", ".join(self.model.cue_names)})')
+        started = time.perf_counter()
+        with starting(self.get_logger(), model) as compiles:     # said at once; the slow part of a start
+            self.model = load_model(model)
+            if CUE not in self.model.cue_names:
+                raise StartupError(f'model {self.model.identity} has no {CUE} cue '
+                                   f'(cues: {", ".join(self.model.cue_names)})')
+            warm_up(self.model, [CUE])                           # the first request compiles or loads nothing
+        loaded(self.get_logger(), self.model, time.perf_counter() - started, compiles)
         self._cue = self.model.cue(CUE)
         self._model_path = model
         self._models: OrderedDict[str, Held] = OrderedDict(
@@ -109,13 +116,13 @@ class SiftNode(Node):
         self._extract_ms, self._total_ms = Rolling(), Rolling()
         self._reply_pub = self.create_publisher(String, 'sift_reply', RELIABLE_QOS)
         self._reply_reader_missing = False      # a reply waited in vain for a reader (see _await_reply_reader)
-        self._request_sub = self.create_subscription(String, 'sift_request', self._on_request, RELIABLE_QOS)
         self._diag_pub = diagnostics_publisher(self)
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         from std_srvs.srv import Trigger
         self._reload_srv = self.create_service(Trigger, '~/reload', self._on_reload)
         self._worker = Worker('sift_node.sift', self._work, self.get_logger(), alive=lambda: context_ok(self)).start()
+        self._request_sub = self.create_subscription(String, 'sift_request', self._on_request, RELIABLE_QOS)
         self.get_logger().info(f'model {self.model.identity}: answering SIFT requests on '
                                f'{self._request_sub.topic_name}')
 
@@ -160,6 +167,7 @@ class SiftNode(Node):
     def _build(model) -> tuple:
         if CUE not in model.cue_names:
             raise ValueError(f'model {model.identity} has no {CUE} cue (cues: {", ".join(model.cue_names)})')
+        warm_up(model, [CUE])
         return model, model.cue(CUE)
 
     def _loaded(self, value: str, built, reason: str | None, seconds: float) -> None:

@@ -79,11 +79,19 @@ def test_installed_executables_run_from_the_install_space(workspace, live_model)
 
 
 def test_installed_place_node_default_model(workspace):
+    """... and its first start is quick: the install compiled the numba loops into the cache beside the installed
+    code (a first start used to be silent for 13-33 s while it compiled them); the first line says what it loads."""
+    from place_recognition.cues import compiled
     node = ros2_run(workspace, 'place_node')
     if (ROOT / 'models' / 'default' / 'model.json').is_file():
         node.wait_ready()
         assert node.stop() == 0
-        assert 'model sha256:' in node.output
+        assert 'model sha256:' in node.output and node.lines[0].endswith('share/place_recognition/models/default')
+        assert 'loading model' in node.lines[0]
+        if compiled.AVAILABLE:
+            installed = next((workspace / 'install' / 'place_recognition' / 'lib').glob('python*/site-packages'))
+            assert list((installed / 'place_recognition' / 'cues' / '__pycache__').glob('crfh_jit.*.nbi'))
+            assert 'compiling the numba loops' not in node.output and 'numba loops compiled' not in node.output
     else:
         node.proc.wait(60)
         node.stop()

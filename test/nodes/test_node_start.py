@@ -1,0 +1,106 @@
+"""A place node started while its camera already runs at 15 fps (a robot's launch): it says at once what it loads,
+drops none of the first frames, and a pause of the camera afterwards is a pause, not frames missed. In process:
+the order of the start-up lines when numba has to compile."""
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+from conftest import NodeProcess, RecordingLogger, diag_values, image_msg, wait_until
+from rclpy.parameter import Parameter
+
+FPS = 15.0
+PAUSE = 2.0          # s without frames: 30 periods
+
+
+@pytest.fixture(scope='module')
+def camera_run(probe, live_model, live_frames):
+    """Frames at 15 fps from before the node starts until 3 s after it is ready; 2 s of nothing; 20 more frames.
+    Returns the node's log, its decisions and its diagnostics after the start and after the pause."""
+    from std_msgs.msg import String
+
+    from place_recognition.wire.decisions import PlaceDecision
+    images = list(live_frames.iter_images())
+    ns = '/running_camera'
+    pub = probe.publisher(type(image_msg(images[0], 1)), f'{ns}/image', wait=False)
+    seen = probe.record(String, f'{ns}/place_node/decision')
+    stamp, sent, stop = [1000.0], [], threading.Event()
+
+    def camera(frames: int | None = None) -> None:
+        start, k = time.monotonic(), 0
+        while not stop.is_set() and (frames is None or k < frames):
+            msg = image_msg(images[len(sent) % len(images)], 0)
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(round(stamp[0] * 1e9), 1_000_000_000)
+            pub.publish(msg)
+            sent.append(time.monotonic())
+            stamp[0] += 1 / FPS
+            k += 1
+            time.sleep(max(0.0, start + k / FPS - time.monotonic()))
+    running = threading.Thread(target=camera, daemon=True)
+    running.start()
+    node = NodeProcess('place_node', {'model': str(live_model[1]), 'tau': -1e9, 'temporal_gate': 0.0}, ns)
+    try:
+        node.wait_ready()
+        time.sleep(3.0)
+        stop.set()
+        running.join(5)
+        wait_until(lambda: len(seen) >= 10 and time.monotonic() - seen[-1][0] > 1.0, what='the last decisions')
+        started = diag_values(probe.diagnostic(f'{ns[1:]}/place_node: place recognition', newer_than=time.monotonic()))
+        first = [PlaceDecision.from_msg(m).frame for _, m in seen]
+        time.sleep(PAUSE - 1.0)
+        stamp[0] += PAUSE
+        stop.clear()
+        camera(20)
+        wait_until(lambda: len(seen) >= len(first) + 20, what='the decisions after the pause')
+        paused = diag_values(probe.diagnostic(f'{ns[1:]}/place_node: place recognition', newer_than=time.monotonic()))
+    finally:
+        stop.set()
+        node.stop()
+    return {'log': node.lines, 'first': first, 'started': started, 'paused': paused}
+
+
+def test_a_node_started_under_a_running_camera_drops_none_of_the_first_frames(camera_run):
+    """The camera subscription used to exist half a second before the node spun (its first log line looked up
+    every module's source): the camera's frames piled up in the subscription's queue and came in one burst,
+    and queue_size 2 dropped frames 1 and 2."""
+    started, first = camera_run['started'], camera_run['first']
+    assert started['frames dropped'] == '0', (started, camera_run['log'])
+    assert first == list(range(len(first))) and int(started['frames in']) == len(first) >= 30
+    lines = camera_run['log']
+    assert 'loading model' in lines[0] and any('listening on' in line for line in lines)
+
+
+def test_a_pause_of_the_camera_is_reported_as_a_pause_with_real_sequence_numbers(camera_run):
+    """2 s without frames between two runs of a 15 fps camera: one pause, no frame missed (the node used to count
+    29 frames missing and warn)."""
+    paused = camera_run['paused']
+    assert (paused['frames missed'], paused['stream pauses']) == ('0', '1'), paused
+    assert float(paused['longest stream pause s']) == pytest.approx(PAUSE + 1 / FPS, abs=0.01)
+    assert not any('never received' in line for line in camera_run['log'])
+    assert any('after a pause of' in line for line in camera_run['log'])
+
+
+def test_the_start_says_what_it_loads_at_once_and_that_numba_compiles(probe, live_model, monkeypatch):
+    """A first start after an install was silent for 13-33 s while numba compiled: the node says which model it
+    loads before anything slow, and that it compiles the moment numba starts, and then how long it took."""
+    from numba import njit
+
+    from place_recognition.nodes import place_node
+    log = RecordingLogger()
+    monkeypatch.setattr(place_node.PlaceNode, 'get_logger', lambda self: log)
+    never_cached = njit(cache=False)(lambda x: x + 1)              # a loop numba must compile
+    real = place_node.warm_up
+    monkeypatch.setattr(place_node, 'warm_up', lambda model, cues: (never_cached(1), real(model, cues)))
+    node = place_node.PlaceNode(namespace='/start_lines', parameter_overrides=[
+        Parameter('model', value=str(live_model[1])), Parameter('tau', value=-1e9)])
+    try:
+        texts = [text for _, text, _ in log.lines]
+        assert texts[0] == f'loading model {live_model[1]}'
+        assert texts[1].startswith('compiling the numba loops for this CPU (<lambda> first)')
+        assert texts[2].startswith(f'model {live_model[0].identity} loaded in ')
+        assert '1 numba loops compiled' in texts[2]
+        assert 'listening on' in texts[-1]
+    finally:
+        node.close()
+        node.destroy_node()
