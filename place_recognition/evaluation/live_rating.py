@@ -28,7 +28,8 @@ def _stats(values) -> dict:
 
 
 def live_tau(doc) -> float:
-    """The tau a live decision was made with (a null tau is +inf when unsure, -inf when confident)."""
+    """The tau a live decision was made with ("inf" and "-inf" read as floats; the null tau of an older document
+    is taken as +inf when unsure, -inf when confident)."""
     if doc.tau is not None:
         return float(doc.tau)
     return -math.inf if doc.confident else math.inf

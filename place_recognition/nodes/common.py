@@ -125,6 +125,17 @@ class ParameterSpec:
         return ParameterDescriptor(description=self.description, read_only=self.read_only, **ranges)
 
 
+def check_given(node, spec: ParameterSpec) -> None:
+    """StartupError (one line naming it) when the value given for `spec` at startup is bad: for a parameter
+    declared only after the slow part of a start (its default comes from the model), checked before it."""
+    given = getattr(node, '_parameter_overrides', {})
+    if spec.name in given:
+        try:
+            spec.check(given[spec.name].value)
+        except ValueError as e:
+            raise StartupError(f"parameter '{spec.name}' {e}") from None
+
+
 def declare(node, spec: ParameterSpec) -> Any:
     """Declare `spec` on `node` and return its value; StartupError (one line naming it) for a bad value.
 

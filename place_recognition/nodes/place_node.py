@@ -44,6 +44,7 @@ from place_recognition.data.images import FrameError
 from place_recognition.nodes.common import (
     StartupError,
     Worker,
+    check_given,
     context_ok,
     declare,
     diagnostics_publisher,
@@ -102,6 +103,8 @@ class PlaceNode(Node):
         self.callback_errors: dict[str, int] = {}     # counted by `guarded`
         given = {spec.name: declare(self, spec) for spec in startup_specs()}
         self._queue_size, self._max_pixels = given['queue_size'], given['max_image_pixels']
+        for spec in runtime_specs(0.0, None).values():      # a bad value stops the node before the model loads
+            check_given(self, spec)
 
         # the model and its stream: tau and the temporal gate default to the model's, then the parameters own them.
         # Everything slow happens here, said at once, before the camera subscription exists (frames that came
