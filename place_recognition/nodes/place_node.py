@@ -287,12 +287,14 @@ class PlaceNode(Node):
         if problem is not None:
             return f'model {problem}'
         path = resolve_model_path(value)
+
         def build(model):
             usable(model, self.slots.method, self._needs_remote)
             warm_up(model, self._local_cues(model))     # its first frame compiles or loads nothing
             return model
-        announce = lambda: self.get_logger().info(                                     # noqa: E731
-            f'loading model {path}; model {self.model.identity} decides until it is in')
+
+        def announce() -> None:
+            self.get_logger().info(f'loading model {path}; model {self.model.identity} decides until it is in')
         if not self.slots.loader.start(path, build, lambda *a: self._loaded(value, path, *a), announce):
             return (f'model: a model is loading already ({self.slots.loader.loading}); set it again once that '
                     'one is in')
