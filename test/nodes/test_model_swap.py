@@ -318,11 +318,11 @@ def test_a_live_pair_swaps_models_mid_stream_without_losing_a_frame(probe, live_
         thread.start()
         time.sleep(2.0)
         assert probe.set_parameter('/swap/sift_node', 'model', str(second_model[1])).successful
-        sift.wait_for('loaded in')
+        sift.wait_for('in place of')           # the swap's line (the start says 'loaded in' too)
         swapped = time.monotonic()
         time.sleep(1.0)                       # model A's frames meanwhile: the SIFT node answers them with A
         assert probe.set_parameter('/swap/place_node', 'model', str(second_model[1])).successful
-        place.wait_for('loaded in')
+        place.wait_for('in place of')
         switched = time.monotonic()
         time.sleep(3.0)
         stop.set()
