@@ -11,7 +11,8 @@ Diagnostics (`place_diagnostics.py`) count what the node and the stream saw.
 
 The `model` parameter (and `~/reload`) swaps the model without a restart (`place_swap.ModelSlots`): the new
 one loads in a thread (`model_swap.ModelLoader`) while the old one goes on deciding; between two frames the
-worker switches to a stream of the new model, at the running stream's tau and gate. Frames the old one
+worker switches to a stream of the new model: at the tau and gate the user set (command line, params file,
+at run time), and at the new model's own where the user set none, as a restart with it would. Frames the old one
 holds (waiting for SIFT) are decided by it, and its decisions still go first: the new stream's wait until
 the old one is done. Every hypothesis, decision and SIFT request names the model it belongs to. A load
 that fails leaves the old model running.
@@ -44,6 +45,7 @@ from place_recognition.data.images import FrameError
 from place_recognition.nodes.common import (
     StartupError,
     Worker,
+    check_given,
     context_ok,
     declare,
     diagnostics_publisher,
@@ -51,7 +53,9 @@ from place_recognition.nodes.common import (
     integers_as_doubles,
     internal_errors,
     load_model,
+    loaded,
     run,
+    starting,
 )
 from place_recognition.nodes.image_input import qos_parameter, qos_text, subscribe_images
 from place_recognition.nodes.model_swap import model_path_problem, resolve_model_path, set_back
@@ -62,6 +66,7 @@ from place_recognition.nodes.place_swap import REMOTE_CUE, ModelSlot, ModelSlots
 from place_recognition.runtime.stamps import StampClock, StampGaps
 from place_recognition.runtime.streaming import StreamingCascade, StreamOptions
 from place_recognition.runtime.streaming import Update as StreamUpdate
+from place_recognition.runtime.warm import warm_up
 from place_recognition.svm.multiclass import METHODS
 from place_recognition.wire.decisions import PlaceDecision, PlaceSet, Stamp
 from place_recognition.wire.sift import OVERLOADED, ProtocolError, SiftReply, SiftRequest
@@ -99,26 +104,38 @@ class PlaceNode(Node):
         self.callback_errors: dict[str, int] = {}     # counted by `guarded`
         given = {spec.name: declare(self, spec) for spec in startup_specs()}
         self._queue_size, self._max_pixels = given['queue_size'], given['max_image_pixels']
+        for spec in runtime_specs(0.0, None).values():      # a bad value stops the node before the model loads
+            check_given(self, spec)
 
-        # the model and its stream: tau and the temporal gate default to the model's, then the parameters own them
-        model = load_model(given['model'])
+        # the model and its stream: tau and the temporal gate default to the model's, then the parameters own them.
+        # Everything slow happens here, said at once, before the camera subscription exists (frames that came
+        # meanwhile would wait in its queue and arrive in one burst, overflowing queue_size).
         self._model_path = given['model']          # the value of `model` that the running model came from
-        method = given['method'] or model.default_method
-        if method not in METHODS:
-            raise StartupError(f"parameter 'method' = {method!r}: expected one of {', '.join(METHODS)} or empty")
-        self._needs_remote = REMOTE_CUE in model.cue_names
-        self._engine = {'remote': (REMOTE_CUE,) if self._needs_remote else (),
-                        'reachable': lambda: self._sift_reachable(), 'max_pending': given['max_pending_sift'],
-                        'absent_after': given['sift_absent_after'], 'probe_period': given['sift_probe_period']}
-        try:
-            self.slots = ModelSlots(model, resolve_model_path(self._model_path), given['method'], self._open_stream)
-        except ValueError as e:                  # ModelError: a method the model marks not usable
-            raise StartupError(f"parameter 'method' = {method!r}: {e}") from None
+        started = time.perf_counter()
+        with starting(self.get_logger(), self._model_path) as compiles:
+            model = load_model(given['model'])
+            method = given['method'] or model.default_method
+            if method not in METHODS:
+                raise StartupError(f"parameter 'method' = {method!r}: expected one of {', '.join(METHODS)} or empty")
+            self._needs_remote = REMOTE_CUE in model.cue_names
+            self._engine = {'remote': (REMOTE_CUE,) if self._needs_remote else (),
+                            'reachable': lambda: self._sift_reachable(), 'max_pending': given['max_pending_sift'],
+                            'absent_after': given['sift_absent_after'], 'probe_period': given['sift_probe_period']}
+            try:
+                self.slots = ModelSlots(model, resolve_model_path(self._model_path), given['method'],
+                                        self._open_stream)
+            except ValueError as e:                  # ModelError: a method the model marks not usable
+                raise StartupError(f"parameter 'method' = {method!r}: {e}") from None
+            warm_up(model, self._local_cues(model))
+        loaded(self.get_logger(), model, time.perf_counter() - started, compiles)
         stream = self.stream
         self._runtime = runtime_specs(stream.tau, stream.gate_threshold)
         stream.tau = declare(self, self._runtime['tau'])
         stream.timeout = declare(self, self._runtime['sift_timeout'])
         stream.gate.threshold = declare(self, self._runtime['temporal_gate']) or None
+        # set by the user (command line, params file, at run time): a swap keeps them; the others follow the model
+        self._user_set = {name for name in self._runtime if name in getattr(self, '_parameter_overrides', {})}
+        self._setting_model_values: int | None = None     # the thread that sets them to a new model's own
         self.add_pre_set_parameters_callback(integers_as_doubles(self._runtime.values()))
         self.add_on_set_parameters_callback(self._on_set_parameters)
         if stream.filter is None:
@@ -129,6 +146,7 @@ class PlaceNode(Node):
         self._queue: deque[Frame] = deque()
         self._seq = itertools.count()
         self._stamps, self._gaps = StampClock(), StampGaps()
+        self._camera_publishers = 0                    # camera publishers matched (the matched event)
         self.counters = Counters()
         self._last_frame: float | None = None          # time.monotonic() of the last frame received
         self._current_place: str | None = None         # the last place published on ~/place
@@ -146,21 +164,27 @@ class PlaceNode(Node):
         if self._needs_remote:
             self._request_pub = self.create_publisher(String, 'sift_request', RELIABLE_QOS)
             self._reply_sub = self.create_subscription(String, 'sift_reply', self._on_reply, RELIABLE_QOS)
+        self._publish_places()
+        self._worker = Worker('place_node.crfh', self._work, self.get_logger(), alive=lambda: context_ok(self)).start()
+        # the camera subscription last: from here on the node only says it is ready and spins
         self._image_sub, self._image_qos = subscribe_images(self, given['compressed'], self._on_image,
-                                                            self._on_incompatible_qos, self._on_frames_lost)
+                                                            self._on_incompatible_qos, self._on_frames_lost,
+                                                            self._on_publishers_matched)
         self.diagnostics = PlaceDiagnostics(self, self._image_sub, self._image_qos, self._needs_remote,
                                             self._max_pixels, describe(model_kernel_paths(model.cues)))
-        self._publish_places()
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
         if self._needs_remote:
             self._sift_watch_timer = self.create_timer(SIFT_WATCH_PERIOD, self._watch_sift_node)
-        self._worker = Worker('place_node.crfh', self._work, self.get_logger(), alive=lambda: context_ok(self)).start()
         gate = stream.gate_threshold
         self.get_logger().info(
             f'model {model.identity} ({len(model.places)} places: {", ".join(model.places)}; cues '
             f'{"+".join(model.cue_names)}), method {method}, tau {stream.tau:.4g}, temporal gate '
             f'{"off" if gate is None else f"{gate:g}"}, listening on {self._image_sub.topic_name} '
             f'({qos_text(self._image_qos)})')
+
+    def _local_cues(self, model) -> list[str]:
+        """The cues this node computes (the SIFT node computes the remote one)."""
+        return [c for c in model.cue_names if c not in self._engine['remote']]
 
     def _open_stream(self, model, options: StreamOptions, **engine) -> StreamingCascade:
         """A model's stream with the node's engine options (`ModelSlots` builds every model's with it)."""
@@ -200,6 +224,8 @@ class PlaceNode(Node):
 
     # ------------------------------------------------------------------ parameters
     def _on_set_parameters(self, params) -> SetParametersResult:
+        if self._setting_model_values == threading.get_ident():
+            return SetParametersResult(successful=True)     # a swap shows the new model's own tau and gate
         updates = {}
         for p in params:
             if p.name == 'model':
@@ -209,8 +235,6 @@ class PlaceNode(Node):
                 if problem is not None:
                     self._refused(problem)
                     return SetParametersResult(successful=False, reason=problem)
-                self.get_logger().info(f'loading model {resolve_model_path(p.value)}; model '
-                                       f'{self.model.identity} decides until it is in')
                 continue
             spec = self._runtime.get(p.name)
             if spec is None:
@@ -220,6 +244,7 @@ class PlaceNode(Node):
             except ValueError as e:
                 return SetParametersResult(successful=False, reason=f'{p.name} {e}')
         with self._lock:
+            self._user_set.update(updates)
             stream = self.stream
             if 'tau' in updates:
                 stream.tau = updates['tau']
@@ -232,14 +257,19 @@ class PlaceNode(Node):
         if 'temporal_gate' in updates:
             gate = updates['temporal_gate'] or None
             self.get_logger().info(f'temporal gate set to {"off" if gate is None else f"{gate:g}"}')
+        if 'sift_timeout' in updates:
+            self.get_logger().info(f'sift_timeout set to {updates["sift_timeout"]:g} s')
         if 'tau' in updates or 'temporal_gate' in updates:
             self._publish_places()
         return SetParametersResult(successful=True)
 
     def _publish_places(self) -> None:
+        """`~/places`: the running model, tau and gate, and whether unsure frames reach a SIFT node (reachable
+        and not counted absent after timeouts)."""
         stream, model = self.stream, self.model
-        doc = PlaceSet(list(model.places), model.identity, stream.method, stream.tau, model.cue_names,
-                       self.sift_watch.connected if self._needs_remote else None, stream.gate_threshold)
+        connected = self.sift_watch.connected and not stream.absent if self._needs_remote else None
+        doc = PlaceSet(list(model.places), model.identity, stream.method, stream.tau, model.cue_names, connected,
+                       stream.gate_threshold)
         self._places_pub.publish(doc.to_msg())
 
     # ------------------------------------------------------------------ model swaps
@@ -258,8 +288,15 @@ class PlaceNode(Node):
         if problem is not None:
             return f'model {problem}'
         path = resolve_model_path(value)
-        build = lambda model: usable(model, self.slots.method, self._needs_remote)   # noqa: E731
-        if not self.slots.loader.start(path, build, lambda *a: self._loaded(value, path, *a)):
+
+        def build(model):
+            usable(model, self.slots.method, self._needs_remote)
+            warm_up(model, self._local_cues(model))     # its first frame compiles or loads nothing
+            return model
+
+        def announce() -> None:
+            self.get_logger().info(f'loading model {path}; model {self.model.identity} decides until it is in')
+        if not self.slots.loader.start(path, build, lambda *a: self._loaded(value, path, *a), announce):
             return (f'model: a model is loading already ({self.slots.loader.loading}); set it again once that '
                     'one is in')
         return None
@@ -287,39 +324,71 @@ class PlaceNode(Node):
             self._lock.notify()
 
     def _switch(self) -> None:
-        """Between two frames (worker, lock held): the loaded model takes the next frame."""
-        value, old = self.slots.switch()
+        """Between two frames (worker, lock held): the loaded model takes the next frame, with the tau and gate
+        the user set, and the new model's own for those the user never set (as a restart with it would)."""
+        follow = {key for key, name in (('tau', 'tau'), ('gate', 'temporal_gate')) if name not in self._user_set}
+        value, old = self.slots.switch(follow)
         self._model_path = value
+        self._show_model_values(follow)
         self._publish_places()
         current, seconds = self.slots.current, self.swap.load_s
-        model, held = current.model, old.stream.undecided
+        model, held, stream = current.model, old.stream.undecided, current.stream
+        gate = stream.gate_threshold
+        whose = {name: "the model's" if name in follow else 'set' for name in ('tau', 'gate')}
         self.get_logger().info(
             f'model {model.identity} ({current.path}, {len(model.places)} places: {", ".join(model.places)}) '
             f'loaded in {seconds:.2f} s, in place of {old.model.identity}: it decides from the next frame on'
-            f'{f"; the old one decides the {held} frames it holds" if held else ""}')
+            f'{f"; the old one decides the {held} frames it holds" if held else ""}; method {stream.method}, tau '
+            f'{stream.tau:.4g} ({whose["tau"]}), temporal gate {"off" if gate is None else f"{gate:g}"} '
+            f'({whose["gate"]})')
+
+    def _show_model_values(self, follow: set[str]) -> None:
+        """The `tau` and `temporal_gate` parameters say the new stream's values where they follow the model
+        (`ros2 param get` shows what runs); such a set is not the user's."""
+        from rclpy.parameter import Parameter
+        stream = self.stream
+        params = ([Parameter('tau', value=float(stream.tau))] if 'tau' in follow else []) + (
+            [Parameter('temporal_gate', value=float(stream.gate_threshold or 0.0))] if 'gate' in follow else [])
+        if not params:
+            return
+        self._setting_model_values = threading.get_ident()
+        try:
+            self.set_parameters(params)
+        finally:
+            self._setting_model_values = None
 
     # ------------------------------------------------------------------ callbacks (executor thread)
     @guarded
-    def _on_image(self, msg) -> None:
-        """Queue the frame and return: classification never runs here."""
+    def _on_image(self, msg, info: dict | None = None) -> None:
+        """Queue the frame and return: classification never runs here. `info` is rclpy's message info (its
+        publisher's sequence number tells lost frames from pauses; None: read the stamps alone)."""
         received = time.monotonic()
         dropped = None
         stamp = msg.header.stamp
+        # several publishers on the topic interleave their counts: the stamps alone then
+        sequence = (info or {}).get('publication_sequence_number') if self._camera_publishers < 2 else None
         with self._lock:
             frame = Frame(next(self._seq), msg, received, self._stamps(stamp.sec, stamp.nanosec, received))
             self._last_frame = received
             self.counters.frames_in += 1
-            missed = self._gaps.add(stamp.sec, stamp.nanosec)
-            self.counters.frames_missed += missed
+            gap = self._gaps.add(stamp.sec, stamp.nanosec, sequence)
+            self.counters.frames_missed = self._gaps.missed
+            self.counters.pauses, self.counters.longest_pause = self._gaps.pauses, self._gaps.longest_pause
             self._queue.append(frame)
             while len(self._queue) > self._queue_size:
                 dropped = self._queue.popleft()
                 self.counters.frames_dropped += 1
             total = self.counters.frames_dropped
             self._lock.notify()
-        if missed:
-            self.get_logger().warn(f'{missed} frames missing before frame {frame.seq} (a gap of its stamp to the '
-                                   f'previous one; {self.counters.frames_missed} so far)', throttle_duration_sec=5.0)
+        if gap.missed:
+            how = (f"its publisher's sequence number is {gap.missed + 1} past the previous frame's" if gap.exact
+                   else 'a gap of its stamp to the previous one')
+            self.get_logger().warn(f'{gap.missed} frames sent but never received before frame {frame.seq} ({how}; '
+                                   f'{self._gaps.missed} so far)', throttle_duration_sec=5.0)
+        if gap.pause:
+            self.get_logger().info(f'frames again on {self._image_sub.topic_name} after a pause of {gap.pause:.3g} s '
+                                   f"between the camera's stamps (a pause, not lost frames; {self._gaps.pauses} "
+                                   'so far)', throttle_duration_sec=5.0)
         if dropped is not None:
             self.get_logger().warn(f'queue full (queue_size {self._queue_size}): frame {dropped.seq} dropped, {total} '
                                    'so far (frames come faster than CRFH runs)', throttle_duration_sec=5.0)
@@ -335,6 +404,14 @@ class PlaceNode(Node):
         self.get_logger().warn(f'a publisher on {self._image_sub.topic_name} offers a QoS this subscription '
                                f'({qos_text(self._image_qos)}) cannot match ({policy.lower()}): its frames are not '
                                f'received{hint}', throttle_duration_sec=5.0)
+
+    @guarded
+    def _on_publishers_matched(self, info) -> None:
+        """A camera publisher was matched or left: the next frame may start another publisher's count."""
+        with self._lock:
+            self._camera_publishers = int(info.current_count)
+            if info.current_count_change:
+                self._gaps.new_source()
 
     @guarded
     def _on_frames_lost(self, info) -> None:
@@ -456,6 +533,8 @@ class PlaceNode(Node):
                                    f'probed every {stream.probe_period:g} s')
         if update.back:
             self.get_logger().info('the SIFT node answers again: unsure frames are sent to it again')
+        if (update.absent or update.back) and slot is self.slots.current:
+            self._publish_places()             # ~/places says it too: sift_connected false while it is absent
         for decision in self.slots.in_order(update.decisions, slot):
             self._release(decision)
 
@@ -518,6 +597,8 @@ class PlaceNode(Node):
                 stream.peer_back()          # a SIFT node (re)appeared: ask it again without waiting for a probe
                 self.get_logger().info(f'a SIFT node appeared on {self._request_pub.topic_name}: unsure frames '
                                        'are sent to it again')
+        if back and not changed:
+            self._publish_places()             # no longer absent: sift_connected is true again
         if not changed:
             return
         self._publish_places()                 # ~/places says it too (latched: replay waits on it)

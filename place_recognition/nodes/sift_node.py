@@ -44,8 +44,10 @@ from place_recognition.nodes.common import (
     guarded,
     internal_errors,
     load_model,
+    loaded,
     max_image_pixels_spec,
     run,
+    starting,
 )
 from place_recognition.nodes.model_swap import (
     ModelLoader,
@@ -53,6 +55,7 @@ from place_recognition.nodes.model_swap import (
     resolve_model_path,
     set_back,
 )
+from place_recognition.runtime.warm import warm_up
 from place_recognition.util.errors import one_line
 from place_recognition.wire.sift import (
     COMPRESSED,
@@ -92,10 +95,14 @@ class SiftNode(Node):
         self._queue_size = declare(self, ParameterSpec(
             'queue_size', 4, 'requests waiting; when full the oldest is answered "overloaded"', low=1, high=1000))
         self._max_pixels = declare(self, max_image_pixels_spec())
-        self.model = load_model(model)
-        if CUE not in self.model.cue_names:
-            raise StartupError(f'model {self.model.identity} has no {CUE} cue '
-                               f'(cues: {", ".join(self.model.cue_names)})')
+        started = time.perf_counter()
+        with starting(self.get_logger(), model) as compiles:     # said at once; the slow part of a start
+            self.model = load_model(model)
+            if CUE not in self.model.cue_names:
+                raise StartupError(f'model {self.model.identity} has no {CUE} cue '
+                                   f'(cues: {", ".join(self.model.cue_names)})')
+            warm_up(self.model, [CUE])                           # the first request compiles or loads nothing
+        loaded(self.get_logger(), self.model, time.perf_counter() - started, compiles)
         self._cue = self.model.cue(CUE)
         self._model_path = model
         self._kernels = describe(model_kernel_paths([self._cue]))       # the CPU's SIMD path, for diagnostics
@@ -111,13 +118,13 @@ class SiftNode(Node):
         self._extract_ms, self._total_ms = Rolling(), Rolling()
         self._reply_pub = self.create_publisher(String, 'sift_reply', RELIABLE_QOS)
         self._reply_reader_missing = False      # a reply waited in vain for a reader (see _await_reply_reader)
-        self._request_sub = self.create_subscription(String, 'sift_request', self._on_request, RELIABLE_QOS)
         self._diag_pub = diagnostics_publisher(self)
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         from std_srvs.srv import Trigger
         self._reload_srv = self.create_service(Trigger, '~/reload', self._on_reload)
         self._worker = Worker('sift_node.sift', self._work, self.get_logger(), alive=lambda: context_ok(self)).start()
+        self._request_sub = self.create_subscription(String, 'sift_request', self._on_request, RELIABLE_QOS)
         self.get_logger().info(f'model {self.model.identity}: answering SIFT requests on '
                                f'{self._request_sub.topic_name}')
 
@@ -129,8 +136,6 @@ class SiftNode(Node):
             problem = self._start_load(p.value)
             if problem is not None:
                 return SetParametersResult(successful=False, reason=problem)
-            self.get_logger().info(f'loading model {resolve_model_path(p.value)}; model {self.model.identity} '
-                                   'answers until it is in')
         return SetParametersResult(successful=True)
 
     def _on_reload(self, request, response):
@@ -144,7 +149,9 @@ class SiftNode(Node):
         problem = model_path_problem(value)
         if problem is not None:
             problem = f'model {problem}'
-        elif not self._loader.start(resolve_model_path(value), self._build, lambda *a: self._loaded(value, *a)):
+        elif not self._loader.start(resolve_model_path(value), self._build, lambda *a: self._loaded(value, *a),
+                                    lambda: self.get_logger().info(f'loading model {resolve_model_path(value)}; model '
+                                                                   f'{self.model.identity} answers until it is in')):
             problem = f'model: a model is loading already ({self._loader.loading}); set it again once that one is in'
         if problem is not None:
             self._failed(problem)
@@ -162,6 +169,7 @@ class SiftNode(Node):
     def _build(model) -> tuple:
         if CUE not in model.cue_names:
             raise ValueError(f'model {model.identity} has no {CUE} cue (cues: {", ".join(model.cue_names)})')
+        warm_up(model, [CUE])
         return model, model.cue(CUE)
 
     def _loaded(self, value: str, built, reason: str | None, seconds: float) -> None:
@@ -312,7 +320,8 @@ class SiftNode(Node):
                   ('request p95 ms', self._total_ms.percentile(95)), ('model', held[-1].model.identity),
                   ('model path', held[-1].path), ('models held', ' '.join(h.model.identity for h in held)),
                   ('model loading', self._loader.loading or 'no'), ('model swaps', swaps['done']),
-                  ('model swap error', swaps['error']), ('model load s', swaps['load_s']),
+                  ('model swap error', swaps['error']),
+                  ('model load s', swaps['load_s'] if swaps['done'] else 'none yet'),
                   ('kernels', self._kernels)]
         message = '; '.join(problems) if problems else ('idle' if counts['requests'] == last['requests'] else 'ok')
         self._diag_pub.publish(diagnostic_array(self, 'SIFT cue', held[-1].model.identity, WARN if problems else OK,
