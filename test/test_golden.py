@@ -58,10 +58,14 @@ EXPERIMENT_VOLATILE = frozenset({
 
 # The reference kernels (cues/match_int16.py, cues/compiled.py), pinned so the numbers do not depend on the CPU.
 REFERENCE_KERNELS = {'PLACE_RECOGNITION_MATCH': 'float32', 'PLACE_RECOGNITION_CRFH_ROWS': 'exact'}
-# What a decision is (compared exactly with this CPU's kernels; the other numbers within DECISION_ATOL).
+# What a decision is (compared exactly with this CPU's kernels; the other numbers within DECISION_ATOL or
+# DECISION_RTOL of their size; the novelty within NOVELTY_RTOL: the `last` rule's curve scales a small
+# difference of nearest-support-vector distances up to hundreds, and with it their float32 rounding).
 DECISION_FIELDS = ('image', 'label', 'confident', 'cues', 'unsure_between', 'method', 'best_guess',
                    'uninformative', 'unknown', 'reliable', 'flags')
 DECISION_ATOL = 1e-5
+DECISION_RTOL = 1e-6
+NOVELTY_RTOL = 1e-5
 
 TRAIN = ['train', 'places.lst', '--cues', 'crfh,sift', '--every', '10', '--folds', '3', '--seed', '0',
          '--method', 'moaa', '--workers', '2', '--quiet']
@@ -183,16 +187,19 @@ def test_classify_json(runs):
 
 def test_classify_decisions_with_this_cpus_kernels(runs):
     """The kernels this CPU selects decide every golden frame as the reference kernels: the same label,
-    confidence flag, cues, open-set fields; confidences, rankings and novelty within DECISION_ATOL."""
+    confidence flag, cues, open-set fields; confidences and rankings within DECISION_ATOL or DECISION_RTOL,
+    novelty within NOVELTY_RTOL."""
     golden = load_json_lines((GOLDEN / 'classify.json').read_text())
     actual = load_json_lines(runs['classify_this_cpu'])
     assert len(actual) == len(golden)
     for g, a in zip(golden, actual):
         assert {k: a.get(k) for k in DECISION_FIELDS} == {k: g.get(k) for k in DECISION_FIELDS}, g['image']
         assert [place for place, _ in a['ranking']] == [place for place, _ in g['ranking']], g['image']
-        np.testing.assert_allclose([v for _, v in a['ranking']] + [a['confidence'], a['novelty']],
-                                   [v for _, v in g['ranking']] + [g['confidence'], g['novelty']],
-                                   rtol=0, atol=DECISION_ATOL, err_msg=g['image'])
+        np.testing.assert_allclose([v for _, v in a['ranking']] + [a['confidence']],
+                                   [v for _, v in g['ranking']] + [g['confidence']],
+                                   rtol=DECISION_RTOL, atol=DECISION_ATOL, err_msg=g['image'])
+        np.testing.assert_allclose(a['novelty'], g['novelty'], rtol=NOVELTY_RTOL, atol=DECISION_ATOL,
+                                   err_msg=g['image'])
 
 
 def test_experiment_json(runs):

@@ -496,7 +496,9 @@ def test_classify_json_open_set_fields_and_temporal(tiny_set, tiny_model, tmp_pa
     assert last['cues'] == ['crfh'] and 'dark' in last['quality']['reasons']
     assert main(['classify', str(tiny_model), *images, str(black), '--json', '--temporal', '--fps', '10']) == 0
     lines = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
-    assert all(set(d['filtered']) == {'label', 'posterior'} for d in lines)
+    assert all(set(d['filtered']) == {'label', 'posterior', 'unknown', 'reliable'} for d in lines)
+    assert all(isinstance(d['filtered']['reliable'], bool) for d in lines)
+    assert all(d['filtered']['unknown'] == (d['filtered']['label'] == 'unknown') for d in lines)
     assert lines[3]['filtered']['label'] == 'room1' and 0 < lines[3]['filtered']['posterior'] <= 1
     assert main(['classify', str(tiny_model), *images[:2], '--temporal']) == 0
     out = capsys.readouterr().out.splitlines()

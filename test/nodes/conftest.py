@@ -54,7 +54,9 @@ class NodeProcess:
     def output(self) -> str:
         return '\n'.join(self.lines)
 
-    def wait_ready(self, timeout: float = 60.0) -> None:
+    def wait_ready(self, timeout: float = 180.0) -> None:
+        # 180 s: the graph starts 17 node processes at once, about 4 s of CPU each, and on a loaded
+        # 2-core machine the last ones came up after more than 60 s (alone a node is ready in 1-2 s)
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if READY[self.node] in self.output:

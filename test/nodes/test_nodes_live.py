@@ -109,8 +109,10 @@ def twice_as_large_bag(live_frames, path):
 
 def test_the_docs_navigation_example_decodes_live_decisions_of_a_larger_camera(probe, live_frames, tmp_path,
                                                                                 monkeypatch):
-    """Every decision of a camera larger than the training frames carries the `resized` note; the
-    snippet still prints every reliable decision without a flag."""
+    """Every decision of a camera larger than the training frames carries the `resized` note; the snippet
+    acts on exactly the decisions whose filtered answer is reliable, and where a decision carries no filtered
+    answer (a producer without the filter), on the frame's own reliable flag without flags."""
+    from place_recognition.wire.decisions import PlaceDecision
     namespace: dict = {'__name__': 'room_listener'}
     exec(navigation_example(), namespace)                   # as a user would paste it (main() not run)
     listener = namespace['RoomListener']()
@@ -119,10 +121,24 @@ def test_the_docs_navigation_example_decodes_live_decisions_of_a_larger_camera(p
     _, rec = run_replay(twice_as_large_bag(live_frames, tmp_path / 'big_bag'))
     docs = [r.doc for r in rec.decisions.values()]
     assert docs and all(d.notes and d.notes[0].startswith('resized 192x192 to 96x96') for d in docs)
-    for d in docs:
+    assert all(d.filtered is not None for d in docs)           # the node filters: the filtered flag is the one
+
+    def variant(d, filtered):                                  # the same decision with another filtered answer
+        doc = d.to_dict()
+        doc.pop('filtered', None) if filtered is None else doc.update(filtered=filtered)
+        return PlaceDecision.from_dict(doc)
+
+    # these frames change place every frame, so the filter never vouches for one: the live decisions, then
+    # each with a reliable filtered answer of its place, then each without a filtered answer
+    fed = docs + [variant(d, {**d.filtered, 'label': d.label, 'unknown': False, 'reliable': True}) for d in docs] \
+        + [variant(d, None) for d in docs]
+    for d in fed:
         listener.on_decision(d.to_msg())
-    acted = [d for d in docs if d.filtered_reliable or (d.filtered_reliable is None and d.reliable and not d.flags)]
-    assert len(said) == len(acted) > 0
+    acted = [d for d in fed if d.filtered_reliable or (d.filtered_reliable is None and d.reliable and not d.flags)]
+    assert len(said) == len(acted)
+    assert sum('(filtered)' in s for s in said) == sum(bool(d.filtered_reliable) for d in fed) == len(docs)
+    own = [d for d in fed if d.filtered is None and d.reliable and not d.flags]
+    assert sum('(C=' in s for s in said) == len(own) > 0      # the frame's own flag only where none is filtered
     assert all(s.startswith('in ') for s in said)
     listener.destroy_node()
 

@@ -3,7 +3,7 @@ gaps as it sees them."""
 from __future__ import annotations
 
 import pytest
-from conftest import diag_values, image_msg, wait_until
+from conftest import RecordingLogger, diag_values, image_msg, wait_until
 from rclpy.parameter import Parameter
 
 from place_recognition.nodes.place_node import PlaceNode
@@ -86,7 +86,6 @@ def test_frames_missing_between_stamps_are_counted_in_diagnostics(node, live_fra
 def test_a_camera_pause_is_reported_as_a_pause_not_as_missing_frames(node, live_frames, monkeypatch):
     """45 frames at 15 fps, 10 s without frames, 45 more (the publisher's sequence numbers go on by one): the
     node said "149 frames missing before frame 45" and warned; it is one pause of 10 s, no frame missed."""
-    from conftest import RecordingLogger
     n = node('/pause', tau=-1e9)
     log = RecordingLogger()
     monkeypatch.setattr(n, 'get_logger', lambda: log)
