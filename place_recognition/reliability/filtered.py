@@ -7,18 +7,25 @@ frames before this one. The filtered answer is reliable when
 
 * the filter names a place (not `unknown`) with a posterior of at least the model's threshold,
 * this frame's own decision names the same place and is not `unknown` (a frame that disagrees, or is
-  uninformative, is not vouched for by the stretch before it), and
+  uninformative, is not vouched for by the stretch before it),
 * this frame's novelty is at most `RELIABLE_NOVELTY` (inside what the model knows: below the centre of the
-  filter's novelty curve, where a frame favours a known place).
+  filter's novelty curve, where a frame favours a known place), and
+* the filter has named that place for at least `RELIABLE_DWELL_SEC` (2 s, `temporal.state_dwell`): when the
+  robot enters a room it does not know that looks like a known one, the filter follows the frames into the
+  look-alike place within a few frames and its posterior is back above the threshold at once; a stretch that
+  has only just begun says nothing yet about whether it is a real change.
 
-The posterior threshold is `DEFAULT_POSTERIOR` (0.999) for every model. The held-out sequences cannot
-choose it, and training records why (`filtered_reliable_facts`): the filter runs over the held-out decisions
-in drive order (the contiguous hold-out stretches, as for the gate), and once more for each place with
-that place's frames replaced by their leave-one-place-out decisions (an unknown room entered in the middle
-of a drive; a frame of it flagged reliable is an error). Each held-out stretch is missing from the model
-that scores it, so these sequences are far harder than a drive along the trained route (held-out rates of
-55-64 % against 81-88 % on the new drives of docs/open-set.md): on them no posterior of `POSTERIOR_GRID` reaches
-a 99 % precision for most models, while on those drives 0.999 does.
+The posterior threshold is `DEFAULT_POSTERIOR` (0.999) and the dwell `RELIABLE_DWELL_SEC` for every model.
+The held-out sequences cannot choose them, and training records why (`filtered_reliable_facts`): the filter
+runs over the held-out decisions in drive order (the contiguous hold-out stretches, as for the gate), and once
+more for each place with that place's frames replaced by their leave-one-place-out decisions (an unknown room
+entered in the middle of a drive; a frame of it flagged reliable is an error). Each held-out stretch is
+missing from the model that scores it, so these sequences are far harder than a drive along the trained route
+(held-out rates of 55-64 % against 81-88 % on the new drives of docs/open-set.md), and their frames are
+`every` frames of the drive apart (1 s for a model of every 5th frame at 5 fps), so the filter's posterior and
+dwell there mean something else than on a drive: on them no posterior of `POSTERIOR_GRID` reaches a 99 %
+precision for most models, with or without a dwell of up to 20 s, while on those drives 0.999 with 2 s does
+(docs/open-set.md).
 """
 from __future__ import annotations
 
@@ -28,7 +35,7 @@ import numpy as np
 
 from place_recognition.reliability.gate import run_gated
 from place_recognition.reliability.novelty import OpenDecisions
-from place_recognition.reliability.temporal import TemporalFilter, filtered_reliable
+from place_recognition.reliability.temporal import TemporalFilter, filtered_reliable, state_dwell
 
 POSTERIOR_GRID = (0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 0.999)
 
@@ -83,6 +90,7 @@ def filtered_reliable_facts(make_filter, known: OpenDecisions, times: np.ndarray
     runs = []
     run = run_gated(make_filter(), known, known, times, None)
     runs.append((run.states, run.posterior, known, np.ones(len(y), bool), y))
+    dwell = [state_dwell(run.states, times)]
     for place, rows, d in left_out:
         seq = _replace(known, np.asarray(rows, np.int64), with_place_left_out(d, place))
         run = run_gated(make_filter(), seq, seq, times, None)
@@ -90,16 +98,17 @@ def filtered_reliable_facts(make_filter, known: OpenDecisions, times: np.ndarray
         only[np.asarray(rows, np.int64)] = True
         truth = np.where(only, -1, y)
         runs.append((run.states, run.posterior, seq, only, truth))
+        dwell.append(state_dwell(run.states, times))
     table, chosen = [], None
     for t in grid:
         right = flagged = unknown_flagged = 0
-        for states, posterior, seq, rated, truth in runs:
-            rel = filtered_reliable(states, posterior, seq.best, seq.unknown, seq.novelty, t, m) & rated
+        for (states, posterior, seq, rated, truth), held in zip(runs, dwell):
+            rel = filtered_reliable(states, posterior, seq.best, seq.unknown, seq.novelty, t, m, held) & rated
             flagged += int(rel.sum())
             right += int(np.sum(rel & (states == truth)))
             unknown_flagged += int(np.sum(rel & (truth < 0)))
         known_coverage = float(np.mean(filtered_reliable(runs[0][0], runs[0][1], known.best, known.unknown,
-                                                         known.novelty, t, m)))
+                                                         known.novelty, t, m, dwell[0])))
         precision = right / flagged if flagged else float('nan')
         table.append({'posterior': float(t), 'precision': precision, 'flagged': flagged,
                       'left_out_flagged': unknown_flagged, 'known_coverage': known_coverage})
@@ -116,5 +125,5 @@ def filter_reliable_run(model, d: OpenDecisions, times: np.ndarray, method: str)
     filt = TemporalFilter.from_model(model, method)
     run = run_gated(filt, d, d, times, None)
     rel = filtered_reliable(run.states, run.posterior, d.best, d.unknown, d.novelty,
-                            filt.evidence.reliable.get(method), len(filt.places))
+                            filt.evidence.reliable.get(method), len(filt.places), state_dwell(run.states, times))
     return run.states, run.posterior, rel

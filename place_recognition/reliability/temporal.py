@@ -59,6 +59,9 @@ DEFAULT_NOVELTY_CURVE = {'slope': 1.5, 'centre': 0.5, 'limit': 2.0}   # the filt
 RELIABLE_NOVELTY = 0.5         # the largest novelty of a frame the filtered answer may vouch for
 
 
+RELIABLE_DWELL_SEC = 2.0       # how long the filtered answer must have named its place before it is vouched for
+
+
 BETA_MAX = 1000.0
 
 
@@ -387,17 +390,33 @@ def calibrate_evidence(holdout_gaps: dict[str, tuple[np.ndarray, np.ndarray]], y
     return EvidenceModel(beta, exceed)
 
 
+def state_dwell(states: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """(n,) seconds each filtered answer has named its state: the time since the first frame of its run of equal
+    states (0 on the frame where the answer changed)."""
+    states = np.asarray(states, np.int64)
+    times = np.asarray(times, np.float64)
+    if states.size == 0:
+        return np.zeros(0)
+    change = np.r_[True, states[1:] != states[:-1]]
+    start = np.maximum.accumulate(np.where(change, np.arange(len(states)), 0))
+    return times - times[start]
+
+
 def filtered_reliable(states: np.ndarray, posterior: np.ndarray, best: np.ndarray, unknown: np.ndarray,
-                      novelty: np.ndarray, threshold: float | None, n_places: int,
-                      novelty_max: float | None = None) -> np.ndarray:
-    """(n,) whether each filtered answer is reliable (see `reliability.filtered`); all False without a threshold."""
+                      novelty: np.ndarray, threshold: float | None, n_places: int, dwell: np.ndarray,
+                      novelty_max: float | None = None, dwell_min: float | None = None) -> np.ndarray:
+    """(n,) whether each filtered answer is reliable (see `reliability.filtered`); all False without a threshold.
+
+    dwell: seconds each answer has named its state (`state_dwell`); it must reach `dwell_min` (default
+    `RELIABLE_DWELL_SEC`)."""
     states = np.asarray(states, np.int64)
     if threshold is None:
         return np.zeros(len(states), bool)
     nov = np.asarray(novelty, np.float64)
     inside = ~(np.nan_to_num(nov, nan=-np.inf) > (RELIABLE_NOVELTY if novelty_max is None else novelty_max))
+    held = np.asarray(dwell, np.float64) >= (RELIABLE_DWELL_SEC if dwell_min is None else dwell_min) - 1e-9
     return ((states < n_places) & (np.asarray(posterior, np.float64) >= threshold)
-            & (np.asarray(best, np.int64) == states) & ~np.asarray(unknown, bool) & inside)
+            & (np.asarray(best, np.int64) == states) & ~np.asarray(unknown, bool) & inside & held)
 
 
 def novelty_ratio(novelty: float, curve: dict) -> float:
@@ -455,10 +474,17 @@ class TemporalFilter:
         any evidence the filtered place is `unknown`."""
         self.belief = self._start()
         self.last_stamp: float | None = None
+        self._state: int | None = None          # the state the filter names, and since when (for the dwell)
+        self._since = 0.0
 
     def _start(self) -> np.ndarray:
         m = len(self.places)
         return np.r_[np.full(m, 0.5 / m), 0.5]
+
+    @property
+    def dwell(self) -> float:
+        """Seconds the filter has named its current state, up to the last frame folded in (0 before any)."""
+        return 0.0 if self.last_stamp is None else float(self.last_stamp - self._since)
 
     def predict(self, stamp_sec: float) -> np.ndarray:
         """(M + 1,) belief over the states at `stamp_sec`, before that frame is folded in (the prior).
@@ -489,7 +515,7 @@ class TemporalFilter:
             best = self._index.get(classification.best_guess, -1)
             reliable = bool(filtered_reliable(
                 [j], [posterior], [best], [classification.unknown], [np.nan if novelty is None else novelty],
-                self.evidence.reliable[self.method], len(self.places))[0])
+                self.evidence.reliable[self.method], len(self.places), [self.dwell])[0])
         out = FilteredPlace(self.states[j], posterior, {s: float(v) for s, v in zip(self.states, self.belief)},
                             reliable)
         classification.filtered = out.to_dict()
@@ -510,4 +536,6 @@ class TemporalFilter:
         self.belief = post / total if total > 0 and np.isfinite(total) else prior
         self.last_stamp = stamp
         j = int(np.argmax(self.belief))
+        if j != self._state:
+            self._state, self._since = j, stamp
         return j, float(self.belief[j])

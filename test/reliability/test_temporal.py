@@ -8,6 +8,7 @@ import pytest
 
 from place_recognition.reliability.novelty import UNKNOWN
 from place_recognition.reliability.temporal import (
+    RELIABLE_DWELL_SEC,
     EvidenceModel,
     TemporalFilter,
     TransitionModel,
@@ -427,9 +428,48 @@ def test_filtered_reliable_rule_on_arrays():
     best = np.array([0, 0, 1, 0, 2, 0])
     unknown = np.array([False, False, False, False, False, True])
     novelty = np.array([0.0, 0.0, np.nan, 0.0, 0.0, 0.0])
-    got = filtered_reliable(states, posterior, best, unknown, novelty, 0.99, 3)
+    held = np.full(6, 5.0)
+    got = filtered_reliable(states, posterior, best, unknown, novelty, 0.99, 3, held)
     assert got.tolist() == [True, False, True, False, False, False]
-    assert not filtered_reliable(states, posterior, best, unknown, novelty, None, 3).any()
+    assert not filtered_reliable(states, posterior, best, unknown, novelty, None, 3, held).any()
+    # an answer that has named its place for less than RELIABLE_DWELL_SEC is not vouched for
+    short = held.copy()
+    short[0] = RELIABLE_DWELL_SEC - 0.2
+    assert filtered_reliable(states, posterior, best, unknown, novelty, 0.99, 3, short).tolist()[0] is False
+    assert filtered_reliable(states, posterior, best, unknown, novelty, 0.99, 3, short, dwell_min=0.0)[0]
+
+
+def test_state_dwell_is_the_time_since_the_answer_last_changed():
+    from place_recognition.reliability.temporal import state_dwell
+    states = np.array([5, 0, 0, 0, 2, 2, 0])
+    times = np.array([0.0, 0.2, 0.4, 0.7, 1.0, 1.5, 2.0])
+    assert state_dwell(states, times) == pytest.approx([0.0, 0.0, 0.2, 0.5, 0.0, 0.5, 0.0])
+    assert state_dwell(np.zeros(0, int), np.zeros(0)).size == 0
+
+
+def test_a_frame_entering_an_unknown_room_is_not_flagged_reliable_by_the_stretch_before_it():
+    # 20 s in the hall, then an unknown room that looks like the kitchen to every cue (confident, novelty
+    # inside): the filter follows it to `kitchen` within a few frames and its posterior is back above the
+    # threshold long before the room could be told from a real change; the answer is not vouched for
+    # until it has named the kitchen for RELIABLE_DWELL_SEC
+    from place_recognition.reliability.temporal import state_dwell
+    f = _curve_filter({'slope': 1.5, 'centre': 0.5, 'limit': 2.0}, reliable=0.99)
+    hall = [f.update(_frame('hall', gap=2.0, novelty=0.0), i / 5.0) for i in range(100)]
+    assert hall[-1].reliable
+    room = [f.update(_frame('kitchen', gap=2.0, novelty=0.0), 20.0 + i / 5.0) for i in range(30)]
+    labels = [o.label for o in room]
+    switched = labels.index('kitchen')
+    high = [i for i, o in enumerate(room) if o.label == 'kitchen' and o.posterior >= 0.99]
+    assert high and (high[0] - switched) / 5.0 < RELIABLE_DWELL_SEC   # the posterior alone would vouch for it
+    flagged = [i for i, o in enumerate(room) if o.reliable]
+    assert flagged and (flagged[0] - switched) / 5.0 >= RELIABLE_DWELL_SEC - 1e-9
+    assert not any(o.reliable for o in room[:switched + int(RELIABLE_DWELL_SEC * 5)])
+    # the online flag is the rule on arrays, with the dwell of the filter's own answers
+    states = np.array([f.places.index(o.label) if o.label in f.places else len(f.places) for o in hall + room])
+    times = np.r_[np.arange(100) / 5.0, 20.0 + np.arange(30) / 5.0]
+    assert f.dwell == pytest.approx(state_dwell(states, times)[-1])
+    f.reset()
+    assert f.dwell == 0.0
 
 
 def test_evidence_model_round_trips_its_curve_and_filtered_threshold():
