@@ -22,9 +22,10 @@ Reliable. Separate from tau (which decides when to spend the next cue), a final 
 `reliable` when its accumulated confidence is at least a threshold chosen on the held-out frames
 for a target precision: per method and per number of cues the decision used (the accumulated
 scores of one and of two cues live on different scales), the smallest threshold whose held-out
-decisions at or above it are right at least `target` of the time (or, with bound_confidence > 0,
-whose one-sided Clopper-Pearson lower limit of that precision is). A frame decided unknown or
-uninformative is never reliable.
+decisions at or above it reach `target` by the one-sided Clopper-Pearson lower limit of their precision
+at `bound_confidence` (default 0.5: at a 99 % target at least 69 held-out decisions of that stage above it
+without an error, so that a threshold a few lucky held-out frames would set is not taken; 0: the point
+precision). A frame decided unknown or uninformative is never reliable.
 
 `runtime.gdas.open_cascade` runs the cascade with both on arrays of per-frame values (training calibrates on
 it, the evaluation scores with it; `OpenDecisions` is what it returns); `runtime.cascade.Cascade` does the same
@@ -49,7 +50,7 @@ COMBINE_RULES = ('min', 'mean', 'max', 'last')
 DEFAULT_MARGIN = 0.75              # share of the way from the held-out threshold to the other building's edge
 FOREIGN_QUANTILE = 0.05            # the other building's edge: this quantile of its combined scores
 DEFAULT_SELF_MARGIN = 0.1          # without another building: a final threshold this share further from the median
-DEFAULT_BOUND_CONFIDENCE = 0.0     # 0: the point precision; e.g. 0.8: the one-sided 80 % Clopper-Pearson lower limit
+DEFAULT_BOUND_CONFIDENCE = 0.5     # the one-sided 50 % Clopper-Pearson lower limit (0: the point precision)
 _MIN_SPREAD = 1e-9
 
 

@@ -145,6 +145,31 @@ def test_reliable_threshold_with_a_clopper_pearson_bound():
     np.testing.assert_allclose(precision_lower_bound(np.array([10]), np.array([10]), 0.8), 0.2 ** 0.1)
 
 
+def test_the_default_calibration_takes_no_threshold_a_few_lucky_held_out_frames_set():
+    # one stage of 300 held-out decisions: the 4 most confident right, the 5th wrong, then 99 % right. The point
+    # precision would flag the top 4 (100 %); the default lower limit at 50 % needs 69 error-free decisions.
+    from place_recognition.reliability.novelty import DEFAULT_BOUND_CONFIDENCE, OpenDecisions, calibrate_reliable
+    n, m = 300, 3
+    conf = np.linspace(3.0, 0.1, n)
+    y = np.zeros(n, np.int64)
+    best = np.zeros(n, np.int64)
+    best[4] = 1
+    best[np.arange(40, n, 100)] = 2
+    d = OpenDecisions(best, conf, np.zeros((n, m)), np.ones(n, np.int64), np.zeros(n), np.zeros(n, bool),
+                      np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool), ['crfh'] * n,
+                      np.tile(np.arange(m), (n, 1)))
+    decisions = {me: d for me in METHODS}
+    assert DEFAULT_BOUND_CONFIDENCE == 0.5
+    assert calibrate_reliable(decisions, y, 1, 0.99, bound_confidence=0.0).thresholds['oaa'][0] == conf[3]
+    assert calibrate_reliable(decisions, y, 1, 0.99).thresholds['oaa'][0] == np.inf
+    # 80 error-free decisions at the top do carry a 99 % lower limit at 50 % (0.5 ** (1 / 80) = 0.9914)
+    best2 = np.where(np.arange(n) < 80, 0, best)
+    best2[80] = 1
+    d2 = OpenDecisions(**{**vars(d), 'best': best2})
+    t = calibrate_reliable({me: d2 for me in METHODS}, y, 1, 0.99).thresholds['oaa'][0]
+    assert conf[79] >= t > conf[80]
+
+
 def test_choose_reliable_threshold_ties_are_one_set():
     # two frames tie at 0.8, one right and one wrong: a threshold cannot split them
     conf = np.array([0.9, 0.8, 0.8, 0.1])
