@@ -49,10 +49,11 @@ SAME_LIGHT = 'sim-cloudy-seed2'
 BEGIN, END = '<!-- open-set-table: begin -->', '<!-- open-set-table: end -->'
 MODEL_RUN = 'sim-cloudy-0.98-seed1'          # the bundled model's training run (`make model`)
 # the simpler rules: one novelty rule (min) at 1 % of held-out frames, no place left out, no other building,
-# the fixed blur threshold, the step of the exceed rates in the filter, no filtered `reliable`
+# the fixed blur threshold, the point precision for the per-frame `reliable`, the step of the exceed rates in the
+# filter, no filtered `reliable`
 SIMPLE = {'unknown_rate': 0.01,
           'rules': {'left_out': False, 'sharpness': None, 'margin': 0.0, 'self_margin': 0.0, 'novelty_curve': None,
-                    'filtered_posterior': None}}
+                    'filtered_posterior': None, 'bound_confidence': 0.0}}
 START = time.perf_counter()
 
 
