@@ -4,7 +4,17 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from place_recognition.cli.common import check_writable, number, progress
+from place_recognition.cli.common import UsageError, check_writable, number, progress
+
+
+def camera_size(text: str | None) -> tuple[int, int] | None:
+    """'640x480' -> (640, 480); None for None (the simulator checks the range)."""
+    if text is None:
+        return None
+    parts = text.lower().split('x')
+    if len(parts) != 2 or not all(p.strip().isdigit() for p in parts):
+        raise UsageError(f'--size must be WIDTHxHEIGHT in whole pixels, e.g. 640x480, got {text!r}')
+    return int(parts[0]), int(parts[1])
 
 
 def add_parser(subparsers) -> None:
@@ -19,6 +29,8 @@ def add_parser(subparsers) -> None:
     s.add_argument('--tour', choices=('default', 'extended'), default='default',
                    help='default: the five places of IDOL2; extended: also enters four rooms beyond them')
     s.add_argument('--visit', help='rooms beyond the five places to enter as well, e.g. meeting,storage')
+    s.add_argument('--size', help='camera width x height in pixels at the same horizontal field of view, e.g. '
+                                  '640x480 (default 320x240): another robot\'s camera')
     s.add_argument('--quiet', action='store_true', help='no progress bar')
     s.set_defaults(func=run)
 
@@ -30,12 +42,14 @@ def run(args: argparse.Namespace) -> int:
     seed = number(args.seed, int, '--seed')
     frames = None if args.frames is None else number(args.frames, int, '--frames')
     visit = visit_list(args.tour, args.visit)
+    size = camera_size(args.size)
     facts = write_run(args.out, args.lighting, height, seed, frames, bag=args.bag, progress=progress(args),
-                      visit=visit)
+                      visit=visit, size=size)
     rooms = {**facts['frames_per_place'], **facts.get('frames_per_room', {})}
     per_place = ', '.join(f'{p} {n}' for p, n in rooms.items())
     fps = facts['frames'] / max(facts['render_seconds'], 1e-9)
+    w, h = facts['image_size']
     print(f"wrote {facts['frames']} frames ({per_place}) to {args.out}: {args.lighting}, camera at {height:g} m, "
-          f"seed {seed}, {facts['speed_m_per_s']:.2f} m/s{', with a rosbag2 bag' if args.bag else ''}")
+          f"{w}x{h}, seed {seed}, {facts['speed_m_per_s']:.2f} m/s{', with a rosbag2 bag' if args.bag else ''}")
     print(f"rendered at {fps:.1f} frames/s after {facts['setup_seconds']:.1f} s of set-up (light bake)")
     return 0

@@ -2,7 +2,8 @@
 
 `Simulation(lighting, camera_height, seed, frames)` builds everything the seed decides (drive,
 furniture, doors, lamps, people, sun) and bakes the light once; `frames()` then yields one
-`SimFrame` per pose. `write_run` stores a run as IDOL-style images plus `places.lst` (and optionally a
+`SimFrame` per pose. `size` is the camera's (width, height) in pixels (default 320 x 240) at the same
+horizontal field of view: another robot's camera; the drive and the scene do not depend on it. `write_run` stores a run as IDOL-style images plus `places.lst` (and optionally a
 rosbag2 bag). The same arguments always give the same images.
 """
 from __future__ import annotations
@@ -33,6 +34,7 @@ SIMULATOR_VERSION = 1
 MIN_HEIGHT, MAX_HEIGHT = 0.2, 2.0
 MIN_FRAMES = 20
 MAX_FRAMES = 100_000
+MIN_SIZE, MAX_SIZE = 32, 1920      # camera width and height in pixels
 JPEG_QUALITY = 92
 
 
@@ -44,7 +46,7 @@ class SimulationError(ValueError):
 class SimFrame:
     index: int
     time: float
-    image: np.ndarray             # BGR uint8, 240 x 320
+    image: np.ndarray             # BGR uint8, height x width of the camera (240 x 320 by default)
     label: str
     x: float
     y: float
@@ -69,7 +71,8 @@ def visit_list(tour: str | None = None, visit=None) -> tuple[str, ...]:
     return tuple(r for r in UNSEEN_ROOMS if r in names)
 
 
-def check_request(lighting: str, camera_height: float, seed: int, frames: int | None) -> None:
+def check_request(lighting: str, camera_height: float, seed: int, frames: int | None,
+                  size: tuple[int, int] | None = None) -> None:
     """Raise SimulationError for an impossible request."""
     if lighting not in LIGHTINGS:
         raise SimulationError(f"unknown lighting {lighting!r} (expected one of {', '.join(LIGHTINGS)})")
@@ -83,13 +86,19 @@ def check_request(lighting: str, camera_height: float, seed: int, frames: int | 
                                or not MIN_FRAMES <= frames <= MAX_FRAMES):
         raise SimulationError(f'frames must be a whole number from {MIN_FRAMES} (the tour visits five rooms) to '
                               f'{MAX_FRAMES} (about 5.5 hours at 5 fps), got {frames}')
+    if size is not None and (not isinstance(size, (tuple, list)) or len(size) != 2 or not all(
+            isinstance(v, (int, np.integer)) and not isinstance(v, bool) and MIN_SIZE <= v <= MAX_SIZE for v in size)):
+        raise SimulationError(f'the camera size must be (width, height) in whole pixels from {MIN_SIZE} to {MAX_SIZE}, '
+                              f'got {size!r}')
 
 
 class Simulation:
     """A seeded run: drive, furniture, lighting and camera, ready to render."""
 
-    def __init__(self, lighting: str, camera_height: float, seed: int, frames: int | None = None, visit=()):
-        check_request(lighting, camera_height, seed, frames)
+    def __init__(self, lighting: str, camera_height: float, seed: int, frames: int | None = None, visit=(),
+                 size: tuple[int, int] | None = None):
+        check_request(lighting, camera_height, seed, frames, size)
+        self.intrinsics = Intrinsics() if size is None else Intrinsics(int(size[0]), int(size[1]))
         self.visit = visit_list(None, visit)
         self.lighting_name = lighting
         self.camera_height = float(camera_height)
@@ -107,7 +116,7 @@ class Simulation:
         self.scene = Scene.pack(boxes, self.furnishing.cylinders, self.furnishing.spheres, table.index)
         self.world = World.build(self.scene, self.furnishing.rooms, self.lighting, table, sun,
                                  lit_boxes(self.scene, len(out)))
-        self.renderer = Renderer(self.world, Intrinsics())
+        self.renderer = Renderer(self.world, self.intrinsics)
         self.setup_seconds = time.perf_counter() - t0
         rooms = self.furnishing.rooms
         at = room_at(rooms, self.drive.x, self.drive.y)
@@ -124,8 +133,8 @@ class Simulation:
             'visit': list(self.visit), 'frames_per_room': {r: self.labels.count(r) for r in self.visit}}
         return {'simulator_version': SIMULATOR_VERSION, 'lighting': self.lighting_name,
                 'camera_height_m': self.camera_height, 'seed': self.seed, 'frames': self.n_frames, 'fps': FPS,
-                'image_size': [Intrinsics().width, Intrinsics().height],
-                'horizontal_fov_deg': Intrinsics().h_fov_deg, 'tour_length_m': round(self.drive.length, 3),
+                'image_size': [self.intrinsics.width, self.intrinsics.height],
+                'horizontal_fov_deg': self.intrinsics.h_fov_deg, 'tour_length_m': round(self.drive.length, 3),
                 'speed_m_per_s': round(self.drive.speed, 3),
                 'sun_direction': None if self.world.sun is None else [round(float(v), 4) for v in self.world.sun],
                 'places': list(PLACES),
@@ -134,7 +143,7 @@ class Simulation:
 
     def frames(self, progress: bool = False) -> Iterator[SimFrame]:
         """Render the run frame by frame (deterministic: noise and vibration are seeded per run)."""
-        sensor = Sensor(Intrinsics())
+        sensor = Sensor(self.intrinsics)
         rng = np.random.default_rng([self.seed, 23, int(round(self.camera_height * 1000)),
                                      LIGHTINGS.index(self.lighting_name)])
         d = self.drive
@@ -151,16 +160,16 @@ class Simulation:
 
 
 def write_run(out: str | os.PathLike, lighting: str, camera_height: float, seed: int, frames: int | None = None,
-              bag: bool = False, progress: bool = False, visit=()) -> dict:
+              bag: bool = False, progress: bool = False, visit=(), size: tuple[int, int] | None = None) -> dict:
     """Simulate a run into folder `out` (which must not exist or be empty): `images/*.jpg`, `places.lst`
     (`images/NNNNNN.jpg label` lines), `poses.csv`, `run.json`, and with `bag` a rosbag2 bag `bag/`.
     `visit`: rooms beyond the five places the drive also enters (see `visit_list`); their frames are
-    labelled with the room's name.
+    labelled with the room's name; `size`: the camera's (width, height) (default 320 x 240).
     Written to a temporary folder first, so an interrupted run leaves nothing half-written."""
     out = Path(out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise SimulationError(f'{out}: already exists; remove it or choose another output folder (nothing was written)')
-    check_request(lighting, camera_height, seed, frames)
+    check_request(lighting, camera_height, seed, frames, size)
     visit = visit_list(None, visit)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f'.{out.name}.', dir=out.parent))
@@ -168,7 +177,7 @@ def write_run(out: str | os.PathLike, lighting: str, camera_height: float, seed:
     os.umask(umask)
     os.chmod(tmp, 0o777 & ~umask)        # mkdtemp makes it private; a run is an ordinary folder
     try:
-        sim = Simulation(lighting, camera_height, seed, frames, visit)
+        sim = Simulation(lighting, camera_height, seed, frames, visit, size)
         (tmp / 'images').mkdir()
         lines, poses = [], []
         render_s = 0.0

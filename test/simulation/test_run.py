@@ -27,6 +27,23 @@ def test_same_seed_gives_the_same_images():
     assert _hashes(Simulation('sunny', 0.98, 12, 30), 4) != a
 
 
+def test_another_camera_size_sees_the_same_drive(tmp_path):
+    """`size` changes the camera only: same labels and poses, frames of that size, at the same field of view."""
+    small = Simulation('cloudy', 0.98, 5, 20, size=(160, 90))
+    plain = Simulation('cloudy', 0.98, 5, 20)
+    assert small.labels == plain.labels and np.array_equal(small.drive.x, plain.drive.x)
+    a, b = next(small.frames()).image, next(plain.frames()).image
+    assert a.shape == (90, 160, 3) and b.shape == (240, 320, 3)
+    # the 16:9 frame is the 4:3 frame's middle rows at half the resolution (same horizontal field of view)
+    middle = cv2.resize(b[30:210], (160, 90), interpolation=cv2.INTER_AREA).astype(float)
+    assert np.corrcoef(middle.ravel(), a.astype(float).ravel())[0, 1] > 0.9
+    facts = write_run(tmp_path / 'run', 'cloudy', 0.98, 5, 20, size=(160, 90))
+    assert facts['image_size'] == [160, 90]
+    assert cv2.imread(str(tmp_path / 'run' / 'images' / '000000.jpg')).shape == (90, 160, 3)
+    with pytest.raises(SimulationError, match='camera size'):
+        Simulation('cloudy', 0.98, 5, 20, size=(8000, 90))
+
+
 def test_written_run_layout(sim_run):
     out, facts = sim_run
     lines = (out / 'places.lst').read_text().splitlines()
