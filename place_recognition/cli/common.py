@@ -183,6 +183,18 @@ def write_outputs(args: argparse.Namespace, result: dict) -> None:
         print(f'wrote {path}')
 
 
+def frame_size_notes(facts: dict | None) -> list[str]:
+    """The lines saying what was done to a run's frames of another size (`framesize.RunSize.facts`), once."""
+    if not facts:
+        return []
+    from place_recognition.data.framesize import RunSize
+    sizes = {tuple(int(v) for v in k.split('x')): int(n) for k, n in facts.get('frame_sizes', {}).items()}
+    target = facts.get('frame_size')
+    plan = RunSize(sizes, None if target is None else tuple(target), int(facts.get('resized_frames', 0)),
+                   bool(facts.get('applied', True)))
+    return [f'note: {line}' for line in plan.notes()]
+
+
 def pct(x) -> str:
     """A fraction as a percentage with one decimal ('n/a' for None/NaN), so 99.5 % never reads 100 %."""
     return 'n/a' if x is None or x != x else f'{100 * x:.1f}%'

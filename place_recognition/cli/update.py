@@ -11,11 +11,20 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from place_recognition.cli.common import add_dataset_options, check_out, load_dataset, named_options, number, warn
+from place_recognition.cli.common import (
+    add_dataset_options,
+    check_out,
+    frame_size_notes,
+    load_dataset,
+    named_options,
+    number,
+    warn,
+)
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register the `update` command on an argparse subparsers object; returns its parser."""
+    from place_recognition.svm.multiclass import METHODS
     u = subparsers.add_parser('update', help='add a run to a model without the old frames (incremental learning)')
     u.add_argument('model', help='model folder to update (not changed)')
     u.add_argument('dataset', help='the new run: folder per place, places.lst-style list file, or rosbag2 bag')
@@ -30,8 +39,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     u.add_argument('--seed', default='0', help='seed of the shuffled folds (default 0)')
     u.add_argument('--sv-weight', choices=('count', 'one'), default='count',
                    help='old support vectors weigh the frames they stand for (count, default) or one frame each')
-    u.add_argument('--grid', choices=('near', 'full'), default='near',
-                   help="C x gamma searched: the model's grid point and its neighbours (near, default) or all of it")
+    u.add_argument('--grid', choices=('climb', 'near', 'full'), default='climb',
+                   help="C x gamma searched from the model's choice: a climb on the whole grid (climb, default), "
+                        "the model's grid point and its neighbours (near), or all of it (full)")
+    u.add_argument('--method', choices=METHODS,
+                   help="default method stored in the updated model (default: the model's; replaced by moaa, "
+                        "with a warning, if the update makes it unsound)")
     u.add_argument('--workers', help='cores for feature extraction and SVM fits (default: all)')
     u.add_argument('--quiet', action='store_true', help='no progress bars')
     add_dataset_options(u)
@@ -41,7 +54,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 # the CLI option of each UpdateOptions field, so the object's one-line message names what the user typed
 OPTION_OF_FIELD = {'every': '--every', 'folds': '--folds', 'seed': '--seed', 'workers': '--workers',
-                   'budget': '--budget', 'reduce': '--reduce', 'sv_weight': '--sv-weight', 'grid': '--grid'}
+                   'budget': '--budget', 'reduce': '--reduce', 'sv_weight': '--sv-weight', 'grid': '--grid',
+                   'default_method': '--method'}
 
 
 def _check_out(model: Path, out: Path, overwrite: bool) -> None:
@@ -60,13 +74,15 @@ def run(args: argparse.Namespace) -> int:
              for field in ('every', 'folds', 'seed', 'workers', 'budget')}          # given as text
     with named_options(OPTION_OF_FIELD):          # UpdateOptions checks every value; its error names the option
         options = UpdateOptions(**whole, reduce=args.reduce, sv_weight=args.sv_weight, grid=args.grid,
-                                progress=not args.quiet)
+                                default_method=args.method, progress=not args.quiet)
     _check_out(model_dir, out, args.overwrite)
     model = PlaceModel.load(model_dir)
     dataset = load_dataset(args, args.dataset)
     updated = update_model(model, dataset, options)
     updated.save(out, overwrite=args.overwrite)
     entry = updated.history[-1]
+    for line in frame_size_notes(entry.get('frame_sizes')):
+        print(line)
     cv = updated.training['cross_validation']
     cues = ', '.join(f"{c}: C={v['C']:g} gamma={v['gamma']:.3g}, {v['kept_support_vectors']} kept + "
                      f"{v['new_frames']} new -> {v['n_support_before_reduction']} SV"
@@ -77,6 +93,10 @@ def run(args: argparse.Namespace) -> int:
     print(f'{cues}')
     print(f"{len(updated.history)} runs in the model; default method {updated.default_method}, "
           f"tau {updated.tau[updated.default_method]:.4g}; saved {out} in {entry['seconds']:.1f} s")
+    replaced = updated.training.get('default_method_replaced')
+    if replaced:
+        warn(f"the model's default method {replaced['was']} is not usable after the update, so the updated model's "
+             f"is {replaced['now']} (recorded in model.json; --method chooses another)")
     for method, reason in updated.methods_unusable.items():
         warn(f'method {method} is not usable with this model: {reason}')
     return 0

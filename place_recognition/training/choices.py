@@ -21,24 +21,27 @@ ERROR_COVERAGE = 0.8      # the default tau sends at least this share of the fir
 MIN_ERRORS = 10           # ... when it makes at least this many (fewer say too little about its confidence)
 
 
-def choose_weights(method: str, per_cue: Sequence[np.ndarray], y: np.ndarray, n_classes: int) -> list[float]:
+def choose_weights(method: str, per_cue: Sequence[np.ndarray], y: np.ndarray, n_classes: int,
+                   reference: Sequence[float] | None = None) -> list[float]:
     """G-DAS weights: a_1 = 1, then each a_p over WEIGHT_GRID (greedy), by the one-standard-error rule.
 
     The hold-out rate is an estimate from a few hundred frames, with a standard error of a few points,
     and it is flat over a wide range of weights; its maximum is then mostly noise (on a simulated run it
     picked a_2 = 16 where equal weights generalise to other lighting far better). So among the weights
     whose hold-out rate is within one standard error of the best one (Breiman's rule), the one nearest
-    equal weighting (|log a| smallest) is chosen; with a perfect best rate the error is 0 and only the
-    best weights qualify.
+    the reference (|log(a / reference)| smallest) is chosen: equal weighting (1) by default, for an update
+    the weights that keep each cue's say in the sum (`fit.reference_weights`). With a perfect best rate the
+    error is 0 and only the best weights qualify.
     """
     weights = [1.0]
     for p in range(1, len(per_cue)):
+        ref = 1.0 if reference is None else float(reference[p])
         preds = [decide(method, accumulate(per_cue[:p + 1], weights + [a])).best for a in WEIGHT_GRID]
         rates = np.array([avg_class_rate(y, pred, n_classes) for pred in preds])
         top = int(np.argmax(rates))
         tolerance = place_rate_se(y, preds[top], n_classes) + 1e-12
         eligible = [a for a, r in zip(WEIGHT_GRID, rates) if r >= rates[top] - tolerance]
-        weights.append(min(eligible, key=lambda a: (abs(np.log(a)), -a)))
+        weights.append(min(eligible, key=lambda a: (abs(np.log(a / ref)), -a)))
     return weights
 
 

@@ -11,6 +11,7 @@ from threadpoolctl import threadpool_limits
 
 from place_recognition.cues.cue import make_cue
 from place_recognition.data.dataset import naming_frame
+from place_recognition.data.framesize import conform
 from place_recognition.util.progress import progress as show_progress
 
 
@@ -64,8 +65,10 @@ def _pool_ignoring_sigint(context, workers: int, specs: list[tuple[str, dict]]):
         signal.signal(signal.SIGINT, previous)
 
 
-def extract_features(dataset, cues: Sequence, progress: bool = False, workers: int | None = 1) -> dict[str, list]:
-    """Every cue's feature of every frame, decoding each image once.
+def extract_features(dataset, cues: Sequence, progress: bool = False, workers: int | None = 1,
+                     frame_size: Sequence[int] | None = None) -> dict[str, list]:
+    """Every cue's feature of every frame, decoding each image once (each conformed to `frame_size`,
+    (width, height), first as `framesize.conform` does for classification, when one is given).
 
     With `workers` > 1 (None: every available core) and enough frames, the frames are decoded here
     and their features extracted by a pool of worker processes, in data set order; the features are
@@ -77,6 +80,9 @@ def extract_features(dataset, cues: Sequence, progress: bool = False, workers: i
     workers = max(1, min(workers, len(dataset) // _MIN_FRAMES_PER_WORKER))
     out = {c.name: [] for c in cues}
     images = dataset.iter_images()
+    if frame_size is not None:
+        size = (int(frame_size[0]), int(frame_size[1]))
+        images = (conform(image, size)[0] for image in images)
     ticks = iter(show_progress(range(len(dataset)), desc='extracting features', enabled=progress, unit='frame'))
     done = 0            # frames finished: an error is about the next one, and names its file (naming_frame)
     try:

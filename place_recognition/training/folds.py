@@ -152,6 +152,118 @@ def cross_validate(stats, y: np.ndarray, n_classes: int, splits, C_grid: Sequenc
     return CrossValidation(C, g, table, kernel, oof)
 
 
+SEARCHES = ('climb', 'near', 'full')     # the C x gamma searches of an update (from the model's choice)
+
+
+class KernelMemo:
+    """Kernel inputs that keep the kernel of one gamma once computed (an update needs the model's gamma
+    for the model's own scores and its search starts there); other gammas are computed as asked."""
+
+    def __init__(self, stats, gamma: float):
+        self.stats, self.gamma = stats, float(gamma)
+        self._kept: np.ndarray | None = None
+
+    def gamma_grid(self) -> list[float]:
+        return list(self.stats.gamma_grid())
+
+    def kernel(self, gamma: float) -> np.ndarray:
+        if float(gamma) != self.gamma:
+            return self.stats.kernel(gamma)
+        if self._kept is None:
+            self._kept = self.stats.kernel(gamma)
+        return self._kept
+
+
+class _NearGrid:
+    """Kernel inputs whose gamma grid is the grid point nearest the model's gamma and its two neighbours."""
+
+    def __init__(self, stats, gamma: float):
+        self.stats = stats
+        grid = list(stats.gamma_grid())
+        i = int(np.argmin([abs(np.log(g / gamma)) for g in grid]))
+        self.grid = grid[max(0, i - 1):i + 2]
+
+    def gamma_grid(self) -> list[float]:
+        return self.grid
+
+    def kernel(self, gamma: float) -> np.ndarray:
+        return self.stats.kernel(gamma)
+
+
+def near_C(C_grid: Sequence[float], C: float) -> list[float]:
+    """The grid C nearest the model's C and its two neighbours."""
+    grid = sorted(float(c) for c in C_grid)
+    i = int(np.argmin([abs(np.log(c / C)) for c in grid]))
+    return grid[max(0, i - 1):i + 2]
+
+
+def climb(stats, y: np.ndarray, n_classes: int, splits, C_grid: Sequence[float], start: tuple[float, float],
+          progress: bool = False, label: str = '', workers: int = 1,
+          sample_weight: np.ndarray | None = None) -> CrossValidation:
+    """C x gamma by hill climbing on the whole grid from the grid point nearest `start` (C, gamma): the 3 x 3
+    block around the best point so far is cross-validated, and the block moves while its best point is not
+    its centre (each point once; ties: smaller C, earlier gamma, as `cross_validate`). It reaches any point
+    of the grid the rate climbs to, at the cost of the blocks on the way (9 to 15 points from a neighbour)."""
+    gammas = list(stats.gamma_grid())
+    Cs = sorted(float(c) for c in C_grid)
+    splits = list(splits)
+    held = np.unique(np.concatenate([test for _, test in splits]))
+    done: dict[tuple[int, int], tuple[float, OutOfFold]] = {}
+    best_kernel: list = [None, None]          # (gamma index, kernel) of the best point so far
+    ticks = iter(show_progress(range(len(Cs) * len(gammas)), desc=f'cross-validating {label}', unit='grid point',
+                               enabled=progress, leave=False))
+
+    def evaluate(points: list[tuple[int, int]]) -> None:
+        todo = [p for p in points if p not in done]
+        for j in sorted({b for _, b in todo}):
+            kernel = stats.kernel(gammas[j])
+            tasks = [(Cs[i], train, test) for i, b in todo if b == j for train, test in splits]
+            results = _parallel_map(lambda t: _fold_decisions(kernel, y, n_classes, t[0], gammas[j], t[1], t[2],
+                                                              sample_weight), tasks, workers)
+            for k, (i, _) in enumerate([p for p in todo if p[1] == j]):
+                oof = _assemble(results[k * len(splits):(k + 1) * len(splits)], splits, len(y), n_classes)
+                done[(i, j)] = (avg_class_rate(y[held], decide('oaa', oof.f_oaa[held]).best, n_classes), oof)
+                next(ticks, None)
+            if best()[1] == j:
+                best_kernel[:] = [j, kernel]
+
+    def best() -> tuple[int, int]:
+        return max(done, key=lambda p: (done[p][0], -Cs[p[0]], -p[1]))
+
+    centre = (int(np.argmin([abs(np.log(c / start[0])) for c in Cs])),
+              int(np.argmin([abs(np.log(g / start[1])) for g in gammas])))
+    try:
+        while True:
+            evaluate([(i, j) for i in range(max(0, centre[0] - 1), min(len(Cs), centre[0] + 2))
+                      for j in range(max(0, centre[1] - 1), min(len(gammas), centre[1] + 2))])
+            if best() == centre:
+                break
+            centre = best()
+    finally:
+        for _ in ticks:
+            pass
+    i, j = best()
+    table = [{'C': Cs[a], 'gamma': gammas[b], 'oof_avg_class_rate': done[(a, b)][0]}
+             for b in range(len(gammas)) for a in range(len(Cs)) if (a, b) in done]
+    return CrossValidation(Cs[i], gammas[j], table, best_kernel[1], done[(i, j)][1])
+
+
+def search_kernel_parameters(stats, y: np.ndarray, n_classes: int, splits, C_grid: Sequence[float] = C_GRID,
+                             search: str = 'full', start: tuple[float, float] | None = None, progress: bool = False,
+                             label: str = '', workers: int = 1,
+                             sample_weight: np.ndarray | None = None) -> CrossValidation:
+    """C x gamma by cross-validation: the whole grid ('full', and always without a `start`), the grid point
+    nearest `start` (a model's C and gamma) and its neighbours ('near'), or a climb from it ('climb')."""
+    if search not in SEARCHES:
+        raise ValueError(f"search must be one of {', '.join(SEARCHES)}, got {search!r}")
+    if start is None or search == 'full':
+        return cross_validate(stats, y, n_classes, splits, C_grid, progress, label, workers, sample_weight)
+    if search == 'near':
+        return cross_validate(_NearGrid(stats, start[1]), y, n_classes, splits, near_C(C_grid, start[0]), progress,
+                              label, workers, sample_weight)
+    return climb(stats, y, n_classes, splits, C_grid, start, progress, label, workers, sample_weight)
+
+
 def select_kernel_parameters(stats, y: np.ndarray, n_classes: int, splits, C_grid: Sequence[float] = C_GRID,
                              progress: bool = False, label: str = '', workers: int = 1
                              ) -> tuple[float, float, list[dict]]:

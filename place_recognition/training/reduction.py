@@ -17,9 +17,15 @@ max_m |c_im| (Cauchy-Schwarz in feature space). Dropping the smallest of those b
 vectors at the bound C, which in a soft-margin machine are mostly the training set's errors, and the
 machines retrained on them fall apart (40 % agreement on a toy problem); so the kept ones are chosen to
 represent the others (`_choose_kept`: per place, a greedy cover of its support vectors in feature space
-weighted by those bounds), each dropped one's frames are handed to the nearest kept one of its place,
-and the machines are retrained on the kept ones with those weights. The retrained
-machines have at most `budget` support vectors; their Dhat is taken over all the training samples.
+weighted by those bounds), and each dropped one's frames are handed to the nearest kept one of its place.
+The kept ones then get their coefficients (`rule`):
+* 'project' (the default): the coefficients and intercepts that reproduce every machine's decision
+  values on the training samples best (weighted least squares over the samples, each weighted by the
+  frames it stands for; an OaO machine over its two places' samples, as it was trained): the reduced-set
+  idea of Burges (1996) fitted on the training samples, which needs no positive definite kernel (the
+  match kernel is not). The machines stay those that were cross-validated, with fewer terms.
+* 'retrain': the machines retrained on the kept ones, each weighted by the frames it now stands for.
+Either way at most `budget` support vectors remain and Dhat is taken over all the training samples.
 """
 from __future__ import annotations
 
@@ -135,14 +141,42 @@ def _choose_kept(svm: CueSVM, kernel: np.ndarray, y: np.ndarray, budget: int) ->
     return keep
 
 
+BUDGET_RULES = ('project', 'retrain')
+
+
+def _projected(svm: CueSVM, kernel: np.ndarray, y: np.ndarray, stands_for: np.ndarray, kept: np.ndarray) -> CueSVM:
+    """The machines of `svm` with support vectors `kept` (sorted sample indices) and the coefficients and
+    intercepts whose decision values on the n training samples are nearest the full machines' (each
+    sample weighted by the frames it stands for, an OaO machine over the samples of its two places; a
+    ridge of 1e-6 of the mean diagonal keeps near-repeated columns solvable)."""
+    m = svm.n_classes_
+    target = kernel[:, svm.support_] @ svm.coef_ + svm.intercept_             # (n, M + P)
+    design = np.concatenate([kernel[:, kept], np.ones((len(y), 1))], axis=1)  # (n, q + 1): the intercept last
+    solution = np.zeros((design.shape[1], target.shape[1]))
+    ridge = np.zeros(design.shape[1])
+    for k in range(target.shape[1]):
+        weight = stands_for if k < m else stands_for * np.isin(y, svm.pairs_[k - m])
+        weighted = design * weight[:, None]
+        gram = design.T @ weighted
+        ridge[:-1] = 1e-6 * np.trace(gram[:-1, :-1]) / max(len(kept), 1)
+        solution[:, k] = np.linalg.solve(gram + np.diag(ridge), weighted.T @ target[:, k])
+    out = CueSVM(C=svm.C, gamma=svm.gamma)
+    out.n_classes_, out.pairs_ = m, svm.pairs_
+    out.support_, out.support_labels_ = kept, y[kept]
+    out.coef_, out.intercept_ = solution[:-1], solution[-1]
+    return out
+
+
 def budget_reduce(svm: CueSVM, kernel: np.ndarray, y: np.ndarray, svm_weight: np.ndarray,
-                  stands_for: np.ndarray, budget: int) -> Reduction:
-    """At most `budget` support vectors (see the module docstring).
+                  stands_for: np.ndarray, budget: int, rule: str = 'project') -> Reduction:
+    """At most `budget` support vectors (see the module docstring; `rule`: 'project' or 'retrain').
 
     kernel: (n, n) over the training samples the machines were fitted on (their `support_` indexes it);
     y, svm_weight: their places and the weights the machines were fitted with; stands_for: (n,) frames
     each training sample stands for. The result's `support_` indexes the same n samples.
     """
+    if rule not in BUDGET_RULES:
+        raise ValueError(f"budget rule must be one of {', '.join(BUDGET_RULES)}, got {rule!r}")
     budget = int(budget)
     m = svm.n_classes_
     if budget < m:
@@ -158,6 +192,13 @@ def budget_reduce(svm: CueSVM, kernel: np.ndarray, y: np.ndarray, svm_weight: np
         return Reduction(svm, weight, n_sv, n_sv)
     keep_mask = _choose_kept(svm, kernel, y, budget)
     kept = svm.support_[keep_mask]
+    if rule == 'project':
+        out = _projected(svm, kernel, y, stands_for, kept)
+        f_oaa, _ = out.decision_function(kernel[:, kept])
+        out.dhat_ = class_means(f_oaa, y, m, stands_for)
+        owner = _nearest_kept(kernel[:, kept], y, out.support_labels_)
+        owner[kept] = np.arange(len(kept))
+        return Reduction(out, np.bincount(owner, weights=stands_for, minlength=len(kept)), n_sv, len(kept))
     # every training sample's frames go to the nearest kept sample of its place
     owner = _nearest_kept(kernel[:, kept], y, y[kept])
     owner[kept] = np.arange(len(kept))

@@ -101,3 +101,25 @@ def test_real_frames_at_twice_the_size_come_back_unchanged():
         back, flag = conform(big, (frame.shape[1], frame.shape[0]))
         assert flag and back.shape == frame.shape
         assert np.abs(back.astype(int) - frame.astype(int)).max() <= 1
+
+
+def test_a_run_of_another_size_is_planned_to_the_models_size_with_one_note_per_size():
+    from place_recognition.data.framesize import RunSize
+    shapes = [(480, 640, 3)] * 3 + [(240, 320, 3)] * 2 + [(240, 330, 3)]
+    plan = RunSize.plan(shapes, (320, 240))
+    assert plan.target == (320, 240) and plan.resized == 3
+    notes = plan.notes()
+    assert notes[0].startswith('resized 3 frame(s) of 640x480 to 320x240') and 'aspect' not in notes[0]
+    assert 'taken at their size' in notes[1] and len(notes) == 2
+    assert plan.facts() == {'frame_sizes': {'320x240': 2, '330x240': 1, '640x480': 3}, 'frame_size': [320, 240],
+                            'resized_frames': 3, 'applied': True}
+    wide = RunSize.plan([(360, 640, 3)] * 4, (320, 240))
+    assert wide.resized == 4 and 'to 320x180' in wide.notes()[0]
+    assert 'aspect ratio 16:9 is not the 4:3 of 320x240' in wide.notes()[0] and 'see less above' in wide.notes()[0]
+    with pytest.raises(ValueError, match='80x60 .1 frame.s. of the run. is more than 2 times narrower'):
+        RunSize.plan([(60, 80, 3)], (320, 240))
+    # a model without a frame size yet (train): the run's most common size, the others conformed to it
+    mixed = RunSize.plan([(240, 320, 3)] * 3 + [(480, 640, 3)], None)
+    assert mixed.target == (320, 240) and mixed.resized == 1
+    assert RunSize.plan([(240, 320, 3)] * 3, None).notes() == []
+

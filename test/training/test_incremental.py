@@ -8,7 +8,8 @@ import pytest
 
 from place_recognition.model.place_model import PlaceModel
 from place_recognition.svm.multiclass import CueSVM
-from place_recognition.training.incremental import UpdateOptions, support_weights, update_folds, update_model
+from place_recognition.training.fit import support_weights, update_folds
+from place_recognition.training.incremental import UpdateOptions, update_model
 from place_recognition.training.reduction import budget_reduce, exact_reduce, feature_keys
 from place_recognition.training.train import TrainingOptions, train_model
 
@@ -213,7 +214,7 @@ def test_update_options_refuse_bad_values(kwargs, message):
 
 
 def test_the_near_grid_is_the_models_point_and_its_neighbours(two_place_model, updated):
-    from place_recognition.training.incremental import near_C
+    from place_recognition.training.folds import near_C
     assert near_C((0.1, 1.0, 10.0, 100.0, 1000.0), 10.0) == [1.0, 10.0, 100.0]
     assert near_C((0.1, 1.0, 10.0, 100.0, 1000.0), 0.1) == [0.1, 1.0]
     for old in two_place_model.cues:
@@ -226,3 +227,180 @@ def test_a_new_place_with_one_frame_is_refused(two_place_model, synth_dataset):
     one_gamma = [i for i, label in enumerate(synth_dataset.labels) if label != 'gamma'][:12] + [20]
     with pytest.raises(ValueError, match="new place 'gamma'"):
         update_model(two_place_model, synth_dataset.subset(one_gamma), UpdateOptions(**FAST))
+
+
+# --------------------------------------------------------------------------- runs from another camera
+def _frames_dataset(images, labels, root):
+    from place_recognition.data.dataset import Dataset
+    return Dataset(names=[f'{root}/{i:03d}.png' for i in range(len(images))], labels=list(labels), root=root,
+                   _frames=list(images))
+
+
+def test_a_run_at_another_frame_size_updates_the_model_as_the_run_resized_by_hand(two_place_model, synth_dataset):
+    """A run at twice the model's frame size: resized to the model's size before extraction (as classify
+    resizes), so the updated model is the one the same run resized by hand gives; the history says so."""
+    import cv2
+
+    from place_recognition.data.framesize import conform
+    size = two_place_model.frame_size
+    images = [cv2.resize(im, None, fx=2, fy=2, interpolation=cv2.INTER_LINEAR) for im in synth_dataset.iter_images()]
+    big = _frames_dataset(images, synth_dataset.labels, 'big')
+    by_hand = _frames_dataset([conform(im, size)[0] for im in images], synth_dataset.labels, 'by-hand')
+    a = update_model(two_place_model, big, UpdateOptions(**FAST))
+    b = update_model(two_place_model, by_hand, UpdateOptions(**FAST))
+    for x, y in zip(a.cues, b.cues):
+        np.testing.assert_array_equal(x.svm.coef_, y.svm.coef_)
+        np.testing.assert_array_equal(x.svm.support_, y.svm.support_)
+    assert a.weights == b.weights and a.frame_size == size
+    facts = a.history[-1]['frame_sizes']
+    assert facts['resized_frames'] == len(big) and facts['frame_size'] == list(size)
+    assert facts['frame_sizes'] == {f'{2 * size[0]}x{2 * size[1]}': len(big)}
+    assert b.history[-1]['frame_sizes']['resized_frames'] == 0
+    from place_recognition.cli.common import frame_size_notes
+    assert frame_size_notes(facts) == [f'note: resized {len(big)} frame(s) of {2 * size[0]}x{2 * size[1]} to '
+                                       f'{size[0]}x{size[1]} (the frame size is {size[0]}x{size[1]})']
+
+
+def test_a_run_of_another_aspect_ratio_is_resized_to_the_width_with_a_note(two_place_model, synth_dataset):
+    import cv2
+    w, h = two_place_model.frame_size
+    images = [cv2.resize(im, (2 * w, h), interpolation=cv2.INTER_LINEAR) for im in synth_dataset.iter_images()]
+    wide = update_model(two_place_model, _frames_dataset(images, synth_dataset.labels, 'wide'),
+                        UpdateOptions(**FAST))
+    from place_recognition.cli.common import frame_size_notes
+    note, = frame_size_notes(wide.history[-1]['frame_sizes'])
+    assert f'to {w}x{h // 2}' in note and 'aspect ratio 2:1 is not the 1:1' in note and 'less above and below' in note
+
+
+def test_a_run_too_narrow_to_enlarge_is_refused_naming_its_first_frame(two_place_model, synth_dataset):
+    import cv2
+    images = [cv2.resize(im, (40, 40), interpolation=cv2.INTER_AREA) for im in synth_dataset.iter_images()]
+    small = _frames_dataset(images, synth_dataset.labels, 'small')
+    with pytest.raises(ValueError, match=r'small: frame small/000\.png: 40x40 \(30 frame\(s\) of the run\) is more '
+                                         r'than 2 times narrower than the 96x96 frames the model was trained on'):
+        update_model(two_place_model, small, UpdateOptions(**FAST))
+
+
+def test_train_takes_a_minority_of_frames_at_another_size_resized_to_the_most_common(synth_dataset):
+    import cv2
+    images = list(synth_dataset.iter_images())
+    mixed = [cv2.resize(im, None, fx=2, fy=2) if i % 5 == 0 else im for i, im in enumerate(images)]
+    model = train_model(_frames_dataset(mixed, synth_dataset.labels, 'mixed'), TrainingOptions(cues=('crfh',), **FAST))
+    assert model.frame_size == (96, 96)
+    assert model.training['frame_sizes']['resized_frames'] == 6
+    assert 'frame_sizes' not in train_model(synth_dataset, TrainingOptions(cues=('crfh',), **FAST)).training
+
+
+# --------------------------------------------------------------------------- the search, the weights, the budget
+class _RingStats:
+    """RBF kernel inputs of points on three concentric rings: wide kernels (small gamma) cannot tell the rings
+    apart, so cross-validation rises towards the large gammas of the grid."""
+
+    def __init__(self, seed: int = 0):
+        rng = np.random.default_rng(seed)
+        self.y = np.repeat(np.arange(3), 40)
+        angle = rng.uniform(0, 2 * np.pi, len(self.y))
+        radius = self.y + 1.0 + rng.normal(0, 0.25, len(self.y))
+        x = np.stack([radius * np.cos(angle), radius * np.sin(angle)], 1)
+        self.d = ((x[:, None] - x[None]) ** 2).sum(-1)
+
+    def gamma_grid(self):
+        return [0.003, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0]
+
+    def kernel(self, gamma):
+        return np.exp(-gamma * self.d)
+
+
+def test_the_climb_reaches_the_whole_grids_choice_where_the_near_grid_cannot():
+    """From a model's choice at the grid's corner, the near grid stays there; the climb reaches the point the
+    whole grid chooses, cross-validating fewer points."""
+    from place_recognition.training.folds import climb, cross_validate, folds_for, search_kernel_parameters
+    stats = _RingStats()
+    splits = folds_for(stats.y, 4, 0)
+    C_grid = (0.1, 1.0, 10.0, 100.0, 1000.0)
+    full = cross_validate(stats, stats.y, 3, splits, C_grid)
+    start = (0.1, 0.003)
+    near = search_kernel_parameters(stats, stats.y, 3, splits, C_grid, 'near', start)
+    up = climb(stats, stats.y, 3, splits, C_grid, start)
+    assert (up.C, up.gamma) == (full.C, full.gamma)
+    assert (near.C, near.gamma) != (full.C, full.gamma) and near.gamma <= 0.01
+    best = max(r['oof_avg_class_rate'] for r in full.table)
+    assert max(r['oof_avg_class_rate'] for r in near.table) < best - 0.1
+    assert len(up.table) < len(full.table)
+    np.testing.assert_array_equal(up.oof.f_oaa, full.oof.f_oaa)
+    assert search_kernel_parameters(stats, stats.y, 3, splits, C_grid, 'climb', start).gamma == full.gamma
+    # without a model's choice (train) every search is the whole grid
+    assert search_kernel_parameters(stats, stats.y, 3, splits, C_grid, 'climb', None).table == full.table
+
+
+def test_reference_weights_keep_each_cues_say_when_its_scores_flatten():
+    from place_recognition.training.fit import reference_weights
+    before = {'moaa': [0.4, 0.2]}
+    after = {'moaa': [0.4, 0.1]}       # the second cue's scores now half as spread: twice the weight
+    assert reference_weights(before, {'moaa': [1.0, 1.5]}, after) == {'moaa': [1.0, 3.0]}
+    assert reference_weights({'moaa': [0.4, float('nan')]}, {'moaa': [1.0, 1.5]}, after) == {'moaa': [1.0, 1.5]}
+
+
+def test_choose_weights_prefers_the_reference_among_the_weights_within_one_standard_error():
+    from place_recognition.training.choices import WEIGHT_GRID, choose_weights
+    rng = np.random.default_rng(3)
+    y = rng.integers(0, 3, 60)
+    a = rng.normal(0, 1, (60, 3))
+    b = a + rng.normal(0, 1e-3, (60, 3))      # two cues alike: every weight gives the same decisions
+    assert choose_weights('oaa', [a, b], y, 3) == [1.0, 1.0]
+    assert choose_weights('oaa', [a, b], y, 3, [1.0, 4.0]) == [1.0, 4.0]
+    assert choose_weights('oaa', [a, b], y, 3, [1.0, 100.0]) == [1.0, max(WEIGHT_GRID)]
+
+
+def test_an_update_records_its_search_and_weights_rules(two_place_model, updated):
+    cv = updated.training['cross_validation']
+    assert all(v['search'] == 'climb' for v in cv.values())
+    assert updated.training['incremental']['weights'] == 'scale'
+    assert updated.history[-1]['search'] == 'climb'
+
+
+def test_a_default_method_kept_from_the_model_is_replaced_when_unsound_and_refused_when_asked(
+        two_place_model, synth_dataset, monkeypatch):
+    """One rule for train and update: a default method asked for is refused when training finds it unsound;
+    one kept from the model is replaced by moaa, and the record says so."""
+    import dataclasses
+
+    from place_recognition.training import fit
+    model = dataclasses.replace(two_place_model, default_method='moaa-oof')
+    monkeypatch.setattr(fit, 'moaa_oof_problem', lambda margins, places, n: 'a constructed reason')
+    out = update_model(model, synth_dataset, UpdateOptions(**FAST))
+    assert out.default_method == 'moaa'
+    assert out.training['default_method_replaced'] == {'was': 'moaa-oof', 'now': 'moaa',
+                                                       'why': 'crfh: a constructed reason; sift: a constructed reason'}
+    with pytest.raises(ValueError, match='default method moaa-oof is not usable on this training set'):
+        update_model(model, synth_dataset, UpdateOptions(default_method='moaa-oof', **FAST))
+    with pytest.raises(ValueError, match='default method moaa-oof is not usable on this training set'):
+        train_model(synth_dataset, TrainingOptions(default_method='moaa-oof', **FAST))
+
+
+def test_a_budget_keeps_every_place_in_every_cue(two_place_model, synth_dataset):
+    """Even a budget of one support vector per place keeps every place (old and new) in every cue, and the
+    kept support vectors stand for every frame ever trained on."""
+    small = update_model(two_place_model, synth_dataset, UpdateOptions(budget=3, **FAST))
+    for cue in small.cues:
+        assert len(cue.svm.support_) <= 3
+        assert set(cue.svm.support_labels_.tolist()) == {0, 1, 2}
+        assert cue.support_weight.sum() == pytest.approx(
+            sum(two_place_model.training['frames_per_place'].values()) + len(synth_dataset))
+
+
+@pytest.mark.parametrize('rule', ['project', 'retrain'])
+def test_budget_rules_keep_every_place_and_the_projection_stays_nearer_the_full_machine(rule):
+    rng = np.random.default_rng(0)
+    x = np.concatenate([rng.normal(c, 1.0, (30, 2)) for c in (0, 3, 6)] + [rng.normal(9, 0.3, (4, 2))])
+    y = np.concatenate([np.repeat(np.arange(3), 30), np.full(4, 3)])
+    kernel = np.exp(-0.5 * ((x[:, None] - x[None]) ** 2).sum(-1))
+    svm = CueSVM(C=1.0, gamma=0.5).fit(kernel, y, 4)
+    full = np.argmax(svm.decision_function(kernel[:, svm.support_])[0], 1)
+    agree = {}
+    for r in ('project', 'retrain'):
+        red = budget_reduce(svm, kernel, y, np.ones(len(y)), np.ones(len(y)), 12, r)
+        assert red.after <= 12 and set(red.svm.support_labels_.tolist()) == {0, 1, 2, 3}
+        assert red.stands_for.sum() == pytest.approx(len(y))
+        agree[r] = np.mean(full == np.argmax(red.svm.decision_function(kernel[:, red.svm.support_])[0], 1))
+    assert agree['project'] >= agree['retrain'] and agree[rule] >= 0.85, agree

@@ -510,7 +510,8 @@ def test_choose_tau_sends_most_first_cue_errors_on_even_when_gdas_gains_little()
 # --------------------------------------------------------------------------- errors name the frame
 @pytest.fixture
 def list_with_a_bad_frame(tmp_path, synth_image):
-    """A list of 2 places x 4 synthetic frames whose 6th line is a 1x1 PNG: (list path, bad line)."""
+    """A list of 2 places x 4 synthetic frames whose 6th line is a 4-pixel-high strip of their width (CRFH's
+    border leaves no pixel of it): (list path, bad line)."""
     import cv2
     rng = np.random.default_rng(4)
     lines = []
@@ -519,7 +520,8 @@ def list_with_a_bad_frame(tmp_path, synth_image):
             name = f'p{p}_{k}.png'
             assert cv2.imwrite(str(tmp_path / name), synth_image(p, rng))
             lines.append(f'{name} place{p}')
-    assert cv2.imwrite(str(tmp_path / 'tiny.png'), np.zeros((1, 1, 3), np.uint8))
+    width = synth_image(0, rng).shape[1]
+    assert cv2.imwrite(str(tmp_path / 'tiny.png'), np.zeros((4, width, 3), np.uint8))
     lines.insert(5, 'tiny.png place1')
     path = tmp_path / 'places.lst'
     path.write_text('\n'.join(lines) + '\n')
@@ -528,7 +530,8 @@ def list_with_a_bad_frame(tmp_path, synth_image):
 
 def _assert_names_the_bad_frame(error, path, line):
     message = str(error.value)
-    assert message.startswith(f'{path}:{line}: {path.parent / "tiny.png"}: image of size 1x1 leaves no pixel')
+    assert message.startswith(f'{path}:{line}: {path.parent / "tiny.png"}: image of size 4x')
+    assert 'leaves no pixel' in message
     assert '\n' not in message
 
 
@@ -587,3 +590,20 @@ def test_the_same_image_under_two_labels_is_refused_naming_both(tmp_path, synth_
         train_model(load_dataset(str(path)), TrainingOptions(cues=('crfh',), every=1, folds=2))
     assert str(err.value) == (f'{path}:7: {tmp_path / "copy.png"}: the same image as {path}:2: '
                               f'{tmp_path / "p0_1.png"}, but labelled place1 here and place0 there')
+
+
+def test_features_of_a_run_are_extracted_from_the_conformed_frames(synth_dataset):
+    """extract_features(frame_size=...) gives the features of the frames as `conform` makes them."""
+    import cv2
+
+    from place_recognition.cues.cue import make_cue
+    from place_recognition.data.dataset import Dataset
+    from place_recognition.data.framesize import conform
+    from place_recognition.training.extraction import extract_features
+    images = [cv2.resize(img, None, fx=2, fy=2, interpolation=cv2.INTER_LINEAR) for img in synth_dataset.iter_images()][:4]
+    big = Dataset(names=[f'f{i}' for i in range(4)], labels=synth_dataset.labels[:4], root='big', _frames=images)
+    h, w = synth_dataset.image(0).shape[:2]
+    cue = make_cue('crfh')
+    got = extract_features(big, [cue], frame_size=(w, h))['crfh']
+    want = [cue.extract(conform(img, (w, h))[0]) for img in images]
+    assert got == want and got != extract_features(big, [cue])['crfh']

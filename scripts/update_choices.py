@@ -1,0 +1,703 @@
+#!/usr/bin/env python3
+"""What `update` should choose, measured: C x gamma search rules, G-DAS weight rules and budget rules.
+
+The runs of scripts/incremental_experiment.py (OUT, default build/incremental: training runs cloudy,
+sunny, night and 36 cm of 400 frames, every 4th frame trained on; test runs of 200 frames). Features
+and the kernel between every training frame and every training or test frame are computed once and
+cached in OUT/cache (CRFH: chi-square distances; SIFT: the match kernel at gamma 2^(k/2), k = -4..8).
+`train_model` and `update_model` then run unchanged, each cue's `pairwise` answered from the cache
+(the same numbers `pairwise` computes, for any subset of the frames), so a rule costs only its SVM fits.
+
+For each rule, the four-step chain (the step-1 batch model updated with each run in turn) is run and
+its G-DAS rate (the default method) compared with batch training on every test run seen so far and the
+next unseen one. The rules are set through the library's options (`UpdateOptions`) where it has them
+and otherwise patched into `training.incremental` for the chain (marked `patched`).
+
+    python scripts/update_choices.py --out build/incremental --json build/incremental/choices.json
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import incremental_experiment as ie  # noqa: E402  (the runs, the data set join)
+
+SIFT_GAMMAS = tuple(float(2.0 ** (k / 2)) for k in range(-4, 9))
+
+
+def log(message: str) -> None:
+    print(f'[{time.strftime("%H:%M:%S")}] {message}', flush=True)
+
+
+# --------------------------------------------------------------------------- the cache
+def mean_best_distance(ms, bank) -> np.ndarray:
+    """(n, n): mean over both sets' descriptors of the squared distance to the best match in the other set
+    (|a - b|^2 = 2 - 2 a.b for unit descriptors); NaN where a set is empty."""
+    n = len(bank)
+    lengths = bank.lengths
+    nonempty = np.flatnonzero(lengths > 0)
+    out = np.full((n, n), np.nan)
+    d = 2.0 - 2.0 * ms.best_ab.astype(np.float64)
+    d[~np.isfinite(d)] = np.nan                    # -inf best match: the other set is empty
+    sums = np.add.reduceat(d, bank.offsets[nonempty], axis=0)
+    half = sums / lengths[nonempty, None]          # (nonempty, n): set i's descriptors against set j
+    out[nonempty] = half
+    return 0.5 * (out + out.T)
+
+
+class Cache:
+    """Features of the training (every `every`-th) and test frames of every run, and their kernels."""
+
+    def __init__(self, out: Path, every: int):
+        from place_recognition.cues.cue import make_cue
+        from place_recognition.data.dataset import every_nth
+        from place_recognition.data.load import load_dataset
+        self.cues = {n: make_cue(n) for n in ('crfh', 'sift')}
+        self.names = [r[0] for r in ie.RUNS]
+        self.train_sets = {n: load_dataset(str(out / f'train-{n}' / 'places.lst')) for n in self.names}
+        self.test_sets = {n: load_dataset(str(out / f'test-{n}' / 'places.lst')) for n in self.names}
+        self.sub = {n: every_nth(d, every) for n, d in self.train_sets.items()}
+        folder = out / 'cache' / f'every{every}'
+        folder.mkdir(parents=True, exist_ok=True)
+        self.train_feats = {n: self._features(folder / f'train-{n}.npz', self.sub[n]) for n in self.names}
+        self.test_feats = {n: self._features(folder / f'test-{n}.npz', self.test_sets[n]) for n in self.names}
+        self.train_bank = {c: cue.bank([f for n in self.names for f in self.train_feats[n][c]])
+                           for c, cue in self.cues.items()}
+        self.test_rows = {}
+        start = 0
+        for n in self.names:
+            self.test_rows[n] = np.arange(start, start + len(self.test_sets[n]))
+            start += len(self.test_sets[n])
+        self.test_bank = {c: cue.bank([f for n in self.names for f in self.test_feats[n][c]])
+                          for c, cue in self.cues.items()}
+        from place_recognition.training.reduction import feature_keys
+        self.index = {c: {} for c in self.cues}
+        for c in self.cues:
+            for i, k in enumerate(feature_keys(self.train_bank[c])):
+                self.index[c].setdefault(k, i)
+        self._kernels(folder)
+
+    def _features(self, path: Path, dataset) -> dict:
+        """Features of `dataset` (cached in `path`: CRFH keys, counts and pixel counts, SIFT descriptor sets)."""
+        from place_recognition.cues.crfh_format import Histogram
+        if path.is_file():
+            with np.load(path, allow_pickle=False) as data:
+                a = {k: data[k] for k in data.files}
+            o, d = a['crfh_offsets'], a['sift_offsets']
+            return {'crfh': [Histogram(a['crfh_keys'][o[i]:o[i + 1]], a['crfh_counts'][o[i]:o[i + 1]],
+                                       int(a['crfh_pixels'][i])) for i in range(len(o) - 1)],
+                    'sift': [a['sift_descriptors'][d[i]:d[i + 1]] for i in range(len(d) - 1)]}
+        log(f'extracting {len(dataset)} frames of {dataset.root}')
+        feats = ie.extract(dataset, list(self.cues.values()))[0]
+        h = feats['crfh']
+        arrays = {'crfh_keys': np.concatenate([f.keys for f in h]), 'crfh_counts': np.concatenate([f.counts for f in h]),
+                  'crfh_offsets': np.concatenate([[0], np.cumsum([len(f) for f in h])]).astype(np.int64),
+                  'crfh_pixels': np.array([f.n_pixels for f in h], np.int64)}
+        arrays.update(self.cues['sift'].bank(feats['sift']).to_arrays('sift_'))
+        np.savez(path, **arrays)
+        return self._features(path, dataset)
+
+    def _kernels(self, folder: Path) -> None:
+        from place_recognition.cues.chi2 import Chi2Distances
+        from place_recognition.cues.match import MatchSimilarities
+        path = folder / 'kernels.npz'
+        if not path.is_file():
+            log('chi-square distances')
+            arrays = {'crfh_train': Chi2Distances.compute(self.train_bank['crfh'], workers=2).distances,
+                      'crfh_test': Chi2Distances.compute(self.test_bank['crfh'], self.train_bank['crfh'],
+                                                         workers=2).distances}
+            log('match similarities of the training frames')
+            ms = MatchSimilarities.compute(self.train_bank['sift'], workers=2)
+            arrays['sift_train'] = np.stack([ms.kernel(g) for g in SIFT_GAMMAS])
+            arrays['sift_distance'] = mean_best_distance(ms, self.train_bank['sift'])
+            del ms
+            blocks = []
+            for n in self.names:
+                log(f'match similarities of the {n} test frames')
+                ms = MatchSimilarities.compute(self.test_bank['sift'].subset(self.test_rows[n]), self.train_bank['sift'],
+                                               workers=2)
+                blocks.append(np.stack([ms.kernel(g) for g in SIFT_GAMMAS]))
+                del ms
+            arrays['sift_test'] = np.concatenate(blocks, axis=1)
+            np.savez(path, **arrays)
+        with np.load(path, allow_pickle=False) as data:
+            self.k = {k: data[k] for k in data.files}
+
+    def ids(self, cue: str, bank) -> np.ndarray:
+        from place_recognition.training.reduction import feature_keys
+        return np.array([self.index[cue][k] for k in feature_keys(bank)], np.int64)
+
+    def gamma_index(self, gamma: float) -> int:
+        i = int(np.argmin([abs(np.log(g / gamma)) for g in SIFT_GAMMAS]))
+        if abs(np.log(SIFT_GAMMAS[i] / gamma)) > 1e-9:
+            raise ValueError(f'SIFT gamma {gamma} is not cached')
+        return i
+
+    def test_kernel(self, cue: str, test: str, ids: np.ndarray, gamma: float) -> np.ndarray:
+        rows = self.test_rows[test]
+        if cue == 'crfh':
+            return np.exp(-gamma * self.k['crfh_test'][np.ix_(rows, ids)])
+        return self.k['sift_test'][self.gamma_index(gamma)][np.ix_(rows, ids)]
+
+    @contextlib.contextmanager
+    def answering_pairwise(self):
+        """Every cue's `pairwise` answered from the cache while the block runs."""
+        from place_recognition.cues import cue as cue_module
+        from place_recognition.cues.chi2 import Chi2Distances
+        cache = self
+
+        class CachedMatch:
+            def __init__(self, a, b):
+                self.a, self.b = a, b
+
+            @property
+            def shape(self):
+                return len(self.a), len(self.b)
+
+            def gamma_grid(self):
+                return [0.5, 1.0, 2.0, 4.0, 8.0]
+
+            def kernel(self, gamma):
+                return cache.k['sift_train'][cache.gamma_index(gamma)][np.ix_(self.a, self.b)]
+
+        def chi2(a, b=None, workers=1):
+            ia = cache.ids('crfh', a)
+            ib = ia if b is None else cache.ids('crfh', b)
+            return Chi2Distances(cache.k['crfh_train'][np.ix_(ia, ib)].copy())
+
+        def match(a, b=None, workers=1):
+            ia = cache.ids('sift', a)
+            return CachedMatch(ia, ia if b is None else cache.ids('sift', b))
+
+        saved = cue_module.CRFHCue.pairwise, cue_module.SIFTCue.pairwise
+        cue_module.CRFHCue.pairwise, cue_module.SIFTCue.pairwise = staticmethod(chi2), staticmethod(match)
+        try:
+            yield
+        finally:
+            cue_module.CRFHCue.pairwise, cue_module.SIFTCue.pairwise = (staticmethod(saved[0]),
+                                                                        staticmethod(saved[1]))
+
+    def rates(self, model, test: str, places_of_interest=None) -> dict:
+        """Place-averaged rate of G-DAS and each cue (default method) on a test run, from the cached kernels."""
+        from place_recognition.runtime.gdas import accumulate
+        from place_recognition.svm.multiclass import decide, scores
+        from place_recognition.svm.rates import avg_class_rate
+        method = model.default_method
+        index = {p: i for i, p in enumerate(model.places)}
+        y = np.array([index.get(lab, -1) for lab in self.test_sets[test].labels])
+        known = y >= 0
+        per_cue = []
+        for c in model.cues:
+            rows = self.test_kernel(c.name, test, self.ids(c.name, c.support_bank), c.svm.gamma)
+            f_oaa, f_oao = c.svm.decision_function(rows)
+            per_cue.append(scores(method, f_oaa, f_oao, c.dhat_for(method))[known])
+        y = y[known]
+        m = len(model.places)
+        out = {c.name: 100 * avg_class_rate(y, decide(method, v).best, m) for c, v in zip(model.cues, per_cue)}
+        out['gap'] = {c.name: float(np.mean(np.diff(np.sort(v, axis=1)[:, -2:], axis=1)))
+                      for c, v in zip(model.cues, per_cue)}
+        best = decide(method, accumulate(per_cue, model.weights[method])).best
+        out['gdas'] = 100 * avg_class_rate(y, best, m)
+        out['per_place_gdas'] = {p: 100 * float(np.mean(best[y == j] == j)) for j, p in enumerate(model.places)
+                                 if np.any(y == j)}
+        return out
+
+
+# --------------------------------------------------------------------------- the chains
+def choice(model) -> dict:
+    return {'C': {c.name: float(c.svm.C) for c in model.cues}, 'gamma': {c.name: float(c.svm.gamma) for c in model.cues},
+            'weights': [float(w) for w in model.weights[model.default_method]],
+            'sv': {c.name: int(len(c.svm.support_)) for c in model.cues}}
+
+
+def run_batch(cache: Cache, every: int) -> list:
+    from place_recognition.training.train import TrainingOptions, train_model
+    out = []
+    opt = TrainingOptions(every=every, workers=1)
+    for s in range(1, len(cache.names) + 1):
+        seen = cache.names[:s]
+        data = ie.concat([cache.sub[n] for n in seen])
+        feats = {c: [f for n in seen for f in cache.train_feats[n][c]] for c in cache.cues}
+        t0 = time.process_time()
+        with cache.answering_pairwise():
+            model = train_model(data, opt, features=feats, sequence=ie.concat([cache.train_sets[n] for n in seen]))
+        out.append((model, time.process_time() - t0))
+    return out
+
+
+def run_chain(cache: Cache, first, every: int, options: dict, patches: dict) -> list:
+    from place_recognition.training import incremental
+    out = [(first, 0.0)]
+    model = first
+    for n in cache.names[1:]:
+        opt = incremental.UpdateOptions(every=every, workers=1, **options)
+        saved = {k: getattr(incremental, k) for k in patches}
+        for k, v in patches.items():
+            if isinstance(v, type) and issubclass(v, PriorWeights):
+                v = v(cache, n)
+            setattr(incremental, k, v(model) if getattr(v, 'per_model', False) else v)
+        t0 = time.process_time()
+        try:
+            with cache.answering_pairwise():
+                model = incremental.update_model(model, cache.sub[n], opt, features=cache.train_feats[n],
+                                                 sequence=cache.train_sets[n])
+        finally:
+            for k, v in saved.items():
+                setattr(incremental, k, v)
+        out.append((model, time.process_time() - t0))
+    return out
+
+
+def new_place_models(cache: Cache, every: int, place: str):
+    """The cloudy run without `place` trained (before), and batch training on that plus the sunny run."""
+    from place_recognition.training.train import TrainingOptions, train_model
+    opt = TrainingOptions(every=every, workers=1)
+    keep = [i for i, lab in enumerate(cache.sub['cloudy'].labels) if lab != place]
+    first = cache.sub['cloudy'].subset(keep)
+    first_feats = {c: [cache.train_feats['cloudy'][c][i] for i in keep] for c in cache.cues}
+    seq = cache.train_sets['cloudy'].subset([i for i, lab in enumerate(cache.train_sets['cloudy'].labels)
+                                             if lab != place])
+    with cache.answering_pairwise():
+        before = train_model(first, opt, features=first_feats, sequence=seq)
+        both = train_model(ie.concat([first, cache.sub['sunny']]), opt,
+                           features={c: first_feats[c] + cache.train_feats['sunny'][c] for c in cache.cues},
+                           sequence=ie.concat([seq, cache.train_sets['sunny']]))
+    return before, both
+
+
+def run_new_place(cache: Cache, before, every: int, options: dict, patches: dict):
+    from place_recognition.training import incremental
+    opt = incremental.UpdateOptions(every=every, workers=1, **options)
+    saved = {k: getattr(incremental, k) for k in patches}
+    for k, v in patches.items():
+        if isinstance(v, type) and issubclass(v, PriorWeights):
+            v = v(cache, 'sunny')
+        setattr(incremental, k, v(before) if getattr(v, 'per_model', False) else v)
+    try:
+        with cache.answering_pairwise():
+            return incremental.update_model(before, cache.sub['sunny'], opt, features=cache.train_feats['sunny'],
+                                            sequence=cache.train_sets['sunny'])
+    finally:
+        for k, v in saved.items():
+            setattr(incremental, k, v)
+
+
+def per_model(fn):
+    fn.per_model = True
+    return fn
+
+
+# --------------------------------------------------------------------------- rules measured
+def weighted_rate(y, pred, n_classes, weight=None):
+    """Place-averaged rate with each sample counted `weight` times (the frames it stands for)."""
+    if weight is None:
+        from place_recognition.svm.rates import avg_class_rate
+        return avg_class_rate(y, pred, n_classes)
+    rates = [np.average(pred[y == j] == j, weights=weight[y == j]) for j in range(n_classes) if np.any(y == j)]
+    return float(np.mean(rates))
+
+
+def wclimb_search(model):
+    from place_recognition.training import folds as folds_module
+    start = {c.name: (float(c.svm.C), float(c.svm.gamma)) for c in model.cues}
+
+    def search(stats, y, n_classes, splits, C_grid=folds_module.C_GRID, progress=False, label='', workers=1,
+               sample_weight=None):
+        return grid_search(stats, y, n_classes, splits, C_grid, workers, sample_weight, start[label], 'climb',
+                           weighted=True)
+    return search
+
+
+def climb_search(model):
+    """C x gamma by hill climbing on the full grid from the model's point: the 3 x 3 block around the
+    current best, moved while its best is on the block's edge (patched for `cross_validate`)."""
+    from place_recognition.training import folds as folds_module
+    start = {c.name: (float(c.svm.C), float(c.svm.gamma)) for c in model.cues}
+
+    def search(stats, y, n_classes, splits, C_grid=folds_module.C_GRID, progress=False, label='', workers=1,
+               sample_weight=None):
+        return grid_search(stats, y, n_classes, splits, C_grid, workers, sample_weight, start[label], 'climb')
+    return search
+
+
+def coarse_search(model):
+    """Every other grid point first, then the neighbours of the best of those."""
+    from place_recognition.training import folds as folds_module
+    start = {c.name: (float(c.svm.C), float(c.svm.gamma)) for c in model.cues}
+
+    def search(stats, y, n_classes, splits, C_grid=folds_module.C_GRID, progress=False, label='', workers=1,
+               sample_weight=None):
+        return grid_search(stats, y, n_classes, splits, C_grid, workers, sample_weight, start[label], 'coarse')
+    return search
+
+
+def grid_search(stats, y, n_classes, splits, C_grid, workers, sample_weight, start, rule, weighted=False):
+    """The library's cross-validation on a subset of grid points chosen by `rule`."""
+    from place_recognition.svm.multiclass import decide
+    from place_recognition.svm.rates import avg_class_rate
+    from place_recognition.training.folds import CrossValidation, _assemble, _fold_decisions, _parallel_map
+    gammas = list(stats.gamma_grid())
+    Cs = sorted(float(c) for c in C_grid)
+    splits = list(splits)
+    held = np.unique(np.concatenate([t for _, t in splits]))
+    done = {}
+    kernels = {}
+
+    def evaluate(i, j):
+        if (i, j) in done:
+            return done[(i, j)][0]
+        if j not in kernels:
+            kernels[j] = stats.kernel(gammas[j])
+        k = kernels[j]
+        res = _parallel_map(lambda s: _fold_decisions(k, y, n_classes, Cs[i], gammas[j], s[0], s[1], sample_weight),
+                            splits, workers)
+        oof = _assemble(res, splits, len(y), n_classes)
+        if weighted and sample_weight is not None:
+            rate = weighted_rate(y[held], decide('oaa', oof.f_oaa[held]).best, n_classes, sample_weight[held])
+        else:
+            rate = avg_class_rate(y[held], decide('oaa', oof.f_oaa[held]).best, n_classes)
+        done[(i, j)] = (rate, oof)
+        return rate
+
+    def best_of(points):
+        return max(points, key=lambda p: (done[p][0], -Cs[p[0]], -p[1]))
+
+    ci = int(np.argmin([abs(np.log(c / start[0])) for c in Cs]))
+    gi = int(np.argmin([abs(np.log(g / start[1])) for g in gammas]))
+    if rule == 'climb':
+        centre = (ci, gi)
+        while True:
+            block = [(i, j) for i in range(max(0, centre[0] - 1), min(len(Cs), centre[0] + 2))
+                     for j in range(max(0, centre[1] - 1), min(len(gammas), centre[1] + 2))]
+            for p in block:
+                evaluate(*p)
+            best = best_of(list(done))
+            if best == centre:
+                break
+            centre = best
+    else:
+        coarse = [(i, j) for i in range(0, len(Cs), 2) for j in range(0, len(gammas), 2)]
+        for p in coarse:
+            evaluate(*p)
+        b = best_of(coarse)
+        for i in range(max(0, b[0] - 1), min(len(Cs), b[0] + 2)):
+            for j in range(max(0, b[1] - 1), min(len(gammas), b[1] + 2)):
+                evaluate(i, j)
+    i, j = best_of(list(done))
+    table = [{'C': Cs[a], 'gamma': gammas[b], 'oof_avg_class_rate': done[(a, b)][0]} for a, b in sorted(done)]
+    if j not in kernels:
+        kernels[j] = stats.kernel(gammas[j])
+    return CrossValidation(Cs[i], gammas[j], table, kernels[j], done[(i, j)][1])
+
+
+def scale_weights(method, per_cue, y, n_classes):
+    """G-DAS weights by the one-standard-error rule, nearest the weights that equalise the cues' median
+    hold-out confidence (the gap between the best and the next hypothesis) instead of nearest 1:1."""
+    from place_recognition.runtime.gdas import accumulate
+    from place_recognition.svm.multiclass import decide
+    from place_recognition.svm.rates import avg_class_rate, place_rate_se
+    from place_recognition.training.choices import WEIGHT_GRID
+
+    def gap(v):
+        confidence = decide(method, np.asarray(v, np.float64)).confidence
+        return float(np.median(confidence[np.isfinite(confidence)]))
+    weights = [1.0]
+    for p in range(1, len(per_cue)):
+        ref = gap(per_cue[0]) / max(gap(per_cue[p]), 1e-12)
+        preds = [decide(method, accumulate(per_cue[:p + 1], weights + [a])).best for a in WEIGHT_GRID]
+        rates = np.array([avg_class_rate(y, pred, n_classes) for pred in preds])
+        top = int(np.argmax(rates))
+        tolerance = place_rate_se(y, preds[top], n_classes) + 1e-12
+        eligible = [a for a, r in zip(WEIGHT_GRID, rates) if r >= rates[top] - tolerance]
+        weights.append(min(eligible, key=lambda a: (abs(np.log(a / ref)), -a)))
+    return weights
+
+
+def median_confidence(method, v) -> float:
+    from place_recognition.svm.multiclass import decide
+    confidence = decide(method, np.asarray(v, np.float64)).confidence
+    return float(np.median(confidence[np.isfinite(confidence)]))
+
+
+class PriorWeights:
+    """G-DAS weights by the one-standard-error rule, nearest the weights that keep each cue's say in the
+    sum what it was in the model before the update: a_p(before) times the change of the cue's scale
+    relative to the first cue's, the scale being the median confidence on the new run's frames of the
+    machines before (which never saw them) and after (out of fold). Set per update (`for_update`)."""
+
+    per_model = True
+
+    def __init__(self, cache, run: str):
+        self.cache, self.run = cache, run
+
+    def __call__(self, model):
+        cache, feats = self.cache, self.cache.train_feats[self.run]
+        n_new = len(feats['crfh'])
+        before = {}
+        for method in ('moaa', 'moaa-oof', 'oaa', 'oao'):
+            from place_recognition.svm.multiclass import scores
+            per = []
+            for c in model.cues:
+                ids_new = cache.ids(c.name, c.cue.bank(feats[c.name]))
+                ids_sv = cache.ids(c.name, c.support_bank)
+                if c.name == 'crfh':
+                    rows = np.exp(-c.svm.gamma * cache.k['crfh_train'][np.ix_(ids_new, ids_sv)])
+                else:
+                    rows = cache.k['sift_train'][cache.gamma_index(c.svm.gamma)][np.ix_(ids_new, ids_sv)]
+                f_oaa, f_oao = c.svm.decision_function(rows)
+                per.append(median_confidence(method, scores(method, f_oaa, f_oao, c.dhat_for(method))))
+            before[method] = (per, list(model.weights[method]))
+
+        def choose(method, per_cue, y, n_classes):
+            scale, weights_before = before[method]
+            now = [median_confidence(method, v[-n_new:]) for v in per_cue]
+            refs = [weights_before[p] * (scale[p] / scale[0]) / (now[p] / now[0]) for p in range(len(per_cue))]
+            return one_se_weights(method, per_cue, y, n_classes, refs)
+        return choose
+
+
+def one_se_weights(method, per_cue, y, n_classes, refs):
+    from place_recognition.runtime.gdas import accumulate
+    from place_recognition.svm.multiclass import decide
+    from place_recognition.svm.rates import avg_class_rate, place_rate_se
+    from place_recognition.training.choices import WEIGHT_GRID
+    weights = [1.0]
+    for p in range(1, len(per_cue)):
+        preds = [decide(method, accumulate(per_cue[:p + 1], weights + [a])).best for a in WEIGHT_GRID]
+        rates = np.array([avg_class_rate(y, pred, n_classes) for pred in preds])
+        top = int(np.argmax(rates))
+        tolerance = place_rate_se(y, preds[top], n_classes) + 1e-12
+        eligible = [a for a, r in zip(WEIGHT_GRID, rates) if r >= rates[top] - tolerance]
+        weights.append(min(eligible, key=lambda a: (abs(np.log(a / refs[p])), -a)))
+    return weights
+
+
+def best_weights(method, per_cue, y, n_classes):
+    """G-DAS weights at the hold-out maximum (no one-standard-error rule)."""
+    from place_recognition.runtime.gdas import accumulate
+    from place_recognition.svm.multiclass import decide
+    from place_recognition.svm.rates import avg_class_rate
+    from place_recognition.training.choices import WEIGHT_GRID
+    weights = [1.0]
+    for p in range(1, len(per_cue)):
+        rates = [avg_class_rate(y, decide(method, accumulate(per_cue[:p + 1], weights + [a])).best, n_classes)
+                 for a in WEIGHT_GRID]
+        top = max(rates)
+        weights.append(min([a for a, r in zip(WEIGHT_GRID, rates) if r == top], key=lambda a: abs(np.log(a))))
+    return weights
+
+
+def projected(keep_rule: str):
+    """A budget reduction that keeps `budget` support vectors chosen by `keep_rule` and, instead of
+    retraining on them, refits their coefficients (and the intercepts) so that every machine's decision
+    values on the training samples change least (weighted least squares, each OaO machine on its two places)."""
+    from place_recognition.svm.multiclass import CueSVM, class_means
+    from place_recognition.training.reduction import Reduction, _choose_kept, _nearest_kept
+
+    def reduce(svm, kernel, y, svm_weight, stands_for, budget):
+        budget = int(budget)
+        m = svm.n_classes_
+        n_sv = len(svm.support_)
+        y = np.asarray(y, np.int64)
+        stands_for = np.asarray(stands_for, np.float64)
+        if n_sv <= budget:
+            owner = _nearest_kept(kernel[:, svm.support_], y, svm.support_labels_)
+            owner[svm.support_] = np.arange(n_sv)
+            return Reduction(svm, np.bincount(owner, weights=stands_for, minlength=n_sv), n_sv, n_sv)
+        if keep_rule == 'cover':
+            keep_mask = _choose_kept(svm, kernel, y, budget)
+        elif keep_rule == 'plain':
+            keep_mask = _plain_cover(svm, kernel, y, budget, stands_for)
+        else:
+            keep_mask = _largest_share(svm, budget)
+        kept = np.sort(svm.support_[keep_mask])
+        f = kernel[:, svm.support_] @ svm.coef_ + svm.intercept_          # (n, M + P)
+        a = np.concatenate([kernel[:, kept], np.ones((len(y), 1))], axis=1)
+        coef = np.zeros((len(kept), svm.coef_.shape[1]))
+        intercept = np.zeros(svm.coef_.shape[1])
+        pairs = svm.pairs_
+        for k in range(svm.coef_.shape[1]):
+            w = stands_for if k < m else stands_for * np.isin(y, pairs[k - m])
+            aw = a * w[:, None]
+            gram = a.T @ aw
+            ridge = 1e-6 * np.trace(gram) / len(gram)
+            gram[np.arange(len(kept)), np.arange(len(kept))] += ridge
+            sol = np.linalg.solve(gram, aw.T @ f[:, k])
+            coef[:, k], intercept[k] = sol[:-1], sol[-1]
+        out = CueSVM(C=svm.C, gamma=svm.gamma)
+        out.n_classes_, out.pairs_ = m, svm.pairs_
+        out.support_, out.support_labels_ = kept, y[kept]
+        out.coef_, out.intercept_ = coef, intercept
+        f_oaa, _ = out.decision_function(kernel[:, kept])
+        out.dhat_ = class_means(f_oaa, y, m, stands_for)
+        owner = _nearest_kept(kernel[:, kept], y, y[kept])
+        owner[kept] = np.arange(len(kept))
+        return Reduction(out, np.bincount(owner, weights=stands_for, minlength=len(kept)), n_sv, len(kept))
+    return reduce
+
+
+def _plain_cover(svm, kernel, y, budget, stands_for=None):
+    """Per place (share in proportion to its support vectors), a greedy facility-location cover of all its
+    support vectors, each weighted by the frames it stands for: near duplicates merge into one."""
+    sv = svm.support_
+    labels = svm.support_labels_
+    weight = np.ones(len(sv)) if stands_for is None else np.asarray(stands_for, np.float64)[sv]
+    k_sv = kernel[np.ix_(sv, sv)]
+    counts = np.bincount(labels, minlength=svm.n_classes_)
+    share = np.maximum(1, np.floor(budget * counts / counts.sum()).astype(int))
+    while share.sum() > budget:
+        share[np.argmax(share)] -= 1
+    spare = budget - share.sum()
+    for j in np.argsort(-(budget * counts / counts.sum() - share))[:spare]:
+        share[j] += 1
+    keep = np.zeros(len(sv), bool)
+    for j in range(svm.n_classes_):
+        members = np.flatnonzero(labels == j)
+        sim = k_sv[np.ix_(members, members)]
+        covered = np.full(len(members), -np.inf)
+        chosen = np.zeros(len(members), bool)
+        for _ in range(min(int(share[j]), len(members))):
+            gain = (weight[members, None] * np.maximum(sim, covered[:, None])).sum(axis=0)
+            gain[chosen] = -np.inf
+            c = int(np.argmax(gain))
+            chosen[c] = True
+            covered = np.maximum(covered, sim[:, c])
+        keep[members[chosen]] = True
+    return keep
+
+
+def _largest_share(svm, budget):
+    """Per place (a share of the budget in proportion to its support vectors), the largest max_m |c_im|."""
+    labels = svm.support_labels_
+    bound = np.abs(svm.coef_).max(axis=1)
+    counts = np.bincount(labels, minlength=svm.n_classes_)
+    keep = np.zeros(len(labels), bool)
+    share = np.maximum(1, np.floor(budget * counts / counts.sum()).astype(int))
+    while share.sum() > budget:
+        share[np.argmax(share)] -= 1
+    for j in range(svm.n_classes_):
+        members = np.flatnonzero(labels == j)
+        keep[members[np.argsort(-bound[members])[:share[j]]]] = True
+    return keep
+
+
+def plain_retrain(svm, kernel, y, svm_weight, stands_for, budget):
+    """Today's budget (retrain on the kept ones with their frames' weights), keeping a plain cover."""
+    from place_recognition.training import reduction
+    saved = reduction._choose_kept
+    reduction._choose_kept = lambda svm_, kernel_, y_, budget_: _plain_cover(svm_, kernel_, y_, budget_, stands_for)
+    try:
+        return reduction.budget_reduce(svm, kernel, y, svm_weight, stands_for, budget)
+    finally:
+        reduction._choose_kept = saved
+
+
+RULES = {
+    'today': ({'grid': 'near', 'weights': 'equal'}, {}),
+    'default': ({}, {}),
+    'budget:today': ({'grid': 'near', 'weights': 'equal', 'budget': 150, 'budget_rule': 'retrain'}, {}),
+    'budget:default': ({'budget': 150}, {}),
+    'near': ({'grid': 'near'}, {}),
+    'full': ({'grid': 'full'}, {}),
+    'climb': ({'grid': 'full'}, {'cross_validate': per_model(climb_search)}),
+    'coarse': ({'grid': 'full'}, {'cross_validate': per_model(coarse_search)}),
+    'full+scale-w': ({'grid': 'full'}, {'choose_weights': scale_weights}),
+    'near+scale-w': ({'grid': 'near'}, {'choose_weights': scale_weights}),
+    'full+best-w': ({'grid': 'full'}, {'choose_weights': best_weights}),
+    'full+prior-w': ({'grid': 'full'}, {'choose_weights': PriorWeights}),
+    'near+prior-w': ({'grid': 'near'}, {'choose_weights': PriorWeights}),
+    'climb+scale-w': ({'grid': 'full'}, {'cross_validate': per_model(climb_search), 'choose_weights': scale_weights}),
+    'climb+prior-w': ({'grid': 'full'}, {'cross_validate': per_model(climb_search), 'choose_weights': PriorWeights}),
+    'budget:climb+scale-w': ({'grid': 'full', 'budget': 150},
+                             {'cross_validate': per_model(climb_search), 'choose_weights': scale_weights}),
+    'budget:climb+scale-w+cover-project': ({'grid': 'full', 'budget': 150},
+                                           {'cross_validate': per_model(climb_search), 'choose_weights': scale_weights,
+                                            'budget_reduce': projected('cover')}),
+    'budget:climb+scale-w+plain-project': ({'grid': 'full', 'budget': 150},
+                                           {'cross_validate': per_model(climb_search), 'choose_weights': scale_weights,
+                                            'budget_reduce': projected('plain')}),
+    'budget:climb+scale-w+plain-retrain': ({'grid': 'full', 'budget': 150},
+                                           {'cross_validate': per_model(climb_search), 'choose_weights': scale_weights,
+                                            'budget_reduce': plain_retrain}),
+    'wclimb+prior-w': ({'grid': 'full'}, {'cross_validate': per_model(wclimb_search), 'choose_weights': PriorWeights}),
+    'budget:wclimb+prior-w+cover-project': ({'grid': 'full', 'budget': 150},
+                                            {'cross_validate': per_model(wclimb_search), 'choose_weights': PriorWeights,
+                                             'budget_reduce': projected('cover')}),
+    'budget:wclimb+prior-w': ({'grid': 'full', 'budget': 150},
+                              {'cross_validate': per_model(wclimb_search), 'choose_weights': PriorWeights}),
+    'budget240:climb+prior-w+cover-project': ({'grid': 'full', 'budget': 240},
+                                              {'cross_validate': per_model(climb_search), 'choose_weights': PriorWeights,
+                                               'budget_reduce': projected('cover')}),
+    'budget240:near': ({'grid': 'near', 'budget': 240}, {}),
+    'budget:near': ({'grid': 'near', 'budget': 150}, {}),
+    'budget:full': ({'grid': 'full', 'budget': 150}, {}),
+    'budget:full+cover-project': ({'grid': 'full', 'budget': 150}, {'budget_reduce': projected('cover')}),
+    'budget:full+alpha-project': ({'grid': 'full', 'budget': 150}, {'budget_reduce': projected('alpha')}),
+}
+
+
+def summary(cache: Cache, batch: list, chain: list) -> dict:
+    steps = []
+    for s, ((b, bt), (m, mt)) in enumerate(zip(batch, chain), start=1):
+        tests = cache.names[:s + 1]
+        rb = {t: cache.rates(b, t) for t in tests}
+        rm = {t: cache.rates(m, t) for t in tests}
+        steps.append({'step': s, 'batch': {t: r['gdas'] for t, r in rb.items()},
+                      'model': {t: r['gdas'] for t, r in rm.items()},
+                      'cue': {t: {c: r[c] for c in ('crfh', 'sift')} for t, r in rm.items()},
+                      'gap': {t: r['gap'] for t, r in rm.items()},
+                      'choice': choice(m), 'batch_choice': choice(b), 'cpu_s': mt, 'batch_cpu_s': bt,
+                      'grid_points': {c: len(m.training['cross_validation'][c]['grid']) for c in ('crfh', 'sift')}})
+    return steps
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    p.add_argument('--out', default='build/incremental')
+    p.add_argument('--every', type=int, default=4)
+    p.add_argument('--rules', default=','.join(RULES), help='comma-separated rules to measure')
+    p.add_argument('--json', default=None)
+    p.add_argument('--new-place', default='kitchen', help='room left out of the first run of the new-place case')
+    args = p.parse_args()
+    out = Path(args.out)
+    cache = Cache(out, args.every)
+    log('batch models')
+    batch = run_batch(cache, args.every)
+    before, both = new_place_models(cache, args.every, args.new_place)
+    results = {'rules': {}, 'new_place': {'place': args.new_place, 'rules': {},
+                                          'batch': {t: cache.rates(both, t)['per_place_gdas'] for t in ('cloudy', 'sunny')},
+                                          'before': {t: cache.rates(before, t)['per_place_gdas']
+                                                     for t in ('cloudy', 'sunny')}}}
+    for name in args.rules.split(','):
+        options, patches = RULES[name]
+        log(f'chain: {name}')
+        chain = run_chain(cache, batch[0][0], args.every, options, patches)
+        results['rules'][name] = summary(cache, batch, chain)
+        upd = run_new_place(cache, before, args.every, options, patches)
+        per = {t: cache.rates(upd, t)['per_place_gdas'] for t in ('cloudy', 'sunny')}
+        results['new_place']['rules'][name] = per
+        log('  new place: ' + '  '.join(
+            f"{t} {args.new_place} {per[t][args.new_place]:.1f} (batch {results['new_place']['batch'][t][args.new_place]:.1f})"
+            f" old worst {min(per[t][q] - results['new_place']['batch'][t][q] for q in per[t] if q != args.new_place):+.1f}"
+            for t in per))
+        for st in results['rules'][name][1:]:
+            diff = ' '.join(f"{t} {st['model'][t] - st['batch'][t]:+.1f}" for t in st['model'])
+            log(f"  step {st['step']}: {diff}  C {st['choice']['C']} g "
+                f"{ {k: round(v, 2) for k, v in st['choice']['gamma'].items()} } w {st['choice']['weights']} "
+                f"| batch C {st['batch_choice']['C']} g "
+                f"{ {k: round(v, 2) for k, v in st['batch_choice']['gamma'].items()} }  cpu {st['cpu_s']:.1f}/"
+                f"{st['batch_cpu_s']:.1f}")
+        if args.json:
+            Path(args.json).write_text(json.dumps(results, indent=1))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
