@@ -6,8 +6,10 @@ the test run's) are learned one after another, every frame trained on (`--every 
 (k x 1000 training frames):
 * batch: `place-recognition train` on runs 1..k;
 * update: the previous step's update model `place-recognition update`d with run k (step 1: batch);
-* budget: the same chain with `--budget B` support vectors per cue.
-Batch and the unbudgeted update chain run up to `--full-up-to` frames, and batch only while the memory
+* budget: the same chain with `--budget B` support vectors per cue;
+* update (near grid), with `--earlier`: the update chain with `--grid near`, the earlier search (the
+  model's grid point and its neighbours), timed in the same run.
+Batch and the unbudgeted update chains run up to `--full-up-to` frames, and batch only while the memory
 fit of the earlier batch steps stays below 90 % of this machine's memory; past that only the budget chain
 goes on (to 10k frames with `--runs 10`), the point being that it still fits and classifies as fast.
 Each command runs as its own process: wall time, CPU time (user + system) and peak resident memory
@@ -34,6 +36,8 @@ import numpy as np
 
 LIGHTS = ('cloudy', 'sunny', 'night')
 GB = 1024 ** 3
+KINDS = ('batch', 'update', 'update (near grid)', 'budget')
+CHAINS = (('update', []), ('update (near grid)', ['--grid', 'near']))      # then the budget chain
 
 
 def log(message: str) -> None:
@@ -54,6 +58,11 @@ def measured(cmd: list[str], log_file: Path) -> dict:
     if os.waitstatus_to_exitcode(status) != 0:
         raise SystemExit(f'cost_table: {" ".join(cmd)} failed (see {log_file})')
     return {'wall_s': wall, 'cpu_s': usage.ru_utime + usage.ru_stime, 'peak_rss_gb': usage.ru_maxrss * 1024 / GB}
+
+
+def file_part(kind: str) -> str:
+    """The file name part of a kind of model ('update (near grid)' -> 'update-near-grid')."""
+    return kind.replace(' (', '-').replace(')', '').replace(' ', '-')
 
 
 def render(folder: Path, lighting: str, seed: int, frames: int) -> None:
@@ -150,7 +159,7 @@ def table(results: dict) -> str:
     rows = ['| training frames | model | wall (s) | CPU (s) | peak memory (GB) | SV crfh | SV sift | size (MB) '
             '| classify crfh (ms) | classify sift (ms) |', '|' + '---|' * 10]
     for step in results['steps']:
-        for kind in ('batch', 'update', 'budget'):
+        for kind in KINDS:
             r = step.get(kind)
             if r is None:
                 continue
@@ -175,7 +184,7 @@ def plot(results: dict, folder: Path) -> None:
     import matplotlib.pyplot as plt
     folder.mkdir(parents=True, exist_ok=True)
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-    for kind, style in (('batch', 'o-'), ('update', 's--'), ('budget', '^:')):
+    for kind, style in (('batch', 'o-'), ('update', 's--'), ('update (near grid)', 'x--'), ('budget', '^:')):
         pts = [(s['frames'], s[kind]) for s in results['steps'] if kind in s]
         n = [p[0] for p in pts]
         axes[0].plot(n, [p[1]['wall_s'] for p in pts], style, label=kind)
@@ -210,6 +219,7 @@ def main() -> int:
     ap.add_argument('--plots', default=None, help='folder for cost.png')
     ap.add_argument('--full-up-to', type=int, default=5000,
                     help='training frames up to which batch and the unbudgeted update chain run too')
+    ap.add_argument('--earlier', action='store_true', help='also the update chain with --grid near (the earlier search)')
     ap.add_argument('--report-only', action='store_true', help='only write the table and plot from OUT/results.json')
     args = ap.parse_args()
     out = Path(args.out)
@@ -227,17 +237,18 @@ def main() -> int:
     test = out / 'test'
     render(test, 'cloudy', 310, args.test_frames)
     common = ['--every', '1', '--workers', str(args.workers), '--quiet']
-    results = {'frames_per_run': args.frames, 'budget': args.budget, 'workers': args.workers, 'steps': []}
+    results = {'frames_per_run': args.frames, 'budget': args.budget, 'workers': args.workers,
+               'earlier': bool(args.earlier), 'steps': []}
     kept = out / 'results.json'
     if kept.is_file():              # the steps of an earlier run with the same settings are kept (a longer run goes on)
         earlier = json.loads(kept.read_text())
-        if all(earlier.get(k) == results[k] for k in ('frames_per_run', 'budget', 'workers')):
+        if all(earlier.get(k) == results[k] for k in ('frames_per_run', 'budget', 'workers', 'earlier')):
             results['steps'] = earlier['steps'][:args.runs]
             log(f'keeping steps 1..{len(results["steps"])} of {kept}')
     previous = {}
     if results['steps']:
         done = len(results['steps'])
-        previous = {kind: out / f'{kind}{done}' if done > 1 else out / 'batch1' for kind in ('update', 'budget')}
+        previous = {kind: out / f'{file_part(kind)}{done}' if done > 1 else out / 'batch1' for kind in KINDS[1:]}
     for k in range(len(results['steps']) + 1, args.runs + 1):
         step = {'frames': k * args.frames}
         data = joined_list(runs[:k], out / f'train{k}.lst')
@@ -250,19 +261,19 @@ def main() -> int:
                                      out / f'batch{k}.log')
             models['batch'] = batch
         if k > 1:
-            chains = (('update', []), ('budget', ['--budget', str(args.budget)]))
-            for kind, extra in chains if full else chains[1:]:
+            chains = (CHAINS if args.earlier else CHAINS[:1]) + (('budget', ['--budget', str(args.budget)]),)
+            for kind, extra in chains if full else chains[-1:]:
                 log(f'step {k}: {kind} of {previous[kind]} with {runs[k - 1]}')
-                model = out / f'{kind}{k}'
+                model = out / f'{file_part(kind)}{k}'
                 step[kind] = measured(cli('update', str(previous[kind]), str(runs[k - 1] / 'places.lst'), '--out',
-                                          str(model), '--overwrite', *extra, *common), out / f'{kind}{k}.log')
+                                          str(model), '--overwrite', *extra, *common), out / f'{file_part(kind)}{k}.log')
                 models[kind] = model
         for kind, model in models.items():
             step[kind].update(model_facts(model))
-            step[kind].update(classify_time(model, test, out / f'bench_{kind}{k}.json', args.test_frames))
+            step[kind].update(classify_time(model, test, out / f'bench_{file_part(kind)}{k}.json', args.test_frames))
             log(f"step {k} {kind}: {step[kind]['wall_s']:.0f} s, {step[kind]['peak_rss_gb']:.2f} GB, "
                 f"SV {step[kind]['support_vectors']}, classify {step[kind]['classify_ms']}")
-        previous = {kind: models.get(kind, models.get('batch')) for kind in ('update', 'budget')}
+        previous = {kind: models.get(kind, models.get('batch')) for kind in KINDS[1:]}
         results['steps'].append(step)
         (out / 'results.json').write_text(json.dumps(results, indent=1))
     # classification times of every model measured again side by side (round robin, the lower of two
@@ -270,10 +281,11 @@ def main() -> int:
     log('classification time of every model, side by side')
     for _ in range(2):
         for step in results['steps']:
-            for kind in ('batch', 'update', 'budget'):
+            for kind in KINDS:
                 if kind in step:
                     k = step['frames'] // args.frames
-                    again = classify_time(out / f'{kind}{k}', test, out / f'bench_{kind}{k}.json', args.test_frames)
+                    again = classify_time(out / f'{file_part(kind)}{k}', test, out / f'bench_{file_part(kind)}{k}.json',
+                                          args.test_frames)
                     step[kind]['classify_ms'] = {c: min(v, step[kind].get('classify_again_ms', {}).get(c, v))
                                                  for c, v in again['classify_ms'].items()}
                     step[kind]['classify_again_ms'] = step[kind]['classify_ms']

@@ -2,16 +2,22 @@
 """Learning over time on the simulated office: batch training against `update`, with and without a budget.
 
 A sequence of training runs (cloudy, sunny, night, then the camera at 36 cm as a second robot) is
-learned step by step. After every step three models are compared on test runs of every condition seen
+learned step by step. After every step these models are compared on test runs of every condition seen
 so far and of the next unseen one:
 * batch: `train_model` on all the training runs so far;
-* incremental: the previous incremental model `update`d with the new run (the first step is the batch model);
-* budget: the same chain with at most --budget support vectors per cue (approximate reduction).
-Per model and step: place-averaged rate (G-DAS and CRFH alone, the model's default method) per test
-condition, support vectors per cue, model size on disk, and the training/update time (features
-are extracted once per run and passed in, so times are the learning alone; extraction per run is
-reported separately). Exact reduction of the incremental model is applied at every step and the
-support vectors it removes are counted.
+* incremental: the previous incremental model `update`d with the new run (the first step is the batch
+  model), with `update`'s defaults;
+* incremental (earlier rules): the same chain with the earlier rules, `grid='near'` (the model's grid
+  point and its neighbours) and `weights='equal'` (G-DAS weights nearest 1:1);
+* budget: the incremental chain with at most --budget support vectors per cue (approximate reduction),
+  and budget (earlier rules): with the earlier rules and `budget_rule='retrain'`.
+Per model and step: place-averaged rate (G-DAS and each cue alone, the model's default method) per test
+condition, what training chose (C, gamma, G-DAS weights), support vectors per cue, model size on disk,
+and the training/update time (features are extracted once per run and passed in, so times are the
+learning alone; extraction per run is reported separately). For every update the script also says
+whether batch's C and gamma lie in the near grid of the model updated (the earlier rule's reach).
+Exact reduction of the incremental model is applied at every step and the support vectors it removes
+are counted.
 
 A second experiment adds a new place: a model of the cloudy run without one room, updated with the
 sunny run that has it, against batch training on both.
@@ -64,7 +70,15 @@ def extract(dataset, cues):
     return feats, time.perf_counter() - t0
 
 
-def rates(model, test, feats, places_of_interest=None, calibration=None):
+CHAINS = {  # name -> UpdateOptions of the chain (besides every and workers)
+    'incremental': {},
+    'incremental (earlier rules)': {'grid': 'near', 'weights': 'equal'},
+    'budget': {'budget': None},
+    'budget (earlier rules)': {'budget': None, 'grid': 'near', 'weights': 'equal', 'budget_rule': 'retrain'},
+}
+
+
+def rates(model, test, feats, calibration=None):
     """Place-averaged rate of G-DAS and of each cue (model's default method) on a test set's features.
 
     With `calibration` (another model of the same places and cues), that model's Dhat and G-DAS weights
@@ -84,9 +98,8 @@ def rates(model, test, feats, places_of_interest=None, calibration=None):
     y = y[known]
     m = len(model.places)
     out = {c.name: 100 * avg_class_rate(y, decide(method, v).best, m) for c, v in zip(model.cues, per_cue)}
-    # each cue's mean gap between its best and second score: its say in the G-DAS sum
-    out['gap'] = {c.name: float(np.mean(np.diff(np.sort(v, axis=1)[:, -2:], axis=1)))
-                  for c, v in zip(model.cues, per_cue)}
+    # each cue's median confidence (gap between its best and next place): its say in the G-DAS sum
+    out['gap'] = {c.name: float(np.median(decide(method, v).confidence)) for c, v in zip(model.cues, per_cue)}
     best = decide(method, accumulate(per_cue, calibrated.weights[method])).best
     out['gdas'] = 100 * avg_class_rate(y, best, m)
     out['per_place_gdas'] = {p: 100 * float(np.mean(best[y == j] == j)) for j, p in enumerate(model.places)
@@ -107,6 +120,15 @@ def choice(model) -> dict:
     return {'C': {c.name: float(c.svm.C) for c in model.cues},
             'gamma': {c.name: float(c.svm.gamma) for c in model.cues},
             'weights': [float(w) for w in model.weights[model.default_method]]}
+
+
+def in_near_grid(prior, batch) -> dict:
+    """Per cue: whether batch's C and gamma are within the near grid of `prior` (one grid step, a factor of
+    2 in gamma and 10 in C, from the prior's choice), the reach of `update --grid near`."""
+    out = {}
+    for p, b in zip(prior.cues, batch.cues):
+        out[p.name] = bool(abs(np.log2(b.svm.gamma / p.svm.gamma)) <= 1.5 and abs(np.log10(b.svm.C / p.svm.C)) <= 1.5)
+    return out
 
 
 def size_of(model, folder: Path) -> int:
@@ -162,12 +184,14 @@ def main() -> int:
         log(f'extracting {len(test_sets[n])} test frames of {n}')
         test_feats[n], _ = extract(test_sets[n], cues)
     topt = TrainingOptions(every=args.every, workers=1)
-    uopt = UpdateOptions(every=args.every, workers=1)
-    bopt = UpdateOptions(every=args.every, workers=1, budget=args.budget)
+    options = {name: UpdateOptions(every=args.every, workers=1,
+                                   **{k: (args.budget if k == 'budget' else v) for k, v in extra.items()})
+               for name, extra in CHAINS.items()}
     names = [r[0] for r in RUNS]
     results = {'frames': args.frames, 'test_frames': args.test_frames, 'every': args.every, 'budget': args.budget,
-               'extract_seconds': extract_s, 'steps': []}
-    inc = red = None
+               'extract_seconds': extract_s, 'chains': {k: {kk: vv for kk, vv in v.items() if kk != 'budget'}
+                                                        for k, v in CHAINS.items()}, 'steps': []}
+    chain = {}
     for s in range(1, len(names) + 1):
         seen = names[:s]
         log(f'step {s}: batch training on {", ".join(seen)}')
@@ -175,30 +199,31 @@ def main() -> int:
         feats = {c.name: [f for n in seen for f in train_feats[n][c.name]] for c in cues}
         batch, batch_s = timed(train_model, data, topt, features=feats,
                                sequence=concat([train_sets[n] for n in seen]))
-        if s == 1:
-            inc, red, inc_s, red_s = batch, batch, batch_s, batch_s
-        else:
+        models = {'batch': (batch, batch_s)}
+        near = {}
+        for name in CHAINS:
+            if s == 1:
+                models[name] = (batch, batch_s)
+                continue
             n = names[s - 1]
-            log(f'step {s}: update with {n}')
-            inc, inc_s = timed(update_model, inc, sub[n], uopt, features=train_feats[n], sequence=train_sets[n])
-            log(f'step {s}: update with {n}, budget {args.budget}')
-            red, red_s = timed(update_model, red, sub[n], bopt, features=train_feats[n], sequence=train_sets[n])
+            log(f'step {s}: {name}: update with {n}')
+            near[name] = in_near_grid(chain[name], batch)
+            models[name] = timed(update_model, chain[name], sub[n], options[name], features=train_feats[n],
+                                 sequence=train_sets[n])
+        chain = {name: models[name][0] for name in CHAINS}
         tests = names[:s + 1]
-        step = {'step': s, 'runs': seen, 'tests': tests, 'models': {}}
-        for kind, model, seconds in (('batch', batch, batch_s), ('incremental', inc, inc_s), ('budget', red, red_s)):
+        step = {'step': s, 'runs': seen, 'tests': tests, 'models': {}, 'batch_in_near_grid': near}
+        for kind, (model, seconds) in models.items():
             step['models'][kind] = {
                 'seconds': seconds[0], 'cpu_seconds': seconds[1],
                 'support_vectors': {c.name: len(c.svm.support_) for c in model.cues},
-                'bytes': size_of(model, out / 'models' / f'{kind}-step{s}'),
+                'bytes': size_of(model, out / 'models' / f"{kind.replace(' ', '_').strip('()')}-step{s}"),
                 'rates': {t: rates(model, test_sets[t], test_feats[t]) for t in tests},
                 'choice': choice(model)}
-        # why incremental and batch differ: the incremental machines with batch's Dhat and G-DAS weights
-        step['incremental_with_batch_calibration'] = {t: rates(inc, test_sets[t], test_feats[t], calibration=batch)
-                                                      for t in tests}
-        step['exact_removed'] = exact_removed(inc)
+        step['exact_removed'] = exact_removed(chain['incremental'])
         results['steps'].append(step)
         for kind, r in step['models'].items():
-            log(f"  {kind:11s} {r['seconds']:7.1f} s ({r['cpu_seconds']:.1f} s CPU)  SV {r['support_vectors']}  "
+            log(f"  {kind:28s} {r['seconds']:7.1f} s ({r['cpu_seconds']:.1f} s CPU)  SV {r['support_vectors']}  "
                 + '  '.join(f"{t} {v['gdas']:.1f}" for t, v in r['rates'].items()))
         (out / 'results.json').write_text(json.dumps(results, indent=1))
 
@@ -210,14 +235,17 @@ def main() -> int:
         seq = train_sets['cloudy'].subset([i for i, lab in enumerate(train_sets['cloudy'].labels)
                                            if lab != args.new_place])
         old = train_model(first, topt, features=first_feats, sequence=seq)
-        upd, (upd_s, _) = timed(update_model, old, sub['sunny'], uopt, features=train_feats['sunny'],
+        upd, (upd_s, _) = timed(update_model, old, sub['sunny'], options['incremental'], features=train_feats['sunny'],
                                 sequence=train_sets['sunny'])
+        earlier = update_model(old, sub['sunny'], options['incremental (earlier rules)'], features=train_feats['sunny'],
+                               sequence=train_sets['sunny'])
         data = concat([first, sub['sunny']])
         feats = {c.name: first_feats[c.name] + train_feats['sunny'][c.name] for c in cues}
         both, (both_s, _) = timed(train_model, data, topt, features=feats, sequence=concat([seq, train_sets['sunny']]))
         results['new_place'] = {'place': args.new_place, 'update_seconds': upd_s, 'batch_seconds': both_s,
                                 'models': {}}
-        for kind, model in (('before', old), ('batch', both), ('incremental', upd)):
+        for kind, model in (('before', old), ('batch', both), ('incremental', upd),
+                            ('incremental (earlier rules)', earlier)):
             results['new_place']['models'][kind] = {t: rates(model, test_sets[t], test_feats[t])
                                                     for t in ('cloudy', 'sunny')}
         (out / 'results.json').write_text(json.dumps(results, indent=1))
@@ -226,85 +254,93 @@ def main() -> int:
     return 0
 
 
+KINDS = ('batch', 'incremental (earlier rules)', 'incremental', 'budget (earlier rules)', 'budget')
+
+
 def report(results: dict, out: Path, plots: Path) -> None:
     """The tables (markdown) and the plots of rate and support vectors against the step."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
-    lines = ['| step | test | batch G-DAS | incremental G-DAS | budget G-DAS |', '|---|---|---|---|---|']
-    for st in results['steps']:
+    steps = results['steps']
+    lines = ['| step | test | ' + ' | '.join(f'{k} G-DAS' for k in KINDS) + ' |', '|---|---|' + '---|' * len(KINDS)]
+    for st in steps:
         for t in st['tests']:
-            cells = [f"{st['models'][k]['rates'][t]['gdas']:.1f}" for k in ('batch', 'incremental', 'budget')]
             unseen = '' if t in st['runs'] else ' (unseen)'
-            lines.append(f"| {st['step']} | {t}{unseen} | " + ' | '.join(cells) + ' |')
-    lines += ['', 'Why incremental and batch differ: CRFH and SIFT alone, and G-DAS of the incremental machines with '
-              "batch's Dhat and weights (inc+bcal)", '',
-              '| step | test | CRFH batch | CRFH inc | SIFT batch | SIFT inc | G-DAS batch | G-DAS inc '
-              '| G-DAS inc+bcal |',
-              '|---|---|---|---|---|---|---|---|---|']
-    for st in results['steps']:
-        if 'incremental_with_batch_calibration' not in st or st['step'] == 1:
-            continue
+            lines.append(f"| {st['step']} | {t}{unseen} | "
+                         + ' | '.join(f"{st['models'][k]['rates'][t]['gdas']:.1f}" for k in KINDS) + ' |')
+    lines += ['', 'Each cue alone (batch, earlier rules, incremental):', '',
+              '| step | test | CRFH batch | CRFH earlier | CRFH inc | SIFT batch | SIFT earlier | SIFT inc |',
+              '|---|---|---|---|---|---|---|---|']
+    for st in steps[1:]:
         for t in st['tests']:
-            b, i = st['models']['batch']['rates'][t], st['models']['incremental']['rates'][t]
-            x = st['incremental_with_batch_calibration'][t]
-            lines.append(f"| {st['step']} | {t} | {b['crfh']:.1f} | {i['crfh']:.1f} | {b['sift']:.1f} "
-                         f"| {i['sift']:.1f} | {b['gdas']:.1f} | {i['gdas']:.1f} | {x['gdas']:.1f} |")
+            r = [st['models'][k]['rates'][t] for k in ('batch', 'incremental (earlier rules)', 'incremental')]
+            lines.append(f"| {st['step']} | {t} | " + ' | '.join(f'{x[c]:.1f}' for c in ('crfh', 'sift') for x in r) + ' |')
     lines += ['', '| step | model | C crfh | gamma crfh | C sift | gamma sift | G-DAS weights |',
               '|---|---|---|---|---|---|---|']
-    for st in results['steps']:
-        for k in ('batch', 'incremental', 'budget'):
-            ch = st['models'][k].get('choice')
-            if ch:
-                lines.append(f"| {st['step']} | {k} | {ch['C']['crfh']:g} | {ch['gamma']['crfh']:.3g} "
-                             f"| {ch['C']['sift']:g} | {ch['gamma']['sift']:.3g} "
-                             f"| {', '.join(f'{w:.2f}' for w in ch['weights'])} |")
-    lines += ['', '| step | model | SV crfh | SV sift | size (kB) | time (s) | CPU (s) |',
-              '|---|---|---|---|---|---|---|']
-    for st in results['steps']:
-        for k in ('batch', 'incremental', 'budget'):
+    for st in steps:
+        for k in KINDS if st['step'] > 1 else ('batch',):
+            ch = st['models'][k]['choice']
+            lines.append(f"| {st['step']} | {k} | {ch['C']['crfh']:g} | {ch['gamma']['crfh']:.3g} "
+                         f"| {ch['C']['sift']:g} | {ch['gamma']['sift']:.3g} | "
+                         f"{', '.join(f'{w:.2f}' for w in ch['weights'])} |")
+    lines += ['', "Batch's C and gamma within the near grid of the model updated (one grid step of its choice):", '',
+              '| step | chain | crfh | sift |', '|---|---|---|---|']
+    for st in steps[1:]:
+        for k in ('incremental (earlier rules)', 'incremental'):
+            near = st['batch_in_near_grid'][k]
+            lines.append(f"| {st['step']} | {k} | {'yes' if near['crfh'] else 'no'} | {'yes' if near['sift'] else 'no'} |")
+    lines += ['', '| step | model | SV crfh | SV sift | size (kB) | time (s) | CPU (s) |', '|---|---|---|---|---|---|---|']
+    for st in steps:
+        for k in KINDS if st['step'] > 1 else ('batch',):
             r = st['models'][k]
             lines.append(f"| {st['step']} | {k} | {r['support_vectors']['crfh']} | {r['support_vectors']['sift']} | "
                          f"{r['bytes'] / 1000:.0f} | {r['seconds']:.1f} | {r['cpu_seconds']:.1f} |")
     lines += ['', 'exact reduction of the incremental model removes: '
-              + ', '.join(f"step {st['step']}: {st['exact_removed']}" for st in results['steps'])]
+              + ', '.join(f"step {st['step']}: {st['exact_removed']}" for st in steps)]
     if 'new_place' in results:
         np_ = results['new_place']
         place = np_['place']
         lines += ['', f"new place ({place}) added by update: per-place G-DAS rate on the test runs",
-                  '', f'| model | test | {place} | old places (mean) |', '|---|---|---|---|']
+                  '', f'| model | test | {place} | old places (mean) | old places (lowest against batch) |',
+                  '|---|---|---|---|---|']
+        batch = np_['models']['batch']
         for k, per_test in np_['models'].items():
             for t, r in per_test.items():
                 pp = r['per_place_gdas']
                 old = [v for q, v in pp.items() if q != place]
-                lines.append(f"| {k} | {t} | {pp.get(place, float('nan')):.1f} | {np.mean(old):.1f} |")
+                worst = min(v - batch[t]['per_place_gdas'][q] for q, v in pp.items() if q != place)
+                lines.append(f"| {k} | {t} | {pp.get(place, float('nan')):.1f} | {np.mean(old):.1f} | "
+                             f"{'' if k == 'batch' else f'{worst:+.1f}'} |")
         lines.append(f"\nupdate {np_['update_seconds']:.1f} s, batch {np_['batch_seconds']:.1f} s")
     (out / 'table.md').write_text('\n'.join(lines) + '\n')
     plots.mkdir(parents=True, exist_ok=True)
-    steps = [st['step'] for st in results['steps']]
-    tests = results['steps'][-1]['tests']
+    numbers = [st['step'] for st in steps]
+    tests = steps[-1]['tests']
+    styles = {'batch': 'k-o', 'incremental (earlier rules)': 'c:s', 'incremental': 'b-s',
+              'budget (earlier rules)': 'm:^', 'budget': 'r-^'}
     fig, axes = plt.subplots(1, len(tests), figsize=(3.2 * len(tests), 3), sharey=True)
     for ax, t in zip(np.atleast_1d(axes), tests):
-        for k, style in (('batch', 'k-o'), ('incremental', 'b-s'), ('budget', 'r-^')):
-            xs = [st['step'] for st in results['steps'] if t in st['tests']]
-            ys = [st['models'][k]['rates'][t]['gdas'] for st in results['steps'] if t in st['tests']]
-            ax.plot(xs, ys, style, label=k, ms=4)
+        for k in KINDS:
+            xs = [st['step'] for st in steps if t in st['tests']]
+            ys = [st['models'][k]['rates'][t]['gdas'] for st in steps if t in st['tests']]
+            ax.plot(xs, ys, styles[k], label=k, ms=4)
         ax.set_title(f'test: {t}')
         ax.set_xlabel('step')
-        ax.set_xticks(steps)
+        ax.set_xticks(numbers)
     np.atleast_1d(axes)[0].set_ylabel('G-DAS place-averaged rate (%)')
-    np.atleast_1d(axes)[0].legend(fontsize=7)
+    np.atleast_1d(axes)[0].legend(fontsize=6)
     fig.tight_layout()
     fig.savefig(plots / 'rate.png', dpi=110)
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(4.5, 3))
     for k, marker, colour in (('batch', 'o', 'k'), ('incremental', 's', 'b'), ('budget', '^', 'r')):
         for c, ls in (('crfh', '-'), ('sift', '--')):
-            ax.plot(steps, [st['models'][k]['support_vectors'][c] for st in results['steps']], color=colour,
+            ax.plot(numbers, [st['models'][k]['support_vectors'][c] for st in steps], color=colour,
                     marker=marker, linestyle=ls, label=f'{k} {c}', ms=4)
     ax.set_xlabel('step')
     ax.set_ylabel('support vectors')
-    ax.set_xticks(steps)
+    ax.set_xticks(numbers)
     ax.legend(fontsize=6)
     fig.tight_layout()
     fig.savefig(plots / 'support_vectors.png', dpi=110)

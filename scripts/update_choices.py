@@ -10,10 +10,13 @@ cached in OUT/cache (CRFH: chi-square distances; SIFT: the match kernel at gamma
 
 For each rule, the four-step chain (the step-1 batch model updated with each run in turn) is run and
 its G-DAS rate (the default method) compared with batch training on every test run seen so far and the
-next unseen one. The rules are set through the library's options (`UpdateOptions`) where it has them
-and otherwise patched into `training.incremental` for the chain (marked `patched`).
+next unseen one, and the new-place case of the experiment (the cloudy run without the kitchen, updated
+with the sunny run). The rules are set through the library's options (`UpdateOptions`) where it has
+them; the others (coarse to fine, weights at the hold-out maximum, other choices of the kept support
+vectors) replace a function of `training.fit` while their chain runs. CPU seconds are of the learning
+alone, the kernels being cached. Writes OUT/choices.json and OUT/choices.md.
 
-    python scripts/update_choices.py --out build/incremental --json build/incremental/choices.json
+    python scripts/update_choices.py --out build/incremental
 """
 from __future__ import annotations
 
@@ -232,25 +235,29 @@ def run_batch(cache: Cache, every: int) -> list:
     return out
 
 
+@contextlib.contextmanager
+def patched(patches: dict):
+    """`training.fit`'s names replaced by `patches` while the block runs."""
+    from place_recognition.training import fit
+    saved = {k: getattr(fit, k) for k in patches}
+    for k, v in patches.items():
+        setattr(fit, k, v)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            setattr(fit, k, v)
+
+
 def run_chain(cache: Cache, first, every: int, options: dict, patches: dict) -> list:
-    from place_recognition.training import incremental
+    from place_recognition.training.incremental import UpdateOptions, update_model
     out = [(first, 0.0)]
     model = first
     for n in cache.names[1:]:
-        opt = incremental.UpdateOptions(every=every, workers=1, **options)
-        saved = {k: getattr(incremental, k) for k in patches}
-        for k, v in patches.items():
-            if isinstance(v, type) and issubclass(v, PriorWeights):
-                v = v(cache, n)
-            setattr(incremental, k, v(model) if getattr(v, 'per_model', False) else v)
+        opt = UpdateOptions(every=every, workers=1, **options)
         t0 = time.process_time()
-        try:
-            with cache.answering_pairwise():
-                model = incremental.update_model(model, cache.sub[n], opt, features=cache.train_feats[n],
-                                                 sequence=cache.train_sets[n])
-        finally:
-            for k, v in saved.items():
-                setattr(incremental, k, v)
+        with patched(patches), cache.answering_pairwise():
+            model = update_model(model, cache.sub[n], opt, features=cache.train_feats[n], sequence=cache.train_sets[n])
         out.append((model, time.process_time() - t0))
     return out
 
@@ -273,214 +280,51 @@ def new_place_models(cache: Cache, every: int, place: str):
 
 
 def run_new_place(cache: Cache, before, every: int, options: dict, patches: dict):
-    from place_recognition.training import incremental
-    opt = incremental.UpdateOptions(every=every, workers=1, **options)
-    saved = {k: getattr(incremental, k) for k in patches}
-    for k, v in patches.items():
-        if isinstance(v, type) and issubclass(v, PriorWeights):
-            v = v(cache, 'sunny')
-        setattr(incremental, k, v(before) if getattr(v, 'per_model', False) else v)
-    try:
-        with cache.answering_pairwise():
-            return incremental.update_model(before, cache.sub['sunny'], opt, features=cache.train_feats['sunny'],
-                                            sequence=cache.train_sets['sunny'])
-    finally:
-        for k, v in saved.items():
-            setattr(incremental, k, v)
+    from place_recognition.training.incremental import UpdateOptions, update_model
+    opt = UpdateOptions(every=every, workers=1, **options)
+    with patched(patches), cache.answering_pairwise():
+        return update_model(before, cache.sub['sunny'], opt, features=cache.train_feats['sunny'],
+                            sequence=cache.train_sets['sunny'])
 
 
-def per_model(fn):
-    fn.per_model = True
-    return fn
-
-
-# --------------------------------------------------------------------------- rules measured
-def weighted_rate(y, pred, n_classes, weight=None):
-    """Place-averaged rate with each sample counted `weight` times (the frames it stands for)."""
-    if weight is None:
-        from place_recognition.svm.rates import avg_class_rate
-        return avg_class_rate(y, pred, n_classes)
-    rates = [np.average(pred[y == j] == j, weights=weight[y == j]) for j in range(n_classes) if np.any(y == j)]
-    return float(np.mean(rates))
-
-
-def wclimb_search(model):
-    from place_recognition.training import folds as folds_module
-    start = {c.name: (float(c.svm.C), float(c.svm.gamma)) for c in model.cues}
-
-    def search(stats, y, n_classes, splits, C_grid=folds_module.C_GRID, progress=False, label='', workers=1,
-               sample_weight=None):
-        return grid_search(stats, y, n_classes, splits, C_grid, workers, sample_weight, start[label], 'climb',
-                           weighted=True)
-    return search
-
-
-def climb_search(model):
-    """C x gamma by hill climbing on the full grid from the model's point: the 3 x 3 block around the
-    current best, moved while its best is on the block's edge (patched for `cross_validate`)."""
-    from place_recognition.training import folds as folds_module
-    start = {c.name: (float(c.svm.C), float(c.svm.gamma)) for c in model.cues}
-
-    def search(stats, y, n_classes, splits, C_grid=folds_module.C_GRID, progress=False, label='', workers=1,
-               sample_weight=None):
-        return grid_search(stats, y, n_classes, splits, C_grid, workers, sample_weight, start[label], 'climb')
-    return search
-
-
-def coarse_search(model):
-    """Every other grid point first, then the neighbours of the best of those."""
-    from place_recognition.training import folds as folds_module
-    start = {c.name: (float(c.svm.C), float(c.svm.gamma)) for c in model.cues}
-
-    def search(stats, y, n_classes, splits, C_grid=folds_module.C_GRID, progress=False, label='', workers=1,
-               sample_weight=None):
-        return grid_search(stats, y, n_classes, splits, C_grid, workers, sample_weight, start[label], 'coarse')
-    return search
-
-
-def grid_search(stats, y, n_classes, splits, C_grid, workers, sample_weight, start, rule, weighted=False):
-    """The library's cross-validation on a subset of grid points chosen by `rule`."""
+# --------------------------------------------------------------------------- rules the library does not have
+def coarse_search(stats, y, n_classes, splits, C_grid, search='full', start=None, progress=False, label='',
+                  workers=1, sample_weight=None):
+    """Coarse to fine (patched for `fit.search_kernel_parameters`): every other C and gamma of the grid
+    (3 x 3 of 5 x 5), then the 3 x 3 block around the best of those."""
     from place_recognition.svm.multiclass import decide
     from place_recognition.svm.rates import avg_class_rate
     from place_recognition.training.folds import CrossValidation, _assemble, _fold_decisions, _parallel_map
-    gammas = list(stats.gamma_grid())
-    Cs = sorted(float(c) for c in C_grid)
+    gammas, Cs = list(stats.gamma_grid()), sorted(float(c) for c in C_grid)
     splits = list(splits)
     held = np.unique(np.concatenate([t for _, t in splits]))
-    done = {}
-    kernels = {}
+    done, kernels = {}, {}
 
     def evaluate(i, j):
         if (i, j) in done:
-            return done[(i, j)][0]
-        if j not in kernels:
-            kernels[j] = stats.kernel(gammas[j])
-        k = kernels[j]
-        res = _parallel_map(lambda s: _fold_decisions(k, y, n_classes, Cs[i], gammas[j], s[0], s[1], sample_weight),
-                            splits, workers)
+            return
+        kernels.setdefault(j, stats.kernel(gammas[j]))
+        res = _parallel_map(lambda sp: _fold_decisions(kernels[j], y, n_classes, Cs[i], gammas[j], sp[0], sp[1],
+                                                       sample_weight), splits, workers)
         oof = _assemble(res, splits, len(y), n_classes)
-        if weighted and sample_weight is not None:
-            rate = weighted_rate(y[held], decide('oaa', oof.f_oaa[held]).best, n_classes, sample_weight[held])
-        else:
-            rate = avg_class_rate(y[held], decide('oaa', oof.f_oaa[held]).best, n_classes)
-        done[(i, j)] = (rate, oof)
-        return rate
+        done[(i, j)] = (avg_class_rate(y[held], decide('oaa', oof.f_oaa[held]).best, n_classes), oof)
 
-    def best_of(points):
-        return max(points, key=lambda p: (done[p][0], -Cs[p[0]], -p[1]))
-
-    ci = int(np.argmin([abs(np.log(c / start[0])) for c in Cs]))
-    gi = int(np.argmin([abs(np.log(g / start[1])) for g in gammas]))
-    if rule == 'climb':
-        centre = (ci, gi)
-        while True:
-            block = [(i, j) for i in range(max(0, centre[0] - 1), min(len(Cs), centre[0] + 2))
-                     for j in range(max(0, centre[1] - 1), min(len(gammas), centre[1] + 2))]
-            for p in block:
-                evaluate(*p)
-            best = best_of(list(done))
-            if best == centre:
-                break
-            centre = best
-    else:
-        coarse = [(i, j) for i in range(0, len(Cs), 2) for j in range(0, len(gammas), 2)]
-        for p in coarse:
-            evaluate(*p)
-        b = best_of(coarse)
-        for i in range(max(0, b[0] - 1), min(len(Cs), b[0] + 2)):
-            for j in range(max(0, b[1] - 1), min(len(gammas), b[1] + 2)):
-                evaluate(i, j)
-    i, j = best_of(list(done))
-    table = [{'C': Cs[a], 'gamma': gammas[b], 'oof_avg_class_rate': done[(a, b)][0]} for a, b in sorted(done)]
-    if j not in kernels:
-        kernels[j] = stats.kernel(gammas[j])
+    def best():
+        return max(done, key=lambda q: (done[q][0], -Cs[q[0]], -q[1]))
+    for i in range(0, len(Cs), 2):
+        for j in range(0, len(gammas), 2):
+            evaluate(i, j)
+    b = best()
+    for i in range(max(0, b[0] - 1), min(len(Cs), b[0] + 2)):
+        for j in range(max(0, b[1] - 1), min(len(gammas), b[1] + 2)):
+            evaluate(i, j)
+    i, j = best()
+    table = [{'C': Cs[a], 'gamma': gammas[c], 'oof_avg_class_rate': done[(a, c)][0]} for a, c in sorted(done)]
     return CrossValidation(Cs[i], gammas[j], table, kernels[j], done[(i, j)][1])
 
 
-def scale_weights(method, per_cue, y, n_classes):
-    """G-DAS weights by the one-standard-error rule, nearest the weights that equalise the cues' median
-    hold-out confidence (the gap between the best and the next hypothesis) instead of nearest 1:1."""
-    from place_recognition.runtime.gdas import accumulate
-    from place_recognition.svm.multiclass import decide
-    from place_recognition.svm.rates import avg_class_rate, place_rate_se
-    from place_recognition.training.choices import WEIGHT_GRID
-
-    def gap(v):
-        confidence = decide(method, np.asarray(v, np.float64)).confidence
-        return float(np.median(confidence[np.isfinite(confidence)]))
-    weights = [1.0]
-    for p in range(1, len(per_cue)):
-        ref = gap(per_cue[0]) / max(gap(per_cue[p]), 1e-12)
-        preds = [decide(method, accumulate(per_cue[:p + 1], weights + [a])).best for a in WEIGHT_GRID]
-        rates = np.array([avg_class_rate(y, pred, n_classes) for pred in preds])
-        top = int(np.argmax(rates))
-        tolerance = place_rate_se(y, preds[top], n_classes) + 1e-12
-        eligible = [a for a, r in zip(WEIGHT_GRID, rates) if r >= rates[top] - tolerance]
-        weights.append(min(eligible, key=lambda a: (abs(np.log(a / ref)), -a)))
-    return weights
-
-
-def median_confidence(method, v) -> float:
-    from place_recognition.svm.multiclass import decide
-    confidence = decide(method, np.asarray(v, np.float64)).confidence
-    return float(np.median(confidence[np.isfinite(confidence)]))
-
-
-class PriorWeights:
-    """G-DAS weights by the one-standard-error rule, nearest the weights that keep each cue's say in the
-    sum what it was in the model before the update: a_p(before) times the change of the cue's scale
-    relative to the first cue's, the scale being the median confidence on the new run's frames of the
-    machines before (which never saw them) and after (out of fold). Set per update (`for_update`)."""
-
-    per_model = True
-
-    def __init__(self, cache, run: str):
-        self.cache, self.run = cache, run
-
-    def __call__(self, model):
-        cache, feats = self.cache, self.cache.train_feats[self.run]
-        n_new = len(feats['crfh'])
-        before = {}
-        for method in ('moaa', 'moaa-oof', 'oaa', 'oao'):
-            from place_recognition.svm.multiclass import scores
-            per = []
-            for c in model.cues:
-                ids_new = cache.ids(c.name, c.cue.bank(feats[c.name]))
-                ids_sv = cache.ids(c.name, c.support_bank)
-                if c.name == 'crfh':
-                    rows = np.exp(-c.svm.gamma * cache.k['crfh_train'][np.ix_(ids_new, ids_sv)])
-                else:
-                    rows = cache.k['sift_train'][cache.gamma_index(c.svm.gamma)][np.ix_(ids_new, ids_sv)]
-                f_oaa, f_oao = c.svm.decision_function(rows)
-                per.append(median_confidence(method, scores(method, f_oaa, f_oao, c.dhat_for(method))))
-            before[method] = (per, list(model.weights[method]))
-
-        def choose(method, per_cue, y, n_classes):
-            scale, weights_before = before[method]
-            now = [median_confidence(method, v[-n_new:]) for v in per_cue]
-            refs = [weights_before[p] * (scale[p] / scale[0]) / (now[p] / now[0]) for p in range(len(per_cue))]
-            return one_se_weights(method, per_cue, y, n_classes, refs)
-        return choose
-
-
-def one_se_weights(method, per_cue, y, n_classes, refs):
-    from place_recognition.runtime.gdas import accumulate
-    from place_recognition.svm.multiclass import decide
-    from place_recognition.svm.rates import avg_class_rate, place_rate_se
-    from place_recognition.training.choices import WEIGHT_GRID
-    weights = [1.0]
-    for p in range(1, len(per_cue)):
-        preds = [decide(method, accumulate(per_cue[:p + 1], weights + [a])).best for a in WEIGHT_GRID]
-        rates = np.array([avg_class_rate(y, pred, n_classes) for pred in preds])
-        top = int(np.argmax(rates))
-        tolerance = place_rate_se(y, preds[top], n_classes) + 1e-12
-        eligible = [a for a, r in zip(WEIGHT_GRID, rates) if r >= rates[top] - tolerance]
-        weights.append(min(eligible, key=lambda a: (abs(np.log(a / refs[p])), -a)))
-    return weights
-
-
-def best_weights(method, per_cue, y, n_classes):
-    """G-DAS weights at the hold-out maximum (no one-standard-error rule)."""
+def best_weights(method, per_cue, y, n_classes, reference=None):
+    """G-DAS weights at the hold-out maximum, no one-standard-error rule (patched for `fit.choose_weights`)."""
     from place_recognition.runtime.gdas import accumulate
     from place_recognition.svm.multiclass import decide
     from place_recognition.svm.rates import avg_class_rate
@@ -494,76 +338,42 @@ def best_weights(method, per_cue, y, n_classes):
     return weights
 
 
-def projected(keep_rule: str):
-    """A budget reduction that keeps `budget` support vectors chosen by `keep_rule` and, instead of
-    retraining on them, refits their coefficients (and the intercepts) so that every machine's decision
-    values on the training samples change least (weighted least squares, each OaO machine on its two places)."""
-    from place_recognition.svm.multiclass import CueSVM, class_means
-    from place_recognition.training.reduction import Reduction, _choose_kept, _nearest_kept
+def _budget_with(keep):
+    """`reduction.budget_reduce` projecting onto the support vectors `keep(svm, kernel, y, budget, stands_for)`
+    chooses instead of the cover (patched for `fit.budget_reduce`)."""
+    from place_recognition.training import reduction
 
-    def reduce(svm, kernel, y, svm_weight, stands_for, budget):
-        budget = int(budget)
-        m = svm.n_classes_
-        n_sv = len(svm.support_)
-        y = np.asarray(y, np.int64)
-        stands_for = np.asarray(stands_for, np.float64)
-        if n_sv <= budget:
-            owner = _nearest_kept(kernel[:, svm.support_], y, svm.support_labels_)
-            owner[svm.support_] = np.arange(n_sv)
-            return Reduction(svm, np.bincount(owner, weights=stands_for, minlength=n_sv), n_sv, n_sv)
-        if keep_rule == 'cover':
-            keep_mask = _choose_kept(svm, kernel, y, budget)
-        elif keep_rule == 'plain':
-            keep_mask = _plain_cover(svm, kernel, y, budget, stands_for)
-        else:
-            keep_mask = _largest_share(svm, budget)
-        kept = np.sort(svm.support_[keep_mask])
-        f = kernel[:, svm.support_] @ svm.coef_ + svm.intercept_          # (n, M + P)
-        a = np.concatenate([kernel[:, kept], np.ones((len(y), 1))], axis=1)
-        coef = np.zeros((len(kept), svm.coef_.shape[1]))
-        intercept = np.zeros(svm.coef_.shape[1])
-        pairs = svm.pairs_
-        for k in range(svm.coef_.shape[1]):
-            w = stands_for if k < m else stands_for * np.isin(y, pairs[k - m])
-            aw = a * w[:, None]
-            gram = a.T @ aw
-            ridge = 1e-6 * np.trace(gram) / len(gram)
-            gram[np.arange(len(kept)), np.arange(len(kept))] += ridge
-            sol = np.linalg.solve(gram, aw.T @ f[:, k])
-            coef[:, k], intercept[k] = sol[:-1], sol[-1]
-        out = CueSVM(C=svm.C, gamma=svm.gamma)
-        out.n_classes_, out.pairs_ = m, svm.pairs_
-        out.support_, out.support_labels_ = kept, y[kept]
-        out.coef_, out.intercept_ = coef, intercept
-        f_oaa, _ = out.decision_function(kernel[:, kept])
-        out.dhat_ = class_means(f_oaa, y, m, stands_for)
-        owner = _nearest_kept(kernel[:, kept], y, y[kept])
-        owner[kept] = np.arange(len(kept))
-        return Reduction(out, np.bincount(owner, weights=stands_for, minlength=len(kept)), n_sv, len(kept))
+    def reduce(svm, kernel, y, svm_weight, stands_for, budget, rule='project'):
+        saved = reduction._choose_kept
+        reduction._choose_kept = lambda svm_, kernel_, y_, budget_: keep(svm_, kernel_, y_, budget_, stands_for)
+        try:
+            return reduction.budget_reduce(svm, kernel, y, svm_weight, stands_for, budget, rule)
+        finally:
+            reduction._choose_kept = saved
     return reduce
 
 
-def _plain_cover(svm, kernel, y, budget, stands_for=None):
-    """Per place (share in proportion to its support vectors), a greedy facility-location cover of all its
-    support vectors, each weighted by the frames it stands for: near duplicates merge into one."""
-    sv = svm.support_
-    labels = svm.support_labels_
-    weight = np.ones(len(sv)) if stands_for is None else np.asarray(stands_for, np.float64)[sv]
-    k_sv = kernel[np.ix_(sv, sv)]
-    counts = np.bincount(labels, minlength=svm.n_classes_)
+def _shares(labels, n_classes, budget):
+    counts = np.bincount(labels, minlength=n_classes)
     share = np.maximum(1, np.floor(budget * counts / counts.sum()).astype(int))
     while share.sum() > budget:
         share[np.argmax(share)] -= 1
-    spare = budget - share.sum()
-    for j in np.argsort(-(budget * counts / counts.sum() - share))[:spare]:
-        share[j] += 1
+    return share
+
+
+def plain_cover(svm, kernel, y, budget, stands_for):
+    """Per place, a greedy facility-location cover of all its support vectors, each weighted by the frames it
+    stands for (near duplicates merge into one), not by its coefficient bound."""
+    sv, labels = svm.support_, svm.support_labels_
+    weight = np.asarray(stands_for, np.float64)[sv]
+    k_sv = kernel[np.ix_(sv, sv)]
     keep = np.zeros(len(sv), bool)
-    for j in range(svm.n_classes_):
+    for j, q in enumerate(_shares(labels, svm.n_classes_, budget)):
         members = np.flatnonzero(labels == j)
         sim = k_sv[np.ix_(members, members)]
         covered = np.full(len(members), -np.inf)
         chosen = np.zeros(len(members), bool)
-        for _ in range(min(int(share[j]), len(members))):
+        for _ in range(min(int(q), len(members))):
             gain = (weight[members, None] * np.maximum(sim, covered[:, None])).sum(axis=0)
             gain[chosen] = -np.inf
             c = int(np.argmax(gain))
@@ -573,74 +383,64 @@ def _plain_cover(svm, kernel, y, budget, stands_for=None):
     return keep
 
 
-def _largest_share(svm, budget):
-    """Per place (a share of the budget in proportion to its support vectors), the largest max_m |c_im|."""
+def largest_bound(svm, kernel, y, budget, stands_for):
+    """Per place, the support vectors of largest max_m |c_im|."""
     labels = svm.support_labels_
     bound = np.abs(svm.coef_).max(axis=1)
-    counts = np.bincount(labels, minlength=svm.n_classes_)
     keep = np.zeros(len(labels), bool)
-    share = np.maximum(1, np.floor(budget * counts / counts.sum()).astype(int))
-    while share.sum() > budget:
-        share[np.argmax(share)] -= 1
-    for j in range(svm.n_classes_):
+    for j, q in enumerate(_shares(labels, svm.n_classes_, budget)):
         members = np.flatnonzero(labels == j)
-        keep[members[np.argsort(-bound[members])[:share[j]]]] = True
+        keep[members[np.argsort(-bound[members])[:q]]] = True
     return keep
 
 
-def plain_retrain(svm, kernel, y, svm_weight, stands_for, budget):
-    """Today's budget (retrain on the kept ones with their frames' weights), keeping a plain cover."""
-    from place_recognition.training import reduction
-    saved = reduction._choose_kept
-    reduction._choose_kept = lambda svm_, kernel_, y_, budget_: _plain_cover(svm_, kernel_, y_, budget_, stands_for)
-    try:
-        return reduction.budget_reduce(svm, kernel, y, svm_weight, stands_for, budget)
-    finally:
-        reduction._choose_kept = saved
-
-
-RULES = {
-    'today': ({'grid': 'near', 'weights': 'equal'}, {}),
-    'default': ({}, {}),
-    'budget:today': ({'grid': 'near', 'weights': 'equal', 'budget': 150, 'budget_rule': 'retrain'}, {}),
-    'budget:default': ({'budget': 150}, {}),
-    'near': ({'grid': 'near'}, {}),
-    'full': ({'grid': 'full'}, {}),
-    'climb': ({'grid': 'full'}, {'cross_validate': per_model(climb_search)}),
-    'coarse': ({'grid': 'full'}, {'cross_validate': per_model(coarse_search)}),
-    'full+scale-w': ({'grid': 'full'}, {'choose_weights': scale_weights}),
-    'near+scale-w': ({'grid': 'near'}, {'choose_weights': scale_weights}),
-    'full+best-w': ({'grid': 'full'}, {'choose_weights': best_weights}),
-    'full+prior-w': ({'grid': 'full'}, {'choose_weights': PriorWeights}),
-    'near+prior-w': ({'grid': 'near'}, {'choose_weights': PriorWeights}),
-    'climb+scale-w': ({'grid': 'full'}, {'cross_validate': per_model(climb_search), 'choose_weights': scale_weights}),
-    'climb+prior-w': ({'grid': 'full'}, {'cross_validate': per_model(climb_search), 'choose_weights': PriorWeights}),
-    'budget:climb+scale-w': ({'grid': 'full', 'budget': 150},
-                             {'cross_validate': per_model(climb_search), 'choose_weights': scale_weights}),
-    'budget:climb+scale-w+cover-project': ({'grid': 'full', 'budget': 150},
-                                           {'cross_validate': per_model(climb_search), 'choose_weights': scale_weights,
-                                            'budget_reduce': projected('cover')}),
-    'budget:climb+scale-w+plain-project': ({'grid': 'full', 'budget': 150},
-                                           {'cross_validate': per_model(climb_search), 'choose_weights': scale_weights,
-                                            'budget_reduce': projected('plain')}),
-    'budget:climb+scale-w+plain-retrain': ({'grid': 'full', 'budget': 150},
-                                           {'cross_validate': per_model(climb_search), 'choose_weights': scale_weights,
-                                            'budget_reduce': plain_retrain}),
-    'wclimb+prior-w': ({'grid': 'full'}, {'cross_validate': per_model(wclimb_search), 'choose_weights': PriorWeights}),
-    'budget:wclimb+prior-w+cover-project': ({'grid': 'full', 'budget': 150},
-                                            {'cross_validate': per_model(wclimb_search), 'choose_weights': PriorWeights,
-                                             'budget_reduce': projected('cover')}),
-    'budget:wclimb+prior-w': ({'grid': 'full', 'budget': 150},
-                              {'cross_validate': per_model(wclimb_search), 'choose_weights': PriorWeights}),
-    'budget240:climb+prior-w+cover-project': ({'grid': 'full', 'budget': 240},
-                                              {'cross_validate': per_model(climb_search), 'choose_weights': PriorWeights,
-                                               'budget_reduce': projected('cover')}),
-    'budget240:near': ({'grid': 'near', 'budget': 240}, {}),
-    'budget:near': ({'grid': 'near', 'budget': 150}, {}),
-    'budget:full': ({'grid': 'full', 'budget': 150}, {}),
-    'budget:full+cover-project': ({'grid': 'full', 'budget': 150}, {'budget_reduce': projected('cover')}),
-    'budget:full+alpha-project': ({'grid': 'full', 'budget': 150}, {'budget_reduce': projected('alpha')}),
+EARLIER = {'grid': 'near', 'weights': 'equal'}
+RULES = {   # name -> (what it is, UpdateOptions fields, patches of training.fit)
+    'earlier': ('near grid, weights nearest 1:1 (the earlier rules)', EARLIER, {}),
+    'full-equal': ('full grid, weights nearest 1:1', {'grid': 'full', 'weights': 'equal'}, {}),
+    'climb-equal': ('climb, weights nearest 1:1', {'weights': 'equal'}, {}),
+    'coarse-equal': ('coarse to fine, weights nearest 1:1', {'weights': 'equal'},
+                     {'search_kernel_parameters': coarse_search}),
+    'near-scale': ("near grid, weights keeping each cue's say", {'grid': 'near'}, {}),
+    'full-scale': ("full grid, weights keeping each cue's say", {'grid': 'full'}, {}),
+    'default': ("climb, weights keeping each cue's say (the default)", {}, {}),
+    'climb-best': ('climb, weights at the hold-out maximum', {}, {'choose_weights': best_weights}),
+    'budget-earlier': ('budget 150: earlier rules, retrained on the cover',
+                       {**EARLIER, 'budget': 150, 'budget_rule': 'retrain'}, {}),
+    'budget-retrain': ('budget 150: default search and weights, retrained on the cover',
+                       {'budget': 150, 'budget_rule': 'retrain'}, {}),
+    'budget-default': ('budget 150: default search and weights, projected on the cover (the default)',
+                       {'budget': 150}, {}),
+    'budget-plain': ('budget 150: projected on a cover weighted by frames', {'budget': 150},
+                     {'budget_reduce': _budget_with(plain_cover)}),
+    'budget-bound': ('budget 150: projected on the largest coefficient bounds', {'budget': 150},
+                     {'budget_reduce': _budget_with(largest_bound)}),
 }
+
+
+def table(results: dict) -> str:
+    """Per rule and step: the G-DAS rate against batch's on the test runs seen (lowest, mean) and on the
+    unseen one, the update's CPU seconds; then the new place."""
+    lines = ['| rule | step 2: seen (lowest, mean), unseen | step 3 | step 4 | CPU s (steps 2-4) |', '|---|---|---|---|---|']
+    for name, steps in results['rules'].items():
+        cells = []
+        for st in steps[1:]:
+            seen = [st['model'][t] - st['batch'][t] for t in st['model'] if t != st['unseen']]
+            unseen = '' if st['unseen'] is None else f", {st['model'][st['unseen']] - st['batch'][st['unseen']]:+.1f}"
+            cells.append(f'{min(seen):+.1f}, {np.mean(seen):+.1f}{unseen}')
+        cpu = ', '.join(f"{st['cpu_s']:.1f}" for st in steps[1:])
+        lines.append(f"| {RULES[name][0]} | " + ' | '.join(cells) + f' | {cpu} |')
+    batch_cpu = ', '.join(f"{st['batch_cpu_s']:.1f}" for st in next(iter(results['rules'].values()))[1:])
+    lines += ['', f'batch training CPU s (steps 2-4): {batch_cpu}']
+    np_ = results['new_place']
+    place = np_['place']
+    lines += ['', f'| rule | {place}: cloudy, sunny (batch {np_["batch"]["cloudy"][place]:.1f}, '
+                  f'{np_["batch"]["sunny"][place]:.1f}) | old places against batch: mean, lowest |', '|---|---|---|']
+    for name, per in np_['rules'].items():
+        old = [per[t][q] - np_['batch'][t][q] for t in per for q in per[t] if q != place]
+        lines.append(f"| {RULES[name][0]} | {per['cloudy'][place]:.1f}, {per['sunny'][place]:.1f} | "
+                     f'{np.mean(old):+.1f}, {min(old):+.1f} |')
+    return '\n'.join(lines) + '\n'
 
 
 def summary(cache: Cache, batch: list, chain: list) -> dict:
@@ -649,7 +449,8 @@ def summary(cache: Cache, batch: list, chain: list) -> dict:
         tests = cache.names[:s + 1]
         rb = {t: cache.rates(b, t) for t in tests}
         rm = {t: cache.rates(m, t) for t in tests}
-        steps.append({'step': s, 'batch': {t: r['gdas'] for t, r in rb.items()},
+        steps.append({'step': s, 'unseen': tests[-1] if s < len(cache.names) else None,
+                      'batch': {t: r['gdas'] for t, r in rb.items()},
                       'model': {t: r['gdas'] for t, r in rm.items()},
                       'cue': {t: {c: r[c] for c in ('crfh', 'sift')} for t, r in rm.items()},
                       'gap': {t: r['gap'] for t, r in rm.items()},
@@ -663,10 +464,11 @@ def main() -> int:
     p.add_argument('--out', default='build/incremental')
     p.add_argument('--every', type=int, default=4)
     p.add_argument('--rules', default=','.join(RULES), help='comma-separated rules to measure')
-    p.add_argument('--json', default=None)
+    p.add_argument('--json', default=None, help='every number (default OUT/choices.json)')
     p.add_argument('--new-place', default='kitchen', help='room left out of the first run of the new-place case')
     args = p.parse_args()
     out = Path(args.out)
+    args.json = args.json or str(out / 'choices.json')
     cache = Cache(out, args.every)
     log('batch models')
     batch = run_batch(cache, args.every)
@@ -676,7 +478,7 @@ def main() -> int:
                                           'before': {t: cache.rates(before, t)['per_place_gdas']
                                                      for t in ('cloudy', 'sunny')}}}
     for name in args.rules.split(','):
-        options, patches = RULES[name]
+        _, options, patches = RULES[name]
         log(f'chain: {name}')
         chain = run_chain(cache, batch[0][0], args.every, options, patches)
         results['rules'][name] = summary(cache, batch, chain)
@@ -696,6 +498,8 @@ def main() -> int:
                 f"{st['batch_cpu_s']:.1f}")
         if args.json:
             Path(args.json).write_text(json.dumps(results, indent=1))
+    (out / 'choices.md').write_text(table(results))
+    print(table(results))
     return 0
 
 
