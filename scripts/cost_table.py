@@ -219,7 +219,8 @@ def main() -> int:
     ap.add_argument('--plots', default=None, help='folder for cost.png')
     ap.add_argument('--full-up-to', type=int, default=5000,
                     help='training frames up to which batch and the unbudgeted update chain run too')
-    ap.add_argument('--earlier', action='store_true', help='also the update chain with --grid near (the earlier search)')
+    ap.add_argument('--earlier', action='store_true',
+                    help='also the update chain with --grid near (the earlier search)')
     ap.add_argument('--report-only', action='store_true', help='only write the table and plot from OUT/results.json')
     args = ap.parse_args()
     out = Path(args.out)
@@ -266,7 +267,8 @@ def main() -> int:
                 log(f'step {k}: {kind} of {previous[kind]} with {runs[k - 1]}')
                 model = out / f'{file_part(kind)}{k}'
                 step[kind] = measured(cli('update', str(previous[kind]), str(runs[k - 1] / 'places.lst'), '--out',
-                                          str(model), '--overwrite', *extra, *common), out / f'{file_part(kind)}{k}.log')
+                                          str(model), '--overwrite', *extra, *common),
+                                      out / f'{file_part(kind)}{k}.log')
                 models[kind] = model
         for kind, model in models.items():
             step[kind].update(model_facts(model))

@@ -275,7 +275,8 @@ def report(results: dict, out: Path, plots: Path) -> None:
     for st in steps[1:]:
         for t in st['tests']:
             r = [st['models'][k]['rates'][t] for k in ('batch', 'incremental (earlier rules)', 'incremental')]
-            lines.append(f"| {st['step']} | {t} | " + ' | '.join(f'{x[c]:.1f}' for c in ('crfh', 'sift') for x in r) + ' |')
+            lines.append(f"| {st['step']} | {t} | "
+                         + ' | '.join(f'{x[c]:.1f}' for c in ('crfh', 'sift') for x in r) + ' |')
     lines += ['', '| step | model | C crfh | gamma crfh | C sift | gamma sift | G-DAS weights |',
               '|---|---|---|---|---|---|---|']
     for st in steps:
@@ -289,8 +290,10 @@ def report(results: dict, out: Path, plots: Path) -> None:
     for st in steps[1:]:
         for k in ('incremental (earlier rules)', 'incremental'):
             near = st['batch_in_near_grid'][k]
-            lines.append(f"| {st['step']} | {k} | {'yes' if near['crfh'] else 'no'} | {'yes' if near['sift'] else 'no'} |")
-    lines += ['', '| step | model | SV crfh | SV sift | size (kB) | time (s) | CPU (s) |', '|---|---|---|---|---|---|---|']
+            yes = {c: 'yes' if near[c] else 'no' for c in ('crfh', 'sift')}
+            lines.append(f"| {st['step']} | {k} | {yes['crfh']} | {yes['sift']} |")
+    lines += ['', '| step | model | SV crfh | SV sift | size (kB) | time (s) | CPU (s) |',
+              '|---|---|---|---|---|---|---|']
     for st in steps:
         for k in KINDS if st['step'] > 1 else ('batch',):
             r = st['models'][k]

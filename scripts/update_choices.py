@@ -100,7 +100,8 @@ class Cache:
         log(f'extracting {len(dataset)} frames of {dataset.root}')
         feats = ie.extract(dataset, list(self.cues.values()))[0]
         h = feats['crfh']
-        arrays = {'crfh_keys': np.concatenate([f.keys for f in h]), 'crfh_counts': np.concatenate([f.counts for f in h]),
+        arrays = {'crfh_keys': np.concatenate([f.keys for f in h]),
+                  'crfh_counts': np.concatenate([f.counts for f in h]),
                   'crfh_offsets': np.concatenate([[0], np.cumsum([len(f) for f in h])]).astype(np.int64),
                   'crfh_pixels': np.array([f.n_pixels for f in h], np.int64)}
         arrays.update(self.cues['sift'].bank(feats['sift']).to_arrays('sift_'))
@@ -124,8 +125,8 @@ class Cache:
             blocks = []
             for n in self.names:
                 log(f'match similarities of the {n} test frames')
-                ms = MatchSimilarities.compute(self.test_bank['sift'].subset(self.test_rows[n]), self.train_bank['sift'],
-                                               workers=2)
+                ms = MatchSimilarities.compute(self.test_bank['sift'].subset(self.test_rows[n]),
+                                               self.train_bank['sift'], workers=2)
                 blocks.append(np.stack([ms.kernel(g) for g in SIFT_GAMMAS]))
                 del ms
             arrays['sift_test'] = np.concatenate(blocks, axis=1)
@@ -215,7 +216,8 @@ class Cache:
 
 # --------------------------------------------------------------------------- the chains
 def choice(model) -> dict:
-    return {'C': {c.name: float(c.svm.C) for c in model.cues}, 'gamma': {c.name: float(c.svm.gamma) for c in model.cues},
+    return {'C': {c.name: float(c.svm.C) for c in model.cues},
+            'gamma': {c.name: float(c.svm.gamma) for c in model.cues},
             'weights': [float(w) for w in model.weights[model.default_method]],
             'sv': {c.name: int(len(c.svm.support_)) for c in model.cues}}
 
@@ -421,7 +423,8 @@ RULES = {   # name -> (what it is, UpdateOptions fields, patches of training.fit
 def table(results: dict) -> str:
     """Per rule and step: the G-DAS rate against batch's on the test runs seen (lowest, mean) and on the
     unseen one, the update's CPU seconds; then the new place."""
-    lines = ['| rule | step 2: seen (lowest, mean), unseen | step 3 | step 4 | CPU s (steps 2-4) |', '|---|---|---|---|---|']
+    lines = ['| rule | step 2: seen (lowest, mean), unseen | step 3 | step 4 | CPU s (steps 2-4) |',
+             '|---|---|---|---|---|']
     for name, steps in results['rules'].items():
         cells = []
         for st in steps[1:]:
@@ -473,10 +476,10 @@ def main() -> int:
     log('batch models')
     batch = run_batch(cache, args.every)
     before, both = new_place_models(cache, args.every, args.new_place)
+    tests = ('cloudy', 'sunny')
     results = {'rules': {}, 'new_place': {'place': args.new_place, 'rules': {},
-                                          'batch': {t: cache.rates(both, t)['per_place_gdas'] for t in ('cloudy', 'sunny')},
-                                          'before': {t: cache.rates(before, t)['per_place_gdas']
-                                                     for t in ('cloudy', 'sunny')}}}
+                                          'batch': {t: cache.rates(both, t)['per_place_gdas'] for t in tests},
+                                          'before': {t: cache.rates(before, t)['per_place_gdas'] for t in tests}}}
     for name in args.rules.split(','):
         _, options, patches = RULES[name]
         log(f'chain: {name}')
@@ -485,9 +488,10 @@ def main() -> int:
         upd = run_new_place(cache, before, args.every, options, patches)
         per = {t: cache.rates(upd, t)['per_place_gdas'] for t in ('cloudy', 'sunny')}
         results['new_place']['rules'][name] = per
+        batch_np = results['new_place']['batch']
         log('  new place: ' + '  '.join(
-            f"{t} {args.new_place} {per[t][args.new_place]:.1f} (batch {results['new_place']['batch'][t][args.new_place]:.1f})"
-            f" old worst {min(per[t][q] - results['new_place']['batch'][t][q] for q in per[t] if q != args.new_place):+.1f}"
+            f"{t} {args.new_place} {per[t][args.new_place]:.1f} (batch {batch_np[t][args.new_place]:.1f})"
+            f" old worst {min(per[t][q] - batch_np[t][q] for q in per[t] if q != args.new_place):+.1f}"
             for t in per))
         for st in results['rules'][name][1:]:
             diff = ' '.join(f"{t} {st['model'][t] - st['batch'][t]:+.1f}" for t in st['model'])

@@ -161,7 +161,8 @@ class RunSize:
                 rh = max(1, int(round(h * tw / w)))
                 line = f'{RESIZED} {count} frame(s) of {w}x{h} to {tw}x{rh} (the frame size is {tw}x{th})'
             else:
-                line = f'{count} frame(s) of {w}x{h} taken at their size (within {100 * TOLERANCE:g} % of the width {tw})'
+                line = (f'{count} frame(s) of {w}x{h} taken at their size '
+                        f'(within {100 * TOLERANCE:g} % of the width {tw})')
             if not _same_aspect((w, h), (tw, th)):
                 line += (f'; their aspect ratio {_ratio(w, h)} is not the {_ratio(tw, th)} of {tw}x{th}: the width is '
                          'matched (the same horizontal field of view is assumed), so they see '

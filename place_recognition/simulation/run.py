@@ -3,7 +3,8 @@
 `Simulation(lighting, camera_height, seed, frames)` builds everything the seed decides (drive,
 furniture, doors, lamps, people, sun) and bakes the light once; `frames()` then yields one
 `SimFrame` per pose. `size` is the camera's (width, height) in pixels (default 320 x 240) at the same
-horizontal field of view: another robot's camera; the drive and the scene do not depend on it. `write_run` stores a run as IDOL-style images plus `places.lst` (and optionally a
+horizontal field of view: another robot's camera; the drive and the scene do not depend on it.
+`write_run` stores a run as IDOL-style images plus `places.lst` (and optionally a
 rosbag2 bag). The same arguments always give the same images.
 """
 from __future__ import annotations

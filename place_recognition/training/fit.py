@@ -307,7 +307,8 @@ def _fit_cue(cue, old: CueModel | None, old_weight: np.ndarray, feats: list, y_n
         facts.update({'n_support_before_reduction': int(red.before), 'kept_support_vectors': int(n_old),
                       'new_frames': int(len(y_new)), 'search': s.search})
     left_out = [(p, left_out_place(kernel, y, m, C, gamma, p), dhat_oof) for p in range(m)] if leave_out else []
-    return _CueFit(model, (oof, dhat_oof, ids[held], held, y), facts, {'before': int(red.before), 'after': int(red.after)},
+    return _CueFit(model, (oof, dhat_oof, ids[held], held, y), facts,
+                   {'before': int(red.before), 'after': int(red.after)},
                    f'{cue.name}: {problem}' if problem else None, scale_before, len(splits), len(holdout), left_out)
 
 
@@ -347,7 +348,8 @@ def _first_entry(model: PlaceModel) -> dict:
 def _calibration_targets(prior: PlaceModel | None, s: FitSettings) -> tuple[float, float, float]:
     """(unknown_rate, target_precision, fps): the settings', else the model's, else the package defaults."""
     kept = {} if prior is None else (prior.training.get('calibration') or {})
-    unknown_rate = s.unknown_rate if s.unknown_rate is not None else float(kept.get('unknown_rate', DEFAULT_UNKNOWN_RATE))
+    unknown_rate = s.unknown_rate if s.unknown_rate is not None else float(
+        kept.get('unknown_rate', DEFAULT_UNKNOWN_RATE))
     target_precision = s.target_precision if s.target_precision is not None else float(
         kept.get('target_precision', DEFAULT_TARGET_PRECISION))
     fps = s.fps if s.fps is not None else (float(prior.calibration.fps) if prior is not None else DEFAULT_FPS)
@@ -436,8 +438,8 @@ def fit_model(prior: PlaceModel | None, dataset, s: FitSettings, *, features: di
                              f'{unusable[default_method]}; choose another method')
         replaced = {'was': default_method, 'now': DEFAULT_METHOD, 'why': unusable[default_method]}
         default_method = DEFAULT_METHOD
-    scores_by_method = {method: [f.holdout[0].scores(method, f.holdout[1])[rows] for f, rows in zip(fits, aligned['rows'])]
-                        for method in METHODS}
+    scores_by_method = {method: [f.holdout[0].scores(method, f.holdout[1])[rows]
+                                 for f, rows in zip(fits, aligned['rows'])] for method in METHODS}
     if prior is None or s.weights_rule == 'equal':
         references = {method: None for method in METHODS}
     else:
@@ -485,7 +487,8 @@ def fit_model(prior: PlaceModel | None, dataset, s: FitSettings, *, features: di
         **overrides)
     calibration_facts['sequence'] = {'frames': int(len(sequence)),
                                      'times': 'stamps' if getattr(sequence, 'stamps', None) is not None
-                                     else f'frame order at {fps:g} fps' + (f', every {step}th frame' if step > 1 else '')}
+                                     else f'frame order at {fps:g} fps'
+                                     + (f', every {step}th frame' if step > 1 else '')}
     if prior is not None:
         calibration_facts['held_out'] = aligned['facts']
 

@@ -619,7 +619,8 @@ def test_train_workers_must_be_positive(tiny_set, tmp_path, capsys):
     (['--lighting', 'cloudy', '--camera-height', '-0.4', '--seed', '1'], 'camera height must be between'),
     (['--lighting', 'cloudy', '--camera-height', '0.98', '--seed', '1.5'], '--seed must be a whole number'),
     (['--lighting', 'cloudy', '--camera-height', '0.98', '--seed', '1', '--frames', '3'], 'frames must be'),
-    (['--lighting', 'cloudy', '--camera-height', '0.98', '--seed', '1', '--size', '640'], '--size must be WIDTHxHEIGHT'),
+    (['--lighting', 'cloudy', '--camera-height', '0.98', '--seed', '1', '--size', '640'],
+     '--size must be WIDTHxHEIGHT'),
     (['--lighting', 'cloudy', '--camera-height', '0.98', '--seed', '1', '--size', '16x12'], 'camera size must be'),
 ])
 def test_simulate_errors_are_one_line(options, message, tmp_path, capsys):

@@ -600,7 +600,8 @@ def test_features_of_a_run_are_extracted_from_the_conformed_frames(synth_dataset
     from place_recognition.data.dataset import Dataset
     from place_recognition.data.framesize import conform
     from place_recognition.training.extraction import extract_features
-    images = [cv2.resize(img, None, fx=2, fy=2, interpolation=cv2.INTER_LINEAR) for img in synth_dataset.iter_images()][:4]
+    images = [cv2.resize(img, None, fx=2, fy=2, interpolation=cv2.INTER_LINEAR)
+              for img in synth_dataset.iter_images()][:4]
     big = Dataset(names=[f'f{i}' for i in range(4)], labels=synth_dataset.labels[:4], root='big', _frames=images)
     h, w = synth_dataset.image(0).shape[:2]
     cue = make_cue('crfh')
