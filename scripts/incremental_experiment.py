@@ -72,9 +72,10 @@ def extract(dataset, cues):
 
 CHAINS = {  # name -> UpdateOptions of the chain (besides every and workers)
     'incremental': {},
-    'incremental (earlier rules)': {'grid': 'near', 'weights': 'equal'},
+    'incremental (earlier rules)': {'grid': 'near', 'weights': 'equal', 'fold_rule': 'dealt'},
     'budget': {'budget': None},
-    'budget (earlier rules)': {'budget': None, 'grid': 'near', 'weights': 'equal', 'budget_rule': 'retrain'},
+    'budget (earlier rules)': {'budget': None, 'grid': 'near', 'weights': 'equal', 'fold_rule': 'dealt',
+                               'budget_rule': 'retrain'},
 }
 
 

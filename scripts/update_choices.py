@@ -17,6 +17,7 @@ vectors) replace a function of `training.fit` while their chain runs. CPU second
 alone, the kernels being cached. Writes OUT/choices.json and OUT/choices.md.
 
     python scripts/update_choices.py --out build/incremental
+    python scripts/update_choices.py --out build/incremental-111 --seed 111     # the same on other runs
 """
 from __future__ import annotations
 
@@ -58,12 +59,15 @@ def mean_best_distance(ms, bank) -> np.ndarray:
 class Cache:
     """Features of the training (every `every`-th) and test frames of every run, and their kernels."""
 
-    def __init__(self, out: Path, every: int):
+    def __init__(self, out: Path, every: int, seed: int = 101, frames: int = 400, test_frames: int = 200):
         from place_recognition.cues.cue import make_cue
         from place_recognition.data.dataset import every_nth
         from place_recognition.data.load import load_dataset
         self.cues = {n: make_cue(n) for n in ('crfh', 'sift')}
         self.names = [r[0] for r in ie.RUNS]
+        for k, (name, lighting, height, _) in enumerate(ie.RUNS):     # rendered when missing
+            ie.render(out / f'train-{name}', lighting, height, seed + k, frames)
+            ie.render(out / f'test-{name}', lighting, height, seed + k + ie.TEST_SEED_OFFSET, test_frames)
         self.train_sets = {n: load_dataset(str(out / f'train-{n}' / 'places.lst')) for n in self.names}
         self.test_sets = {n: load_dataset(str(out / f'test-{n}' / 'places.lst')) for n in self.names}
         self.sub = {n: every_nth(d, every) for n, d in self.train_sets.items()}
@@ -396,23 +400,20 @@ def largest_bound(svm, kernel, y, budget, stands_for):
     return keep
 
 
-EARLIER = {'grid': 'near', 'weights': 'equal'}
+EARLIER = {'grid': 'near', 'weights': 'equal', 'fold_rule': 'dealt'}
 RULES = {   # name -> (what it is, UpdateOptions fields, patches of training.fit)
-    'earlier': ('near grid, weights nearest 1:1 (the earlier rules)', EARLIER, {}),
-    'full-equal': ('full grid, weights nearest 1:1', {'grid': 'full', 'weights': 'equal'}, {}),
-    'climb-equal': ('climb, weights nearest 1:1', {'weights': 'equal'}, {}),
-    'coarse-equal': ('coarse to fine, weights nearest 1:1', {'weights': 'equal'},
-                     {'search_kernel_parameters': coarse_search}),
-    'near-scale': ("near grid, weights keeping each cue's say", {'grid': 'near'}, {}),
-    'full-scale': ("full grid, weights keeping each cue's say", {'grid': 'full'}, {}),
-    'default': ("climb, weights keeping each cue's say (the default)", {}, {}),
-    'climb-best': ('climb, weights at the hold-out maximum', {}, {'choose_weights': best_weights}),
-    'budget-earlier': ('budget 150: earlier rules, retrained on the cover',
+    'earlier': ("near grid, weights nearest 1:1, folds dealt kept / new (the earlier rules)", EARLIER, {}),
+    'near': ("near grid", {'grid': 'near'}, {}),
+    'full': ("full grid", {'grid': 'full'}, {}),
+    'coarse': ("coarse to fine", {}, {'search_kernel_parameters': coarse_search}),
+    'default': ("climb, weights keeping each cue's say, train's folds (the default)", {}, {}),
+    'equal': ("climb, weights nearest 1:1", {'weights': 'equal'}, {}),
+    'best': ("climb, weights at the hold-out maximum", {}, {'choose_weights': best_weights}),
+    'dealt': ("climb, weights keeping each cue's say, folds dealt kept / new", {'fold_rule': 'dealt'}, {}),
+    'budget-earlier': ('budget 150: the earlier rules, retrained on the cover',
                        {**EARLIER, 'budget': 150, 'budget_rule': 'retrain'}, {}),
-    'budget-retrain': ('budget 150: default search and weights, retrained on the cover',
-                       {'budget': 150, 'budget_rule': 'retrain'}, {}),
-    'budget-default': ('budget 150: default search and weights, projected on the cover (the default)',
-                       {'budget': 150}, {}),
+    'budget-retrain': ('budget 150: retrained on the cover', {'budget': 150, 'budget_rule': 'retrain'}, {}),
+    'budget-default': ('budget 150: projected on the cover (the default)', {'budget': 150}, {}),
     'budget-plain': ('budget 150: projected on a cover weighted by frames', {'budget': 150},
                      {'budget_reduce': _budget_with(plain_cover)}),
     'budget-bound': ('budget 150: projected on the largest coefficient bounds', {'budget': 150},
@@ -469,10 +470,13 @@ def main() -> int:
     p.add_argument('--rules', default=','.join(RULES), help='comma-separated rules to measure')
     p.add_argument('--json', default=None, help='every number (default OUT/choices.json)')
     p.add_argument('--new-place', default='kitchen', help='room left out of the first run of the new-place case')
+    p.add_argument('--seed', type=int, default=101,
+                   help="seed of the first training run (the others follow; test runs' are 100 more); default 101, "
+                        "the experiment's runs")
     args = p.parse_args()
     out = Path(args.out)
     args.json = args.json or str(out / 'choices.json')
-    cache = Cache(out, args.every)
+    cache = Cache(out, args.every, args.seed)
     log('batch models')
     batch = run_batch(cache, args.every)
     before, both = new_place_models(cache, args.every, args.new_place)

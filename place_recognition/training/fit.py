@@ -4,9 +4,12 @@
 Each cue is trained on its samples: the support vectors of the model before (none for `train`), each
 standing for the training frames it replaced (`support_weights`), and the run's frames (every `every`-th
 of each place). Everything is chosen on those samples only:
-1. C and gamma per cue by cross-validation on shuffled folds (`folds.folds_for`; with kept support
-   vectors `update_folds`, dealt per place over kept and new samples, so a choice that forgets the old
-   runs costs rate): from nothing over the whole grid, from a model by the update's search rule
+1. C and gamma per cue by cross-validation on shuffled folds: `train`'s (`folds.folds_for`, stratified
+   by place) over the kept and the new samples alike, so the kept support vectors are held out in turn
+   (a choice that forgets the old runs costs rate) and an update whose model kept every frame as a
+   support vector cross-validates exactly as batch training on all the frames would (a place with fewer
+   than two samples, which `folds_for` cannot split, and `fold_rule='dealt'`, the earlier rule:
+   `update_folds`). From nothing over the whole grid, from a model by the update's search rule
    (`folds.search_kernel_parameters`: from the model's point, `climb` by default).
 2. The machines on all samples, each weighted by the frames it stands for (a per-sample C), reduced
    as asked (`exact`: repeated features merged; a budget: `reduction.budget_reduce`).
@@ -102,6 +105,7 @@ class FitSettings:
     budget_rule: str = 'project'          # how a budget's kept support vectors get their coefficients
     sv_weight: str = 'count'
     weights_rule: str = 'scale'           # G-DAS weights nearest equal ('equal') or the scale-kept reference
+    fold_rule: str = 'train'              # an update's folds: train's (`folds_for`) or 'dealt' (`update_folds`)
     default_method: str = DEFAULT_METHOD
     method_asked: bool = True
     unknown_rate: float | None = None     # None: the model's (the package default from nothing)
@@ -263,7 +267,7 @@ def _fit_cue(cue, old: CueModel | None, old_weight: np.ndarray, feats: list, y_n
     # weights only where samples stand for other frames: from nothing every sample is one frame
     svm_weight = None if old is None else (stands_for if s.sv_weight == 'count' else np.ones(len(y)))
     keys = feature_keys(bank) if s.reduce == 'exact' else [b''] * len(y)
-    if old is None:
+    if old is None or (s.fold_rule == 'train' and np.bincount(y, minlength=m).min() >= 2):
         splits = folds_for(y, s.folds, s.seed)
         holdout = folds_for(y, s.folds, s.seed, contiguous=True)
     else:
@@ -531,6 +535,7 @@ def fit_model(prior: PlaceModel | None, dataset, s: FitSettings, *, features: di
     if prior is not None:
         training['incremental'] = {'runs': len(history), 'sv_weight': s.sv_weight, 'reduction': s.reduce or 'none',
                                    'budget': s.budget, 'search': s.search, 'weights': s.weights_rule,
+                                   'folds': s.fold_rule,
                                    **({'budget_rule': s.budget_rule} if s.budget is not None else {})}
     training['scikit_learn'] = sklearn.__version__
     training['trained_at'] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec='seconds')

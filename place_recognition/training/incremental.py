@@ -17,8 +17,10 @@ training, every training sample hands its frames to the most similar support vec
 the new model's `support_weight` again says how many frames each one stands for.
 
 Choices, as `train` makes them, on the new run's frames plus the kept support vectors (`fit`):
-1. C and gamma per cue by cross-validation: shuffled folds dealt per place over both (the kept support
-   vectors are held out in turn as well, so a choice that forgets the old runs is penalised). By default
+1. C and gamma per cue by cross-validation: `train`'s shuffled folds over both (the kept support
+   vectors are held out in turn as well, so a choice that forgets the old runs is penalised; a model that
+   kept every frame cross-validates as batch training would; `fold_rule='dealt'`: kept and new samples
+   dealt round the folds separately, the earlier rule). By default
    (`grid='climb'`) a climb on the whole grid from the model's C and gamma (`folds.climb`): the 3 x 3
    block around the best point, moved until its centre is best, so it reaches what the whole grid would
    choose where the rate rises towards it, at about half the fits of the whole grid; `grid='near'`
@@ -59,6 +61,7 @@ REDUCTIONS = ('exact', 'approximate')
 SV_WEIGHTS = ('count', 'one')
 GRIDS = SEARCHES
 WEIGHT_RULES = ('scale', 'equal')
+FOLD_RULES = ('train', 'dealt')
 
 
 @dataclass
@@ -75,6 +78,7 @@ class UpdateOptions:
     grid: str = 'climb'              # C x gamma searched from the model's choice: climb, near or full
     weights: str = 'scale'           # G-DAS weights nearest those keeping each cue's say ('scale') or equal
     budget_rule: str = 'project'     # a budget's kept support vectors: coefficients projected, or 'retrain'
+    fold_rule: str = 'train'         # cross-validation folds: train's over all samples, or 'dealt' (kept, new)
     default_method: str | None = None   # None: the model's (replaced by moaa, and said, if no longer sound)
     unknown_rate: float | None = None
     target_precision: float | None = None
@@ -109,6 +113,8 @@ class UpdateOptions:
             raise InvalidOption('grid', f"must be one of {', '.join(GRIDS)}, got {self.grid!r}")
         if self.weights not in WEIGHT_RULES:
             raise InvalidOption('weights', f"must be one of {', '.join(WEIGHT_RULES)}, got {self.weights!r}")
+        if self.fold_rule not in FOLD_RULES:
+            raise InvalidOption('fold_rule', f"must be one of {', '.join(FOLD_RULES)}, got {self.fold_rule!r}")
         if self.budget_rule not in BUDGET_RULES:
             raise InvalidOption('budget_rule', f"must be one of {', '.join(BUDGET_RULES)}, got {self.budget_rule!r}")
         if self.default_method is not None and self.default_method not in METHODS:
@@ -138,6 +144,7 @@ def update_model(model: PlaceModel, dataset, options: UpdateOptions | None = Non
         cue_names=tuple(model.cue_names), cue_configs={c.name: c.config for c in model.cues}, every=opt.every,
         folds=opt.folds, seed=opt.seed, C_grid=tuple(opt.C_grid), search=opt.grid, reduce=opt.reduce,
         budget=opt.budget, budget_rule=opt.budget_rule, sv_weight=opt.sv_weight, weights_rule=opt.weights,
+        fold_rule=opt.fold_rule,
         default_method=opt.default_method or model.default_method, method_asked=opt.default_method is not None,
         unknown_rate=opt.unknown_rate, target_precision=opt.target_precision, fps=opt.fps, progress=opt.progress,
         workers=opt.workers)

@@ -1,7 +1,8 @@
 """Training: features, kernel parameters by cross-validation, G-DAS weights and the default tau.
 
-Everything that is chosen is chosen on the training set only, with shuffled, stratified folds
-(contiguous folds of a drive hold whole stretches of one place out and bias the estimates):
+`train_model` is the fitting path `update` uses (`fit.fit_model`) started from an empty model; its options
+are `TrainingOptions`. Everything that is chosen is chosen on the training set only, with shuffled,
+stratified folds (contiguous folds of a drive hold whole stretches of one place out and bias the estimates):
 1. C and gamma per cue: the grid point with the best out-of-fold place-averaged OaA rate.
 2. Out-of-fold decision values of every training frame, with the chosen C and gamma. They give
    Dhat_oof (mean out-of-fold f_j over place j: the `moaa-oof` method) and the scores on which the

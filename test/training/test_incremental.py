@@ -404,3 +404,21 @@ def test_budget_rules_keep_every_place_and_the_projection_stays_nearer_the_full_
         assert red.stands_for.sum() == pytest.approx(len(y))
         agree[r] = np.mean(full == np.argmax(red.svm.decision_function(kernel[:, red.svm.support_])[0], 1))
     assert agree['project'] >= agree['retrain'] and agree[rule] >= 0.85, agree
+
+
+def test_an_update_of_a_model_that_kept_every_frame_cross_validates_as_batch_training(synth_dataset):
+    """The update's folds are train's over kept and new samples alike: where the model kept every frame as a
+    support vector (each standing for itself; a small C keeps them all), the update cross-validates exactly
+    as training on all the frames; the earlier rule (kept and new samples dealt apart) does not."""
+    small_C = dict(C_grid=(0.1,), **FAST)
+    known = [i for i, label in enumerate(synth_dataset.labels) if label != 'gamma']
+    prior = train_model(synth_dataset.subset(known), TrainingOptions(cues=('crfh', 'sift'), **small_C))
+    assert all(len(c.svm.support_) == len(known) for c in prior.cues)
+    run = synth_dataset.subset([i for i, label in enumerate(synth_dataset.labels) if label == 'gamma'])
+    upd = update_model(prior, run, UpdateOptions(grid='full', **small_C))
+    batch = train_model(synth_dataset, TrainingOptions(cues=('crfh', 'sift'), **small_C))
+    dealt = update_model(prior, run, UpdateOptions(grid='full', fold_rule='dealt', **small_C))
+    for u, b, d in zip(upd.cues, batch.cues, dealt.cues):    # Dhat_oof: the mean out-of-fold value per place
+        assert (u.svm.C, u.svm.gamma) == (b.svm.C, b.svm.gamma)
+        np.testing.assert_allclose(u.dhat_oof, b.dhat_oof, rtol=1e-9, atol=1e-12)
+        assert not np.allclose(d.dhat_oof, b.dhat_oof, rtol=1e-6)
