@@ -414,6 +414,8 @@ RULES = {   # name -> (what it is, UpdateOptions fields, patches of training.fit
                        {**EARLIER, 'budget': 150, 'budget_rule': 'retrain'}, {}),
     'budget-retrain': ('budget 150: retrained on the cover', {'budget': 150, 'budget_rule': 'retrain'}, {}),
     'budget-default': ('budget 150: projected on the cover (the default)', {'budget': 150}, {}),
+    'budget-dealt': ('budget 150: projected on the cover, folds dealt kept / new',
+                     {'budget': 150, 'fold_rule': 'dealt'}, {}),
     'budget-plain': ('budget 150: projected on a cover weighted by frames', {'budget': 150},
                      {'budget_reduce': _budget_with(plain_cover)}),
     'budget-bound': ('budget 150: projected on the largest coefficient bounds', {'budget': 150},

@@ -422,3 +422,14 @@ def test_an_update_of_a_model_that_kept_every_frame_cross_validates_as_batch_tra
         assert (u.svm.C, u.svm.gamma) == (b.svm.C, b.svm.gamma)
         np.testing.assert_allclose(u.dhat_oof, b.dhat_oof, rtol=1e-9, atol=1e-12)
         assert not np.allclose(d.dhat_oof, b.dhat_oof, rtol=1e-6)
+
+
+def test_train_calibrates_on_places_left_out_and_an_update_on_its_held_out_frames_alone(synth_model, updated):
+    """The one fitting path: from nothing (three places) each place is left out in turn as unknown frames of
+    the calibration; an update calibrates on its held-out known frames alone (no place left out, no other
+    building)."""
+    trained = synth_model.training['calibration']
+    assert trained['unknown_frames'] == {'place left out': len(synth_model.training['frame_digests'])}
+    assert synth_model.training['other_building'] is None
+    upd = updated.training['calibration']
+    assert upd['unknown_frames'] == {} and 'other_building' not in updated.training
