@@ -6,7 +6,8 @@ updated with the run of the camera at 36 cm (cloudy, seed 104) as rendered by th
 horizontal field of view: 320x240 (the model's size), 640x480 (4:3, resized to 320x240 by `update`) and
 640x360 (16:9, resized to 320x180: the same width, less seen above and below). The 640x480 run is also
 updated after resizing it by hand, with `cv2.INTER_AREA` (what `update` and `classify` do) and with
-`cv2.INTER_NEAREST` (every other pixel: another resize). Batch training on the cloudy run and the 36 cm
+`cv2.INTER_NEAREST` (every other pixel: another resize). The 320x240 run is also updated with the
+folds dealt kept / new (`fold_rule='dealt'`) instead of `train`'s. Batch training on the cloudy run and the 36 cm
 run at 320x240 is the reference.
 
 Each model is rated (G-DAS, the default method, place-averaged) on test runs of the cloudy camera
@@ -171,6 +172,11 @@ def main() -> int:
         t0 = time.process_time()
         model = update_model(base, run, uopt)
         models[f'updated with {name}'] = (model, time.process_time() - t0, model.history[-1]['frame_sizes'])
+    log('update with 36 cm at 320x240, folds dealt kept / new')
+    t0 = time.process_time()
+    model = update_model(base, data['320x240'], UpdateOptions(every=args.every, workers=1, fold_rule='dealt'))
+    models['updated with 36 cm at 320x240, folds dealt kept / new'] = (model, time.process_time() - t0,
+                                                                      model.history[-1]['frame_sizes'])
     log('batch on cloudy and 36 cm at 320x240')
     from place_recognition.data.dataset import Dataset
     both = Dataset(names=data['cloudy'].names + data['320x240'].names,
