@@ -16,7 +16,10 @@ of each place). Everything is chosen on those samples only:
 3. Held-out decisions on contiguous stretches of the samples (the run's frames in drive order, the
    kept support vectors in their training order), from machines reduced as the saved ones are: Dhat_oof
    where a reduction changes the machines (otherwise the cross-validation's out-of-fold pass gives it),
-   the G-DAS weights, tau and the calibration (`choices`, `calibrate.calibrate_model`). The G-DAS
+   the G-DAS weights, tau and the calibration (`choices`, `calibrate.calibrate_model`; from nothing also
+   on unknown frames: each place left out in turn, `folds.left_out_place`, and another building's frames
+   if given, with the blur threshold from the training frames' sharpness; an update on its held-out
+   known frames alone). The G-DAS
    weights are chosen by the one-standard-error rule nearest a reference: equal weights from nothing,
    and for an update the model's weights scaled by how each cue's scores changed scale against the first
    cue's (`reference_weights`), so a cue whose new machine scores flatter keeps its say in the sum.
