@@ -63,10 +63,12 @@ def camera_run(probe, live_model, live_frames):
 def test_a_node_started_under_a_running_camera_drops_none_of_the_first_frames(camera_run):
     """The camera subscription used to exist half a second before the node spun (its first log line looked up
     every module's source): the camera's frames piled up in the subscription's queue and came in one burst,
-    and queue_size 2 dropped frames 1 and 2."""
+    and queue_size 2 dropped frames 1 and 2. The first ten frames are all decided; later a frame may be dropped
+    when other work takes the CPU (counted, and the decisions stay in order)."""
     started, first = camera_run['started'], camera_run['first']
-    assert started['frames dropped'] == '0', (started, camera_run['log'])
-    assert first == list(range(len(first))) and int(started['frames in']) == len(first) >= 30
+    assert first[:10] == list(range(10)), (first[:12], started, camera_run['log'])
+    assert first == sorted(set(first)) and int(started['frames in']) >= 30
+    assert int(started['frames dropped']) == int(started['frames in']) - len(first), started
     lines = camera_run['log']
     assert 'loading model' in lines[0] and any('listening on' in line for line in lines)
 

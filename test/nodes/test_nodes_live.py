@@ -123,15 +123,16 @@ def test_the_docs_navigation_example_decodes_live_decisions_of_a_larger_camera(p
     assert docs and all(d.notes and d.notes[0].startswith('resized 192x192 to 96x96') for d in docs)
     assert all(d.filtered is not None for d in docs)           # the node filters: the filtered flag is the one
 
-    def variant(d, filtered):                                  # the same decision with another filtered answer
+    def variant(d, filtered, **fields):                        # the same decision with another filtered answer
         doc = d.to_dict()
         doc.pop('filtered', None) if filtered is None else doc.update(filtered=filtered)
-        return PlaceDecision.from_dict(doc)
+        return PlaceDecision.from_dict({**doc, **fields})
 
-    # these frames change place every frame, so the filter never vouches for one: the live decisions, then
-    # each with a reliable filtered answer of its place, then each without a filtered answer
+    # these frames change place every frame, so the filter never vouches for one, and this small model's
+    # held-out decisions are too few for a per-frame reliable: the live decisions, then each with a reliable
+    # filtered answer of its place, then each without a filtered answer as it is and flagged reliable
     fed = docs + [variant(d, {**d.filtered, 'label': d.label, 'unknown': False, 'reliable': True}) for d in docs] \
-        + [variant(d, None) for d in docs]
+        + [variant(d, None) for d in docs] + [variant(d, None, reliable=True) for d in docs]
     for d in fed:
         listener.on_decision(d.to_msg())
     acted = [d for d in fed if d.filtered_reliable or (d.filtered_reliable is None and d.reliable and not d.flags)]
