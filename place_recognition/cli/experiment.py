@@ -191,14 +191,16 @@ def format_open_set(result: dict) -> list[str]:
             line += (f", unknown frames decided unknown {pct(o.get('unknown_recall'))} of {o['n_unknown']}, "
                      f"novelty AUROC {'n/a' if auc is None else f'{auc:.3f}'}")
         lines.append(line)
+    def unknown_flagged(rates: dict) -> str:      # the unknown frames a reliable flag was set on, where there were any
+        if not rates.get('n_unknown'):
+            return ''
+        return (f"; unknown frames flagged {pct(rates.get('unknown_flagged'))}, precision counting them "
+                f"{pct(rates.get('precision_with_unknown'))}")
+
     r = result.get('reliable') or {}
     if r.get('calibrated'):
-        line = (f"reliable per frame ({r['method']}, target {pct(r.get('target_precision'))}): precision "
-                f"{pct(r.get('precision'))}, coverage {pct(r.get('coverage'))}")
-        if r.get('n_unknown'):
-            line += (f"; unknown frames flagged {pct(r.get('unknown_flagged'))}, precision counting them "
-                     f"{pct(r.get('precision_with_unknown'))}")
-        lines.append(line)
+        lines.append(f"reliable per frame ({r['method']}, target {pct(r.get('target_precision'))}): precision "
+                     f"{pct(r.get('precision'))}, coverage {pct(r.get('coverage'))}{unknown_flagged(r)}")
     score = lambda s: 'n/a' if not s else f"{s['score']:g} of {s['frames']}"    # noqa: E731
     clef = o.get('imageclef')
     if clef:
@@ -213,12 +215,8 @@ def format_open_set(result: dict) -> list[str]:
                      f"true {t['true_switches']}), median delay {'n/a' if delay is None else f'{delay:g}'} frames")
         fr = t.get('reliable') or {}
         if fr.get('threshold') is not None:
-            line = (f"filtered reliable (posterior >= {fr['threshold']:g}): precision {pct(fr.get('precision'))}, "
-                    f"coverage {pct(fr.get('coverage'))}")
-            if fr.get('n_unknown'):
-                line += (f"; unknown frames flagged {pct(fr.get('unknown_flagged'))}, precision counting them "
-                         f"{pct(fr.get('precision_with_unknown'))}")
-            lines.append(line)
+            lines.append(f"filtered reliable (posterior >= {fr['threshold']:g}): precision "
+                         f"{pct(fr.get('precision'))}, coverage {pct(fr.get('coverage'))}{unknown_flagged(fr)}")
         clef = t.get('imageclef')
         if clef:
             lines.append(f"ImageCLEF score filtered: {score(clef['filtered'])} (refraining unless reliable "

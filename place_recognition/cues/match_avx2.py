@@ -47,7 +47,7 @@ import numpy as np
 
 from place_recognition.cues import compiled
 from place_recognition.cues.banks import _ragged_arange
-from place_recognition.cues.match_vnni import _inverse_norms, aligned_empty, integer_descriptors
+from place_recognition.cues.match_vnni import ExactTiles, _inverse_norms, aligned_empty, integer_descriptors
 
 LANES = 8                    # int32 lanes per vector (256 bits)
 REGISTERS = 12               # frame-descriptor vectors per pass: 12 int32 accumulators, three broadcast
@@ -71,7 +71,7 @@ def _host_has_avx2() -> bool:
 AVAILABLE = _host_has_avx2()
 
 
-class ChunkTiles:
+class ChunkTiles(ExactTiles):
     """A bank's support descriptors as chunks of byte steps for `best_matches`, in the kernel's order: by
     their counts of chunks of 3, 2 and 1 steps."""
 
@@ -94,16 +94,6 @@ class ChunkTiles:
         self.row_image = np.ascontiguousarray(position[image_of_row][order], np.int64)  # non-empty image
         self.rank = np.empty(len(order), np.int64)              # support row -> kernel position
         self.rank[order] = np.arange(len(order))
-
-    @classmethod
-    def from_bank(cls, descriptors: np.ndarray, offsets: np.ndarray) -> 'ChunkTiles | None':
-        """Tiles of a bank, or None when its descriptors are not integer SIFT vectors (or it is empty)."""
-        integers = integer_descriptors(descriptors)
-        if integers is None or len(integers) == 0:
-            return None
-        tiles = cls(integers, np.asarray(offsets, np.int64))
-        tiles.best_matches(np.asarray(descriptors[:1], np.float32))   # compile (or load) now, not on a frame
-        return tiles
 
     def best_matches(self, query: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """(best_ab, best_ba) as the float32 product gives them: for each query row its largest cosine with

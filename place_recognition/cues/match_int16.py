@@ -43,7 +43,7 @@ import os
 import numpy as np
 
 from place_recognition.cues import compiled
-from place_recognition.cues.match_vnni import _inverse_norms, aligned_empty, integer_descriptors
+from place_recognition.cues.match_vnni import ExactTiles, _inverse_norms, aligned_empty, integer_descriptors
 
 LANES = 8                    # int32 lanes per vector (256 bits: AVX2; NEON splits it in two)
 REGISTERS = 12               # frame-descriptor vectors per pass: 12 accumulators, the two broadcasts and
@@ -71,7 +71,7 @@ def _host_has_int16_simd() -> bool:
 AVAILABLE = _host_has_int16_simd()
 
 
-class PairTiles:
+class PairTiles(ExactTiles):
     """A bank's support descriptors as int16 pairs for `best_matches`."""
 
     def __init__(self, integers: np.ndarray, offsets: np.ndarray):
@@ -85,16 +85,6 @@ class PairTiles:
         position = np.full(len(lengths), -1, np.int64)
         position[self.nonempty] = np.arange(len(self.nonempty))
         self.row_image = np.ascontiguousarray(position[image_of_row], np.int64)   # row -> its non-empty image
-
-    @classmethod
-    def from_bank(cls, descriptors: np.ndarray, offsets: np.ndarray) -> 'PairTiles | None':
-        """Tiles of a bank, or None when its descriptors are not integer SIFT vectors (or it is empty)."""
-        integers = integer_descriptors(descriptors)
-        if integers is None or len(integers) == 0:
-            return None
-        tiles = cls(integers, np.asarray(offsets, np.int64))
-        tiles.best_matches(np.asarray(descriptors[:1], np.float32))   # compile (or load) now, not on a frame
-        return tiles
 
     def best_matches(self, query: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """(best_ab, best_ba) as the float32 product gives them: for each query row its largest cosine with

@@ -92,7 +92,23 @@ def aligned_empty(shape: tuple, dtype, alignment: int = 64) -> np.ndarray:
     return raw[start:start + size].view(dtype).reshape(shape)
 
 
-class MatchTiles:
+class ExactTiles:
+    """What every exact-product layout shares: it is built from a bank's integer descriptors (`from_bank`),
+    and its kernel compiled (or read from numba's cache) when it is built, not on a robot's first frame.
+    Subclasses take (integer descriptors, offsets) and give `best_matches`."""
+
+    @classmethod
+    def from_bank(cls, descriptors: np.ndarray, offsets: np.ndarray):
+        """Tiles of a bank, or None when its descriptors are not integer SIFT vectors (or it is empty)."""
+        integers = integer_descriptors(descriptors)
+        if integers is None or len(integers) == 0:
+            return None
+        tiles = cls(integers, np.asarray(offsets, np.int64))
+        tiles.best_matches(np.asarray(descriptors[:1], np.float32))   # compile (or load) now, not on a frame
+        return tiles
+
+
+class MatchTiles(ExactTiles):
     """A bank's support descriptors as signed-byte tiles for `best_matches`."""
 
     def __init__(self, integers: np.ndarray, offsets: np.ndarray):
@@ -113,16 +129,6 @@ class MatchTiles:
         real = within < lengths[self.nonempty][slot_image]
         first_slot[rows[real]] = np.flatnonzero(real)
         self.first_slot = first_slot          # original row -> its slot (every row has one)
-
-    @classmethod
-    def from_bank(cls, descriptors: np.ndarray, offsets: np.ndarray) -> 'MatchTiles | None':
-        """Tiles of a bank, or None when its descriptors are not integer SIFT vectors (or it is empty)."""
-        integers = integer_descriptors(descriptors)
-        if integers is None or len(integers) == 0:
-            return None
-        tiles = cls(integers, np.asarray(offsets, np.int64))
-        tiles.best_matches(np.asarray(descriptors[:1], np.float32))   # compile (or load) now, not on a frame
-        return tiles
 
     def best_matches(self, query: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """(best_ab, best_ba) as the float32 product gives them: for each query row its largest cosine with

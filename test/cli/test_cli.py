@@ -771,3 +771,18 @@ def test_a_simulator_run_is_not_its_own_other_building(tiny_set, tmp_path):
     assert main(['train', str(run), '--out', str(out), '--every', '1', '--folds', '3', '--quiet']) == 0
     facts = json.loads((out / 'model.json').read_text())['training']['calibration']
     assert facts['unknown_frames'] == {'place left out': 24}
+
+
+def test_the_reliable_lines_say_the_unknown_frames_flagged_only_where_there_were_unknown_frames():
+    from place_recognition.cli.experiment import format_open_set
+    unknown = {'n_unknown': 10, 'unknown_flagged': 0.1, 'precision_with_unknown': 0.9}
+    per_frame = {'calibrated': True, 'method': 'moaa', 'target_precision': 0.99, 'precision': 0.98, 'coverage': 0.5}
+    temporal = {'method': 'moaa', 'avg_class_rate': 0.9, 'raw_avg_class_rate': 0.8, 'switches': 3, 'raw_switches': 5,
+                'true_switches': 3, 'delay_frames_median': 2, 'reliable': {'threshold': 0.999, 'precision': 1.0,
+                                                                         'coverage': 0.4, **unknown}}
+    lines = format_open_set({'reliable': {**per_frame, **unknown}, 'temporal': temporal})
+    assert lines[0] == ('reliable per frame (moaa, target 99.0%): precision 98.0%, coverage 50.0%; unknown frames '
+                        'flagged 10.0%, precision counting them 90.0%')
+    assert lines[-1] == ('filtered reliable (posterior >= 0.999): precision 100.0%, coverage 40.0%; unknown frames '
+                         'flagged 10.0%, precision counting them 90.0%')
+    assert format_open_set({'reliable': per_frame})[0].endswith('coverage 50.0%')
