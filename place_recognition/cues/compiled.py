@@ -47,6 +47,36 @@ AVX512 = host_has('avx512f') and not _EXACT_ROWS
 AVX2 = host_has('avx2', 'fma') and not AVX512 and not _EXACT_ROWS
 
 
+class VectorCode:
+    """The address, load and broadcast steps every hand-written vector kernel's codegen uses (an llvmlite IR
+    builder and its vectors of `lanes` 32-bit lanes): written once for the AVX2 and the 16-bit-pair SIFT products
+    (the AVX-512 VNNI kernel keeps its own copy: no CPU here can compile it, so a change there is untested)."""
+
+    def __init__(self, builder, lanes: int):
+        from llvmlite import ir
+        self._ir, self._builder = ir, builder
+        self._i64 = ir.IntType(64)
+        self._mask = ir.Constant(ir.VectorType(ir.IntType(32), lanes), [0] * lanes)
+
+    def at(self, ptr, *terms):
+        """ptr + sum of scale * value over (scale, value) terms (values are i64), as a GEP."""
+        ir, builder = self._ir, self._builder
+        offset = ir.Constant(self._i64, 0)
+        for scale, value in terms:
+            offset = builder.add(offset, builder.mul(value, ir.Constant(self._i64, scale)))
+        return builder.gep(ptr, [offset])
+
+    def vector(self, ptr, kind):
+        """A vector of `kind` loaded from ptr (4-byte alignment: no alignment is assumed)."""
+        return self._builder.load(self._builder.bitcast(ptr, kind.as_pointer()), align=4)
+
+    def splat(self, value, kind):
+        """`value` in every lane of a vector of `kind`."""
+        ir, builder = self._ir, self._builder
+        v = builder.insert_element(ir.Constant(kind, None), value, ir.Constant(ir.IntType(32), 0))
+        return builder.shuffle_vector(v, ir.Constant(kind, None), self._mask)
+
+
 def _compiled(function):
     """njit with numba's on-disk cache; without it where numba finds no writable cache folder (a
     read-only install and no writable home), rather than failing at import: then each process compiles

@@ -275,18 +275,8 @@ if AVAILABLE:
                 q_ptr, qi_ptr, g_ptr, w_ptr, cc_ptr, rs_ptr, corr_ptr, si_ptr, rb_ptr, cb_ptr = (
                     builder.bitcast(a.data, k.as_pointer()) for a, k in zip(arrays, kinds))
 
-                def at(ptr, *terms):
-                    offset = ir.Constant(_I64, 0)
-                    for scale, value in terms:
-                        offset = builder.add(offset, builder.mul(value, ir.Constant(_I64, scale)))
-                    return builder.gep(ptr, [offset])
-
-                def vector(ptr, kind):
-                    return builder.load(builder.bitcast(ptr, kind.as_pointer()), align=4)
-
-                def splat(value, kind):
-                    v = builder.insert_element(ir.Constant(kind, None), value, ir.Constant(_I32, 0))
-                    return builder.shuffle_vector(v, ir.Constant(kind, None), ir.Constant(_VI, [0] * LANES))
+                code = compiled.VectorCode(builder, LANES)
+                at, vector, splat = code.at, code.vector, code.splat
 
                 module = builder.module
                 maxps = cgutils.get_or_insert_function(module, ir.FunctionType(_VF, [_VF] * 2),
