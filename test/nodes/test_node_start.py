@@ -66,7 +66,8 @@ def test_a_node_started_under_a_running_camera_decides_its_frames_in_order(camer
     may be dropped when other work takes the CPU for more than the queue's two frame periods)."""
     started, first = camera_run['started'], camera_run['first']
     assert first == sorted(set(first)) and int(started['frames in']) == len(first) + int(started['frames dropped'])
-    assert len(first) >= 30 and first[0] <= 2, (first[:12], started)
+    # 3 s of a 15 fps camera; with other tests on both cores the camera thread itself sent 22 in one run
+    assert len(first) >= 10 and first[0] <= 2, (first[:12], started)
     lines = camera_run['log']
     assert 'loading model' in lines[0] and any('listening on' in line for line in lines)
 
