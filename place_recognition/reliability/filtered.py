@@ -10,22 +10,31 @@ frames before this one. The filtered answer is reliable when
   uninformative, is not vouched for by the stretch before it),
 * this frame's novelty is at most `RELIABLE_NOVELTY` (inside what the model knows: below the centre of the
   filter's novelty curve, where a frame favours a known place), and
-* the filter has named that place for at least `RELIABLE_DWELL_SEC` (2 s, `temporal.state_dwell`): when the
-  robot enters a room it does not know that looks like a known one, the filter follows the frames into the
-  look-alike place within a few frames and its posterior is back above the threshold at once; a stretch that
-  has only just begun says nothing yet about whether it is a real change.
+* the filter has settled on that place: it has named it for at least `RELIABLE_DWELL_SEC` (5 s,
+  `temporal.state_dwell`) and changed its answer at most `RELIABLE_CHANGES` times (2, the change to this place
+  included) in the last `RELIABLE_WINDOW_SEC` (8 s, `temporal.state_changes`). When the robot enters a room it
+  does not know that looks like known ones, the filter follows the frames into one look-alike place after
+  another, each within a few frames, and its posterior is back above the threshold at once; a stretch that
+  has only just begun, or one of a filter that keeps changing its mind, says nothing yet about whether it is a
+  real change. On a known place the filter holds one answer for the whole visit.
 
-The posterior threshold is `DEFAULT_POSTERIOR` (0.999) and the dwell `RELIABLE_DWELL_SEC` for every model.
-The held-out sequences cannot choose them, and training records why (`filtered_reliable_facts`): the filter
-runs over the held-out decisions in drive order (the contiguous hold-out stretches, as for the gate), and once
-more for each place with that place's frames replaced by their leave-one-place-out decisions (an unknown room
-entered in the middle of a drive; a frame of it flagged reliable is an error). Each held-out stretch is
-missing from the model that scores it, so these sequences are far harder than a drive along the trained route
-(held-out rates of 55-64 % against 81-88 % on the new drives of docs/open-set.md), and their frames are
-`every` frames of the drive apart (1 s for a model of every 5th frame at 5 fps), so the filter's posterior and
-dwell there mean something else than on a drive: on them no posterior of `POSTERIOR_GRID` reaches a 99 %
-precision for most models, with or without a dwell of up to 20 s, while on those drives 0.999 with 2 s does
-(docs/open-set.md).
+The posterior threshold `DEFAULT_POSTERIOR` (0.999), the dwell and the changes are package defaults, chosen
+over the whole open-set table of docs/open-set.md and checked on sets that chose nothing. What the training
+frames decide per model is whether the filtered answer may vouch at all (`vouches`): when the filter, with those
+defaults, flags more than `LEFT_OUT_FLAG_LIMIT` (2 %) of the frames of the places left out in turn (rooms of
+the same building the model never saw), the model's places look too much alike for any of them to be vouched
+for, and its filtered `reliable` is never set (the posterior stored as null; an update keeps it so).
+
+The held-out sequences cannot choose the posterior or the rule, and training records why
+(`filtered_reliable_facts`): the filter runs over the held-out decisions in drive order (the contiguous
+hold-out stretches, as for the gate), and once more for each place with that place's frames replaced by their
+leave-one-place-out decisions (an unknown room entered in the middle of a drive; a frame of it flagged
+reliable is an error). Each held-out stretch is missing from the model that scores it, so these sequences are
+far harder than a drive along the trained route (held-out rates of 55-64 % against 81-88 % on the new drives
+of docs/open-set.md), and their frames are `every` frames of the drive apart (1 s for a model of every 5th
+frame at 5 fps), so the filter's posterior and dwell there mean something else than on a drive: on them no
+posterior of `POSTERIOR_GRID` reaches a 99 % precision for most models. What they do show is a model that
+vouches for rooms it was never shown: the share of left-out frames flagged.
 """
 from __future__ import annotations
 
@@ -41,6 +50,9 @@ POSTERIOR_GRID = (0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 0.999)
 
 
 DEFAULT_POSTERIOR = 0.999      # the filter's posterior a reliable filtered answer needs
+
+
+LEFT_OUT_FLAG_LIMIT = 0.02     # the largest share of left-out places' frames the filtered answer may vouch for
 
 
 LEFT_OUT_GAP = 1.0             # how far behind a left-out place's best other place is put (it was never scored)
@@ -78,13 +90,19 @@ def _replace(d: OpenDecisions, rows: np.ndarray, other: OpenDecisions) -> OpenDe
 
 def filtered_reliable_facts(make_filter, known: OpenDecisions, times: np.ndarray, y: np.ndarray,
                             left_out: Sequence[tuple[int, np.ndarray, OpenDecisions]], target: float,
-                            grid: Sequence[float] = POSTERIOR_GRID) -> dict:
-    """The filtered `reliable` of one method on the held-out sequences, at each posterior of `grid` (see the
-    module docstring): precision (left-out frames counted as errors), flagged frames, known coverage, and the
-    smallest posterior reaching `target` there (`holdout_choice`, None when none does).
+                            grid: Sequence[float] = POSTERIOR_GRID, posterior: float = DEFAULT_POSTERIOR,
+                            limit: float = LEFT_OUT_FLAG_LIMIT) -> dict:
+    """The filtered `reliable` of one method on the held-out sequences, at each posterior of `grid` and at
+    `posterior` (see the module docstring): precision (left-out frames counted as errors), flagged frames, known
+    coverage, the smallest posterior reaching `target` there (`holdout_choice`, None when none does), and whether
+    the model may vouch at `posterior` (`vouches`: at most `limit` of the left-out frames flagged).
 
     make_filter() gives a fresh filter; known: held-out decisions in drive order (times, true places y);
     left_out: (place, rows of `known` that are that place's frames, their leave-one-place-out decisions)."""
+    if not 0.0 < posterior <= 1.0 or not 0.0 <= limit < 1.0:
+        raise ValueError(f'posterior must be in (0, 1] and limit in [0, 1), got {posterior} and {limit}')
+    asked = float(posterior)         # (the loops below name each run's posteriors `posterior`)
+    grid = sorted({float(t) for t in grid} | {asked})
     y = np.asarray(y, np.int64)
     m = int(known.gaps.shape[1])
     runs = []
@@ -114,9 +132,16 @@ def filtered_reliable_facts(make_filter, known: OpenDecisions, times: np.ndarray
                       'left_out_flagged': unknown_flagged, 'known_coverage': known_coverage})
         if chosen is None and flagged and precision >= target - 1e-12:
             chosen = float(t)
-    return {'posterior': DEFAULT_POSTERIOR, 'target_precision': float(target),
-            'left_out_frames': int(sum(len(r) for _, r, _ in left_out)), 'holdout_grid': table,
-            'holdout_choice': chosen}
+    n_left_out = int(sum(len(r) for _, r, _ in left_out))
+    at = next(r for r in table if r['posterior'] == asked)
+    share = at['left_out_flagged'] / n_left_out if n_left_out else None
+    vouches = share is None or share <= limit + 1e-12
+    why = ('no place left out: nothing says the model cannot vouch' if share is None else
+           f"{at['left_out_flagged']} of {n_left_out} frames of places left out flagged ({100 * share:.1f} %, "
+           f"limit {100 * limit:g} %)")
+    return {'posterior': asked, 'target_precision': float(target), 'left_out_frames': n_left_out,
+            'left_out_flagged_share': share, 'left_out_limit': float(limit), 'vouches': bool(vouches),
+            'vouches_why': why, 'holdout_grid': table, 'holdout_choice': chosen}
 
 
 def filter_reliable_run(model, d: OpenDecisions, times: np.ndarray, method: str) -> tuple[np.ndarray, np.ndarray,

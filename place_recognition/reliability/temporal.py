@@ -59,7 +59,7 @@ DEFAULT_NOVELTY_CURVE = {'slope': 1.5, 'centre': 0.5, 'limit': 2.0}   # the filt
 RELIABLE_NOVELTY = 0.5         # the largest novelty of a frame the filtered answer may vouch for
 
 
-RELIABLE_DWELL_SEC = 2.0       # how long the filtered answer must have named its place before it is vouched for
+RELIABLE_DWELL_SEC = 10.0      # how long the filtered answer must have named its place before it is vouched for
 
 
 BETA_MAX = 1000.0

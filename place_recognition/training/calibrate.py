@@ -133,7 +133,8 @@ def calibrate_model(places: Sequence[str], cue_names: Sequence[str], y: np.ndarr
                     sharpness: np.ndarray | None = None, default_method: str = 'moaa',
                     margin: float = DEFAULT_MARGIN, self_margin: float = DEFAULT_SELF_MARGIN,
                     novelty_curve: dict | None = DEFAULT_NOVELTY_CURVE,
-                    filtered_posterior: float | None = DEFAULT_POSTERIOR) -> tuple[Calibration, dict]:
+                    filtered_posterior: float | None = DEFAULT_POSTERIOR,
+                    silent: dict[str, str] | None = None) -> tuple[Calibration, dict]:
     """The calibration of a model and the facts about it (stored under `training.calibration`).
 
     holdout_scores: method -> per-cue held-out scores (n, M) or (n, M, M); holdout_similarity: (n, P)
@@ -143,9 +144,11 @@ def calibrate_model(places: Sequence[str], cue_names: Sequence[str], y: np.ndarr
     unknown: frames of places the model must not know (`UnknownFrames`); sharpness: of the training frames
     (`quality.assess`), for the blur threshold; novelty_curve: the filter's novelty evidence
     (`temporal.novelty_ratio`; None: the step of the exceed rates); filtered_posterior: the posterior of a
-    reliable filtered answer (None: the filtered answer is never flagged).
+    reliable filtered answer (None: the filtered answer is never flagged); silent: methods whose filtered answer
+    stays unvouched whatever these frames show (an update of a model that could not vouch), with why.
     """
     y = np.asarray(y, np.int64)
+    silent = dict(silent or {})
     dissim = dissimilarity(holdout_similarity)
     novelty, novelty_facts = choose_novelty(cue_names, dissim, holdout_scores, weights, taus, default_method,
                                             unknown, unknown_rate, combine, send_rate, margin, self_margin)
@@ -174,10 +177,13 @@ def calibrate_model(places: Sequence[str], cue_names: Sequence[str], y: np.ndarr
     times = np.asarray(holdout_times, np.float64)
     filtered_facts = {}
     for method in METHODS if filtered_posterior is not None else ():
-        evidence.reliable[method] = filtered_posterior
-        filtered_facts[method] = None if filtered_posterior is None else filtered_reliable_facts(
-            lambda: TemporalFilter(transitions, evidence, method), plain[method], times, y, left_out[method],
-            target_precision)
+        facts_m = filtered_reliable_facts(lambda: TemporalFilter(transitions, evidence, method), plain[method],
+                                          times, y, left_out[method], target_precision, posterior=filtered_posterior)
+        if method in silent:
+            facts_m.update(vouches=False, vouches_why=f'{silent[method]} (kept from the model updated)')
+        # a model whose left-out places the filter vouches for cannot vouch for any place: never set
+        evidence.reliable[method] = filtered_posterior if facts_m['vouches'] else None
+        filtered_facts[method] = facts_m
     gates, gate_facts = {}, {}
     for method in METHODS:
         if len(cue_names) < 2:

@@ -406,18 +406,19 @@ def test_typical_frames_keep_the_curve_filter_on_the_known_place():
 
 def test_filtered_answer_carries_unknown_and_reliable():
     f = _curve_filter({'slope': 1.5, 'centre': 0.5, 'limit': 2.0}, reliable=0.99)
-    outs = [f.update(_frame('hall', gap=2.0, novelty=0.0), i / 5.0) for i in range(30)]
+    n = int(RELIABLE_DWELL_SEC * 5) + 10                # a stretch longer than the dwell, at 5 fps
+    outs = [f.update(_frame('hall', gap=2.0, novelty=0.0), i / 5.0) for i in range(n)]
     assert outs[-1].label == 'hall' and outs[-1].reliable and outs[-1].posterior >= 0.99
     assert outs[-1].to_dict() == {'label': 'hall', 'posterior': outs[-1].posterior, 'unknown': False,
                                   'reliable': True}
     assert not outs[0].reliable                     # one frame is not a stretch: the posterior is low
     # a frame that disagrees with the filtered place is not vouched for by the stretch before it
     c = _frame('kitchen', gap=2.0, novelty=0.0)
-    out = f.update(c, 6.0)
+    out = f.update(c, n / 5.0)
     assert out.label == 'hall' and out.reliable is False and c.filtered['reliable'] is False
     # nor is a frame outside what the model knows (novelty above RELIABLE_NOVELTY)
-    f.update(_frame('hall', gap=2.0), 6.2)
-    out = f.update(_frame('hall', gap=2.0, novelty=0.8), 6.4)
+    f.update(_frame('hall', gap=2.0), n / 5.0 + 0.2)
+    out = f.update(_frame('hall', gap=2.0, novelty=0.8), n / 5.0 + 0.4)
     assert out.label == 'hall' and out.reliable is False
 
 
@@ -428,7 +429,7 @@ def test_filtered_reliable_rule_on_arrays():
     best = np.array([0, 0, 1, 0, 2, 0])
     unknown = np.array([False, False, False, False, False, True])
     novelty = np.array([0.0, 0.0, np.nan, 0.0, 0.0, 0.0])
-    held = np.full(6, 5.0)
+    held = np.full(6, RELIABLE_DWELL_SEC + 3.0)
     got = filtered_reliable(states, posterior, best, unknown, novelty, 0.99, 3, held)
     assert got.tolist() == [True, False, True, False, False, False]
     assert not filtered_reliable(states, posterior, best, unknown, novelty, None, 3, held).any()
@@ -456,7 +457,8 @@ def test_a_frame_entering_an_unknown_room_is_not_flagged_reliable_by_the_stretch
     f = _curve_filter({'slope': 1.5, 'centre': 0.5, 'limit': 2.0}, reliable=0.99)
     hall = [f.update(_frame('hall', gap=2.0, novelty=0.0), i / 5.0) for i in range(100)]
     assert hall[-1].reliable
-    room = [f.update(_frame('kitchen', gap=2.0, novelty=0.0), 20.0 + i / 5.0) for i in range(30)]
+    room = [f.update(_frame('kitchen', gap=2.0, novelty=0.0), 20.0 + i / 5.0)
+            for i in range(int(RELIABLE_DWELL_SEC * 5) + 20)]
     labels = [o.label for o in room]
     switched = labels.index('kitchen')
     high = [i for i, o in enumerate(room) if o.label == 'kitchen' and o.posterior >= 0.99]
@@ -466,7 +468,7 @@ def test_a_frame_entering_an_unknown_room_is_not_flagged_reliable_by_the_stretch
     assert not any(o.reliable for o in room[:switched + int(RELIABLE_DWELL_SEC * 5)])
     # the online flag is the rule on arrays, with the dwell of the filter's own answers
     states = np.array([f.places.index(o.label) if o.label in f.places else len(f.places) for o in hall + room])
-    times = np.r_[np.arange(100) / 5.0, 20.0 + np.arange(30) / 5.0]
+    times = np.r_[np.arange(100) / 5.0, 20.0 + np.arange(len(room)) / 5.0]
     assert f.dwell == pytest.approx(state_dwell(states, times)[-1])
     f.reset()
     assert f.dwell == 0.0

@@ -130,3 +130,40 @@ def test_a_frame_of_an_unknown_place_flagged_reliable_is_an_error_of_the_calibra
     decided = OpenDecisions(**{**vars(unknown), 'unknown': np.ones(40, bool)})
     same = calibrate_reliable(decisions, y, 1, 0.95, unknown={'oaa': [decided]})
     assert same.thresholds['oaa'][0] == t
+
+
+def test_the_filtered_flag_is_set_only_where_the_left_out_places_say_the_model_may_vouch(synth_model):
+    facts = synth_model.training['calibration']['filtered_reliable']
+    evidence = synth_model.calibration.evidence
+    for method in METHODS:
+        assert evidence.reliable[method] == (0.999 if facts[method]['vouches'] else None)
+        assert facts[method]['left_out_flagged_share'] is not None and facts[method]['left_out_limit'] == 0.02
+
+
+def test_a_model_that_may_not_vouch_never_flags_and_stays_so_after_an_update(synth_dataset, monkeypatch, tmp_path):
+    from place_recognition.model.place_model import PlaceModel
+    from place_recognition.reliability.temporal import TemporalFilter
+    from place_recognition.runtime.cascade import Cascade
+    from place_recognition.training import calibrate
+    from place_recognition.training.incremental import UpdateOptions, update_model
+    real = calibrate.filtered_reliable_facts
+
+    def flagged_left_out(*args, **kwargs):          # as if the filter had vouched for the places left out
+        facts = real(*args, **kwargs)
+        facts.update(vouches=False, vouches_why='5 of 30 frames of places left out flagged')
+        return facts
+
+    monkeypatch.setattr(calibrate, 'filtered_reliable_facts', flagged_left_out)
+    model = train_model(synth_dataset, TrainingOptions(cues=('crfh', 'sift'), every=1, folds=3))
+    assert all(model.calibration.evidence.reliable[m] is None for m in METHODS)
+    model.save(tmp_path / 'm')
+    model = PlaceModel.load(tmp_path / 'm')
+    assert all(model.calibration.evidence.reliable[m] is None for m in METHODS)
+    filt, runner = TemporalFilter.from_model(model, model.default_method), Cascade(model)
+    answers = [filt.update(runner.run(image), 0.2 * k) for k, image in enumerate(synth_dataset.iter_images())]
+    assert all(a.reliable is False for a in answers)             # the flag is there, and never set
+    monkeypatch.undo()
+    again = update_model(model, synth_dataset, UpdateOptions(every=1, folds=3))   # no place left out here
+    assert all(again.calibration.evidence.reliable[m] is None for m in METHODS)
+    why = again.training['calibration']['filtered_reliable']['moaa']['vouches_why']
+    assert why.startswith('5 of 30 frames') and why.endswith('(kept from the model updated)')
