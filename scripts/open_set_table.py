@@ -4,23 +4,27 @@
 Figures: docs/open-set.md, section "Over every set the project can make or holds".
 
 The simulated sets are rendered (once; an existing folder is reused) into build/open-set/ and rated
-with the bundled model models/default (trained on a simulated cloudy run, seed 1). The multifloor
-frames of ../shared are both another building for that model and, split into blocks, the held-out
-test of a multifloor model trained here (blocks 0,2,4,6,8, every 5th frame: 100 frames; test blocks
-1,3,5,7,9), for which the simulated same-light set is the other building; a small model of the
+with the bundled model models/default (trained on a simulated cloudy run, seed 1): drives through the five
+places and drives that also enter rooms the model never saw (SIM_SETS). The multifloor frames of ../shared
+are both another building for that model and, split into blocks, the held-out test of two multifloor
+models trained here (blocks 0,2,4,6,8, every 5th frame: 100 frames, rated on blocks 1,3,5,7,9; and the
+other way round), for which the simulated same-light set is the other building; a small model of the
 simulated office (every 10th frame of the bundled model's training run: 106 frames) is rated on the
-same-light set with the multifloor frames as the other building. Each model is rated twice: with the
-package's default rules (the multifloor model calibrated with the rendered other building, as `train`
-does by default) and with the simpler rules `SIMPLE` (the same SVMs, recalibrated). Every threshold comes
-from the models' own training frames (their calibration); nothing here looks at a test label before rating.
+same-light sets with the multifloor frames as the other building. Each model is rated twice: with the
+package's default rules (the multifloor models calibrated with the rendered other building, as `train`
+does by default) and with the simpler rules `SIMPLE` (the same SVMs, recalibrated). Then the validation
+sets (VALIDATION_SETS, rendered after the package's defaults were chosen on the sets above) are rated with
+the default rules. Every threshold comes from the models' own training frames (their calibration); nothing
+here looks at a test label before rating.
 
-    python scripts/open_set_table.py [--shared ../shared] [--out build/open-set] [--no-docs] [--curve SLOPE,CENTRE]
+    python scripts/open_set_table.py [--shared ../shared] [--out build/open-set] [--no-docs] [--no-validation]
+                                     [--rescore] [--curve SLOPE,CENTRE]
 
 Writes OUT/table.json (every figure, and each set's full evaluation in OUT/<set>.json) and replaces
 the tables between the markers in docs/open-set.md. The decision values of every scored set are kept in
 OUT/scored/ under the SHA-256 of the model's arrays (the SVMs; not the calibration), so a rerun after a
-change of calibration only re-rates (`--rescore` scores again). Takes about half an hour on a 2-core machine
-(rendering about 3400 frames and scoring about 5400 with both cues).
+change of calibration only re-rates (`--rescore` scores again). The first run takes about an hour on a
+2-core machine (rendering about 28000 frames and scoring about 67000 with both cues).
 """
 from __future__ import annotations
 
@@ -37,15 +41,58 @@ sys.path.insert(0, str(ROOT))
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')     # the same numbers run to run
 os.environ.setdefault('OMP_NUM_THREADS', '1')
 
-# name, lighting, camera height, seed, frames, rooms entered besides the five places, what it is
+# name, lighting, camera height, seed, frames (None: the drive's own length), rooms entered besides the five
+# places (a tour name or a comma-separated list of rooms), what it is
 SIM_SETS = [
     ('sim-cloudy-seed2', 'cloudy', 0.98, 2, 500, (), 'simulated same light (cloudy, seed 2)'),
     ('sim-sunny-seed7', 'sunny', 0.98, 7, 500, (), 'simulated sunny (seed 7)'),
+    ('sim-sunny-seed9', 'sunny', 0.98, 9, 500, (), 'simulated sunny (seed 9)'),
     ('sim-night-seed3', 'night', 0.98, 3, 500, (), 'simulated night (seed 3)'),
     ('sim-cloudy-0.36-seed4', 'cloudy', 0.36, 4, 500, (), 'simulated camera at 36 cm (cloudy, seed 4)'),
+    ('sim-cloudy-0.36-seed8', 'cloudy', 0.36, 8, 500, (), 'simulated camera at 36 cm (cloudy, seed 8)'),
     ('sim-extended-cloudy-seed5', 'cloudy', 0.98, 5, 900, 'extended', 'unknown-room drive (cloudy, seed 5)'),
+    ('sim-extended-cloudy-seed6', 'cloudy', 0.98, 6, 900, 'extended', 'unknown-room drive (cloudy, seed 6)'),
+    ('sim-extended-sunny-seed11', 'sunny', 0.98, 11, 900, 'extended', 'unknown-room drive (sunny, seed 11)'),
+    ('sim-cloudy-seed25', 'cloudy', 0.98, 25, 500, (), 'simulated same light (cloudy, seed 25)'),
+    ('sim-visit-cloudy-seed21', 'cloudy', 0.98, 21, None, 'office_south_2,storage',
+     'drive into office south 2 and storage (cloudy, seed 21)'),
+    ('sim-visit-sunny-seed22', 'sunny', 0.98, 22, None, 'office_south_1,office_south_2,meeting',
+     'drive into office south 1, office south 2 and meeting (sunny, seed 22)'),
+    ('sim-extended-night-seed23', 'night', 0.98, 23, 900, 'extended', 'unknown-room drive (night, seed 23)'),
+    ('sim-visit-cloudy-0.36-seed24', 'cloudy', 0.36, 24, None, 'office_south_2,office_south_3',
+     'drive into office south 2 and 3 (camera at 36 cm, cloudy, seed 24)'),
+    ('sim-cloudy-seed37', 'cloudy', 0.98, 37, 500, (), 'simulated same light (cloudy, seed 37)'),
+    ('sim-night-seed36', 'night', 0.98, 36, 500, (), 'simulated night (seed 36)'),
+    ('sim-visit-cloudy-seed31', 'cloudy', 0.98, 31, None, 'office_south_2,office_south_3',
+     'drive into office south 2 and 3 (cloudy, seed 31)'),
+    ('sim-extended-sunny-seed32', 'sunny', 0.98, 32, 900, 'extended', 'unknown-room drive (sunny, seed 32)'),
+    ('sim-visit-night-seed33', 'night', 0.98, 33, None, 'office_south_2,meeting',
+     'drive into office south 2 and meeting (night, seed 33)'),
+    ('sim-extended-cloudy-0.36-seed34', 'cloudy', 0.36, 34, 900, 'extended',
+     'unknown-room drive (camera at 36 cm, cloudy, seed 34)'),
+    ('sim-visit-sunny-0.36-seed35', 'sunny', 0.36, 35, None, 'storage,office_south_1',
+     'drive into storage and office south 1 (camera at 36 cm, sunny, seed 35)'),
+]
+# sets that chose nothing: rendered and rated only after the package's defaults were fixed on the sets above
+# (other seeds and routes, every unknown room in one drive), to show whether those defaults hold beyond the
+# table that chose them
+VALIDATION_SETS = [
+    ('sim-cloudy-seed47', 'cloudy', 0.98, 47, 500, (), 'simulated same light (cloudy, seed 47)'),
+    ('sim-sunny-seed46', 'sunny', 0.98, 46, 500, (), 'simulated sunny (seed 46)'),
+    ('sim-visit-sunny-seed41', 'sunny', 0.98, 41, None, 'office_south_2,office_south_3,storage',
+     'drive into office south 2, office south 3 and storage (sunny, seed 41)'),
+    ('sim-visit-night-seed42', 'night', 0.98, 42, None, 'office_south_1,office_south_3',
+     'drive into office south 1 and 3 (night, seed 42)'),
+    ('sim-visit-cloudy-0.36-seed43', 'cloudy', 0.36, 43, None, 'office_south_2,meeting',
+     'drive into office south 2 and meeting (camera at 36 cm, cloudy, seed 43)'),
+    ('sim-extended-cloudy-seed44', 'cloudy', 0.98, 44, 900, 'extended', 'unknown-room drive (cloudy, seed 44)'),
+    ('sim-visit-cloudy-seed45', 'cloudy', 0.98, 45, None,
+     'office_south_1,office_south_2,office_south_3,storage,meeting',
+     'drive into all five unknown rooms (cloudy, seed 45)'),
 ]
 SAME_LIGHT = 'sim-cloudy-seed2'
+SAME_LIGHT_MORE = ('sim-cloudy-seed25', 'sim-cloudy-seed37')   # the small office model's other sets
+VALIDATION_SAME_LIGHT = 'sim-cloudy-seed47'
 BEGIN, END = '<!-- open-set-table: begin -->', '<!-- open-set-table: end -->'
 MODEL_RUN = 'sim-cloudy-0.98-seed1'          # the bundled model's training run (`make model`)
 # the simpler rules: one novelty rule (min) at 1 % of held-out frames, no place left out, no other building,
@@ -91,17 +138,23 @@ def cached(out: Path, model_dir: Path, name: str, score):
     return scored
 
 
-def render(out: Path) -> dict:
-    from place_recognition.simulation import visit_list, write_run
+def _visit(rooms) -> tuple:
+    from place_recognition.simulation import visit_list
+    from place_recognition.simulation.path import TOURS
+    return visit_list(rooms) if rooms in TOURS else visit_list(None, rooms or ())
+
+
+def render(out: Path, sets=None) -> dict:
+    from place_recognition.simulation import write_run
     paths = {}
-    for k, (name, light, height, seed, frames, tour, _) in enumerate(SIM_SETS, 1):
+    sets = SIM_SETS + VALIDATION_SETS if sets is None else sets
+    for k, (name, light, height, seed, frames, tour, _) in enumerate(sets, 1):
         folder = out / name
         if (folder / 'places.lst').is_file():
-            say(f'set {k}/{len(SIM_SETS)} {name}: already rendered')
+            say(f'set {k}/{len(sets)} {name}: already rendered')
         else:
-            say(f'set {k}/{len(SIM_SETS)} {name}: rendering {frames} frames')
-            write_run(folder, light, height, seed, frames, progress=True,
-                      visit=visit_list(tour or None))
+            say(f"set {k}/{len(sets)} {name}: rendering {frames or 'its'} frames")
+            write_run(folder, light, height, seed, frames, progress=True, visit=_visit(tour))
         paths[name] = folder / 'places.lst'
     folder = out / MODEL_RUN            # the bundled model's training run, as `make model` renders it
     if not (folder / 'places.lst').is_file():
@@ -172,7 +225,7 @@ def train(dataset, sequence, every: int, out_dir: Path, rules: str, other=None):
     return model
 
 
-def simulated_rows(paths: dict, multifloor: Path | None, out: Path, rules: str) -> list[dict]:
+def simulated_rows(paths: dict, multifloor: Path | None, out: Path, rules: str, sets=None) -> list[dict]:
     from place_recognition.data.load import load_dataset, load_unlabelled
     from place_recognition.evaluation.experiment import score_unknown
     from place_recognition.evaluation.scoring import score_dataset
@@ -192,11 +245,11 @@ def simulated_rows(paths: dict, multifloor: Path | None, out: Path, rules: str) 
         other = cached(out, model_dir, 'multifloor-unknown',
                        lambda: score_unknown(model, load_unlabelled(str(multifloor)), progress=True))
     rows = []
-    for name, *_, what in SIM_SETS:
+    for name, *_, rooms, what in SIM_SETS if sets is None else sets:
         say(f'scoring {name} with the bundled model')
         scored = cached(out, model_dir, name,
                         lambda path=paths[name]: score_dataset(model, load_dataset(str(path)), progress=True))
-        entered = name.startswith('sim-extended')
+        entered = bool(_visit(rooms))
         unknown = None if entered else other
         kind = 'rooms it enters beyond the five places' if entered else \
             ('another building (multifloor, 1000 frames)' if other is not None else 'none')
@@ -207,30 +260,36 @@ def simulated_rows(paths: dict, multifloor: Path | None, out: Path, rules: str) 
     return rows
 
 
-def multifloor_row(multifloor: Path, same_light: Path, out: Path, rules: str) -> dict:
+def multifloor_row(multifloor: Path, same_light: Path, out: Path, rules: str, swapped: bool = False) -> dict:
+    """The multifloor model of blocks 0,2,4,6,8 rated on blocks 1,3,5,7,9 (`swapped`: the other way round, a
+    validation model), with the simulated same-light set as the other building."""
     from place_recognition.data.load import load_dataset, load_unlabelled
     from place_recognition.evaluation.experiment import score_unknown
     from place_recognition.evaluation.scoring import score_dataset
     from place_recognition.simulation.other_building import other_building_run
     data = load_dataset(str(multifloor))
-    train_set, test_set = data.select_blocks([0, 2, 4, 6, 8]), data.select_blocks([1, 3, 5, 7, 9])
+    train_blocks, test_blocks = ([1, 3, 5, 7, 9], [0, 2, 4, 6, 8]) if swapped else ([0, 2, 4, 6, 8], [1, 3, 5, 7, 9])
+    train_set, test_set = data.select_blocks(train_blocks), data.select_blocks(test_blocks)
+    tb, sb = ','.join(map(str, train_blocks)), ','.join(map(str, test_blocks))
     other = load_unlabelled(str(other_building_run(progress=True))) if rules != 'simple' else None
-    say(f'training the multifloor model on blocks 0,2,4,6,8 (every 5th frame), {rules} rules')
-    model_dir = out / f'multifloor-model-{rules}'
+    say(f'training the multifloor model on blocks {tb} (every 5th frame), {rules} rules')
+    model_dir = out / f'multifloor-model-{rules}{"-swapped" if swapped else ""}'
     model = train(train_set, train_set, 5, model_dir, rules, other)
-    say('scoring the multifloor test blocks 1,3,5,7,9 and the simulated office with the multifloor model')
+    say(f'scoring the multifloor test blocks {sb} and the simulated office with the multifloor model')
     scored = cached(out, model_dir, 'multifloor-test', lambda: score_dataset(model, test_set, progress=True))
     unknown = cached(out, model_dir, 'sim-same-light-unknown',
                      lambda: score_unknown(model, load_unlabelled(str(same_light)), progress=True))
     kind = 'another building (the simulated same-light set, 500 frames)'
-    result = evaluate(model, scored, unknown, {'test': f'{multifloor} blocks 1,3,5,7,9', 'unknown': kind,
-                                               'rules': rules}, out, f'multifloor-heldout-{rules}')
-    r = row(result, 'multifloor held-out blocks (100 training frames)', kind)
+    result = evaluate(model, scored, unknown, {'test': f'{multifloor} blocks {sb}', 'unknown': kind,
+                                               'rules': rules}, out,
+                      f'multifloor-heldout-{rules}{"-swapped" if swapped else ""}')
+    r = row(result, f'multifloor blocks {sb} (model of blocks {tb}, 100 training frames)' if swapped else
+            'multifloor held-out blocks (100 training frames)', kind)
     say(f'multifloor: {_line(r)}')
     return r
 
 
-def small_office_row(paths: dict, multifloor: Path, out: Path, rules: str) -> dict:
+def small_office_row(paths: dict, multifloor: Path, out: Path, rules: str, test: str = SAME_LIGHT) -> dict:
     from place_recognition.data.load import load_dataset, load_unlabelled
     from place_recognition.evaluation.experiment import score_unknown
     from place_recognition.evaluation.scoring import score_dataset
@@ -238,14 +297,15 @@ def small_office_row(paths: dict, multifloor: Path, out: Path, rules: str) -> di
     say(f'training the small office model (every 10th frame of {MODEL_RUN}), {rules} rules')
     model_dir = out / f'small-office-model-{rules}'
     model = train(data, data, 10, model_dir, rules)
-    scored = cached(out, model_dir, SAME_LIGHT,
-                    lambda: score_dataset(model, load_dataset(str(paths[SAME_LIGHT])), progress=True))
+    scored = cached(out, model_dir, test,
+                    lambda: score_dataset(model, load_dataset(str(paths[test])), progress=True))
     unknown = cached(out, model_dir, 'multifloor-unknown',
                      lambda: score_unknown(model, load_unlabelled(str(multifloor)), progress=True))
     kind = 'another building (multifloor, 1000 frames)'
-    result = evaluate(model, scored, unknown, {'test': str(paths[SAME_LIGHT]), 'unknown': kind, 'rules': rules},
-                      out, f'small-office-{rules}')
-    r = row(result, f'small office model ({model.training["n_train"]} training frames), same light', kind)
+    result = evaluate(model, scored, unknown, {'test': str(paths[test]), 'unknown': kind, 'rules': rules},
+                      out, f'small-office-{rules}' + ('' if test == SAME_LIGHT else f'-{test}'))
+    seed = '' if test == SAME_LIGHT else f" ({test.rsplit('-', 1)[-1].replace('seed', 'seed ')})"
+    r = row(result, f'small office model ({model.training["n_train"]} training frames), same light{seed}', kind)
     say(f'small office: {_line(r)}')
     return r
 
@@ -319,6 +379,9 @@ def main(argv=None) -> int:
     p.add_argument('--out', default=str(ROOT / 'build' / 'open-set'), help='rendered sets and results')
     p.add_argument('--no-docs', action='store_true', help='do not rewrite the tables in docs/open-set.md')
     p.add_argument('--rescore', action='store_true', help='score every set again (ignore OUT/scored/)')
+    p.add_argument('--no-validation', action='store_true',
+                   help='leave out the validation sets (new seeds, an unknown-room drive in sunlight, the multifloor '
+                        'blocks swapped)')
     p.add_argument('--curve', metavar='SLOPE,CENTRE',
                    help="rate only the package's rules with this novelty curve of the filter (for reading; the "
                         'docs are not rewritten)')
@@ -341,10 +404,20 @@ def main(argv=None) -> int:
         rows = simulated_rows(paths, multifloor, out, rules)
         if multifloor is not None:
             rows.append(multifloor_row(multifloor, paths[SAME_LIGHT], out, rules))
+            rows.append(multifloor_row(multifloor, paths[SAME_LIGHT], out, rules, swapped=True))
             rows.append(small_office_row(paths, multifloor, out, rules))
+            rows += [small_office_row(paths, multifloor, out, rules, name) for name in SAME_LIGHT_MORE]
         everything[rules] = rows
         tables['' if rules == 'default' else f'-{rules}'] = table(rows)
         print(tables['' if rules == 'default' else f'-{rules}'])
+    if not CURVE and not args.no_validation:
+        say('the validation sets: rated with the default rules after the defaults were fixed')
+        rows = simulated_rows(paths, multifloor, out, 'default', VALIDATION_SETS)
+        if multifloor is not None:
+            rows.append(small_office_row(paths, multifloor, out, 'default', VALIDATION_SAME_LIGHT))
+        everything['validation'] = rows
+        tables['-validation'] = table(rows)
+        print(tables['-validation'])
     name = f"table-curve-{args.curve.replace(',', '-')}.json" if CURVE else 'table.json'
     (out / name).write_text(json.dumps(everything, indent=1) + '\n')
     if not args.no_docs:
