@@ -10,22 +10,20 @@ frames before this one. The filtered answer is reliable when
   uninformative, is not vouched for by the stretch before it),
 * this frame's novelty is at most `RELIABLE_NOVELTY` (inside what the model knows: below the centre of the
   filter's novelty curve, where a frame favours a known place), and
-* the filter has settled on that place: it has named it for at least `RELIABLE_DWELL_SEC` (5 s,
-  `temporal.state_dwell`) and changed its answer at most `RELIABLE_CHANGES` times (2, the change to this place
-  included) in the last `RELIABLE_WINDOW_SEC` (8 s, `temporal.state_changes`). When the robot enters a room it
-  does not know that looks like known ones, the filter follows the frames into one look-alike place after
-  another, each within a few frames, and its posterior is back above the threshold at once; a stretch that
-  has only just begun, or one of a filter that keeps changing its mind, says nothing yet about whether it is a
-  real change. On a known place the filter holds one answer for the whole visit.
+* the filter has named that place for at least `RELIABLE_DWELL_SEC` (10 s, `temporal.state_dwell`): when the
+  robot enters a room it does not know that looks like known ones, the filter follows the frames into a
+  look-alike place within a few frames and its posterior is back above the threshold at once; in such a room
+  it moves on to another look-alike, or to `unknown`, within seconds, while on a known place it holds one
+  answer for the whole visit.
 
-The posterior threshold `DEFAULT_POSTERIOR` (0.999), the dwell and the changes are package defaults, chosen
-over the whole open-set table of docs/open-set.md and checked on sets that chose nothing. What the training
-frames decide per model is whether the filtered answer may vouch at all (`vouches`): when the filter, with those
-defaults, flags more than `LEFT_OUT_FLAG_LIMIT` (2 %) of the frames of the places left out in turn (rooms of
-the same building the model never saw), the model's places look too much alike for any of them to be vouched
-for, and its filtered `reliable` is never set (the posterior stored as null; an update keeps it so).
+The posterior threshold `DEFAULT_POSTERIOR` (0.999) and the dwell are package defaults, chosen over the whole
+open-set table of docs/open-set.md and checked on sets rendered after they were fixed. What the training
+frames decide per model is whether the filtered answer may vouch at all (`vouches`): when the filter, with
+those defaults, flags more than `LEFT_OUT_FLAG_LIMIT` (2 %) of the frames of the places left out in turn
+(rooms of the same building the model never saw), the model's places look too much alike for any of them to
+be vouched for, and its filtered `reliable` is never set (the posterior stored as null; an update keeps it so).
 
-The held-out sequences cannot choose the posterior or the rule, and training records why
+The held-out sequences cannot choose the posterior or the dwell, and training records why
 (`filtered_reliable_facts`): the filter runs over the held-out decisions in drive order (the contiguous
 hold-out stretches, as for the gate), and once more for each place with that place's frames replaced by their
 leave-one-place-out decisions (an unknown room entered in the middle of a drive; a frame of it flagged
