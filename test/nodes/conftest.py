@@ -134,6 +134,7 @@ class Probe:
         self.lock = threading.Lock()
         self.diagnostics: dict[str, object] = {}
         self._subs = []
+        self._recorded: dict = {}       # topic -> the subscription `record` made
         from diagnostic_msgs.msg import DiagnosticArray
         self._subs.append(self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 50))
         self.executor = SingleThreadedExecutor()
@@ -164,7 +165,14 @@ class Probe:
         qos = qos or QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
         self._subs.append(self.node.create_subscription(msg_type, topic, lambda m: got.append((time.monotonic(), m)),
                                                         qos))
+        self._recorded[topic] = self._subs[-1]
         return got
+
+    def wait_matched(self, topic: str, timeout: float = 30.0) -> None:
+        """Wait until the recording of `topic` has matched a publisher: a message published before that is
+        not delivered to it (discovery runs in the background, and under load it can lag a node's start)."""
+        sub = self._recorded[topic]
+        wait_until(lambda: sub.get_publisher_count() > 0, timeout, f'a publisher of {topic} matched')
 
     def publisher(self, msg_type, topic: str, qos=None, wait: bool = True):
         """A publisher on `topic` (reliable, depth 100 unless `qos`); with `wait`, once a subscriber matched."""

@@ -302,6 +302,7 @@ def test_a_live_pair_swaps_models_mid_stream_without_losing_a_frame(probe, live_
         place.wait_ready()
         sift.wait_ready()
         place.wait_for(CONNECTED)
+        probe.wait_matched('/swap/place_node/decision')         # a decision published before is lost to us
         pub = probe.publisher(type(image_msg(images[0], 1)), '/swap/image')
 
         def camera() -> None:
