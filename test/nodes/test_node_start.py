@@ -65,9 +65,16 @@ def test_a_node_started_under_a_running_camera_decides_its_frames_in_order(camer
     """Started while its camera runs: every frame that came in is decided in order or counted as dropped (a frame
     may be dropped when other work takes the CPU for more than the queue's two frame periods)."""
     started, first = camera_run['started'], camera_run['first']
-    assert first == sorted(set(first)) and int(started['frames in']) == len(first) + int(started['frames dropped'])
+    came, dropped = int(started['frames in']), int(started['frames dropped'])
+    # the node's own account: every frame that came in was decided or dropped
+    assert came == int(started['decisions']) + dropped, started
+    # the decisions this test heard are in order and none twice; a frame missing between two of them was dropped
+    # (the first few decisions may be lost to the test itself: its subscription matches the node's publisher in
+    # the background, under load after the node's first frames)
+    assert first == sorted(set(first)), first
+    assert len(set(range(first[0], first[-1] + 1)) - set(first)) <= dropped, (first, started)
     # 3 s of a 15 fps camera; with other tests on both cores the camera thread itself sent 22 in one run
-    assert len(first) >= 10 and first[0] <= 2, (first[:12], started)
+    assert len(first) >= 10 and first[-1] < came, (first[:12], started)
     lines = camera_run['log']
     assert 'loading model' in lines[0] and any('listening on' in line for line in lines)
 
