@@ -261,8 +261,8 @@ def simulated_rows(paths: dict, multifloor: Path | None, out: Path, rules: str, 
 
 
 def multifloor_row(multifloor: Path, same_light: Path, out: Path, rules: str, swapped: bool = False) -> dict:
-    """The multifloor model of blocks 0,2,4,6,8 rated on blocks 1,3,5,7,9 (`swapped`: the other way round, a
-    validation model), with the simulated same-light set as the other building."""
+    """The multifloor model of blocks 0,2,4,6,8 rated on blocks 1,3,5,7,9 (`swapped`: the other way round), with
+    the simulated same-light set as the other building."""
     from place_recognition.data.load import load_dataset, load_unlabelled
     from place_recognition.evaluation.experiment import score_unknown
     from place_recognition.evaluation.scoring import score_dataset
@@ -271,9 +271,10 @@ def multifloor_row(multifloor: Path, same_light: Path, out: Path, rules: str, sw
     train_blocks, test_blocks = ([1, 3, 5, 7, 9], [0, 2, 4, 6, 8]) if swapped else ([0, 2, 4, 6, 8], [1, 3, 5, 7, 9])
     train_set, test_set = data.select_blocks(train_blocks), data.select_blocks(test_blocks)
     tb, sb = ','.join(map(str, train_blocks)), ','.join(map(str, test_blocks))
+    suffix = '-swapped' if swapped else ''
     other = load_unlabelled(str(other_building_run(progress=True))) if rules != 'simple' else None
     say(f'training the multifloor model on blocks {tb} (every 5th frame), {rules} rules')
-    model_dir = out / f'multifloor-model-{rules}{"-swapped" if swapped else ""}'
+    model_dir = out / f'multifloor-model-{rules}{suffix}'
     model = train(train_set, train_set, 5, model_dir, rules, other)
     say(f'scoring the multifloor test blocks {sb} and the simulated office with the multifloor model')
     scored = cached(out, model_dir, 'multifloor-test', lambda: score_dataset(model, test_set, progress=True))
@@ -282,32 +283,45 @@ def multifloor_row(multifloor: Path, same_light: Path, out: Path, rules: str, sw
     kind = 'another building (the simulated same-light set, 500 frames)'
     result = evaluate(model, scored, unknown, {'test': f'{multifloor} blocks {sb}', 'unknown': kind,
                                                'rules': rules}, out,
-                      f'multifloor-heldout-{rules}{"-swapped" if swapped else ""}')
+                      f'multifloor-heldout-{rules}{suffix}')
     r = row(result, f'multifloor blocks {sb} (model of blocks {tb}, 100 training frames)' if swapped else
             'multifloor held-out blocks (100 training frames)', kind)
     say(f'multifloor: {_line(r)}')
     return r
 
 
-def small_office_row(paths: dict, multifloor: Path, out: Path, rules: str, test: str = SAME_LIGHT) -> dict:
+def small_office_rows(paths: dict, multifloor: Path, out: Path, rules: str, tests: tuple[str, ...]) -> list[dict]:
+    """The small office model (every 10th frame of the bundled model's training run), trained with `rules` once
+    per run (a later call loads the one this run saved), rated on each set of `tests`."""
     from place_recognition.data.load import load_dataset, load_unlabelled
     from place_recognition.evaluation.experiment import score_unknown
     from place_recognition.evaluation.scoring import score_dataset
-    data = load_dataset(str(paths[MODEL_RUN]))
-    say(f'training the small office model (every 10th frame of {MODEL_RUN}), {rules} rules')
+    from place_recognition.model.place_model import PlaceModel
     model_dir = out / f'small-office-model-{rules}'
-    model = train(data, data, 10, model_dir, rules)
-    scored = cached(out, model_dir, test,
-                    lambda: score_dataset(model, load_dataset(str(paths[test])), progress=True))
+    if TRAINED.get(model_dir):
+        model = PlaceModel.load(model_dir)
+    else:
+        data = load_dataset(str(paths[MODEL_RUN]))
+        say(f'training the small office model (every 10th frame of {MODEL_RUN}), {rules} rules')
+        model = train(data, data, 10, model_dir, rules)
+        TRAINED[model_dir] = True
     unknown = cached(out, model_dir, 'multifloor-unknown',
                      lambda: score_unknown(model, load_unlabelled(str(multifloor)), progress=True))
     kind = 'another building (multifloor, 1000 frames)'
-    result = evaluate(model, scored, unknown, {'test': str(paths[test]), 'unknown': kind, 'rules': rules},
-                      out, f'small-office-{rules}' + ('' if test == SAME_LIGHT else f'-{test}'))
-    seed = '' if test == SAME_LIGHT else f" ({test.rsplit('-', 1)[-1].replace('seed', 'seed ')})"
-    r = row(result, f'small office model ({model.training["n_train"]} training frames), same light{seed}', kind)
-    say(f'small office: {_line(r)}')
-    return r
+    rows = []
+    for test in tests:
+        scored = cached(out, model_dir, test,
+                        lambda test=test: score_dataset(model, load_dataset(str(paths[test])), progress=True))
+        result = evaluate(model, scored, unknown, {'test': str(paths[test]), 'unknown': kind, 'rules': rules},
+                          out, f'small-office-{rules}' + ('' if test == SAME_LIGHT else f'-{test}'))
+        seed = '' if test == SAME_LIGHT else f" ({test.rsplit('-', 1)[-1].replace('seed', 'seed ')})"
+        rows.append(row(result, f'small office model ({model.training["n_train"]} training frames), same light{seed}',
+                        kind))
+        say(f'small office: {_line(rows[-1])}')
+    return rows
+
+
+TRAINED: dict = {}    # model folders this run has trained (a later call loads them instead of training again)
 
 
 def _pct(v) -> str:
@@ -405,8 +419,7 @@ def main(argv=None) -> int:
         if multifloor is not None:
             rows.append(multifloor_row(multifloor, paths[SAME_LIGHT], out, rules))
             rows.append(multifloor_row(multifloor, paths[SAME_LIGHT], out, rules, swapped=True))
-            rows.append(small_office_row(paths, multifloor, out, rules))
-            rows += [small_office_row(paths, multifloor, out, rules, name) for name in SAME_LIGHT_MORE]
+            rows += small_office_rows(paths, multifloor, out, rules, (SAME_LIGHT, *SAME_LIGHT_MORE))
         everything[rules] = rows
         tables['' if rules == 'default' else f'-{rules}'] = table(rows)
         print(tables['' if rules == 'default' else f'-{rules}'])
@@ -414,7 +427,7 @@ def main(argv=None) -> int:
         say('the validation sets: rated with the default rules after the defaults were fixed')
         rows = simulated_rows(paths, multifloor, out, 'default', VALIDATION_SETS)
         if multifloor is not None:
-            rows.append(small_office_row(paths, multifloor, out, 'default', VALIDATION_SAME_LIGHT))
+            rows += small_office_rows(paths, multifloor, out, 'default', (VALIDATION_SAME_LIGHT,))
         everything['validation'] = rows
         tables['-validation'] = table(rows)
         print(tables['-validation'])

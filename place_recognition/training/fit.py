@@ -488,9 +488,9 @@ def fit_model(prior: PlaceModel | None, dataset, s: FitSettings, *, features: di
         overrides.setdefault('sharpness', sharpness)
     else:
         # an update has no place left out: a method whose filtered answer could not vouch stays so
-        before = (prior.training.get('calibration') or {}).get('filtered_reliable') or {}
+        prior_filtered = (prior.training.get('calibration') or {}).get('filtered_reliable') or {}
         unknown, overrides = [], {'silent': {m: f.get('vouches_why') or 'could not vouch'
-                                             for m, f in before.items() if f and f.get('vouches') is False}}
+                                             for m, f in prior_filtered.items() if f and f.get('vouches') is False}}
     calibration, calibration_facts = calibrate_model(
         places, [c.name for c in cues], y_hold, scores_by_method, similarity, weights, taus, list(sequence.labels),
         times, holdout_times, unknown_rate, target_precision, fps, unknown=unknown, default_method=default_method,

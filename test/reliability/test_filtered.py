@@ -67,7 +67,7 @@ def test_a_model_that_vouches_for_its_left_out_places_may_not_vouch():
                                         [(1, rows, _decisions(np.ones(len(rows), np.int64), 2))], 0.99)
     assert confident['left_out_flagged_share'] > LEFT_OUT_FLAG_LIMIT and confident['vouches'] is False
     assert f'{N} frames of places left out' in confident['vouches_why']
-    # kitchen left out and called hall and office by turns: the filter never dwells, nothing is vouched for
+    # kitchen left out and decided unknown on every frame (its best guess hall and office by turns): never vouched for
     mixed = _decisions(np.arange(len(rows)) % 2, 2)
     mixed.unknown[:] = True
     facts = filtered_reliable_facts(_make_filter(), known, times, y, [(1, rows, mixed)], 0.99)
