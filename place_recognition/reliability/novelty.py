@@ -18,6 +18,15 @@ novelty = (s - c_S) / (t_S - c_S) with c_S the held-out median of s: 0 is a typi
 above 1 the frame is decided `unknown`. A feature that is empty (no SIFT points) says nothing about
 novelty and is left out of S.
 
+A calibration with `first_far` decides a frame that used every cue differently (the per-frame decision
+rule of a model calibrated without another building): unknown when the last cue alone is beyond its own
+threshold, or the first cue alone beyond `first_far` times its own (in units of its held-out median to its
+threshold), whatever s says. The reported novelty stays s's, since the temporal filter weighs it: the
+filter needs every cue's agreement (the other building is far in both), a single frame's decision needs
+one cue it can trust (the unknown rooms of one building are far only for SIFT, a change of light or
+camera height moves the known frames away from CRFH, and a frame of another building is far beyond
+anything for CRFH).
+
 Reliable. Separate from tau (which decides when to spend the next cue), a final decision is
 `reliable` when its accumulated confidence is at least a threshold chosen on the held-out frames
 for a target precision: per method and per number of cues the decision used (the accumulated
@@ -51,6 +60,7 @@ DEFAULT_MARGIN = 0.75              # share of the way from the held-out threshol
 FOREIGN_QUANTILE = 0.05            # the other building's edge: this quantile of its combined scores
 DEFAULT_SELF_MARGIN = 0.1          # without another building: a final threshold this share further from the median
 DEFAULT_BOUND_CONFIDENCE = 0.5     # the one-sided 50 % Clopper-Pearson lower limit (0: the point precision)
+DEFAULT_FIRST_FAR = 2.75           # without another building: the first cue alone decides beyond 2.75 x its threshold
 _MIN_SPREAD = 1e-9
 
 
@@ -114,6 +124,7 @@ class NoveltyCalibration:
     n_holdout: int
     combine: str = DEFAULT_COMBINE    # how the informative cues' z are combined (`combine_z`)
     send_rate: float | None = None    # held-out rate of the cascade's first cues' thresholds (None: rate)
+    first_far: float | None = None    # the decision rule of frames with every cue (None: novelty > 1)
 
     def standardise(self, dissim: np.ndarray) -> np.ndarray:
         """(n, P) dissimilarities -> z, nan where a cue's feature was empty (d = inf) or not computed (nan)."""
@@ -142,7 +153,18 @@ class NoveltyCalibration:
             s = combine_z(z[rows][:, [c for c in range(p) if code >> c & 1]], self.combine)
             centre, thr = self.center[key], self.threshold[key]
             novelty[rows] = (s - centre) / max(thr - centre, _MIN_SPREAD)
-        return novelty, np.nan_to_num(novelty, nan=-np.inf) > 1.0
+        exceeded = np.nan_to_num(novelty, nan=-np.inf) > 1.0
+        if self.first_far is not None and p > 1:
+            every = codes == (1 << p) - 1
+            if every.any():
+                exceeded[every] = (self._own(z[every], p - 1) > 1.0) | (self._own(z[every], 0) > self.first_far)
+        return novelty, exceeded
+
+    def _own(self, z: np.ndarray, c: int) -> np.ndarray:
+        """Cue c's own normalised novelty (its held-out median 0, its threshold 1)."""
+        key = self.cues[c]
+        centre, thr = self.center[key], self.threshold[key]
+        return (z[:, c] - centre) / max(thr - centre, _MIN_SPREAD)
 
     def to_dict(self) -> dict:
         return {'cues': list(self.cues), 'median': [float(v) for v in self.median],
@@ -150,7 +172,8 @@ class NoveltyCalibration:
                 'threshold': {k: float(v) for k, v in self.threshold.items()},
                 'holdout_exceed': {k: float(v) for k, v in self.holdout_exceed.items()},
                 'rate': float(self.rate), 'n_holdout': int(self.n_holdout), 'combine': self.combine,
-                'send_rate': float(self.rate if self.send_rate is None else self.send_rate)}
+                'send_rate': float(self.rate if self.send_rate is None else self.send_rate),
+                **({} if self.first_far is None else {'first_far': float(self.first_far)})}
 
     @classmethod
     def from_dict(cls, d: dict, cues: Sequence[str]) -> 'NoveltyCalibration':
@@ -161,7 +184,8 @@ class NoveltyCalibration:
                       {str(k): float(v) for k, v in d['threshold'].items()},
                       {str(k): float(v) for k, v in d.get('holdout_exceed', {}).items()},
                       float(d['rate']), int(d.get('n_holdout', 0)), str(d.get('combine', 'min')),
-                      float(d.get('send_rate', d['rate'])))
+                      float(d.get('send_rate', d['rate'])),
+                      None if d.get('first_far') is None else float(d['first_far']))
         except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as e:
             raise ValueError(f'malformed novelty calibration ({type(e).__name__}: {e})') from None
         if out.cues != list(cues):
@@ -182,6 +206,8 @@ class NoveltyCalibration:
             raise ValueError(f'novelty send rate must be in [rate, 1), got {out.send_rate}')
         if not 0 < out.rate < 1:
             raise ValueError(f'novelty rate must be in (0, 1), got {out.rate}')
+        if out.first_far is not None and not (np.isfinite(out.first_far) and out.first_far >= 1):
+            raise ValueError(f'novelty first_far must be a finite number >= 1, got {out.first_far}')
         return out
 
 

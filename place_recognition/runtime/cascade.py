@@ -65,8 +65,8 @@ class Classification:
     method: str = ''
     tau: float = 0.0
     uninformative: bool = False               # too little image content (see `quality`)
-    unknown: bool = False                     # decided unknown: uninformative or novelty > 1
-    novelty: float | None = None              # 0 typical known-place frame, > 1 unknown (see `openset`)
+    unknown: bool = False                     # decided unknown: uninformative or novel (`NoveltyCalibration.score`)
+    novelty: float | None = None              # 0 typical known-place frame, > 1 beyond the threshold (see `openset`)
     reliable: bool | None = None              # confidence reaches the model's target-precision threshold
     quality: dict | None = None               # image statistics and uninformative reasons
     novelty_cues: str | None = None           # the cues the novelty was computed on, e.g. 'crfh+sift'

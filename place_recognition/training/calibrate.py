@@ -20,6 +20,7 @@ from place_recognition.reliability.gate import choose_gate
 from place_recognition.reliability.novelty import (
     DEFAULT_BOUND_CONFIDENCE,
     DEFAULT_COMBINE,
+    DEFAULT_FIRST_FAR,
     DEFAULT_MARGIN,
     DEFAULT_SELF_MARGIN,
     DEFAULT_SEND_RATE,
@@ -80,12 +81,15 @@ def _unknown_recall(method: str, cal: NoveltyCalibration, unknown: Sequence[Unkn
 
 def choose_novelty(cue_names: Sequence[str], dissim: np.ndarray, holdout_scores: dict, weights: dict, taus: dict,
                    method: str, unknown: Sequence[UnknownFrames], rate: float, combine: str,
-                   send_rate: float | None, margin: float, self_margin: float = DEFAULT_SELF_MARGIN
-                   ) -> tuple[NoveltyCalibration, dict]:
+                   send_rate: float | None, margin: float, self_margin: float = DEFAULT_SELF_MARGIN,
+                   first_far: float | None = DEFAULT_FIRST_FAR) -> tuple[NoveltyCalibration, dict]:
     """The novelty calibration of a model, its rule chosen on its own unknown frames.
 
     Without frames of another building the rule is the one asked for (`combine`, `send_rate`): unknown
-    rooms of the same building alone cannot tell which cue separates buildings. With them, every
+    rooms of the same building alone cannot tell which cue separates buildings. A frame that used every cue
+    is then decided by `first_far` (`NoveltyCalibration.first_far`: the last cue beyond its own threshold, or
+    the first beyond first_far times its own), where the first cue's threshold is its held-out one (send rate
+    = rate); None keeps the combined novelty's threshold. With them, every
     combination of `CHOICE_RULES` and `SEND_CHOICES` is calibrated (its thresholds moved towards the other
     building by `margin`) and the one whose open-set cascade of the default method decides most of the
     unknown frames unknown (the mean over kinds: places left out, other building) is kept; within
@@ -99,8 +103,11 @@ def choose_novelty(cue_names: Sequence[str], dissim: np.ndarray, holdout_scores:
     fd = np.concatenate([u.dissim() for u in foreign]) if foreign else None
     asked = calibrate_novelty(list(cue_names), dissim, rate, combine, send_rate, fd, margin, self_margin)
     if not foreign or len(cue_names) < 2:
+        if first_far is not None and len(cue_names) > 1 and asked.send_rate == asked.rate:
+            asked.first_far = float(first_far)
         return asked, {'rule': 'asked for (no frames of another building to choose on)' if not foreign else
-                       'asked for (one cue)', 'combine': asked.combine, 'send_rate': asked.send_rate}
+                       'asked for (one cue)', 'combine': asked.combine, 'send_rate': asked.send_rate,
+                       'first_far': asked.first_far}
     w, tau = weights[method], taus[method]
     rows = []
     for comb in CHOICE_RULES:
@@ -134,7 +141,8 @@ def calibrate_model(places: Sequence[str], cue_names: Sequence[str], y: np.ndarr
                     margin: float = DEFAULT_MARGIN, self_margin: float = DEFAULT_SELF_MARGIN,
                     novelty_curve: dict | None = DEFAULT_NOVELTY_CURVE,
                     filtered_posterior: float | None = DEFAULT_POSTERIOR,
-                    silent: dict[str, str] | None = None) -> tuple[Calibration, dict]:
+                    silent: dict[str, str] | None = None,
+                    first_far: float | None = DEFAULT_FIRST_FAR) -> tuple[Calibration, dict]:
     """The calibration of a model and the facts about it (stored under `training.calibration`).
 
     holdout_scores: method -> per-cue held-out scores (n, M) or (n, M, M); holdout_similarity: (n, P)
@@ -145,13 +153,15 @@ def calibrate_model(places: Sequence[str], cue_names: Sequence[str], y: np.ndarr
     (`quality.assess`), for the blur threshold; novelty_curve: the filter's novelty evidence
     (`temporal.novelty_ratio`; None: the step of the exceed rates); filtered_posterior: the posterior of a
     reliable filtered answer (None: the filtered answer is never flagged); silent: methods whose filtered answer
-    stays unvouched whatever these frames show (an update of a model that could not vouch), with why.
+    stays unvouched whatever these frames show (an update of a model that could not vouch), with why;
+    first_far: the per-frame decision rule of a model without another building (`choose_novelty`).
     """
     y = np.asarray(y, np.int64)
     silent = dict(silent or {})
     dissim = dissimilarity(holdout_similarity)
     novelty, novelty_facts = choose_novelty(cue_names, dissim, holdout_scores, weights, taus, default_method,
-                                            unknown, unknown_rate, combine, send_rate, margin, self_margin)
+                                            unknown, unknown_rate, combine, send_rate, margin, self_margin,
+                                            first_far)
     foreign = any(u.kind == OTHER_BUILDING for u in unknown)
     left_out = {method: [(int(u.facts['place']), np.asarray(u.rows, np.int64),
                           open_cascade(method, u.scores[method], weights[method], taus[method], u.dissim(), novelty,

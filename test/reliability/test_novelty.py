@@ -82,6 +82,51 @@ def test_last_rule_far_in_the_last_cue_is_novel_and_the_first_cue_only_sends_on(
         calibrate_novelty(['crfh', 'sift'], d, rate=0.02, combine='median')
 
 
+def test_first_far_decides_a_frame_with_every_cue_by_one_cue_it_can_trust():
+    # held-out d = 0..99 in both cues (z the same); min rule at rate 0.02, no margins: each cue's own threshold
+    # is z[98], the first (send) threshold too (send rate = rate), and the combined threshold of min(z) z[98].
+    d = np.stack([np.arange(100.0), np.arange(100.0)], axis=1)
+    cal = calibrate_novelty(['crfh', 'sift'], d, rate=0.02, combine='min', self_margin=0.0)
+    z = (np.arange(100.0) - 49.5) / 49.5
+    at = lambda k: 49.5 + 49.5 * k * z[98]          # noqa: E731  (a dissimilarity at k times a cue's own threshold)
+    frames = np.array([[at(1.2), at(1.2)],           # both beyond: novel under either rule
+                       [at(1.2), at(0.5)],           # CRFH a little beyond, SIFT inside: known under either
+                       [at(0.5), at(1.2)],           # SIFT beyond, CRFH inside: known for min, novel for SIFT alone
+                       [at(2.0), at(0.2)],           # CRFH twice its threshold, SIFT well inside
+                       [at(3.5), at(0.2)],           # CRFH far beyond (over first_far = 3)
+                       [at(3.5), np.nan]])           # SIFT not computed: the first cue's own (send) test
+    nov_min, ex_min = cal.score(frames)
+    assert ex_min.tolist() == [True, False, False, False, False, True]
+    far = NoveltyCalibration(**{**cal.__dict__, 'first_far': 3.0})
+    nov, ex = far.score(frames)
+    assert ex.tolist() == [True, False, True, False, True, True]
+    np.testing.assert_array_equal(nov, nov_min)      # the reported novelty (the filter's evidence) is min's
+    again = NoveltyCalibration.from_dict(json.loads(json.dumps(far.to_dict())), ['crfh', 'sift'])
+    assert again == far and again.to_dict()['first_far'] == 3.0
+    assert 'first_far' not in cal.to_dict()          # a calibration without it reads as before
+    with pytest.raises(ValueError, match='first_far'):
+        NoveltyCalibration.from_dict({**far.to_dict(), 'first_far': 0.5}, ['crfh', 'sift'])
+    # open_cascade decides with it: the frames sent on (unsure or CRFH beyond its send threshold) are judged
+    scores = [np.tile([[1.0, -1.0]], (len(frames), 1)), np.tile([[1.0, -1.0]], (len(frames), 1))]
+    r = open_cascade('oaa', scores, [1.0, 1.0], np.inf, np.nan_to_num(frames, nan=np.inf), far)
+    assert r.unknown.tolist() == [True, False, True, False, True, True]
+
+
+def test_choose_novelty_sets_first_far_only_without_another_building():
+    from place_recognition.reliability.novelty import DEFAULT_FIRST_FAR
+    from place_recognition.training.calibrate import choose_novelty
+    d = np.random.default_rng(3).random((60, 2))
+    cal, facts = choose_novelty(['crfh', 'sift'], d, {}, {}, {}, 'moaa', [], 0.02, 'min', None, 0.75)
+    assert cal.first_far == DEFAULT_FIRST_FAR and facts['first_far'] == DEFAULT_FIRST_FAR
+    cal, facts = choose_novelty(['crfh', 'sift'], d, {}, {}, {}, 'moaa', [], 0.02, 'min', None, 0.75, first_far=None)
+    assert cal.first_far is None
+    # a send rate above the rate puts CRFH's own threshold at the send level: no far rule on it
+    cal, _ = choose_novelty(['crfh', 'sift'], d, {}, {}, {}, 'moaa', [], 0.02, 'min', 0.5, 0.75)
+    assert cal.first_far is None
+    cal, _ = choose_novelty(['crfh'], d[:, :1], {}, {}, {}, 'moaa', [], 0.02, 'min', None, 0.75)
+    assert cal.first_far is None
+
+
 def test_a_document_without_combine_is_the_min_rule():
     cal = calibrate_novelty(['crfh', 'sift'], np.random.default_rng(1).random((40, 2)), 0.02, combine='min')
     old = cal.to_dict()
