@@ -26,7 +26,13 @@ import numpy as np
 from place_recognition.evaluation.metrics import auroc, compute_saving, imageclef_score
 from place_recognition.reliability.gate import GATE_GRID, decided_rate, harm_and_help, run_gated
 from place_recognition.reliability.novelty import UNKNOWN, OpenDecisions
-from place_recognition.reliability.temporal import TemporalFilter, filtered_reliable, sequence_times, state_dwell
+from place_recognition.reliability.temporal import (
+    TemporalFilter,
+    filtered_reliable,
+    sequence_times,
+    since_novel,
+    state_dwell,
+)
 from place_recognition.runtime.gdas import open_cascade
 from place_recognition.svm.rates import avg_class_rate
 
@@ -204,7 +210,8 @@ def run_filter(model, d: OpenDecisions, times: np.ndarray, method: str
     filt = TemporalFilter.from_model(model, method)
     run = run_gated(filt, d, d, times, None)
     reliable = filtered_reliable(run.states, run.posterior, d.best, d.unknown, d.novelty,
-                                 filt.evidence.reliable.get(method), len(filt.places), state_dwell(run.states, times))
+                                 filt.evidence.reliable.get(method), len(filt.places), state_dwell(run.states, times),
+                                 quiet=since_novel(d.unknown, d.uninformative, times))
     return run.states, run.posterior, run.update_us, reliable
 
 

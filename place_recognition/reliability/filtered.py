@@ -9,15 +9,19 @@ frames before this one. The filtered answer is reliable when
 * this frame's own decision names the same place and is not `unknown` (a frame that disagrees, or is
   uninformative, is not vouched for by the stretch before it),
 * this frame's novelty is at most `RELIABLE_NOVELTY` (inside what the model knows: below the centre of the
-  filter's novelty curve, where a frame favours a known place), and
+  filter's novelty curve, where a frame favours a known place),
 * the filter has named that place for at least `RELIABLE_DWELL_SEC` (10 s, `temporal.state_dwell`): when the
   robot enters a room it does not know that looks like known ones, the filter follows the frames into a
   look-alike place within a few frames and its posterior is back above the threshold at once; in such a room
   it moves on to another look-alike, or to `unknown`, within seconds, while on a known place it holds one
-  answer for the whole visit.
+  answer for the whole visit, and
+* no frame in the last `RELIABLE_QUIET_SEC` (5 s, `temporal.since_novel`) was decided unknown by its novelty:
+  such a frame says one cue alone finds the view beyond every known frame, so the place is in doubt even
+  where the frames around it name a known one (a room entered from the known place it looks like, where the
+  filter never changes its answer).
 
-The posterior threshold `DEFAULT_POSTERIOR` (0.999) and the dwell are package defaults, chosen over the whole
-open-set table of docs/open-set.md and checked on sets rendered after they were fixed. What the training
+The posterior threshold `DEFAULT_POSTERIOR` (0.999), the dwell and the quiet time are package defaults, chosen
+over the whole open-set table of docs/open-set.md and checked on sets rendered after they were fixed. What the training
 frames decide per model is whether the filtered answer may vouch at all (`vouches`): when the filter, with
 those defaults, flags more than `LEFT_OUT_FLAG_LIMIT` (2 %) of the frames of the places left out in turn
 (rooms of the same building the model never saw), the model's places look too much alike for any of them to
@@ -42,7 +46,7 @@ import numpy as np
 
 from place_recognition.reliability.gate import run_gated
 from place_recognition.reliability.novelty import OpenDecisions
-from place_recognition.reliability.temporal import TemporalFilter, filtered_reliable, state_dwell
+from place_recognition.reliability.temporal import TemporalFilter, filtered_reliable, since_novel, state_dwell
 
 POSTERIOR_GRID = (0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 0.999)
 
@@ -107,6 +111,7 @@ def filtered_reliable_facts(make_filter, known: OpenDecisions, times: np.ndarray
     run = run_gated(make_filter(), known, known, times, None)
     runs.append((run.states, run.posterior, known, np.ones(len(y), bool), y))
     dwell = [state_dwell(run.states, times)]
+    quiet = [since_novel(known.unknown, known.uninformative, times)]
     for place, rows, d in left_out:
         seq = _replace(known, np.asarray(rows, np.int64), with_place_left_out(d, place))
         run = run_gated(make_filter(), seq, seq, times, None)
@@ -115,16 +120,18 @@ def filtered_reliable_facts(make_filter, known: OpenDecisions, times: np.ndarray
         truth = np.where(only, -1, y)
         runs.append((run.states, run.posterior, seq, only, truth))
         dwell.append(state_dwell(run.states, times))
+        quiet.append(since_novel(seq.unknown, seq.uninformative, times))
     table, chosen = [], None
     for t in grid:
         right = flagged = unknown_flagged = 0
-        for (states, posterior, seq, rated, truth), held in zip(runs, dwell):
-            rel = filtered_reliable(states, posterior, seq.best, seq.unknown, seq.novelty, t, m, held) & rated
+        for (states, posterior, seq, rated, truth), held, calm in zip(runs, dwell, quiet):
+            rel = filtered_reliable(states, posterior, seq.best, seq.unknown, seq.novelty, t, m, held,
+                                    quiet=calm) & rated
             flagged += int(rel.sum())
             right += int(np.sum(rel & (states == truth)))
             unknown_flagged += int(np.sum(rel & (truth < 0)))
         known_coverage = float(np.mean(filtered_reliable(runs[0][0], runs[0][1], known.best, known.unknown,
-                                                         known.novelty, t, m, dwell[0])))
+                                                         known.novelty, t, m, dwell[0], quiet=quiet[0])))
         precision = right / flagged if flagged else float('nan')
         table.append({'posterior': float(t), 'precision': precision, 'flagged': flagged,
                       'left_out_flagged': unknown_flagged, 'known_coverage': known_coverage})
@@ -148,5 +155,6 @@ def filter_reliable_run(model, d: OpenDecisions, times: np.ndarray, method: str)
     filt = TemporalFilter.from_model(model, method)
     run = run_gated(filt, d, d, times, None)
     rel = filtered_reliable(run.states, run.posterior, d.best, d.unknown, d.novelty,
-                            filt.evidence.reliable.get(method), len(filt.places), state_dwell(run.states, times))
+                            filt.evidence.reliable.get(method), len(filt.places), state_dwell(run.states, times),
+                            quiet=since_novel(d.unknown, d.uninformative, times))
     return run.states, run.posterior, rel

@@ -60,6 +60,7 @@ RELIABLE_NOVELTY = 0.5         # the largest novelty of a frame the filtered ans
 
 
 RELIABLE_DWELL_SEC = 10.0      # how long the filtered answer must have named its place before it is vouched for
+RELIABLE_QUIET_SEC = 5.0       # how long after a frame decided unknown by its novelty nothing is vouched for
 
 
 BETA_MAX = 1000.0
@@ -402,21 +403,36 @@ def state_dwell(states: np.ndarray, times: np.ndarray) -> np.ndarray:
     return times - times[start]
 
 
+def since_novel(unknown: np.ndarray, uninformative: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """(n,) seconds since the last frame decided unknown by its novelty (unknown and not uninformative), up to
+    each frame (0 on such a frame, inf before the first)."""
+    times = np.asarray(times, np.float64)
+    novel = np.asarray(unknown, bool) & ~np.asarray(uninformative, bool)
+    if novel.size == 0:
+        return np.zeros(0)
+    last = np.maximum.accumulate(np.where(novel, np.arange(len(novel)), -1))
+    return np.where(last >= 0, times - times[np.maximum(last, 0)], np.inf)
+
+
 def filtered_reliable(states: np.ndarray, posterior: np.ndarray, best: np.ndarray, unknown: np.ndarray,
                       novelty: np.ndarray, threshold: float | None, n_places: int, dwell: np.ndarray,
-                      novelty_max: float | None = None, dwell_min: float | None = None) -> np.ndarray:
+                      novelty_max: float | None = None, dwell_min: float | None = None,
+                      quiet: np.ndarray | None = None, quiet_min: float | None = None) -> np.ndarray:
     """(n,) whether each filtered answer is reliable (see `reliability.filtered`); all False without a threshold.
 
     dwell: seconds each answer has named its state (`state_dwell`); it must reach `dwell_min` (default
-    `RELIABLE_DWELL_SEC`)."""
+    `RELIABLE_DWELL_SEC`). quiet: seconds since the last frame decided unknown by its novelty (`since_novel`);
+    it must exceed `quiet_min` (default `RELIABLE_QUIET_SEC`); None: not checked."""
     states = np.asarray(states, np.int64)
     if threshold is None:
         return np.zeros(len(states), bool)
     nov = np.asarray(novelty, np.float64)
     inside = ~(np.nan_to_num(nov, nan=-np.inf) > (RELIABLE_NOVELTY if novelty_max is None else novelty_max))
     held = np.asarray(dwell, np.float64) >= (RELIABLE_DWELL_SEC if dwell_min is None else dwell_min) - 1e-9
+    calm = np.ones(len(states), bool) if quiet is None else \
+        np.asarray(quiet, np.float64) > (RELIABLE_QUIET_SEC if quiet_min is None else quiet_min)
     return ((states < n_places) & (np.asarray(posterior, np.float64) >= threshold)
-            & (np.asarray(best, np.int64) == states) & ~np.asarray(unknown, bool) & inside & held)
+            & (np.asarray(best, np.int64) == states) & ~np.asarray(unknown, bool) & inside & held & calm)
 
 
 def novelty_ratio(novelty: float, curve: dict) -> float:
@@ -476,6 +492,7 @@ class TemporalFilter:
         self.last_stamp: float | None = None
         self._state: int | None = None          # the state the filter names, and since when (for the dwell)
         self._since = 0.0
+        self._novel_at: float | None = None     # the stamp of the last frame decided unknown by its novelty
 
     def _start(self) -> np.ndarray:
         m = len(self.places)
@@ -485,6 +502,14 @@ class TemporalFilter:
     def dwell(self) -> float:
         """Seconds the filter has named its current state, up to the last frame folded in (0 before any)."""
         return 0.0 if self.last_stamp is None else float(self.last_stamp - self._since)
+
+    @property
+    def quiet(self) -> float:
+        """Seconds since the last frame decided unknown by its novelty, up to the last frame folded in (inf
+        before any such frame)."""
+        if self.last_stamp is None or self._novel_at is None:
+            return float('inf')
+        return float(self.last_stamp - self._novel_at)
 
     def predict(self, stamp_sec: float) -> np.ndarray:
         """(M + 1,) belief over the states at `stamp_sec`, before that frame is folded in (the prior).
@@ -510,12 +535,14 @@ class TemporalFilter:
         exceeded = None if novelty is None or not np.isfinite(novelty) else bool(novelty > 1.0)
         j, posterior = self.update_values(gaps, max(len(classification.cues), 1), classification.uninformative,
                                           exceeded, classification.novelty_cues, stamp_sec, novelty)
+        if classification.unknown and not classification.uninformative:
+            self._novel_at = self.last_stamp
         reliable = None
         if self.method in self.evidence.reliable:
             best = self._index.get(classification.best_guess, -1)
             reliable = bool(filtered_reliable(
                 [j], [posterior], [best], [classification.unknown], [np.nan if novelty is None else novelty],
-                self.evidence.reliable[self.method], len(self.places), [self.dwell])[0])
+                self.evidence.reliable[self.method], len(self.places), [self.dwell], quiet=[self.quiet])[0])
         out = FilteredPlace(self.states[j], posterior, {s: float(v) for s, v in zip(self.states, self.belief)},
                             reliable)
         classification.filtered = out.to_dict()

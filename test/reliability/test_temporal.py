@@ -9,6 +9,7 @@ import pytest
 from place_recognition.reliability.novelty import UNKNOWN
 from place_recognition.reliability.temporal import (
     RELIABLE_DWELL_SEC,
+    RELIABLE_QUIET_SEC,
     EvidenceModel,
     TemporalFilter,
     TransitionModel,
@@ -438,6 +439,34 @@ def test_filtered_reliable_rule_on_arrays():
     short[0] = RELIABLE_DWELL_SEC - 0.2
     assert filtered_reliable(states, posterior, best, unknown, novelty, 0.99, 3, short).tolist()[0] is False
     assert filtered_reliable(states, posterior, best, unknown, novelty, 0.99, 3, short, dwell_min=0.0)[0]
+
+
+def test_nothing_is_vouched_for_until_quiet_after_a_frame_decided_unknown_by_its_novelty():
+    from place_recognition.reliability.temporal import filtered_reliable, since_novel
+    unknown = np.array([False, True, False, False, True, False])
+    uninformative = np.array([False, False, False, False, True, False])     # an uninformative frame is no sign
+    times = np.array([0.0, 1.0, 2.0, 7.5, 8.0, 9.0])
+    assert since_novel(unknown, uninformative, times).tolist() == [np.inf, 0.0, 1.0, 6.5, 7.0, 8.0]
+    assert since_novel(np.zeros(0, bool), np.zeros(0, bool), np.zeros(0)).size == 0
+    n = len(times)
+    states, best = np.zeros(n, int), np.zeros(n, int)
+    got = filtered_reliable(states, np.full(n, 0.999), best, unknown, np.zeros(n), 0.99, 3,
+                            np.full(n, RELIABLE_DWELL_SEC + 1), quiet=since_novel(unknown, uninformative, times))
+    assert RELIABLE_QUIET_SEC < 6.5
+    assert got.tolist() == [True, False, False, True, False, True]
+    # online: a novel frame in the middle of a long stay withholds the flag for RELIABLE_QUIET_SEC
+    f = _curve_filter({'slope': 1.5, 'centre': 0.5, 'limit': 2.0}, reliable=0.99)
+    hall = [f.update(_frame('hall', gap=2.0, novelty=0.0), i / 5.0) for i in range(100)]
+    assert hall[-1].reliable and f.quiet == np.inf
+    novel = _frame('hall', gap=2.0, novelty=0.3)
+    novel.label, novel.unknown = UNKNOWN, True        # decided unknown by one cue alone, its novelty below 1
+    assert f.update(novel, 20.0).reliable is False and f.quiet == 0.0
+    after = [f.update(_frame('hall', gap=2.0, novelty=0.0), 20.0 + (i + 1) / 5.0) for i in range(40)]
+    first = next(i for i, o in enumerate(after) if o.reliable)
+    assert (first + 1) / 5.0 > RELIABLE_QUIET_SEC and first / 5.0 <= RELIABLE_QUIET_SEC + 1e-9
+    assert all(o.label == 'hall' for o in after)      # the filtered answer itself does not move
+    f.reset()
+    assert f.quiet == np.inf
 
 
 def test_state_dwell_is_the_time_since_the_answer_last_changed():
