@@ -1,5 +1,6 @@
 """Every relative link of the README, CONTRIBUTING.md and docs/*.md resolves: to an existing file or
-folder, and, for a `#anchor` into a Markdown page, to a heading of that page (GitHub's slugs)."""
+folder, and, for a `#anchor` into a Markdown page, to a heading of that page (GitHub's slugs) or an
+`<a id="...">` anchor in its prose."""
 import re
 from pathlib import Path
 from urllib.parse import unquote
@@ -13,6 +14,7 @@ FENCE = re.compile(r'^(```|~~~).*?^\1[^\n]*$', re.M | re.S)
 INLINE_CODE = re.compile(r'(`+)(?:(?!\1).)+?\1', re.S)
 LINK = re.compile(r'!?\[(?:[^\[\]]|\[[^\[\]]*\])*\]\(\s*<?([^)\s>]+)>?(?:\s+"[^"]*")?\s*\)')
 HEADING = re.compile(r'^ {0,3}(#{1,6})\s+(.*?)\s*#*\s*$', re.M)
+HTML_ANCHOR = re.compile(r'<a\s+(?:id|name)="([^"]+)"\s*>')
 
 
 def _prose(text: str) -> str:
@@ -36,7 +38,7 @@ def anchors(page: Path) -> set:
         n = seen.get(base, 0)
         out.add(base if n == 0 else f'{base}-{n}')
         seen[base] = n + 1
-    return out
+    return out | set(HTML_ANCHOR.findall(_prose(page.read_text(encoding='utf-8'))))
 
 
 def links(page: Path):
@@ -51,6 +53,12 @@ def test_the_pages_exist():
     for name in ('README.md', 'CONTRIBUTING.md', 'docs/ros2.md', 'docs/cli.md', 'docs/method.md',
                  'docs/simulation.md', 'docs/results.md', 'docs/open-set.md', 'docs/performance.md'):
         assert name in names, name
+
+
+def test_an_html_anchor_counts_but_one_in_code_does_not(tmp_path):
+    page = tmp_path / 'p.md'
+    page.write_text('# Title\n\n<a id="here"></a>**Here.** text\n\n`<a id="quoted">`\n', encoding='utf-8')
+    assert anchors(page) == {'title', 'here'}
 
 
 def test_slugs_follow_github():
