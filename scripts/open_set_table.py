@@ -89,18 +89,40 @@ VALIDATION_SETS = [
     ('sim-visit-cloudy-seed45', 'cloudy', 0.98, 45, None,
      'office_south_1,office_south_2,office_south_3,storage,meeting',
      'drive into all five unknown rooms (cloudy, seed 45)'),
+    # rendered after the one-cue factor of the per-frame decision was fixed (the sets above chose it too); their
+    # 36 cm drives showed the filtered `reliable` vouching in an unknown room, and the quiet time was chosen on them
+    ('sim-visit-cloudy-0.36-seed51', 'cloudy', 0.36, 51, None, 'office_south_1,storage',
+     'drive into office south 1 and storage (camera at 36 cm, cloudy, seed 51)'),
+    ('sim-visit-sunny-0.36-seed52', 'sunny', 0.36, 52, None, 'office_south_3,meeting',
+     'drive into office south 3 and meeting (camera at 36 cm, sunny, seed 52)'),
+    ('sim-extended-sunny-seed53', 'sunny', 0.98, 53, 900, 'extended', 'unknown-room drive (sunny, seed 53)'),
+    ('sim-visit-night-seed54', 'night', 0.98, 54, None, 'office_south_2,storage',
+     'drive into office south 2 and storage (night, seed 54)'),
+    ('sim-cloudy-0.36-seed55', 'cloudy', 0.36, 55, 500, (), 'simulated camera at 36 cm (cloudy, seed 55)'),
+    ('sim-night-seed56', 'night', 0.98, 56, 500, (), 'simulated night (seed 56)'),
+    # rendered after the quiet time was fixed: they chose nothing
+    ('sim-visit-cloudy-0.36-seed61', 'cloudy', 0.36, 61, None, 'office_south_2,meeting',
+     'drive into office south 2 and meeting (camera at 36 cm, cloudy, seed 61)'),
+    ('sim-visit-sunny-0.36-seed62', 'sunny', 0.36, 62, None, 'office_south_1,office_south_3',
+     'drive into office south 1 and 3 (camera at 36 cm, sunny, seed 62)'),
+    ('sim-extended-cloudy-0.36-seed63', 'cloudy', 0.36, 63, 900, 'extended',
+     'unknown-room drive (camera at 36 cm, cloudy, seed 63)'),
+    ('sim-visit-night-seed64', 'night', 0.98, 64, None, 'office_south_3,storage',
+     'drive into office south 3 and storage (night, seed 64)'),
+    ('sim-sunny-0.36-seed65', 'sunny', 0.36, 65, 500, (), 'simulated camera at 36 cm (sunny, seed 65)'),
+    ('sim-night-seed66', 'night', 0.98, 66, 500, (), 'simulated night (seed 66)'),
 ]
 SAME_LIGHT = 'sim-cloudy-seed2'
 SAME_LIGHT_MORE = ('sim-cloudy-seed25', 'sim-cloudy-seed37')   # the small office model's other sets
 VALIDATION_SAME_LIGHT = 'sim-cloudy-seed47'
 BEGIN, END = '<!-- open-set-table: begin -->', '<!-- open-set-table: end -->'
 MODEL_RUN = 'sim-cloudy-0.98-seed1'          # the bundled model's training run (`make model`)
-# the simpler rules: one novelty rule (min) at 1 % of held-out frames, no place left out, no other building,
-# the fixed blur threshold, the point precision for the per-frame `reliable`, the step of the exceed rates in the
-# filter, no filtered `reliable`
+# the simpler rules: one novelty rule (min, deciding every frame by its combined novelty) at 1 % of held-out
+# frames, no place left out, no other building, the fixed blur threshold, the point precision for the per-frame
+# `reliable`, the step of the exceed rates in the filter, no filtered `reliable`
 SIMPLE = {'unknown_rate': 0.01,
           'rules': {'left_out': False, 'sharpness': None, 'margin': 0.0, 'self_margin': 0.0, 'novelty_curve': None,
-                    'filtered_posterior': None, 'bound_confidence': 0.0}}
+                    'filtered_posterior': None, 'bound_confidence': 0.0, 'first_far': None}}
 START = time.perf_counter()
 
 
