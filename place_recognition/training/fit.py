@@ -352,6 +352,16 @@ def _first_entry(model: PlaceModel) -> dict:
     return entry
 
 
+def _kept_novelty_rule(novelty) -> dict:
+    """The novelty rule of a model an update keeps (`calibrate_model` arguments): how the cues combine, the send
+    rate of the first cues (None where it was the unknown rate, so it follows a new one) and the one-cue factor;
+    nothing for a model without a novelty calibration."""
+    if novelty is None:
+        return {}
+    return {'combine': novelty.combine, 'first_far': novelty.first_far,
+            'send_rate': None if novelty.send_rate is None or novelty.send_rate == novelty.rate else novelty.send_rate}
+
+
 def _calibration_targets(prior: PlaceModel | None, s: FitSettings) -> tuple[float, float, float]:
     """(unknown_rate, target_precision, fps): the settings', else the model's, else the package defaults."""
     kept = {} if prior is None else (prior.training.get('calibration') or {})
@@ -487,10 +497,12 @@ def fit_model(prior: PlaceModel | None, dataset, s: FitSettings, *, features: di
         overrides = {k: v for k, v in (rules or {}).items() if k != 'left_out'}
         overrides.setdefault('sharpness', sharpness)
     else:
-        # an update has no place left out: a method whose filtered answer could not vouch stays so
+        # an update has no place left out: a method whose filtered answer could not vouch stays so, and the
+        # novelty rule the model was trained with (chosen on its other building, or asked for) is kept
         prior_filtered = (prior.training.get('calibration') or {}).get('filtered_reliable') or {}
         unknown, overrides = [], {'silent': {m: f.get('vouches_why') or 'could not vouch'
                                              for m, f in prior_filtered.items() if f and f.get('vouches') is False}}
+        overrides.update(_kept_novelty_rule(prior.calibration.novelty))
     calibration, calibration_facts = calibrate_model(
         places, [c.name for c in cues], y_hold, scores_by_method, similarity, weights, taus, list(sequence.labels),
         times, holdout_times, unknown_rate, target_precision, fps, unknown=unknown, default_method=default_method,
@@ -501,6 +513,8 @@ def fit_model(prior: PlaceModel | None, dataset, s: FitSettings, *, features: di
                                      + (f', every {step}th frame' if step > 1 else '')}
     if prior is not None:
         calibration_facts['held_out'] = aligned['facts']
+        if prior.calibration.novelty is not None:
+            calibration_facts['novelty_choice']['rule'] = 'kept from the model updated (no unknown frames)'
 
     history = []
     if prior is not None:

@@ -433,3 +433,22 @@ def test_train_calibrates_on_places_left_out_and_an_update_on_its_held_out_frame
     assert synth_model.training['other_building'] is None
     upd = updated.training['calibration']
     assert upd['unknown_frames'] == {} and 'other_building' not in updated.training
+
+
+def test_an_update_keeps_the_novelty_rule_the_model_was_trained_with(synth_model, synth_dataset):
+    """An update has no unknown frames to choose a rule on: it recalibrates the thresholds under the model's own
+    rule (chosen on another building, or asked for), never the package's rule for a model without one."""
+    from dataclasses import replace
+    trained = synth_model.calibration.novelty
+    assert trained.combine == 'min' and trained.first_far is not None
+    plain = update_model(synth_model, synth_dataset, UpdateOptions(**FAST))
+    assert (plain.calibration.novelty.combine, plain.calibration.novelty.first_far) == ('min', trained.first_far)
+    assert plain.calibration.novelty.send_rate == plain.calibration.novelty.rate
+    # a model whose rule was chosen on another building: SIFT alone decides, CRFH sends above its median
+    chose = PlaceModel(**{**synth_model.__dict__, 'calibration': replace(
+        synth_model.calibration, novelty=replace(trained, combine='last', send_rate=0.5, first_far=None))})
+    kept = update_model(chose, synth_dataset, UpdateOptions(**FAST))
+    nov = kept.calibration.novelty
+    assert (nov.combine, nov.send_rate, nov.first_far) == ('last', 0.5, None)
+    assert kept.training['calibration']['novelty_choice']['rule'].startswith('kept from the model')
+    assert nov.threshold != trained.threshold or nov.center != trained.center     # recalibrated, not copied
