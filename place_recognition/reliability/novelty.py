@@ -15,8 +15,10 @@ The cascade's first cues (CRFH of crfh, sift) may get the (1 - send_rate) quanti
 and judged with both cues, since CRFH alone is fooled by look-alikes; its own threshold then decides
 only frames whose SIFT feature is empty. The score reported is normalised,
 novelty = (s - c_S) / (t_S - c_S) with c_S the held-out median of s: 0 is a typical known-place frame,
-above 1 the frame is decided `unknown`. A feature that is empty (no SIFT points) says nothing about
-novelty and is left out of S.
+above 1 the frame is decided `unknown`. Where t_S is a send threshold above the rate (at the median for
+a send rate of 0.5, where it would be no unit at all) the unit is the (1 - rate) quantile instead
+(`unit`), so the novelty of every set of cues is on the same scale; the decision is still t_S's. A
+feature that is empty (no SIFT points) says nothing about novelty and is left out of S.
 
 A calibration with `first_far` decides a frame that used every cue differently (the per-frame decision
 rule of a model calibrated without another building): unknown when the last cue alone is beyond its own
@@ -42,7 +44,7 @@ frame by frame.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from itertools import combinations
 from typing import Sequence
 
@@ -125,6 +127,8 @@ class NoveltyCalibration:
     combine: str = DEFAULT_COMBINE    # how the informative cues' z are combined (`combine_z`)
     send_rate: float | None = None    # held-out rate of the cascade's first cues' thresholds (None: rate)
     first_far: float | None = None    # the decision rule of frames with every cue (None: novelty > 1)
+    unit: dict[str, float] = field(default_factory=dict)   # key -> the (1 - rate) quantile of s, where the
+    #                                   threshold is a send threshold above it: the reported novelty's unit
 
     def standardise(self, dissim: np.ndarray) -> np.ndarray:
         """(n, P) dissimilarities -> z, nan where a cue's feature was empty (d = inf) or not computed (nan)."""
@@ -142,7 +146,7 @@ class NoveltyCalibration:
         if computed is not None:
             z = np.where(np.asarray(computed, bool), z, np.nan)
         n, p = z.shape
-        novelty = np.full(n, np.nan)
+        novelty, exceeded = np.full(n, np.nan), np.zeros(n, bool)
         valid = ~np.isnan(z)
         codes = valid @ (1 << np.arange(p))
         for code in np.unique(codes):
@@ -152,8 +156,8 @@ class NoveltyCalibration:
             key = subset_key([self.cues[c] for c in range(p) if code >> c & 1])
             s = combine_z(z[rows][:, [c for c in range(p) if code >> c & 1]], self.combine)
             centre, thr = self.center[key], self.threshold[key]
-            novelty[rows] = (s - centre) / max(thr - centre, _MIN_SPREAD)
-        exceeded = np.nan_to_num(novelty, nan=-np.inf) > 1.0
+            exceeded[rows] = (s - centre) / max(thr - centre, _MIN_SPREAD) > 1.0
+            novelty[rows] = (s - centre) / max(self.unit.get(key, thr) - centre, _MIN_SPREAD)
         if self.first_far is not None and p > 1:
             every = codes == (1 << p) - 1
             if every.any():
@@ -173,7 +177,8 @@ class NoveltyCalibration:
                 'holdout_exceed': {k: float(v) for k, v in self.holdout_exceed.items()},
                 'rate': float(self.rate), 'n_holdout': int(self.n_holdout), 'combine': self.combine,
                 'send_rate': float(self.rate if self.send_rate is None else self.send_rate),
-                **({} if self.first_far is None else {'first_far': float(self.first_far)})}
+                **({} if self.first_far is None else {'first_far': float(self.first_far)}),
+                **({'unit': {k: float(v) for k, v in self.unit.items()}} if self.unit else {})}
 
     @classmethod
     def from_dict(cls, d: dict, cues: Sequence[str]) -> 'NoveltyCalibration':
@@ -185,7 +190,8 @@ class NoveltyCalibration:
                       {str(k): float(v) for k, v in d.get('holdout_exceed', {}).items()},
                       float(d['rate']), int(d.get('n_holdout', 0)), str(d.get('combine', 'min')),
                       float(d.get('send_rate', d['rate'])),
-                      None if d.get('first_far') is None else float(d['first_far']))
+                      None if d.get('first_far') is None else float(d['first_far']),
+                      {str(k): float(v) for k, v in (d.get('unit') or {}).items()})
         except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as e:
             raise ValueError(f'malformed novelty calibration ({type(e).__name__}: {e})') from None
         if out.cues != list(cues):
@@ -200,6 +206,9 @@ class NoveltyCalibration:
                     raise ValueError(f'novelty calibration has no finite centre and threshold for cues {key!r}')
             if out.threshold[key] < out.center[key]:      # the threshold is a quantile above the centre
                 raise ValueError(f'novelty threshold for cues {key!r} is below its centre')
+        for key, v in out.unit.items():
+            if key not in out.center or not np.isfinite(v) or v < out.center[key]:
+                raise ValueError(f'novelty unit for cues {key!r} must be a finite value above its centre')
         if out.combine not in COMBINE_RULES:
             raise ValueError(f'novelty combination must be one of {", ".join(COMBINE_RULES)}, got {out.combine!r}')
         if not out.rate <= out.send_rate < 1:
@@ -267,6 +276,8 @@ def calibrate_novelty(cues: Sequence[str], holdout_dissim: np.ndarray, rate: flo
             first = combo == tuple(range(r)) and r < len(cues)
             thr = float(np.quantile(s, 1.0 - (send if first else rate), method='higher'))
             centre = float(np.median(s))
+            if first and send > rate:       # the send threshold (at the median for 0.5) is no unit of novelty
+                cal.unit[key] = float(np.quantile(s, 1.0 - rate, method='higher'))
             if zf is not None and not first:
                 fs = zf[:, list(combo)]
                 fs = fs[~np.isnan(fs).any(axis=1)]

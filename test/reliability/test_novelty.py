@@ -318,3 +318,25 @@ def test_cascade_without_open_set_is_the_papers(two_place_model, synth_image):
     assert Cascade(two_place_model, tau=-np.inf).run(image).unknown
     r = Cascade(two_place_model, open_set=False, tau=-np.inf).run(image)
     assert r.cues == ['crfh'] and not r.unknown and r.novelty is None and r.label in ('beta', 'gamma')
+
+
+def test_a_send_threshold_at_the_median_is_no_unit_the_reported_novelty_keeps_the_rate_scale():
+    # held-out d = 0..100 in both cues; send rate 0.5 puts CRFH's own threshold at its median: the novelty of a
+    # frame decided by CRFH alone would be (s - median) / 1e-9 (about 1e9) without a unit of its own
+    d = np.stack([np.arange(101.0), np.arange(101.0)], axis=1)
+    cal = calibrate_novelty(['crfh', 'sift'], d, rate=0.02, combine='last', send_rate=0.5)
+    assert cal.threshold['crfh'] == cal.center['crfh'] and cal.unit['crfh'] > cal.center['crfh']
+    frames = np.array([[98.0, np.nan],                    # CRFH alone at its (1 - rate) quantile
+                       [20.0, np.nan],                    # below the median: typical, not sent on
+                       [60.0, np.nan]])                   # above the median: sent on (exceeds the send threshold)
+    nov, ex = cal.score(frames)
+    assert nov[0] == pytest.approx(1.0) and -1.0 < nov[1] < 0.0 < nov[2] < 1.0
+    assert ex[0] and ex[2] and not ex[1]                  # the decision is the send threshold's, as before
+    again = NoveltyCalibration.from_dict(json.loads(json.dumps(cal.to_dict())), ['crfh', 'sift'])
+    assert again == cal
+    old = {k: v for k, v in cal.to_dict().items() if k != 'unit'}      # a file written before: its decisions hold
+    np.testing.assert_array_equal(NoveltyCalibration.from_dict(old, ['crfh', 'sift']).score(frames)[1], ex)
+    assert abs(NoveltyCalibration.from_dict(old, ['crfh', 'sift']).score(frames)[0][1]) > 1e6   # the old scale
+    assert 'unit' not in calibrate_novelty(['crfh', 'sift'], d, rate=0.02).to_dict()
+    with pytest.raises(ValueError, match='unit'):
+        NoveltyCalibration.from_dict({**cal.to_dict(), 'unit': {'crfh': -5.0}}, ['crfh', 'sift'])
