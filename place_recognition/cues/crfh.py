@@ -271,7 +271,7 @@ class CRFH:
         height, width = image.shape[:2]
         skip = self.skip_border
         if height - 2 * skip < 1 or width - 2 * skip < 1:
-            raise ValueError(f"image of size {height}x{width} leaves no pixel inside the "
+            raise ValueError(f"image of size {width}x{height} leaves no pixel inside the "
                              f"skip border of {skip} pixels (needs at least "
                              f"{2 * skip + 1}x{2 * skip + 1})")
         ws = _WORKSPACE

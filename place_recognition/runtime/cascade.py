@@ -10,7 +10,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from place_recognition.cues.output import CueOutput, CueTiming
-from place_recognition.data.framesize import conform, is_note
+from place_recognition.data.framesize import RESIZED, conform, is_note
 from place_recognition.data.quality import assess
 from place_recognition.reliability.novelty import UNKNOWN, dissimilarity, subset_key
 from place_recognition.svm.multiclass import Decisions, decide, scores
@@ -177,6 +177,13 @@ class Cascade:
             (state.notes if is_note(remark) else state.flags).append(remark)
         return image, state
 
+    @staticmethod
+    def explained(error: ValueError, state: CascadeState) -> ValueError:
+        """The error of an unusable frame, saying how the frame was resized where it was (the size a cue names
+        is the resized one, not the one the camera sent)."""
+        resized = next((n for n in state.notes if n.startswith(RESIZED)), None)
+        return error if resized is None else ValueError(f'{error}; the frame was {resized}')
+
     def evaluate(self, cue: str, image: np.ndarray | None = None, feature=None) -> CueOutput:
         """Extract (unless `feature` is given) and classify one cue on one BGR frame.
 
@@ -288,7 +295,11 @@ class Cascade:
                 feature = feature_source(name)
             else:
                 feature = None
-            state = self.advance(state, self.evaluate(name, image, feature))
+            try:
+                output = self.evaluate(name, image, feature)
+            except ValueError as e:
+                raise self.explained(e, state) from None
+            state = self.advance(state, output)
             if stop_after is not None and len(state.outputs) >= stop_after:
                 break
         return self.result(state, self.tau)

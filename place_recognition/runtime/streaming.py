@@ -254,7 +254,11 @@ class StreamingCascade:
         """The first cue of one BGR frame (at the training width, noted when resized). Raises what the
         cue raises (ValueError for an unusable image); touches no stream state."""
         image, state = self.cascade.prepare(image)       # a resize is a note, `not resized` a flag
-        state = self.cascade.advance(state, self.evaluate(self.cascade.next_cue(state), image))
+        try:
+            output = self.evaluate(self.cascade.next_cue(state), image)
+        except ValueError as e:
+            raise self.cascade.explained(e, state) from None
+        state = self.cascade.advance(state, output)
         return Prepared(state, image)
 
     # ------------------------------------------------------------------ entering frames and answers

@@ -412,3 +412,25 @@ def test_cue_output_carries_similarity_and_quality_and_checks_them():
             CueOutput.from_dict({**doc, 'similarity': bad}, 3)
     with pytest.raises(ValueError, match='quality'):
         CueOutput.from_dict({**doc, 'quality': {'p05': 1.0}}, 3)
+
+
+def test_a_frame_made_unusable_by_its_resize_says_the_size_it_came_in():
+    """A wide frame resized to the model's width can end up too low for the CRFH skip border: the error names
+    the frame's own size (width first) and the resize, not only the size it was resized to."""
+    from place_recognition.model.bundled import default_model_dir
+    from place_recognition.model.place_model import PlaceModel
+    from place_recognition.runtime.streaming import StreamingCascade, StreamOptions
+    model = PlaceModel.load(default_model_dir())
+    width, height = model.frame_size
+    wide = np.full((100, 20 * width // 3, 3), 128, np.uint8)          # resized to width x 16
+    with pytest.raises(ValueError) as cascade_error:
+        Cascade(model).run(wide)
+    with pytest.raises(ValueError) as stream_error:
+        StreamingCascade.from_model(model, StreamOptions()).prepare(wide)
+    for e in (cascade_error, stream_error):
+        message = str(e.value)
+        assert f'resized {20 * width // 3}x100 to {width}x' in message and 'skip border' in message, message
+        assert f'image of size {width}x' in message                      # width first, as every other message
+    with pytest.raises(ValueError, match=r'image of size 40x30 ') as small:
+        Cascade(model).evaluate(model.cue_names[0], np.zeros((30, 40, 3), np.uint8))
+    assert 'resized' not in str(small.value)

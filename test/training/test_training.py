@@ -530,8 +530,8 @@ def list_with_a_bad_frame(tmp_path, synth_image):
 
 def _assert_names_the_bad_frame(error, path, line):
     message = str(error.value)
-    assert message.startswith(f'{path}:{line}: {path.parent / "tiny.png"}: image of size 4x')
-    assert 'leaves no pixel' in message
+    assert message.startswith(f'{path}:{line}: {path.parent / "tiny.png"}: image of size ')
+    assert 'x4 leaves no pixel' in message            # width x height, as every other message
     assert '\n' not in message
 
 
