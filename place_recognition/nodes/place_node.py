@@ -315,8 +315,9 @@ class PlaceNode(Node):
             with self._lock:
                 self.slots.failed(f'{path}: {reason}')
                 running, running_path = self._model_path, self.slots.current.path
+            # not throttled: a swap is a user's action, and each failed one says why
             self.get_logger().warn(f'model swap failed after {seconds:.2f} s: {reason}; still deciding with model '
-                                   f'{self.model.identity} ({running_path})', throttle_duration_sec=5.0)
+                                   f'{self.model.identity} ({running_path})')
             set_back(self, value, running)           # the parameter says which model runs
             return
         with self._lock:

@@ -162,8 +162,8 @@ class SiftNode(Node):
             self.counts['model swaps failed'] += 1
             self.swaps['failed'] += 1
             self.swaps['error'] = reason
-        self.get_logger().warn(f'model swap failed: {reason}; still answering with model {self.model.identity}',
-                               throttle_duration_sec=5.0)
+        # not throttled: a swap is a user's action, and each failed one says why
+        self.get_logger().warn(f'model swap failed: {reason}; still answering with model {self.model.identity}')
 
     @staticmethod
     def _build(model) -> tuple:

@@ -378,3 +378,4 @@ def test_a_failed_swap_logs_loading_before_failed(make, live_model, live_dir, mo
     loading = next(i for i, t in enumerate(texts) if t.startswith('loading model'))
     failed = next(i for i, t in enumerate(texts) if t.startswith('model swap failed'))
     assert loading < failed
+    assert 'throttle_duration_sec' not in n.log.lines[failed][2]      # each failed swap (a user's action) says why

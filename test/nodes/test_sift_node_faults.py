@@ -159,3 +159,4 @@ def test_model_load_s_says_none_yet_before_a_swap_and_a_failed_swap_logs_loading
     loading = next(i for i, t in enumerate(texts) if t.startswith('loading model'))
     failed = next(i for i, t in enumerate(texts) if t.startswith('model swap failed'))
     assert loading < failed
+    assert 'throttle_duration_sec' not in node.log.lines[failed][2]      # each failed swap (a user's action) says why
