@@ -168,3 +168,18 @@ def _test_cache() -> str:
 
 
 __import__('os').environ.setdefault('PLACE_RECOGNITION_CACHE', _test_cache())
+
+
+@pytest.fixture(scope='session')
+def synth_run2(tmp_path_factory):
+    """A second run of the synthetic places (3 x 10 png frames, another seed): frames no model of
+    `synth_dataset` was trained on, for updates."""
+    from place_recognition.data.folders import load_place_folders
+    root = tmp_path_factory.mktemp('synth_run2')
+    rng = np.random.default_rng(20240602)
+    for p, name in enumerate(SYNTH_PLACES):
+        folder = root / name
+        folder.mkdir()
+        for k in range(SYNTH_FRAMES):
+            assert cv2.imwrite(str(folder / f'{k:03d}.png'), _synth_image(p, rng))
+    return load_place_folders(str(root))

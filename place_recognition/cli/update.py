@@ -83,6 +83,9 @@ def run(args: argparse.Namespace) -> int:
     entry = updated.history[-1]
     for line in frame_size_notes(entry.get('frame_sizes')):
         print(line)
+    if entry.get('already_in_model'):
+        print(f"note: {entry['already_in_model']} frame(s) of the run are frames the model was trained on; left out "
+              f"(they would count twice)")
     cv = updated.training['cross_validation']
     cues = ', '.join(f"{c}: C={v['C']:g} gamma={v['gamma']:.3g}, {v['kept_support_vectors']} kept + "
                      f"{v['new_frames']} new -> {v['n_support_before_reduction']} SV"

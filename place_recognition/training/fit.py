@@ -352,6 +352,38 @@ def _first_entry(model: PlaceModel) -> dict:
     return entry
 
 
+def first_new_id(model: PlaceModel) -> int:
+    """The training-frame id the next run's first frame gets: after every frame the model was trained on."""
+    return max([int(c.svm.support_.max()) + 1 for c in model.cues if len(c.svm.support_)]
+               + [sum(int(h.get('train_frames') or 0) for h in model.history)
+                  or int(model.training.get('n_train') or 0)])
+
+
+def trained_frames(model: PlaceModel, run, digests: Sequence[str]) -> list[int]:
+    """Positions in `run` of frames the model was trained on (the same pixels as one of its `frame_digests`).
+
+    A ValueError names the first of them that the run labels otherwise than the model learned it (known where
+    the frame is a support vector: its id is its position among the digests): one of the two labels is wrong."""
+    held = list(model.training.get('frame_digests') or [])
+    position = {d: k for k, d in enumerate(held)}
+    learned: dict[int, str] = {}
+    if len(held) == first_new_id(model):            # ids and digests line up (every run's frames recorded)
+        for cue in model.cues:
+            for frame_id, label in zip(cue.svm.support_.tolist(), cue.svm.support_labels_.tolist()):
+                learned[int(frame_id)] = model.places[int(label)]
+    out = []
+    for i, digest in enumerate(digests):
+        k = position.get(digest)
+        if k is None:
+            continue
+        was = learned.get(k)
+        if was is not None and was != run.labels[i]:
+            raise ValueError(f'{run.where(i)}: the same image as a frame the model was trained on as {was!r}, '
+                             f'labelled {run.labels[i]!r} here: one of the two labels is wrong')
+        out.append(i)
+    return out
+
+
 def _kept_novelty_rule(novelty) -> dict:
     """The novelty rule of a model an update keeps (`calibrate_model` arguments): how the cues combine, the send
     rate of the first cues (None where it was the unknown rate, so it follows a new one) and the one-cue factor;
@@ -416,11 +448,22 @@ def fit_model(prior: PlaceModel | None, dataset, s: FitSettings, *, features: di
     cues = [make_cue(n, s.cue_configs.get(n)) for n in s.cue_names]     # a bad option is refused before any work
     train = every_nth(dataset, s.every) if features is None else dataset
     places, new_places = _check_places(prior, dataset, train, s.every, features)
-    m = len(places)
-    y_new = np.array([places.index(label) for label in train.labels], np.int64)
     # which frames the model is trained on (stored, so an evaluation can flag test frames that are training
     # frames); two frames with the same pixels and different labels are refused before any work
     digests, shapes, sharpness = frame_facts(train)
+    already = [] if prior is None else trained_frames(prior, train, digests)
+    if already:                     # frames the model holds already would count twice: left out of the run
+        keep = np.setdiff1d(np.arange(len(train)), already)
+        if not len(keep):
+            raise ValueError(f'every frame of the run is a frame the model was trained on (the first: '
+                             f'{train.where(already[0])}): an update takes frames it has not seen')
+        train = train.subset(keep)
+        digests, shapes, sharpness = [digests[i] for i in keep], [shapes[i] for i in keep], sharpness[keep]
+        if features is not None:
+            features = {name: [v[i] for i in keep] for name, v in features.items()}
+        places, new_places = _check_places(prior, dataset, train, s.every, features)
+    m = len(places)
+    y_new = np.array([places.index(label) for label in train.labels], np.int64)
     try:
         size = RunSize.plan(shapes, None if prior is None else prior.frame_size)
     except TooNarrow as e:
@@ -433,9 +476,7 @@ def fit_model(prior: PlaceModel | None, dataset, s: FitSettings, *, features: di
         train, cues, s.progress, workers, frame_size=size.target if size.resized else None)
     # support_ holds training frame ids common to all cues: kept support vectors keep theirs, the run's
     # frames are numbered after every frame the model was trained on
-    base = 0 if prior is None else max(
-        [int(c.svm.support_.max()) + 1 for c in prior.cues if len(c.svm.support_)]
-        + [sum(int(h.get('train_frames') or 0) for h in prior.history) or int(prior.training.get('n_train') or 0)])
+    base = 0 if prior is None else first_new_id(prior)
     new_ids = base + np.arange(len(y_new), dtype=np.int64)
     fits = []
     for i, cue in enumerate(cues):
@@ -522,7 +563,7 @@ def fit_model(prior: PlaceModel | None, dataset, s: FitSettings, *, features: di
         history = [dict(h) for h in prior.history] or [_first_entry(prior)]
         history.append({
             'run': str(getattr(dataset, 'root', '')), 'frames': int(len(dataset)), 'train_frames': int(len(y_new)),
-            'every': s.every, 'new_places': new_places,
+            'already_in_model': len(already), 'every': s.every, 'new_places': new_places,
             'frames_per_place': {p: int(np.sum(y_new == j)) for j, p in enumerate(places) if np.any(y_new == j)},
             'reduction': s.reduce or 'none', 'budget': s.budget, 'sv_weight': s.sv_weight, 'search': s.search,
             'frame_sizes': size.facts(), 'support_vectors': reduction_facts,

@@ -33,6 +33,9 @@ def test_update_writes_a_new_model_and_leaves_the_old_one(crfh_model, synth_data
                  '--budget', '12', '--quiet']) == 0
     text = capsys.readouterr().out
     assert 'new places: gamma' in text and 'after reduction' in text and f'saved {out}' in text
+    # the run holds the model's own alpha and beta frames: said, and left out
+    assert 'note: 20 frame(s) of the run are frames the model was trained on; left out' in text
+    assert 'with 10 of 30 frames' in text
     assert (crfh_model / 'model.json').read_text() == before
     model = PlaceModel.load(out)
     assert model.places == ['alpha', 'beta', 'gamma'] and len(model.cues[0].svm.support_) <= 12

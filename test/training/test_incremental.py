@@ -44,7 +44,9 @@ def test_support_weights_account_for_every_frame(two_place_model, updated, synth
     for old, new in zip(two_place_model.cues, updated.cues):
         before = support_weights(old, two_place_model.training, two_place_model.places)
         assert before.sum() == pytest.approx(sum(two_place_model.training['frames_per_place'].values()))
-        assert new.support_weight.sum() == pytest.approx(before.sum() + len(synth_dataset))
+        # the run's alpha and beta frames are the model's own: left out, not counted twice
+        assert updated.history[-1]['already_in_model'] == 20 and updated.history[-1]['train_frames'] == 10
+        assert new.support_weight.sum() == pytest.approx(before.sum() + len(synth_dataset) - 20)
         assert np.all(np.diff(new.svm.support_) > 0)
 
 
@@ -74,8 +76,8 @@ def test_a_broken_support_weight_is_refused(updated, tmp_path):
         PlaceModel.load(folder)
 
 
-def test_update_of_an_update_numbers_frames_after_the_earlier_ones(updated, synth_dataset):
-    again = update_model(updated, synth_dataset.subset(range(0, 30, 2)), UpdateOptions(**FAST))
+def test_update_of_an_update_numbers_frames_after_the_earlier_ones(updated, synth_run2):
+    again = update_model(updated, synth_run2.subset(range(0, 30, 2)), UpdateOptions(**FAST))
     assert len(again.history) == 3
     n_before = sum(h['train_frames'] for h in updated.history)
     for cue in again.cues:
@@ -386,7 +388,7 @@ def test_a_budget_keeps_every_place_in_every_cue(two_place_model, synth_dataset)
         assert len(cue.svm.support_) <= 3
         assert set(cue.svm.support_labels_.tolist()) == {0, 1, 2}
         assert cue.support_weight.sum() == pytest.approx(
-            sum(two_place_model.training['frames_per_place'].values()) + len(synth_dataset))
+            sum(two_place_model.training['frames_per_place'].values()) + small.history[-1]['train_frames'])
 
 
 @pytest.mark.parametrize('rule', ['project', 'retrain'])
@@ -435,20 +437,42 @@ def test_train_calibrates_on_places_left_out_and_an_update_on_its_held_out_frame
     assert upd['unknown_frames'] == {} and 'other_building' not in updated.training
 
 
-def test_an_update_keeps_the_novelty_rule_the_model_was_trained_with(synth_model, synth_dataset):
+def test_an_update_keeps_the_novelty_rule_the_model_was_trained_with(synth_model, synth_run2):
     """An update has no unknown frames to choose a rule on: it recalibrates the thresholds under the model's own
     rule (chosen on another building, or asked for), never the package's rule for a model without one."""
     from dataclasses import replace
     trained = synth_model.calibration.novelty
     assert trained.combine == 'min' and trained.first_far is not None
-    plain = update_model(synth_model, synth_dataset, UpdateOptions(**FAST))
+    plain = update_model(synth_model, synth_run2, UpdateOptions(**FAST))
     assert (plain.calibration.novelty.combine, plain.calibration.novelty.first_far) == ('min', trained.first_far)
     assert plain.calibration.novelty.send_rate == plain.calibration.novelty.rate
     # a model whose rule was chosen on another building: SIFT alone decides, CRFH sends above its median
     chose = PlaceModel(**{**synth_model.__dict__, 'calibration': replace(
         synth_model.calibration, novelty=replace(trained, combine='last', send_rate=0.5, first_far=None))})
-    kept = update_model(chose, synth_dataset, UpdateOptions(**FAST))
+    kept = update_model(chose, synth_run2, UpdateOptions(**FAST))
     nov = kept.calibration.novelty
     assert (nov.combine, nov.send_rate, nov.first_far) == ('last', 0.5, None)
     assert kept.training['calibration']['novelty_choice']['rule'].startswith('kept from the model')
     assert nov.threshold != trained.threshold or nov.center != trained.center     # recalibrated, not copied
+
+
+def test_an_update_leaves_out_frames_the_model_was_trained_on_and_refuses_one_labelled_otherwise(
+        two_place_model, synth_dataset, synth_run2, tmp_path):
+    """A frame the model already holds would count twice: it is left out of the run (and counted in the history);
+    a run of nothing else is refused, and so is such a frame under another label than the model learned."""
+    import shutil
+    alpha = [i for i, label in enumerate(synth_dataset.labels) if label == 'alpha']
+    with pytest.raises(ValueError, match='every frame of the run is a frame the model was trained on'):
+        update_model(two_place_model, synth_dataset.subset(alpha), UpdateOptions(**FAST))
+    # the model's alpha frame 000 copied into beta's folder of a new run
+    run = tmp_path / 'run'
+    shutil.copytree(synth_run2.root, run)
+    shutil.copy(synth_dataset.path(alpha[0]), run / 'beta' / 'copy.png')
+    from place_recognition.data.folders import load_place_folders
+    with pytest.raises(ValueError, match=r"copy.png: the same image as a frame the model was trained on as 'alpha', "
+                                         r"labelled 'beta' here"):
+        update_model(two_place_model, load_place_folders(str(run)), UpdateOptions(**FAST))
+    (run / 'beta' / 'copy.png').unlink()
+    shutil.copy(synth_dataset.path(alpha[0]), run / 'alpha' / 'copy.png')      # the same label: left out
+    again = update_model(two_place_model, load_place_folders(str(run)), UpdateOptions(**FAST))
+    assert again.history[-1]['already_in_model'] == 1 and again.history[-1]['train_frames'] == 30

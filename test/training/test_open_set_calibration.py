@@ -140,7 +140,8 @@ def test_the_filtered_flag_is_set_only_where_the_left_out_places_say_the_model_m
         assert facts[method]['left_out_flagged_share'] is not None and facts[method]['left_out_limit'] == 0.02
 
 
-def test_a_model_that_may_not_vouch_never_flags_and_stays_so_after_an_update(synth_dataset, monkeypatch, tmp_path):
+def test_a_model_that_may_not_vouch_never_flags_and_stays_so_after_an_update(synth_dataset, synth_run2, monkeypatch,
+                                                                            tmp_path):
     from place_recognition.model.place_model import PlaceModel
     from place_recognition.reliability.temporal import TemporalFilter
     from place_recognition.runtime.cascade import Cascade
@@ -163,7 +164,7 @@ def test_a_model_that_may_not_vouch_never_flags_and_stays_so_after_an_update(syn
     answers = [filt.update(runner.run(image), 0.2 * k) for k, image in enumerate(synth_dataset.iter_images())]
     assert all(a.reliable is False for a in answers)             # the flag is there, and never set
     monkeypatch.undo()
-    again = update_model(model, synth_dataset, UpdateOptions(every=1, folds=3))   # no place left out here
+    again = update_model(model, synth_run2, UpdateOptions(every=1, folds=3))   # no place left out here
     assert all(again.calibration.evidence.reliable[m] is None for m in METHODS)
     why = again.training['calibration']['filtered_reliable']['moaa']['vouches_why']
     assert why.startswith('5 of 30 frames') and why.endswith('(kept from the model updated)')
