@@ -149,7 +149,9 @@ def run_gated(filt: TemporalFilter, plain: OpenDecisions, first: OpenDecisions, 
     gated frame is decided by). With `threshold` None this is the plain cascade, filtered.
     """
     n = len(plain.best)
-    eligible = (plain.used > 1) & ~plain.uninformative & ~(np.nan_to_num(first.novelty, nan=0.0) > 1.0)
+    # a frame the first cue finds beyond its (send) threshold is decided unknown by it alone: the novelty rule
+    # sends it on, as `TemporalGate.flag` reads from the cascade state's `exceeded`
+    eligible = (plain.used > 1) & ~plain.uninformative & ~first.unknown
     gated = np.zeros(n, bool)
     states = np.zeros(n, np.int64)
     posterior = np.zeros(n)

@@ -187,6 +187,17 @@ def test_novel_and_uninformative_frames_are_never_gated():
     assert run.gated.any()
 
 
+def test_a_frame_its_first_cue_sends_on_is_never_gated_whatever_its_novelty_reads():
+    """Where the first cue's threshold is a send threshold (at its median for a send rate of 0.5) the novelty is
+    reported in units of the (1 - rate) quantile, so a frame sent on can read below 1: the first cue's own
+    decision (unknown: beyond its threshold) is what keeps it from the gate, as the online gate's `exceeded`."""
+    truth, plain, first, times = _drive(1)
+    first = _decisions(first.best, 1, 0.5, novelty=np.full(60, 0.4))
+    first.unknown[10:15] = True                              # beyond the send threshold, novelty 0.4
+    run = run_gated(_filter(), _decisions(truth, 2, 2.0), first, times, 0.8)
+    assert not run.gated[10:15].any() and run.gated.any()
+
+
 def test_choose_gate_takes_the_fewest_second_cues_within_half_a_point():
     truth, plain, first, times = _drive(1)
     gate, facts = choose_gate(_filter, plain, first, times, truth, 3)
