@@ -39,18 +39,22 @@ def synth_image():
     return _synth_image
 
 
-@pytest.fixture(scope='session')
-def synth_dataset(tmp_path_factory):
-    """Folder-per-place Dataset of the synthetic places (3 x 10 png frames)."""
+def _synth_run(root, seed: int):
+    """A folder-per-place Dataset of SYNTH_FRAMES png frames of each synthetic place, drawn with `seed`."""
     from place_recognition.data.folders import load_place_folders
-    root = tmp_path_factory.mktemp('synth_places')
-    rng = np.random.default_rng(20240601)
+    rng = np.random.default_rng(seed)
     for p, name in enumerate(SYNTH_PLACES):
         folder = root / name
         folder.mkdir()
         for k in range(SYNTH_FRAMES):
             assert cv2.imwrite(str(folder / f'{k:03d}.png'), _synth_image(p, rng))
     return load_place_folders(str(root))
+
+
+@pytest.fixture(scope='session')
+def synth_dataset(tmp_path_factory):
+    """Folder-per-place Dataset of the synthetic places (3 x 10 png frames)."""
+    return _synth_run(tmp_path_factory.mktemp('synth_places'), 20240601)
 
 
 @pytest.fixture(scope='session')
@@ -174,12 +178,4 @@ __import__('os').environ.setdefault('PLACE_RECOGNITION_CACHE', _test_cache())
 def synth_run2(tmp_path_factory):
     """A second run of the synthetic places (3 x 10 png frames, another seed): frames no model of
     `synth_dataset` was trained on, for updates."""
-    from place_recognition.data.folders import load_place_folders
-    root = tmp_path_factory.mktemp('synth_run2')
-    rng = np.random.default_rng(20240602)
-    for p, name in enumerate(SYNTH_PLACES):
-        folder = root / name
-        folder.mkdir()
-        for k in range(SYNTH_FRAMES):
-            assert cv2.imwrite(str(folder / f'{k:03d}.png'), _synth_image(p, rng))
-    return load_place_folders(str(root))
+    return _synth_run(tmp_path_factory.mktemp('synth_run2'), 20240602)
