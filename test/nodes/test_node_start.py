@@ -17,7 +17,8 @@ PAUSE = 2.0          # s without frames: 30 periods
 
 @pytest.fixture(scope='module')
 def camera_run(probe, live_model, live_frames):
-    """Frames at 15 fps from before the node starts until 3 s after it is ready; 2 s of nothing; 20 more frames.
+    """Frames at 15 fps from before the node starts until 3 s after it is ready (longer, until ten decisions were
+    heard, on a loaded machine); 2 s of nothing; 20 more frames.
     Returns the node's log, its decisions and its diagnostics after the start and after the pause."""
     from std_msgs.msg import String
 
@@ -44,9 +45,12 @@ def camera_run(probe, live_model, live_frames):
     try:
         node.wait_ready()
         time.sleep(3.0)
+        # the camera runs on until ten decisions were heard: with the other worker's tests on both cores the
+        # test's subscription can match the node's publisher seconds late, and the camera thread sends at half its rate
+        wait_until(lambda: len(seen) >= 10, timeout=30.0, what='ten decisions under the running camera')
         stop.set()
         running.join(5)
-        wait_until(lambda: len(seen) >= 10 and time.monotonic() - seen[-1][0] > 1.0, what='the last decisions')
+        wait_until(lambda: time.monotonic() - seen[-1][0] > 1.0, what='the last decisions')
         started = diag_values(probe.diagnostic(f'{ns[1:]}/place_node: place recognition', newer_than=time.monotonic()))
         first = [PlaceDecision.from_msg(m).frame for _, m in seen]
         time.sleep(PAUSE - 1.0)
