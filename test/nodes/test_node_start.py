@@ -4,6 +4,7 @@ not frames missed. In process: the order of the start-up lines when numba has to
 made last."""
 from __future__ import annotations
 
+import re
 import threading
 import time
 
@@ -107,12 +108,18 @@ def test_the_camera_subscription_is_made_last_after_the_warm_up_and_the_first_li
 
 
 def test_a_pause_of_the_camera_is_reported_as_a_pause_with_real_sequence_numbers(camera_run):
-    """2 s without frames between two runs of a 15 fps camera: one pause, no frame missed (the node used to count
+    """2 s without frames between two runs of a 15 fps camera: one pause, not frames missed (the node used to count
     29 frames missing and warn)."""
     paused = camera_run['paused']
-    assert (paused['frames missed'], paused['stream pauses']) == ('0', '1'), paused
-    assert float(paused['longest stream pause s']) == pytest.approx(PAUSE + 1 / FPS, abs=0.01)
-    assert not any('never received' in line for line in camera_run['log'])
+    # a pause counted as frames missed is 29 of them at once; on a loaded machine the subscription's queue of two
+    # may lose a frame or two of either run (seen on a fresh clone: 2), which also lengthens the pause by a period
+    missed = int(paused['frames missed'])
+    assert missed < PAUSE * FPS / 4 and paused['stream pauses'] == '1', paused
+    longest = float(paused['longest stream pause s'])
+    assert PAUSE + 1 / FPS - 0.01 <= longest <= PAUSE + (1 + missed) / FPS + 0.01, paused
+    found = (re.search(r'(\d+) frames sent but never', line) for line in camera_run['log'])
+    never = [int(m.group(1)) for m in found if m]               # the warning is throttled: at most `missed` in all
+    assert sum(never) <= missed and all(n < PAUSE * FPS / 4 for n in never), never
     assert any('after a pause of' in line for line in camera_run['log'])
 
 
