@@ -111,6 +111,38 @@ VALIDATION_SETS = [
      'drive into office south 3 and storage (night, seed 64)'),
     ('sim-sunny-0.36-seed65', 'sunny', 0.36, 65, 500, (), 'simulated camera at 36 cm (sunny, seed 65)'),
     ('sim-night-seed66', 'night', 0.98, 66, 500, (), 'simulated night (seed 66)'),
+    # rendered after a steady time of the posterior was chosen on the sets above; their 36 cm sunny drive showed
+    # it failing (a frame of an unknown room flagged), and the familiar conditions were chosen with them in view
+    ('sim-visit-cloudy-0.36-seed71', 'cloudy', 0.36, 71, None, 'office_south_1,office_south_3',
+     'drive into office south 1 and 3 (camera at 36 cm, cloudy, seed 71)'),
+    ('sim-visit-sunny-0.36-seed72', 'sunny', 0.36, 72, None, 'office_south_2,storage',
+     'drive into office south 2 and storage (camera at 36 cm, sunny, seed 72)'),
+    ('sim-extended-sunny-0.36-seed73', 'sunny', 0.36, 73, 900, 'extended',
+     'unknown-room drive (camera at 36 cm, sunny, seed 73)'),
+    ('sim-visit-night-seed74', 'night', 0.98, 74, None, 'office_south_1,meeting',
+     'drive into office south 1 and meeting (night, seed 74)'),
+    ('sim-visit-sunny-seed75', 'sunny', 0.98, 75, None, 'storage,meeting',
+     'drive into storage and meeting (sunny, seed 75)'),
+    ('sim-extended-cloudy-seed76', 'cloudy', 0.98, 76, 900, 'extended', 'unknown-room drive (cloudy, seed 76)'),
+    ('sim-visit-cloudy-0.36-seed77', 'cloudy', 0.36, 77, None, 'storage,meeting',
+     'drive into storage and meeting (camera at 36 cm, cloudy, seed 77)'),
+    ('sim-cloudy-0.36-seed78', 'cloudy', 0.36, 78, 500, (), 'simulated camera at 36 cm (cloudy, seed 78)'),
+    # rendered after the familiar conditions were fixed: they chose nothing
+    ('sim-visit-sunny-0.36-seed81', 'sunny', 0.36, 81, None, 'office_south_1,storage',
+     'drive into office south 1 and storage (camera at 36 cm, sunny, seed 81)'),
+    ('sim-visit-sunny-0.36-seed82', 'sunny', 0.36, 82, None, 'office_south_3,meeting',
+     'drive into office south 3 and meeting (camera at 36 cm, sunny, seed 82)'),
+    ('sim-visit-cloudy-0.36-seed83', 'cloudy', 0.36, 83, None, 'office_south_2,office_south_3',
+     'drive into office south 2 and 3 (camera at 36 cm, cloudy, seed 83)'),
+    ('sim-extended-cloudy-0.36-seed84', 'cloudy', 0.36, 84, 900, 'extended',
+     'unknown-room drive (camera at 36 cm, cloudy, seed 84)'),
+    ('sim-visit-night-seed85', 'night', 0.98, 85, None, 'office_south_2,storage',
+     'drive into office south 2 and storage (night, seed 85)'),
+    ('sim-visit-night-seed86', 'night', 0.98, 86, None, 'office_south_3,meeting',
+     'drive into office south 3 and meeting (night, seed 86)'),
+    ('sim-visit-sunny-seed87', 'sunny', 0.98, 87, None, 'office_south_1,office_south_2',
+     'drive into office south 1 and 2 (sunny, seed 87)'),
+    ('sim-sunny-0.36-seed88', 'sunny', 0.36, 88, 500, (), 'simulated camera at 36 cm (sunny, seed 88)'),
 ]
 SAME_LIGHT = 'sim-cloudy-seed2'
 SAME_LIGHT_MORE = ('sim-cloudy-seed25', 'sim-cloudy-seed37')   # the small office model's other sets

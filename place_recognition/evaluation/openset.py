@@ -29,6 +29,7 @@ from place_recognition.reliability.novelty import UNKNOWN, OpenDecisions
 from place_recognition.reliability.temporal import (
     TemporalFilter,
     filtered_reliable,
+    recent_novelty,
     sequence_times,
     since_novel,
     state_dwell,
@@ -211,7 +212,8 @@ def run_filter(model, d: OpenDecisions, times: np.ndarray, method: str
     run = run_gated(filt, d, d, times, None)
     reliable = filtered_reliable(run.states, run.posterior, d.best, d.unknown, d.novelty,
                                  filt.evidence.reliable.get(method), len(filt.places), state_dwell(run.states, times),
-                                 quiet=since_novel(d.unknown, d.uninformative, times))
+                                 quiet=since_novel(d.unknown, d.uninformative, times),
+                                 recent=recent_novelty(d.novelty, times))
     return run.states, run.posterior, run.update_us, reliable
 
 

@@ -18,11 +18,17 @@ frames before this one. The filtered answer is reliable when
 * no frame in the last `RELIABLE_QUIET_SEC` (5 s, `temporal.since_novel`) was decided unknown by its novelty:
   such a frame says one cue alone finds the view beyond every known frame, so the place is in doubt even
   where the frames around it name a known one (a room entered from the known place it looks like, where the
-  filter never changes its answer).
+  filter never changes its answer), and
+* the mean novelty of the frames of the last `RELIABLE_FAMILIAR_SEC` (30 s, `temporal.recent_novelty`) is at
+  most `RELIABLE_FAMILIAR_NOVELTY` (0.15): the conditions are ones the model knows. A camera lower than the
+  trained one, or a light the model never saw, makes every frame a little novel (each inside
+  `RELIABLE_NOVELTY`); there the model is right less often, and where it is least sure (a frame just past a
+  door that still shows the room behind it, a room it never saw that looks like one it knows) the stretch
+  before the frame vouches for the wrong place.
 
-The posterior threshold `DEFAULT_POSTERIOR` (0.999), the dwell and the quiet time are package defaults, chosen
-over the whole open-set table of docs/open-set.md and checked on sets rendered after they were fixed. What the training
-frames decide per model is whether the filtered answer may vouch at all (`vouches`): when the filter, with
+The posterior threshold `DEFAULT_POSTERIOR` (0.999), the dwell, the quiet time and the familiar-conditions bound
+are package defaults, chosen over the whole open-set table of docs/open-set.md and checked on sets rendered after
+they were fixed. What the training frames decide per model is whether the filtered answer may vouch at all (`vouches`): when the filter, with
 those defaults, flags more than `LEFT_OUT_FLAG_LIMIT` (2 %) of the frames of the places left out in turn
 (rooms of the same building the model never saw), the model's places look too much alike for any of them to
 be vouched for, and its filtered `reliable` is never set (the posterior stored as null; an update keeps it so).
@@ -46,7 +52,13 @@ import numpy as np
 
 from place_recognition.reliability.gate import run_gated
 from place_recognition.reliability.novelty import OpenDecisions
-from place_recognition.reliability.temporal import TemporalFilter, filtered_reliable, since_novel, state_dwell
+from place_recognition.reliability.temporal import (
+    TemporalFilter,
+    filtered_reliable,
+    recent_novelty,
+    since_novel,
+    state_dwell,
+)
 
 POSTERIOR_GRID = (0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 0.999)
 
@@ -112,6 +124,7 @@ def filtered_reliable_facts(make_filter, known: OpenDecisions, times: np.ndarray
     runs.append((run.states, run.posterior, known, np.ones(len(y), bool), y))
     dwell = [state_dwell(run.states, times)]
     quiet = [since_novel(known.unknown, known.uninformative, times)]
+    recent = [recent_novelty(known.novelty, times)]
     for place, rows, d in left_out:
         seq = _replace(known, np.asarray(rows, np.int64), with_place_left_out(d, place))
         run = run_gated(make_filter(), seq, seq, times, None)
@@ -121,17 +134,19 @@ def filtered_reliable_facts(make_filter, known: OpenDecisions, times: np.ndarray
         runs.append((run.states, run.posterior, seq, only, truth))
         dwell.append(state_dwell(run.states, times))
         quiet.append(since_novel(seq.unknown, seq.uninformative, times))
+        recent.append(recent_novelty(seq.novelty, times))
     table, chosen = [], None
     for t in grid:
         right = flagged = unknown_flagged = 0
-        for (states, posterior, seq, rated, truth), held, calm in zip(runs, dwell, quiet):
+        for (states, posterior, seq, rated, truth), held, calm, mean in zip(runs, dwell, quiet, recent):
             rel = filtered_reliable(states, posterior, seq.best, seq.unknown, seq.novelty, t, m, held,
-                                    quiet=calm) & rated
+                                    quiet=calm, recent=mean) & rated
             flagged += int(rel.sum())
             right += int(np.sum(rel & (states == truth)))
             unknown_flagged += int(np.sum(rel & (truth < 0)))
         known_coverage = float(np.mean(filtered_reliable(runs[0][0], runs[0][1], known.best, known.unknown,
-                                                         known.novelty, t, m, dwell[0], quiet=quiet[0])))
+                                                         known.novelty, t, m, dwell[0], quiet=quiet[0],
+                                                         recent=recent[0])))
         precision = right / flagged if flagged else float('nan')
         table.append({'posterior': float(t), 'precision': precision, 'flagged': flagged,
                       'left_out_flagged': unknown_flagged, 'known_coverage': known_coverage})
@@ -156,5 +171,6 @@ def filter_reliable_run(model, d: OpenDecisions, times: np.ndarray, method: str)
     run = run_gated(filt, d, d, times, None)
     rel = filtered_reliable(run.states, run.posterior, d.best, d.unknown, d.novelty,
                             filt.evidence.reliable.get(method), len(filt.places), state_dwell(run.states, times),
-                            quiet=since_novel(d.unknown, d.uninformative, times))
+                            quiet=since_novel(d.unknown, d.uninformative, times),
+                            recent=recent_novelty(d.novelty, times))
     return run.states, run.posterior, rel

@@ -30,6 +30,7 @@ each new millisecond of dt; measured in docs/performance.md);
 `reset()` forgets the past (a new drive, a relocation)."""
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -61,6 +62,9 @@ RELIABLE_NOVELTY = 0.5         # the largest novelty of a frame the filtered ans
 
 RELIABLE_DWELL_SEC = 10.0      # how long the filtered answer must have named its place before it is vouched for
 RELIABLE_QUIET_SEC = 5.0       # how long after a frame decided unknown by its novelty nothing is vouched for
+RELIABLE_FAMILIAR_SEC = 30.0   # the stretch whose mean novelty says whether the model knows the conditions
+RELIABLE_FAMILIAR_NOVELTY = 0.15   # the largest mean novelty of that stretch at which the filtered answer vouches
+NOVELTY_CLIP = 3.0             # each frame's novelty is clipped to +-this in that mean (one frame does not decide it)
 
 
 BETA_MAX = 1000.0
@@ -414,15 +418,35 @@ def since_novel(unknown: np.ndarray, uninformative: np.ndarray, times: np.ndarra
     return np.where(last >= 0, times - times[np.maximum(last, 0)], np.inf)
 
 
+def recent_novelty(novelty: np.ndarray, times: np.ndarray, window: float = RELIABLE_FAMILIAR_SEC) -> np.ndarray:
+    """(n,) mean novelty of the frames of the last `window` seconds up to each frame (this one included), each
+    clipped to +-`NOVELTY_CLIP`; frames without a novelty (nan) are left out, nan where no frame has one."""
+    times = np.asarray(times, np.float64)
+    nov = np.asarray(novelty, np.float64)
+    if nov.size == 0:
+        return np.zeros(0)
+    finite = np.isfinite(nov)
+    sums = np.r_[0.0, np.cumsum(np.where(finite, np.clip(nov, -NOVELTY_CLIP, NOVELTY_CLIP), 0.0))]
+    counts = np.r_[0, np.cumsum(finite)]
+    start = np.searchsorted(times, times - float(window), side='left')
+    end = np.arange(1, len(times) + 1)
+    n = counts[end] - counts[start]
+    with np.errstate(invalid='ignore', divide='ignore'):
+        return np.where(n > 0, (sums[end] - sums[start]) / np.maximum(n, 1), np.nan)
+
+
 def filtered_reliable(states: np.ndarray, posterior: np.ndarray, best: np.ndarray, unknown: np.ndarray,
                       novelty: np.ndarray, threshold: float | None, n_places: int, dwell: np.ndarray,
                       novelty_max: float | None = None, dwell_min: float | None = None,
-                      quiet: np.ndarray | None = None, quiet_min: float | None = None) -> np.ndarray:
+                      quiet: np.ndarray | None = None, quiet_min: float | None = None,
+                      recent: np.ndarray | None = None, recent_max: float | None = None) -> np.ndarray:
     """(n,) whether each filtered answer is reliable (see `reliability.filtered`); all False without a threshold.
 
     dwell: seconds each answer has named its state (`state_dwell`); it must reach `dwell_min` (default
     `RELIABLE_DWELL_SEC`). quiet: seconds since the last frame decided unknown by its novelty (`since_novel`);
-    it must exceed `quiet_min` (default `RELIABLE_QUIET_SEC`); None: not checked."""
+    it must exceed `quiet_min` (default `RELIABLE_QUIET_SEC`). recent: the mean novelty of the last
+    `RELIABLE_FAMILIAR_SEC` (`recent_novelty`); it must be at most `recent_max` (default
+    `RELIABLE_FAMILIAR_NOVELTY`; nan: no novelty to tell, not checked). None: not checked."""
     states = np.asarray(states, np.int64)
     if threshold is None:
         return np.zeros(len(states), bool)
@@ -431,8 +455,10 @@ def filtered_reliable(states: np.ndarray, posterior: np.ndarray, best: np.ndarra
     held = np.asarray(dwell, np.float64) >= (RELIABLE_DWELL_SEC if dwell_min is None else dwell_min) - 1e-9
     calm = np.ones(len(states), bool) if quiet is None else \
         np.asarray(quiet, np.float64) > (RELIABLE_QUIET_SEC if quiet_min is None else quiet_min)
+    familiar = np.ones(len(states), bool) if recent is None else \
+        ~(np.asarray(recent, np.float64) > (RELIABLE_FAMILIAR_NOVELTY if recent_max is None else recent_max))
     return ((states < n_places) & (np.asarray(posterior, np.float64) >= threshold)
-            & (np.asarray(best, np.int64) == states) & ~np.asarray(unknown, bool) & inside & held & calm)
+            & (np.asarray(best, np.int64) == states) & ~np.asarray(unknown, bool) & inside & held & calm & familiar)
 
 
 def novelty_ratio(novelty: float, curve: dict) -> float:
@@ -493,6 +519,8 @@ class TemporalFilter:
         self._state: int | None = None          # the state the filter names, and since when (for the dwell)
         self._since = 0.0
         self._novel_at: float | None = None     # the stamp of the last frame decided unknown by its novelty
+        self._recent: deque[tuple[float, float]] = deque()   # (stamp, clipped novelty) of the last 30 s
+        self._recent_sum = 0.0
 
     def _start(self) -> np.ndarray:
         m = len(self.places)
@@ -510,6 +538,22 @@ class TemporalFilter:
         if self.last_stamp is None or self._novel_at is None:
             return float('inf')
         return float(self.last_stamp - self._novel_at)
+
+    @property
+    def recent_novelty(self) -> float:
+        """Mean novelty of the frames of the last `RELIABLE_FAMILIAR_SEC` up to the last frame folded in (each
+        clipped to +-`NOVELTY_CLIP`; nan when none of them has a novelty), as `recent_novelty` offline."""
+        return self._recent_sum / len(self._recent) if self._recent else float('nan')
+
+    def _remember_novelty(self, stamp: float, novelty: float | None) -> None:
+        if novelty is not None and np.isfinite(novelty):
+            value = float(min(max(novelty, -NOVELTY_CLIP), NOVELTY_CLIP))
+            self._recent.append((stamp, value))
+            self._recent_sum += value
+        while self._recent and self._recent[0][0] < stamp - RELIABLE_FAMILIAR_SEC:
+            self._recent_sum -= self._recent.popleft()[1]
+        if not self._recent:
+            self._recent_sum = 0.0
 
     def predict(self, stamp_sec: float) -> np.ndarray:
         """(M + 1,) belief over the states at `stamp_sec`, before that frame is folded in (the prior).
@@ -537,12 +581,14 @@ class TemporalFilter:
                                           exceeded, classification.novelty_cues, stamp_sec, novelty)
         if classification.unknown and not classification.uninformative:
             self._novel_at = self.last_stamp
+        self._remember_novelty(self.last_stamp, novelty)
         reliable = None
         if self.method in self.evidence.reliable:
             best = self._index.get(classification.best_guess, -1)
             reliable = bool(filtered_reliable(
                 [j], [posterior], [best], [classification.unknown], [np.nan if novelty is None else novelty],
-                self.evidence.reliable[self.method], len(self.places), [self.dwell], quiet=[self.quiet])[0])
+                self.evidence.reliable[self.method], len(self.places), [self.dwell], quiet=[self.quiet],
+                recent=[self.recent_novelty])[0])
         out = FilteredPlace(self.states[j], posterior, {s: float(v) for s, v in zip(self.states, self.belief)},
                             reliable)
         classification.filtered = out.to_dict()

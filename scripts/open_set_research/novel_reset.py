@@ -18,7 +18,7 @@ D.UNK['mfswap'] = 'sim-same-light-unknown'
 D.SETS['small'] = ['sim-cloudy-seed2', *SAME_LIGHT_MORE, VALIDATION_SAME_LIGHT]
 VALIDATION = {f'bundled:{name}' for name, *_ in VALIDATION_SETS} | {f'small:{VALIDATION_SAME_LIGHT}'}
 # the validation rows rendered after the quiet time was fixed (seeds 61-66): rated apart, they chose nothing
-FRESH = {f'bundled:{name}' for name, _, _, seed, *_ in VALIDATION_SETS if seed >= 61}
+FRESH = {f'bundled:{name}' for name, _, _, seed, *_ in VALIDATION_SETS if 61 <= seed <= 66}
 
 def since_novel(S):
     """(n,) seconds since the last frame decided unknown by its novelty (inf before the first)."""

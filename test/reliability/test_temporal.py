@@ -9,6 +9,8 @@ import pytest
 from place_recognition.reliability.novelty import UNKNOWN
 from place_recognition.reliability.temporal import (
     RELIABLE_DWELL_SEC,
+    RELIABLE_FAMILIAR_NOVELTY,
+    RELIABLE_FAMILIAR_SEC,
     RELIABLE_QUIET_SEC,
     EvidenceModel,
     TemporalFilter,
@@ -467,6 +469,48 @@ def test_nothing_is_vouched_for_until_quiet_after_a_frame_decided_unknown_by_its
     assert all(o.label == 'hall' for o in after)      # the filtered answer itself does not move
     f.reset()
     assert f.quiet == np.inf
+
+
+def test_recent_novelty_is_the_clipped_mean_of_the_last_stretch():
+    from place_recognition.reliability.temporal import NOVELTY_CLIP, recent_novelty
+    times = np.array([0.0, 10.0, 20.0, 30.0, 40.0, 41.0])
+    novelty = np.array([0.3, np.nan, 100.0, -0.3, 0.0, 0.6])
+    got = recent_novelty(novelty, times, 30.0)
+    # each mean covers the frames of the last 30 s (the one 30 s before included); nan frames are left out and
+    # 100 counts as NOVELTY_CLIP
+    assert got == pytest.approx([0.3, 0.3, (0.3 + NOVELTY_CLIP) / 2, (0.3 + NOVELTY_CLIP - 0.3) / 3,
+                                 (NOVELTY_CLIP - 0.3) / 3, (NOVELTY_CLIP - 0.3 + 0.0 + 0.6) / 4])
+    assert np.isnan(recent_novelty(np.full(2, np.nan), times[:2])).all()
+    assert recent_novelty(np.zeros(0), np.zeros(0)).size == 0
+
+
+def test_nothing_is_vouched_for_while_the_recent_frames_are_mildly_novel_on_average():
+    from place_recognition.reliability.temporal import filtered_reliable, recent_novelty
+    n = 400                                    # 80 s at 5 fps: the first 40 s familiar, then every frame mildly novel
+    times = np.arange(n) / 5.0
+    novelty = np.where(times < 40.0, -0.1, 0.4)     # each frame inside RELIABLE_NOVELTY (0.5)
+    recent = recent_novelty(novelty, times)
+    got = filtered_reliable(np.zeros(n, int), np.full(n, 0.9999), np.zeros(n, int), np.zeros(n, bool), novelty,
+                            0.999, 3, np.full(n, RELIABLE_DWELL_SEC + 1), recent=recent)
+    # vouched for while the mean of the last 30 s is at most RELIABLE_FAMILIAR_NOVELTY, then never again
+    assert got[times < 40.0].all()
+    first_off = int(np.argmax(~got))
+    assert recent[first_off] > RELIABLE_FAMILIAR_NOVELTY >= recent[first_off - 1]
+    assert not got[first_off:].any()
+    assert 40.0 < times[first_off] < 40.0 + RELIABLE_FAMILIAR_SEC
+    # without novelty (a model without its calibration) nothing is checked
+    assert filtered_reliable([0], [0.9999], [0], [False], [np.nan], 0.999, 3, [RELIABLE_DWELL_SEC + 1],
+                             recent=[np.nan])[0]
+    # online: the filter keeps the same mean and withholds the flag the same way
+    f = _curve_filter({'slope': 1.5, 'centre': 0.5, 'limit': 2.0}, reliable=0.99)
+    out = [f.update(_frame('hall', gap=3.0, novelty=float(v)), t) for v, t in zip(novelty, times)]
+    assert [o.label for o in out] == ['hall'] * n          # the filtered answer itself does not move
+    assert f.recent_novelty == pytest.approx(recent[-1])
+    online = np.array([o.reliable for o in out])
+    held = times >= RELIABLE_DWELL_SEC + 1.0               # past the dwell of the online filter's first answer
+    assert online[held & (times < 40.0)].all() and not online[first_off:].any()
+    f.reset()
+    assert np.isnan(f.recent_novelty)
 
 
 def test_state_dwell_is_the_time_since_the_answer_last_changed():
