@@ -42,7 +42,7 @@ model: venv
 
 # The open-set table of docs/open-set.md: renders the simulated sets into build/open-set/ (kept for the
 # next run), rates them with the bundled model, trains a multifloor model on ../shared, and rewrites the
-# table (about an hour on 2 cores the first time; a progress line per step).
+# table (about an hour and three quarters on 2 cores the first time; a progress line per step).
 open-set-table: venv
 	$(BIN)/python scripts/open_set_table.py --shared $(SHARED) --out build/open-set
 

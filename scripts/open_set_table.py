@@ -23,8 +23,8 @@ here looks at a test label before rating.
 Writes OUT/table.json (every figure, and each set's full evaluation in OUT/<set>.json) and replaces
 the tables between the markers in docs/open-set.md. The decision values of every scored set are kept in
 OUT/scored/ under the SHA-256 of the model's arrays (the SVMs; not the calibration), so a rerun after a
-change of calibration only re-rates (`--rescore` scores again). The first run takes about an hour on a
-2-core machine (rendering about 28000 frames and scoring about 67000 with both cues).
+change of calibration only re-rates (`--rescore` scores again). The first run takes about an hour and three
+quarters on a 2-core machine (rendering about 61000 frames and scoring them with both cues).
 """
 from __future__ import annotations
 

@@ -28,10 +28,11 @@ frames before this one. The filtered answer is reliable when
 
 The posterior threshold `DEFAULT_POSTERIOR` (0.999), the dwell, the quiet time and the familiar-conditions bound
 are package defaults, chosen over the whole open-set table of docs/open-set.md and checked on sets rendered after
-they were fixed. What the training frames decide per model is whether the filtered answer may vouch at all (`vouches`): when the filter, with
-those defaults, flags more than `LEFT_OUT_FLAG_LIMIT` (2 %) of the frames of the places left out in turn
-(rooms of the same building the model never saw), the model's places look too much alike for any of them to
-be vouched for, and its filtered `reliable` is never set (the posterior stored as null; an update keeps it so).
+they were fixed. What the training frames decide per model is whether the filtered answer may vouch at all
+(`vouches`): when the filter, with those defaults, flags more than `LEFT_OUT_FLAG_LIMIT` (2 %) of the frames of the
+places left out in turn (rooms of the same building the model never saw), the model's places look too much alike
+for any of them to be vouched for, and its filtered `reliable` is never set (the posterior stored as null; an
+update keeps it so).
 
 The held-out sequences cannot choose the posterior or the dwell, and training records why
 (`filtered_reliable_facts`): the filter runs over the held-out decisions in drive order (the contiguous
