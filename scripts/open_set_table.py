@@ -246,6 +246,7 @@ def row(result: dict, what: str, unknown_kind: str) -> dict:
             'imageclef': score(clef.get('with_open_set')), 'imageclef_without': score(clef.get('without_open_set')),
             'imageclef_refrain': score(clef.get('with_open_set_refrain_unless_reliable')),
             'imageclef_filtered': score(tclef.get('filtered')),
+            'imageclef_filtered_without': score(tclef.get('filtered_without_open_set')),
             'imageclef_filtered_refrain': score(tclef.get('filtered_refrain_unless_reliable')),
             'imageclef_frames': (clef.get('with_open_set') or {}).get('frames')}
 
@@ -415,7 +416,8 @@ def table(rows: list[dict]) -> str:
                      f"{_pct(r['filtered_known_unknown'])} | {auroc} |")
     head2 = ('\n| set | `reliable` per frame: precision / coverage / unknown flagged | filtered `reliable`: '
              'precision / coverage / unknown flagged | ImageCLEF per frame: with the rules / without / refraining '
-             'unless `reliable` | ImageCLEF filtered: answered / refraining unless `reliable` | frames scored |\n'
+             'unless `reliable` | ImageCLEF filtered: with the rules / without / refraining unless `reliable` | '
+             'frames scored |\n'
              '|---|--:|--:|--:|--:|--:|\n')
     lines2 = []
     for r in rows:
@@ -423,7 +425,8 @@ def table(rows: list[dict]) -> str:
                       f"{_pct(r['reliable_unknown_flagged'])} | {_pct(r['filtered_reliable_precision'])} / "
                       f"{_pct(r['filtered_reliable_coverage'])} / {_pct(r['filtered_reliable_unknown_flagged'])} | "
                       f"{_num(r['imageclef'])} / {_num(r['imageclef_without'])} / {_num(r['imageclef_refrain'])} | "
-                      f"{_num(r['imageclef_filtered'])} / {_num(r['imageclef_filtered_refrain'])} | "
+                      f"{_num(r['imageclef_filtered'])} / {_num(r.get('imageclef_filtered_without'))} / "
+                      f"{_num(r['imageclef_filtered_refrain'])} | "
                       f"{_num(r['imageclef_frames'])} |")
     return head + '\n'.join(lines) + '\n' + head2 + '\n'.join(lines2) + '\n'
 

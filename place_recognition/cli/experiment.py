@@ -219,8 +219,10 @@ def format_open_set(result: dict) -> list[str]:
                          f"{pct(fr.get('precision'))}, coverage {pct(fr.get('coverage'))}{unknown_flagged(fr)}")
         clef = t.get('imageclef')
         if clef:
+            without = clef.get('filtered_without_open_set')
             lines.append(f"ImageCLEF score filtered: {score(clef['filtered'])} (refraining unless reliable "
-                         f"{score(clef['filtered_refrain_unless_reliable'])})")
+                         f"{score(clef['filtered_refrain_unless_reliable'])}"
+                         + ('' if without is None else f"; without the open-set rules {score(without)}") + ')')
         g = t.get('gate')
         if g:
             a, w = g['at_model_gate'], g['without']

@@ -217,6 +217,19 @@ def run_filter(model, d: OpenDecisions, times: np.ndarray, method: str
     return run.states, run.posterior, run.update_us, reliable
 
 
+def run_closed_filter(model, d: OpenDecisions, times: np.ndarray, method: str) -> np.ndarray:
+    """(n,) the place the model's filter names over the places alone, fed decisions without any open-set rule
+    (no novelty, no image-quality check: `_plain_decisions`): the filtered answer without the open-set rules, never
+    `unknown`. A loop over frames, as `run_gated`: each update needs the belief the last one left."""
+    filt = TemporalFilter.from_model(model, method)
+    m = len(filt.places)
+    out = np.empty(len(d.best), np.int64)
+    for i in range(len(d.best)):
+        filt.update_values(d.gaps[i], int(d.used[i]), False, None, None, float(times[i]), None)
+        out[i] = int(np.argmax(filt.belief[:m]))
+    return out
+
+
 def gate_metrics(model, d: OpenDecisions, first: OpenDecisions, y: np.ndarray, times: np.ndarray, method: str,
                  cue_ms=None) -> dict:
     """The gated cascade at the model's gate of `method` against the cascade without it, and a sweep of
@@ -276,6 +289,7 @@ def temporal_metrics(model, scored, unknown_scored=None, method: str | None = No
     if known.all():
         states, posterior, us, rel = run_filter(model, d, times, method)
         seq_truth, seq_states, seq_rel, seq_d = y, states, rel, d
+        closed = run_closed_filter(model, _plain_decisions(model, scored, method, known), times, method)
     else:       # the whole sequence in order, unknown places included, rated on its known frames
         d_all = open_decisions(model, scored, method)
         s_all, p_all, us, r_all = run_filter(model, d_all, _times(model, scored), method)
@@ -285,6 +299,8 @@ def temporal_metrics(model, scored, unknown_scored=None, method: str | None = No
                            'raw_unknown_fraction': float(np.mean(d_all.unknown[inside])),
                            'filtered_reliable_fraction': float(np.mean(r_all[inside]))}
         seq_truth, seq_states, seq_rel, seq_d = np.where(known, scored.y, -1), s_all, r_all, d_all
+        closed = run_closed_filter(model, _plain_decisions(model, scored, method, np.ones(len(known), bool)),
+                                   _times(model, scored), method)
     raw = np.where(d.unknown, m, d.best)
     out = {'method': method, 'frames': int(len(y)),
            'avg_class_rate': avg_class_rate(y, states, m), 'accuracy': float(np.mean(states == y)),
@@ -325,6 +341,9 @@ def temporal_metrics(model, scored, unknown_scored=None, method: str | None = No
         seq_states = np.r_[seq_states, tail]
         seq_rel = np.r_[seq_rel, r2[len(y):]]
         seq_d = _concat(seq_d, du)
+        plain = _concat(_plain_decisions(model, scored, method, known),
+                        _plain_decisions(model, unknown_scored, method, np.ones(len(unknown_scored.y), bool)))
+        closed = np.r_[closed, run_closed_filter(model, plain, np.r_[t_known, t_unknown], method)[len(y):]]
     # every frame the filter was rated on, known and unknown: the reliable flag counting unknown frames as errors
     flagged_unknown = int(np.sum(seq_rel & (seq_truth < 0)))
     n_unknown = int(np.sum(seq_truth < 0))
@@ -336,6 +355,7 @@ def temporal_metrics(model, scored, unknown_scored=None, method: str | None = No
     raw_answer = np.where(seq_d.unknown, -1, seq_d.best)
     out['imageclef'] = {'filtered': imageclef_score(seq_truth, filtered_answer),
                         'filtered_refrain_unless_reliable': imageclef_score(seq_truth, filtered_answer, ~seq_rel),
+                        'filtered_without_open_set': imageclef_score(seq_truth, closed),
                         'per_frame': imageclef_score(seq_truth, raw_answer),
                         'per_frame_refrain_unless_reliable': imageclef_score(seq_truth, raw_answer, ~seq_d.reliable),
                         'frames': 'the rated sequence: the test frames in order, then the unknown frames'}

@@ -277,7 +277,8 @@ def _open_markdown(result: dict) -> list[str]:
     if t:
         clef += [('filtered, every frame answered', (t.get('imageclef') or {}).get('filtered')),
                  ('filtered, refraining unless the filtered answer is reliable',
-                  (t.get('imageclef') or {}).get('filtered_refrain_unless_reliable'))]
+                  (t.get('imageclef') or {}).get('filtered_refrain_unless_reliable')),
+                 ('filtered without the open-set rules', (t.get('imageclef') or {}).get('filtered_without_open_set'))]
     clef = [(name, v) for name, v in clef if v]
     if clef:
         out += ['ImageCLEF 2009 RobotVision score (+1 a right room or `unknown` on an unknown room, -0.5 any other '

@@ -123,3 +123,19 @@ def test_unknown_frames_flagged_reliable_and_the_imageclef_scores(synth_model, s
     assert t['reliable']['n_unknown'] == 30 and 0 <= t['reliable']['unknown_flagged'] <= 1
     assert t['imageclef']['filtered']['frames'] == 60 and t['imageclef']['per_frame']['frames'] == 60
     assert t['imageclef']['filtered_refrain_unless_reliable']['refrained'] >= 0
+    # without the open-set rules the filter answers a place on every frame: no unknown frame is ever right
+    closed = t['imageclef']['filtered_without_open_set']
+    assert closed['frames'] == 60 and closed['refrained'] == 0 and closed['right'] <= 30
+    assert closed['score'] == closed['right'] - 0.5 * closed['wrong']
+
+
+def test_the_closed_set_filter_names_places_only_and_follows_the_frames(synth_model, scored_synth):
+    from place_recognition.evaluation.openset import _plain_decisions, _times, run_closed_filter
+    mask = np.ones(len(scored_synth.y), bool)
+    plain = _plain_decisions(synth_model, scored_synth, 'moaa', mask)
+    closed = run_closed_filter(synth_model, plain, _times(synth_model, scored_synth), 'moaa')
+    m = len(synth_model.places)
+    assert closed.shape == scored_synth.y.shape and ((0 <= closed) & (closed < m)).all()
+    # it smooths the per-frame answers: it agrees with them on most frames and changes its answer less often
+    assert np.mean(closed == plain.best) > 0.5
+    assert np.count_nonzero(np.diff(closed)) <= np.count_nonzero(np.diff(plain.best))

@@ -24,7 +24,8 @@ def _result(**open_set):
                          'unknown_in_test': {'filtered_unknown_fraction': 0.5},
                          'reliable': {'threshold': 0.999, 'precision': 0.995, 'coverage': 0.55, 'n_unknown': 100,
                                       'unknown_flagged': 0.01, 'precision_with_unknown': 0.99},
-                         'imageclef': {'filtered': _score(500.5), 'filtered_refrain_unless_reliable': _score(200)}},
+                         'imageclef': {'filtered': _score(500.5), 'filtered_refrain_unless_reliable': _score(200),
+                                       'filtered_without_open_set': _score(150)}},
             'open_set': {'n_unknown': 100, 'unknown_recall': 0.7, 'known_false_unknown': 0.02, 'auroc': 0.955,
                          'imageclef': {'with_open_set': _score(300), 'without_open_set': _score(-50),
                                        'with_open_set_refrain_unless_reliable': _score(20)}, **open_set},
@@ -42,10 +43,12 @@ def test_row_reads_each_figure_from_its_place(script):
     assert (r['filtered_unknown_recall'], r['filtered_known_unknown']) == (0.5, 0.01) and r['n_unknown'] == 100
     assert (r['imageclef'], r['imageclef_without'], r['imageclef_refrain']) == (300, -50, 20)
     assert (r['imageclef_filtered'], r['imageclef_filtered_refrain'], r['imageclef_frames']) == (500.5, 200, 900)
+    assert r['imageclef_filtered_without'] == 150
     text = script.table([r, script.row(_result(auroc=None, unknown_recall=None), 'b set', 'none')])
     assert ('| a set | 400 | 100: rooms | 90.0 % | 88.0 % | 86.0 % (-2.0) | 91.0 % (+3.0) | 70.0 % / 50.0 % | '
             '2.0 % / 1.0 % | 0.955 |') in text
-    assert '| a set | 98.0 % / 61.0 % / 0.0 % | 99.0 % / 55.0 % / 1.0 % | 300 / -50 / 20 | 500.5 / 200 | 900 |' in text
+    assert ('| a set | 98.0 % / 61.0 % / 0.0 % | 99.0 % / 55.0 % / 1.0 % | 300 / -50 / 20 | 500.5 / 150 / 200 | 900 |'
+            in text)
     assert '| b set | 400 | 100: none | 90.0 % | 88.0 % | 86.0 % (-2.0) | 91.0 % (+3.0) | – / 50.0 % |' in text
 
 
