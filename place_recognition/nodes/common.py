@@ -312,18 +312,24 @@ SPIN_THREAD = 'place_recognition.spin'
 
 def spin_in_background(executor) -> threading.Thread:
     """Spin `executor` on a daemon thread until it (or the context) is shut down, without a stray traceback
-    (any other exception of the spin ends the thread with its traceback, see `ended_by_shutdown`)."""
+    (any other exception of the spin ends the thread with its traceback, see `ended_by_shutdown`).
+
+    Once `stop_spinning` has asked the executor to shut down, whatever the spin raises is part of that: rclpy's
+    executor can trigger a guard condition that its shutdown is destroying (`InvalidHandle: cannot use
+    Destroyable because destruction was requested`, ros2/rclpy#1355), which is no fault of the program."""
     from rclpy.executors import ExternalShutdownException
+    stopping = threading.Event()
 
     def spin() -> None:
         try:
             executor.spin()
         except ExternalShutdownException:
             pass
-        except RuntimeError as e:
-            if not ended_by_shutdown(e, executor.context):
+        except Exception as e:
+            if not (stopping.is_set() or ended_by_shutdown(e, executor.context)):
                 raise
     thread = threading.Thread(target=spin, name=SPIN_THREAD, daemon=True)
+    thread.stopping = stopping      # set by stop_spinning before the executor's shutdown
     thread.start()
     return thread
 
@@ -333,6 +339,9 @@ def stop_spinning(executor, thread: threading.Thread | None, timeout: float = 5.
 
     A spin thread still inside rclpy's wait when the interpreter exits aborts the process
     ("terminate called without an active exception", ros2/rclpy#1484), so it is joined first."""
+    stopping = getattr(thread, 'stopping', None)
+    if stopping is not None:
+        stopping.set()
     executor.shutdown()
     if thread is not None and thread is not threading.current_thread():
         thread.join(timeout)

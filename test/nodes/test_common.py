@@ -166,6 +166,39 @@ def test_a_background_spin_ends_quietly_only_when_the_context_was_shut_down(monk
     assert raised == [] if shut_down else [type(e) for e in raised] == [RCLError]
 
 
+@pytest.mark.parametrize('stopped', [True, False])
+def test_a_background_spin_torn_down_by_stop_spinning_ends_quietly(monkeypatch, own_context, stopped):
+    """rclpy's executor can raise InvalidHandle (not a RuntimeError) while its shutdown destroys a guard
+    condition the spin still triggers (ros2/rclpy#1355): after stop_spinning that is the teardown, before it
+    a fault."""
+    import threading
+
+    from rclpy._rclpy_pybind11 import InvalidHandle
+    from rclpy.executors import SingleThreadedExecutor
+
+    from place_recognition.nodes.common import spin_in_background, stop_spinning
+    executor = SingleThreadedExecutor(context=own_context)
+    asked, release = threading.Event(), threading.Event()
+
+    def spin():
+        asked.set()
+        release.wait(10)
+        raise InvalidHandle('cannot use Destroyable because destruction was requested')
+    monkeypatch.setattr(executor, 'spin', spin)
+    raised = []
+    monkeypatch.setattr(threading, 'excepthook', lambda args: raised.append(args.exc_value))
+    thread = spin_in_background(executor)
+    assert asked.wait(10)
+    if stopped:
+        monkeypatch.setattr(executor, 'shutdown', lambda *a, **k: release.set())
+        stop_spinning(executor, thread)
+    else:
+        release.set()
+        thread.join(10)
+    assert not thread.is_alive() and own_context.ok()
+    assert raised == [] if stopped else [type(e) for e in raised] == [InvalidHandle]
+
+
 def test_worker_counts_the_errors_of_its_steps_and_keeps_running():
     calls = []
 
