@@ -82,15 +82,22 @@ class ModelLoader:
         done(result, reason, seconds)
 
 
-def set_back(node, value: str, running: str, wait: float = 2.0) -> None:
+def set_back(node, value: str, running: str, wait: float = 2.0, alive: Callable[[], bool] = lambda: True) -> None:
     """After a failed load of `value`, set the node's `model` parameter back to `running` (what it still runs).
 
-    A load can fail before rclpy has stored the value its parameter callback accepted: wait for it first."""
+    A load can fail before rclpy has stored the value its parameter callback accepted: wait for it first.
+    `alive`: False once the node is closing; a node destroyed meanwhile (shut down during a failed swap) has no
+    parameters to set, and that is the shutdown, not a fault."""
     if value == running:
         return
     from rclpy.parameter import Parameter
     deadline = time.monotonic() + wait
-    while node.get_parameter('model').value != value and time.monotonic() < deadline:
+    while alive() and node.get_parameter('model').value != value and time.monotonic() < deadline:
         time.sleep(0.01)
-    if node.get_parameter('model').value == value:
+    if not alive() or node.get_parameter('model').value != value:
+        return
+    try:
         node.set_parameters([Parameter('model', value=running)])
+    except Exception:
+        if alive():
+            raise

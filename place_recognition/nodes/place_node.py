@@ -102,6 +102,7 @@ class PlaceNode(Node):
     def __init__(self, **kwargs):
         super().__init__('place_node', **kwargs)
         self.callback_errors: dict[str, int] = {}     # counted by `guarded`
+        self._closing = False                           # set by close(): a model load ending later changes nothing
         given = {spec.name: declare(self, spec) for spec in startup_specs()}
         self._queue_size, self._max_pixels = given['queue_size'], given['max_image_pixels']
         for spec in runtime_specs(0.0, None).values():      # a bad value stops the node before the model loads
@@ -309,7 +310,7 @@ class PlaceNode(Node):
 
     def _loaded(self, value: str, path: str, model, reason: str | None, seconds: float) -> None:
         """The loader's result (its thread): hand the model to the worker, or say why the old model stays."""
-        if not context_ok(self):
+        if not self._alive():
             return                                   # shut down while it loaded
         if model is None:
             with self._lock:
@@ -318,7 +319,7 @@ class PlaceNode(Node):
             # not throttled: a swap is a user's action, and each failed one says why
             self.get_logger().warn(f'model swap failed after {seconds:.2f} s: {reason}; still deciding with model '
                                    f'{self.model.identity} ({running_path})')
-            set_back(self, value, running)           # the parameter says which model runs
+            set_back(self, value, running, alive=self._alive)   # the parameter says which model runs
             return
         with self._lock:
             self.slots.offer(value, path, model, seconds)
@@ -627,8 +628,13 @@ class PlaceNode(Node):
                 age=time.monotonic() - self._last_frame if self._last_frame is not None else math.nan)
         self._diag_pub.publish(self.diagnostics.status(state))
 
+    def _alive(self) -> bool:
+        """False once the node is closing or its context was shut down (a model load's thread may end later)."""
+        return not self._closing and context_ok(self)
+
     def close(self) -> None:
         """Stop the worker thread (called once before the node is destroyed)."""
+        self._closing = True
         self._worker.stop(self._lock)
 
 

@@ -87,6 +87,7 @@ class SiftNode(Node):
     def __init__(self, **kwargs):
         super().__init__('sift_node', **kwargs)
         self.callback_errors: dict[str, int] = {}     # counted by `guarded`
+        self._closing = False                           # set by close(): a model load ending later changes nothing
         model = declare(self, ParameterSpec(
             'model', '', 'model folder; empty: the bundled share/place_recognition/models/default. Must be the '
                          'model the place nodes hold (requests name its content hash); settable at run time: the '
@@ -173,11 +174,11 @@ class SiftNode(Node):
         return model, model.cue(CUE)
 
     def _loaded(self, value: str, built, reason: str | None, seconds: float) -> None:
-        if not context_ok(self):
+        if not self._alive():
             return                                   # shut down while it loaded
         if built is None:
             self._failed(f'{resolve_model_path(value)}: {reason}')
-            set_back(self, value, self._model_path)  # the parameter says which model runs
+            set_back(self, value, self._model_path, alive=self._alive)  # the parameter says which model runs
             return
         model, cue = built
         with self._lock:
@@ -327,7 +328,12 @@ class SiftNode(Node):
         self._diag_pub.publish(diagnostic_array(self, 'SIFT cue', held[-1].model.identity, WARN if problems else OK,
                                                 message, values))
 
+    def _alive(self) -> bool:
+        """False once the node is closing or its context was shut down (a model load's thread may end later)."""
+        return not self._closing and context_ok(self)
+
     def close(self) -> None:
+        self._closing = True
         self._worker.stop(self._lock)
 
 

@@ -54,7 +54,6 @@ import numpy as np
 from place_recognition.reliability.gate import run_gated
 from place_recognition.reliability.novelty import OpenDecisions
 from place_recognition.reliability.temporal import (
-    TemporalFilter,
     filtered_reliable,
     recent_novelty,
     since_novel,
@@ -163,15 +162,3 @@ def filtered_reliable_facts(make_filter, known: OpenDecisions, times: np.ndarray
     return {'posterior': asked, 'target_precision': float(target), 'left_out_frames': n_left_out,
             'left_out_flagged_share': share, 'left_out_limit': float(limit), 'vouches': bool(vouches),
             'vouches_why': why, 'holdout_grid': table, 'holdout_choice': chosen}
-
-
-def filter_reliable_run(model, d: OpenDecisions, times: np.ndarray, method: str) -> tuple[np.ndarray, np.ndarray,
-                                                                                          np.ndarray]:
-    """(filtered state, posterior, filtered reliable) of the model's filter over decisions in time order."""
-    filt = TemporalFilter.from_model(model, method)
-    run = run_gated(filt, d, d, times, None)
-    rel = filtered_reliable(run.states, run.posterior, d.best, d.unknown, d.novelty,
-                            filt.evidence.reliable.get(method), len(filt.places), state_dwell(run.states, times),
-                            quiet=since_novel(d.unknown, d.uninformative, times),
-                            recent=recent_novelty(d.novelty, times))
-    return run.states, run.posterior, rel

@@ -390,3 +390,33 @@ def test_a_live_pair_swaps_models_mid_stream_without_losing_a_frame(probe, live_
         stop.set()
         sift.stop()
         place.stop()
+
+
+class _ParamNode:
+    """What set_back touches of a node: the `model` parameter, and set_parameters as a destroyed node has it."""
+
+    def __init__(self, value: str, destroyed: bool):
+        self.value, self.destroyed, self.sets = value, destroyed, []
+
+    def get_parameter(self, name):
+        from types import SimpleNamespace
+        return SimpleNamespace(value=self.value)
+
+    def set_parameters(self, params):
+        if self.destroyed:      # rclpy after destroy_node: its parameter event publisher is None
+            raise AttributeError("'NoneType' object has no attribute 'publish'")
+        self.sets.append(params[0].value)
+
+
+@pytest.mark.parametrize('closing', [False, True])
+def test_a_failed_swap_sets_the_model_parameter_back_unless_the_node_is_closing(closing):
+    from place_recognition.nodes.model_swap import set_back
+    node = _ParamNode('/new/model', destroyed=False)
+    set_back(node, '/new/model', '/old/model', wait=0.1, alive=lambda: not closing)
+    assert node.sets == ([] if closing else ['/old/model'])
+    # a node destroyed between the check and the call (shut down during a failed swap): the shutdown, not a fault
+    gone = _ParamNode('/new/model', destroyed=True)
+    states = iter([True, True, False])              # alive for the wait and the check, closed by the call
+    set_back(gone, '/new/model', '/old/model', wait=0.1, alive=lambda: next(states, False))
+    with pytest.raises(AttributeError):             # while the node lives, a failure is a fault and raises
+        set_back(_ParamNode('/new/model', destroyed=True), '/new/model', '/old/model', wait=0.1)
