@@ -137,8 +137,44 @@ def check_out(path: str, overwrite: bool, option: str = '--out') -> None:
     check_writable(out, option)
 
 
+INPUT_OPTIONS = {'model': 'the model', 'compare_model': '--compare-model', 'dataset': 'the data set',
+                 'train': '--train', 'test': '--test', 'unknown': '--unknown', 'bag': 'the bag', 'labels': '--labels'}
+
+
+def _not_an_input(args: argparse.Namespace, out: Path, option: str) -> None:
+    """An output must not be one of the command's inputs, nor inside a model or bag folder it reads."""
+    target = out.resolve()
+    for name, what in INPUT_OPTIONS.items():
+        given = getattr(args, name, None)
+        if not isinstance(given, str) or not given:
+            continue
+        source = Path(given).resolve()
+        inside = source.is_dir() and (name in ('model', 'compare_model', 'bag') or (source / 'metadata.yaml').is_file())
+        if target == source or (inside and source in target.parents):
+            raise UsageError(f'{option} {out}: would write {"into" if target != source else "over"} {what} '
+                             f'({given}), which this command reads; give another path')
+
+
+def _results_file(path: Path) -> str | None:
+    """Why an existing file is not a JSON file of results that --overwrite may replace (None: it is one)."""
+    import json
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError):
+        return 'not a JSON file'
+    if not isinstance(doc, dict):
+        return 'not a JSON object of results'
+    if doc.get('format') == 'place_recognition.model':
+        return "a model's model.json"
+    if 'simulator_version' in doc:
+        return "a simulated run's run.json"
+    return None
+
+
 def check_outputs(args: argparse.Namespace) -> None:
-    """Fail before any work if an output path cannot be written or would replace something the user saved."""
+    """Fail before any work if an output path cannot be written or would replace something the user saved:
+    an existing --json file is replaced (--overwrite) only when it holds results, and no output goes over or
+    into an input of the command."""
     overwrite = getattr(args, 'overwrite', False)
     for option in ('json', 'report', 'save_model'):
         if getattr(args, option, None) == '':
@@ -147,11 +183,16 @@ def check_outputs(args: argparse.Namespace) -> None:
         out = Path(args.json)
         if out.is_dir():
             raise UsageError(f'--json {out}: is a folder; give a file name, e.g. {out / "result.json"}')
+        _not_an_input(args, out, '--json')
         if out.exists() and not overwrite:
             raise UsageError(f'{out} exists; choose another --json file or pass --overwrite')
+        why = _results_file(out) if out.exists() else None
+        if why:
+            raise UsageError(f'--json {out}: exists and is {why}; --overwrite replaces only a JSON file of results')
         check_writable(out, '--json')
     if getattr(args, 'report', None):
         out = Path(args.report)
+        _not_an_input(args, out, '--report')
         if out.exists() and not out.is_dir():
             raise UsageError(f'--report {out}: exists and is not a folder; give a folder for report.md and the plots')
         if (out / 'report.md').exists() and not overwrite:

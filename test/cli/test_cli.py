@@ -369,6 +369,12 @@ def test_output_paths_are_checked_before_any_work(tiny_set, tiny_model, tmp_path
     folder, file = tmp_path / 'folder', tmp_path / 'file.txt'
     folder.mkdir()
     file.write_text('keep me')
+    listed = tmp_path / 'set.lst'
+    listed.write_text(''.join(f'{p} {p.parent.name}\n' for p in sorted(tiny_set.glob('room*/*.png'))))
+    model_copy, run_json = tmp_path / 'copy.json', tmp_path / 'run.json'
+    model_copy.write_text((tiny_model / 'model.json').read_text())
+    run_json.write_text('{"simulator_version": 1, "seed": 7}\n')
+    saved = {p: p.read_bytes() for p in (tiny_model / 'model.json', listed, model_copy, run_json)}
     cases = [
         (['evaluate', str(tiny_model), str(tiny_set), '--json', str(folder), '--overwrite'],
          f'--json {folder}: is a folder; give a file name'),
@@ -388,6 +394,23 @@ def test_output_paths_are_checked_before_any_work(tiny_set, tiny_model, tmp_path
          'the report would replace the JSON'),
         (['evaluate', str(tiny_model), str(tiny_set), '--json', str(tmp_path / 'r' / 'report.md'),
           '--report', str(tmp_path / 'r')], 'the report would replace the JSON'),
+        # --overwrite replaces a JSON file of results, never an input of the command nor another kind of file
+        (['evaluate', str(tiny_model), str(tiny_set), '--json', str(tiny_model / 'model.json'), '--overwrite'],
+         f"--json {tiny_model / 'model.json'}: would write into the model ({tiny_model}), which this command reads"),
+        (['evaluate', str(tiny_model), str(tiny_set), '--report', str(tiny_model), '--overwrite'],
+         f'--report {tiny_model}: would write over the model'),
+        (['evaluate', str(tiny_model), str(listed), '--json', str(listed), '--overwrite'],
+         f'--json {listed}: would write over the data set ({listed})'),
+        (['experiment', '--train', str(tiny_set), '--test', str(listed), '--json', str(listed), '--overwrite'],
+         f'--json {listed}: would write over --test'),
+        (['evaluate', str(tiny_model), str(tiny_set), '--report', str(tiny_set), '--overwrite'],
+         f'--report {tiny_set}: would write over the data set'),
+        (['evaluate', str(tiny_model), str(tiny_set), '--json', str(file), '--overwrite'],
+         f'--json {file}: exists and is not a JSON file; --overwrite replaces only a JSON file of results'),
+        (['evaluate', str(tiny_model), str(tiny_set), '--json', str(model_copy), '--overwrite'],
+         f"--json {model_copy}: exists and is a model's model.json"),
+        (['evaluate', str(tiny_model), str(tiny_set), '--json', str(run_json), '--overwrite'],
+         f"--json {run_json}: exists and is a simulated run's run.json"),
     ]
     for argv, needle in cases:
         capsys.readouterr()
@@ -396,6 +419,7 @@ def test_output_paths_are_checked_before_any_work(tiny_set, tiny_model, tmp_path
         assert err.count('\n') == 1 and needle in err, (argv, err)
     assert file.read_text() == 'keep me'
     assert len(list(tiny_set.glob('room*/*.png'))) == 24
+    assert all(p.read_bytes() == data for p, data in saved.items())
 
 
 def test_classify_a_folder_of_images(tiny_set, tiny_model, tmp_path, capsys):
