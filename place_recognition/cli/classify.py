@@ -48,6 +48,8 @@ def run(args: argparse.Namespace) -> int:
     from place_recognition.util.checks import check_fps
     model = PlaceModel.load(args.model)
     runner = sequence = None
+    if args.gate is not None and not (args.gate == 0 or 0 < args.gate <= 1):
+        raise UsageError(f'--gate must be in (0, 1], or 0 for off, got {args.gate:g}')
     with named_options(OPTION_OF_FIELD):          # the library checks each value; its error names the option
         if args.temporal:
             gate = MODEL_GATE if args.gate is None else (args.gate or None)      # 0: off

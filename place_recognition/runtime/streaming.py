@@ -77,7 +77,7 @@ class StreamOptions:
             try:
                 object.__setattr__(self, 'gate', check_gate(self.gate))
             except ValueError:
-                raise InvalidOption('gate', f'must be in (0, 1] (or off), got {self.gate!r}') from None
+                raise InvalidOption('gate', f'must be in (0, 1], or None for off, got {self.gate!r}') from None
         if self.temporal not in (None, True, False):
             raise InvalidOption('temporal', f'must be None, True or False, got {self.temporal!r}')
 

@@ -554,7 +554,7 @@ def test_classify_fps_needs_temporal(tiny_set, tiny_model, capsys):
     for bad in ('1.5', '-0.2', 'nan'):
         assert main(['classify', str(tiny_model), image, '--temporal', '--gate', bad]) == 2
         err = capsys.readouterr().err
-        assert '--gate must be in (0, 1]' in err and err.count('\n') == 1
+        assert '--gate must be in (0, 1], or 0 for off, got' in err and err.count('\n') == 1
 
 
 def test_classify_temporal_gate_skips_sift_on_a_run_of_one_place(tiny_set, tiny_model, capsys):
