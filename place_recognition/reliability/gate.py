@@ -29,7 +29,7 @@ from typing import Sequence
 import numpy as np
 
 from place_recognition.reliability.novelty import OpenDecisions
-from place_recognition.reliability.temporal import TemporalFilter
+from place_recognition.reliability.temporal import GATED_FLAG, TemporalFilter
 
 GATE_GRID = (0.8, 0.9, 0.95, 0.98, 0.99, 0.995, 0.999)
 
@@ -40,7 +40,7 @@ GATE_TOLERANCE = 0.005         # held-out place-averaged rate the gate may cost 
 GATE_CHECK_SEC = 2.0           # the costly cue checks a frame at least this often while frames are gated
 
 
-FLAG_PREFIX = 'temporal gate'
+FLAG_PREFIX = GATED_FLAG        # `temporal gate: prior >= G`
 
 
 def check_gate(value) -> float | None:
@@ -170,7 +170,8 @@ def run_gated(filt: TemporalFilter, plain: OpenDecisions, first: OpenDecisions, 
         d = first if gated[i] else plain
         exceeded = None if not np.isfinite(d.novelty[i]) else bool(d.novelty[i] > 1.0)
         states[i], posterior[i] = filt.update_values(d.gaps[i], int(d.used[i]), bool(d.uninformative[i]), exceeded,
-                                                     d.novelty_cues[i], times[i], float(d.novelty[i]))
+                                                     d.novelty_cues[i], times[i], float(d.novelty[i]),
+                                                     recent=not gated[i])
         us[i] = 1e6 * (time.perf_counter() - t0)
     return GatedRun(_pick(plain, first, gated), gated, states, posterior, us)
 

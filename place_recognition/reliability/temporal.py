@@ -64,6 +64,7 @@ RELIABLE_DWELL_SEC = 10.0      # how long the filtered answer must have named it
 RELIABLE_QUIET_SEC = 5.0       # how long after a frame decided unknown by its novelty nothing is vouched for
 RELIABLE_FAMILIAR_SEC = 30.0   # the stretch whose mean novelty says whether the model knows the conditions
 RELIABLE_FAMILIAR_NOVELTY = 0.15   # the largest mean novelty of that stretch at which the filtered answer vouches
+GATED_FLAG = 'temporal gate'   # the flag of a frame the temporal gate decided by its first cue alone (`gate`)
 NOVELTY_CLIP = 3.0             # each frame's novelty is clipped to +-this in that mean (one frame does not decide it)
 
 
@@ -577,11 +578,12 @@ class TemporalFilter:
             gaps[self._index[place]] = gap
         novelty = classification.novelty
         exceeded = None if novelty is None or not np.isfinite(novelty) else bool(novelty > 1.0)
+        gated = any(f.startswith(GATED_FLAG) for f in classification.flags)
         j, posterior = self.update_values(gaps, max(len(classification.cues), 1), classification.uninformative,
-                                          exceeded, classification.novelty_cues, stamp_sec, novelty)
+                                          exceeded, classification.novelty_cues, stamp_sec, novelty,
+                                          recent=not gated)
         if classification.unknown and not classification.uninformative:
             self._novel_at = self.last_stamp
-        self._remember_novelty(self.last_stamp, novelty)
         reliable = None
         if self.method in self.evidence.reliable:
             best = self._index.get(classification.best_guess, -1)
@@ -595,8 +597,13 @@ class TemporalFilter:
         return out
 
     def update_values(self, gaps: np.ndarray, n_cues: int, uninformative: bool, exceeded: bool | None,
-                      novelty_cues: str | None, stamp_sec: float, novelty: float | None = None) -> tuple[int, float]:
-        """`update` on plain values: gaps in place order; returns (state index, its posterior)."""
+                      novelty_cues: str | None, stamp_sec: float, novelty: float | None = None,
+                      recent: bool = True) -> tuple[int, float]:
+        """`update` on plain values: gaps in place order; returns (state index, its posterior).
+
+        recent: the frame's novelty counts in `recent_novelty`; not for a frame the temporal gate decided by its
+        first cue alone, whose novelty is that cue's where the cascade would have asked both (at 36 cm CRFH's
+        reads lower than the two cues', and the gate would make unfamiliar conditions look familiar)."""
         stamp = float(stamp_sec)
         if not np.isfinite(stamp):
             raise ValueError(f'a frame stamp must be a finite number of seconds, got {stamp_sec!r}')
@@ -608,6 +615,7 @@ class TemporalFilter:
         total = post.sum()
         self.belief = post / total if total > 0 and np.isfinite(total) else prior
         self.last_stamp = stamp
+        self._remember_novelty(stamp, novelty if recent else None)
         j = int(np.argmax(self.belief))
         if j != self._state:
             self._state, self._since = j, stamp

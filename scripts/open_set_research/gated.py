@@ -25,7 +25,7 @@ for k, S in ALL.items():
     run = run_gated(TemporalFilter.from_model(model, method), d, first, t, g)
     dd = run.decisions; thr = model.calibration.evidence.reliable.get(method)
     rel = filtered_reliable(run.states, run.posterior, dd.best, dd.unknown, dd.novelty, thr, m, state_dwell(run.states, t),
-                            quiet=since_novel(dd.unknown, dd.uninformative, t), recent=recent_novelty(dd.novelty, t))
+                            quiet=since_novel(dd.unknown, dd.uninformative, t), recent=recent_novelty(np.where(run.gated, np.nan, dd.novelty), t))  # as the filter: gated frames left out
     base = F.rule(S, win=30.0, bound=0.15) if thr is not None else np.zeros(len(t), bool)
     kn = truth >= 0
     def stats(r, s):

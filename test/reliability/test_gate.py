@@ -158,6 +158,30 @@ def test_the_gate_skips_frames_the_prior_backs_and_checks_every_two_seconds():
         f.update_values(d.gaps[i], int(d.used[i]), False, False, d.novelty_cues[i], times[i])
 
 
+def test_a_gated_frame_leaves_its_first_cue_novelty_out_of_the_recent_mean():
+    truth, plain, first, times = _drive(1)
+    plain.novelty[:] = 0.4          # both cues: every frame a little novel
+    first.novelty[:] = -0.3         # the first cue alone reads the same frames as familiar
+    f = _filter()
+    run = run_gated(f, plain, first, times, 0.9)
+    assert run.gated.sum() > 30                                    # the gate works as before
+    assert f.recent_novelty == pytest.approx(0.4)                  # only the frames both cues decided count
+    # online: a frame flagged by the gate leaves its novelty out the same way
+    from place_recognition.reliability.gate import FLAG_PREFIX
+    g = _filter()
+    for i in range(5):
+        c = _result('hall', ['crfh', 'sift'])
+        c.novelty, c.novelty_cues = 0.4, 'crfh+sift'
+        g.update(c, i / FPS)
+    gated = _result('hall', ['crfh'])
+    gated.novelty, gated.novelty_cues, gated.flags = -0.3, 'crfh', [f'{FLAG_PREFIX}: prior >= 0.9']
+    g.update(gated, 1.0)
+    assert g.recent_novelty == pytest.approx(0.4)
+    gated.flags = []
+    g.update(gated, 1.2)                                           # the same frame decided by CRFH as confident
+    assert g.recent_novelty == pytest.approx((5 * 0.4 - 0.3) / 6)
+
+
 def test_a_look_alike_place_cannot_lock_the_gate():
     """After the change the first cue keeps saying hall: gated frames are wrong until the next check,
     which corrects the belief; without checks the mistake would last for the whole kitchen."""
