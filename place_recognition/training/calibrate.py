@@ -141,7 +141,7 @@ def calibrate_model(places: Sequence[str], cue_names: Sequence[str], y: np.ndarr
                     margin: float = DEFAULT_MARGIN, self_margin: float = DEFAULT_SELF_MARGIN,
                     novelty_curve: dict | None = DEFAULT_NOVELTY_CURVE,
                     filtered_posterior: float | None = DEFAULT_POSTERIOR,
-                    silent: dict[str, str] | None = None,
+                    kept: dict[str, dict] | None = None, added: Sequence[str] = (),
                     first_far: float | None = DEFAULT_FIRST_FAR) -> tuple[Calibration, dict]:
     """The calibration of a model and the facts about it (stored under `training.calibration`).
 
@@ -152,12 +152,14 @@ def calibrate_model(places: Sequence[str], cue_names: Sequence[str], y: np.ndarr
     unknown: frames of places the model must not know (`UnknownFrames`); sharpness: of the training frames
     (`quality.assess`), for the blur threshold; novelty_curve: the filter's novelty evidence
     (`temporal.novelty_ratio`; None: the step of the exceed rates); filtered_posterior: the posterior of a
-    reliable filtered answer (None: the filtered answer is never flagged); silent: methods whose filtered answer
-    stays unvouched whatever these frames show (an update of a model that could not vouch), with why;
+    reliable filtered answer (None: the filtered answer is never flagged); kept: per method, the filtered-reliable
+    facts of the model an update starts from, whose check of its places left out stands (an update leaves no
+    place out: these frames cannot show it either way), and added: the places the update adds, which that
+    check never saw (said in `vouches_why`);
     first_far: the per-frame decision rule of a model without another building (`choose_novelty`).
     """
     y = np.asarray(y, np.int64)
-    silent = dict(silent or {})
+    kept = dict(kept or {})
     dissim = dissimilarity(holdout_similarity)
     novelty, novelty_facts = choose_novelty(cue_names, dissim, holdout_scores, weights, taus, default_method,
                                             unknown, unknown_rate, combine, send_rate, margin, self_margin,
@@ -189,8 +191,14 @@ def calibrate_model(places: Sequence[str], cue_names: Sequence[str], y: np.ndarr
     for method in METHODS if filtered_posterior is not None else ():
         facts_m = filtered_reliable_facts(lambda: TemporalFilter(transitions, evidence, method), plain[method],
                                           times, y, left_out[method], target_precision, posterior=filtered_posterior)
-        if method in silent:
-            facts_m.update(vouches=False, vouches_why=f'{silent[method]} (kept from the model updated)')
+        if method in kept:
+            before = kept[method]
+            vouches = before.get('vouches') is not False
+            unchecked = f'; the places it adds were never left out: {", ".join(added)}' if added and vouches else ''
+            why = before.get('vouches_why') or ('vouched' if vouches else 'could not vouch')
+            facts_m.update(vouches=vouches, vouches_why=f'{why} (kept from the model updated{unchecked})',
+                           left_out_frames=before.get('left_out_frames', facts_m['left_out_frames']),
+                           left_out_flagged_share=before.get('left_out_flagged_share'))
         # a model whose left-out places the filter vouches for cannot vouch for any place: never set
         evidence.reliable[method] = filtered_posterior if facts_m['vouches'] else None
         filtered_facts[method] = facts_m

@@ -538,11 +538,12 @@ def fit_model(prior: PlaceModel | None, dataset, s: FitSettings, *, features: di
         overrides = {k: v for k, v in (rules or {}).items() if k != 'left_out'}
         overrides.setdefault('sharpness', sharpness)
     else:
-        # an update has no place left out: a method whose filtered answer could not vouch stays so, and the
-        # novelty rule the model was trained with (chosen on its other building, or asked for) is kept
+        # an update has no place left out: the model's check of its places left out stands (a method that could
+        # not vouch stays so, one that could says which added places it never saw), and the novelty rule the
+        # model was trained with (chosen on its other building, or asked for) is kept
         prior_filtered = (prior.training.get('calibration') or {}).get('filtered_reliable') or {}
-        unknown, overrides = [], {'silent': {m: f.get('vouches_why') or 'could not vouch'
-                                             for m, f in prior_filtered.items() if f and f.get('vouches') is False}}
+        unknown, overrides = [], {'kept': {m: f for m, f in prior_filtered.items() if f},
+                                  'added': [p for p in places if p not in prior.places]}
         overrides.update(_kept_novelty_rule(prior.calibration.novelty))
     calibration, calibration_facts = calibrate_model(
         places, [c.name for c in cues], y_hold, scores_by_method, similarity, weights, taus, list(sequence.labels),

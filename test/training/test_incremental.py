@@ -476,3 +476,20 @@ def test_an_update_leaves_out_frames_the_model_was_trained_on_and_refuses_one_la
     shutil.copy(synth_dataset.path(alpha[0]), run / 'alpha' / 'copy.png')      # the same label: left out
     again = update_model(two_place_model, load_place_folders(str(run)), UpdateOptions(**FAST))
     assert again.history[-1]['already_in_model'] == 1 and again.history[-1]['train_frames'] == 30
+
+
+def test_an_update_keeps_the_models_check_of_its_places_left_out_and_names_the_places_it_never_saw(
+        two_place_model, updated):
+    """An update leaves no place out: whether the filtered answer may vouch stays what training showed, and a
+    model that vouches says which of its places that check never saw."""
+    before = two_place_model.training['calibration']['filtered_reliable']
+    after = updated.training['calibration']['filtered_reliable']
+    for method, facts in after.items():
+        assert facts['vouches'] == before[method]['vouches']
+        assert facts['left_out_frames'] == before[method]['left_out_frames']
+        assert facts['left_out_flagged_share'] == before[method]['left_out_flagged_share']
+        assert facts['vouches_why'].startswith(before[method]['vouches_why'])
+        if facts['vouches']:
+            assert facts['vouches_why'].endswith('(kept from the model updated; the places it adds were never '
+                                                 'left out: gamma)')
+        assert (updated.calibration.evidence.reliable[method] is None) == (not facts['vouches'])
