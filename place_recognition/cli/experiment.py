@@ -217,6 +217,10 @@ def format_open_set(result: dict) -> list[str]:
         if fr.get('threshold') is not None:
             lines.append(f"filtered reliable (posterior >= {fr['threshold']:g}): precision "
                          f"{pct(fr.get('precision'))}, coverage {pct(fr.get('coverage'))}{unknown_flagged(fr)}")
+            wg = fr.get('with_gate')
+            if wg:
+                lines.append(f"filtered reliable with the temporal gate ({wg['gate']:g}), as the node runs: precision "
+                             f"{pct(wg.get('precision'))}, coverage {pct(wg.get('coverage'))}{unknown_flagged(wg)}")
         clef = t.get('imageclef')
         if clef:
             without = clef.get('filtered_without_open_set')

@@ -217,6 +217,32 @@ def run_filter(model, d: OpenDecisions, times: np.ndarray, method: str
     return run.states, run.posterior, run.update_us, reliable
 
 
+def run_gated_filter(model, d: OpenDecisions, first: OpenDecisions, times: np.ndarray, method: str,
+                     gate: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """(filtered state index, filtered reliable) of the model's filter with the temporal gate `gate`, as the node
+    runs it: a gated frame is decided by its first cue alone (`first`) and leaves its novelty out of the 30 s
+    mean of the familiar conditions, as `TemporalFilter.update` does."""
+    filt = TemporalFilter.from_model(model, method)
+    run = run_gated(filt, d, first, times, gate)
+    g = run.decisions
+    reliable = filtered_reliable(run.states, run.posterior, g.best, g.unknown, g.novelty,
+                                 filt.evidence.reliable.get(method), len(filt.places), state_dwell(run.states, times),
+                                 quiet=since_novel(g.unknown, g.uninformative, times),
+                                 recent=recent_novelty(np.where(run.gated, np.nan, g.novelty), times))
+    return run.states, reliable
+
+
+def _flag_rates(rel: np.ndarray, states: np.ndarray, truth: np.ndarray) -> dict:
+    """precision and coverage of a filtered `reliable` on the known frames (truth >= 0), and with the unknown
+    ones: the share of them flagged and the precision counting each as an error."""
+    known = truth >= 0
+    n_unknown = int(np.sum(~known))
+    return {'precision': float(np.mean(states[rel & known] == truth[rel & known])) if (rel & known).any() else None,
+            'coverage': float(np.mean(rel[known])) if known.any() else None, 'n_unknown': n_unknown,
+            'unknown_flagged': float(np.mean(rel[~known])) if n_unknown else None,
+            'precision_with_unknown': float(np.sum(rel & (states == truth)) / rel.sum()) if rel.any() else None}
+
+
 def run_closed_filter(model, d: OpenDecisions, times: np.ndarray, method: str) -> np.ndarray:
     """(n,) the place the model's filter names over the places alone, fed decisions without any open-set rule
     (no novelty, no image-quality check: `_plain_decisions`): the filtered answer without the open-set rules, never
@@ -290,6 +316,8 @@ def temporal_metrics(model, scored, unknown_scored=None, method: str | None = No
         states, posterior, us, rel = run_filter(model, d, times, method)
         seq_truth, seq_states, seq_rel, seq_d = y, states, rel, d
         closed = run_closed_filter(model, _plain_decisions(model, scored, method, known), times, method)
+        seq_open, seq_first, seq_times = d, (open_decisions(model, scored, method, known, n_cues=1)
+                                             if len(model.cues) > 1 else None), times
     else:       # the whole sequence in order, unknown places included, rated on its known frames
         d_all = open_decisions(model, scored, method)
         s_all, p_all, us, r_all = run_filter(model, d_all, _times(model, scored), method)
@@ -301,6 +329,8 @@ def temporal_metrics(model, scored, unknown_scored=None, method: str | None = No
         seq_truth, seq_states, seq_rel, seq_d = np.where(known, scored.y, -1), s_all, r_all, d_all
         closed = run_closed_filter(model, _plain_decisions(model, scored, method, np.ones(len(known), bool)),
                                    _times(model, scored), method)
+        seq_open, seq_first, seq_times = d_all, (open_decisions(model, scored, method, n_cues=1)
+                                                 if len(model.cues) > 1 else None), _times(model, scored)
     raw = np.where(d.unknown, m, d.best)
     out = {'method': method, 'frames': int(len(y)),
            'avg_class_rate': avg_class_rate(y, states, m), 'accuracy': float(np.mean(states == y)),
@@ -322,6 +352,7 @@ def temporal_metrics(model, scored, unknown_scored=None, method: str | None = No
     if len(model.cues) > 1:
         first = open_decisions(model, scored, method, known, n_cues=1)
         out['gate'] = gate_metrics(model, d, first, y, times, method, cue_ms)
+    tail_gated = None
     if unknown_scored is not None and len(unknown_scored.y):
         # The known test sequence followed by the unknown frames: does the filter move to `unknown`?
         du = open_decisions(model, unknown_scored, method)
@@ -341,9 +372,22 @@ def temporal_metrics(model, scored, unknown_scored=None, method: str | None = No
         seq_states = np.r_[seq_states, tail]
         seq_rel = np.r_[seq_rel, r2[len(y):]]
         seq_d = _concat(seq_d, du)
+        if seq_first is not None and model.calibration.gate.get(method) is not None:
+            first_both = _concat(open_decisions(model, scored, method, known, n_cues=1),
+                                 open_decisions(model, unknown_scored, method, n_cues=1))
+            s3, r3 = run_gated_filter(model, both, first_both, np.r_[t_known, t_unknown], method,
+                                      model.calibration.gate.get(method))
+            tail_gated = (s3[len(y):], r3[len(y):])
         plain = _concat(_plain_decisions(model, scored, method, known),
                         _plain_decisions(model, unknown_scored, method, np.ones(len(unknown_scored.y), bool)))
         closed = np.r_[closed, run_closed_filter(model, plain, np.r_[t_known, t_unknown], method)[len(y):]]
+    # the same with the model's temporal gate, as the node and `classify --temporal` run it
+    gate = model.calibration.gate.get(method) if seq_first is not None else None
+    if gate is not None:
+        g_states, g_rel = run_gated_filter(model, seq_open, seq_first, seq_times, method, gate)
+        if tail_gated is not None:
+            g_states, g_rel = np.r_[g_states, tail_gated[0]], np.r_[g_rel, tail_gated[1]]
+        out['reliable']['with_gate'] = {'gate': gate, **_flag_rates(g_rel, g_states, seq_truth)}
     # every frame the filter was rated on, known and unknown: the reliable flag counting unknown frames as errors
     flagged_unknown = int(np.sum(seq_rel & (seq_truth < 0)))
     n_unknown = int(np.sum(seq_truth < 0))

@@ -129,6 +129,34 @@ def test_unknown_frames_flagged_reliable_and_the_imageclef_scores(synth_model, s
     assert closed['score'] == closed['right'] - 0.5 * closed['wrong']
 
 
+def test_the_filtered_reliable_is_also_rated_with_the_temporal_gate_as_the_node_runs_it(synth_model, scored_synth):
+    import dataclasses
+
+    from place_recognition.evaluation.openset import _times, open_decisions, run_gated_filter
+    unknown = dataclasses.replace(scored_synth, y=np.full(len(scored_synth.y), -1))
+    t = temporal_metrics(synth_model, scored_synth, unknown)
+    gate = synth_model.calibration.gate.get('moaa')
+    assert ('with_gate' in t['reliable']) == (gate is not None)
+    if gate is None:                     # the synthetic model chose no gate: rate it with one all the same
+        gate = 0.8
+        synth_model.calibration.gate['moaa'] = gate
+        try:
+            t = temporal_metrics(synth_model, scored_synth, unknown)
+        finally:
+            synth_model.calibration.gate['moaa'] = None
+    g = t['reliable']['with_gate']
+    assert g['gate'] == gate and g['n_unknown'] == 30
+    # the known frames' part is the gated filter over them, as the node would run it
+    mask = np.ones(len(scored_synth.y), bool)
+    times = _times(synth_model, scored_synth)
+    plain = open_decisions(synth_model, scored_synth, 'moaa', mask)
+    first = open_decisions(synth_model, scored_synth, 'moaa', mask, n_cues=1)
+    states, rel = run_gated_filter(synth_model, plain, first, times, 'moaa', gate)
+    assert g['coverage'] == pytest.approx(float(np.mean(rel)))
+    known = scored_synth.y
+    assert g['precision'] == (pytest.approx(float(np.mean(states[rel] == known[rel]))) if rel.any() else None)
+
+
 def test_the_closed_set_filter_names_places_only_and_follows_the_frames(synth_model, scored_synth):
     from place_recognition.evaluation.openset import _plain_decisions, _times, run_closed_filter
     mask = np.ones(len(scored_synth.y), bool)
