@@ -110,16 +110,19 @@ def test_the_camera_subscription_is_made_last_after_the_warm_up_and_the_first_li
 def test_a_pause_of_the_camera_is_reported_as_a_pause_with_real_sequence_numbers(camera_run):
     """2 s without frames between two runs of a 15 fps camera: one pause, not frames missed (the node used to count
     29 frames missing and warn)."""
-    paused = camera_run['paused']
-    # a pause counted as frames missed is 29 of them at once; on a loaded machine the subscription's queue of two
-    # may lose a frame or two of either run (seen on a fresh clone: 2), which also lengthens the pause by a period
-    missed = int(paused['frames missed'])
-    assert missed < PAUSE * FPS / 4 and paused['stream pauses'] == '1', paused
+    started, paused = camera_run['started'], camera_run['paused']
+    # a pause counted as frames missed is 29 of them at once. What the node missed before the pause is its own
+    # account of frames lost under load (a fresh-clone run lost 39 of the first run's frames at once, the node
+    # starved while the other worker's tests took both cores): only what it counts across the pause is the pause's.
+    # The subscription's queue of two may also lose a frame or two of the second run, which lengthens the pause by
+    # a period.
+    missed = int(paused['frames missed']) - int(started['frames missed'])
+    assert missed < PAUSE * FPS / 4 and paused['stream pauses'] == '1', (started, paused)
     longest = float(paused['longest stream pause s'])
     assert PAUSE + 1 / FPS - 0.01 <= longest <= PAUSE + (1 + missed) / FPS + 0.01, paused
     found = (re.search(r'(\d+) frames sent but never', line) for line in camera_run['log'])
-    never = [int(m.group(1)) for m in found if m]               # the warning is throttled: at most `missed` in all
-    assert sum(never) <= missed and all(n < PAUSE * FPS / 4 for n in never), never
+    never = [int(m.group(1)) for m in found if m]               # the warning is throttled: at most all missed
+    assert sum(never) <= int(paused['frames missed']), (never, paused)
     assert any('after a pause of' in line for line in camera_run['log'])
 
 
