@@ -205,23 +205,11 @@ def reliable_metrics(model, scored, method: str | None = None, unknown_scored=No
     return out
 
 
-def run_filter(model, d: OpenDecisions, times: np.ndarray, method: str
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(filtered state index, its posterior, microseconds per update, filtered reliable) over frames in time order."""
-    filt = TemporalFilter.from_model(model, method)
-    run = run_gated(filt, d, d, times, None)
-    reliable = filtered_reliable(run.states, run.posterior, d.best, d.unknown, d.novelty,
-                                 filt.evidence.reliable.get(method), len(filt.places), state_dwell(run.states, times),
-                                 quiet=since_novel(d.unknown, d.uninformative, times),
-                                 recent=recent_novelty(d.novelty, times))
-    return run.states, run.posterior, run.update_us, reliable
-
-
-def run_gated_filter(model, d: OpenDecisions, first: OpenDecisions, times: np.ndarray, method: str,
-                     gate: float | None) -> tuple[np.ndarray, np.ndarray]:
-    """(filtered state index, filtered reliable) of the model's filter with the temporal gate `gate`, as the node
-    runs it: a gated frame is decided by its first cue alone (`first`) and leaves its novelty out of the 30 s
-    mean of the familiar conditions, as `TemporalFilter.update` does."""
+def _filtered_run(model, d: OpenDecisions, first: OpenDecisions, times: np.ndarray, method: str,
+                  gate: float | None):
+    """The model's filter over frames in time order, with the temporal gate `gate` (None: off), as the node runs
+    it: (`GatedRun`, filtered reliable). A gated frame is decided by its first cue alone (`first`) and leaves its
+    novelty out of the 30 s mean of the familiar conditions, as `TemporalFilter.update` does."""
     filt = TemporalFilter.from_model(model, method)
     run = run_gated(filt, d, first, times, gate)
     g = run.decisions
@@ -229,6 +217,21 @@ def run_gated_filter(model, d: OpenDecisions, first: OpenDecisions, times: np.nd
                                  filt.evidence.reliable.get(method), len(filt.places), state_dwell(run.states, times),
                                  quiet=since_novel(g.unknown, g.uninformative, times),
                                  recent=recent_novelty(np.where(run.gated, np.nan, g.novelty), times))
+    return run, reliable
+
+
+def run_filter(model, d: OpenDecisions, times: np.ndarray, method: str
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(filtered state index, its posterior, microseconds per update, filtered reliable) over frames in time order,
+    every frame through the cascade (no temporal gate)."""
+    run, reliable = _filtered_run(model, d, d, times, method, None)
+    return run.states, run.posterior, run.update_us, reliable
+
+
+def run_gated_filter(model, d: OpenDecisions, first: OpenDecisions, times: np.ndarray, method: str,
+                     gate: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """(filtered state index, filtered reliable) of the model's filter with the temporal gate `gate`."""
+    run, reliable = _filtered_run(model, d, first, times, method, gate)
     return run.states, reliable
 
 
@@ -342,9 +345,7 @@ def temporal_metrics(model, scored, unknown_scored=None, method: str | None = No
            'timeline': {'states': list(model.places) + [UNKNOWN], 'true': y.tolist(), 'raw': raw.tolist(),
                         'filtered': states.tolist(), 'posterior': posterior.tolist()}}
     evidence = model.calibration.evidence
-    out['reliable'] = {'threshold': evidence.reliable.get(method) if evidence is not None else None,
-                       'precision': float(np.mean(states[rel] == y[rel])) if rel.any() else None,
-                       'coverage': float(np.mean(rel)) if len(rel) else None}
+    out['reliable'] = {'threshold': evidence.reliable.get(method) if evidence is not None else None}
     if out['delays_frames']:
         out['delay_frames_median'] = float(np.median(out['delays_frames']))
     if not known.all():
@@ -389,12 +390,7 @@ def temporal_metrics(model, scored, unknown_scored=None, method: str | None = No
             g_states, g_rel = np.r_[g_states, tail_gated[0]], np.r_[g_rel, tail_gated[1]]
         out['reliable']['with_gate'] = {'gate': gate, **_flag_rates(g_rel, g_states, seq_truth)}
     # every frame the filter was rated on, known and unknown: the reliable flag counting unknown frames as errors
-    flagged_unknown = int(np.sum(seq_rel & (seq_truth < 0)))
-    n_unknown = int(np.sum(seq_truth < 0))
-    out['reliable'].update({
-        'n_unknown': n_unknown, 'unknown_flagged': flagged_unknown / n_unknown if n_unknown else None,
-        'precision_with_unknown': float(np.sum(seq_rel & (seq_states == seq_truth)) / seq_rel.sum())
-        if seq_rel.any() else None})
+    out['reliable'].update(_flag_rates(seq_rel, seq_states, seq_truth))
     filtered_answer = np.where(seq_states == m, -1, seq_states)
     raw_answer = np.where(seq_d.unknown, -1, seq_d.best)
     out['imageclef'] = {'filtered': imageclef_score(seq_truth, filtered_answer),
