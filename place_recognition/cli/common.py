@@ -122,8 +122,24 @@ def check_writable(path: Path, option: str) -> None:
     if not ancestor.is_dir() and ancestor != path:
         raise UsageError(f'{option} {path}: {ancestor} is not a folder')
     target = ancestor if ancestor.is_dir() else path
-    if not os.access(target, os.W_OK | (os.X_OK if target.is_dir() else 0)):
+    if not os.access(target, os.W_OK | (os.X_OK if target.is_dir() else 0)) or not _can_write(target):
         raise UsageError(f'{option} {path}: {target} is not writable')
+
+
+def _can_write(target: Path) -> bool:
+    """Whether a file can really be made in the folder `target` (or the file `target` opened to append): the
+    permission bits say yes to root everywhere, also in /proc or /sys, where writing fails only at the end."""
+    import tempfile
+    try:
+        if target.is_dir():
+            with tempfile.NamedTemporaryFile(dir=target, prefix='.place_recognition-probe-'):
+                pass
+        else:
+            with open(target, 'ab'):
+                pass
+    except OSError:
+        return False
+    return True
 
 
 def check_out(path: str, overwrite: bool, option: str = '--out') -> None:

@@ -412,14 +412,29 @@ def test_output_paths_are_checked_before_any_work(tiny_set, tiny_model, tmp_path
         (['evaluate', str(tiny_model), str(tiny_set), '--json', str(run_json), '--overwrite'],
          f"--json {run_json}: exists and is a simulated run's run.json"),
     ]
+    if Path('/proc/self').is_dir():     # Linux: /proc takes no new file, even for root (whom os.access tells yes)
+        cases.append((['evaluate', str(tiny_model), str(tiny_set), '--json', '/proc/place-recognition.json'],
+                      '--json /proc/place-recognition.json: /proc is not writable'))
     for argv, needle in cases:
         capsys.readouterr()
         assert main(argv) == 2, argv
         err = capsys.readouterr().err
         assert err.count('\n') == 1 and needle in err, (argv, err)
+    assert not list(tmp_path.rglob('.place_recognition-probe-*'))
     assert file.read_text() == 'keep me'
     assert len(list(tiny_set.glob('room*/*.png'))) == 24
     assert all(p.read_bytes() == data for p, data in saved.items())
+
+
+def test_the_writability_probe_leaves_nothing_behind(tmp_path):
+    """check_writable really makes (and removes) a file in the folder, and opens an existing file to append
+    without changing it."""
+    from place_recognition.cli.common import check_writable
+    kept = tmp_path / 'kept.json'
+    kept.write_text('{"score": 1}')
+    check_writable(tmp_path / 'new' / 'result.json', '--json')
+    check_writable(kept, '--json')
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['kept.json'] and kept.read_text() == '{"score": 1}'
 
 
 def test_classify_a_folder_of_images(tiny_set, tiny_model, tmp_path, capsys):
