@@ -42,6 +42,7 @@ def image_paths(arguments: list[str]) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from place_recognition.data.load import is_bag
     from place_recognition.model.place_model import PlaceModel
     from place_recognition.runtime.cascade import Cascade
     from place_recognition.runtime.streaming import MODEL_GATE, StreamingCascade, StreamOptions
@@ -50,6 +51,9 @@ def run(args: argparse.Namespace) -> int:
     runner = sequence = None
     if args.gate is not None and not (args.gate == 0 or 0 < args.gate <= 1):
         raise UsageError(f'--gate must be in (0, 1], or 0 for off, got {args.gate:g}')
+    if args.gate and len(model.cue_names) < 2:
+        raise UsageError(f'--gate decides a frame by its first cue instead of asking the next one; this model has one '
+                         f'cue ({model.cue_names[0]})')
     with named_options(OPTION_OF_FIELD):          # the library checks each value; its error names the option
         if args.temporal:
             gate = MODEL_GATE if args.gate is None else (args.gate or None)      # 0: off
@@ -63,6 +67,9 @@ def run(args: argparse.Namespace) -> int:
     failures = 0
     for i, path in enumerate(image_paths(args.images)):
         try:
+            if is_bag(path):
+                raise UsageError(f'{path}: is a rosbag2 bag; classify takes image files (evaluate MODEL_DIR BAG rates '
+                                 'a bag, replay plays it into the nodes)')
             if Path(path).is_dir():
                 raise UsageError(f'{path}: folder holds no image files')
             image = read_image(path)

@@ -12,7 +12,9 @@ import os
 import sys
 from pathlib import Path
 
+from place_recognition.evaluation.report_files import TITLES
 from place_recognition.util import jsonio
+from place_recognition.util.files import report_folder_problem
 
 PROG = 'place-recognition'
 
@@ -180,11 +182,21 @@ def _results_file(path: Path) -> str | None:
         return 'not a JSON file'
     if not isinstance(doc, dict):
         return 'not a JSON object of results'
+    if doc.get('format') == RESULTS_FORMAT:
+        return None
     if doc.get('format') == 'place_recognition.model':
         return "a model's model.json"
     if 'simulator_version' in doc:
         return "a simulated run's run.json"
-    return None
+    if 'format' not in doc and (isinstance(doc.get('meta'), dict) or {'selection', 'model'} <= doc.keys()):
+        return None      # results written before they carried their format: evaluate / experiment / replay, bench
+    return 'no results of this package'
+
+
+def _report_files(args: argparse.Namespace) -> tuple[str, ...]:
+    """The files the command's --report writes: a bag replay's, or an evaluation's."""
+    from place_recognition.evaluation.report_files import EVALUATION_FILES, LIVE_FILES
+    return LIVE_FILES if getattr(args, 'command', None) == 'replay' else EVALUATION_FILES
 
 
 def check_outputs(args: argparse.Namespace) -> None:
@@ -211,8 +223,9 @@ def check_outputs(args: argparse.Namespace) -> None:
         _not_an_input(args, out, '--report')
         if out.exists() and not out.is_dir():
             raise UsageError(f'--report {out}: exists and is not a folder; give a folder for report.md and the plots')
-        if (out / 'report.md').exists() and not overwrite:
-            raise UsageError(f'{out / "report.md"} exists; choose another --report folder or pass --overwrite')
+        problem = report_folder_problem(out, _report_files(args), TITLES, overwrite)
+        if problem:
+            raise UsageError(f'--report {problem}')
         check_writable(out, '--report')
     if getattr(args, 'json', None) and getattr(args, 'report', None):
         js, report = Path(args.json).resolve(), Path(args.report).resolve()
@@ -223,10 +236,14 @@ def check_outputs(args: argparse.Namespace) -> None:
         check_out(args.save_model, overwrite, '--save-model')
 
 
+RESULTS_FORMAT = 'place_recognition.results'
+
+
 def write_json(path: str, result: dict) -> None:
-    """Write `result` as strict JSON to `path` and say so."""
+    """Write `result` as strict JSON to `path`, marked as results (`format`: what `--overwrite` may replace),
+    and say so."""
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text(jsonio.dumps(result, indent=1) + '\n')
+    Path(path).write_text(jsonio.dumps({'format': RESULTS_FORMAT, **result}, indent=1) + '\n')
     print(f'wrote {path}')
 
 

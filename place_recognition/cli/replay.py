@@ -20,7 +20,8 @@ def add_parser(subparsers) -> None:
     r.add_argument('bag', help='rosbag2 bag (folder with metadata.yaml, .db3 or .mcap)')
     r.add_argument('--rate', type=float, default=1.0,
                    help="times the bag's own timing (default 1; 0: each frame once the previous one is decided)")
-    r.add_argument('--publish-topic', default='image', help='topic to publish the frames on (default image)')
+    r.add_argument('--publish-topic', help='topic to publish the frames on (default: image, or image/compressed for '
+                   "a bag of CompressedImage: the topics place_node subscribes to with compressed:=false / true)")
     r.add_argument('--decision-topic', default='place_node/decision',
                    help='decisions to record (default place_node/decision; hypotheses and places beside it)')
     r.add_argument('--model', help='the model the nodes hold, for the offline comparison (default: the bundled one)')
@@ -30,6 +31,12 @@ def add_parser(subparsers) -> None:
     add_output_options(r)
     add_dataset_options(r)
     r.set_defaults(func=run)
+
+
+def default_publish_topic(msgtype: str) -> str:
+    """The topic place_node subscribes to for the bag's image type: `image/compressed` with `compressed:=true`."""
+    from place_recognition.data.bags import COMPRESSED_TYPE
+    return 'image/compressed' if msgtype == COMPRESSED_TYPE else 'image'
 
 
 def run(args: argparse.Namespace) -> int:
@@ -52,6 +59,8 @@ def run(args: argparse.Namespace) -> int:
             model = load_model(args.model or '', parameter='--model')
         except StartupError as e:
             raise UsageError(str(e)) from None
+    if args.publish_topic is None:
+        args.publish_topic = default_publish_topic(frames.msgtype)
     try:
         recording = replay(frames, rate=args.rate, image_topic=args.publish_topic, decision_topic=args.decision_topic,
                            progress=progress(args), wait_for_nodes=args.wait)

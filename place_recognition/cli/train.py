@@ -37,8 +37,9 @@ def add_training_options(q: argparse.ArgumentParser) -> None:
                    help='target precision of the reliable flag, chosen on held-out frames (default 0.99)')
     q.add_argument('--fps', type=float, default=5.0,
                    help='frame rate of a training sequence without stamps (list files, folders; default 5)')
-    q.add_argument('--workers', type=int, help='cores for feature extraction and SVM fits (default: all; '
-                                               'the model does not depend on it)')
+    q.add_argument('--workers', type=int, help='cores for feature extraction and SVM fits (default: all; the '
+                                               'features and support vectors do not depend on it, the SVM '
+                                               'coefficients only in their last digits)')
     q.add_argument('--other-building', default=SIMULATED, metavar='simulated|none|DATASET',
                    help="frames of another building for the open-set calibration: 'simulated' (default: a short "
                         "run of the simulated office, rendered once into the cache; skipped when the training "

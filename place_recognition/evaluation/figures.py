@@ -9,12 +9,12 @@ import matplotlib
 import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first)
 import numpy as np  # noqa: E402
 
+from place_recognition.evaluation.report_files import FIGURES  # noqa: E402, F401  (the plots' file names)
 from place_recognition.svm.multiclass import METHODS  # noqa: E402
 
 matplotlib.use('Agg')
 
 
-FIGURES = ('fig4_confidence.png', 'fig5_gdas.png', 'fig7_cascade.png', 'risk_coverage.png', 'confusion.png')
 
 
 METHOD_LABEL = {'oao': 'OaO', 'oaa': 'OaA', 'moaa': 'modified OaA', 'moaa-oof': 'modified OaA (OOF)'}

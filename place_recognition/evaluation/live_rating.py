@@ -12,7 +12,9 @@ from pathlib import Path
 import numpy as np
 
 from place_recognition.evaluation.metrics import aurc, auroc, confusion_matrix, overall_accuracy, per_place_rate
+from place_recognition.evaluation.report_files import LIVE_FILES, LIVE_TITLE, TITLES
 from place_recognition.svm.rates import avg_class_rate
+from place_recognition.util.files import report_folder_problem
 from place_recognition.util.jsonio import jsonable
 
 CONFIDENCE_TOLERANCE = 1e-9
@@ -99,6 +101,7 @@ def evaluate_live(frames, recording, places: list[str], offline: dict | None, me
         result['auroc'], result['auroc_note'] = auroc(conf, correct)
     else:
         result.update({'avg_class_rate': None, 'accuracy': None, 'note': 'no decided frame of a known place'})
+    result['unknown_place'] = _unknown_place(frames, recording, keys, index)
     all_docs = [recording.decisions[k].doc for k in decided]
     result['sift_fraction'] = float(np.mean([asked_sift(d) for d in all_docs])) if all_docs else None
     result['sift_used_fraction'] = float(np.mean(['sift' in d.cues for d in all_docs])) if all_docs else None
@@ -140,6 +143,25 @@ def evaluate_live(frames, recording, places: list[str], offline: dict | None, me
     return jsonable(result)
 
 
+def _unknown_place(frames, recording, keys: list, index: dict) -> dict | None:
+    """What the nodes answered on the decided frames labelled with a place the model does not know: each answer
+    naming a known place is wrong there, and a `reliable` one is what must not happen (None: no such frame)."""
+    docs = [recording.decisions[k].doc for i, k in enumerate(keys) if k in recording.decisions
+            and frames.labels[i] is not None and frames.labels[i] not in index]
+    if not docs:
+        return None
+    filtered = [d for d in docs if d.filtered is not None]
+    return {'frames': len(docs),
+            'decided_unknown_fraction': float(np.mean([d.unknown for d in docs])),
+            'reliable_fraction': float(np.mean([bool(d.reliable) for d in docs])),
+            'filtered_frames': len(filtered),
+            'filtered_unknown_fraction': float(np.mean([d.filtered_unknown for d in filtered])) if filtered else None,
+            'filtered_reliable_fraction': (float(np.mean([bool(d.filtered_reliable) for d in filtered]))
+                                           if filtered else None),
+            'labels': sorted({frames.labels[i] for i, k in enumerate(keys) if k in recording.decisions
+                              and frames.labels[i] is not None and frames.labels[i] not in index})}
+
+
 def format_live(result: dict) -> str:
     """The terminal summary of a replay."""
     def pct(x):
@@ -157,6 +179,15 @@ def format_live(result: dict) -> str:
              f"decision {ms(result['latency_ms'])}, "
              f"decision with SIFT {ms(result['latency_ms_sift_decisions'])} (node clock); end to end: hypothesis "
              f"{ms(result['end_to_end_ms']['hypothesis'])}, decision {ms(result['end_to_end_ms']['decision'])}"]
+    unknown = result.get('unknown_place')
+    if unknown:
+        line = (f"on the {unknown['frames']} frames of places the model does not know: "
+                f"{pct(unknown['decided_unknown_fraction'])} decided unknown, {pct(unknown['reliable_fraction'])} "
+                'reliable (each a wrong room)')
+        if unknown['filtered_frames']:
+            line += (f"; filtered {pct(unknown['filtered_unknown_fraction'])} unknown, "
+                     f"{pct(unknown['filtered_reliable_fraction'])} filtered reliable")
+        lines.append(line)
     if result.get('flags'):
         lines.append('flags: ' + ', '.join(f'{k} x{v}' for k, v in sorted(result['flags'].items())))
     if result.get('notes'):
@@ -200,8 +231,9 @@ def write_live_report(result: dict, frames, recording, folder, overwrite: bool =
 
     folder = Path(folder)
     report = folder / 'report.md'
-    if report.exists() and not overwrite:
-        raise FileExistsError(f'{report} exists; choose another --report folder or pass --overwrite')
+    problem = report_folder_problem(folder, LIVE_FILES, TITLES, overwrite)
+    if problem:
+        raise FileExistsError(problem)
     folder.mkdir(parents=True, exist_ok=True)
     places = result['places']
 
@@ -226,7 +258,7 @@ def write_live_report(result: dict, frames, recording, folder, overwrite: bool =
     fig.savefig(folder / 'latency.png', dpi=110)
     plt.close(fig)
 
-    lines = ['# Bag replay into the live nodes', '', '```', format_live(result), '```', '',
+    lines = [LIVE_TITLE, '', '```', format_live(result), '```', '',
              '![timeline](timeline.png)', '', '![latency](latency.png)', '']
     if result.get('confusion') is not None:
         columns = result['confusion_columns']

@@ -26,7 +26,9 @@ from place_recognition.evaluation.figures import (
     _risk_coverage,
     _temporal,
 )
+from place_recognition.evaluation.report_files import EVALUATION_FILES, EVALUATION_TITLE, TITLES  # noqa: E402
 from place_recognition.svm.multiclass import METHOD_HELP, METHODS  # noqa: E402
+from place_recognition.util.files import report_folder_problem  # noqa: E402
 
 
 def _table(header: list[str], rows: list[list[str]]) -> str:
@@ -96,7 +98,7 @@ def _markdown(result: dict) -> str:
     cues = result.get('cue_names') or []
     places = result.get('places') or []
     rates = result.get('methods') or {}
-    out = ['# Place recognition evaluation', '']
+    out = [EVALUATION_TITLE, '']
 
     out += ['## Data', '']
     n_test, n_known, n_unknown = result.get('n_test'), result.get('n_known'), result.get('n_unknown_label', 0)
@@ -337,9 +339,12 @@ def write_report(result: dict, folder, overwrite: bool = False) -> Path:
     md = folder / 'report.md'
     if folder.exists() and not folder.is_dir():
         raise NotADirectoryError(f'{folder_s} exists and is not a folder; choose another --report folder')
-    if md.exists() and not overwrite:
-        raise FileExistsError(f'{folder_s}/report.md exists; choose another --report folder')
+    problem = report_folder_problem(folder, EVALUATION_FILES, TITLES, overwrite)
+    if problem:
+        raise FileExistsError(problem)
     folder.mkdir(parents=True, exist_ok=True)
+    for name in ('novelty.png', 'temporal.png'):      # a replaced report's plot this result does not draw
+        (folder / name).unlink(missing_ok=True)
     for draw, name in zip((_fig4, _fig5, _fig7, _risk_coverage, _confusion), FIGURES):
         draw(result, folder / name)
     if (result.get('open_set') or {}).get('histogram'):

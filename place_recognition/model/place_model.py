@@ -209,6 +209,9 @@ class PlaceModel:
         folder = Path(folder)
         path = folder / MANIFEST
         if not folder.is_dir():
+            if folder.exists():
+                hint = ' (give the folder that holds it)' if folder.name == MANIFEST else ''
+                raise ModelError(f'{folder}: is a file, not a model folder{hint}')
             raise ModelError(f'{folder}: no such model folder')
         problem = not_regular(path)
         if problem == 'missing':

@@ -217,8 +217,10 @@ def replay(frames: BagFrames, *, rate: float = 1.0, image_topic: str = 'image',
         while time.monotonic() < deadline and (publisher.get_subscription_count() == 0 or rec.places is None):
             time.sleep(0.05)
         if publisher.get_subscription_count() == 0:
-            raise ReplayError(f'no node subscribes to {publisher.topic_name} (is place_node running, '
-                              f'in this ROS_DOMAIN_ID?)')
+            kind = 'CompressedImage' if frames.msgtype == COMPRESSED_TYPE else 'Image'
+            started = 'compressed:=true' if kind == 'CompressedImage' else 'compressed:=false (the default)'
+            raise ReplayError(f'no node subscribes to {publisher.topic_name} with sensor_msgs/{kind} (is place_node '
+                              f'running, in this ROS_DOMAIN_ID, with {started}?)')
         if rec.places is None:
             raise ReplayError(f'nothing on {node.resolve_topic_name(places_topic)} within {wait_for_nodes:g} s '
                               '(is place_node running?)')

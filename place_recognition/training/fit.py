@@ -410,9 +410,10 @@ def _check_places(prior: PlaceModel | None, dataset, train, every: int, features
     old = [] if prior is None else list(prior.places)
     if prior is not None and not len(train):
         raise ValueError('the new run has no frames')
-    if UNKNOWN in train.places:
-        raise ValueError(f"a place is called {UNKNOWN!r}, which is reserved for frames of places the model does "
-                         f"not know: rename it or leave those frames out of training")
+    named = next((p for p in train.places if p.casefold() == UNKNOWN), None)   # 'Unknown' reads the same
+    if named is not None:
+        raise ValueError(f"a place is called {named!r}, and {UNKNOWN!r} (in any case) is reserved for frames of places "
+                         f"the model does not know: rename it or leave those frames out of training")
     new = [p for p in train.places if p not in old]
     places = old + new
     if prior is None and len(places) < 2:

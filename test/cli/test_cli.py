@@ -102,6 +102,9 @@ def test_classify_plain_line(tiny_set, tiny_model, capsys):
     (['crfh', '__IMAGE__', '--descriptor', 'Lzz(8,28)'], "unknown filter 'Lzz'"),
     (['classify', '__NOMODEL__', '__IMAGE__'], 'no such model folder'),
     (['classify', '__BADMODEL__', '__IMAGE__'], 'model.json'),
+    (['classify', '__MANIFEST__', '__IMAGE__'],
+     'model.json: is a file, not a model folder (give the folder that holds it)'),
+    (['classify', '__MODEL__', '__BAG__'], 'is a rosbag2 bag; classify takes image files'),
     (['train', 'no-such-dataset', '--out', '__OUT__'], 'no-such-dataset'),
     (['train', '__DATASET__', '--out', '__MODEL__'], 'already exists'),
     (['train', '__DATASET__', '--out', '__OUT__', '--cues', 'crfh,gist'], "unknown cue 'gist'"),
@@ -114,9 +117,12 @@ def test_user_mistakes_one_line(argv, needle, tiny_set, tiny_model, tmp_path, ca
     bad_model.mkdir()
     (bad_model / 'model.json').write_text('{broken')
     image = str(sorted((tiny_set / 'room0').glob('*.png'))[0])
+    bag = tmp_path / 'run.bag'
+    bag.mkdir()
+    (bag / 'metadata.yaml').write_text('rosbag2_bagfile_information: {}\n')
     subs = {'__NOTIMAGE__': str(not_image), '__IMAGE__': image, '__NOMODEL__': str(tmp_path / 'nope'),
             '__BADMODEL__': str(bad_model), '__OUT__': str(tmp_path / 'new_model'), '__DATASET__': str(tiny_set),
-            '__MODEL__': str(tiny_model)}
+            '__MODEL__': str(tiny_model), '__MANIFEST__': str(tiny_model / 'model.json'), '__BAG__': str(bag)}
     before = sorted(p.name for p in tiny_model.iterdir())
     code = main([subs.get(a, a) for a in argv])
     err = capsys.readouterr().err
@@ -374,7 +380,13 @@ def test_output_paths_are_checked_before_any_work(tiny_set, tiny_model, tmp_path
     model_copy, run_json = tmp_path / 'copy.json', tmp_path / 'run.json'
     model_copy.write_text((tiny_model / 'model.json').read_text())
     run_json.write_text('{"simulator_version": 1, "seed": 7}\n')
-    saved = {p: p.read_bytes() for p in (tiny_model / 'model.json', listed, model_copy, run_json)}
+    notes, figures = tmp_path / 'notes.json', tmp_path / 'figures'
+    notes.write_text('{"my": "notes"}\n')
+    figures.mkdir()
+    (figures / 'confusion.png').write_bytes(b'my own plot')
+    (figures / 'report.md').write_text('# My notes\n')
+    saved = {p: p.read_bytes() for p in (tiny_model / 'model.json', listed, model_copy, run_json, notes,
+                                         figures / 'confusion.png', figures / 'report.md')}
     cases = [
         (['evaluate', str(tiny_model), str(tiny_set), '--json', str(folder), '--overwrite'],
          f'--json {folder}: is a folder; give a file name'),
@@ -411,6 +423,13 @@ def test_output_paths_are_checked_before_any_work(tiny_set, tiny_model, tmp_path
          f"--json {model_copy}: exists and is a model's model.json"),
         (['evaluate', str(tiny_model), str(tiny_set), '--json', str(run_json), '--overwrite'],
          f"--json {run_json}: exists and is a simulated run's run.json"),
+        (['evaluate', str(tiny_model), str(tiny_set), '--json', str(notes), '--overwrite'],
+         f'--json {notes}: exists and is no results of this package'),
+        # a --report folder holding files of the report's names that are not a report of the package's own
+        (['evaluate', str(tiny_model), str(tiny_set), '--report', str(figures)],
+         f'--report {figures / "report.md"} exists and {figures} holds no report of this package'),
+        (['evaluate', str(tiny_model), str(tiny_set), '--report', str(figures), '--overwrite'],
+         f'--report {figures / "report.md"} exists and {figures} holds no report of this package'),
     ]
     if Path('/proc/self').is_dir():     # Linux: /proc takes no new file, even for root (whom os.access tells yes)
         cases.append((['evaluate', str(tiny_model), str(tiny_set), '--json', '/proc/place-recognition.json'],
@@ -570,6 +589,18 @@ def test_classify_fps_needs_temporal(tiny_set, tiny_model, capsys):
         assert main(['classify', str(tiny_model), image, '--temporal', '--gate', bad]) == 2
         err = capsys.readouterr().err
         assert '--gate must be in (0, 1], or 0 for off, got' in err and err.count('\n') == 1
+
+
+def test_classify_gate_needs_a_second_cue(tiny_set, tmp_path, capsys):
+    one_cue = tmp_path / 'crfh-only'
+    assert main(['train', str(tiny_set), '--out', str(one_cue), '--cues', 'crfh', '--every', '1', '--quiet',
+                 '--other-building', 'none']) == 0
+    image = str(sorted((tiny_set / 'room0').iterdir())[0])
+    capsys.readouterr()
+    assert main(['classify', str(one_cue), image, '--temporal', '--gate', '0.5']) == 2
+    err = capsys.readouterr().err
+    assert err.count('\n') == 1 and 'this model has one cue (crfh)' in err
+    assert main(['classify', str(one_cue), image, '--temporal', '--gate', '0']) == 0
 
 
 def test_classify_temporal_gate_skips_sift_on_a_run_of_one_place(tiny_set, tiny_model, capsys):
@@ -825,3 +856,9 @@ def test_the_reliable_lines_say_the_unknown_frames_flagged_only_where_there_were
     assert lines[-1] == ('filtered reliable (posterior >= 0.999): precision 100.0%, coverage 40.0%; unknown frames '
                          'flagged 10.0%, precision counting them 90.0%')
     assert format_open_set({'reliable': per_frame})[0].endswith('coverage 50.0%')
+
+
+def test_replay_publishes_a_compressed_bag_where_place_node_listens_for_it():
+    from place_recognition.cli.replay import default_publish_topic
+    assert default_publish_topic('sensor_msgs/msg/CompressedImage') == 'image/compressed'
+    assert default_publish_topic('sensor_msgs/msg/Image') == 'image'

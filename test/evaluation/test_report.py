@@ -89,6 +89,25 @@ def test_write_report_refuses_to_overwrite(result, tmp_path):
     _check_pngs(folder)
 
 
+def test_write_report_never_writes_over_files_of_the_users_own(result, tmp_path):
+    """A folder holding a file of a report's names (a confusion.png, a report.md of the user's own) is refused,
+    with --overwrite too, and nothing in it changes; a report of the package's own is replaced, its plot that
+    the new result does not draw removed."""
+    folder = tmp_path / 'mine'
+    folder.mkdir()
+    (folder / 'confusion.png').write_bytes(b'my own plot')
+    with pytest.raises(FileExistsError, match='holds no report of this package'):
+        write_report(result, folder, overwrite=True)
+    assert sorted(p.name for p in folder.iterdir()) == ['confusion.png']
+    assert (folder / 'confusion.png').read_bytes() == b'my own plot'
+    ours = tmp_path / 'ours'
+    write_report(result, ours)
+    (ours / 'temporal.png').write_bytes(b'a plot of an earlier report')
+    write_report({k: v for k, v in result.items() if k != 'temporal'}, ours, overwrite=True)
+    assert not (ours / 'temporal.png').exists()
+    _check_pngs(ours)
+
+
 def test_write_report_from_json_and_single_cue(tmp_path):
     loaded = json.loads(json.dumps(_scored(seed=2, n=40, cues=('crfh',))))
     loaded['peers'] = {}

@@ -81,6 +81,11 @@ def test_replay_command_writes_json_and_report_and_refuses_another_model(probe, 
     code = main(['replay', str(live_bags[0]), '--publish-topic', '/nobody/image', '--decision-topic',
                  '/nobody/place_node/decision', '--wait', '1', '--no-offline', '--quiet'])
     assert code == 2 and 'no node subscribes to /nobody/image' in capsys.readouterr().err
+    code = main(['replay', str(live_bags[1]), '--publish-topic', '/nobody/image/compressed', '--decision-topic',
+                 '/nobody/place_node/decision', '--wait', '0', '--no-offline', '--quiet'])
+    assert code == 2 and ('no node subscribes to /nobody/image/compressed with sensor_msgs/CompressedImage (is '
+                          'place_node running, in this ROS_DOMAIN_ID, with compressed:=true?)'
+                          ) in capsys.readouterr().err
     # a failed replay leaves no executor spinning behind it (one busy-waited and starved the test process)
     deadline = time.monotonic() + 5
     while time.monotonic() < deadline and {t for t in threading.enumerate() if t.name == SPIN_THREAD} - spinning:

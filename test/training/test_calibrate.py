@@ -106,8 +106,9 @@ def test_training_facts_and_options(synth_model, synth_dataset):
     assert model.training['calibration']['sequence']['times'] == 'frame order at 10 fps'
 
 
-def test_a_place_called_unknown_is_refused(synth_dataset):
+@pytest.mark.parametrize('name', ['unknown', 'Unknown', 'UNKNOWN'])
+def test_a_place_called_unknown_is_refused(synth_dataset, name):
     renamed = synth_dataset.subset(range(len(synth_dataset)))
-    renamed.labels = ['unknown' if label == 'beta' else label for label in renamed.labels]
-    with pytest.raises(ValueError, match="called 'unknown'"):
+    renamed.labels = [name if label == 'beta' else label for label in renamed.labels]
+    with pytest.raises(ValueError, match=f"called '{name}', and 'unknown' \\(in any case\\) is reserved"):
         train_model(renamed, TrainingOptions(cues=('crfh',), every=1, folds=2))
