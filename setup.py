@@ -63,8 +63,8 @@ setup(
     entry_points={
         'console_scripts': [
             'place-recognition = place_recognition.cli:main',
-            'place_node = place_recognition.nodes.place_node:main',
-            'sift_node = place_recognition.nodes.sift_node:main',
+            'place_node = place_recognition.nodes.launcher:place_node',
+            'sift_node = place_recognition.nodes.launcher:sift_node',
         ],
     },
 )

@@ -33,7 +33,7 @@ class NodeState:
     pending: int                 # SIFT requests in flight
     retiring: int                # frames the previous model still holds
     absent: bool                 # the SIFT node counts as absent (timeouts)
-    sift_connected: bool
+    sift_connected: bool | None  # None: the running model has no SIFT cue
     age: float                   # seconds since the last frame (nan before the first)
 
 
@@ -56,11 +56,11 @@ class SiftWatch:
 class PlaceDiagnostics:
     """The place node's diagnostics status, one per tick (`status`), and the latencies it reports."""
 
-    def __init__(self, node, image_sub, image_qos, needs_remote: bool, max_pixels: int, kernels: str):
+    def __init__(self, node, image_sub, image_qos, max_pixels: int, kernels: str):
         self._node = node                        # for its logger, name, clock and graph
         self._kernels = kernels                  # the CPU's SIMD features and each stage's kernel, named at start
         self._image_sub, self._image_qos = image_sub, image_qos
-        self._needs_remote, self._max_pixels = needs_remote, max_pixels
+        self._max_pixels = max_pixels
         self.hardware_id = 'camera'              # the frame id of the last frame classified
         self.latency_hypothesis, self.latency_decision = Rolling(), Rolling()
         self.latency_sift_decision = Rolling()
@@ -99,15 +99,16 @@ class PlaceDiagnostics:
             ('image QoS', qos_text(self._image_qos)),
             ('image publishers matched', self._image_sub.get_publisher_count()),
             ('image publishers incompatible', counts['qos_incompatible']),
-            ('SIFT node connected', ('absent (timeouts)' if state.absent else 'yes' if state.sift_connected else 'no')
-             if self._needs_remote else 'not needed'),
+            ('SIFT node connected', 'not needed' if state.sift_connected is None else
+             'absent (timeouts)' if state.absent else 'yes' if state.sift_connected else 'no'),
             ('tau', state.tau), ('sift_timeout s', state.sift_timeout),
             ('temporal_gate', state.gate if state.gate is not None else 'off'),
             ('max_image_pixels', self._max_pixels), ('method', state.method), ('model', state.model),
             ('model path', state.path), ('model loading', state.loading or 'no'), ('model swaps', swap.done),
             ('model swaps failed', swap.failed), ('model swap error', swap.error),
             ('model load s', swap.load_s if swap.done else 'none yet'),
-            ('first frame of the model', swap.first_frame if swap.first_frame is not None else 'startup'),
+            ('first frame of the model', swap.first_frame if swap.first_frame is not None else
+             'startup' if not swap.done else 'none yet'),
             ('frames decided by the previous model', state.retiring),
             ('kernels', self._kernels),
         ]

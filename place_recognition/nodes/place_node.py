@@ -113,6 +113,9 @@ class PlaceNode(Node):
         # meanwhile would wait in its queue and arrive in one burst, overflowing queue_size).
         self._model_path = given['model']          # the value of `model` that the running model came from
         started = time.perf_counter()
+        if given['method'] and given['method'] not in METHODS:       # said before the model is loaded
+            raise StartupError(f"parameter 'method' = {given['method']!r}: expected one of {', '.join(METHODS)} "
+                               'or empty')
         with starting(self.get_logger(), self._model_path) as compiles:
             model = load_model(given['model'])
             method = given['method'] or model.default_method
@@ -171,7 +174,7 @@ class PlaceNode(Node):
         self._image_sub, self._image_qos = subscribe_images(self, given['compressed'], self._on_image,
                                                             self._on_incompatible_qos, self._on_frames_lost,
                                                             self._on_publishers_matched)
-        self.diagnostics = PlaceDiagnostics(self, self._image_sub, self._image_qos, self._needs_remote,
+        self.diagnostics = PlaceDiagnostics(self, self._image_sub, self._image_qos,
                                             self._max_pixels, describe(model_kernel_paths(model.cues)))
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics)
         if self._needs_remote:
@@ -268,7 +271,7 @@ class PlaceNode(Node):
         """`~/places`: the running model, tau and gate, and whether unsure frames reach a SIFT node (reachable
         and not counted absent after timeouts)."""
         stream, model = self.stream, self.model
-        connected = self.sift_watch.connected and not stream.absent if self._needs_remote else None
+        connected = self.sift_watch.connected and not stream.absent if REMOTE_CUE in model.cue_names else None
         doc = PlaceSet(list(model.places), model.identity, stream.method, stream.tau, model.cue_names, connected,
                        stream.gate_threshold)
         self._places_pub.publish(doc.to_msg())
@@ -420,9 +423,13 @@ class PlaceNode(Node):
         """DDS lost frames before they reached the node (best effort: large frames are lost in pieces)."""
         with self._lock:
             self.counters.frames_lost = int(info.total_count)
+        if self._image_qos.reliability == ReliabilityPolicy.RELIABLE:    # a history that overflowed: the node lagged
+            why = ('the subscription\'s history was full while the node did not take frames (a stalled process, or '
+                   'a camera faster than the node)')
+        else:
+            why = f'a reliable subscription receives them from a reliable camera ({qos_parameter(self._image_sub)})'
         self.get_logger().warn(f'{info.total_count} frames on {self._image_sub.topic_name} lost in transport so far '
-                               f'({qos_text(self._image_qos)}); a reliable subscription receives them from a '
-                               f'reliable camera ({qos_parameter(self._image_sub)})', throttle_duration_sec=5.0)
+                               f'({qos_text(self._image_qos)}); {why}', throttle_duration_sec=5.0)
 
     @guarded
     def _on_reply(self, msg) -> None:
@@ -624,7 +631,7 @@ class PlaceNode(Node):
                 gate=stream.gate_threshold, queued=len(self._queue),
                 pending=sum(s.stream.pending for s in slots.all()),
                 retiring=sum(s.stream.undecided for s in slots.retiring), absent=stream.absent,
-                sift_connected=self.sift_watch.connected,
+                sift_connected=self.sift_watch.connected if REMOTE_CUE in self.model.cue_names else None,
                 age=time.monotonic() - self._last_frame if self._last_frame is not None else math.nan)
         self._diag_pub.publish(self.diagnostics.status(state))
 

@@ -61,6 +61,7 @@ RELIABLE_NOVELTY = 0.5         # the largest novelty of a frame the filtered ans
 
 
 RELIABLE_DWELL_SEC = 10.0      # how long the filtered answer must have named its place before it is vouched for
+RELIABLE_GAP_SEC = 2.0         # a longer gap between frames (an outage, a restart) starts that dwell again
 RELIABLE_QUIET_SEC = 5.0       # how long after a frame decided unknown by its novelty nothing is vouched for
 RELIABLE_FAMILIAR_SEC = 30.0   # the stretch whose mean novelty says whether the model knows the conditions
 RELIABLE_FAMILIAR_NOVELTY = 0.15   # the largest mean novelty of that stretch at which the filtered answer vouches
@@ -398,12 +399,13 @@ def calibrate_evidence(holdout_gaps: dict[str, tuple[np.ndarray, np.ndarray]], y
 
 def state_dwell(states: np.ndarray, times: np.ndarray) -> np.ndarray:
     """(n,) seconds each filtered answer has named its state: the time since the first frame of its run of equal
-    states (0 on the frame where the answer changed)."""
+    states (0 on the frame where the answer changed), a run ending at a gap of more than `RELIABLE_GAP_SEC` between
+    two frames: what the camera did not see in between, the filter did not hold."""
     states = np.asarray(states, np.int64)
     times = np.asarray(times, np.float64)
     if states.size == 0:
         return np.zeros(0)
-    change = np.r_[True, states[1:] != states[:-1]]
+    change = np.r_[True, (states[1:] != states[:-1]) | (np.diff(times) > RELIABLE_GAP_SEC)]
     start = np.maximum.accumulate(np.where(change, np.arange(len(states)), 0))
     return times - times[start]
 
@@ -614,9 +616,10 @@ class TemporalFilter:
         post = prior * like
         total = post.sum()
         self.belief = post / total if total > 0 and np.isfinite(total) else prior
+        gap = self.last_stamp is not None and stamp - self.last_stamp > RELIABLE_GAP_SEC
         self.last_stamp = stamp
         self._remember_novelty(stamp, novelty if recent else None)
         j = int(np.argmax(self.belief))
-        if j != self._state:
+        if j != self._state or gap:          # after a gap the dwell starts again (`state_dwell`)
             self._state, self._since = j, stamp
         return j, float(self.belief[j])

@@ -73,7 +73,9 @@ class StampGaps:
     restarted, a publisher that left and came back), or its stamps jumped. With sequence numbers it is a
     step at least `PAUSE_PERIODS` periods longer than the frames lost in it; without them a step of more
     than `PAUSE_AFTER` periods; and any gap across a change of publisher (`new_source`, or a sequence
-    that starts again). A pause counts no missed frames: `pauses` and `longest_pause` (seconds) count it.
+    that starts again). A pause counts no missed frames: `pauses` and `longest_pause` (seconds) count it,
+    and the period is learnt again from the frames after it (a camera that comes back at a lower rate is one
+    pause, not one per frame).
     Only real (non-zero) stamps that move forward give steps; the missed count of sequence numbers needs
     no stamps.
     """
@@ -86,6 +88,7 @@ class StampGaps:
         self._last: float | None = None
         self._last_sequence: int | None = None
         self._new_source = False
+        self._before: float | None = None        # the period before the last pause, while it is learnt again
         self.missed = 0
         self.pauses = 0
         self.longest_pause = 0.0
@@ -118,6 +121,9 @@ class StampGaps:
         if stamp <= 0 or last is None or stamp <= last:
             return self._count(gap)
         step, period = stamp - last, self.period
+        if new_source and period is None and self._before is not None and step > self.factor * self._before:
+            gap.pause = step                      # learning the period again after a pause: a new publisher's gap
+            return self._count(gap)
         if period is None or step <= self.factor * period:
             self._steps.append(step if not exact else step / (gap.missed + 1))
             return self._count(gap)
@@ -139,4 +145,7 @@ class StampGaps:
         if gap.pause:
             self.pauses += 1
             self.longest_pause = max(self.longest_pause, gap.pause)
+            if self.period is not None:
+                self._before = self.period
+            self._steps.clear()        # the stream may come back at another rate: its period is learnt again
         return gap

@@ -26,8 +26,8 @@ A peer that stops answering (a killed SIFT node whose DDS endpoints linger until
 is **absent** after `absent_after` timeouts in a row: frames that want it are then decided at once
 by the cues so far, flagged `<cue>: absent`, so later confident frames are not held behind requests
 that will time out. While absent one frame's request every `probe_period` seconds is sent as a
-probe (its frame is decided at once all the same); any reply, or `peer_back()` (the node saw a new
-peer), ends the absence.
+probe (its frame is decided at once all the same); any reply, a late one too (a peer slower than the
+timeout is there all the same), or `peer_back()` (the node saw a new peer), ends the absence.
 """
 from __future__ import annotations
 
@@ -286,6 +286,8 @@ class StreamingCascade:
         if entry is None:
             self.stats.sift_late_replies += 1
             update.late = True
+            if self.absent:                   # a slow peer is there all the same: ask it again
+                self.absent, self._timeouts_in_row, update.back = False, 0, True
             return update
         request, slot = entry
         self.stats.sift_replies += 1

@@ -78,6 +78,29 @@ def test_installed_executables_run_from_the_install_space(workspace, live_model)
     assert live_model[0].identity in nodes[1].output
 
 
+@pytest.mark.parametrize('exe', ['place_node', 'sift_node'])
+def test_a_ctrl_c_while_the_installed_node_still_imports_ends_it_quietly(workspace, live_model, exe):
+    """SIGINT in the first second, while the node's modules are imported (before rclpy takes SIGINT over), as a
+    Ctrl-C in a terminal right after `ros2 run`: exit 0 and no KeyboardInterrupt traceback."""
+    import signal
+    import time
+    proc = subprocess.Popen(['bash', '-c', f'source {workspace}/install/setup.bash && exec '
+                             f'{workspace}/install/place_recognition/lib/place_recognition/{exe} --ros-args -p '
+                             f'model:={live_model[1]}'], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:          # until bash has handed over to the node's own Python
+        try:
+            if exe in Path(f'/proc/{proc.pid}/cmdline').read_bytes().decode(errors='replace').split('\0')[1]:
+                break
+        except (OSError, IndexError):
+            pass
+        time.sleep(0.01)
+    time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 0 and 'Traceback' not in out, out
+
+
 def test_installed_place_node_default_model(workspace):
     """... and its first start is quick: the install compiled the numba loops into the cache beside the installed
     code (a first start used to be silent for 13-33 s while it compiled them); the first line says what it loads."""

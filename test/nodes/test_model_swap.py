@@ -148,6 +148,22 @@ def test_frames_in_flight_finish_with_their_model_and_decisions_stay_in_frame_or
     assert values['decisions'] == '2' and values['SIFT replies'] == '2'     # counts over both models
 
 
+def test_a_swap_to_a_model_without_sift_says_no_sift_node_is_needed(node, live_model, synth_dataset, live_dir):
+    """~/places and the diagnostics follow the running model: after a swap to a CRFH-only model no SIFT node is
+    needed (they said connected), and the new model's first frame is not yet known (it said `startup`)."""
+    from place_recognition.training.train import TrainingOptions, train_model
+    crfh_only = live_dir / 'crfh_only_model'
+    train_model(synth_dataset, TrainingOptions(cues=('crfh',), every=2, folds=3)).save(crfh_only, overwrite=True)
+    n = node(live_model[1], '/swap_crfh', tau=-1e9)
+    n.node._publish_places()
+    assert n.places[-1].sift_connected is not None and diag_values(n.tick())['SIFT node connected'] != 'not needed'
+    assert n.node.set_parameters([Parameter('model', value=str(crfh_only))])[0].successful
+    wait_until(lambda: n.places and n.places[-1].cues == ['crfh'], what='the swap')
+    assert n.places[-1].sift_connected is None
+    values = diag_values(n.tick())
+    assert values['SIFT node connected'] == 'not needed' and values['first frame of the model'] == 'none yet'
+
+
 def test_a_failed_swap_leaves_the_old_model_running_and_says_why(node, live_model, second_model, live_frames,
                                                                  tmp_path):
     n = node(live_model[1], '/swap_fail', tau=-1e9)

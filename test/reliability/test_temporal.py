@@ -521,6 +521,24 @@ def test_state_dwell_is_the_time_since_the_answer_last_changed():
     assert state_dwell(np.zeros(0, int), np.zeros(0)).size == 0
 
 
+def test_a_gap_in_the_stamps_starts_the_dwell_again_online_and_offline():
+    # 20 s in the hall, then the camera is out for 20 minutes (an outage, a restart): the filter relaxes and is
+    # back on the hall within a frame or two, but what the camera did not see it did not hold, so the answer is
+    # vouched for again only once it has named the hall for RELIABLE_DWELL_SEC of frames after the gap
+    from place_recognition.reliability.temporal import RELIABLE_GAP_SEC, state_dwell
+    f = _curve_filter({'slope': 1.5, 'centre': 0.5, 'limit': 2.0}, reliable=0.99)
+    times = np.r_[np.arange(100) / 5.0, 1220.0 + np.arange(80) / 5.0]
+    out = [f.update(_frame('hall', gap=2.0, novelty=0.0), t) for t in times]
+    after = np.flatnonzero(times >= 1220.0)
+    assert out[after[0] - 1].reliable and [o.label for o in out[after[0]:]] == ['hall'] * len(after)
+    flagged = [i for i in after if out[i].reliable]
+    assert flagged and times[flagged[0]] - 1220.0 >= RELIABLE_DWELL_SEC - 1e-9
+    dwell = state_dwell(np.zeros(len(times), int), times)
+    assert dwell[after[0]] == 0.0 and dwell[after[0] - 1] == pytest.approx(19.8)
+    assert state_dwell(np.zeros(3, int), np.array([0.0, RELIABLE_GAP_SEC, 2 * RELIABLE_GAP_SEC])) == \
+        pytest.approx([0.0, RELIABLE_GAP_SEC, 2 * RELIABLE_GAP_SEC])     # a gap of just the bound keeps it
+
+
 def test_a_frame_entering_an_unknown_room_is_not_flagged_reliable_by_the_stretch_before_it():
     # 20 s in the hall, then an unknown room that looks like the kitchen to every cue (confident, novelty
     # inside): the filter follows it to `kitchen` within a few frames and its posterior is back above the

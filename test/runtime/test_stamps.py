@@ -99,3 +99,16 @@ def test_without_sequence_numbers_a_short_gap_is_missed_frames_and_a_long_one_a_
     assert gaps.add(*ns(1.0 + 14 / 15)).missed == 4        # 5 periods: 4 frames missed
     assert gaps.add(*ns(1.0 + 14 / 15 + 2.0)).pause == pytest.approx(2.0)    # 30 periods: a pause
     assert (gaps.missed, gaps.pauses) == (4, 1)
+
+
+@pytest.mark.parametrize('sequences', [True, False])
+def test_a_camera_that_comes_back_at_a_lower_rate_is_one_pause_not_one_per_frame(sequences):
+    """10 fps, then 20 frames stamped 1.5 s apart: one pause, after which the slower period is learnt (each frame
+    was counted a pause before)."""
+    gaps = StampGaps()
+    camera(gaps, 10.0, 30, 1 if sequences else None, fps=10.0)
+    slow = camera(gaps, 10.0 + 29 / 10 + 1.5, 20, 31 if sequences else None, fps=1 / 1.5)
+    assert slow[0].pause == pytest.approx(1.5) and not any(g.pause or g.missed for g in slow[1:])
+    assert (gaps.missed, gaps.pauses) == (0, 1)
+    back = camera(gaps, 10.0 + 29 / 10 + 1.5 + 19 * 1.5 + 1.5, 10, 51 if sequences else None)
+    assert not any(g.pause for g in back) and gaps.missed == 0      # faster again: steps under the period

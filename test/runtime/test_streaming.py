@@ -153,6 +153,21 @@ def test_timeouts_in_a_row_make_the_peer_absent_and_a_probe_reply_brings_it_back
     assert len(asked.requests) == 1 and not asked.requests[0].probe
 
 
+def test_a_late_reply_to_a_probe_ends_the_absence_of_a_peer_slower_than_the_timeout(synth_model, runs):
+    images, stamps = runs
+    e = engine(synth_model, gate=None, timeout=0.4, absent_after=1, probe_period=2.0)
+    e.submit(images[0], stamps[0], now=0.0)
+    e.expire(0.5)
+    assert e.absent
+    probe = e.submit(images[1], stamps[1], now=2.5).requests[0]
+    assert probe.probe
+    e.expire(3.0)                                                 # the probe times out too
+    late = e.answer(probe.request_id, inline(e, probe), now=3.2)  # and its answer comes after all
+    assert late.late and late.back and not e.absent and e.stats.sift_late_replies == 1
+    asked = e.submit(images[2], stamps[2], now=3.3)
+    assert len(asked.requests) == 1 and not asked.requests[0].probe
+
+
 def test_a_confident_frame_behind_an_absent_peer_is_released_at_once(synth_model, runs, synth_test_frames):
     images, stamps = runs
     e = engine(synth_model, gate=None, timeout=0.4, absent_after=1)
