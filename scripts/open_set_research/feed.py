@@ -9,7 +9,8 @@ the filtered answer `unknown` wherever the frame was decided unknown by its nove
 was computed (the cue that tells the rooms of the same building apart, scaled 0.9 / 1 / 1.1); the larger of the
 combined novelty and SIFT's own; the larger of SIFT's own and CRFH's own times s (1 / 2.75: the per-frame rule of
 one cue it can trust); the combined novelty less the mean of the last 120 s (frames decided unknown left out,
-capped at 0.5). Only the models without another building (bundled, small office) are changed: the multifloor
+capped at 0.5); SIFT's own, and the larger of it and the combined novelty where CRFH's own is beyond x (a frame
+far for CRFH is what tells another building). Only the models without another building (bundled, small office) are changed: the multifloor
 models weigh SIFT already (`last`)."""
 import os, sys, dataclasses
 sys.path.insert(0, str(__import__('pathlib').Path(__file__).resolve().parent))
@@ -48,6 +49,7 @@ def fed(k, S, kind, x=1.0):
     elif kind == 'max-min-sift': v[ok] = np.maximum(v[ok], so[ok])
     elif kind == 'max-own': v[ok] = np.maximum(so[ok], x * co[ok])
     elif kind == 'relative': v = v - np.clip(baseline(d, S['t'], 120.0), 0.0, 0.5)
+    elif kind == 'sift-unless-crfh-far': v[ok] = np.where(co[ok] > x, np.maximum(v[ok], so[ok]), so[ok])
     return v
 
 def states(k, S, kind, x=1.0):
@@ -75,3 +77,4 @@ for x in (0.9, 1.0, 1.1): rate(f'SIFT own x {x}', 'sift', x)
 rate('max(combined, SIFT own)', 'max-min-sift')
 for x in (1 / 2.75, 0.75, 1.0): rate(f'max(SIFT own, CRFH own x {x:.2f})', 'max-own', x)
 rate('combined less its 120 s mean (<= 0.5)', 'relative')
+for x in (0.75, 1.0, 1.5): rate(f'SIFT own; larger of it and min where CRFH own > {x}', 'sift-unless-crfh-far', x)
