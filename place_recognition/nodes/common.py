@@ -268,6 +268,20 @@ def internal_errors(callback_errors: dict, worker: 'Worker') -> int:
     return sum(callback_errors.values()) + worker.errors
 
 
+def startup_logger(error: BaseException):
+    """The logger of the node whose constructor raised `error` (its name as namespaced and remapped, found in the
+    constructor's frame), or the package's when it failed before the node existed."""
+    import rclpy
+    from rclpy.node import Node
+    tb = error.__traceback__
+    while tb is not None:
+        node = tb.tb_frame.f_locals.get('self')
+        if isinstance(node, Node):
+            return node.get_logger()
+        tb = tb.tb_next
+    return rclpy.logging.get_logger(PACKAGE)
+
+
 def run(node_factory: Callable[[], object], args: list[str] | None = None) -> int:
     """Spin one node until Ctrl-C / SIGTERM / shutdown, then clean up; the `main()` of both nodes.
 
@@ -290,7 +304,7 @@ def run(node_factory: Callable[[], object], args: list[str] | None = None) -> in
         node = node_factory()
         rclpy.spin(node)
     except StartupError as e:
-        rclpy.logging.get_logger(PACKAGE).fatal(str(e))
+        startup_logger(e).fatal(str(e))
         code = 1
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

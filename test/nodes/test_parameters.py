@@ -128,6 +128,7 @@ def test_bad_startup_parameters_are_one_fatal_line_and_exit_1_and_yaml_integers_
                 lines = [line for line in lines if not line.startswith('[INFO]')]
             assert process.proc.returncode == 1, process.output
             assert len(lines) == 1 and '[FATAL]' in lines[0] and text in lines[0], process.output
+            assert f'[{process.namespace.strip("/")}.{process.node}]' in lines[0], lines[0]   # the node's name
     finally:
         started.stop()
         for process, _ in failing:
