@@ -55,8 +55,16 @@ def starting(logger, model_value: str) -> Iterator:
         yield compiles
 
 
-def loaded(logger, model, seconds: float, compiles) -> None:
-    """The line after `starting`: the model is in, how long it took, and what numba compiled for it."""
+class Interrupted(Exception):
+    """Ctrl-C / SIGTERM came while the node was starting (rclpy shut its context down): stop quietly, exit 0."""
+
+
+def loaded(node, model, seconds: float, compiles) -> None:
+    """The line after `starting`: the model is in, how long it took, and what numba compiled for it; Interrupted
+    when a signal stopped the start meanwhile (the node's log could no longer reach /rosout)."""
+    if not context_ok(node):
+        raise Interrupted
+    logger = node.get_logger()
     from place_recognition.cues import compiled
     kept = ('numba caches them for the next start' if compiled.CACHED else
             'numba found no writable cache folder: every start compiles them (set NUMBA_CACHE_DIR)')
@@ -306,7 +314,7 @@ def run(node_factory: Callable[[], object], args: list[str] | None = None) -> in
     except StartupError as e:
         startup_logger(e).fatal(str(e))
         code = 1
-    except (KeyboardInterrupt, ExternalShutdownException):
+    except (KeyboardInterrupt, ExternalShutdownException, Interrupted):
         pass
     except RuntimeError as e:
         if not ended_by_shutdown(e, get_default_context() if node is None else node.context):

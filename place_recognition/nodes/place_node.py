@@ -131,7 +131,7 @@ class PlaceNode(Node):
             except ValueError as e:                  # ModelError: a method the model marks not usable
                 raise StartupError(f"parameter 'method' = {method!r}: {e}") from None
             warm_up(model, self._local_cues(model))
-        loaded(self.get_logger(), model, time.perf_counter() - started, compiles)
+        loaded(self, model, time.perf_counter() - started, compiles)
         stream = self.stream
         self._runtime = runtime_specs(stream.tau, stream.gate_threshold)
         stream.tau = declare(self, self._runtime['tau'])

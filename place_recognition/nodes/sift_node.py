@@ -103,7 +103,7 @@ class SiftNode(Node):
                 raise StartupError(f'model {self.model.identity} has no {CUE} cue '
                                    f'(cues: {", ".join(self.model.cue_names)})')
             warm_up(self.model, [CUE])                           # the first request compiles or loads nothing
-        loaded(self.get_logger(), self.model, time.perf_counter() - started, compiles)
+        loaded(self, self.model, time.perf_counter() - started, compiles)
         self._cue = self.model.cue(CUE)
         self._model_path = model
         self._kernels = describe(model_kernel_paths([self._cue]))       # the CPU's SIMD path, for diagnostics

@@ -261,3 +261,20 @@ def test_a_failing_callback_is_counted_and_reported_by_the_nodes_diagnostics(pro
     level, message, values = _status(published[0])
     assert values['internal errors'] == str(expected)
     assert level == WARN and f'{expected} internal errors' in message
+
+
+def test_a_start_interrupted_while_the_model_loaded_stops_quietly_instead_of_logging():
+    """Ctrl-C while the model loads: rclpy shut the context down, so the next line could not reach /rosout (rcl
+    printed 'Failed to publish log message to rosout'); `loaded` stops the start instead (run exits 0)."""
+    from place_recognition.nodes.common import Interrupted, loaded
+    lines = []
+    logger = SimpleNamespace(info=lines.append)
+    compiles = SimpleNamespace(count=0, seconds=0.0)
+    model = SimpleNamespace(identity='sha256:0')
+    alive = SimpleNamespace(context=SimpleNamespace(ok=lambda: True), get_logger=lambda: logger)
+    loaded(alive, model, 0.5, compiles)
+    assert lines == ['model sha256:0 loaded in 0.50 s']
+    stopped = SimpleNamespace(context=SimpleNamespace(ok=lambda: False), get_logger=lambda: logger)
+    with pytest.raises(Interrupted):
+        loaded(stopped, model, 0.5, compiles)
+    assert len(lines) == 1
