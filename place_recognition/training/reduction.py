@@ -148,7 +148,8 @@ def _projected(svm: CueSVM, kernel: np.ndarray, y: np.ndarray, stands_for: np.nd
     """The machines of `svm` with support vectors `kept` (sorted sample indices) and the coefficients and
     intercepts whose decision values on the n training samples are nearest the full machines' (each
     sample weighted by the frames it stands for, an OaO machine over the samples of its two places; a
-    ridge of 1e-6 of the mean diagonal keeps near-repeated columns solvable)."""
+    ridge of 1e-6 of the mean diagonal keeps near-repeated columns solvable, and columns without any kernel value
+    on the machine's samples get coefficient 0)."""
     m = svm.n_classes_
     target = kernel[:, svm.support_] @ svm.coef_ + svm.intercept_             # (n, M + P)
     design = np.concatenate([kernel[:, kept], np.ones((len(y), 1))], axis=1)  # (n, q + 1): the intercept last
@@ -158,8 +159,15 @@ def _projected(svm: CueSVM, kernel: np.ndarray, y: np.ndarray, stands_for: np.nd
         weight = stands_for if k < m else stands_for * np.isin(y, svm.pairs_[k - m])
         weighted = design * weight[:, None]
         gram = design.T @ weighted
-        ridge[:-1] = 1e-6 * np.trace(gram[:-1, :-1]) / max(len(kept), 1)
-        solution[:, k] = np.linalg.solve(gram + np.diag(ridge), weighted.T @ target[:, k])
+        trace = np.trace(gram[:-1, :-1])
+        # no kernel value at all between the machine's samples and the kept vectors (frames with an empty
+        # feature, e.g. no SIFT point): those columns carry nothing, and a unit ridge sets their coefficients to 0
+        ridge[:-1] = 1e-6 * trace / max(len(kept), 1) if trace > 0 else 1.0
+        lhs, rhs = gram + np.diag(ridge), weighted.T @ target[:, k]
+        try:
+            solution[:, k] = np.linalg.solve(lhs, rhs)
+        except np.linalg.LinAlgError:      # e.g. no weighted sample at all: the least-squares solution
+            solution[:, k] = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
     out = CueSVM(C=svm.C, gamma=svm.gamma)
     out.n_classes_, out.pairs_ = m, svm.pairs_
     out.support_, out.support_labels_ = kept, y[kept]

@@ -167,6 +167,21 @@ def test_budget_reduce_keeps_every_place_and_respects_the_budget():
         budget_reduce(svm, kernel, y, np.ones(90), np.ones(90), 2)
 
 
+def test_budget_reduce_with_two_places_of_frames_without_a_feature():
+    """Frames with no SIFT point have no kernel value with any frame: the OaO machine of two places made only of
+    such frames had nothing to solve for ("Singular matrix" from `update --budget`); its coefficients are 0 now."""
+    rng = np.random.default_rng(2)
+    x = np.concatenate([rng.normal(c, 1.0, (12, 2)) for c in (0, 3, 6)])
+    y = np.r_[np.repeat(np.arange(3), 12), 3, 3, 4, 4]
+    kernel = np.zeros((40, 40))
+    kernel[:36, :36] = np.exp(-0.5 * ((x[:, None] - x[None]) ** 2).sum(-1))     # the last four: empty features
+    svm = CueSVM(C=1.0, gamma=0.5).fit(kernel, y, 5)
+    red = budget_reduce(svm, kernel, y, np.ones(40), np.ones(40), 8)
+    assert red.after <= 8 and np.all(np.isfinite(red.svm.coef_)) and np.all(np.isfinite(red.svm.intercept_))
+    pair = next(k for k, p in enumerate(red.svm.pairs_.tolist()) if sorted(p) == [3, 4])
+    assert np.all(red.svm.coef_[:, 5 + pair] == 0.0)
+
+
 def test_sample_weight_two_is_a_repeated_sample():
     """A sample of weight 2 gives the machine that the sample given twice gives (libsvm's per-sample C)."""
     rng = np.random.default_rng(1)
