@@ -46,11 +46,12 @@ def run(args: argparse.Namespace) -> int:
     dataset, selection = bench_frames(args, load_dataset(args, args.dataset))
     result = run_bench(model, dataset, method=args.method, max_frames=args.frames,
                        progress=progress(args), peers=not args.no_peers)
-    result.update(model=str(args.model), selection=selection)
+    result.update(model=str(args.model), selection={**selection, 'timed': result['frames']})
     if compare is not None:
         result['compare'] = run_bench(compare, dataset, method=args.method, max_frames=args.frames,
                                       progress=progress(args), peers=not args.no_peers)
-        result['compare'].update(model=str(args.compare_model), selection=selection)
+        result['compare'].update(model=str(args.compare_model),
+                                 selection={**selection, 'timed': result['compare']['frames']})
     print(format_bench(result))
     write_outputs(args, result)
     return 0

@@ -113,7 +113,13 @@ def _run_multifloor(args: argparse.Namespace) -> int:
     from place_recognition.evaluation.demo import multifloor_demo
     given = [o for o, v, default in (('--out', args.out, 'demo-out'), ('--model', args.model, None),
                                       ('--overwrite', args.overwrite, False), ('--offline', args.offline, False),
-                                      ('--no-report', args.no_report, False)) if v != default]
+                                      ('--no-report', args.no_report, False),
+                                      ('--lighting', args.lighting, DEMO_LIGHTING),
+                                      ('--camera-height', args.camera_height, str(DEMO_HEIGHT)),
+                                      ('--seed', args.seed, str(DEMO_SEED)),
+                                      ('--frames', args.frames, None if DEMO_FRAMES is None else str(DEMO_FRAMES)),
+                                      ('--method', args.method, None), ('--every', args.every, 10),
+                                      ('--peers', args.peers, False)) if v != default]
     if given:
         raise UsageError(f"{given[0]} does not apply with --multifloor (it trains on the shared frames and "
                          "prints its table)")

@@ -81,8 +81,8 @@ def check_request(lighting: str, camera_height: float, seed: int, frames: int | 
             and MIN_HEIGHT <= camera_height <= MAX_HEIGHT):
         raise SimulationError(f'camera height must be between {MIN_HEIGHT} and {MAX_HEIGHT} m '
                               f'(the ceiling is at {CEILING} m), got {camera_height}')
-    if isinstance(seed, bool) or int(seed) != seed or seed < 0:
-        raise SimulationError(f'seed must be a whole number >= 0, got {seed}')
+    if isinstance(seed, bool) or int(seed) != seed or not 0 <= seed <= 2**32 - 1:
+        raise SimulationError(f'seed must be a whole number from 0 to 2**32 - 1, got {seed}')
     if frames is not None and (isinstance(frames, bool) or int(frames) != frames
                                or not MIN_FRAMES <= frames <= MAX_FRAMES):
         raise SimulationError(f'frames must be a whole number from {MIN_FRAMES} (the tour visits five rooms) to '

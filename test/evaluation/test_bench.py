@@ -38,6 +38,10 @@ def test_bench_cli_leaves_out_training_blocks_and_benches_the_compared_model(sav
     assert b['selection']['train_blocks'] == [0] and b['selection']['block_size'] == 4
     assert b['compare']['frames'] == 18 and b['compare']['model'] == str(saved_model)
     assert b['compare']['support_vectors'] == b['support_vectors']
+    assert main(['bench', str(saved_model), root, '--train-blocks', '0', '--block-size', '4', '--no-peers',
+                 '--frames', '5', '--json', str(out), '--overwrite', '--quiet']) == 0
+    b = json.loads(out.read_text())          # the blocks select 18 frames, the first 5 are timed
+    assert b['frames'] == 5 and b['selection']['frames'] == 18 and b['selection']['timed'] == 5
     assert 'compared model' in capsys.readouterr().out
     assert main(['bench', str(saved_model), root, '--test-blocks', '2', '--block-size', '4', '--no-peers',
                  '--json', str(out), '--overwrite', '--quiet']) == 0
