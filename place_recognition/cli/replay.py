@@ -34,9 +34,10 @@ def add_parser(subparsers) -> None:
 
 
 def default_publish_topic(msgtype: str) -> str:
-    """The topic place_node subscribes to for the bag's image type: `image/compressed` with `compressed:=true`."""
+    """The topic place_node subscribes to for the bag's image type (`nodes.image_input.image_topic`)."""
     from place_recognition.data.bags import COMPRESSED_TYPE
-    return 'image/compressed' if msgtype == COMPRESSED_TYPE else 'image'
+    from place_recognition.nodes.image_input import image_topic
+    return image_topic(msgtype == COMPRESSED_TYPE)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -146,10 +146,11 @@ def evaluate_live(frames, recording, places: list[str], offline: dict | None, me
 def _unknown_place(frames, recording, keys: list, index: dict) -> dict | None:
     """What the nodes answered on the decided frames labelled with a place the model does not know: each answer
     naming a known place is wrong there, and a `reliable` one is what must not happen (None: no such frame)."""
-    docs = [recording.decisions[k].doc for i, k in enumerate(keys) if k in recording.decisions
-            and frames.labels[i] is not None and frames.labels[i] not in index]
-    if not docs:
+    unknown = [(recording.decisions[k].doc, frames.labels[i]) for i, k in enumerate(keys)
+               if k in recording.decisions and frames.labels[i] is not None and frames.labels[i] not in index]
+    if not unknown:
         return None
+    docs = [doc for doc, _ in unknown]
     filtered = [d for d in docs if d.filtered is not None]
     return {'frames': len(docs),
             'decided_unknown_fraction': float(np.mean([d.unknown for d in docs])),
@@ -158,8 +159,7 @@ def _unknown_place(frames, recording, keys: list, index: dict) -> dict | None:
             'filtered_unknown_fraction': float(np.mean([d.filtered_unknown for d in filtered])) if filtered else None,
             'filtered_reliable_fraction': (float(np.mean([bool(d.filtered_reliable) for d in filtered]))
                                            if filtered else None),
-            'labels': sorted({frames.labels[i] for i, k in enumerate(keys) if k in recording.decisions
-                              and frames.labels[i] is not None and frames.labels[i] not in index})}
+            'labels': sorted({label for _, label in unknown})}
 
 
 def format_live(result: dict) -> str:

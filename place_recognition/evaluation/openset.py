@@ -314,13 +314,16 @@ def temporal_metrics(model, scored, unknown_scored=None, method: str | None = No
     y = scored.y[known]
     m = len(model.places)
     d = open_decisions(model, scored, method, known)
+    # the known frames decided by the first cue alone (what a gated frame is decided by), and without any
+    # open-set rule (what the filter without them is fed): each computed once, for every run below
+    first = open_decisions(model, scored, method, known, n_cues=1) if len(model.cues) > 1 else None
+    plain = _plain_decisions(model, scored, method, known)
     times = _times(model, scored, known)
     if known.all():
         states, posterior, us, rel = run_filter(model, d, times, method)
         seq_truth, seq_states, seq_rel, seq_d = y, states, rel, d
-        closed = run_closed_filter(model, _plain_decisions(model, scored, method, known), times, method)
-        seq_open, seq_first, seq_times = d, (open_decisions(model, scored, method, known, n_cues=1)
-                                             if len(model.cues) > 1 else None), times
+        closed = run_closed_filter(model, plain, times, method)
+        seq_open, seq_first, seq_times = d, first, times
     else:       # the whole sequence in order, unknown places included, rated on its known frames
         d_all = open_decisions(model, scored, method)
         s_all, p_all, us, r_all = run_filter(model, d_all, _times(model, scored), method)
@@ -350,15 +353,14 @@ def temporal_metrics(model, scored, unknown_scored=None, method: str | None = No
         out['delay_frames_median'] = float(np.median(out['delays_frames']))
     if not known.all():
         out['unknown_in_test'] = unknown_in_test
-    if len(model.cues) > 1:
-        first = open_decisions(model, scored, method, known, n_cues=1)
+    if first is not None:
         out['gate'] = gate_metrics(model, d, first, y, times, method, cue_ms)
     tail_gated = None
     if unknown_scored is not None and len(unknown_scored.y):
         # The known test sequence followed by the unknown frames: does the filter move to `unknown`?
         du = open_decisions(model, unknown_scored, method)
         both = _concat(d, du)
-        t_known = _times(model, scored, known)
+        t_known = times
         period = float(np.median(np.diff(t_known))) if len(t_known) > 1 else 1.0 / model.calibration.fps
         t_unknown = t_known[-1] + period * (1 + np.arange(len(du.best))) if len(t_known) else \
             period * np.arange(len(du.best))
@@ -374,14 +376,13 @@ def temporal_metrics(model, scored, unknown_scored=None, method: str | None = No
         seq_rel = np.r_[seq_rel, r2[len(y):]]
         seq_d = _concat(seq_d, du)
         if seq_first is not None and model.calibration.gate.get(method) is not None:
-            first_both = _concat(open_decisions(model, scored, method, known, n_cues=1),
-                                 open_decisions(model, unknown_scored, method, n_cues=1))
+            first_both = _concat(first, open_decisions(model, unknown_scored, method, n_cues=1))
             s3, r3 = run_gated_filter(model, both, first_both, np.r_[t_known, t_unknown], method,
                                       model.calibration.gate.get(method))
             tail_gated = (s3[len(y):], r3[len(y):])
-        plain = _concat(_plain_decisions(model, scored, method, known),
-                        _plain_decisions(model, unknown_scored, method, np.ones(len(unknown_scored.y), bool)))
-        closed = np.r_[closed, run_closed_filter(model, plain, np.r_[t_known, t_unknown], method)[len(y):]]
+        plain_both = _concat(plain, _plain_decisions(model, unknown_scored, method,
+                                                     np.ones(len(unknown_scored.y), bool)))
+        closed = np.r_[closed, run_closed_filter(model, plain_both, np.r_[t_known, t_unknown], method)[len(y):]]
     # the same with the model's temporal gate, as the node and `classify --temporal` run it
     gate = model.calibration.gate.get(method) if seq_first is not None else None
     if gate is not None:

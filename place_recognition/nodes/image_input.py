@@ -37,6 +37,11 @@ def _check_image_qos(qos: QoSProfile) -> SetParametersResult:
     return SetParametersResult(successful=True)
 
 
+def image_topic(compressed: bool) -> str:
+    """The camera topic place_node subscribes to: `image`, or `image/compressed` with `compressed:=true`."""
+    return 'image/compressed' if compressed else 'image'
+
+
 def subscribe_images(node, compressed: bool, on_image: Callable, on_incompatible_qos: Callable,
                      on_frames_lost: Callable, on_publishers_matched: Callable):
     """(subscription, its QoS): the camera subscription, its QoS settable by `qos_overrides.<topic>.
@@ -45,7 +50,7 @@ def subscribe_images(node, compressed: bool, on_image: Callable, on_incompatible
     `on_image(msg, info)` gets each frame with rclpy's message info (its `publication_sequence_number`
     tells frames lost on the way from pauses, `runtime.stamps.StampGaps`); `on_publishers_matched(info)`
     each time a publisher of the topic is matched or leaves."""
-    topic = 'image/compressed' if compressed else 'image'
+    topic = image_topic(compressed)
     qos = image_qos()
     events = SubscriptionEventCallbacks(incompatible_qos=on_incompatible_qos, message_lost=on_frames_lost,
                                         matched=on_publishers_matched)

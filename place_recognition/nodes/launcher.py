@@ -5,20 +5,23 @@ end in a KeyboardInterrupt traceback from inside an import. Here it ends the sta
 running node does (exit 0)."""
 from __future__ import annotations
 
+import importlib
+
+
+def _start(module: str) -> int:
+    """Import `place_recognition.nodes.<module>` and run its `main()`; a Ctrl-C before rclpy.init took SIGINT
+    over ends it with exit 0."""
+    try:
+        return importlib.import_module(f'place_recognition.nodes.{module}').main()
+    except KeyboardInterrupt:
+        return 0
+
 
 def place_node() -> int:
     """`ros2 run place_recognition place_node`."""
-    try:
-        from place_recognition.nodes.place_node import main
-        return main()
-    except KeyboardInterrupt:       # before rclpy.init took SIGINT over
-        return 0
+    return _start('place_node')
 
 
 def sift_node() -> int:
     """`ros2 run place_recognition sift_node`."""
-    try:
-        from place_recognition.nodes.sift_node import main
-        return main()
-    except KeyboardInterrupt:       # before rclpy.init took SIGINT over
-        return 0
+    return _start('sift_node')
