@@ -14,12 +14,16 @@ def is_bag(path: str) -> bool:
     return path.lower().endswith(BAG_SUFFIXES)
 
 
+FOLDER_LIST = 'places.lst'
+
+
 def load_dataset(spec: str, *, image_topic: str | None = None, label_topic: str | None = None,
                  labels_csv: str | None = None, labels_relative: bool = False) -> Dataset:
     """Load a data set from a folder per place, a `path label` list file, or a rosbag2 bag.
 
-    The bag options only apply to bags; giving them for another kind of data set is an error
-    (it would otherwise be silently ignored).
+    A folder that holds a `places.lst` (what `simulate` writes beside its `images/`) is read through that list:
+    its sub-folders are then no places (`images` would be one). The bag options only apply to bags; giving them
+    for another kind of data set is an error (it would otherwise be silently ignored).
     """
     spec = os.fspath(spec)
     if not os.path.exists(spec):
@@ -34,7 +38,8 @@ def load_dataset(spec: str, *, image_topic: str | None = None, label_topic: str 
     if given:
         raise DatasetError(f'{spec}: {", ".join(given)} only apply to rosbag2 bags')
     if os.path.isdir(spec):
-        return load_place_folders(spec)
+        listed = os.path.join(spec, FOLDER_LIST)
+        return load_list_file(listed) if os.path.isfile(listed) else load_place_folders(spec)
     return load_list_file(spec)
 
 

@@ -91,6 +91,15 @@ def test_list_file_keeps_file_order(list_file: Path) -> None:
     np.testing.assert_array_equal(ds.image(3), pattern(4))
 
 
+def test_a_folder_holding_places_lst_is_read_through_it(list_file: Path) -> None:
+    """A simulated run's folder (`images/` beside `places.lst`) is its labelled list, not one place `images`."""
+    ds = load_dataset(str(list_file.parent))
+    assert ds.labels == load_dataset(str(list_file)).labels == ['b', 'a', 'b', 'c', 'a']
+    np.testing.assert_array_equal(ds.image(3), pattern(4))
+    list_file.unlink()
+    assert load_dataset(str(list_file.parent)).places == ['images']     # without the list: folders are places
+
+
 def test_subset_keeps_given_order(list_file: Path) -> None:
     ds = load_dataset(str(list_file))
     sub = ds.subset([4, 0, 2])
