@@ -159,8 +159,49 @@ INPUT_OPTIONS = {'model': 'the model', 'compare_model': '--compare-model', 'data
                  'train': '--train', 'test': '--test', 'unknown': '--unknown', 'bag': 'the bag', 'labels': '--labels'}
 
 
+DATASET_OPTIONS = ('dataset', 'train', 'test', 'unknown')
+
+
+def _image_folders(spec: Path) -> set[Path]:
+    """The folders a data set's images lie in: a folder data set's own folder (with everything below it), or the
+    folders of a list file's images (nothing for a bag, or a list the loader will refuse with its own error)."""
+    if spec.is_dir():
+        return set() if (spec / 'metadata.yaml').is_file() else {spec}
+    from place_recognition.data.dataset import DatasetError
+    from place_recognition.data.load import is_bag, load_dataset
+    if is_bag(str(spec)):
+        return set()
+    try:
+        data = load_dataset(str(spec))
+    except (DatasetError, OSError, ValueError):
+        return set()
+    return {Path(p).resolve().parent for p in data._paths or ()}
+
+
+def _saved_folder(target: Path) -> str | None:
+    """What the user saved that `target` lies in or is: a model folder of this package or a rosbag2 bag (None:
+    neither)."""
+    import json
+
+    from place_recognition.model.format import FORMAT as MODEL_FORMAT
+    from place_recognition.model.format import MANIFEST
+    for folder in (target, *target.parents):
+        try:
+            if 'rosbag2_bagfile_information' in (folder / 'metadata.yaml').read_text(errors='replace'):
+                return f'the bag {folder}'
+        except OSError:
+            pass
+        try:
+            if json.loads((folder / MANIFEST).read_text()).get('format') == MODEL_FORMAT:
+                return f'the model folder {folder}'
+        except (OSError, ValueError, AttributeError):
+            pass
+    return None
+
+
 def _not_an_input(args: argparse.Namespace, out: Path, option: str) -> None:
-    """An output must not be one of the command's inputs, nor inside a model or bag folder it reads."""
+    """An output must not be one of the command's inputs, nor inside a model or bag folder, nor among the images
+    of a data set the command reads (a report's plots in a place folder would become frames of that place)."""
     target = out.resolve()
     for name, what in INPUT_OPTIONS.items():
         given = getattr(args, name, None)
@@ -171,6 +212,14 @@ def _not_an_input(args: argparse.Namespace, out: Path, option: str) -> None:
         if target == source or (inside and source in target.parents):
             raise UsageError(f'{option} {out}: would write {"into" if target != source else "over"} {what} '
                              f'({given}), which this command reads; give another path')
+        if name in DATASET_OPTIONS and source.exists():
+            for folder in sorted(_image_folders(source)):
+                if target == folder or folder in target.parents:
+                    raise UsageError(f'{option} {out}: would write among the images of {what} ({given}) in {folder}, '
+                                     'which this command reads (its files would become frames); give another path')
+    saved = _saved_folder(target)
+    if saved:
+        raise UsageError(f'{option} {out}: would write into {saved}; give another path')
 
 
 def _results_file(path: Path) -> str | None:
@@ -255,6 +304,17 @@ def write_outputs(args: argparse.Namespace, result: dict) -> None:
         from place_recognition.evaluation.report import write_report
         path = write_report(result, args.report, overwrite=args.overwrite)
         print(f'wrote {path}')
+
+
+def skipped_note(dataset, spec: str, recorded: str = "in model.json as skipped_while_reading") -> str | None:
+    """The line that says which frames of the data set `spec` were skipped while reading (no label, an encoding
+    the package does not decode, ...): frames a model is not trained on must not go missing in silence."""
+    skipped = dict(getattr(dataset, 'skipped', {}) or {})
+    if not skipped:
+        return None
+    counts = ', '.join(f'{reason} {n}' for reason, n in skipped.items())
+    return (f'note: {sum(skipped.values())} frame(s) of {spec} skipped while reading ({counts}); not trained on '
+            f'(recorded {recorded})')
 
 
 def frame_size_notes(facts: dict | None) -> list[str]:

@@ -16,6 +16,7 @@ from place_recognition.cli.common import (
     load_dataset,
     pct,
     progress,
+    skipped_note,
     warn,
     write_outputs,
 )
@@ -101,6 +102,9 @@ def run_experiment(args: argparse.Namespace) -> int:
                                temporal=args.temporal, other_building=other_building(args, args.train))
     if args.save_model:
         model.save(args.save_model, overwrite=args.overwrite)
+    note = skipped_note(train, args.train, 'as meta.train_skipped')
+    if note:
+        print(note)
     print(format_evaluation(result))
     _warn_overlap(result)
     write_outputs(args, result)

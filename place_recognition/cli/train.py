@@ -10,6 +10,7 @@ from place_recognition.cli.common import (
     load_dataset,
     named_options,
     progress,
+    skipped_note,
     warn,
 )
 
@@ -100,8 +101,9 @@ def run(args: argparse.Namespace) -> int:
     model = train_model(dataset, options, other_building=other_building(args, args.dataset))
     model.save(args.out, overwrite=args.overwrite)
     t = model.training
-    for line in frame_size_notes(t.get('frame_sizes')):
-        print(line)
+    for line in frame_size_notes(t.get('frame_sizes')) + [skipped_note(dataset, args.dataset)]:
+        if line:
+            print(line)
     cv = ', '.join(f"{c}: C={v['C']:g} gamma={v['gamma']:.3g} ({v['n_support']} SV)"
                    for c, v in t['cross_validation'].items())
     print(f"trained on {t['n_train']} of {t['n_frames']} frames ({len(model.places)} places); {cv}")

@@ -18,6 +18,7 @@ from place_recognition.cli.common import (
     load_dataset,
     named_options,
     number,
+    skipped_note,
     warn,
 )
 
@@ -81,8 +82,9 @@ def run(args: argparse.Namespace) -> int:
     updated = update_model(model, dataset, options)
     updated.save(out, overwrite=args.overwrite)
     entry = updated.history[-1]
-    for line in frame_size_notes(entry.get('frame_sizes')):
-        print(line)
+    for line in frame_size_notes(entry.get('frame_sizes')) + [skipped_note(dataset, args.dataset)]:
+        if line:
+            print(line)
     if entry.get('already_in_model'):
         print(f"note: {entry['already_in_model']} frame(s) of the run are frames the model was trained on; left out "
               f"(they would count twice)")

@@ -79,6 +79,7 @@ def run_experiment(train_set, test_set, options: TrainingOptions | None = None, 
     meta = {'train': str(getattr(train_set, 'root', '')), 'test': str(getattr(test_set, 'root', '')),
             'n_train': len(train), 'every': opt.every,
             'peers_trained_on': 'the same training frames' if peers else 'no peers (not asked for)',
+            'train_skipped': dict(getattr(train_set, 'skipped', {}) or {}),
             'test_skipped': dict(getattr(test_set, 'skipped', {}) or {})}
     if unknown_set is not None:
         meta['unknown'] = str(getattr(unknown_set, 'root', ''))

@@ -456,8 +456,13 @@ def fit_model(prior: PlaceModel | None, dataset, s: FitSettings, *, features: di
     if already:                     # frames the model holds already would count twice: left out of the run
         keep = np.setdiff1d(np.arange(len(train)), already)
         if not len(keep):
-            raise ValueError(f'every frame of the run is a frame the model was trained on (the first: '
-                             f'{train.where(already[0])}): an update takes frames it has not seen')
+            picked = ('every frame of the run' if len(train) == len(dataset) else
+                      f'each of the {len(train)} frames of the run that --every {s.every} picks')
+            other = ('' if len(train) == len(dataset) else
+                     f'; the other {len(dataset) - len(train)} frames of the run are not used at this --every: a '
+                     'smaller --every (e.g. 1) picks frames the model has not seen')
+            raise ValueError(f'{picked} is a frame the model was trained on (the first: {train.where(already[0])}): '
+                             f'an update takes frames it has not seen{other}')
         train = train.subset(keep)
         digests, shapes, sharpness = [digests[i] for i in keep], [shapes[i] for i in keep], sharpness[keep]
         if features is not None:
@@ -565,7 +570,8 @@ def fit_model(prior: PlaceModel | None, dataset, s: FitSettings, *, features: di
         history = [dict(h) for h in prior.history] or [_first_entry(prior)]
         history.append({
             'run': str(getattr(dataset, 'root', '')), 'frames': int(len(dataset)), 'train_frames': int(len(y_new)),
-            'already_in_model': len(already), 'every': s.every, 'new_places': new_places,
+            'skipped_while_reading': dict(getattr(dataset, 'skipped', {}) or {}), 'already_in_model': len(already),
+            'every': s.every, 'new_places': new_places,
             'frames_per_place': {p: int(np.sum(y_new == j)) for j, p in enumerate(places) if np.any(y_new == j)},
             'reduction': s.reduce or 'none', 'budget': s.budget, 'sv_weight': s.sv_weight, 'search': s.search,
             'frame_sizes': size.facts(), 'support_vectors': reduction_facts,
@@ -578,6 +584,7 @@ def fit_model(prior: PlaceModel | None, dataset, s: FitSettings, *, features: di
         frames_per_place = {p: int(before.get(p, 0)) + n for p, n in frames_per_place.items()}
     training = {
         'dataset': str(getattr(dataset, 'root', '')), 'n_frames': int(len(dataset)), 'n_train': int(len(y_new)),
+        'skipped_while_reading': dict(getattr(dataset, 'skipped', {}) or {}),
         'every': s.every, 'folds': fits[-1].folds, 'seed': s.seed, 'holdout_folds': fits[-1].holdout_folds,
         'frames_per_place': frames_per_place,
         'cross_validation': {f.model.name: f.facts for f in fits}, 'holdout_avg_class_rate': oof_rates,

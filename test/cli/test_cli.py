@@ -385,6 +385,10 @@ def test_output_paths_are_checked_before_any_work(tiny_set, tiny_model, tmp_path
     figures.mkdir()
     (figures / 'confusion.png').write_bytes(b'my own plot')
     (figures / 'report.md').write_text('# My notes\n')
+    other_model, bag = tmp_path / 'other_model', tmp_path / 'bag'
+    shutil.copytree(tiny_model, other_model)
+    bag.mkdir()
+    (bag / 'metadata.yaml').write_text('rosbag2_bagfile_information:\n  version: 8\n')
     saved = {p: p.read_bytes() for p in (tiny_model / 'model.json', listed, model_copy, run_json, notes,
                                          figures / 'confusion.png', figures / 'report.md')}
     cases = [
@@ -425,6 +429,18 @@ def test_output_paths_are_checked_before_any_work(tiny_set, tiny_model, tmp_path
          f"--json {run_json}: exists and is a simulated run's run.json"),
         (['evaluate', str(tiny_model), str(tiny_set), '--json', str(notes), '--overwrite'],
          f'--json {notes}: exists and is no results of this package'),
+        # nothing among a data set's images (a plot in a place folder would become a frame of it), nor in a
+        # model folder or a bag the command does not even read
+        (['evaluate', str(tiny_model), str(tiny_set), '--report', str(tiny_set / 'room0'), '--overwrite'],
+         f'--report {tiny_set / "room0"}: would write among the images of the data set ({tiny_set})'),
+        (['evaluate', str(tiny_model), str(listed), '--report', str(tiny_set / 'room1' / 'r')],
+         f'--report {tiny_set / "room1" / "r"}: would write among the images of the data set ({listed})'),
+        (['experiment', '--train', str(tiny_set), '--test', str(listed), '--json', str(tiny_set / 'r.json')],
+         f'--json {tiny_set / "r.json"}: would write among the images of --train ({tiny_set})'),
+        (['evaluate', str(tiny_model), str(tiny_set), '--report', str(other_model)],
+         f'--report {other_model}: would write into the model folder {other_model.resolve()}'),
+        (['evaluate', str(tiny_model), str(tiny_set), '--json', str(bag / 'r.json')],
+         f'--json {bag / "r.json"}: would write into the bag {bag.resolve()}'),
         # a --report folder holding files of the report's names that are not a report of the package's own
         (['evaluate', str(tiny_model), str(tiny_set), '--report', str(figures)],
          f'--report {figures / "report.md"} exists and {figures} holds no report of this package'),
@@ -441,7 +457,8 @@ def test_output_paths_are_checked_before_any_work(tiny_set, tiny_model, tmp_path
         assert err.count('\n') == 1 and needle in err, (argv, err)
     assert not list(tmp_path.rglob('.place_recognition-probe-*'))
     assert file.read_text() == 'keep me'
-    assert len(list(tiny_set.glob('room*/*.png'))) == 24
+    assert len(list(tiny_set.glob('room*/*.png'))) == 24 and sorted(other_model.iterdir()) == sorted(
+        other_model / p.name for p in tiny_model.iterdir()) and [p.name for p in bag.iterdir()] == ['metadata.yaml']
     assert all(p.read_bytes() == data for p, data in saved.items())
 
 
@@ -803,6 +820,15 @@ def test_train_on_a_bag_with_a_csv_counted_from_its_start(tiny_set, tmp_path, ca
     assert main(['train', str(bag), '--labels', str(labels), '--labels-relative', '--out', str(tmp_path / 'm2'),
                  '--quiet']) == 2
     assert f'{labels}:2 [1.6, 3.2) room1 overlaps {labels}:1 [0, 2) room0' in capsys.readouterr().err
+    # a gap in the CSV drops its frames: a room missing from the model is said, and recorded in model.json
+    labels.write_text('0,1.6,room0\n1.6,3.2,room1\n')
+    assert main(['train', str(bag), '--labels', str(labels), '--labels-relative', '--out', str(tmp_path / 'm3'),
+                 '--every', '1', '--folds', '2', '--cues', 'crfh', '--quiet']) == 0
+    out = capsys.readouterr().out
+    assert f'note: 8 frame(s) of {bag} skipped while reading (no label 8); not trained on' in out, out
+    assert 'trained on 16 of 16 frames (2 places)' in out
+    assert json.loads((tmp_path / 'm3' / 'model.json').read_text())['training']['skipped_while_reading'] == \
+        {'no label': 8}
 
 
 def test_classify_text_line_shows_a_resize_as_a_note_not_a_flag(tiny_set, tiny_model, tmp_path, capsys):

@@ -479,6 +479,11 @@ def test_an_update_leaves_out_frames_the_model_was_trained_on_and_refuses_one_la
     alpha = [i for i, label in enumerate(synth_dataset.labels) if label == 'alpha']
     with pytest.raises(ValueError, match='every frame of the run is a frame the model was trained on'):
         update_model(two_place_model, synth_dataset.subset(alpha), UpdateOptions(**FAST))
+    # at --every 2 the frames it picks are all the model's, the others unused: the error says so and what to do
+    with pytest.raises(ValueError, match=r'each of the \d+ frames of the run that --every 2 picks is a frame '
+                                         r'the model was trained on .*the other \d+ frames of the run are not used at '
+                                         r'this --every: a smaller --every \(e.g. 1\)'):
+        update_model(two_place_model, synth_dataset.subset(alpha), UpdateOptions(every=2, folds=3))
     # the model's alpha frame 000 copied into beta's folder of a new run
     run = tmp_path / 'run'
     shutil.copytree(synth_run2.root, run)
