@@ -20,7 +20,7 @@ from place_recognition.cli.common import (
     warn,
     write_outputs,
 )
-from place_recognition.cli.train import add_training_options, other_building, training_options
+from place_recognition.cli.train import add_training_options, other_building, other_building_from, training_options
 
 
 def add_open_set_options(q: argparse.ArgumentParser) -> None:
@@ -99,7 +99,8 @@ def run_experiment(args: argparse.Namespace) -> int:
         test = _blocks_selection(test, args.test_blocks, args.block_size, '--test-blocks')
     unknown = _load_unknown(args)
     model, result = experiment(train, test, options, peers=not args.no_peers, unknown_set=unknown,
-                               temporal=args.temporal, other_building=other_building(args, args.train))
+                               temporal=args.temporal, other_building=other_building(args, args.train),
+                               other_building_from=other_building_from(args))
     if args.save_model:
         model.save(args.save_model, overwrite=args.overwrite)
     note = skipped_note(train, args.train, 'as meta.train_skipped')

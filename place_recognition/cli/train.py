@@ -66,6 +66,11 @@ def other_building(args: argparse.Namespace, training_spec: str):
     return load_unlabelled(choice, image_topic=getattr(args, 'image_topic', None))
 
 
+def other_building_from(args: argparse.Namespace) -> str:
+    """Where `other_building` takes its frames from, as the model records it (`training.other_building.from`)."""
+    return 'simulated office (rendered into the cache)' if args.other_building == SIMULATED else args.other_building
+
+
 def training_options(args: argparse.Namespace):
     """`TrainingOptions` of the command line; the object checks every value, and a bad one becomes a
     UsageError naming the option."""
@@ -98,7 +103,8 @@ def run(args: argparse.Namespace) -> int:
     check_out(args.out, args.overwrite)
     options = training_options(args)
     dataset = load_dataset(args, args.dataset)
-    model = train_model(dataset, options, other_building=other_building(args, args.dataset))
+    model = train_model(dataset, options, other_building=other_building(args, args.dataset),
+                        other_building_from=other_building_from(args))
     model.save(args.out, overwrite=args.overwrite)
     t = model.training
     for line in frame_size_notes(t.get('frame_sizes')) + [skipped_note(dataset, args.dataset)]:

@@ -59,7 +59,8 @@ def score_unknown(model, unknown_set, progress: bool = False):
 
 
 def run_experiment(train_set, test_set, options: TrainingOptions | None = None, peers: bool = True,
-                   unknown_set=None, temporal: bool = False, other_building=None) -> tuple:
+                   unknown_set=None, temporal: bool = False, other_building=None,
+                   other_building_from: str | None = None) -> tuple:
     """Train on `train_set` (every options.every-th frame per place), evaluate on all of `test_set`
     (and on `unknown_set`, frames of places the model must not know, for the open-set figures);
     `other_building`: frames of another building for the calibration (`train_model`)."""
@@ -70,7 +71,8 @@ def run_experiment(train_set, test_set, options: TrainingOptions | None = None, 
     train = every_nth(train_set, opt.every)
     cues = [make_cue(n, opt.cue_configs.get(n)) for n in opt.cues]
     features = extract_features(train, cues, opt.progress, opt.workers)
-    model = train_model(train, opt, features=features, sequence=train_set, other_building=other_building)
+    model = train_model(train, opt, features=features, sequence=train_set, other_building=other_building,
+                        other_building_from=other_building_from)
     model.training['dataset'] = str(getattr(train_set, 'root', ''))
     model.training['n_frames'] = len(train_set)
     scored = score_dataset(model, test_set, progress=opt.progress, keep_features=peers)

@@ -52,13 +52,28 @@ def other_building_run(progress: bool = False) -> Path:
 
 
 def is_simulated_run(spec: str) -> bool:
-    """Whether the data set `spec` (a folder or a list file) is a run of the simulator: its folder holds the
-    `run.json` that `write_run` writes."""
+    """Whether the data set `spec` is a run of the simulator: a folder or list file whose folder holds the
+    `run.json` that `write_run` writes, or the bag `simulate --bag` writes beside it (`OUT/bag`, or a storage
+    file in it; that run.json names it)."""
     path = Path(spec)
     folder = path if path.is_dir() else path.parent
+    if _run_facts(folder) is not None:
+        return True
+    bag = folder if (folder / 'metadata.yaml').is_file() else None
+    facts = None if bag is None else _run_facts(bag.parent)
+    return facts is not None and facts.get('bag') == bag.name
+
+
+def _run_facts(folder: Path) -> dict | None:
+    """The simulator's run.json in `folder` (None: none there)."""
     meta = folder / 'run.json'
     if not meta.is_file():
-        return False
+        return None
+    try:
+        facts = json.loads(meta.read_text())
+    except (OSError, ValueError):
+        return None
+    return facts if isinstance(facts, dict) and 'simulator_version' in facts else None
     try:
         return 'simulator_version' in json.loads(meta.read_text())
     except (OSError, ValueError):

@@ -32,9 +32,9 @@ of each place). Everything is chosen on those samples only:
 from __future__ import annotations
 
 import datetime as _dt
+import os
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Sequence
 
 import numpy as np
@@ -87,6 +87,17 @@ def frame_facts(train) -> tuple[list[str], list[tuple], np.ndarray]:
         sharpness.append(assess(image).sharpness)
     check_consistent_labels(train, digests)
     return digests, shapes, np.asarray(sharpness, np.float64)
+
+
+def shared_frames(dataset, other) -> list[str]:
+    """The frames of `other` (files, or a whole bag) that are frames of `dataset` too: what another building's frames
+    must never be (a model cannot learn what is foreign from its own frames)."""
+    mine, theirs = getattr(dataset, '_paths', None), getattr(other, '_paths', None)
+    if mine is not None and theirs is not None:
+        known = {os.path.realpath(p) for p in mine}
+        return [p for p in theirs if os.path.realpath(p) in known]
+    same_root = bool(dataset.root) and os.path.realpath(str(dataset.root)) == os.path.realpath(str(other.root))
+    return [str(other.root)] if same_root and len(other) else []
 
 
 @dataclass(frozen=True)
@@ -432,7 +443,8 @@ def _check_places(prior: PlaceModel | None, dataset, train, every: int, features
 
 
 def fit_model(prior: PlaceModel | None, dataset, s: FitSettings, *, features: dict | None = None,
-              sequence=None, other_building=None, rules: dict | None = None) -> PlaceModel:
+              sequence=None, other_building=None, other_building_from: str | None = None,
+              rules: dict | None = None) -> PlaceModel:
     """A model fitted on the run `dataset` from `prior` (its support vectors kept) or from nothing (None).
 
     `features` (cue name -> list aligned with `dataset`, already subsampled) skips extraction; `sequence`
@@ -447,6 +459,12 @@ def fit_model(prior: PlaceModel | None, dataset, s: FitSettings, *, features: di
     from place_recognition.training.calibrate import calibrate_model
     t_start = time.perf_counter()
     cues = [make_cue(n, s.cue_configs.get(n)) for n in s.cue_names]     # a bad option is refused before any work
+    shared = [] if prior is not None or other_building is None else shared_frames(
+        dataset if sequence is None else sequence, other_building)
+    if shared:
+        raise ValueError(f'the other building holds {len(shared)} frame(s) of the training set (the first: '
+                         f'{shared[0]}): its frames must be of a building the model does not know; give another '
+                         'data set or none')
     train = every_nth(dataset, s.every) if features is None else dataset
     places, new_places = _check_places(prior, dataset, train, s.every, features)
     # which frames the model is trained on (stored, so an evaluation can flag test frames that are training
@@ -597,7 +615,8 @@ def fit_model(prior: PlaceModel | None, dataset, s: FitSettings, *, features: di
     }
     if prior is None:
         training['other_building'] = None if other_building is None or len(other_building) == 0 else {
-            'frames': int(len(other_building)), 'from': Path(str(getattr(other_building, 'root', '') or '')).name}
+            'frames': int(len(other_building)),
+            'from': other_building_from or str(getattr(other_building, 'root', '') or '')}
     if prior is None and size.notes():
         training['frame_sizes'] = size.facts()
     if replaced:

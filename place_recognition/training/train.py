@@ -106,7 +106,8 @@ class TrainingOptions:
 
 
 def train_model(dataset, options: TrainingOptions | None = None, *, features: dict | None = None,
-                sequence=None, other_building=None, rules: dict | None = None) -> PlaceModel:
+                sequence=None, other_building=None, other_building_from: str | None = None,
+                rules: dict | None = None) -> PlaceModel:
     """Train a `PlaceModel` on a labelled data set (subsampled to every `options.every`-th frame per place):
     the fitting path of `update` from an empty model (`fit.fit_model`).
 
@@ -115,7 +116,8 @@ def train_model(dataset, options: TrainingOptions | None = None, *, features: di
     stamps) the temporal filter learns its transitions from: by default `dataset` itself (when it was
     passed subsampled, each frame stands for `every` frames of the drive). `other_building`: frames of
     another building (their labels are ignored), e.g. the simulated office rendered for a model of a
-    real one; the calibration chooses the novelty rule and its margin on them (`calibrate.choose_novelty`).
+    real one; the calibration chooses the novelty rule and its margin on them (`calibrate.choose_novelty`);
+    `other_building_from` says where they came from in `training.other_building` (default: their data set's path).
     With three places or more, each place is also left out in turn (`folds.left_out_place`): its frames,
     scored by a model of the other places, are the unknown rooms of the calibration. `rules`: keyword
     arguments of `calibrate.calibrate_model` after the options that replace the defaults (e.g. {'margin': 0}), plus
@@ -129,4 +131,4 @@ def train_model(dataset, options: TrainingOptions | None = None, *, features: di
         unknown_rate=opt.unknown_rate, target_precision=opt.target_precision, fps=opt.fps, progress=opt.progress,
         workers=opt.workers)
     return fit_model(None, dataset, settings, features=features, sequence=sequence, other_building=other_building,
-                     rules=rules)
+                     other_building_from=other_building_from, rules=rules)

@@ -841,7 +841,8 @@ def test_classify_text_line_shows_a_resize_as_a_note_not_a_flag(tiny_set, tiny_m
     assert '\tnotes: resized ' in line and 'flags: resized' not in line
 
 
-def test_train_calibrates_with_the_rendered_other_building_unless_told_otherwise(tiny_set, tiny_model, tmp_path):
+def test_train_calibrates_with_the_rendered_other_building_unless_told_otherwise(tiny_set, tiny_model, tmp_path,
+                                                                                  capsys):
     facts = json.loads((tiny_model / 'model.json').read_text())['training']['calibration']
     assert facts['unknown_frames'] == {'other building': 60, 'place left out': 24}      # the default: simulated
     out = tmp_path / 'none'
@@ -859,8 +860,21 @@ def test_train_calibrates_with_the_rendered_other_building_unless_told_otherwise
     out = tmp_path / 'given'
     assert main(['train', str(tiny_set), '--out', str(out), '--every', '1', '--folds', '3', '--quiet',
                  '--other-building', str(other)]) == 0
-    facts = json.loads((out / 'model.json').read_text())['training']['calibration']
-    assert facts['unknown_frames'] == {'other building': 5, 'place left out': 24}
+    training = json.loads((out / 'model.json').read_text())['training']
+    assert training['calibration']['unknown_frames'] == {'other building': 5, 'place left out': 24}
+    assert training['other_building'] == {'frames': 5, 'from': str(other)}
+    assert json.loads((tiny_model / 'model.json').read_text())['training']['other_building']['from'] == \
+        'simulated office (rendered into the cache)'
+    # the training set (or frames of it) as its own other building: refused before any work
+    part = tmp_path / 'part'
+    shutil.copytree(tiny_set / 'room1', part / 'room1')
+    (part / 'room1' / 'extra').symlink_to(tiny_set / 'room0')          # a link into the training set's room0
+    for given, first in ((tiny_set, ''), (tiny_set / 'room0', tiny_set / 'room0'), (part, part / 'room1' / 'extra')):
+        assert main(['train', str(tiny_set), '--out', str(tmp_path / 'self'), '--every', '1', '--quiet',
+                     '--other-building', str(given)]) == 2
+        err = capsys.readouterr().err
+        assert 'the other building holds' in err and 'frame(s) of the training set (the first: ' in err, err
+        assert str(first) in err and not (tmp_path / 'self').exists()
 
 
 def test_a_simulator_run_is_not_its_own_other_building(tiny_set, tmp_path):

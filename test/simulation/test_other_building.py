@@ -26,8 +26,20 @@ def test_a_simulator_run_is_told_apart_from_other_data(tmp_path):
     assert not is_simulated_run(str(run / 'places.lst'))
     (run / 'run.json').write_text(json.dumps({'simulator_version': 1}))
     assert is_simulated_run(str(run / 'places.lst')) and is_simulated_run(str(run))
+    # the bag `simulate --bag` writes beside its run.json (run/bag), as a folder and as its storage file
+    bag = run / 'bag'
+    bag.mkdir()
+    (bag / 'metadata.yaml').write_text('rosbag2_bagfile_information: {}\n')
+    (bag / 'bag_0.mcap').write_bytes(b'')
+    assert not is_simulated_run(str(bag)) and not is_simulated_run(str(bag / 'bag_0.mcap'))   # run.json names none
+    (run / 'run.json').write_text(json.dumps({'simulator_version': 1, 'bag': 'bag'}))
+    assert is_simulated_run(str(bag)) and is_simulated_run(str(bag / 'bag_0.mcap'))
+    other = tmp_path / 'robot' / 'bag'           # a bag of the user's own, with no simulator run above it
+    other.mkdir(parents=True)
+    (other / 'metadata.yaml').write_text('rosbag2_bagfile_information: {}\n')
+    assert not is_simulated_run(str(other))
     (run / 'run.json').write_text('not json')
-    assert not is_simulated_run(str(run))
+    assert not is_simulated_run(str(run)) and not is_simulated_run(str(bag))
 
 
 def test_the_other_building_is_rendered_once_and_reused():
