@@ -73,6 +73,14 @@ def loaded(node, model, seconds: float, compiles) -> None:
     logger.info(f'model {model.identity} loaded in {seconds:.2f} s{built}')
 
 
+def starting_line(node, text: str) -> None:
+    """One info line of a node's start after `loaded`; Interrupted when a signal shut the context down meanwhile
+    (the line could no longer reach /rosout)."""
+    if not context_ok(node):
+        raise Interrupted
+    node.get_logger().info(text)
+
+
 @dataclass(frozen=True)
 class ParameterSpec:
     """One node parameter: its default (which gives its type), description, range and whether it is read-only.

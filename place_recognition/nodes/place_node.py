@@ -56,6 +56,7 @@ from place_recognition.nodes.common import (
     loaded,
     run,
     starting,
+    starting_line,
 )
 from place_recognition.nodes.image_input import qos_parameter, qos_text, subscribe_images
 from place_recognition.nodes.model_swap import model_path_problem, resolve_model_path, set_back
@@ -143,7 +144,7 @@ class PlaceNode(Node):
         self.add_pre_set_parameters_callback(integers_as_doubles(self._runtime.values()))
         self.add_on_set_parameters_callback(self._on_set_parameters)
         if stream.filter is None:
-            self.get_logger().info('model has no temporal calibration: ~/place follows the per-frame decisions')
+            starting_line(self, 'model has no temporal calibration: ~/place follows the per-frame decisions')
 
         # frames in, what the node counts
         self._lock = threading.Condition()
@@ -180,8 +181,8 @@ class PlaceNode(Node):
         if self._needs_remote:
             self._sift_watch_timer = self.create_timer(SIFT_WATCH_PERIOD, self._watch_sift_node)
         gate = stream.gate_threshold
-        self.get_logger().info(
-            f'model {model.identity} ({len(model.places)} places: {", ".join(model.places)}; cues '
+        starting_line(
+            self, f'model {model.identity} ({len(model.places)} places: {", ".join(model.places)}; cues '
             f'{"+".join(model.cue_names)}), method {method}, tau {stream.tau:.4g}, temporal gate '
             f'{"off" if gate is None else f"{gate:g}"}, listening on {self._image_sub.topic_name} '
             f'({qos_text(self._image_qos)})')

@@ -48,6 +48,7 @@ from place_recognition.nodes.common import (
     max_image_pixels_spec,
     run,
     starting,
+    starting_line,
 )
 from place_recognition.nodes.model_swap import (
     ModelLoader,
@@ -126,8 +127,7 @@ class SiftNode(Node):
         self._reload_srv = self.create_service(Trigger, '~/reload', self._on_reload)
         self._worker = Worker('sift_node.sift', self._work, self.get_logger(), alive=lambda: context_ok(self)).start()
         self._request_sub = self.create_subscription(String, 'sift_request', self._on_request, RELIABLE_QOS)
-        self.get_logger().info(f'model {self.model.identity}: answering SIFT requests on '
-                               f'{self._request_sub.topic_name}')
+        starting_line(self, f'model {self.model.identity}: answering SIFT requests on {self._request_sub.topic_name}')
 
     # ------------------------------------------------------------------ model swaps
     def _on_set_parameters(self, params) -> SetParametersResult:

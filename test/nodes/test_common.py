@@ -278,3 +278,9 @@ def test_a_start_interrupted_while_the_model_loaded_stops_quietly_instead_of_log
     with pytest.raises(Interrupted):
         loaded(stopped, model, 0.5, compiles)
     assert len(lines) == 1
+    # the start's later lines (after the load, up to 'listening on ...') stop the same way
+    from place_recognition.nodes.common import starting_line
+    starting_line(alive, 'listening')
+    with pytest.raises(Interrupted):
+        starting_line(stopped, 'listening')
+    assert lines[1:] == ['listening']
