@@ -162,20 +162,19 @@ INPUT_OPTIONS = {'model': 'the model', 'compare_model': '--compare-model', 'data
 DATASET_OPTIONS = ('dataset', 'train', 'test', 'unknown')
 
 
-def _image_folders(spec: Path) -> set[Path]:
-    """The folders a data set's images lie in: a folder data set's own folder (with everything below it), or the
-    folders of a list file's images (nothing for a bag, or a list the loader will refuse with its own error)."""
-    if spec.is_dir():
-        return set() if (spec / 'metadata.yaml').is_file() else {spec}
+def _scanned_folders(spec: Path) -> set[Path]:
+    """The real folders a data set read by scanning takes every image of: a folder of place folders (its root, and
+    the real folders below it the scan follows links into) or a plain folder of images. Empty for a bag, a list
+    file and a folder holding `places.lst` (read through that list): they never take a file they do not name."""
     from place_recognition.data.dataset import DatasetError
-    from place_recognition.data.load import is_bag, load_dataset
-    if is_bag(str(spec)):
+    from place_recognition.data.load import FOLDER_LIST, load_dataset
+    if not spec.is_dir() or (spec / 'metadata.yaml').is_file() or (spec / FOLDER_LIST).is_file():
         return set()
     try:
         data = load_dataset(str(spec))
     except (DatasetError, OSError, ValueError):
-        return set()
-    return {Path(p).resolve().parent for p in data._paths or ()}
+        return {spec}                     # e.g. a plain folder of images (--unknown)
+    return {spec} | {Path(p).resolve().parent for p in data._paths or ()}
 
 
 def _saved_folder(target: Path) -> str | None:
@@ -212,14 +211,18 @@ def _not_an_input(args: argparse.Namespace, out: Path, option: str) -> None:
         if target == source or (inside and source in target.parents):
             raise UsageError(f'{option} {out}: would write {"into" if target != source else "over"} {what} '
                              f'({given}), which this command reads; give another path')
-        if name in DATASET_OPTIONS and source.exists():
-            for folder in sorted(_image_folders(source)):
+        if option == '--report' and name in DATASET_OPTIONS:
+            for folder in sorted(_scanned_folders(source)):
                 if target == folder or folder in target.parents:
-                    raise UsageError(f'{option} {out}: would write among the images of {what} ({given}) in {folder}, '
-                                     'which this command reads (its files would become frames); give another path')
+                    raise UsageError(f'{option} {out}: would put its plots among the images of {what} ({given}) in '
+                                     f'{folder}, which this command reads by scanning folders (they would become '
+                                     'frames); give another path')
     saved = _saved_folder(target)
     if saved:
         raise UsageError(f'{option} {out}: would write into {saved}; give another path')
+    model = getattr(args, 'save_model', None)
+    if model and (target == Path(model).resolve() or Path(model).resolve() in target.parents):
+        raise UsageError(f'{option} {out}: would write into --save-model {model}; give another path')
 
 
 def _results_file(path: Path) -> str | None:
@@ -309,7 +312,8 @@ def write_outputs(args: argparse.Namespace, result: dict) -> None:
 def skipped_note(dataset, spec: str, recorded: str = "in model.json as skipped_while_reading") -> str | None:
     """The line that says which frames of the data set `spec` were skipped while reading (no label, an encoding
     the package does not decode, ...): frames a model is not trained on must not go missing in silence."""
-    skipped = dict(getattr(dataset, 'skipped', {}) or {})
+    from place_recognition.data.folders import REACHED_TWICE
+    skipped = {reason: n for reason, n in (getattr(dataset, 'skipped', {}) or {}).items() if reason != REACHED_TWICE}
     if not skipped:
         return None
     counts = ', '.join(f'{reason} {n}' for reason, n in skipped.items())

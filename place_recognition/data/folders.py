@@ -98,6 +98,9 @@ def image_files_below(place_dir: str) -> list[str]:
     return _FolderScan(place_dir).images(place_dir)
 
 
+REACHED_TWICE = 'same file reached twice'       # a skip of a file that is in the data set once all the same
+
+
 def load_place_folders(folder: str) -> Dataset:
     """A folder with one sub-folder per place: labels are sub-folder names, frames sorted by path.
 
@@ -131,7 +134,7 @@ def load_place_folders(folder: str) -> Dataset:
             names.append(f'{place}/{file}')
             labels.append(place)
             paths.append(os.path.join(place_dir, file))
-    skipped = {'same file reached twice': scan.duplicates} if scan.duplicates else {}
+    skipped = {REACHED_TWICE: scan.duplicates} if scan.duplicates else {}
     return Dataset(names=names, labels=labels, root=folder, skipped=skipped, _paths=paths)
 
 

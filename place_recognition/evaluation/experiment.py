@@ -14,6 +14,7 @@ from place_recognition.data.dataset import every_nth
 from place_recognition.evaluation.results import evaluate_scored, nothing_to_rate
 from place_recognition.evaluation.scoring import ScoredSet, score_dataset
 from place_recognition.training.extraction import extract_features
+from place_recognition.training.fit import check_other_building
 from place_recognition.training.train import TrainingOptions, train_model
 
 
@@ -65,6 +66,8 @@ def run_experiment(train_set, test_set, options: TrainingOptions | None = None, 
     (and on `unknown_set`, frames of places the model must not know, for the open-set figures);
     `other_building`: frames of another building for the calibration (`train_model`)."""
     opt = options or TrainingOptions()
+    if other_building is not None:
+        check_other_building(train_set, other_building)         # before any extraction
     if len(train_set) == 0:
         raise ValueError('the training set has no frames')
     check_test_set(test_set, train_set.places)

@@ -43,6 +43,7 @@ from place_recognition.cues.output import CueOutput
 from place_recognition.data.frames import decode_frame
 from place_recognition.data.images import FrameError
 from place_recognition.nodes.common import (
+    Interrupted,
     StartupError,
     Worker,
     check_given,
@@ -181,11 +182,16 @@ class PlaceNode(Node):
         if self._needs_remote:
             self._sift_watch_timer = self.create_timer(SIFT_WATCH_PERIOD, self._watch_sift_node)
         gate = stream.gate_threshold
-        starting_line(
-            self, f'model {model.identity} ({len(model.places)} places: {", ".join(model.places)}; cues '
-            f'{"+".join(model.cue_names)}), method {method}, tau {stream.tau:.4g}, temporal gate '
-            f'{"off" if gate is None else f"{gate:g}"}, listening on {self._image_sub.topic_name} '
-            f'({qos_text(self._image_qos)})')
+        try:
+            starting_line(
+                self, f'model {model.identity} ({len(model.places)} places: {", ".join(model.places)}; cues '
+                f'{"+".join(model.cue_names)}), method {method}, tau {stream.tau:.4g}, temporal gate '
+                f'{"off" if gate is None else f"{gate:g}"}, listening on {self._image_sub.topic_name} '
+                f'({qos_text(self._image_qos)})')
+        except Interrupted:             # run() never gets this node: its worker and handles end here
+            self.close()
+            self.destroy_node()
+            raise
 
     def _local_cues(self, model) -> list[str]:
         """The cues this node computes (the SIFT node computes the remote one)."""

@@ -33,6 +33,7 @@ from place_recognition.data.images import FrameError
 from place_recognition.nodes.common import (
     OK,
     WARN,
+    Interrupted,
     ParameterSpec,
     Rolling,
     StartupError,
@@ -127,7 +128,13 @@ class SiftNode(Node):
         self._reload_srv = self.create_service(Trigger, '~/reload', self._on_reload)
         self._worker = Worker('sift_node.sift', self._work, self.get_logger(), alive=lambda: context_ok(self)).start()
         self._request_sub = self.create_subscription(String, 'sift_request', self._on_request, RELIABLE_QOS)
-        starting_line(self, f'model {self.model.identity}: answering SIFT requests on {self._request_sub.topic_name}')
+        try:
+            starting_line(self, f'model {self.model.identity}: answering SIFT requests on '
+                                f'{self._request_sub.topic_name}')
+        except Interrupted:             # run() never gets this node: its worker and handles end here
+            self.close()
+            self.destroy_node()
+            raise
 
     # ------------------------------------------------------------------ model swaps
     def _on_set_parameters(self, params) -> SetParametersResult:

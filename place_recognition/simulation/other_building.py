@@ -55,7 +55,7 @@ def is_simulated_run(spec: str) -> bool:
     """Whether the data set `spec` is a run of the simulator: a folder or list file whose folder holds the
     `run.json` that `write_run` writes, or the bag `simulate --bag` writes beside it (`OUT/bag`, or a storage
     file in it; that run.json names it)."""
-    path = Path(spec)
+    path = Path(spec).resolve()          # a relative storage file, a link to the bag: the real folder counts
     folder = path if path.is_dir() else path.parent
     if _run_facts(folder) is not None:
         return True
@@ -74,7 +74,3 @@ def _run_facts(folder: Path) -> dict | None:
     except (OSError, ValueError):
         return None
     return facts if isinstance(facts, dict) and 'simulator_version' in facts else None
-    try:
-        return 'simulator_version' in json.loads(meta.read_text())
-    except (OSError, ValueError):
-        return False

@@ -77,6 +77,13 @@ def frame_digests(train) -> tuple[list[str], list[tuple]]:
     return digests, shapes
 
 
+def _frames_not_in(model: PlaceModel, run) -> int:
+    """How many frames of `run` (every one, read once more) have pixels none of the model's frames has: what a
+    smaller --every could still add (the error path of an update whose picked frames are all the model's)."""
+    held = set(model.training.get('frame_digests') or [])
+    return sum(image_digest(image) not in held for image in run.iter_images())
+
+
 def frame_facts(train) -> tuple[list[str], list[tuple], np.ndarray]:
     """`frame_digests` and the sharpness of every training frame (`quality.assess`, for the blur threshold),
     from one pass over the frames."""
@@ -90,14 +97,32 @@ def frame_facts(train) -> tuple[list[str], list[tuple], np.ndarray]:
 
 
 def shared_frames(dataset, other) -> list[str]:
-    """The frames of `other` (files, or a whole bag) that are frames of `dataset` too: what another building's frames
-    must never be (a model cannot learn what is foreign from its own frames)."""
+    """The files of `other` that are files of `dataset` too (links resolved), or the whole bag when both are the
+    same bag: what another building's frames must never be (a model cannot learn what is foreign from its own
+    frames). A copy of the files is not found: that would take every frame's pixels."""
     mine, theirs = getattr(dataset, '_paths', None), getattr(other, '_paths', None)
     if mine is not None and theirs is not None:
         known = {os.path.realpath(p) for p in mine}
         return [p for p in theirs if os.path.realpath(p) in known]
-    same_root = bool(dataset.root) and os.path.realpath(str(dataset.root)) == os.path.realpath(str(other.root))
-    return [str(other.root)] if same_root and len(other) else []
+    if mine is not None or theirs is not None:
+        return []                       # files against a bag's frames: never the same
+    same_bag = bool(dataset.root) and _bag_folder(dataset.root) == _bag_folder(other.root)
+    return [str(other.root)] if same_bag and len(other) else []
+
+
+def _bag_folder(root) -> str:
+    """The real folder of a bag given as its folder or as one of its storage files."""
+    path = os.path.realpath(str(root))
+    return path if os.path.isdir(path) else os.path.dirname(path)
+
+
+def check_other_building(dataset, other) -> None:
+    """A ValueError when the frames of another building include files of the training set (`shared_frames`)."""
+    shared = shared_frames(dataset, other)
+    if shared:
+        raise ValueError(f'the other building holds {len(shared)} file(s) of the training set (the first: '
+                         f'{shared[0]}): its frames must be of a building the model does not know; give another '
+                         'data set or none')
 
 
 @dataclass(frozen=True)
@@ -459,12 +484,8 @@ def fit_model(prior: PlaceModel | None, dataset, s: FitSettings, *, features: di
     from place_recognition.training.calibrate import calibrate_model
     t_start = time.perf_counter()
     cues = [make_cue(n, s.cue_configs.get(n)) for n in s.cue_names]     # a bad option is refused before any work
-    shared = [] if prior is not None or other_building is None else shared_frames(
-        dataset if sequence is None else sequence, other_building)
-    if shared:
-        raise ValueError(f'the other building holds {len(shared)} frame(s) of the training set (the first: '
-                         f'{shared[0]}): its frames must be of a building the model does not know; give another '
-                         'data set or none')
+    if prior is None and other_building is not None:
+        check_other_building(dataset if sequence is None else sequence, other_building)
     train = every_nth(dataset, s.every) if features is None else dataset
     places, new_places = _check_places(prior, dataset, train, s.every, features)
     # which frames the model is trained on (stored, so an evaluation can flag test frames that are training
@@ -474,11 +495,11 @@ def fit_model(prior: PlaceModel | None, dataset, s: FitSettings, *, features: di
     if already:                     # frames the model holds already would count twice: left out of the run
         keep = np.setdiff1d(np.arange(len(train)), already)
         if not len(keep):
-            picked = ('every frame of the run' if len(train) == len(dataset) else
+            new = _frames_not_in(prior, dataset) if len(train) < len(dataset) else 0
+            picked = ('every frame of the run' if not new else
                       f'each of the {len(train)} frames of the run that --every {s.every} picks')
-            other = ('' if len(train) == len(dataset) else
-                     f'; the other {len(dataset) - len(train)} frames of the run are not used at this --every: a '
-                     'smaller --every (e.g. 1) picks frames the model has not seen')
+            other = ('' if not new else f'; {new} of its other {len(dataset) - len(train)} frames are new to the '
+                     'model: a smaller --every (e.g. 1) picks them')
             raise ValueError(f'{picked} is a frame the model was trained on (the first: {train.where(already[0])}): '
                              f'an update takes frames it has not seen{other}')
         train = train.subset(keep)

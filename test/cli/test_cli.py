@@ -385,7 +385,9 @@ def test_output_paths_are_checked_before_any_work(tiny_set, tiny_model, tmp_path
     figures.mkdir()
     (figures / 'confusion.png').write_bytes(b'my own plot')
     (figures / 'report.md').write_text('# My notes\n')
-    other_model, bag = tmp_path / 'other_model', tmp_path / 'bag'
+    other_model, bag, linked = tmp_path / 'other_model', tmp_path / 'bag', tmp_path / 'linked'
+    linked.mkdir()
+    (linked / 'room1').symlink_to(tiny_set / 'room1')
     shutil.copytree(tiny_model, other_model)
     bag.mkdir()
     (bag / 'metadata.yaml').write_text('rosbag2_bagfile_information:\n  version: 8\n')
@@ -432,11 +434,14 @@ def test_output_paths_are_checked_before_any_work(tiny_set, tiny_model, tmp_path
         # nothing among a data set's images (a plot in a place folder would become a frame of it), nor in a
         # model folder or a bag the command does not even read
         (['evaluate', str(tiny_model), str(tiny_set), '--report', str(tiny_set / 'room0'), '--overwrite'],
-         f'--report {tiny_set / "room0"}: would write among the images of the data set ({tiny_set})'),
-        (['evaluate', str(tiny_model), str(listed), '--report', str(tiny_set / 'room1' / 'r')],
-         f'--report {tiny_set / "room1" / "r"}: would write among the images of the data set ({listed})'),
-        (['experiment', '--train', str(tiny_set), '--test', str(listed), '--json', str(tiny_set / 'r.json')],
-         f'--json {tiny_set / "r.json"}: would write among the images of --train ({tiny_set})'),
+         f'--report {tiny_set / "room0"}: would put its plots among the images of the data set ({tiny_set})'),
+        (['experiment', '--train', str(tiny_set), '--test', str(listed), '--report', str(tiny_set / 'new_place')],
+         f'--report {tiny_set / "new_place"}: would put its plots among the images of --train ({tiny_set})'),
+        (['evaluate', str(tiny_model), str(linked), '--report', str(tiny_set / 'room1' / 'r')],     # through a link
+         f'--report {tiny_set / "room1" / "r"}: would put its plots among the images of the data set ({linked})'),
+        (['experiment', '--train', str(tiny_set), '--test', str(listed), '--save-model', str(tmp_path / 'new'),
+          '--report', str(tmp_path / 'new' / 'report')],
+         f'--report {tmp_path / "new" / "report"}: would write into --save-model {tmp_path / "new"}'),
         (['evaluate', str(tiny_model), str(tiny_set), '--report', str(other_model)],
          f'--report {other_model}: would write into the model folder {other_model.resolve()}'),
         (['evaluate', str(tiny_model), str(tiny_set), '--json', str(bag / 'r.json')],
@@ -842,7 +847,7 @@ def test_classify_text_line_shows_a_resize_as_a_note_not_a_flag(tiny_set, tiny_m
 
 
 def test_train_calibrates_with_the_rendered_other_building_unless_told_otherwise(tiny_set, tiny_model, tmp_path,
-                                                                                  capsys):
+                                                                                  capsys, monkeypatch):
     facts = json.loads((tiny_model / 'model.json').read_text())['training']['calibration']
     assert facts['unknown_frames'] == {'other building': 60, 'place left out': 24}      # the default: simulated
     out = tmp_path / 'none'
@@ -873,8 +878,17 @@ def test_train_calibrates_with_the_rendered_other_building_unless_told_otherwise
         assert main(['train', str(tiny_set), '--out', str(tmp_path / 'self'), '--every', '1', '--quiet',
                      '--other-building', str(given)]) == 2
         err = capsys.readouterr().err
-        assert 'the other building holds' in err and 'frame(s) of the training set (the first: ' in err, err
+        assert 'the other building holds' in err and 'file(s) of the training set (the first: ' in err, err
         assert str(first) in err and not (tmp_path / 'self').exists()
+    # experiment refuses it before extracting any feature
+    import place_recognition.evaluation.experiment as experiment
+
+    def extracting(*args, **kwargs):
+        raise AssertionError('features extracted before the other building was checked')
+    monkeypatch.setattr(experiment, 'extract_features', extracting)
+    assert main(['experiment', '--train', str(tiny_set), '--test', str(tiny_set), '--other-building',
+                 str(tiny_set / 'room2'), '--quiet']) == 2
+    assert 'the other building holds 8 file(s) of the training set' in capsys.readouterr().err
 
 
 def test_a_simulator_run_is_not_its_own_other_building(tiny_set, tmp_path):

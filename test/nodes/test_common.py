@@ -284,3 +284,28 @@ def test_a_start_interrupted_while_the_model_loaded_stops_quietly_instead_of_log
     with pytest.raises(Interrupted):
         starting_line(stopped, 'listening')
     assert lines[1:] == ['listening']
+
+
+@pytest.mark.parametrize('node_name', ['place_node', 'sift_node'])
+def test_a_start_interrupted_at_its_last_line_stops_the_half_built_node(probe, live_model, monkeypatch, node_name):
+    """A signal after the worker started (the 'listening' line): the constructor stops the worker and destroys the
+    node before the start ends quietly, since run() never gets the node to clean up."""
+    import place_recognition.nodes.place_node as place_module
+    import place_recognition.nodes.sift_node as sift_module
+    from place_recognition.nodes.common import Interrupted
+    module, cls = (place_module, 'PlaceNode') if node_name == 'place_node' else (sift_module, 'SiftNode')
+    built = []
+
+    def interrupted(node, text):
+        built.append(node)
+        raise Interrupted
+    monkeypatch.setattr(module, 'starting_line', interrupted)
+    node_class = getattr(module, cls)
+    destroyed = []
+    real_destroy = node_class.destroy_node
+    monkeypatch.setattr(node_class, 'destroy_node', lambda self: (destroyed.append(self), real_destroy(self))[1])
+    with pytest.raises(Interrupted):
+        node_class(namespace=f'/interrupted_{node_name}',
+                   parameter_overrides=[Parameter('model', value=str(live_model[1]))])
+    node = built[-1]
+    assert node._closing and not node._worker._thread.is_alive() and destroyed == [node]

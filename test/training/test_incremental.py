@@ -479,11 +479,17 @@ def test_an_update_leaves_out_frames_the_model_was_trained_on_and_refuses_one_la
     alpha = [i for i, label in enumerate(synth_dataset.labels) if label == 'alpha']
     with pytest.raises(ValueError, match='every frame of the run is a frame the model was trained on'):
         update_model(two_place_model, synth_dataset.subset(alpha), UpdateOptions(**FAST))
-    # at --every 2 the frames it picks are all the model's, the others unused: the error says so and what to do
-    with pytest.raises(ValueError, match=r'each of the \d+ frames of the run that --every 2 picks is a frame '
-                                         r'the model was trained on .*the other \d+ frames of the run are not used at '
-                                         r'this --every: a smaller --every \(e.g. 1\)'):
+    with pytest.raises(ValueError, match='every frame of the run is a frame the model was trained on'):
         update_model(two_place_model, synth_dataset.subset(alpha), UpdateOptions(every=2, folds=3))
+    # at --every 2 the frames it picks are all the model's, the others new: the error says a smaller --every adds them
+    from place_recognition.data.folders import load_list_file
+    fresh = sorted((Path(synth_run2.root) / 'alpha').glob('*.png'))[:len(alpha)]
+    mixed = tmp_path / 'mixed.lst'
+    mixed.write_text(''.join(f'{synth_dataset.path(i)} alpha\n{new} alpha\n' for i, new in zip(alpha, fresh)))
+    with pytest.raises(ValueError, match=rf'each of the {len(fresh)} frames of the run that --every 2 picks is a '
+                                         rf'frame the model was trained on .*; {len(fresh)} of its other {len(fresh)} '
+                                         r'frames are new to the model: a smaller --every \(e.g. 1\) picks them'):
+        update_model(two_place_model, load_list_file(str(mixed)), UpdateOptions(every=2, folds=3))
     # the model's alpha frame 000 copied into beta's folder of a new run
     run = tmp_path / 'run'
     shutil.copytree(synth_run2.root, run)
