@@ -49,8 +49,20 @@ def run(args: argparse.Namespace) -> int:
     except ImportError as e:
         raise UsageError(f'replay needs ROS 2 Python (rclpy): {e}') from None
     from place_recognition.evaluation.live_rating import evaluate_live, format_live, live_tau, write_live_report
-    frames = read_bag_frames(args.bag, image_topic=args.image_topic, label_topic=args.label_topic,
-                             labels_csv=args.labels, labels_relative=args.labels_relative)
+    try:
+        frames = read_bag_frames(args.bag, image_topic=args.image_topic, label_topic=args.label_topic,
+                                 labels_csv=args.labels, labels_relative=args.labels_relative)
+    except ReplayError as e:
+        raise UsageError(str(e)) from None
+    bad = frames.bad_for_the_node()
+    if bad:
+        kinds = ', '.join(f'{kind} x{n}' for kind, n in sorted(bad.items(), key=lambda kv: -kv[1]))
+        if sum(bad.values()) == len(frames):
+            raise UsageError(f'{args.bag}: the place node decodes none of its {len(frames)} frames on {frames.topic} '
+                             f'({kinds}): nothing to replay (evaluate reads frames the node does not: see docs/cli.md, '
+                             'Rosbags)')
+        warn(f'{sum(bad.values())} of the {len(frames)} frames on {frames.topic} are ones the place node counts as bad '
+             f'({kinds}): replayed, they get no decision')
     for note in frames.notes:
         warn(note)
     model = None

@@ -24,6 +24,7 @@ from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
 from place_recognition.data.dataset import Dataset, DatasetError
+from place_recognition.data.folders import BAG_SUFFIXES
 from place_recognition.data.images import ENCODINGS, UnsupportedEncoding, decode_compressed, decode_image  # noqa: F401
 from place_recognition.util.checks import check_fps
 from place_recognition.util.errors import one_line
@@ -177,6 +178,10 @@ def open_bag_request(path, label_topic: str | None, labels_csv: str | None,
     path = os.fspath(path)
     if not os.path.exists(path):
         raise DatasetError(f'{path}: no such bag')
+    if os.path.isdir(path) and not os.path.isfile(os.path.join(path, 'metadata.yaml')):
+        storage = sorted(n for n in os.listdir(path) if n.lower().endswith(BAG_SUFFIXES))
+        hint = f' (give the storage file itself, e.g. {os.path.join(path, storage[0])})' if storage else ''
+        raise DatasetError(f'{path}: a folder without metadata.yaml is no rosbag2 bag{hint}')
     if labels_csv is not None and label_topic is not None:
         raise DatasetError(f'{path}: give either a label topic or a labels CSV, not both')
     if labels_relative and labels_csv is None:

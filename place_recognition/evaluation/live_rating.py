@@ -133,7 +133,7 @@ def evaluate_live(frames, recording, places: list[str], offline: dict | None, me
             why = compare(recording.decisions[k].doc, offline.get(k, 'not computed'))
             if why is not None:
                 mismatches.append({'stamp_ns': k, 'why': why})
-        result['live_equals_offline'] = not mismatches and bool(decided)
+        result['live_equals_offline'] = not mismatches if decided else None      # None: no decision to compare
         result['offline_mismatches'] = len(mismatches)
         result['offline_mismatch_examples'] = mismatches[:10]
     else:
@@ -160,6 +160,17 @@ def _unknown_place(frames, recording, keys: list, index: dict) -> dict | None:
             'filtered_reliable_fraction': (float(np.mean([bool(d.filtered_reliable) for d in filtered]))
                                            if filtered else None),
             'labels': sorted({label for _, label in unknown})}
+
+
+def comparison_line(result: dict) -> str | None:
+    """Whether the live decisions equal the offline cascade, in one line (None: no offline cascade was run)."""
+    if 'offline_mismatches' not in result:
+        return None
+    if not result.get('decided'):
+        return 'live decisions equal the offline cascade: nothing to compare (no frame decided)'
+    return 'live decisions equal the offline cascade: ' + (
+        'yes' if result['live_equals_offline'] else
+        f"NO ({result['offline_mismatches']} differ, e.g. {result['offline_mismatch_examples'][:1]})")
 
 
 def format_live(result: dict) -> str:
@@ -192,10 +203,9 @@ def format_live(result: dict) -> str:
         lines.append('flags: ' + ', '.join(f'{k} x{v}' for k, v in sorted(result['flags'].items())))
     if result.get('notes'):
         lines.append('notes: ' + ', '.join(f'{k} x{v}' for k, v in sorted(result['notes'].items())))
-    equal = result.get('live_equals_offline')
-    if equal is not None:
-        lines.append('live decisions equal the offline cascade: ' + ('yes' if equal else
-                     f"NO ({result['offline_mismatches']} differ, e.g. {result['offline_mismatch_examples'][:1]})"))
+    comparison = comparison_line(result)
+    if comparison:
+        lines.append(comparison)
     return '\n'.join(lines)
 
 

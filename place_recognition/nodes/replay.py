@@ -27,7 +27,7 @@ from place_recognition.data.bags import (
     walk_bag,
 )
 from place_recognition.data.dataset import DatasetError
-from place_recognition.data.images import FrameError, decode_compressed, decode_image
+from place_recognition.data.images import FrameError, UnsupportedEncoding, decode_compressed, decode_image
 from place_recognition.nodes.common import spin_in_background, stop_spinning
 from place_recognition.util.progress import progress as show_progress
 
@@ -52,6 +52,20 @@ class BagFrames:
     def __len__(self) -> int:
         return len(self.raw)
 
+    def bad_for_the_node(self) -> dict[str, int]:
+        """How many frames the place node would count as bad, by kind (e.g. '16-bit image', 'unsupported
+        encoding: yuv422'): what the replay should say before it plays them."""
+        counts: dict[str, int] = {}
+        for i in range(len(self)):
+            try:
+                self.decode(i)
+            except FrameError as e:
+                kind = str(e) if isinstance(e, UnsupportedEncoding) else e.kind
+                counts[kind] = counts.get(kind, 0) + 1
+            except Exception:  # noqa: BLE001 - a message that does not even deserialize: bad for the node too
+                counts['undecodable'] = counts.get('undecodable', 0) + 1
+        return counts
+
     def decode(self, i: int) -> np.ndarray:
         """Frame i decoded exactly as the place node decodes it (FrameError for a bad frame)."""
         store = typestore()
@@ -69,13 +83,14 @@ def read_bag_frames(path: str, image_topic: str | None = None, label_topic: str 
     """
     path, intervals = open_bag_request(path, label_topic, labels_csv, labels_relative)
     store = typestore()
-    raw, receive, stamps, frame_ids = [], [], [], []
+    raw, receive, stamps, frame_ids, headers = [], [], [], [], []
 
     def on_image(connection, receive_ns: int, data) -> None:
         data = bytes(data)
         try:
             msg = store.deserialize_cdr(data, connection.msgtype)
             stamp, frame_id = stamp_ns(msg, receive_ns), str(msg.header.frame_id)
+            headers.append(int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec))
         except Exception:  # noqa: BLE001 - a frame the node will count as bad; replay it anyway
             stamp, frame_id = receive_ns, ''
         raw.append(data)
@@ -90,6 +105,13 @@ def read_bag_frames(path: str, image_topic: str | None = None, label_topic: str 
     msgtype = walk.image_type
     if not raw:
         raise DatasetError(f'{path}: no messages on {image_topic}')
+    unstamped, shared = headers.count(0), len(headers) - len(set(headers))
+    if unstamped or shared:
+        what = (f'{unstamped} of its {len(raw)} frames on {image_topic} carry header stamp 0 (not stamped)' if unstamped
+                else f'{shared} of its {len(raw)} frames on {image_topic} share a header stamp with another')
+        raise ReplayError(f'{path}: {what}, and the replay matches the node\'s decisions to the frames by their '
+                          f'stamps; `place-recognition export-bag {path} NEW_BAG` writes a copy stamped from 1 s '
+                          '(evaluate reads this bag as it is)')
     notes = []
     if intervals is None and label_topic is None:
         labels: list[str | None] = [None] * len(raw)
