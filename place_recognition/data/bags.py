@@ -24,7 +24,7 @@ from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
 from place_recognition.data.dataset import Dataset, DatasetError
-from place_recognition.data.folders import BAG_SUFFIXES
+from place_recognition.data.folders import storage_files
 from place_recognition.data.images import ENCODINGS, UnsupportedEncoding, decode_compressed, decode_image  # noqa: F401
 from place_recognition.util.checks import check_fps
 from place_recognition.util.errors import one_line
@@ -47,9 +47,13 @@ def typestore() -> Typestore:
 
 def stamp_ns(msg: Any, receive_ns: int) -> int:
     """The message's header stamp in nanoseconds, or the bag receive time when the stamp is zero."""
-    stamp = msg.header.stamp
-    header_ns = int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-    return header_ns if header_ns != 0 else int(receive_ns)
+    stamp = header_ns(msg)
+    return stamp if stamp != 0 else int(receive_ns)
+
+
+def header_ns(msg: Any) -> int:
+    """The message's header stamp in nanoseconds (0: not stamped)."""
+    return int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
 
 
 @dataclass
@@ -179,7 +183,7 @@ def open_bag_request(path, label_topic: str | None, labels_csv: str | None,
     if not os.path.exists(path):
         raise DatasetError(f'{path}: no such bag')
     if os.path.isdir(path) and not os.path.isfile(os.path.join(path, 'metadata.yaml')):
-        storage = sorted(n for n in os.listdir(path) if n.lower().endswith(BAG_SUFFIXES))
+        storage = storage_files(path)
         hint = f' (give the storage file itself, e.g. {os.path.join(path, storage[0])})' if storage else ''
         raise DatasetError(f'{path}: a folder without metadata.yaml is no rosbag2 bag{hint}')
     if labels_csv is not None and label_topic is not None:

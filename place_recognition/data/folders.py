@@ -98,6 +98,11 @@ def image_files_below(place_dir: str) -> list[str]:
     return _FolderScan(place_dir).images(place_dir)
 
 
+def storage_files(folder: str) -> list[str]:
+    """The rosbag2 storage files (.mcap / .db3) directly in `folder`, by name: a bag whose metadata.yaml is gone."""
+    return sorted(name for name in os.listdir(folder) if name.lower().endswith(BAG_SUFFIXES))
+
+
 REACHED_TWICE = 'same file reached twice'       # a skip of a file that is in the data set once all the same
 
 
@@ -111,7 +116,7 @@ def load_place_folders(folder: str) -> Dataset:
     places = sorted(entry.name for entry in os.scandir(folder)
                     if entry.is_dir() and not entry.name.startswith('.'))
     if not places:
-        if any(name.lower().endswith(BAG_SUFFIXES) for name in os.listdir(folder)):
+        if storage_files(folder):
             raise DatasetError(f'{folder}: looks like a rosbag2 bag but metadata.yaml is missing '
                                '(give the .mcap / .db3 file itself)')
         raise DatasetError(f'{folder}: empty data set: no place sub-folders (expected one folder per place)')

@@ -21,6 +21,7 @@ from place_recognition.data.bags import (
     NO_LABEL_TOPIC_HINT,
     assign_labels,
     csv_labels,
+    header_ns,
     open_bag_request,
     stamp_ns,
     typestore,
@@ -90,7 +91,7 @@ def read_bag_frames(path: str, image_topic: str | None = None, label_topic: str 
         try:
             msg = store.deserialize_cdr(data, connection.msgtype)
             stamp, frame_id = stamp_ns(msg, receive_ns), str(msg.header.frame_id)
-            headers.append(int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec))
+            headers.append(header_ns(msg))
         except Exception:  # noqa: BLE001 - a frame the node will count as bad; replay it anyway
             stamp, frame_id = receive_ns, ''
         raw.append(data)
